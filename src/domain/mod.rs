@@ -1,0 +1,5 @@
+//! SCARED-specific science and formats. Nothing here knows about the cache,
+//! task keys or the scheduler.
+
+pub mod types;
+pub mod geometry;

@@ -1,0 +1,1 @@
+//! The build engine: generic over what tasks do. Nothing here knows SCARED.

@@ -1,0 +1,1 @@
+//! Pipeline stages: the bridge from `pipeline.toml` to engine tasks.
