@@ -1,1 +1,2 @@
 //! The build engine: generic over what tasks do. Nothing here knows SCARED.
+pub mod task;
