@@ -3,3 +3,8 @@
 
 pub mod types;
 pub mod geometry;
+pub mod format_error;
+pub mod opencv_yaml;
+pub mod raster_io;
+pub mod scared;
+pub mod video;
