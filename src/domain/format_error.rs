@@ -23,6 +23,8 @@ pub enum FormatErrorKind {
     Io(#[source] std::io::Error),
     #[error("file is missing")]
     Missing,
+    #[error("missing required files: {}", .0.join(", "))]
+    MissingFiles(Vec<String>),
     #[error("truncated file ({0})")]
     Truncated(String),
     #[error("wrong shape: expected {expected}, found {found}")]

@@ -8,7 +8,8 @@
 //! (SCARED uses NaN in keyframe depth but 0 in scene points); writers of
 //! SCARED's formats write 0 for unknown, as SCARED's scene points do.
 
-use std::path::Path;
+use std::io::Read;
+use std::path::{Path, PathBuf};
 
 use nalgebra::Matrix4;
 use serde_json::{Value, json};
@@ -16,6 +17,8 @@ use serde_json::{Value, json};
 use super::format_error::{FormatError, FormatErrorKind, write_atomically};
 use super::geometry::{Distortion, PinholeIntrinsics, Rigid3, StereoCalibration};
 use super::opencv_yaml::{ROTATION_TOLERANCE, rigid_from_parts, row_major3};
+use super::raster_io::{read_xyz_tiff, write_xyz_tiff};
+use super::types::{FrameIndex, Grid, XyzImage, xyz_is_valid};
 
 /// One `frame_data%06d.json`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -279,6 +282,412 @@ pub fn write_frame_data(path: &Path, fd: &FrameData) -> Result<(), FormatError> 
     })
 }
 
+/// The two kinds of per-frame file in a sequence's `data/` folder.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PerFrameKind {
+    /// `frame_data%06d.json`, in `data/frame_data/` or `data/frame_data.tar.gz`.
+    FrameData,
+    /// `scene_points%06d.tiff`, in `data/scene_points/` or `data/scene_points.tar.gz`.
+    ScenePoints,
+}
+
+impl PerFrameKind {
+    fn stem(self) -> &'static str {
+        match self {
+            PerFrameKind::FrameData => "frame_data",
+            PerFrameKind::ScenePoints => "scene_points",
+        }
+    }
+
+    fn extension(self) -> &'static str {
+        match self {
+            PerFrameKind::FrameData => ".json",
+            PerFrameKind::ScenePoints => ".tiff",
+        }
+    }
+
+    /// `frame_data000042.json` / `scene_points000042.tiff`.
+    pub fn file_name(self, index: FrameIndex) -> String {
+        format!("{}{}{}", self.stem(), index.padded(), self.extension())
+    }
+
+    /// The frame index of a file name of this kind (any number of digits;
+    /// SCARED uses 6). macOS `._` resource-fork files do not count.
+    pub fn parse_name(self, name: &str) -> Option<FrameIndex> {
+        let digits = name
+            .strip_prefix(self.stem())?
+            .strip_suffix(self.extension())?;
+        if digits.is_empty() || !digits.bytes().all(|b| b.is_ascii_digit()) {
+            return None;
+        }
+        digits.parse().ok().map(FrameIndex)
+    }
+}
+
+/// Where a sequence's per-frame files are: a directory of them (as users
+/// often unpack SCARED), or SCARED's original `.tar.gz`.
+///
+/// Members of a tar are matched by file name wherever they sit inside the
+/// archive. Reading streams the archive (gzip has no index, so any access is
+/// a full pass): small members (`frame_data`) are parsed in memory without
+/// touching the disk; large ones (`scene_points`, ~31 MB each) are unpacked
+/// to a directory the caller chooses with [`FrameDataSource::materialize`].
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum FrameDataSource {
+    Dir(PathBuf),
+    Tar(PathBuf),
+}
+
+impl FrameDataSource {
+    /// `data/<stem>/` if it holds at least one file of `kind`, else
+    /// `data/<stem>.tar.gz` if it exists.
+    fn locate(data_dir: &Path, kind: PerFrameKind) -> Result<Option<FrameDataSource>, FormatError> {
+        let dir = data_dir.join(kind.stem());
+        if dir.is_dir() && !FrameDataSource::Dir(dir.clone()).indices(kind)?.is_empty() {
+            return Ok(Some(FrameDataSource::Dir(dir)));
+        }
+        let tar = data_dir.join(format!("{}.tar.gz", kind.stem()));
+        Ok(tar.is_file().then_some(FrameDataSource::Tar(tar)))
+    }
+
+    pub fn path(&self) -> &Path {
+        match self {
+            FrameDataSource::Dir(p) | FrameDataSource::Tar(p) => p,
+        }
+    }
+
+    /// Calls `f(index, name_for_errors, reader)` for every file of `kind`, in
+    /// directory order for a directory (sorted by index) and archive order
+    /// for a tar. Two files with the same index are an error.
+    pub fn for_each<F>(&self, kind: PerFrameKind, mut f: F) -> Result<(), FormatError>
+    where
+        F: FnMut(FrameIndex, &Path, &mut dyn Read) -> Result<(), FormatError>,
+    {
+        match self {
+            FrameDataSource::Dir(dir) => {
+                for index in self.indices(kind)? {
+                    let p = dir.join(kind.file_name(index));
+                    let mut file = std::fs::File::open(&p).map_err(|e| FormatError::io(&p, e))?;
+                    f(index, &p, &mut file)?;
+                }
+                Ok(())
+            }
+            FrameDataSource::Tar(tar_path) => {
+                let io = |e| FormatError::io(tar_path, e);
+                let file = std::fs::File::open(tar_path).map_err(io)?;
+                let mut archive =
+                    tar::Archive::new(flate2::read::GzDecoder::new(std::io::BufReader::new(file)));
+                let mut seen = std::collections::BTreeSet::new();
+                for entry in archive.entries().map_err(io)? {
+                    let mut entry = entry.map_err(io)?;
+                    if !entry.header().entry_type().is_file() {
+                        continue;
+                    }
+                    let member = entry.path().map_err(io)?.into_owned();
+                    let Some(name) = member.file_name().and_then(|n| n.to_str()) else {
+                        continue;
+                    };
+                    let Some(index) = kind.parse_name(name) else {
+                        continue;
+                    };
+                    if !seen.insert(index) {
+                        return Err(FormatError::invalid(
+                            tar_path,
+                            format!("two members for frame {index}"),
+                        ));
+                    }
+                    f(index, &tar_path.join(&member), &mut entry)?;
+                }
+                Ok(())
+            }
+        }
+    }
+
+    /// The frame indices of the files of `kind`, sorted.
+    pub fn indices(&self, kind: PerFrameKind) -> Result<Vec<FrameIndex>, FormatError> {
+        let mut out = Vec::new();
+        match self {
+            FrameDataSource::Dir(dir) => {
+                let io = |e| FormatError::io(dir, e);
+                for entry in std::fs::read_dir(dir).map_err(io)? {
+                    let name = entry.map_err(io)?.file_name();
+                    out.extend(name.to_str().and_then(|n| kind.parse_name(n)));
+                }
+            }
+            // Listing a tar means reading through it; member data is skipped
+            // by the reader, not decoded into memory.
+            FrameDataSource::Tar(_) => self.for_each(kind, |index, _, _| {
+                out.push(index);
+                Ok(())
+            })?,
+        }
+        out.sort();
+        if let Some(w) = out.windows(2).find(|w| w[0] == w[1]) {
+            return Err(FormatError::invalid(
+                self.path(),
+                format!("two files for frame {}", w[0]),
+            ));
+        }
+        Ok(out)
+    }
+
+    /// Every `frame_data%06d.json`, parsed, sorted by index.
+    pub fn read_all_frame_data(
+        &self,
+        width: u32,
+        height: u32,
+    ) -> Result<Vec<(FrameIndex, FrameData)>, FormatError> {
+        let mut out = Vec::new();
+        self.for_each(PerFrameKind::FrameData, |index, name, r| {
+            let mut text = String::new();
+            r.read_to_string(&mut text)
+                .map_err(|e| FormatError::io(name, e))?;
+            out.push((index, parse_frame_data(&text, name, width, height)?));
+            Ok(())
+        })?;
+        out.sort_by_key(|(i, _)| *i);
+        Ok(out)
+    }
+
+    /// Paths of all files of `kind`, sorted by index: the files themselves
+    /// for a directory; for a tar, its members unpacked (each atomically) to
+    /// `unpack_dir` under their SCARED names.
+    pub fn materialize(
+        &self,
+        kind: PerFrameKind,
+        unpack_dir: &Path,
+    ) -> Result<Vec<(FrameIndex, PathBuf)>, FormatError> {
+        let mut out = Vec::new();
+        match self {
+            FrameDataSource::Dir(dir) => {
+                out.extend(
+                    self.indices(kind)?
+                        .into_iter()
+                        .map(|i| (i, dir.join(kind.file_name(i)))),
+                );
+            }
+            FrameDataSource::Tar(_) => {
+                std::fs::create_dir_all(unpack_dir).map_err(|e| FormatError::io(unpack_dir, e))?;
+                self.for_each(kind, |index, name, r| {
+                    let dest = unpack_dir.join(kind.file_name(index));
+                    write_atomically(&dest, |w| {
+                        std::io::copy(r, w)
+                            .map(drop)
+                            .map_err(|e| FormatError::io(name, e))
+                    })?;
+                    out.push((index, dest));
+                    Ok(())
+                })?;
+                out.sort();
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// The files of one SCARED sequence directory `dataset_N/keyframe_M/`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct SequenceFiles {
+    pub dir: PathBuf,
+    pub calibration: PathBuf,
+    pub left_image: PathBuf,
+    pub right_image: PathBuf,
+    pub left_depth: PathBuf,
+    pub right_depth: Option<PathBuf>,
+    pub point_cloud: Option<PathBuf>,
+    /// `data/rgb.mp4`; keyframe 5 of a dataset often has none.
+    pub video: Option<PathBuf>,
+    /// Present whenever `video` is.
+    pub frame_data: Option<FrameDataSource>,
+    pub scene_points: Option<FrameDataSource>,
+}
+
+impl SequenceFiles {
+    /// Finds the files of `seq_dir`. The calibration, both keyframe images and
+    /// the left keyframe depth are required (all missing ones are named in
+    /// one error); a video without frame_data is an error too, since its
+    /// frames could not be paired with poses.
+    pub fn locate(seq_dir: &Path) -> Result<SequenceFiles, FormatError> {
+        if !seq_dir.is_dir() {
+            return Err(FormatError::new(seq_dir, FormatErrorKind::Missing));
+        }
+        let file = |name: &str| Some(seq_dir.join(name)).filter(|p| p.is_file());
+        let required = [
+            "endoscope_calibration.yaml",
+            "Left_Image.png",
+            "Right_Image.png",
+            "left_depth_map.tiff",
+        ];
+        let missing: Vec<String> = required
+            .iter()
+            .filter(|n| file(n).is_none())
+            .map(|n| n.to_string())
+            .collect();
+        if !missing.is_empty() {
+            return Err(FormatError::new(
+                seq_dir,
+                FormatErrorKind::MissingFiles(missing),
+            ));
+        }
+        let data = seq_dir.join("data");
+        let files = SequenceFiles {
+            dir: seq_dir.to_path_buf(),
+            calibration: seq_dir.join(required[0]),
+            left_image: seq_dir.join(required[1]),
+            right_image: seq_dir.join(required[2]),
+            left_depth: seq_dir.join(required[3]),
+            right_depth: file("right_depth_map.tiff"),
+            point_cloud: file("point_cloud.obj"),
+            video: Some(data.join("rgb.mp4")).filter(|p| p.is_file()),
+            frame_data: FrameDataSource::locate(&data, PerFrameKind::FrameData)?,
+            scene_points: FrameDataSource::locate(&data, PerFrameKind::ScenePoints)?,
+        };
+        if files.video.is_some() && files.frame_data.is_none() {
+            return Err(FormatError::new(
+                seq_dir,
+                FormatErrorKind::MissingFiles(vec![
+                    "data/frame_data.tar.gz (or data/frame_data/)".to_string(),
+                ]),
+            ));
+        }
+        Ok(files)
+    }
+
+    /// The eye image size, from `Left_Image.png`'s header (SCARED: 1280x1024;
+    /// synthetic data may be smaller, so never assume).
+    pub fn image_size(&self) -> Result<(u32, u32), FormatError> {
+        image::image_dimensions(&self.left_image).map_err(|e| match e {
+            image::ImageError::IoError(io) => FormatError::io(&self.left_image, io),
+            e => FormatError::new(&self.left_image, FormatErrorKind::Png(e)),
+        })
+    }
+
+    /// Sorted frame_data indices; empty when the sequence has none.
+    pub fn frame_data_indices(&self) -> Result<Vec<FrameIndex>, FormatError> {
+        match &self.frame_data {
+            Some(src) => src.indices(PerFrameKind::FrameData),
+            None => Ok(Vec::new()),
+        }
+    }
+}
+
+/// Puts Z in channel 2, judging by the data: Z is the channel with the
+/// largest positive mean over points that are finite and not all-zero (in an
+/// endoscope's view everything is in front of the camera, while X and Y
+/// straddle the optical axis). Some SCARED readers and writers go through
+/// OpenCV's BGR order and store Z, Y, X; this undoes that. An image without
+/// such points is left alone.
+fn orient_xyz(path: &Path, img: &mut XyzImage) -> Result<(), FormatError> {
+    let (mut sum, mut n) = ([0.0f64; 3], 0usize);
+    for p in img
+        .data
+        .iter()
+        .filter(|p| p.iter().all(|c| c.is_finite()) && p.iter().any(|&c| c != 0.0))
+    {
+        for c in 0..3 {
+            sum[c] += p[c] as f64;
+        }
+        n += 1;
+    }
+    if n == 0 {
+        return Ok(());
+    }
+    let mean = sum.map(|s| s / n as f64);
+    let z = (0..3)
+        .max_by(|&a, &b| mean[a].total_cmp(&mean[b]))
+        .expect("three channels");
+    let ambiguous = |why: String| FormatError::new(path, FormatErrorKind::AmbiguousChannels(why));
+    if mean[z] <= 0.0 {
+        return Err(ambiguous(format!(
+            "no channel has a positive mean (means {mean:?})"
+        )));
+    }
+    match z {
+        2 => Ok(()),
+        0 => {
+            img.data.iter_mut().for_each(|p| p.swap(0, 2));
+            Ok(())
+        }
+        _ => Err(ambiguous(format!(
+            "the middle channel has the largest mean (means {mean:?})"
+        ))),
+    }
+}
+
+/// Marks every invalid point (non-finite, all-zero, or not in front of the
+/// camera) as NaN, and returns the number of valid points.
+fn invalid_to_nan(img: &mut XyzImage) -> usize {
+    let mut valid = 0;
+    for p in &mut img.data {
+        if xyz_is_valid(p) {
+            valid += 1;
+        } else {
+            *p = [f32::NAN; 3];
+        }
+    }
+    valid
+}
+
+/// SCARED's keyframe depth `left_depth_map.tiff` / `right_depth_map.tiff`:
+/// float32 H x W x 3, XYZ in that camera's frame (mm), unknown = NaN. Channel
+/// order is checked by the data (see `orient_xyz`). A map without a single
+/// valid point is an error.
+pub fn read_keyframe_depth(path: &Path) -> Result<XyzImage, FormatError> {
+    let mut img = read_xyz_tiff(path)?;
+    orient_xyz(path, &mut img)?;
+    if invalid_to_nan(&mut img) == 0 {
+        return Err(FormatError::new(path, FormatErrorKind::NoValidDepth));
+    }
+    Ok(img)
+}
+
+/// SCARED's `scene_points%06d.tiff`: float32 2H x W x 3, the left camera's
+/// points on top and the right camera's below, unknown = 0. Returns (left,
+/// right) with Z in channel 2 (checked by the data) and unknown = NaN. A frame
+/// with no valid point is returned as such, not rejected: the caller decides.
+pub fn read_scene_points(path: &Path) -> Result<(XyzImage, XyzImage), FormatError> {
+    let mut img = read_xyz_tiff(path)?;
+    if img.height % 2 != 0 {
+        return Err(FormatError::new(
+            path,
+            FormatErrorKind::WrongShape {
+                expected: "an even height (left points on top of right points)".to_string(),
+                found: format!("{}x{}", img.width, img.height),
+            },
+        ));
+    }
+    orient_xyz(path, &mut img)?;
+    invalid_to_nan(&mut img);
+    let (w, h) = (img.width, img.height / 2);
+    let right = img.data.split_off(w as usize * h as usize);
+    Ok((Grid::from_vec(w, h, img.data), Grid::from_vec(w, h, right)))
+}
+
+/// Writes a SCARED-style stacked `scene_points%06d.tiff` (left on top, XYZ
+/// order, invalid points as 0).
+pub fn write_scene_points_stacked(
+    path: &Path,
+    left: &XyzImage,
+    right: &XyzImage,
+) -> Result<(), FormatError> {
+    if (left.width, left.height) != (right.width, right.height) {
+        return Err(FormatError::new(
+            path,
+            FormatErrorKind::WrongShape {
+                expected: format!("right points {}x{} like the left", left.width, left.height),
+                found: format!("{}x{}", right.width, right.height),
+            },
+        ));
+    }
+    let data = left
+        .data
+        .iter()
+        .chain(&right.data)
+        .map(|p| if xyz_is_valid(p) { *p } else { [0.0; 3] })
+        .collect();
+    write_xyz_tiff(path, &Grid::from_vec(left.width, 2 * left.height, data))
+}
+
 /// A path under the repo's test fixtures (for tests of this and other modules).
 #[cfg(test)]
 pub(crate) fn fixture(name: &str) -> std::path::PathBuf {
@@ -421,5 +830,307 @@ mod tests {
         let fd = parse_frame_data(&text, p, 1280, 1024).unwrap();
         assert_eq!(fd.calibration.right_from_left.translation().x, -4.0);
         assert_eq!(fd.calibration.left_distortion.k1, 0.1);
+    }
+
+    fn xyz(w: u32, h: u32, z0: f32) -> XyzImage {
+        let data = (0..w * h)
+            .map(|i| {
+                let (x, y) = (
+                    (i % w) as f32 - w as f32 / 2.0,
+                    (i / w) as f32 - h as f32 / 2.0,
+                );
+                [x * 0.1, y * 0.1, z0 + i as f32 * 0.01]
+            })
+            .collect();
+        Grid::from_vec(w, h, data)
+    }
+
+    fn flat(img: &XyzImage) -> Vec<u32> {
+        img.data
+            .iter()
+            .flatten()
+            .map(|v| if v.is_nan() { u32::MAX } else { v.to_bits() })
+            .collect()
+    }
+
+    #[test]
+    fn keyframe_depth_reads_nan_unknown() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("left_depth_map.tiff");
+        let mut img = xyz(8, 6, 50.0);
+        img.data[3] = [f32::NAN; 3];
+        img.data[4] = [0.0; 3];
+        write_xyz_tiff(&p, &img).unwrap();
+        let back = read_keyframe_depth(&p).unwrap();
+        assert!(
+            back.data[3][2].is_nan() && back.data[4][2].is_nan(),
+            "zero must become nan"
+        );
+        assert_eq!(back.data[5], img.data[5]);
+        assert_eq!(back.data.iter().filter(|p| xyz_is_valid(p)).count(), 46);
+    }
+
+    #[test]
+    fn all_nan_depth_is_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("left_depth_map.tiff");
+        write_xyz_tiff(&p, &Grid::filled(8, 6, [f32::NAN; 3])).unwrap();
+        let e = read_keyframe_depth(&p).unwrap_err();
+        assert!(matches!(e.kind, FormatErrorKind::NoValidDepth), "{e}");
+        assert!(
+            e.to_string()
+                .contains("left_depth_map.tiff: depth map has no valid pixel"),
+            "{e}"
+        );
+    }
+
+    /// Regression test: readers that go through OpenCV's BGR order get Z
+    /// first; we detect it by the data instead of trusting the order.
+    #[test]
+    fn reversed_channels_are_detected_by_data() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("scene_points000000.tiff");
+        let (left, right) = (xyz(6, 4, 40.0), xyz(6, 4, 45.0));
+        let mut stacked: Vec<[f32; 3]> = left
+            .data
+            .iter()
+            .chain(&right.data)
+            .map(|p| [p[2], p[1], p[0]])
+            .collect();
+        stacked[0] = [0.0; 3];
+        write_xyz_tiff(&p, &Grid::from_vec(6, 8, stacked)).unwrap();
+        let (l, r) = read_scene_points(&p).unwrap();
+        assert!(l.data[0][2].is_nan(), "0 is unknown in scene points");
+        assert_eq!(l.data[1..], left.data[1..]);
+        assert_eq!(r.data, right.data);
+        // Z in the middle cannot be told apart from a broken file.
+        let mid: Vec<[f32; 3]> = left.data.iter().map(|p| [p[0], p[2], p[1]]).collect();
+        write_xyz_tiff(&p, &Grid::from_vec(6, 4, mid)).unwrap();
+        let e = read_keyframe_depth(&p).unwrap_err();
+        assert!(
+            matches!(e.kind, FormatErrorKind::AmbiguousChannels(_)),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn scene_points_round_trip_and_shape_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("scene_points000001.tiff");
+        let (mut left, right) = (xyz(6, 4, 40.0), xyz(6, 4, 45.0));
+        left.data[2] = [f32::NAN; 3];
+        write_scene_points_stacked(&p, &left, &right).unwrap();
+        let raw = read_xyz_tiff(&p).unwrap();
+        assert_eq!((raw.width, raw.height), (6, 8));
+        assert_eq!(
+            raw.data[2], [0.0; 3],
+            "unknown is written as 0, as SCARED does"
+        );
+        let (l, r) = read_scene_points(&p).unwrap();
+        assert_eq!(flat(&l), flat(&left));
+        assert_eq!(flat(&r), flat(&right));
+        let e = write_scene_points_stacked(&p, &left, &xyz(6, 3, 1.0)).unwrap_err();
+        assert!(matches!(e.kind, FormatErrorKind::WrongShape { .. }));
+        write_xyz_tiff(&p, &xyz(6, 5, 40.0)).unwrap();
+        let e = read_scene_points(&p).unwrap_err();
+        assert!(
+            e.to_string().contains("even height") && e.to_string().contains("6x5"),
+            "{e}"
+        );
+    }
+
+    /// A fake sequence: required files (images are tiny PNGs), frame_data as
+    /// a directory or a tar.gz with `n` frames.
+    fn make_sequence(root: &Path, n: u32, as_tar: bool) -> PathBuf {
+        let seq = root.join("dataset_8").join("keyframe_1");
+        let data = seq.join("data");
+        std::fs::create_dir_all(&data).unwrap();
+        crate::domain::opencv_yaml::write_calibration(
+            &seq.join("endoscope_calibration.yaml"),
+            &crate::domain::opencv_yaml::tests::dataset8(),
+        )
+        .unwrap();
+        let png = crate::domain::types::Grid::filled(64, 48, [1u8, 2, 3]);
+        crate::domain::raster_io::write_rgb_png(&seq.join("Left_Image.png"), &png).unwrap();
+        crate::domain::raster_io::write_rgb_png(&seq.join("Right_Image.png"), &png).unwrap();
+        write_xyz_tiff(&seq.join("left_depth_map.tiff"), &xyz(64, 48, 50.0)).unwrap();
+        let fd = read_frame_data(&fixture("frame_data000000.json"), 1280, 1024).unwrap();
+        let json = |k: u32| {
+            frame_data_json(&FrameData {
+                timestamp_us: fd.timestamp_us + k as i64 * 40_000,
+                ..fd
+            })
+        };
+        if as_tar {
+            let f = std::fs::File::create(data.join("frame_data.tar.gz")).unwrap();
+            let mut b = tar::Builder::new(flate2::write::GzEncoder::new(
+                f,
+                flate2::Compression::fast(),
+            ));
+            let mut add = |name: String, body: &[u8]| {
+                let mut h = tar::Header::new_gnu();
+                h.set_size(body.len() as u64);
+                h.set_mode(0o644);
+                h.set_cksum();
+                b.append_data(&mut h, name, body).unwrap();
+            };
+            // Reverse order and a leading directory, as archives come; plus
+            // junk that must be ignored.
+            for k in (0..n).rev() {
+                add(
+                    format!("frame_data/frame_data{k:06}.json"),
+                    json(k).as_bytes(),
+                );
+            }
+            add("frame_data/._frame_data000000.json".to_string(), b"junk");
+            add("frame_data/notes.txt".to_string(), b"junk");
+            b.into_inner().unwrap().finish().unwrap();
+        } else {
+            std::fs::create_dir(data.join("frame_data")).unwrap();
+            for k in 0..n {
+                std::fs::write(
+                    data.join("frame_data")
+                        .join(format!("frame_data{k:06}.json")),
+                    json(k),
+                )
+                .unwrap();
+            }
+        }
+        seq
+    }
+
+    #[test]
+    fn locates_sequence_files_with_frame_data_dir_or_tar() {
+        let dir = tempfile::tempdir().unwrap();
+        let from_dir =
+            SequenceFiles::locate(&make_sequence(&dir.path().join("a"), 3, false)).unwrap();
+        let from_tar =
+            SequenceFiles::locate(&make_sequence(&dir.path().join("b"), 3, true)).unwrap();
+        assert!(
+            matches!(&from_dir.frame_data, Some(FrameDataSource::Dir(p)) if p.ends_with("data/frame_data"))
+        );
+        assert!(
+            matches!(&from_tar.frame_data, Some(FrameDataSource::Tar(p)) if p.ends_with("frame_data.tar.gz"))
+        );
+        assert_eq!(from_tar.video, None);
+        assert_eq!(from_tar.right_depth, None);
+        assert_eq!(from_tar.scene_points, None);
+        assert_eq!(from_tar.image_size().unwrap(), (64, 48));
+        let want: Vec<FrameIndex> = (0..3).map(FrameIndex).collect();
+        assert_eq!(from_dir.frame_data_indices().unwrap(), want);
+        assert_eq!(from_tar.frame_data_indices().unwrap(), want);
+        let a = from_dir
+            .frame_data
+            .as_ref()
+            .unwrap()
+            .read_all_frame_data(64, 48)
+            .unwrap();
+        let b = from_tar
+            .frame_data
+            .as_ref()
+            .unwrap()
+            .read_all_frame_data(64, 48)
+            .unwrap();
+        assert_eq!(a, b);
+        assert_eq!(
+            a.iter().map(|(i, _)| *i).collect::<Vec<_>>(),
+            want,
+            "sorted although the tar is reversed"
+        );
+        assert_eq!(a[2].1.timestamp_us - a[0].1.timestamp_us, 80_000);
+        // Unpacking to disk gives the same files under SCARED's names.
+        let out = dir.path().join("unpacked");
+        let files = from_tar
+            .frame_data
+            .as_ref()
+            .unwrap()
+            .materialize(PerFrameKind::FrameData, &out)
+            .unwrap();
+        assert_eq!(files[1], (FrameIndex(1), out.join("frame_data000001.json")));
+        assert_eq!(read_frame_data(&files[1].1, 64, 48).unwrap(), a[1].1);
+        assert_eq!(
+            std::fs::read_dir(&out).unwrap().count(),
+            3,
+            "junk members not unpacked"
+        );
+    }
+
+    #[test]
+    fn bad_member_in_tar_is_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let seq = make_sequence(dir.path(), 2, false);
+        let fd_dir = seq.join("data/frame_data");
+        let text = std::fs::read_to_string(fd_dir.join("frame_data000001.json")).unwrap();
+        let v: Value = serde_json::from_str(&text).unwrap();
+        let mut v = v.as_object().unwrap().clone();
+        v.remove("camera-pose");
+        std::fs::write(
+            fd_dir.join("frame_data000001.json"),
+            Value::Object(v).to_string(),
+        )
+        .unwrap();
+        let files = SequenceFiles::locate(&seq).unwrap();
+        let e = files
+            .frame_data
+            .unwrap()
+            .read_all_frame_data(64, 48)
+            .unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("frame_data000001.json: missing key `camera-pose`"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn truncated_tar_is_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let seq = make_sequence(dir.path(), 20, true);
+        let tar = seq.join("data/frame_data.tar.gz");
+        let bytes = std::fs::read(&tar).unwrap();
+        std::fs::write(&tar, &bytes[..bytes.len() / 2]).unwrap();
+        let e = SequenceFiles::locate(&seq)
+            .unwrap()
+            .frame_data_indices()
+            .unwrap_err();
+        assert!(e.to_string().contains("frame_data.tar.gz"), "{e}");
+    }
+
+    #[test]
+    fn missing_required_files_are_all_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let seq = make_sequence(dir.path(), 1, false);
+        std::fs::remove_file(seq.join("Right_Image.png")).unwrap();
+        std::fs::remove_file(seq.join("left_depth_map.tiff")).unwrap();
+        let e = SequenceFiles::locate(&seq).unwrap_err().to_string();
+        assert!(
+            e.ends_with("missing required files: Right_Image.png, left_depth_map.tiff"),
+            "{e}"
+        );
+        let seq = make_sequence(&dir.path().join("v"), 1, false);
+        std::fs::remove_dir_all(seq.join("data/frame_data")).unwrap();
+        std::fs::write(seq.join("data/rgb.mp4"), b"").unwrap();
+        let e = SequenceFiles::locate(&seq).unwrap_err().to_string();
+        assert!(e.contains("data/frame_data.tar.gz"), "{e}");
+    }
+
+    #[test]
+    fn per_frame_names_parse_and_format() {
+        let k = PerFrameKind::ScenePoints;
+        assert_eq!(k.file_name(FrameIndex(42)), "scene_points000042.tiff");
+        assert_eq!(
+            k.parse_name("scene_points000042.tiff"),
+            Some(FrameIndex(42))
+        );
+        assert_eq!(k.parse_name("scene_points.tiff"), None);
+        assert_eq!(k.parse_name("scene_points0000x2.tiff"), None);
+        assert_eq!(
+            PerFrameKind::FrameData.parse_name("scene_points000042.tiff"),
+            None
+        );
+        assert_eq!(
+            PerFrameKind::FrameData.parse_name("._frame_data000001.json"),
+            None
+        );
     }
 }
