@@ -8,3 +8,4 @@ pub mod opencv_yaml;
 pub mod raster_io;
 pub mod scared;
 pub mod video;
+pub mod release;

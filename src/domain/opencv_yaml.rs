@@ -110,14 +110,7 @@ impl FileStorage {
     /// The `rows` x `cols` matrix `key`, row-major.
     pub fn matrix(&self, key: &str, rows: usize, cols: usize) -> Result<Vec<f64>, FormatError> {
         let m = self.matrix_entry(key)?;
-        if (m.rows, m.cols) != (rows, cols) {
-            return Err(self.error(FormatErrorKind::WrongMatrixSize {
-                key: key.to_string(),
-                expected: format!("{rows}x{cols}"),
-                found_rows: m.rows,
-                found_cols: m.cols,
-            }));
-        }
+        check_shape(&self.path, key, (m.rows, m.cols), &[(rows, cols)])?;
         Ok(m.data.clone())
     }
 
@@ -125,14 +118,7 @@ impl FileStorage {
     /// both for distortion and translation vectors).
     pub fn vector(&self, key: &str, n: usize) -> Result<Vec<f64>, FormatError> {
         let m = self.matrix_entry(key)?;
-        if (m.rows, m.cols) != (1, n) && (m.rows, m.cols) != (n, 1) {
-            return Err(self.error(FormatErrorKind::WrongMatrixSize {
-                key: key.to_string(),
-                expected: format!("1x{n} or {n}x1"),
-                found_rows: m.rows,
-                found_cols: m.cols,
-            }));
-        }
+        check_shape(&self.path, key, (m.rows, m.cols), &[(1, n), (n, 1)])?;
         Ok(m.data.clone())
     }
 
@@ -262,6 +248,29 @@ impl FsValue {
             FsValue::Verbatim(_) => "an uninterpreted structure",
         }
     }
+}
+
+/// An error naming `path`, `key`, the allowed and the found shape unless
+/// `found` is one of `allowed` (rows, cols).
+pub fn check_shape(
+    path: &Path,
+    key: &str,
+    found: (usize, usize),
+    allowed: &[(usize, usize)],
+) -> Result<(), FormatError> {
+    if allowed.contains(&found) {
+        return Ok(());
+    }
+    let expected: Vec<String> = allowed.iter().map(|(r, c)| format!("{r}x{c}")).collect();
+    Err(FormatError::new(
+        path,
+        FormatErrorKind::WrongMatrixSize {
+            key: key.to_string(),
+            expected: expected.join(" or "),
+            found_rows: found.0,
+            found_cols: found.1,
+        },
+    ))
 }
 
 fn is_valid_key(key: &str) -> bool {
@@ -523,6 +532,13 @@ impl Parser<'_> {
                 ),
             ));
         }
+        // OpenCV holds a `dt: f` matrix as float32 and prints 9 significant
+        // digits; rounding to f32 gives exactly the value OpenCV has.
+        let data = if dt == 'f' {
+            data.into_iter().map(|v| v as f32 as f64).collect()
+        } else {
+            data
+        };
         Ok(FsMatrix {
             rows,
             cols,
@@ -552,16 +568,19 @@ fn strip_comment(l: &str) -> &str {
     }
 }
 
-fn intrinsics_from(
-    fs: &FileStorage,
+/// Pinhole intrinsics from a row-major 3x3 camera matrix `k` stored under
+/// `key` in `path`. Rejects anything but [fx 0 cx; 0 fy cy; 0 0 1] with
+/// positive focal lengths: OpenCV calibration never produces skew, and
+/// dropping one would silently change the camera.
+pub fn pinhole_from_row_major(
+    path: &Path,
     key: &str,
     k: &[f64],
     width: u32,
     height: u32,
 ) -> Result<PinholeIntrinsics, FormatError> {
-    // OpenCV calibration never produces skew; dropping a non-zero one would
-    // silently change the camera.
-    let ok = k[1] == 0.0
+    let ok = k.len() == 9
+        && k[1] == 0.0
         && k[3] == 0.0
         && k[6] == 0.0
         && k[7] == 0.0
@@ -569,15 +588,21 @@ fn intrinsics_from(
         && k[0] > 0.0
         && k[4] > 0.0;
     if !ok {
-        return Err(fs.error(FormatErrorKind::Invalid(format!(
-            "`{key}` is not a pinhole camera matrix [fx 0 cx; 0 fy cy; 0 0 1]: {k:?}"
-        ))));
+        return Err(FormatError::invalid(
+            path,
+            format!("`{key}` is not a pinhole camera matrix [fx 0 cx; 0 fy cy; 0 0 1]: {k:?}"),
+        ));
     }
     Ok(PinholeIntrinsics::from_matrix(
         &Matrix3::from_row_slice(k),
         width,
         height,
     ))
+}
+
+/// A 1x5 or 5x1 distortion vector (k1 k2 p1 p2 k3).
+pub fn distortion_from(d: &[f64]) -> Distortion {
+    Distortion::from_slice(&[d[0], d[1], d[2], d[3], d[4]])
 }
 
 fn camera(
@@ -595,12 +620,11 @@ fn camera(
     if fs.get(key).is_none() {
         return Err(fs.error(FormatErrorKind::MissingKey(format!("{m_key} (or {k_key})"))));
     }
-    intrinsics_from(fs, key, &fs.matrix(key, 3, 3)?, width, height)
+    pinhole_from_row_major(&fs.path, key, &fs.matrix(key, 3, 3)?, width, height)
 }
 
 fn distortion(fs: &FileStorage, key: &str) -> Result<Distortion, FormatError> {
-    let d = fs.vector(key, 5)?;
-    Ok(Distortion::from_slice(&[d[0], d[1], d[2], d[3], d[4]]))
+    Ok(distortion_from(&fs.vector(key, 5)?))
 }
 
 /// The rigid transform with row-major rotation `r` and translation `t`
@@ -805,6 +829,27 @@ count: 7
         );
     }
 
+    /// What OpenCV 5 itself writes (see tests/fixtures/formats/SOURCE.txt).
+    #[test]
+    fn reads_file_written_by_opencv5() {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fixtures/formats/opencv5_written_calibration.yaml");
+        let c = read_calibration(&p, 1280, 1024).unwrap();
+        assert_eq!(c.left.fx, 1035.30811);
+        assert_eq!(c.left.cy, 520.410034);
+        assert_eq!(c.left_distortion.p1, 0.0);
+        assert_eq!(c.left_distortion.k3, 1.1e-5);
+        // M2 is float32 in the file: we hold exactly OpenCV's float32 value.
+        assert_eq!(c.right.cx, 688.2f32 as f64);
+        assert_eq!(c.right_from_left.translation().y, -0.02382);
+        assert_eq!(c.right_from_left.rotation_matrix(), Matrix3::identity());
+        let fs = FileStorage::read(&p).unwrap();
+        assert_eq!(fs.int("width").unwrap(), 1280);
+        assert_eq!(fs.real("scale").unwrap(), 0.5);
+        assert_eq!(fs.string("name").unwrap(), "dataset 1 \"keyframe\"");
+        assert!(fs.real("nan").unwrap().is_nan());
+    }
+
     #[test]
     fn accepts_k1_k2_row_vector_t_and_flow_matrices() {
         let text = OPENCV_STYLE
@@ -966,6 +1011,24 @@ count: 7
         );
     }
 
+    /// Runs a python3 script (which imports cv2) with `arg` as `sys.argv[1]`
+    /// and returns its stdout; panics if python3 or cv2 is missing (CI
+    /// installs them: a missing OpenCV must fail the test, not skip it).
+    pub(crate) fn run_python_cv2(script: &str, arg: &Path) -> String {
+        let out = std::process::Command::new("python3")
+            .arg("-c")
+            .arg(script)
+            .arg(arg)
+            .output()
+            .expect("python3 must be installed");
+        assert!(
+            out.status.success(),
+            "python3/cv2 failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8(out.stdout).expect("utf-8 output")
+    }
+
     /// OpenCV itself must be able to read what we write (python3 + cv2; the
     /// test fails if either is missing: CI installs them).
     #[test]
@@ -988,18 +1051,7 @@ assert d1.shape == (1, 5) and t.shape == (3, 1), (d1.shape, t.shape)
 print(repr(float(m1[0, 0])), repr(float(m1[1, 2])), repr(float(d1[0, 4])), repr(float(t[0, 0])))
 print(int(fs.getNode("width").real()), repr(fs.getNode("scale").real()), fs.getNode("convention").string())
 "#;
-        let out = std::process::Command::new("python3")
-            .arg("-c")
-            .arg(script)
-            .arg(&p)
-            .output()
-            .expect("python3 must be installed");
-        assert!(
-            out.status.success(),
-            "python3/cv2 failed: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let stdout = String::from_utf8(out.stdout).unwrap();
+        let stdout = run_python_cv2(script, &p);
         let lines: Vec<&str> = stdout.lines().collect();
         // Python's repr is the shortest round-trip form, so parsing it back
         // gives exactly the double OpenCV read.

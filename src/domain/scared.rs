@@ -16,7 +16,10 @@ use serde_json::{Value, json};
 
 use super::format_error::{FormatError, FormatErrorKind, write_atomically};
 use super::geometry::{Distortion, PinholeIntrinsics, Rigid3, StereoCalibration};
-use super::opencv_yaml::{ROTATION_TOLERANCE, rigid_from_parts, row_major3};
+use super::opencv_yaml::{
+    ROTATION_TOLERANCE, check_shape, distortion_from, pinhole_from_row_major, rigid_from_parts,
+    row_major3,
+};
 use super::raster_io::{read_xyz_tiff, write_xyz_tiff};
 use super::types::{FrameIndex, Grid, XyzImage, xyz_is_valid};
 
@@ -96,28 +99,14 @@ impl JsonDoc<'_> {
         cols: usize,
     ) -> Result<Vec<f64>, FormatError> {
         let (r, c, data) = self.matrix(v, key)?;
-        if (r, c) != (rows, cols) {
-            return Err(self.err(FormatErrorKind::WrongMatrixSize {
-                key: key.to_string(),
-                expected: format!("{rows}x{cols}"),
-                found_rows: r,
-                found_cols: c,
-            }));
-        }
+        check_shape(self.path, key, (r, c), &[(rows, cols)])?;
         Ok(data)
     }
 
     /// 1xn or nx1.
     fn vector(&self, v: &Value, key: &str, n: usize) -> Result<Vec<f64>, FormatError> {
         let (r, c, data) = self.matrix(v, key)?;
-        if (r, c) != (1, n) && (r, c) != (n, 1) {
-            return Err(self.err(FormatErrorKind::WrongMatrixSize {
-                key: key.to_string(),
-                expected: format!("1x{n} or {n}x1"),
-                found_rows: r,
-                found_cols: c,
-            }));
-        }
+        check_shape(self.path, key, (r, c), &[(1, n), (n, 1)])?;
         Ok(data)
     }
 
@@ -130,30 +119,16 @@ impl JsonDoc<'_> {
     ) -> Result<PinholeIntrinsics, FormatError> {
         let full = join_key(CALIBRATION_KEY, key);
         let k = self.matrix_sized(self.field(calib, CALIBRATION_KEY, key)?, &full, 3, 3)?;
-        if !(k[1] == 0.0
-            && k[3] == 0.0
-            && k[6] == 0.0
-            && k[7] == 0.0
-            && k[8] == 1.0
-            && k[0] > 0.0
-            && k[4] > 0.0)
-        {
-            return Err(FormatError::invalid(
-                self.path,
-                format!("`{full}` is not a pinhole camera matrix: {k:?}"),
-            ));
-        }
-        Ok(PinholeIntrinsics::from_matrix(
-            &nalgebra::Matrix3::from_row_slice(&k),
-            width,
-            height,
-        ))
+        pinhole_from_row_major(self.path, &full, &k, width, height)
     }
 
     fn distortion(&self, calib: &Value, key: &str) -> Result<Distortion, FormatError> {
         let full = join_key(CALIBRATION_KEY, key);
-        let d = self.vector(self.field(calib, CALIBRATION_KEY, key)?, &full, 5)?;
-        Ok(Distortion::from_slice(&[d[0], d[1], d[2], d[3], d[4]]))
+        Ok(distortion_from(&self.vector(
+            self.field(calib, CALIBRATION_KEY, key)?,
+            &full,
+            5,
+        )?))
     }
 }
 
