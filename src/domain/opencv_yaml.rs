@@ -408,7 +408,9 @@ impl Parser<'_> {
             return Ok(FsValue::Verbatim(body.to_string()));
         }
         if first_line.starts_with(['"', '\'']) {
-            return self.quoted(line, first_line).map(FsValue::Str);
+            // Unstripped: a quoted string may contain " #".
+            let raw = t.lines().next().expect("non-empty").trim_end();
+            return self.quoted(line, raw).map(FsValue::Str);
         }
         if let Ok(v) = first_line.parse::<i64>() {
             return Ok(FsValue::Int(v));
@@ -980,7 +982,7 @@ count: 7
         fs.set_real("nan", f64::NAN);
         fs.set_real("x", 0.1 + 0.2);
         fs.set_int("n", -42);
-        fs.set_string("s", "a \"quoted\" \\ path");
+        fs.set_string("s", "a \"quoted\" \\ path # not a comment");
         fs.set_real("x", 3.5); // replaces in place
         let back = FileStorage::parse(&fs.to_text(), Path::new("mem")).unwrap();
         let m = back.matrix("m", 1, values.len()).unwrap();
@@ -990,7 +992,10 @@ count: 7
         assert!(back.real("nan").unwrap().is_nan());
         assert_eq!(back.real("x").unwrap(), 3.5);
         assert_eq!(back.int("n").unwrap(), -42);
-        assert_eq!(back.string("s").unwrap(), "a \"quoted\" \\ path");
+        assert_eq!(
+            back.string("s").unwrap(),
+            "a \"quoted\" \\ path # not a comment"
+        );
         assert_eq!(back.keys().collect::<Vec<_>>(), ["m", "nan", "x", "n", "s"]);
         assert_eq!(format_real(1.0), "1.0000000000000000e+00");
         assert_eq!(format_real(-4.5e-7), "-4.4999999999999998e-07"); // as printf("%.16e")

@@ -888,6 +888,29 @@ mod tests {
         );
     }
 
+    /// A depth map written the way SCARED-era python code writes one
+    /// (`cv2.imwrite` of an H x W x 3 float32 XYZ array, which OpenCV stores
+    /// in its BGR order): we must recover X, Y, Z.
+    #[test]
+    fn reads_depth_written_by_opencv() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("left_depth_map.tiff");
+        crate::domain::opencv_yaml::tests::run_python_cv2(
+            r#"
+import sys, cv2, numpy as np
+ys, xs = np.mgrid[0:6, 0:8].astype(np.float32)
+a = np.dstack([xs - 4, ys - 3, 50 + xs + ys * 8]).astype(np.float32)
+a[0, 0] = np.nan
+assert cv2.imwrite(sys.argv[1], a)
+"#,
+            &p,
+        );
+        let d = read_keyframe_depth(&p).unwrap();
+        assert_eq!((d.width, d.height), (8, 6));
+        assert!(d.get(0, 0)[2].is_nan());
+        assert_eq!(*d.get(3, 2), [3.0 - 4.0, 2.0 - 3.0, 50.0 + 3.0 + 16.0]);
+    }
+
     #[test]
     fn scene_points_round_trip_and_shape_errors() {
         let dir = tempfile::tempdir().unwrap();
