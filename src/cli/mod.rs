@@ -1,7 +1,76 @@
-//! The command line.
+//! The command line: raw clap arguments ([`args`]) are resolved here into a
+//! pipeline config and a session, then handed to one command in
+//! [`commands`].
+//!
+//! Exit status: 0 success, 1 the command ran but something failed (a task,
+//! a corrupt object), 2 the command could not run (bad pipeline, lock held).
+
+mod args;
+mod commands;
 
 use std::process::ExitCode;
 
+use clap::Parser;
+
+use crate::engine::config::{DirOverrides, PipelineConfig};
+use crate::engine::session::Session;
+use args::{Cli, Command, Global};
+
 pub fn main() -> ExitCode {
-    ExitCode::SUCCESS
+    let cli = Cli::parse();
+    init_tracing(cli.global.verbose);
+    match dispatch(&cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn dispatch(cli: &Cli) -> anyhow::Result<ExitCode> {
+    let g = &cli.global;
+    match &cli.command {
+        Command::Run(a) => commands::run(g, a),
+        Command::Status(a) => commands::status(g, a.json),
+        Command::Explain { task, json } => commands::explain(g, task, *json),
+        Command::Dag { format, tasks } => commands::dag(g, *format, *tasks),
+        Command::Provenance { path, json, format } => commands::provenance(g, path, *json, *format),
+        Command::Gc { dry_run } => commands::gc(g, *dry_run),
+        Command::Verify => commands::verify(g),
+        Command::Clean => commands::clean(g),
+        Command::ExecTask { task, key } => commands::exec_task(g, task, key),
+    }
+}
+
+/// The pipeline config with the command line's directory overrides.
+fn load_config(g: &Global) -> anyhow::Result<PipelineConfig> {
+    let dirs = DirOverrides {
+        dataset: g.dataset.clone(),
+        out: g.out.clone(),
+        cache: g.cache.clone(),
+    };
+    PipelineConfig::load(&g.pipeline, &dirs)
+}
+
+/// Config, plan and stores: what every command but `gc`/`verify` needs.
+fn open_session(g: &Global) -> anyhow::Result<Session> {
+    let config = load_config(g)?;
+    let plan = crate::stages::plan(&config)?;
+    Session::open(config, plan.tasks, plan.tool_probes)
+}
+
+fn init_tracing(verbose: u8) {
+    use tracing_subscriber::EnvFilter;
+    let default = match verbose {
+        0 => "warn",
+        1 => "info",
+        _ => "debug",
+    };
+    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(default));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .try_init();
 }

@@ -1,0 +1,134 @@
+//! Raw command-line arguments, exactly as clap parses them. Resolution into
+//! a pipeline config and a session happens in [`super`].
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "scaredc",
+    version,
+    about = "Builds the SCARED-C dataset as a content-hashed, cached task graph"
+)]
+pub struct Cli {
+    #[command(flatten)]
+    pub global: Global,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct Global {
+    /// The pipeline file.
+    #[arg(
+        short = 'p',
+        long = "pipeline",
+        global = true,
+        default_value = "pipeline.toml"
+    )]
+    pub pipeline: PathBuf,
+    /// Dataset root (replaces `[pipeline] dataset`).
+    #[arg(long, global = true)]
+    pub dataset: Option<PathBuf>,
+    /// Output tree (replaces `[pipeline] out`).
+    #[arg(long, global = true)]
+    pub out: Option<PathBuf>,
+    /// Cache dir (replaces `[pipeline] cache`).
+    #[arg(long, global = true)]
+    pub cache: Option<PathBuf>,
+    /// More logging (-v info, -vv debug); `RUST_LOG` takes precedence.
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    pub verbose: u8,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Build everything that is out of date.
+    Run(RunArgs),
+    /// Show which tasks are stale and why.
+    Status(JsonArg),
+    /// Print the components of a task's key.
+    Explain {
+        /// A task id, such as `colmap/dataset_1/keyframe_2`.
+        task: String,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Print the stage graph (or the task graph with --tasks).
+    Dag {
+        #[arg(long, value_enum, default_value_t = DagFormat::Dot)]
+        format: DagFormat,
+        /// Task level instead of stage level.
+        #[arg(long)]
+        tasks: bool,
+    },
+    /// Trace an output file back to the dataset files it was made from.
+    Provenance {
+        /// An output file (absolute, relative to the cwd, or relative to the out tree).
+        path: PathBuf,
+        /// The records as JSON (same as --format json).
+        #[arg(long)]
+        json: bool,
+        #[arg(long, value_enum, default_value_t = ProvFormat::Tree)]
+        format: ProvFormat,
+    },
+    /// Remove cache entries no out tree or pinned run refers to.
+    Gc {
+        #[arg(long)]
+        dry_run: bool,
+    },
+    /// Re-hash every cache object; report corrupt or missing ones.
+    Verify,
+    /// Remove the materialised outputs (the cache keeps them).
+    Clean,
+    /// Internal: run one task and commit it to the cache (used by cluster jobs).
+    #[command(hide = true)]
+    ExecTask {
+        task: String,
+        /// The key hash the driver computed.
+        #[arg(long)]
+        key: String,
+    },
+}
+
+#[derive(Args, Debug)]
+pub struct RunArgs {
+    /// Print each task as hit or miss with the reason; run nothing.
+    #[arg(long)]
+    pub dry_run: bool,
+    /// Print a machine-readable summary on stdout.
+    #[arg(long)]
+    pub json: bool,
+    /// Cores for tasks (a task uses its declared `threads`). Default: all.
+    #[arg(short = 'j', long = "jobs", visible_alias = "cores")]
+    pub jobs: Option<u32>,
+    /// A failure stops only its dependents (the default).
+    #[arg(long, conflicts_with = "fail_fast")]
+    pub keep_going: bool,
+    /// Start no new task after the first failure.
+    #[arg(long)]
+    pub fail_fast: bool,
+    /// After a successful run, pin its results under this name (kept by gc).
+    #[arg(long)]
+    pub pin: Option<String>,
+}
+
+#[derive(Args, Debug)]
+pub struct JsonArg {
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DagFormat {
+    Dot,
+    Mermaid,
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ProvFormat {
+    Tree,
+    Json,
+    ProvJson,
+}

@@ -1,0 +1,460 @@
+//! The commands, each from resolved arguments to printed output and an exit code.
+
+use std::collections::BTreeMap;
+use std::io::IsTerminal;
+use std::path::Path;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use serde_json::json;
+
+use super::args::{DagFormat, Global, ProvFormat, RunArgs};
+use super::{load_config, open_session};
+use crate::engine::cache::Cache;
+use crate::engine::config::ExecutorKind;
+use crate::engine::executor::LocalExecutor;
+use crate::engine::hash::{ContentHash, StatCache};
+use crate::engine::lock::DirLock;
+use crate::engine::maintenance;
+use crate::engine::provenance;
+use crate::engine::scheduler::{self, RunOptions, Status};
+use crate::engine::session::{EvalState, Session, Upstream};
+use crate::engine::task::TaskId;
+
+fn failure_code(failed: bool) -> ExitCode {
+    if failed {
+        ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
+    }
+}
+
+/// Locks the cache and the out tree for a mutating command.
+fn lock(session: &Session) -> anyhow::Result<(DirLock, DirLock)> {
+    Ok((
+        DirLock::acquire(&session.cache.lock_path())?,
+        DirLock::acquire(&session.out.lock_path())?,
+    ))
+}
+
+pub fn run(g: &Global, a: &RunArgs) -> anyhow::Result<ExitCode> {
+    let session = open_session(g)?;
+    if a.dry_run {
+        return dry_run(&session, a.json);
+    }
+    let _locks = lock(&session)?;
+    let cores = a
+        .jobs
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get() as u32));
+    let executor = match session.config.executor.kind {
+        ExecutorKind::Local => LocalExecutor {
+            session: &session,
+            cores,
+        },
+        ExecutorKind::Slurm => anyhow::bail!(
+            "the slurm executor is not available yet; set [executor] kind = \"local\""
+        ),
+    };
+    // Keep-going is the default: other sequences should not wait on one bad one.
+    let opts = RunOptions {
+        fail_fast: a.fail_fast && !a.keep_going,
+        progress: !a.json && std::io::stderr().is_terminal(),
+    };
+    let (summary, keys) = scheduler::run(&session, &executor, opts)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        for t in &summary.tasks {
+            match t.status {
+                Status::Cached => {}
+                Status::Executed => println!("executed {}: {}", t.id, t.reason),
+                Status::Failed => println!("FAILED   {}: {}", t.id, t.reason),
+                Status::Skipped => println!("skipped  {}: {}", t.id, t.reason),
+            }
+        }
+        println!(
+            "{} executed, {} cached, {} failed, {} skipped",
+            summary.executed, summary.cached, summary.failed, summary.skipped
+        );
+    }
+    if let Some(name) = &a.pin {
+        if !summary.ok() {
+            anyhow::bail!("not pinning `{name}`: the run did not complete");
+        }
+        let pinned: BTreeMap<TaskId, ContentHash> = session
+            .graph
+            .tasks()
+            .iter()
+            .zip(keys)
+            .filter_map(|(t, k)| k.map(|k| (t.id.clone(), k)))
+            .collect();
+        session.cache.pin(name, &pinned)?;
+    }
+    Ok(failure_code(summary.failed > 0 || summary.skipped > 0))
+}
+
+fn dry_run(session: &Session, as_json: bool) -> anyhow::Result<ExitCode> {
+    let evals = session.evaluate()?;
+    let rows: Vec<(bool, &crate::engine::task::TaskSpec, String)> = evals
+        .iter()
+        .map(|e| {
+            let t = &session.graph.tasks()[e.index];
+            match &e.state {
+                EvalState::Fresh => (true, t, "up to date".to_string()),
+                EvalState::Restore(0) => (true, t, "result found in cache".to_string()),
+                EvalState::Restore(n) => (true, t, format!("{n} outputs to restore from cache")),
+                EvalState::Stale(r) => (false, t, r.join("; ")),
+                EvalState::Blocked(d) => (false, t, format!("upstream task {d} will run first")),
+            }
+        })
+        .collect();
+    if as_json {
+        let tasks: Vec<_> = rows
+            .iter()
+            .map(|(hit, t, r)| json!({"id": t.id, "stage": t.stage, "sequence": t.group, "status": if *hit {"hit"} else {"miss"}, "reason": r}))
+            .collect();
+        let hits = rows.iter().filter(|r| r.0).count();
+        println!(
+            "{}",
+            serde_json::to_string_pretty(
+                &json!({"hit": hits, "miss": rows.len() - hits, "tasks": tasks})
+            )?
+        );
+    } else {
+        for (hit, t, r) in &rows {
+            println!("{} {}: {r}", if *hit { "hit " } else { "miss" }, t.id);
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+pub fn status(g: &Global, as_json: bool) -> anyhow::Result<ExitCode> {
+    let session = open_session(g)?;
+    let evals = session.evaluate()?;
+    let mut rows = Vec::new();
+    for e in &evals {
+        let t = &session.graph.tasks()[e.index];
+        let (state, reasons) = match &e.state {
+            EvalState::Fresh => ("fresh", vec![]),
+            EvalState::Restore(n) => (
+                "restore",
+                vec![format!("{n} outputs missing or modified in the out tree")],
+            ),
+            EvalState::Stale(r) => ("stale", r.clone()),
+            EvalState::Blocked(d) => ("stale", vec![format!("upstream task {d} will run first")]),
+        };
+        rows.push((t, state, reasons));
+    }
+    let stale = rows.iter().filter(|r| r.1 != "fresh").count();
+    if as_json {
+        let tasks: Vec<_> = rows
+            .iter()
+            .map(|(t, s, r)| json!({"id": t.id, "stage": t.stage, "sequence": t.group, "state": s, "reasons": r}))
+            .collect();
+        println!(
+            "{}",
+            serde_json::to_string_pretty(
+                &json!({"fresh": rows.len() - stale, "stale": stale, "tasks": tasks})
+            )?
+        );
+    } else {
+        for (t, s, r) in rows.iter().filter(|r| r.1 != "fresh") {
+            println!("{s:7} {}", t.id);
+            for reason in r {
+                println!("        {reason}");
+            }
+        }
+        println!("{} of {} tasks up to date", rows.len() - stale, rows.len());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+pub fn explain(g: &Global, task: &str, as_json: bool) -> anyhow::Result<ExitCode> {
+    let session = open_session(g)?;
+    let id = TaskId(task.trim_end_matches('/').to_string());
+    let i = session.graph.position(&id).ok_or_else(|| {
+        anyhow::anyhow!("no task {id} in this pipeline (see `scaredc dag --tasks`)")
+    })?;
+    let spec = &session.graph.tasks()[i];
+    // The key as it would be computed now, from the upstream results in the out tree.
+    let mut upstream = Upstream::new();
+    let mut missing = Vec::new();
+    for &d in session.graph.deps(i) {
+        let dep = &session.graph.tasks()[d].id;
+        match session.current(dep)? {
+            Some(rec) => {
+                upstream.insert(dep.clone(), (rec.key_hash, rec.manifest));
+            }
+            None => missing.push(dep.clone()),
+        }
+    }
+    if !missing.is_empty() {
+        let names: Vec<String> = missing.iter().map(ToString::to_string).collect();
+        anyhow::bail!(
+            "task {id} cannot be keyed yet: upstream tasks without a result: {}",
+            names.join(", ")
+        );
+    }
+    let key = session.key_for(spec, &upstream)?;
+    let kh = key.hash();
+    let verdict = match session.check(spec, &key, kh)? {
+        crate::engine::session::Verdict::Hit { .. } => vec!["cached".to_string()],
+        crate::engine::session::Verdict::Run(r) => r,
+    };
+    let overrides = session
+        .config
+        .override_patterns(&spec.stage, spec.group.as_deref());
+    if as_json {
+        let v = json!({"key_hash": kh, "key": key, "overrides": overrides, "resources": spec.resources, "state": verdict});
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!("task      {}", key.task);
+    println!("key       {kh}");
+    println!("schema    {}", key.schema);
+    println!(
+        "stage     {} (implementation version {})",
+        key.stage, key.version
+    );
+    println!(
+        "params    {}",
+        serde_json::to_string_pretty(&key.params)?.replace('\n', "\n          ")
+    );
+    if !overrides.is_empty() {
+        println!("overrides {}", overrides.join(", "));
+    }
+    println!("inputs    {} files", key.inputs.len());
+    for (p, h) in &key.inputs {
+        println!("          {h}  {p}");
+    }
+    println!(
+        "upstream  {} tasks (hash of their output manifest)",
+        key.upstream.len()
+    );
+    for (t, h) in &key.upstream {
+        println!("          {h}  {t}");
+    }
+    println!(
+        "tools     {}",
+        if key.tools.is_empty() { "none" } else { "" }
+    );
+    for (t, v) in &key.tools {
+        println!("          {t}: {v}");
+    }
+    let r = spec.resources;
+    println!(
+        "resources threads {}, mem {} MB, time {} min, gpus {} (not in the key)",
+        r.threads, r.mem_mb, r.time_min, r.gpus
+    );
+    println!("state     {}", verdict.join("; "));
+    Ok(ExitCode::SUCCESS)
+}
+
+pub fn dag(g: &Global, format: DagFormat, tasks: bool) -> anyhow::Result<ExitCode> {
+    let session = open_session(g)?;
+    let specs = session.graph.tasks();
+    let (nodes, edges): (Vec<String>, Vec<(usize, usize)>) = if tasks {
+        let nodes = specs.iter().map(|t| t.id.to_string()).collect();
+        let edges = (0..specs.len())
+            .flat_map(|i| session.graph.deps(i).iter().map(move |&d| (d, i)))
+            .collect();
+        (nodes, edges)
+    } else {
+        let stages: Vec<String> = session
+            .config
+            .stages_in_order()
+            .iter()
+            .map(|s| s.name.clone())
+            .collect();
+        let pos = |s: &str| stages.iter().position(|n| n == s).expect("planned stage");
+        let mut edges = std::collections::BTreeSet::new();
+        for decl in session.config.stages_in_order() {
+            for a in &decl.after {
+                edges.insert((pos(a), pos(&decl.name)));
+            }
+        }
+        for (i, t) in specs.iter().enumerate() {
+            for &d in session.graph.deps(i) {
+                edges.insert((pos(&specs[d].stage), pos(&t.stage)));
+            }
+        }
+        (stages, edges.into_iter().collect())
+    };
+    match format {
+        DagFormat::Dot => {
+            println!("digraph scaredc {{\n  rankdir=LR;");
+            for n in &nodes {
+                println!("  {};", serde_json::to_string(n)?);
+            }
+            for (a, b) in &edges {
+                println!(
+                    "  {} -> {};",
+                    serde_json::to_string(&nodes[*a])?,
+                    serde_json::to_string(&nodes[*b])?
+                );
+            }
+            println!("}}");
+        }
+        DagFormat::Mermaid => {
+            println!("graph LR");
+            for (i, n) in nodes.iter().enumerate() {
+                println!("  n{i}[\"{}\"]", n.replace('"', "#quot;"));
+            }
+            for (a, b) in &edges {
+                println!("  n{a} --> n{b}");
+            }
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+pub fn provenance(
+    g: &Global,
+    path: &Path,
+    as_json: bool,
+    format: ProvFormat,
+) -> anyhow::Result<ExitCode> {
+    let config = load_config(g)?;
+    let cache = Cache::open(&config.cache)?;
+    let out = crate::engine::outtree::OutTree::new(&config.out);
+    let rel = out_relative(&config.out, path)?;
+    let mut owner = None;
+    for (task, key) in out.states()? {
+        if let Some(rec) = cache.read_action(&key)?
+            && rec.manifest.contains_key(&rel)
+        {
+            owner = Some((task, rec));
+            break;
+        }
+    }
+    let (_, rec) = owner.ok_or_else(|| {
+        anyhow::anyhow!(
+            "{rel} is not an output of any task in {}",
+            config.out.display()
+        )
+    })?;
+    let on_disk = crate::engine::hash::hash_file(&out.path_of(&rel)).ok();
+    if on_disk.map(|h| h.to_hex()) != Some(rec.manifest[&rel].hash.clone()) {
+        eprintln!(
+            "warning: {rel} in the out tree differs from what its task produced; this is the produced file's provenance"
+        );
+    }
+    let trace = provenance::trace(&cache, &rec, &rel)?;
+    let format = if as_json { ProvFormat::Json } else { format };
+    match format {
+        ProvFormat::Tree => print!("{}", provenance::render_tree(&trace)),
+        ProvFormat::Json => println!("{}", serde_json::to_string_pretty(&trace)?),
+        ProvFormat::ProvJson => println!(
+            "{}",
+            serde_json::to_string_pretty(&provenance::prov_json(&trace))?
+        ),
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// An output path given on the command line, as an out-tree-relative path.
+fn out_relative(out_root: &Path, path: &Path) -> anyhow::Result<String> {
+    let root = out_root
+        .canonicalize()
+        .with_context(|| format!("no out tree at {}", out_root.display()))?;
+    let candidates = [path.to_path_buf(), out_root.join(path)];
+    for c in candidates {
+        if let Ok(abs) = c.canonicalize()
+            && let Ok(rel) = abs.strip_prefix(&root)
+        {
+            return rel
+                .to_str()
+                .map(str::to_string)
+                .ok_or_else(|| anyhow::anyhow!("non-UTF-8 path {}", rel.display()));
+        }
+    }
+    anyhow::bail!(
+        "{} is not a file in the out tree {}",
+        path.display(),
+        out_root.display()
+    )
+}
+
+pub fn gc(g: &Global, dry_run: bool) -> anyhow::Result<ExitCode> {
+    let config = load_config(g)?;
+    let cache = Cache::open(&config.cache)?;
+    let _lock = DirLock::acquire(&cache.lock_path())?;
+    let mut stat = StatCache::load(&cache.statcache_path());
+    let r = maintenance::gc(&cache, &mut stat, dry_run)?;
+    let verb = if dry_run { "would remove" } else { "removed" };
+    println!(
+        "{verb} {} action records and {} objects ({}); kept {} action records and {} objects ({})",
+        r.removed_actions,
+        r.removed_objects,
+        human_bytes(r.removed_bytes),
+        r.kept_actions,
+        r.kept_objects,
+        human_bytes(r.kept_bytes)
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn human_bytes(b: u64) -> String {
+    const UNITS: [&str; 5] = ["B", "KiB", "MiB", "GiB", "TiB"];
+    let mut v = b as f64;
+    let mut u = 0;
+    while v >= 1024.0 && u + 1 < UNITS.len() {
+        v /= 1024.0;
+        u += 1;
+    }
+    if u == 0 {
+        format!("{b} B")
+    } else {
+        format!("{v:.1} {}", UNITS[u])
+    }
+}
+
+pub fn verify(g: &Global) -> anyhow::Result<ExitCode> {
+    let config = load_config(g)?;
+    let cache = Cache::open(&config.cache)?;
+    let r = maintenance::verify(&cache)?;
+    for p in &r.corrupt {
+        println!("corrupt {}", p.display());
+    }
+    for (k, p) in &r.missing {
+        println!("missing object of {p} (action {})", k.short());
+    }
+    println!(
+        "{} objects checked, {} corrupt, {} missing",
+        r.objects_checked,
+        r.corrupt.len(),
+        r.missing.len()
+    );
+    Ok(failure_code(!r.ok()))
+}
+
+pub fn clean(g: &Global) -> anyhow::Result<ExitCode> {
+    let config = load_config(g)?;
+    let cache = Cache::open(&config.cache)?;
+    let out = crate::engine::outtree::OutTree::new(&config.out);
+    let _locks = (
+        DirLock::acquire(&cache.lock_path())?,
+        DirLock::acquire(&out.lock_path())?,
+    );
+    let n = maintenance::clean(&cache, &out)?;
+    println!("removed {n} files from {}", config.out.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Runs without the lock: the driver that submitted this job holds it.
+pub fn exec_task(g: &Global, task: &str, key: &str) -> anyhow::Result<ExitCode> {
+    let session = open_session(g)?;
+    let key = ContentHash::from_hex(key)
+        .ok_or_else(|| anyhow::anyhow!("--key {key} is not a blake3 hex digest"))?;
+    let r = session.exec_task(&TaskId(task.to_string()), key);
+    if let Err(e) = session.stat.save() {
+        tracing::warn!("cannot save the stat cache: {e}");
+    }
+    match r {
+        Ok(()) => Ok(ExitCode::SUCCESS),
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            Ok(ExitCode::from(1))
+        }
+    }
+}

@@ -1,0 +1,329 @@
+//! The content-addressed store in `cache/`.
+//!
+//! ```text
+//! cache/
+//!   objects/ab/cdef…        output files by blake3 (read-only, hardlinked into out/)
+//!   actions/ab/cdef….json   one ActionRecord per task key hash (written last)
+//!   tmp/                    staging dirs of running tasks (wiped by each run)
+//!   failed/<task>/          staging dir of the last failed attempt, for inspection
+//!   pins/<name>.json        key hashes of a pinned run (kept by gc)
+//!   roots/<hash>            out trees that use this cache (their state is kept by gc)
+//!   statcache               (path, size, mtime, inode) -> blake3
+//!   lock                    pid and host of the run holding the cache
+//! ```
+
+use std::collections::BTreeMap;
+use std::os::unix::fs::PermissionsExt;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use serde::{Deserialize, Serialize};
+
+use super::hash::{ContentHash, hash_file};
+use super::key::TaskKey;
+use super::provenance::RunInfo;
+use super::task::{OutputManifest, TaskId, UsedRef};
+
+/// Everything known about one successful execution, stored under its key hash.
+/// Provenance lives here too, so a cache hit still answers `provenance`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ActionRecord {
+    pub key_hash: ContentHash,
+    pub key: TaskKey,
+    pub group: Option<String>,
+    /// Key hashes of the upstream results that were read, to walk provenance
+    /// to exactly those records.
+    pub upstream_keys: BTreeMap<TaskId, ContentHash>,
+    pub manifest: OutputManifest,
+    /// Outputs whose provenance the action narrowed; the others used every
+    /// input and every upstream output.
+    pub uses: BTreeMap<String, Vec<UsedRef>>,
+    pub run: RunInfo,
+}
+
+pub struct Cache {
+    root: PathBuf,
+}
+
+impl Cache {
+    /// Opens (creating if needed) the store at `root`.
+    pub fn open(root: &Path) -> anyhow::Result<Self> {
+        for sub in ["objects", "actions", "tmp", "failed", "pins", "roots"] {
+            let d = root.join(sub);
+            std::fs::create_dir_all(&d)
+                .with_context(|| format!("cannot create cache dir {}", d.display()))?;
+        }
+        Ok(Cache {
+            root: root.to_path_buf(),
+        })
+    }
+
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    pub fn statcache_path(&self) -> PathBuf {
+        self.root.join("statcache")
+    }
+
+    pub fn lock_path(&self) -> PathBuf {
+        self.root.join("lock")
+    }
+
+    pub fn object_path(&self, hash: &ContentHash) -> PathBuf {
+        let hex = hash.to_hex();
+        self.root.join("objects").join(&hex[..2]).join(&hex[2..])
+    }
+
+    fn action_path(&self, key: &ContentHash) -> PathBuf {
+        let hex = key.to_hex();
+        self.root
+            .join("actions")
+            .join(&hex[..2])
+            .join(format!("{}.json", &hex[2..]))
+    }
+
+    /// A fresh, empty staging dir for one execution of `task`.
+    pub fn staging_dir(&self, task: &TaskId) -> anyhow::Result<PathBuf> {
+        let d = self
+            .root
+            .join("tmp")
+            .join(format!("{}.{}", escape_id(task), std::process::id()));
+        if d.exists() {
+            std::fs::remove_dir_all(&d).with_context(|| format!("cannot clear {}", d.display()))?;
+        }
+        std::fs::create_dir_all(&d).with_context(|| format!("cannot create {}", d.display()))?;
+        Ok(d)
+    }
+
+    /// Keeps the staging dir of a failed execution for inspection.
+    pub fn keep_failed(&self, task: &TaskId, staging: &Path) -> PathBuf {
+        let d = self.root.join("failed").join(escape_id(task));
+        let _ = std::fs::remove_dir_all(&d);
+        if std::fs::rename(staging, &d).is_err() {
+            let _ = std::fs::remove_dir_all(staging);
+        }
+        d
+    }
+
+    /// Removes leftovers of killed runs. Only call while holding the lock.
+    pub fn clear_tmp(&self) -> anyhow::Result<()> {
+        let tmp = self.root.join("tmp");
+        for e in
+            std::fs::read_dir(&tmp).with_context(|| format!("cannot list {}", tmp.display()))?
+        {
+            let p = e?.path();
+            std::fs::remove_dir_all(&p)
+                .with_context(|| format!("cannot remove {}", p.display()))?;
+        }
+        Ok(())
+    }
+
+    /// Moves a staged file into the store under `hash` (its content hash,
+    /// computed by the caller). If the object exists it is kept.
+    pub fn store_object(&self, staged: &Path, hash: &ContentHash) -> anyhow::Result<()> {
+        let dst = self.object_path(hash);
+        if dst.exists() {
+            std::fs::remove_file(staged)
+                .with_context(|| format!("cannot remove {}", staged.display()))?;
+            return Ok(());
+        }
+        std::fs::create_dir_all(dst.parent().expect("sharded"))
+            .context("cannot create object dir")?;
+        // Read-only: objects are hardlinked into out/, where an in-place edit
+        // would otherwise corrupt the store.
+        std::fs::set_permissions(staged, std::fs::Permissions::from_mode(0o444))
+            .with_context(|| format!("cannot chmod {}", staged.display()))?;
+        std::fs::rename(staged, &dst)
+            .with_context(|| format!("cannot move {} into the cache", staged.display()))
+    }
+
+    /// Re-hashes an object; `Ok(false)` if it is missing or corrupt.
+    pub fn object_is_intact(&self, hash: &ContentHash) -> bool {
+        hash_file(&self.object_path(hash)).is_ok_and(|h| h == *hash)
+    }
+
+    /// Moves a corrupt object out of the way so it is never served again.
+    pub fn quarantine(&self, hash: &ContentHash) {
+        let p = self.object_path(hash);
+        tracing::warn!("removing corrupt cache object {}", p.display());
+        let _ = std::fs::remove_file(p);
+    }
+
+    pub fn read_action(&self, key: &ContentHash) -> anyhow::Result<Option<ActionRecord>> {
+        let p = self.action_path(key);
+        match std::fs::read(&p) {
+            Ok(bytes) => {
+                let rec: ActionRecord = serde_json::from_slice(&bytes)
+                    .with_context(|| format!("corrupt action record {}", p.display()))?;
+                Ok(Some(rec))
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(e).with_context(|| format!("cannot read {}", p.display())),
+        }
+    }
+
+    /// Writes an action record atomically. Call only after all its objects
+    /// are stored: its presence is what marks a task complete.
+    pub fn write_action(&self, rec: &ActionRecord) -> anyhow::Result<()> {
+        let p = self.action_path(&rec.key_hash);
+        write_atomic(
+            &p,
+            &serde_json::to_vec_pretty(rec).expect("record serialises"),
+        )
+    }
+
+    pub fn remove_action(&self, key: &ContentHash) -> std::io::Result<()> {
+        std::fs::remove_file(self.action_path(key))
+    }
+
+    /// All action key hashes in the store.
+    pub fn list_actions(&self) -> anyhow::Result<Vec<ContentHash>> {
+        let mut out = Vec::new();
+        for (shard, name) in list_sharded(&self.root.join("actions"))? {
+            if let Some(stem) = name.strip_suffix(".json")
+                && let Some(h) = ContentHash::from_hex(&format!("{shard}{stem}"))
+            {
+                out.push(h);
+            }
+        }
+        out.sort();
+        Ok(out)
+    }
+
+    /// All objects: (name as hash, path). Names that are not hashes are reported as `None`.
+    pub fn list_objects(&self) -> anyhow::Result<Vec<(Option<ContentHash>, PathBuf)>> {
+        let dir = self.root.join("objects");
+        let mut out: Vec<(Option<ContentHash>, PathBuf)> = list_sharded(&dir)?
+            .into_iter()
+            .map(|(shard, name)| {
+                (
+                    ContentHash::from_hex(&format!("{shard}{name}")),
+                    dir.join(&shard).join(&name),
+                )
+            })
+            .collect();
+        out.sort_by(|a, b| a.1.cmp(&b.1));
+        Ok(out)
+    }
+
+    /// Registers an out tree as a gc root.
+    pub fn add_root(&self, out: &Path) -> anyhow::Result<()> {
+        let abs = std::path::absolute(out).unwrap_or_else(|_| out.to_path_buf());
+        let text = abs.to_string_lossy().into_owned();
+        let p = self
+            .root
+            .join("roots")
+            .join(ContentHash::of_bytes(text.as_bytes()).short());
+        if !p.exists() {
+            write_atomic(&p, text.as_bytes())?;
+        }
+        Ok(())
+    }
+
+    /// Registered out trees that still exist.
+    pub fn roots(&self) -> anyhow::Result<Vec<PathBuf>> {
+        let mut out = Vec::new();
+        for e in std::fs::read_dir(self.root.join("roots"))? {
+            let text = std::fs::read_to_string(e?.path())?;
+            let p = PathBuf::from(text.trim_end());
+            if p.exists() {
+                out.push(p);
+            }
+        }
+        out.sort();
+        Ok(out)
+    }
+
+    /// Saves the key hashes of a run under a pin name (kept by gc).
+    pub fn pin(&self, name: &str, keys: &BTreeMap<TaskId, ContentHash>) -> anyhow::Result<()> {
+        if name.is_empty() || name.contains('/') {
+            anyhow::bail!("pin name `{name}` must be non-empty and contain no `/`");
+        }
+        write_atomic(
+            &self.root.join("pins").join(format!("{name}.json")),
+            &serde_json::to_vec_pretty(keys)?,
+        )
+    }
+
+    pub fn pinned_keys(&self) -> anyhow::Result<Vec<ContentHash>> {
+        let mut out = Vec::new();
+        for e in std::fs::read_dir(self.root.join("pins"))? {
+            let p = e?.path();
+            let keys: BTreeMap<TaskId, ContentHash> =
+                serde_json::from_slice(&std::fs::read(&p)?)
+                    .with_context(|| format!("corrupt pin file {}", p.display()))?;
+            out.extend(keys.into_values());
+        }
+        Ok(out)
+    }
+}
+
+/// `(shard dir name, file name)` of every file two levels below `dir`.
+fn list_sharded(dir: &Path) -> anyhow::Result<Vec<(String, String)>> {
+    let mut out = Vec::new();
+    for shard in std::fs::read_dir(dir).with_context(|| format!("cannot list {}", dir.display()))? {
+        let shard = shard?;
+        if !shard.file_type()?.is_dir() {
+            continue;
+        }
+        let s = shard.file_name().to_string_lossy().into_owned();
+        for f in std::fs::read_dir(shard.path())? {
+            out.push((s.clone(), f?.file_name().to_string_lossy().into_owned()));
+        }
+    }
+    Ok(out)
+}
+
+/// A task id as one path component: `/` -> `%2F`, `%` -> `%25`.
+pub fn escape_id(id: &TaskId) -> String {
+    id.as_str().replace('%', "%25").replace('/', "%2F")
+}
+
+pub fn unescape_id(s: &str) -> TaskId {
+    TaskId(s.replace("%2F", "/").replace("%25", "%"))
+}
+
+/// Writes `bytes` to a temp file beside `path` and renames it into place, so
+/// a reader never sees a half-written file.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    if let Some(parent) = path.parent() {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("cannot create {}", parent.display()))?;
+    }
+    let tmp = path.with_file_name(format!(
+        ".{}.tmp.{}",
+        path.file_name().expect("file path").to_string_lossy(),
+        std::process::id()
+    ));
+    std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot rename into {}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ids_escape_reversibly() {
+        let id = TaskId("a/b%2Fc".into());
+        assert_eq!(unescape_id(&escape_id(&id)), id);
+        assert!(!escape_id(&id).contains('/'));
+    }
+
+    #[test]
+    fn stored_objects_are_found_and_checked() {
+        let dir = tempfile::tempdir().unwrap();
+        let cache = Cache::open(dir.path()).unwrap();
+        let staged = dir.path().join("x");
+        std::fs::write(&staged, b"hello").unwrap();
+        let h = ContentHash::of_bytes(b"hello");
+        cache.store_object(&staged, &h).unwrap();
+        assert!(cache.object_is_intact(&h));
+        assert_eq!(cache.list_objects().unwrap()[0].0, Some(h));
+        let p = cache.object_path(&h);
+        std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o644)).unwrap();
+        std::fs::write(&p, b"hellp").unwrap();
+        assert!(!cache.object_is_intact(&h));
+    }
+}

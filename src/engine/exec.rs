@@ -1,0 +1,180 @@
+//! Executing one task and committing it to the cache: the standalone unit
+//! both the local executor (in-process) and `scaredc exec-task` (a SLURM job)
+//! run.
+//!
+//! Order of effects, for crash safety: the action writes into a private
+//! staging dir; its files are hashed and moved into `cache/objects`; the
+//! action record is written last (atomically). A kill at any point before
+//! that leaves no record, so the task simply runs again; objects stored by a
+//! killed run are harmless (content-addressed) and `gc` reclaims them.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::SystemTime;
+
+use anyhow::Context;
+use rayon::prelude::*;
+
+use super::cache::ActionRecord;
+use super::hash::{ContentHash, hash_file};
+use super::key::TaskKey;
+use super::lock::hostname;
+use super::outtree::STATE_DIR;
+use super::provenance::{RunInfo, rfc3339, scaredc_build};
+use super::session::{Session, Upstream};
+use super::task::{OutputFile, OutputManifest, TaskContext, TaskSpec, UsedRef};
+
+pub fn execute_and_commit(
+    session: &Session,
+    spec: &TaskSpec,
+    key: &TaskKey,
+    upstream: &Upstream,
+) -> anyhow::Result<()> {
+    let cache = &session.cache;
+    let staging = cache.staging_dir(&spec.id)?;
+    let manifests: BTreeMap<_, _> = upstream
+        .iter()
+        .map(|(t, (_, m))| (t.clone(), m.clone()))
+        .collect();
+    let mut ctx = TaskContext::new(
+        spec.id.clone(),
+        session.config.dataset.clone(),
+        session.config.out.clone(),
+        staging.clone(),
+        spec.resources.threads as usize,
+        spec.params.clone(),
+        manifests,
+    );
+    let started = SystemTime::now();
+    let result = spec
+        .action
+        .run(&mut ctx)
+        .and_then(|()| collect_outputs(&staging));
+    let ended = SystemTime::now();
+    let files =
+        match result.and_then(|files| check_uses(spec, &ctx, &files, upstream).map(|()| files)) {
+            Ok(files) => files,
+            Err(e) => {
+                let kept = cache.keep_failed(&spec.id, &staging);
+                return Err(e.context(format!(
+                    "task {} failed (its files are kept in {})",
+                    spec.id,
+                    kept.display()
+                )));
+            }
+        };
+
+    let hashed: Vec<(String, PathBuf, ContentHash, u64)> = files
+        .into_par_iter()
+        .map(|(rel, path)| {
+            let h = hash_file(&path)
+                .with_context(|| format!("cannot hash output {}", path.display()))?;
+            let size = std::fs::metadata(&path)?.len();
+            Ok((rel, path, h, size))
+        })
+        .collect::<anyhow::Result<_>>()?;
+    let mut manifest = OutputManifest::new();
+    for (rel, path, h, size) in &hashed {
+        cache.store_object(path, h)?;
+        manifest.insert(
+            rel.clone(),
+            OutputFile {
+                hash: h.to_hex(),
+                size: *size,
+            },
+        );
+    }
+    let (scaredc_version, git_commit) = scaredc_build();
+    let record = ActionRecord {
+        key_hash: key.hash(),
+        key: key.clone(),
+        group: spec.group.clone(),
+        upstream_keys: upstream.iter().map(|(t, (k, _))| (t.clone(), *k)).collect(),
+        manifest,
+        uses: ctx.uses.clone(),
+        run: RunInfo {
+            commands: ctx.commands().to_vec(),
+            scaredc_version,
+            git_commit,
+            host: hostname(),
+            started: rfc3339(started),
+            ended: rfc3339(ended),
+            exit_status: 0,
+        },
+    };
+    cache.write_action(&record)?;
+    std::fs::remove_dir_all(&staging)
+        .with_context(|| format!("cannot remove {}", staging.display()))?;
+    Ok(())
+}
+
+/// Every file below the staging dir as (out-tree-relative `/` path, path),
+/// sorted. Symlinks and the engine's own state dir are refused.
+fn collect_outputs(staging: &Path) -> anyhow::Result<Vec<(String, PathBuf)>> {
+    let mut out = Vec::new();
+    let mut dirs = vec![staging.to_path_buf()];
+    while let Some(d) = dirs.pop() {
+        for e in std::fs::read_dir(&d).with_context(|| format!("cannot list {}", d.display()))? {
+            let e = e?;
+            let p = e.path();
+            let ft = e.file_type()?;
+            let rel = p.strip_prefix(staging).expect("below staging");
+            let rel = rel
+                .to_str()
+                .ok_or_else(|| anyhow::anyhow!("output path {} is not UTF-8", rel.display()))?
+                .to_string();
+            if ft.is_dir() {
+                dirs.push(p);
+            } else if ft.is_file() {
+                out.push((rel, p));
+            } else {
+                anyhow::bail!(
+                    "output {rel} is not a regular file (symlinks are not allowed in outputs)"
+                );
+            }
+        }
+    }
+    if let Some((rel, _)) = out
+        .iter()
+        .find(|(rel, _)| rel.split('/').next() == Some(STATE_DIR))
+    {
+        anyhow::bail!("output {rel} is inside the engine's {STATE_DIR} dir");
+    }
+    out.sort();
+    Ok(out)
+}
+
+/// `note_uses` may only name produced outputs, declared inputs and outputs
+/// of declared upstream tasks: anything else is a stage bug that would make
+/// provenance lie.
+fn check_uses(
+    spec: &TaskSpec,
+    ctx: &TaskContext,
+    files: &[(String, PathBuf)],
+    upstream: &Upstream,
+) -> anyhow::Result<()> {
+    for (out, used) in &ctx.uses {
+        if files
+            .binary_search_by(|(r, _)| r.as_str().cmp(out))
+            .is_err()
+        {
+            anyhow::bail!("note_uses names {out}, which the task did not produce");
+        }
+        for u in used {
+            match u {
+                UsedRef::Input(p) if !spec.inputs.contains(p) => {
+                    anyhow::bail!("note_uses for {out} names {p}, not a declared input")
+                }
+                UsedRef::Upstream(t, p)
+                    if !upstream.get(t).is_some_and(|(_, m)| m.contains_key(p)) =>
+                {
+                    anyhow::bail!(
+                        "note_uses for {out} names {p} of {t}, not an output of a declared upstream task"
+                    )
+                }
+                _ => {}
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,49 @@
+//! Executors: where a task that must run actually runs. The scheduler
+//! decides what runs when; an executor only runs a task to completion and
+//! commits it (through [`super::exec::execute_and_commit`], directly or in a
+//! `scaredc exec-task` process). Executors never compute hashes or decide
+//! hits: the driver reads the committed result back from the cache.
+
+use super::hash::ContentHash;
+use super::key::TaskKey;
+use super::session::{Session, Upstream};
+use super::task::{Resources, TaskSpec};
+
+/// One task to run, with the key the driver computed for it.
+pub struct Job<'a> {
+    pub spec: &'a TaskSpec,
+    pub key: &'a TaskKey,
+    pub key_hash: ContentHash,
+    pub upstream: &'a Upstream,
+}
+
+pub trait Executor: Sync {
+    /// Total capacity in cost units (local: cores given by `--jobs`).
+    fn capacity(&self) -> u32;
+
+    /// Cost of a task in capacity units; never more than the capacity, so
+    /// every task can eventually run.
+    fn cost(&self, resources: &Resources) -> u32 {
+        resources.threads.clamp(1, self.capacity())
+    }
+
+    /// Runs the task and commits its result to the cache, blocking until
+    /// done. Called from a worker thread, concurrently for different tasks.
+    fn execute(&self, job: &Job<'_>) -> anyhow::Result<()>;
+}
+
+/// Runs tasks in this process on the scheduler's rayon pool.
+pub struct LocalExecutor<'a> {
+    pub session: &'a Session,
+    pub cores: u32,
+}
+
+impl Executor for LocalExecutor<'_> {
+    fn capacity(&self) -> u32 {
+        self.cores.max(1)
+    }
+
+    fn execute(&self, job: &Job<'_>) -> anyhow::Result<()> {
+        super::exec::execute_and_commit(self.session, job.spec, job.key, job.upstream)
+    }
+}

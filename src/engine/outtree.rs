@@ -1,0 +1,181 @@
+//! The output tree (`out/` by default): materialised task outputs plus
+//! `out/.scaredc/`, which records which task result each file belongs to.
+//!
+//! ```text
+//! out/
+//!   <out-tree-relative output paths, hardlinked from cache/objects>
+//!   .scaredc/tasks/<escaped task id>.json   {"task", "key"}: the result materialised here
+//!   .scaredc/lock
+//! ```
+//!
+//! The state file of a task is written after its files are in place, so it
+//! never claims a result that is not fully materialised.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::cache::{Cache, escape_id, unescape_id, write_atomic};
+use super::hash::{ContentHash, StatCache};
+use super::task::{OutputManifest, TaskId};
+
+/// The engine's own directory inside the out tree; no task may write there.
+pub const STATE_DIR: &str = ".scaredc";
+
+pub struct OutTree {
+    root: PathBuf,
+}
+
+#[derive(Serialize, Deserialize)]
+struct TaskState {
+    task: TaskId,
+    key: ContentHash,
+}
+
+impl OutTree {
+    pub fn new(root: &Path) -> Self {
+        OutTree {
+            root: root.to_path_buf(),
+        }
+    }
+
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    pub fn lock_path(&self) -> PathBuf {
+        self.root.join(STATE_DIR).join("lock")
+    }
+
+    fn state_path(&self, task: &TaskId) -> PathBuf {
+        self.root
+            .join(STATE_DIR)
+            .join("tasks")
+            .join(format!("{}.json", escape_id(task)))
+    }
+
+    /// Key hash of the result of `task` materialised here, if any.
+    pub fn state(&self, task: &TaskId) -> Option<ContentHash> {
+        let bytes = std::fs::read(self.state_path(task)).ok()?;
+        serde_json::from_slice::<TaskState>(&bytes)
+            .ok()
+            .map(|s| s.key)
+    }
+
+    pub fn set_state(&self, task: &TaskId, key: ContentHash) -> anyhow::Result<()> {
+        let s = TaskState {
+            task: task.clone(),
+            key,
+        };
+        write_atomic(
+            &self.state_path(task),
+            &serde_json::to_vec_pretty(&s).expect("state serialises"),
+        )
+    }
+
+    pub fn remove_state(&self, task: &TaskId) -> anyhow::Result<()> {
+        let p = self.state_path(task);
+        match std::fs::remove_file(&p) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                Err(e).with_context(|| format!("cannot remove {}", p.display()))
+            }
+            _ => Ok(()),
+        }
+    }
+
+    /// Every task result recorded in this tree, sorted by task id.
+    pub fn states(&self) -> anyhow::Result<Vec<(TaskId, ContentHash)>> {
+        let dir = self.root.join(STATE_DIR).join("tasks");
+        let mut out = Vec::new();
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            return Ok(out);
+        };
+        for e in entries {
+            let name = e?.file_name().to_string_lossy().into_owned();
+            if let Some(stem) = name.strip_suffix(".json") {
+                let id = unescape_id(stem);
+                if let Some(k) = self.state(&id) {
+                    out.push((id, k));
+                }
+            }
+        }
+        out.sort();
+        Ok(out)
+    }
+
+    pub fn path_of(&self, rel: &str) -> PathBuf {
+        self.root.join(rel)
+    }
+
+    /// Manifest entries whose file in the tree is missing or differs.
+    pub fn stale_entries(&self, manifest: &OutputManifest, stat: &StatCache) -> Vec<String> {
+        let mut stale: Vec<String> = manifest
+            .par_iter()
+            .filter(|(rel, f)| {
+                stat.hash(&self.root.join(rel))
+                    .map_or(true, |h| h.to_hex() != f.hash)
+            })
+            .map(|(rel, _)| rel.clone())
+            .collect();
+        stale.sort();
+        stale
+    }
+
+    /// Hardlinks (or copies, across file systems) the objects of `entries`
+    /// into place: link to a temp name, then rename over the old file.
+    pub fn materialise(
+        &self,
+        cache: &Cache,
+        manifest: &OutputManifest,
+        entries: &[String],
+        stat: &StatCache,
+    ) -> anyhow::Result<()> {
+        entries
+            .par_iter()
+            .try_for_each(|rel| -> anyhow::Result<()> {
+                let f = &manifest[rel];
+                let hash = ContentHash::from_hex(&f.hash)
+                    .with_context(|| format!("bad hash in manifest for {rel}"))?;
+                let src = cache.object_path(&hash);
+                let dst = self.root.join(rel);
+                let parent = dst.parent().expect("output below the root");
+                std::fs::create_dir_all(parent)
+                    .with_context(|| format!("cannot create {}", parent.display()))?;
+                let tmp = parent.join(format!(
+                    ".{}.scaredc-tmp.{}",
+                    dst.file_name().expect("file").to_string_lossy(),
+                    std::process::id()
+                ));
+                let _ = std::fs::remove_file(&tmp);
+                if std::fs::hard_link(&src, &tmp).is_err() {
+                    std::fs::copy(&src, &tmp).with_context(|| {
+                        format!("cannot copy {} to {}", src.display(), tmp.display())
+                    })?;
+                }
+                std::fs::rename(&tmp, &dst)
+                    .with_context(|| format!("cannot move {} into place", dst.display()))?;
+                stat.record(&dst, hash)
+                    .with_context(|| format!("cannot stat {}", dst.display()))?;
+                Ok(())
+            })
+    }
+
+    /// Removes outputs of an older result that the new one no longer has.
+    pub fn remove_files<'a>(
+        &self,
+        rels: impl IntoIterator<Item = &'a String>,
+    ) -> anyhow::Result<()> {
+        for rel in rels {
+            let p = self.root.join(rel);
+            match std::fs::remove_file(&p) {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                    return Err(e).with_context(|| format!("cannot remove {}", p.display()));
+                }
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+}
