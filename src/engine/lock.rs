@@ -62,7 +62,8 @@ impl DirLock {
                     }
                 }
                 Err(e) => {
-                    return Err(e).with_context(|| format!("cannot create lock {}", path.display()));
+                    return Err(e)
+                        .with_context(|| format!("cannot create lock {}", path.display()));
                 }
             }
         }

@@ -1,0 +1,220 @@
+//! Incremental rebuild semantics through the CLI, on `command` stages: what
+//! reruns after which change, and what `status` says about it.
+
+mod common;
+
+use common::{CHAIN, Project, strs};
+
+const SEQS: &[(u32, u32)] = &[(1, 1), (1, 2), (2, 1)];
+
+#[test]
+fn second_run_executes_nothing_and_touch_is_not_a_change() {
+    let p = Project::new(CHAIN, SEQS);
+    let first = p.run();
+    assert_eq!(first.count("executed"), 7);
+    assert_eq!(
+        p.read("out/c/c.txt"),
+        "SEQ 1 1\nT1\ns1\nSEQ 1 2\nT1\ns1\nSEQ 2 1\nT1\ns1\n"
+    );
+
+    let second = p.run();
+    assert_eq!((second.count("executed"), second.count("cached")), (0, 7));
+
+    // New mtime, same bytes: the stat cache re-hashes and finds no change.
+    let src = p.path("data/dataset_1/keyframe_1/src.txt");
+    let f = std::fs::File::options().append(true).open(&src).unwrap();
+    f.set_modified(std::time::SystemTime::now() + std::time::Duration::from_secs(5))
+        .unwrap();
+    drop(f);
+    assert_eq!(p.run().count("executed"), 0);
+    assert!(p.ok(&["status"]).contains("7 of 7 tasks up to date"));
+}
+
+#[test]
+fn changing_a_param_reruns_its_stage_and_changed_dependents_and_status_names_it() {
+    let p = Project::new(CHAIN, SEQS);
+    p.run();
+    p.edit_pipeline("suffix = \"s1\"", "suffix = \"s2\"");
+    let status = p.ok(&["status"]);
+    assert!(
+        status.contains("param b.args.suffix \"s1\" -> \"s2\""),
+        "{status}"
+    );
+    assert!(
+        !status.contains("a/dataset_1/keyframe_1"),
+        "stage a is unaffected:\n{status}"
+    );
+
+    let dry = p.ok(&["run", "--dry-run"]);
+    assert!(
+        dry.contains("miss b/dataset_1/keyframe_1: param b.args.suffix"),
+        "{dry}"
+    );
+    assert!(
+        dry.contains("hit  a/dataset_1/keyframe_1: up to date"),
+        "{dry}"
+    );
+
+    let r = p.run();
+    assert_eq!(
+        r.executed(),
+        strs(&[
+            "b/dataset_1/keyframe_1",
+            "b/dataset_1/keyframe_2",
+            "b/dataset_2/keyframe_1",
+            "c"
+        ])
+    );
+    assert!(
+        r.reason("c")
+            .contains("upstream task b/dataset_1/keyframe_1 produced different output"),
+        "{}",
+        r.reason("c")
+    );
+    assert!(p.read("out/c/c.txt").contains("s2"));
+}
+
+#[test]
+fn a_per_sequence_override_reruns_only_the_matching_sequences() {
+    let p = Project::new(CHAIN, SEQS);
+    p.run();
+    let text = p.read("pipeline.toml")
+        + "\n[[override]]\nmatch = \"dataset_1/*\"\nstage = \"a\"\nparams = { args = { tag = \"t9\", unused = 1 } }\n";
+    p.write("pipeline.toml", &text);
+    let r = p.run();
+    assert_eq!(
+        r.executed(),
+        strs(&[
+            "a/dataset_1/keyframe_1",
+            "a/dataset_1/keyframe_2",
+            "b/dataset_1/keyframe_1",
+            "b/dataset_1/keyframe_2",
+            "c"
+        ])
+    );
+    assert!(p.read("out/a/dataset_1/keyframe_2/a.txt").contains("t9"));
+    assert!(p.read("out/a/dataset_2/keyframe_1/a.txt").contains("t1"));
+}
+
+#[test]
+fn changing_one_sequence_input_reruns_only_its_chain() {
+    let p = Project::new(CHAIN, SEQS);
+    p.run();
+    p.write("data/dataset_1/keyframe_2/src.txt", "changed\n");
+    let status = p.ok(&["status"]);
+    assert!(
+        status.contains("input dataset_1/keyframe_2/src.txt content changed"),
+        "{status}"
+    );
+    let r = p.run();
+    assert_eq!(
+        r.executed(),
+        strs(&["a/dataset_1/keyframe_2", "b/dataset_1/keyframe_2", "c"])
+    );
+    assert_eq!(
+        p.read("out/b/dataset_1/keyframe_2/b.txt"),
+        "CHANGED\nT1\ns1\n"
+    );
+}
+
+#[test]
+fn adding_a_sequence_schedules_only_its_tasks() {
+    let p = Project::new(CHAIN, SEQS);
+    p.run();
+    p.add_sequence(3, 1);
+    let r = p.run();
+    assert_eq!(
+        r.executed(),
+        strs(&["a/dataset_3/keyframe_1", "b/dataset_3/keyframe_1", "c"])
+    );
+    assert!(
+        r.reason("c")
+            .contains("upstream task b/dataset_3/keyframe_1 added"),
+        "{}",
+        r.reason("c")
+    );
+}
+
+#[test]
+fn early_cutoff_identical_output_leaves_downstream_cached() {
+    let p = Project::new(CHAIN, SEQS);
+    p.run();
+    // `unused` is in a's key but not in its command: a reruns, same bytes.
+    p.edit_pipeline("unused = 1", "unused = 2");
+    let r = p.run();
+    assert_eq!(
+        r.executed(),
+        strs(&[
+            "a/dataset_1/keyframe_1",
+            "a/dataset_1/keyframe_2",
+            "a/dataset_2/keyframe_1"
+        ])
+    );
+    assert_eq!(
+        r.ids("cached"),
+        strs(&[
+            "b/dataset_1/keyframe_1",
+            "b/dataset_1/keyframe_2",
+            "b/dataset_2/keyframe_1",
+            "c"
+        ])
+    );
+}
+
+#[test]
+fn a_failure_stops_only_its_dependents_and_the_run_exits_non_zero() {
+    let p = Project::new(
+        &CHAIN.replace(
+            "command = \"cat {input.src}",
+            "command = \"test {sequence} != dataset_1/keyframe_2 || exit 1; cat {input.src}",
+        ),
+        SEQS,
+    );
+    let out = p.output(&["run", "--json"]);
+    assert_eq!(out.status.code(), Some(1));
+    let r = common::Run(serde_json::from_slice(&out.stdout).unwrap());
+    assert_eq!(r.ids("failed"), strs(&["a/dataset_1/keyframe_2"]));
+    assert_eq!(r.ids("skipped"), strs(&["b/dataset_1/keyframe_2", "c"]));
+    assert_eq!(r.executed().len(), 4, "the other sequences went on");
+    assert!(
+        r.reason("b/dataset_1/keyframe_2")
+            .contains("upstream task a/dataset_1/keyframe_2 failed")
+    );
+    assert!(
+        r.reason("a/dataset_1/keyframe_2")
+            .contains("exited with status 1"),
+        "{}",
+        r.reason("a/dataset_1/keyframe_2")
+    );
+    assert_eq!(r.0["tasks"][0]["sequence"], "dataset_1/keyframe_1");
+}
+
+#[test]
+fn a_two_thread_task_never_runs_beside_another_on_two_cores() {
+    let pipeline = r#"
+[pipeline]
+dataset = "data"
+[stages.t]
+kind = "command"
+threads = 2
+[stages.t.params]
+command = "date +%s%N > {out}/start; sleep 0.3; date +%s%N > {out}/end"
+"#;
+    let p = Project::new(pipeline, &[(1, 1), (1, 2), (1, 3)]);
+    p.ok(&["run", "-j", "2"]);
+    let mut spans: Vec<(u128, u128)> = (1..=3)
+        .map(|k| {
+            let read = |f: &str| {
+                p.read(&format!("out/t/dataset_1/keyframe_{k}/{f}"))
+                    .trim()
+                    .parse::<u128>()
+                    .unwrap()
+            };
+            (read("start"), read("end"))
+        })
+        .collect();
+    spans.sort();
+    for w in spans.windows(2) {
+        assert!(w[0].1 <= w[1].0, "tasks overlapped: {spans:?}");
+    }
+}
