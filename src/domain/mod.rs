@@ -1,5 +1,7 @@
 //! SCARED-specific science and formats. Nothing here knows about the cache,
 //! task keys or the scheduler.
+//!
+//! Reading order: shared types and geometry, file formats, then the science.
 
 pub mod types;
 pub mod geometry;
@@ -9,3 +11,4 @@ pub mod raster_io;
 pub mod scared;
 pub mod video;
 pub mod release;
+pub mod layout;
