@@ -6,7 +6,9 @@
 //! stages it comes after through [`PlanContext`]. To add a kind, implement
 //! [`StageKind`] and add one line to [`registry`].
 
+pub mod sequence;
 pub mod command;
+pub mod frames;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -45,7 +47,7 @@ pub trait StageKind: Send + Sync {
 
 /// Every stage kind scaredc knows. Adding a kind is one line here.
 pub fn registry() -> Vec<Box<dyn StageKind>> {
-    vec![Box::new(command::CommandStage)]
+    vec![Box::new(command::CommandStage), Box::new(frames::FramesStage)]
 }
 
 /// Version probes of the external tools builtin stages run; the engine runs
