@@ -3,3 +3,6 @@
 
 pub mod types;
 pub mod geometry;
+pub mod colmap;
+pub mod scale;
+pub mod pose_eval;

@@ -1,0 +1,945 @@
+//! The `colmap` command line: version probe, the params that decide every
+//! option passed, the command builders for one sequence, and log handling.
+//!
+//! The pipeline is COLMAP's incremental SfM (Schönberger and Frahm,
+//! "Structure-from-Motion Revisited", CVPR 2016), as the SCARED-C paper runs
+//! it: left frames plus the keyframe image, one shared camera seeded from the
+//! dataset's calibration and refined in bundle adjustment.
+//!
+//! Builders return [`std::process::Command`]s; a stage runs them through the
+//! engine (which logs and records them), [`run_plan`] runs them directly for
+//! tests and benchmarks. Flags measured on COLMAP 3.8 (CPU, headless):
+//! extraction and matching need `use_gpu 0`, else they abort without a
+//! display; `mapper --output_path` must exist; glog writes its log files into
+//! `/tmp` unless `--log_to_stderr 1`.
+
+use std::collections::BTreeMap;
+use std::ffi::OsString;
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use super::{ColmapError, KEYFRAME_IMAGE_NAME, frame_image_name};
+use crate::domain::geometry::PinholeIntrinsics;
+use crate::domain::types::FrameIndex;
+
+/// The installed COLMAP's version, as `colmap -h` reports it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub struct ColmapVersion {
+    pub major: u32,
+    pub minor: u32,
+    pub patch: u32,
+}
+
+/// Prefixes of the option groups COLMAP renamed: `use_gpu`, `num_threads`
+/// (and `gpu_index`, `max_image_size`, `max_num_matches`) moved from
+/// `SiftExtraction.*` / `SiftMatching.*` to `FeatureExtraction.*` /
+/// `FeatureMatching.*` (COLMAP PR #3465, first released in 3.13.0; 3.12.6
+/// still takes the old names, 3.13 rejects them). SIFT-specific options
+/// (`SiftExtraction.first_octave`, `SiftExtraction.max_num_features`) kept
+/// their names.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct OptionPrefix {
+    pub extraction: &'static str,
+    pub matching: &'static str,
+}
+
+impl ColmapVersion {
+    /// First version with the `FeatureExtraction.*` / `FeatureMatching.*` names.
+    pub const RENAMED_OPTIONS: ColmapVersion = ColmapVersion {
+        major: 3,
+        minor: 13,
+        patch: 0,
+    };
+
+    pub fn new(major: u32, minor: u32, patch: u32) -> Self {
+        ColmapVersion {
+            major,
+            minor,
+            patch,
+        }
+    }
+
+    /// Finds `COLMAP <major>.<minor>[.<patch>]` in `colmap -h` output. 3.8
+    /// prints it on the first line (`COLMAP 3.8 -- Structure-from-Motion
+    /// ...`); 3.13 behind a glog prefix (`I2026... option_manager.cc:937]
+    /// COLMAP 3.13.0 (Commit ...)`); development builds add `.dev0`.
+    pub fn parse(help_text: &str) -> Option<Self> {
+        help_text.lines().find_map(|line| {
+            line.match_indices("COLMAP ").find_map(|(i, m)| {
+                let word = line[i + m.len()..].split_whitespace().next()?;
+                let mut nums = word.split('.').map_while(|p| p.parse::<u32>().ok());
+                let (major, minor) = (nums.next()?, nums.next()?);
+                Some(ColmapVersion::new(major, minor, nums.next().unwrap_or(0)))
+            })
+        })
+    }
+
+    /// Runs `<program> -h` and parses its output.
+    pub fn probe(program: &Path) -> Result<Self, ColmapError> {
+        let out = Command::new(program)
+            .arg("-h")
+            .stdin(Stdio::null())
+            .output()
+            .map_err(|source| ColmapError::Spawn {
+                program: program.to_path_buf(),
+                source,
+            })?;
+        let text = format!(
+            "{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        Self::parse(&text).ok_or_else(|| ColmapError::UnknownVersion {
+            program: program.to_path_buf(),
+            head: text.lines().take(3).collect::<Vec<_>>().join(" / "),
+        })
+    }
+
+    pub fn option_prefix(&self) -> OptionPrefix {
+        if *self >= Self::RENAMED_OPTIONS {
+            OptionPrefix {
+                extraction: "FeatureExtraction",
+                matching: "FeatureMatching",
+            }
+        } else {
+            OptionPrefix {
+                extraction: "SiftExtraction",
+                matching: "SiftMatching",
+            }
+        }
+    }
+}
+
+impl fmt::Display for ColmapVersion {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}.{}.{}", self.major, self.minor, self.patch)
+    }
+}
+
+/// How image pairs are chosen for feature matching.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Matcher {
+    /// Each frame against its `overlap` successors in file-name order (video).
+    Sequential,
+    /// All pairs: quadratic in the frame count (~0.25 CPU-s per pair on
+    /// 640x512), only for short sequences.
+    Exhaustive,
+}
+
+/// Which frames the keyframe image is explicitly matched against.
+///
+/// The sequential matcher orders images by file name, and `keyframe.png`
+/// sorts after every `frame*.png`: without explicit pairs the keyframe is
+/// only matched with the last frames of the video, wherever it was taken.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum KeyframePairs {
+    /// The keyframe against every frame (one extra pair per frame).
+    All,
+    /// The keyframe against the `count` frames nearest by index to
+    /// `around_frame` (where the keyframe sits in the video; usually set per
+    /// sequence).
+    Nearest {
+        count: u32,
+        around_frame: FrameIndex,
+    },
+}
+
+/// Every COLMAP option scaredc passes, so that all of them are in the task
+/// key and the provenance record.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ColmapParams {
+    pub matcher: Matcher,
+    /// `SequentialMatching.overlap`. 2-3 failed to initialise on test
+    /// videos; 5 and more worked.
+    pub overlap: u32,
+    /// `SequentialMatching.quadratic_overlap`: also match at 2^k offsets.
+    /// Off by default: it doubles the matching cost.
+    pub quadratic_overlap: bool,
+    /// `SequentialMatching.loop_detection`; needs `vocab_tree_path` (which the
+    /// stage must also declare as an input so that it is hashed).
+    pub loop_detection: bool,
+    pub vocab_tree_path: Option<String>,
+    pub keyframe_pairs: KeyframePairs,
+    /// `SiftExtraction.first_octave`: -1 (COLMAP's default) upsamples the
+    /// image first, 0 does not; at 1280x1024, 0 leaves plenty of features
+    /// at a third of the cost.
+    pub first_octave: i32,
+    /// `SiftExtraction.max_num_features`.
+    pub max_num_features: u32,
+    /// `Mapper.ba_refine_focal_length`. The paper refines the calibration
+    /// during bundle adjustment.
+    pub refine_focal: bool,
+    /// `Mapper.ba_refine_principal_point` (COLMAP's default is off; the
+    /// paper refines it because the optical centre is off the image centre).
+    pub refine_principal_point: bool,
+    /// Threads for extraction, matching and mapping; the stage should declare
+    /// the same number as the task's resources.
+    pub threads: u32,
+    /// Fewer frames registered with the keyframe than this fails the sequence.
+    pub min_registered: usize,
+}
+
+impl Default for ColmapParams {
+    fn default() -> Self {
+        ColmapParams {
+            matcher: Matcher::Sequential,
+            overlap: 10,
+            quadratic_overlap: false,
+            loop_detection: false,
+            vocab_tree_path: None,
+            keyframe_pairs: KeyframePairs::All,
+            first_octave: 0,
+            max_num_features: 4096,
+            refine_focal: true,
+            refine_principal_point: true,
+            threads: 2,
+            min_registered: 10,
+        }
+    }
+}
+
+impl ColmapParams {
+    pub fn validate(&self) -> Result<(), ColmapError> {
+        let bad = |m: &str| Err(ColmapError::Params(m.to_string()));
+        if self.overlap == 0 {
+            return bad("overlap must be at least 1 (5 or more recommended)");
+        }
+        if self.loop_detection && self.vocab_tree_path.as_deref().unwrap_or("").is_empty() {
+            return bad("loop_detection needs vocab_tree_path");
+        }
+        if let KeyframePairs::Nearest { count: 0, .. } = self.keyframe_pairs {
+            return bad("keyframe_pairs nearest count must be at least 1");
+        }
+        if self.max_num_features == 0 {
+            return bad("max_num_features must be at least 1");
+        }
+        if self.threads == 0 {
+            return bad("threads must be at least 1");
+        }
+        if self.min_registered == 0 {
+            return bad("min_registered must be at least 1");
+        }
+        Ok(())
+    }
+}
+
+/// The folder one COLMAP run works in. Use a scratch folder, not the task's
+/// staging folder: the database and the linked images are not outputs.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ColmapWorkspace {
+    pub root: PathBuf,
+}
+
+impl ColmapWorkspace {
+    pub fn new(root: impl Into<PathBuf>) -> Self {
+        ColmapWorkspace { root: root.into() }
+    }
+
+    pub fn images_dir(&self) -> PathBuf {
+        self.root.join("images")
+    }
+
+    pub fn database_path(&self) -> PathBuf {
+        self.root.join("database.db")
+    }
+
+    pub fn pairs_path(&self) -> PathBuf {
+        self.root.join("keyframe_pairs.txt")
+    }
+
+    /// Where the mapper writes `0/`, `1/`, ...
+    pub fn sparse_dir(&self) -> PathBuf {
+        self.root.join("sparse")
+    }
+
+    /// Links the frames and the keyframe into `images/` under the names
+    /// [`frame_image_name`] and [`KEYFRAME_IMAGE_NAME`], after checking that
+    /// each is a PNG of the calibrated size (one shared camera needs one
+    /// size). Returns the frames, sorted.
+    pub fn link_images(
+        &self,
+        frames: &[(FrameIndex, PathBuf)],
+        keyframe_image: &Path,
+        intrinsics: &PinholeIntrinsics,
+    ) -> Result<Vec<FrameIndex>, ColmapError> {
+        let dir = self.images_dir();
+        std::fs::create_dir_all(&dir).map_err(|source| ColmapError::Io {
+            path: dir.clone(),
+            source,
+        })?;
+        let mut sorted: Vec<&(FrameIndex, PathBuf)> = frames.iter().collect();
+        sorted.sort_by_key(|(f, _)| *f);
+        if let Some(w) = sorted.windows(2).find(|w| w[0].0 == w[1].0) {
+            return Err(ColmapError::Input {
+                path: w[1].1.clone(),
+                message: format!("frame {} given twice", w[1].0),
+            });
+        }
+        let items = sorted
+            .iter()
+            .map(|(f, p)| (frame_image_name(*f), p.as_path()));
+        for (name, src) in items.chain(std::iter::once((
+            KEYFRAME_IMAGE_NAME.to_string(),
+            keyframe_image,
+        ))) {
+            check_image(src, intrinsics)?;
+            let src = std::fs::canonicalize(src).map_err(|source| ColmapError::Io {
+                path: src.to_path_buf(),
+                source,
+            })?;
+            let dst = dir.join(&name);
+            if dst.symlink_metadata().is_ok() {
+                std::fs::remove_file(&dst).map_err(|source| ColmapError::Io {
+                    path: dst.clone(),
+                    source,
+                })?;
+            }
+            std::os::unix::fs::symlink(&src, &dst).map_err(|source| ColmapError::Io {
+                path: dst.clone(),
+                source,
+            })?;
+        }
+        Ok(sorted.iter().map(|(f, _)| *f).collect())
+    }
+}
+
+fn check_image(path: &Path, k: &PinholeIntrinsics) -> Result<(), ColmapError> {
+    let input = |message: String| ColmapError::Input {
+        path: path.to_path_buf(),
+        message,
+    };
+    if path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(|e| e.to_ascii_lowercase())
+        != Some("png".into())
+    {
+        return Err(input("expected a .png image".into()));
+    }
+    let (w, h) =
+        image::image_dimensions(path).map_err(|e| input(format!("cannot read image size: {e}")))?;
+    if (w, h) != (k.width, k.height) {
+        return Err(input(format!(
+            "image is {w}x{h} but the calibration is for {}x{}",
+            k.width, k.height
+        )));
+    }
+    Ok(())
+}
+
+/// The keyframe-to-frame pairs for `matches_importer --match_type pairs`,
+/// sorted by frame.
+pub fn keyframe_pairs(frames: &[FrameIndex], pairs: &KeyframePairs) -> Vec<(String, String)> {
+    let mut chosen: Vec<FrameIndex> = frames.to_vec();
+    chosen.sort();
+    chosen.dedup();
+    if let KeyframePairs::Nearest {
+        count,
+        around_frame,
+    } = pairs
+    {
+        chosen.sort_by_key(|f| (f.0.abs_diff(around_frame.0), f.0));
+        chosen.truncate(*count as usize);
+        chosen.sort();
+    }
+    chosen
+        .into_iter()
+        .map(|f| (KEYFRAME_IMAGE_NAME.to_string(), frame_image_name(f)))
+        .collect()
+}
+
+/// One COLMAP invocation; `name` is the subcommand, which also names its log.
+#[derive(Debug)]
+pub struct ColmapStep {
+    pub name: &'static str,
+    pub command: Command,
+}
+
+/// Everything one sequence's COLMAP run needs: the files to write first, then
+/// the commands in order. [`prepare`](Self::prepare) writes the files; run
+/// the steps in order, each must exit 0.
+#[derive(Debug)]
+pub struct ColmapPlan {
+    pub workspace: ColmapWorkspace,
+    /// Contents of [`ColmapWorkspace::pairs_path`], if the matcher needs it.
+    pub pairs_file: Option<String>,
+    pub steps: Vec<ColmapStep>,
+}
+
+impl ColmapPlan {
+    /// Writes the pairs file and creates the mapper's output folder (which
+    /// COLMAP requires to exist). The image folder must already be filled
+    /// ([`ColmapWorkspace::link_images`]).
+    pub fn prepare(&self) -> Result<(), ColmapError> {
+        let ws = &self.workspace;
+        if let Some(text) = &self.pairs_file {
+            let path = ws.pairs_path();
+            std::fs::write(&path, text).map_err(|source| ColmapError::Io { path, source })?;
+        }
+        let sparse = ws.sparse_dir();
+        std::fs::create_dir_all(&sparse).map_err(|source| ColmapError::Io {
+            path: sparse,
+            source,
+        })
+    }
+}
+
+/// Builds the COLMAP run of one sequence: feature extraction with one shared
+/// PINHOLE camera seeded from `seed` (converted to COLMAP's pixel-centre
+/// convention), matching, the keyframe pairs, and incremental mapping.
+pub fn plan_colmap(
+    program: &Path,
+    version: ColmapVersion,
+    params: &ColmapParams,
+    workspace: &ColmapWorkspace,
+    seed: &PinholeIntrinsics,
+    frames: &[FrameIndex],
+) -> Result<ColmapPlan, ColmapError> {
+    params.validate()?;
+    if frames.is_empty() {
+        return Err(ColmapError::Params(
+            "a sequence needs at least one frame".into(),
+        ));
+    }
+    let prefix = version.option_prefix();
+    let threads = params.threads.to_string();
+    let (pe, pm) = (prefix.extraction, prefix.matching);
+    let db = workspace.database_path();
+    let base = |name: &'static str| {
+        let mut c = Command::new(program);
+        c.arg(name)
+            .args(["--log_to_stderr", "1"])
+            .arg("--database_path")
+            .arg(&db);
+        c
+    };
+    let flag = |b: bool| if b { "1" } else { "0" };
+    let matching_opts = |c: &mut Command| {
+        c.arg(format!("--{pm}.use_gpu"))
+            .arg("0")
+            .arg(format!("--{pm}.num_threads"))
+            .arg(&threads);
+    };
+
+    let mut steps = Vec::new();
+    let camera: Vec<String> = seed.to_colmap().iter().map(|v| v.to_string()).collect();
+    let mut extract = base("feature_extractor");
+    extract
+        .arg("--image_path")
+        .arg(workspace.images_dir())
+        .args([
+            "--ImageReader.single_camera",
+            "1",
+            "--ImageReader.camera_model",
+            "PINHOLE",
+        ])
+        .arg("--ImageReader.camera_params")
+        .arg(camera.join(","))
+        .arg(format!("--{pe}.use_gpu"))
+        .arg("0")
+        .arg(format!("--{pe}.num_threads"))
+        .arg(&threads)
+        .arg("--SiftExtraction.first_octave")
+        .arg(params.first_octave.to_string())
+        .arg("--SiftExtraction.max_num_features")
+        .arg(params.max_num_features.to_string());
+    steps.push(ColmapStep {
+        name: "feature_extractor",
+        command: extract,
+    });
+
+    let mut pairs_file = None;
+    match params.matcher {
+        Matcher::Sequential => {
+            let mut seq = base("sequential_matcher");
+            matching_opts(&mut seq);
+            seq.arg("--SequentialMatching.overlap")
+                .arg(params.overlap.to_string())
+                .args([
+                    "--SequentialMatching.quadratic_overlap",
+                    flag(params.quadratic_overlap),
+                ])
+                .args([
+                    "--SequentialMatching.loop_detection",
+                    flag(params.loop_detection),
+                ]);
+            if let (true, Some(path)) = (params.loop_detection, &params.vocab_tree_path) {
+                seq.arg("--SequentialMatching.vocab_tree_path").arg(path);
+            }
+            steps.push(ColmapStep {
+                name: "sequential_matcher",
+                command: seq,
+            });
+
+            let pairs = keyframe_pairs(frames, &params.keyframe_pairs);
+            pairs_file = Some(pairs.iter().map(|(a, b)| format!("{a} {b}\n")).collect());
+            let mut import = base("matches_importer");
+            import
+                .arg("--match_list_path")
+                .arg(workspace.pairs_path())
+                .args(["--match_type", "pairs"]);
+            matching_opts(&mut import);
+            steps.push(ColmapStep {
+                name: "matches_importer",
+                command: import,
+            });
+        }
+        Matcher::Exhaustive => {
+            // Exhaustive matching already covers every keyframe pair.
+            let mut ex = base("exhaustive_matcher");
+            matching_opts(&mut ex);
+            steps.push(ColmapStep {
+                name: "exhaustive_matcher",
+                command: ex,
+            });
+        }
+    }
+
+    let mut mapper = base("mapper");
+    mapper
+        .arg("--image_path")
+        .arg(workspace.images_dir())
+        .arg("--output_path")
+        .arg(workspace.sparse_dir())
+        .arg("--Mapper.num_threads")
+        .arg(&threads)
+        .args(["--Mapper.ba_refine_focal_length", flag(params.refine_focal)])
+        .args([
+            "--Mapper.ba_refine_principal_point",
+            flag(params.refine_principal_point),
+        ])
+        .args(["--Mapper.ba_refine_extra_params", "0"]);
+    steps.push(ColmapStep {
+        name: "mapper",
+        command: mapper,
+    });
+
+    Ok(ColmapPlan {
+        workspace: workspace.clone(),
+        pairs_file,
+        steps,
+    })
+}
+
+/// The argv of a command, for provenance and tests.
+pub fn argv(cmd: &Command) -> Vec<OsString> {
+    std::iter::once(cmd.get_program().to_owned())
+        .chain(cmd.get_args().map(|a| a.to_owned()))
+        .collect()
+}
+
+/// Wall time of one step of [`run_plan`].
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct StepTiming {
+    pub name: &'static str,
+    pub seconds: f64,
+}
+
+/// Runs a plan without the engine (tests, benchmarks): prepares it, then runs
+/// each step with stdout and stderr captured to `log_dir/<step>.log`. A step
+/// that exits non-zero fails with the tail of its log.
+pub fn run_plan(plan: &mut ColmapPlan, log_dir: &Path) -> Result<Vec<StepTiming>, ColmapError> {
+    plan.prepare()?;
+    std::fs::create_dir_all(log_dir).map_err(|source| ColmapError::Io {
+        path: log_dir.to_path_buf(),
+        source,
+    })?;
+    let mut timings = Vec::new();
+    for step in &mut plan.steps {
+        let log = log_dir.join(format!("{}.log", step.name));
+        let file = std::fs::File::create(&log).map_err(|source| ColmapError::Io {
+            path: log.clone(),
+            source,
+        })?;
+        let err_file = file.try_clone().map_err(|source| ColmapError::Io {
+            path: log.clone(),
+            source,
+        })?;
+        let start = Instant::now();
+        let status = step
+            .command
+            .stdin(Stdio::null())
+            .stdout(file)
+            .stderr(err_file)
+            .status()
+            .map_err(|source| ColmapError::Spawn {
+                program: PathBuf::from(step.command.get_program()),
+                source,
+            })?;
+        timings.push(StepTiming {
+            name: step.name,
+            seconds: start.elapsed().as_secs_f64(),
+        });
+        if !status.success() {
+            let text = std::fs::read_to_string(&log).unwrap_or_default();
+            return Err(ColmapError::Failed {
+                step: step.name,
+                status: status
+                    .code()
+                    .map_or("a signal".to_string(), |c| format!("status {c}")),
+                log,
+                tail: log_tail(&text, 15),
+            });
+        }
+    }
+    Ok(timings)
+}
+
+/// The last `n` lines of a log.
+pub fn log_tail(text: &str, n: usize) -> String {
+    let lines: Vec<&str> = text.lines().collect();
+    lines[lines.len().saturating_sub(n)..].join("\n")
+}
+
+/// Features per image from a `feature_extractor` log (`Name: ...` followed
+/// by `Features: N`; glog prefixes are ignored). COLMAP does not fail on an
+/// image without features (black or textureless frames), so this is how
+/// such frames are told apart from frames the mapper could not register.
+pub fn feature_counts_from_log(log: &str) -> BTreeMap<String, usize> {
+    let mut counts = BTreeMap::new();
+    let mut name: Option<String> = None;
+    for line in log.lines() {
+        if let Some(i) = line.find("Name:") {
+            name = Some(line[i + 5..].trim().to_string());
+        } else if let Some(i) = line.find("Features:")
+            && let (Some(n), Ok(count)) = (name.take(), line[i + 9..].trim().parse::<usize>())
+        {
+            counts.insert(n, count);
+        }
+    }
+    counts
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn seed() -> PinholeIntrinsics {
+        PinholeIntrinsics {
+            width: 1280,
+            height: 1024,
+            fx: 1035.30811,
+            fy: 1035.08765,
+            cx: 596.955017,
+            cy: 520.410034,
+        }
+    }
+
+    fn args_of(step: &ColmapStep) -> Vec<String> {
+        argv(&step.command)
+            .iter()
+            .map(|a| a.to_string_lossy().into_owned())
+            .collect()
+    }
+
+    /// The value following `--flag` in a step's argv.
+    fn value(step: &ColmapStep, flag: &str) -> Option<String> {
+        let a = args_of(step);
+        a.iter().position(|x| x == flag).map(|i| a[i + 1].clone())
+    }
+
+    fn frames(n: u32) -> Vec<FrameIndex> {
+        (0..n).map(FrameIndex).collect()
+    }
+
+    #[test]
+    fn parses_versions_of_all_header_styles() {
+        let v38 = "COLMAP 3.8 -- Structure-from-Motion and Multi-View Stereo\n              (Commit Unknown on Unknown without CUDA)\n";
+        assert_eq!(ColmapVersion::parse(v38), Some(ColmapVersion::new(3, 8, 0)));
+        let v313 = "I20260221 20:49:56.229118 18720 option_manager.cc:937] COLMAP 3.13.0 (Commit 0b31f98 on 2025-11-07 without CUDA)\n";
+        assert_eq!(
+            ColmapVersion::parse(v313),
+            Some(ColmapVersion::new(3, 13, 0))
+        );
+        let dev = "COLMAP 3.14.0.dev0 -- Structure-from-Motion and Multi-View Stereo";
+        assert_eq!(
+            ColmapVersion::parse(dev),
+            Some(ColmapVersion::new(3, 14, 0))
+        );
+        assert_eq!(
+            ColmapVersion::parse("COLMAP 4.0.4"),
+            Some(ColmapVersion::new(4, 0, 4))
+        );
+        assert_eq!(
+            ColmapVersion::parse("COLMAP -- no number here\nusage: ..."),
+            None
+        );
+        assert_eq!(ColmapVersion::parse("colmap: command not found"), None);
+    }
+
+    #[test]
+    fn option_prefix_follows_the_rename() {
+        let sift = OptionPrefix {
+            extraction: "SiftExtraction",
+            matching: "SiftMatching",
+        };
+        let feature = OptionPrefix {
+            extraction: "FeatureExtraction",
+            matching: "FeatureMatching",
+        };
+        assert_eq!(ColmapVersion::new(3, 8, 0).option_prefix(), sift);
+        assert_eq!(ColmapVersion::new(3, 12, 6).option_prefix(), sift);
+        assert_eq!(ColmapVersion::new(3, 13, 0).option_prefix(), feature);
+        assert_eq!(ColmapVersion::new(4, 0, 4).option_prefix(), feature);
+    }
+
+    #[test]
+    fn probes_the_installed_colmap() {
+        let v = ColmapVersion::probe(Path::new("colmap")).unwrap();
+        assert_eq!(
+            v.option_prefix().extraction,
+            "SiftExtraction",
+            "installed colmap is {v}"
+        );
+        let missing = ColmapVersion::probe(Path::new("/nonexistent/colmap")).unwrap_err();
+        assert!(matches!(missing, ColmapError::Spawn { .. }), "{missing}");
+    }
+
+    #[test]
+    fn plan_for_colmap_3_8_uses_sift_names_and_seeded_pinhole() {
+        let ws = ColmapWorkspace::new("/w");
+        let plan = plan_colmap(
+            Path::new("colmap"),
+            ColmapVersion::new(3, 8, 0),
+            &ColmapParams::default(),
+            &ws,
+            &seed(),
+            &frames(4),
+        )
+        .unwrap();
+        let names: Vec<&str> = plan.steps.iter().map(|s| s.name).collect();
+        assert_eq!(
+            names,
+            [
+                "feature_extractor",
+                "sequential_matcher",
+                "matches_importer",
+                "mapper"
+            ]
+        );
+        let fe = &plan.steps[0];
+        assert_eq!(args_of(fe)[1], "feature_extractor");
+        // OpenCV cx 596.955017 becomes COLMAP's 597.455017.
+        assert_eq!(
+            value(fe, "--ImageReader.camera_params").unwrap(),
+            "1035.30811,1035.08765,597.455017,520.910034"
+        );
+        assert_eq!(value(fe, "--ImageReader.single_camera").unwrap(), "1");
+        assert_eq!(value(fe, "--SiftExtraction.use_gpu").unwrap(), "0");
+        assert_eq!(value(fe, "--SiftExtraction.num_threads").unwrap(), "2");
+        assert_eq!(value(fe, "--SiftExtraction.first_octave").unwrap(), "0");
+        assert_eq!(value(fe, "--log_to_stderr").unwrap(), "1");
+        let sm = &plan.steps[1];
+        assert_eq!(value(sm, "--SiftMatching.use_gpu").unwrap(), "0");
+        assert_eq!(value(sm, "--SequentialMatching.overlap").unwrap(), "10");
+        assert_eq!(
+            value(sm, "--SequentialMatching.loop_detection").unwrap(),
+            "0"
+        );
+        let mi = &plan.steps[2];
+        assert_eq!(
+            value(mi, "--match_list_path").unwrap(),
+            "/w/keyframe_pairs.txt"
+        );
+        assert_eq!(value(mi, "--match_type").unwrap(), "pairs");
+        assert_eq!(value(mi, "--SiftMatching.use_gpu").unwrap(), "0");
+        let map = &plan.steps[3];
+        assert_eq!(value(map, "--output_path").unwrap(), "/w/sparse");
+        assert_eq!(value(map, "--Mapper.ba_refine_focal_length").unwrap(), "1");
+        assert_eq!(
+            value(map, "--Mapper.ba_refine_principal_point").unwrap(),
+            "1"
+        );
+        assert_eq!(value(map, "--Mapper.ba_refine_extra_params").unwrap(), "0");
+        assert_eq!(value(map, "--Mapper.num_threads").unwrap(), "2");
+        let pairs = plan.pairs_file.unwrap();
+        assert_eq!(
+            pairs.lines().next().unwrap(),
+            "keyframe.png frame000000.png"
+        );
+        assert_eq!(pairs.lines().count(), 4);
+    }
+
+    #[test]
+    fn plan_for_colmap_3_13_uses_feature_names_but_keeps_sift_options() {
+        let ws = ColmapWorkspace::new("/w");
+        let params = ColmapParams {
+            matcher: Matcher::Exhaustive,
+            threads: 8,
+            ..Default::default()
+        };
+        let plan = plan_colmap(
+            Path::new("colmap"),
+            ColmapVersion::new(3, 13, 0),
+            &params,
+            &ws,
+            &seed(),
+            &frames(4),
+        )
+        .unwrap();
+        let names: Vec<&str> = plan.steps.iter().map(|s| s.name).collect();
+        assert_eq!(names, ["feature_extractor", "exhaustive_matcher", "mapper"]);
+        assert!(plan.pairs_file.is_none());
+        let fe = &plan.steps[0];
+        assert_eq!(value(fe, "--FeatureExtraction.use_gpu").unwrap(), "0");
+        assert_eq!(value(fe, "--FeatureExtraction.num_threads").unwrap(), "8");
+        assert_eq!(
+            value(fe, "--SiftExtraction.max_num_features").unwrap(),
+            "4096"
+        );
+        assert!(value(fe, "--SiftExtraction.use_gpu").is_none());
+        assert_eq!(
+            value(&plan.steps[1], "--FeatureMatching.use_gpu").unwrap(),
+            "0"
+        );
+        assert!(value(&plan.steps[1], "--SiftMatching.use_gpu").is_none());
+    }
+
+    #[test]
+    fn nearest_pairs_surround_a_keyframe_in_the_middle() {
+        let pairs = keyframe_pairs(
+            &frames(20),
+            &KeyframePairs::Nearest {
+                count: 5,
+                around_frame: FrameIndex(9),
+            },
+        );
+        let partners: Vec<&str> = pairs.iter().map(|(_, b)| b.as_str()).collect();
+        assert_eq!(
+            partners,
+            [
+                "frame000007.png",
+                "frame000008.png",
+                "frame000009.png",
+                "frame000010.png",
+                "frame000011.png"
+            ]
+        );
+        assert!(pairs.iter().all(|(a, _)| a == KEYFRAME_IMAGE_NAME));
+        let all = keyframe_pairs(&[FrameIndex(3), FrameIndex(1)], &KeyframePairs::All);
+        assert_eq!(all[0].1, "frame000001.png");
+    }
+
+    #[test]
+    fn params_deserialise_with_defaults_and_reject_unknown_fields() {
+        let p: ColmapParams = toml::from_str(
+            "overlap = 7\nrefine_focal = false\nkeyframe_pairs = { nearest = { count = 30, around_frame = 120 } }\n",
+        )
+        .unwrap();
+        assert_eq!(p.overlap, 7);
+        assert!(!p.refine_focal && p.refine_principal_point);
+        assert_eq!(
+            p.keyframe_pairs,
+            KeyframePairs::Nearest {
+                count: 30,
+                around_frame: FrameIndex(120)
+            }
+        );
+        assert!(toml::from_str::<ColmapParams>("overlapp = 7\n").is_err());
+        let json = serde_json::to_value(ColmapParams::default()).unwrap();
+        assert_eq!(json["keyframe_pairs"], "all");
+        assert_eq!(json["matcher"], "sequential");
+    }
+
+    #[test]
+    fn invalid_params_are_refused() {
+        let check = |p: ColmapParams| matches!(p.validate(), Err(ColmapError::Params(_)));
+        assert!(check(ColmapParams {
+            overlap: 0,
+            ..Default::default()
+        }));
+        assert!(check(ColmapParams {
+            loop_detection: true,
+            ..Default::default()
+        }));
+        assert!(check(ColmapParams {
+            threads: 0,
+            ..Default::default()
+        }));
+        assert!(check(ColmapParams {
+            keyframe_pairs: KeyframePairs::Nearest {
+                count: 0,
+                around_frame: FrameIndex(0)
+            },
+            ..Default::default()
+        }));
+        assert!(
+            ColmapParams {
+                loop_detection: true,
+                vocab_tree_path: Some("vt.bin".into()),
+                ..Default::default()
+            }
+            .validate()
+            .is_ok()
+        );
+    }
+
+    #[test]
+    fn feature_counts_parse_both_log_styles() {
+        let log = "Processed file [1/2]\n  Name:            frame000000.png\n  Dimensions:      320 x 256\n  Features:        207\n\
+                   I2026 feature_extraction.cc:1] Name:            keyframe.png\nI2026 feature_extraction.cc:2] Features:        0\n";
+        let counts = feature_counts_from_log(log);
+        assert_eq!(counts.get("frame000000.png"), Some(&207));
+        assert_eq!(counts.get("keyframe.png"), Some(&0));
+        assert_eq!(counts.len(), 2);
+    }
+
+    #[test]
+    fn log_tail_keeps_last_lines() {
+        assert_eq!(log_tail("a\nb\nc\n", 2), "b\nc");
+        assert_eq!(log_tail("a", 5), "a");
+    }
+
+    #[test]
+    fn link_images_checks_size_and_names_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let small = dir.path().join("small.png");
+        image::RgbImage::new(8, 4).save(&small).unwrap();
+        let k = PinholeIntrinsics {
+            width: 8,
+            height: 4,
+            fx: 10.0,
+            fy: 10.0,
+            cx: 3.5,
+            cy: 1.5,
+        };
+        let ws = ColmapWorkspace::new(dir.path().join("ws"));
+        let got = ws
+            .link_images(
+                &[
+                    (FrameIndex(2), small.clone()),
+                    (FrameIndex(1), small.clone()),
+                ],
+                &small,
+                &k,
+            )
+            .unwrap();
+        assert_eq!(got, [FrameIndex(1), FrameIndex(2)]);
+        assert!(ws.images_dir().join("frame000002.png").exists());
+        assert!(ws.images_dir().join(KEYFRAME_IMAGE_NAME).exists());
+        let wrong = PinholeIntrinsics { width: 16, ..k };
+        let err = ws
+            .link_images(&[(FrameIndex(1), small.clone())], &small, &wrong)
+            .unwrap_err();
+        assert!(
+            err.to_string().contains("small.png") && err.to_string().contains("8x4"),
+            "{err}"
+        );
+        let twice = ws.link_images(
+            &[
+                (FrameIndex(1), small.clone()),
+                (FrameIndex(1), small.clone()),
+            ],
+            &small,
+            &k,
+        );
+        assert!(matches!(twice, Err(ColmapError::Input { .. })));
+    }
+}
