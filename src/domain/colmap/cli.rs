@@ -14,7 +14,6 @@
 //! `/tmp` unless `--log_to_stderr 1`.
 
 use std::collections::BTreeMap;
-use std::ffi::OsString;
 use std::fmt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -528,13 +527,6 @@ pub fn plan_colmap(
     })
 }
 
-/// The argv of a command, for provenance and tests.
-pub fn argv(cmd: &Command) -> Vec<OsString> {
-    std::iter::once(cmd.get_program().to_owned())
-        .chain(cmd.get_args().map(|a| a.to_owned()))
-        .collect()
-}
-
 /// Wall time of one step of [`run_plan`].
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct StepTiming {
@@ -630,6 +622,12 @@ mod tests {
             cx: 596.955017,
             cy: 520.410034,
         }
+    }
+
+    fn argv(cmd: &Command) -> Vec<std::ffi::OsString> {
+        std::iter::once(cmd.get_program().to_owned())
+            .chain(cmd.get_args().map(|a| a.to_owned()))
+            .collect()
     }
 
     fn args_of(step: &ColmapStep) -> Vec<String> {

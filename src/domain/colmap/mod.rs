@@ -35,7 +35,7 @@ pub use cli::{
 };
 pub use model::{Camera, CameraModel, Image, Model, ModelError, Point2D, Point3D, TrackElement};
 
-use crate::domain::geometry::{PinholeIntrinsics, Rigid3};
+use crate::domain::geometry::Rigid3;
 use crate::domain::types::FrameIndex;
 
 /// The keyframe's image name inside COLMAP's image folder.
@@ -146,20 +146,6 @@ pub struct RegisteredSequence {
 impl RegisteredSequence {
     pub fn keyframe(&self) -> &Image {
         &self.model.images[&self.keyframe_image_id]
-    }
-
-    /// The keyframe camera's refined intrinsics in scaredc's (OpenCV) pixel
-    /// convention.
-    pub fn keyframe_intrinsics(&self) -> Result<PinholeIntrinsics, ColmapError> {
-        let cam = &self.model.cameras[&self.keyframe().camera_id];
-        cam.pinhole().ok_or_else(|| ColmapError::Input {
-            path: self.model_dir.clone(),
-            message: format!(
-                "camera {} is {}, expected PINHOLE",
-                cam.camera_id,
-                cam.model.name()
-            ),
-        })
     }
 
     /// Each registered frame's `cam_from_world` in model units.
@@ -492,7 +478,15 @@ mod tests {
         let tmp = tempfile::tempdir().unwrap();
         // 12 frames stepping 24 px right; the keyframe sits between frames 5 and 6.
         let views = crop_path_views(tmp.path(), 12, false, false);
-        let (seq, _dir) = run(&views, &crop_params());
+        // Explicit pairs with the frames around it (it sorts after frame 11).
+        let params = ColmapParams {
+            keyframe_pairs: KeyframePairs::Nearest {
+                count: 4,
+                around_frame: FrameIndex(6),
+            },
+            ..crop_params()
+        };
+        let (seq, _dir) = run(&views, &params);
         let seq = seq.unwrap();
         assert_eq!(
             seq.frame_image_ids.len(),
