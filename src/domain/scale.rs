@@ -1,11 +1,14 @@
 //! Metric scale of a COLMAP reconstruction from the keyframe's structured-light
 //! depth, and the metric poses that follow.
 //!
-//! SCARED-C (Han et al., Sec. 3.2 "Scale Recovery"): project the sparse
-//! points seen by the keyframe through the keyframe's COLMAP pose to get
-//! unscaled depths D̂, read the metric depth D of the keyframe depth map at
-//! the same pixels, and take s = median(D / D̂) (eq. 1). Metric poses keep
-//! the rotation and scale the translation, T_i = (R_i, s t_i) (eq. 2).
+//! SCARED-C (Han et al., "SCARED-C: Corrected Camera Poses for Endoscopic
+//! Depth Estimation", Sec. 2.2 "Scale Recovery"): project the sparse points
+//! seen by the keyframe through the keyframe's COLMAP pose to get unscaled
+//! depths D̂, read the metric depth D of the keyframe depth map at the same
+//! pixels, and take s = median(D / D̂) (eq. 1). Metric poses keep the
+//! rotation and scale the translation, T_i = (R_i, s t_i) (eq. 2). The paper
+//! writes T_i camera-to-world with t_i the camera centre; scaling the centre
+//! or the `cam_from_world` translation by s is the same (t = -R C).
 //!
 //! Beyond the paper, points are filtered before the median (short tracks,
 //! high reprojection error, ratios more than `mad_k` scaled MADs from the
@@ -304,7 +307,8 @@ pub fn recover_scale(
         let median_all = quantile(&sorted, 0.5);
         // The floor keeps exactly consistent ratios (MAD ~ 0) from being
         // split by the rounding of the f32 depth map.
-        let limit = (params.mad_k * 1.4826 * mad(&sorted, median_all)).max(MAD_FLOOR * median_all.abs());
+        let limit =
+            (params.mad_k * 1.4826 * mad(&sorted, median_all)).max(MAD_FLOOR * median_all.abs());
         let before = samples.len();
         samples.retain(|s| (s.0 - median_all).abs() <= limit);
         rejected.outlier_ratio = before - samples.len();
@@ -799,7 +803,10 @@ mod tests {
         // depth map; with a MAD of ~1e-16 the MAD test used to reject some
         // of them as outliers.
         let scene = Scene::new(&grid(5), 3.0);
-        let p = ScaleParams { min_points: 5, ..Default::default() };
+        let p = ScaleParams {
+            min_points: 5,
+            ..Default::default()
+        };
         let rec = scene.recover(&p).unwrap();
         assert_eq!(rec.diagnostics.rejected.outlier_ratio, 0);
         assert_eq!(rec.diagnostics.points_used, 5);
