@@ -12,3 +12,6 @@ pub mod scared;
 pub mod video;
 pub mod release;
 pub mod layout;
+pub mod colmap;
+pub mod scale;
+pub mod pose_eval;
