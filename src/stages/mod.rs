@@ -9,6 +9,8 @@
 pub mod sequence;
 pub mod command;
 pub mod frames;
+pub mod colmap;
+pub mod scale;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -47,7 +49,10 @@ pub trait StageKind: Send + Sync {
 
 /// Every stage kind scaredc knows. Adding a kind is one line here.
 pub fn registry() -> Vec<Box<dyn StageKind>> {
-    vec![Box::new(command::CommandStage), Box::new(frames::FramesStage)]
+    vec![Box::new(command::CommandStage), Box::new(frames::FramesStage),
+        Box::new(colmap::ColmapStage),
+        Box::new(scale::ScaleStage),
+    ]
 }
 
 /// Version probes of the external tools builtin stages run; the engine runs
