@@ -1,0 +1,340 @@
+//! Ray casting of the synthetic tissue into distorted SCARED cameras.
+//!
+//! Each output pixel is undistorted to a ray exactly (Newton's method on
+//! OpenCV's Brown-Conrady model), so the images carry the calibration's real
+//! distortion. Rays are intersected with the height field by conservative
+//! marching in the spirit of sphere tracing (Hart, "Sphere tracing", The Visual
+//! Computer 1996): along a ray `p(t) = o + t d` the gap `g(t) = p_z - f(p_xy)`
+//! changes no faster than `d_z + L |d_xy|` where `L` bounds the slope, so a
+//! step of `-g / (d_z + L |d_xy|)` cannot cross the surface and the *first*
+//! hit (the visible one at occlusion edges) is found. Near the surface a
+//! Newton step and an Illinois regula-falsi bracket finish the root.
+//!
+//! Sub-pixel care: the texture is sampled through its mipmap at the pixel's
+//! footprint from ray differentials (Igehy, "Tracing ray differentials",
+//! SIGGRAPH 1999), and pixels at depth discontinuities are re-rendered with
+//! 2x2 supersampling so occlusion edges are anti-aliased.
+//!
+//! The true depth of a pixel is the camera-frame Z of the surface hit by the
+//! ray through the pixel centre. Rows render in parallel with rayon; every
+//! pixel is a pure function of its inputs, so output does not depend on
+//! scheduling.
+
+use super::rng::hash_gaussian;
+use super::scene::{Scene, Surface};
+use crate::domain::geometry::{Distortion, PinholeIntrinsics, Rigid3};
+use crate::domain::types::{DepthMap, Grid, RgbImage};
+use nalgebra::{Vector2, Vector3};
+use rayon::prelude::*;
+
+/// Undistorts OpenCV-normalised distorted coordinates (x_d, y_d) to the ideal
+/// pinhole coordinates (x, y) with `distortion.distort(x, y) = (x_d, y_d)`.
+///
+/// Newton's method with the analytic Jacobian: SCARED's distortion is mild
+/// (|k1| < 0.01), so three or four iterations reach machine precision.
+pub fn undistort(distortion: &Distortion, xd: f64, yd: f64) -> (f64, f64) {
+    let Distortion { k1, k2, p1, p2, k3 } = *distortion;
+    let (mut x, mut y) = (xd, yd);
+    for _ in 0..20 {
+        let (fx, fy) = distortion.distort(x, y);
+        let (ex, ey) = (fx - xd, fy - yd);
+        if ex.abs().max(ey.abs()) < 1e-15 {
+            break;
+        }
+        let r2 = x * x + y * y;
+        let radial = 1.0 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2;
+        let dradial = k1 + 2.0 * k2 * r2 + 3.0 * k3 * r2 * r2; // d radial / d r2
+        let j11 = radial + 2.0 * x * x * dradial + 2.0 * p1 * y + 6.0 * p2 * x;
+        let j12 = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y;
+        let j21 = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y;
+        let j22 = radial + 2.0 * y * y * dradial + 6.0 * p1 * y + 2.0 * p2 * x;
+        let det = j11 * j22 - j12 * j21;
+        x -= (j22 * ex - j12 * ey) / det;
+        y -= (j11 * ey - j21 * ex) / det;
+    }
+    (x, y)
+}
+
+/// A distorted camera: intrinsics, distortion and the precomputed ray of
+/// every pixel centre (undistorted normalised coordinates, ray = (x, y, 1)).
+pub struct CameraModel {
+    pub intrinsics: PinholeIntrinsics,
+    pub distortion: Distortion,
+    rays: Vec<[f64; 2]>,
+}
+
+impl CameraModel {
+    pub fn new(intrinsics: PinholeIntrinsics, distortion: Distortion) -> Self {
+        let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
+        let mut rays = vec![[0.0; 2]; w * h];
+        rays.par_chunks_mut(w).enumerate().for_each(|(v, row)| {
+            for (u, r) in row.iter_mut().enumerate() {
+                *r = Self::ray_at(&intrinsics, &distortion, u as f64, v as f64);
+            }
+        });
+        CameraModel { intrinsics, distortion, rays }
+    }
+
+    fn ray_at(k: &PinholeIntrinsics, d: &Distortion, u: f64, v: f64) -> [f64; 2] {
+        let (x, y) = undistort(d, (u - k.cx) / k.fx, (v - k.cy) / k.fy);
+        [x, y]
+    }
+
+    /// Ray (x, y, 1) of pixel centre (u, v): a point at depth Z is Z * ray.
+    #[inline]
+    pub fn ray(&self, u: u32, v: u32) -> Vector3<f64> {
+        let [x, y] = self.rays[v as usize * self.intrinsics.width as usize + u as usize];
+        Vector3::new(x, y, 1.0)
+    }
+
+    /// Ray through any sub-pixel position.
+    pub fn ray_subpixel(&self, u: f64, v: f64) -> Vector3<f64> {
+        let [x, y] = Self::ray_at(&self.intrinsics, &self.distortion, u, v);
+        Vector3::new(x, y, 1.0)
+    }
+
+    /// Distorted pixel position of a camera-frame point (OpenCV's
+    /// projectPoints), or `None` behind the camera.
+    pub fn project(&self, x_in_cam: &Vector3<f64>) -> Option<Vector2<f64>> {
+        if x_in_cam.z <= 0.0 {
+            return None;
+        }
+        let (xd, yd) = self.distortion.distort(x_in_cam.x / x_in_cam.z, x_in_cam.y / x_in_cam.z);
+        let k = &self.intrinsics;
+        Some(Vector2::new(k.fx * xd + k.cx, k.fy * yd + k.cy))
+    }
+}
+
+/// Where a ray meets the surface.
+#[derive(Clone, Copy, Debug)]
+pub struct Hit {
+    /// Ray parameter: the hit is `origin + t * dir`.
+    pub t: f64,
+    pub point: Vector3<f64>,
+    /// Unit normal on the side the ray came from.
+    pub normal: Vector3<f64>,
+}
+
+const MAX_STEPS: usize = 400;
+/// Gap (mm) below which the ray is on the surface.
+const HIT_EPS_MM: f64 = 1e-6;
+/// Below this gap (mm) Newton steps take over from conservative ones.
+const NEWTON_ZONE_MM: f64 = 0.3;
+
+/// First intersection of the ray `origin + t dir` (t > 0) with the surface.
+/// `dir` must point forward into the scene (`dir.z > 0`); the scene is a
+/// height field seen from below.
+pub fn cast(scene: &Scene, origin: &Vector3<f64>, dir: &Vector3<f64>) -> Option<Hit> {
+    let s = &scene.surface;
+    if dir.z <= 0.0 {
+        return None;
+    }
+    let dxy = Vector2::new(dir.x, dir.y);
+    let dxy_norm = dxy.norm();
+    let gap = |t: f64| {
+        let p = origin + dir * t;
+        let h = s.sample(Vector2::new(p.x, p.y));
+        (p.z - h.z, dir.z - h.grad.dot(&dxy), p)
+    };
+    let mut t = ((s.z_min - origin.z) / dir.z).max(0.0);
+    let (mut g, mut dg, mut p) = gap(t);
+    if g >= 0.0 {
+        // Origin under the surface: the camera is inside the tissue.
+        return None;
+    }
+    let max_xy_step = if dxy_norm > 0.0 { Surface::SAFE_RADIUS_MM / dxy_norm } else { f64::INFINITY };
+    for _ in 0..MAX_STEPS {
+        if g > -HIT_EPS_MM {
+            return Some(finish(scene, origin, dir, t));
+        }
+        let bound = dir.z + s.slope_bound(Vector2::new(p.x, p.y)) * dxy_norm;
+        let safe = (-g / bound).min(max_xy_step);
+        let step = if -g < NEWTON_ZONE_MM && dg > 0.0 { (-g / dg).max(safe) } else { safe };
+        let t_next = t + step;
+        let (g_next, dg_next, p_next) = gap(t_next);
+        if g_next >= 0.0 {
+            return Some(finish(scene, origin, dir, illinois(&gap, t, g, t_next, g_next)));
+        }
+        (t, g, dg, p) = (t_next, g_next, dg_next, p_next);
+    }
+    None
+}
+
+/// Root of the gap in [a, b] with g(a) < 0 <= g(b) (Illinois regula falsi).
+fn illinois(gap: &impl Fn(f64) -> (f64, f64, Vector3<f64>), mut a: f64, mut ga: f64, mut b: f64, mut gb: f64) -> f64 {
+    let mut side = 0;
+    for _ in 0..60 {
+        let c = (a * gb - b * ga) / (gb - ga);
+        let gc = gap(c).0;
+        if gc.abs() < HIT_EPS_MM || (b - a).abs() < 1e-9 {
+            return c;
+        }
+        if gc < 0.0 {
+            (a, ga) = (c, gc);
+            if side == -1 {
+                gb *= 0.5;
+            }
+            side = -1;
+        } else {
+            (b, gb) = (c, gc);
+            if side == 1 {
+                ga *= 0.5;
+            }
+            side = 1;
+        }
+    }
+    0.5 * (a + b)
+}
+
+fn finish(scene: &Scene, origin: &Vector3<f64>, dir: &Vector3<f64>, t: f64) -> Hit {
+    let p = origin + dir * t;
+    let h = scene.surface.sample(Vector2::new(p.x, p.y));
+    // The surface z = f(x, y) seen from below: the camera-side normal.
+    let normal = Vector3::new(h.grad.x, h.grad.y, -1.0).normalize();
+    Hit { t, point: Vector3::new(p.x, p.y, h.z), normal }
+}
+
+/// Lighting and sensor model.
+#[derive(Clone, Copy, Debug)]
+pub struct Shading {
+    /// The endoscope's light source, in the world frame.
+    pub light: Vector3<f64>,
+    /// Per-image noise stream.
+    pub noise_key: u64,
+    /// Sensor noise standard deviation (8-bit levels).
+    pub noise_sigma: f64,
+}
+
+// Endoscope light: Lambert diffuse plus a mild Blinn-Phong highlight (Blinn,
+// "Models of light reflection for computer synthesized pictures", SIGGRAPH
+// 1977), with a gentle falloff with distance (real endoscopes' auto exposure
+// hides most of the inverse-square law).
+const AMBIENT: f64 = 0.35;
+const DIFFUSE: f64 = 0.8;
+const SPECULAR: f64 = 70.0;
+const SHININESS: i32 = 60;
+const FALLOFF_REF_MM: f64 = 85.0;
+const FALLOFF_EXP: f64 = 0.7;
+
+/// One rendered camera view.
+pub struct View {
+    pub rgb: RgbImage,
+    /// Camera-frame Z (mm) at each pixel centre, 0 where the ray misses.
+    pub depth: DepthMap,
+    /// Cosine between the surface normal and the reversed ray (0 on a miss).
+    pub cos_incidence: Grid<f32>,
+}
+
+/// A pixel before noise: colour (0-255 floats), depth, incidence.
+#[derive(Clone, Copy)]
+struct Sample {
+    rgb: [f64; 3],
+    depth: f64,
+    cos_incidence: f64,
+}
+
+const MISS: Sample = Sample { rgb: [0.0; 3], depth: 0.0, cos_incidence: 0.0 };
+
+/// Relative depth jump to a 4-neighbour that marks a pixel for supersampling.
+const EDGE_JUMP: f64 = 0.02;
+
+/// Renders `camera` at pose `cam_from_world`.
+pub fn render(scene: &Scene, camera: &CameraModel, cam_from_world: &Rigid3, shading: &Shading) -> View {
+    let k = camera.intrinsics;
+    let (w, h) = (k.width as usize, k.height as usize);
+    let world_from_cam = cam_from_world.inverse();
+    let rot = world_from_cam.rotation_matrix();
+    let origin = world_from_cam.translation();
+    // Pixel steps of the (x, y, 1) ray in the world frame, for ray differentials.
+    let du = rot * Vector3::new(1.0 / k.fx, 0.0, 0.0);
+    let dv = rot * Vector3::new(0.0, 1.0 / k.fy, 0.0);
+    let shade = |ray_cam: Vector3<f64>, footprint_scale: f64| -> Sample {
+        let dir = rot * ray_cam;
+        match cast(scene, &origin, &dir) {
+            None => MISS,
+            Some(hit) => shade_hit(scene, &origin, &dir, &hit, &du, &dv, footprint_scale, shading),
+        }
+    };
+    let mut samples = vec![MISS; w * h];
+    samples.par_chunks_mut(w).enumerate().for_each(|(v, row)| {
+        for (u, s) in row.iter_mut().enumerate() {
+            *s = shade(camera.ray(u as u32, v as u32), 1.0);
+        }
+    });
+    // Anti-alias occlusion edges: average four sub-pixel samples where a
+    // neighbour's depth jumps (the centre sample keeps defining the depth).
+    let is_edge = |u: usize, v: usize| {
+        let z = samples[v * w + u].depth;
+        let nb = [(u.wrapping_sub(1), v), (u + 1, v), (u, v.wrapping_sub(1)), (u, v + 1)];
+        nb.iter().any(|&(a, b)| a < w && b < h && (samples[b * w + a].depth - z).abs() > EDGE_JUMP * z.max(1.0))
+    };
+    let colours: Vec<[f64; 3]> = (0..h)
+        .into_par_iter()
+        .flat_map_iter(|v| {
+            let (samples, shade, is_edge) = (&samples, &shade, &is_edge);
+            (0..w).map(move |u| {
+                if !is_edge(u, v) {
+                    return samples[v * w + u].rgb;
+                }
+                let mut acc = [0.0; 3];
+                for (a, b) in [(-0.25, -0.25), (0.25, -0.25), (-0.25, 0.25), (0.25, 0.25)] {
+                    let s = shade(camera.ray_subpixel(u as f64 + a, v as f64 + b), 0.5);
+                    (0..3).for_each(|c| acc[c] += 0.25 * s.rgb[c]);
+                }
+                acc
+            })
+        })
+        .collect();
+    let rgb = colours
+        .par_iter()
+        .enumerate()
+        .map(|(i, c)| {
+            std::array::from_fn(|ch| {
+                let n = shading.noise_sigma * hash_gaussian(shading.noise_key, (i * 3 + ch) as u64);
+                (c[ch] + n).round().clamp(0.0, 255.0) as u8
+            })
+        })
+        .collect();
+    View {
+        rgb: Grid::from_vec(k.width, k.height, rgb),
+        depth: Grid::from_vec(k.width, k.height, samples.iter().map(|s| s.depth as f32).collect()),
+        cos_incidence: Grid::from_vec(k.width, k.height, samples.iter().map(|s| s.cos_incidence as f32).collect()),
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn shade_hit(
+    scene: &Scene,
+    origin: &Vector3<f64>,
+    dir: &Vector3<f64>,
+    hit: &Hit,
+    du: &Vector3<f64>,
+    dv: &Vector3<f64>,
+    footprint_scale: f64,
+    shading: &Shading,
+) -> Sample {
+    let n = hit.normal;
+    let n_dot_d = n.dot(dir);
+    // Ray differentials: where the neighbouring pixels' rays meet the
+    // tangent plane (Igehy 1999, eq. for a transfer to a plane).
+    let transfer = |dd: &Vector3<f64>| (dd - dir * (n.dot(dd) / n_dot_d)) * hit.t;
+    let (dp_du, dp_dv) = (transfer(du), transfer(dv));
+    let m = &scene.mapping.tex_from_world;
+    let tu = m * Vector2::new(dp_du.x, dp_du.y);
+    let tv = m * Vector2::new(dp_dv.x, dp_dv.y);
+    let footprint = tu.norm().max(tv.norm()) * footprint_scale;
+    let st = scene.mapping.apply(Vector2::new(hit.point.x, hit.point.y));
+    let albedo = scene.texture.sample(st.x, st.y, footprint);
+    let to_light = shading.light - hit.point;
+    let dist = to_light.norm();
+    let l = to_light / dist;
+    let view = (origin - hit.point).normalize();
+    let half = (l + view).normalize();
+    let diffuse = n.dot(&l).max(0.0);
+    let spec = SPECULAR * n.dot(&half).max(0.0).powi(SHININESS);
+    let falloff = (FALLOFF_REF_MM / dist).powf(FALLOFF_EXP);
+    let gain = (AMBIENT + DIFFUSE * diffuse) * falloff;
+    let rgb = std::array::from_fn(|c| albedo[c] as f64 * gain + spec * falloff);
+    // The camera-frame ray is (x, y, 1), so the ray parameter is the depth Z.
+    Sample { rgb, depth: hit.t, cos_incidence: -n_dot_d / dir.norm() }
+}

@@ -1,0 +1,496 @@
+//! The synthetic tissue: a height-field surface `z = f(x, y)` in the scene
+//! ("world") frame, textured with real SCARED images.
+//!
+//! The surface is a uniform bicubic B-spline over a 0.25 mm control grid
+//! (de Boor, "A Practical Guide to Splines", 1978). Control points sample an
+//! analytic mix of smooth tilt, long waves, Gaussian bumps and a few
+//! *occluding folds* (steep tanh steps whose far side is deeper, facing away
+//! from the optical axis, so they hide tissue behind them as overlapping
+//! tissue lobes do). A B-spline is C2 (smooth shading, Newton-friendly) and
+//! its derivative is a quadratic B-spline of control-point differences, so
+//! the largest control difference bounds the slope exactly: per-tile slope
+//! bounds make the ray marcher in `render.rs` both safe and fast.
+//!
+//! The albedo is a mosaic of the real keyframe and video images in
+//! `tests/fixtures/scared/` (embedded at compile time), mapped onto the world
+//! xy plane with a per-sequence rotation and offset and sampled through a
+//! mipmap (Williams, "Pyramidal parametrics", SIGGRAPH 1983) so that sub-pixel
+//! texture detail is filtered rather than aliased.
+
+use super::rng::SplitMix64;
+use image::ImageFormat;
+use nalgebra::{Matrix2, Vector2};
+use rayon::prelude::*;
+use std::sync::OnceLock;
+
+/// Control-grid spacing (mm): fine enough for the 1 mm wide fold walls.
+const SPACING_MM: f64 = 0.25;
+/// World xy half-extents covered by control points (mm); beyond them the
+/// surface is extended by clamping. Covers the whole field of view at the
+/// far end of the depth range, from anywhere on the trajectory.
+const HALF_EXTENT_MM: [f64; 2] = [150.0, 130.0];
+/// Control cells per slope-bound tile (4 mm).
+const TILE_CELLS: usize = 16;
+/// All heights are squashed smoothly into (CENTRE - HALF, CENTRE + HALF) so
+/// that with the trajectory's small depth changes every depth seen by a camera
+/// stays inside SCARED's 40-150 mm.
+const Z_CENTRE_MM: f64 = 90.0;
+const Z_HALF_RANGE_MM: f64 = 38.0;
+
+/// Size of one level-0 texel on the tissue (mm): 1280 texels span 115 mm, so
+/// a full-resolution SCARED camera at 80 mm sees about one texel per pixel.
+pub const TEXEL_MM: f64 = 0.09;
+
+/// A smooth step of height `amplitude` across a slightly bent line, fading out
+/// along the line: a tissue lobe lying over deeper tissue.
+#[derive(Clone, Debug)]
+struct Fold {
+    origin: Vector2<f64>,
+    /// Unit, perpendicular to the fold line, pointing to the deep side.
+    normal: Vector2<f64>,
+    amplitude: f64,
+    width: f64,
+    half_length: f64,
+    bend: f64,
+    bend_wavenumber: f64,
+}
+
+#[derive(Clone, Debug)]
+struct Bump {
+    centre: Vector2<f64>,
+    amplitude: f64,
+    /// Inverse covariance of the anisotropic Gaussian.
+    inv_cov: Matrix2<f64>,
+}
+
+#[derive(Clone, Debug)]
+struct Wave {
+    amplitude: f64,
+    wavevector: Vector2<f64>,
+    phase: f64,
+}
+
+/// The analytic shape sampled into the control grid.
+#[derive(Clone, Debug)]
+struct Shape {
+    base: f64,
+    tilt: Vector2<f64>,
+    waves: Vec<Wave>,
+    bumps: Vec<Bump>,
+    folds: Vec<Fold>,
+}
+
+impl Shape {
+    fn random(rng: &mut SplitMix64) -> Self {
+        let base = rng.range(82.0, 96.0);
+        let tilt = Vector2::new(rng.range(-0.12, 0.12), rng.range(-0.12, 0.12));
+        let waves = (0..3)
+            .map(|_| {
+                let dir = rng.range(0.0, std::f64::consts::TAU);
+                let k = std::f64::consts::TAU / rng.range(35.0, 90.0);
+                Wave { amplitude: rng.range(1.5, 4.0), wavevector: Vector2::new(dir.cos(), dir.sin()) * k, phase: rng.range(0.0, 6.3) }
+            })
+            .collect();
+        let bumps = (0..12)
+            .map(|_| {
+                let (sa, sb, rot) = (rng.range(5.0, 16.0), rng.range(5.0, 16.0), rng.range(0.0, 3.2));
+                let r = nalgebra::Rotation2::new(rot).into_inner();
+                let inv_cov = r * Matrix2::new(1.0 / (sa * sa), 0.0, 0.0, 1.0 / (sb * sb)) * r.transpose();
+                Bump {
+                    centre: Vector2::new(rng.range(-80.0, 80.0), rng.range(-65.0, 65.0)),
+                    amplitude: rng.sign() * rng.range(2.5, 8.0),
+                    inv_cov,
+                }
+            })
+            .collect();
+        let folds = (0..3)
+            .map(|_| {
+                // Between 18 and 45 mm off the optical axis, so at the 80-90 mm
+                // working distance rays reach the wall at more than 12 degrees
+                // and the steep (slope ~6) wall is hidden: an occlusion edge.
+                let angle = rng.range(0.0, std::f64::consts::TAU);
+                let normal = Vector2::new(angle.cos(), angle.sin());
+                Fold {
+                    origin: normal * rng.range(18.0, 45.0),
+                    normal,
+                    amplitude: rng.range(7.0, 13.0),
+                    width: rng.range(0.8, 1.2),
+                    half_length: rng.range(15.0, 30.0),
+                    bend: rng.range(1.0, 4.0),
+                    bend_wavenumber: std::f64::consts::TAU / rng.range(25.0, 50.0),
+                }
+            })
+            .collect();
+        Shape { base, tilt, waves, bumps, folds }
+    }
+
+    fn height(&self, p: Vector2<f64>) -> f64 {
+        let mut z = self.base + self.tilt.dot(&p);
+        for w in &self.waves {
+            z += w.amplitude * (w.wavevector.dot(&p) + w.phase).sin();
+        }
+        for b in &self.bumps {
+            let d = p - b.centre;
+            z += b.amplitude * (-0.5 * d.dot(&(b.inv_cov * d))).exp();
+        }
+        for f in &self.folds {
+            let d = p - f.origin;
+            let along = d.perp(&f.normal); // signed distance along the fold line
+            let across = f.normal.dot(&d) + f.bend * (f.bend_wavenumber * along).sin();
+            let fade = (-(along / f.half_length).powi(4)).exp();
+            z += f.amplitude * fade * 0.5 * (1.0 + (across / f.width).tanh());
+        }
+        Z_CENTRE_MM + Z_HALF_RANGE_MM * ((z - Z_CENTRE_MM) / Z_HALF_RANGE_MM).tanh()
+    }
+}
+
+/// The tissue surface: a bicubic B-spline height field with per-tile slope bounds.
+pub struct Surface {
+    origin: Vector2<f64>,
+    nx: usize,
+    ny: usize,
+    control: Vec<f32>,
+    tiles_x: usize,
+    tiles_y: usize,
+    /// Slope bound over each tile and its 8 neighbours.
+    tile_slope: Vec<f32>,
+    /// Bounds of the surface (B-splines lie in the hull of their control points).
+    pub z_min: f64,
+    pub z_max: f64,
+}
+
+/// Height and gradient of the surface at one point.
+#[derive(Clone, Copy, Debug)]
+pub struct HeightSample {
+    pub z: f64,
+    pub grad: Vector2<f64>,
+}
+
+#[inline]
+fn bspline_weights(t: f64) -> ([f64; 4], [f64; 4]) {
+    let (t2, t3, s) = (t * t, t * t * t, 1.0 - t);
+    let w = [s * s * s / 6.0, (3.0 * t3 - 6.0 * t2 + 4.0) / 6.0, (-3.0 * t3 + 3.0 * t2 + 3.0 * t + 1.0) / 6.0, t3 / 6.0];
+    let dw = [-s * s / 2.0, (3.0 * t2 - 4.0 * t) / 2.0, (-3.0 * t2 + 2.0 * t + 1.0) / 2.0, t2 / 2.0];
+    (w, dw)
+}
+
+impl Surface {
+    /// A random tissue surface.
+    pub fn random(rng: &mut SplitMix64) -> Self {
+        Self::from_shape(&Shape::random(rng))
+    }
+
+    fn from_shape(shape: &Shape) -> Self {
+        let origin = Vector2::new(-HALF_EXTENT_MM[0], -HALF_EXTENT_MM[1]);
+        let nx = (2.0 * HALF_EXTENT_MM[0] / SPACING_MM) as usize + 1;
+        let ny = (2.0 * HALF_EXTENT_MM[1] / SPACING_MM) as usize + 1;
+        let mut control = vec![0f32; nx * ny];
+        control.par_chunks_mut(nx).enumerate().for_each(|(j, row)| {
+            for (i, c) in row.iter_mut().enumerate() {
+                let p = origin + Vector2::new(i as f64, j as f64) * SPACING_MM;
+                *c = shape.height(p) as f32;
+            }
+        });
+        let (z_min, z_max) = control.iter().fold((f64::MAX, f64::MIN), |(lo, hi), &c| (lo.min(c as f64), hi.max(c as f64)));
+        let tiles_x = nx.div_ceil(TILE_CELLS);
+        let tiles_y = ny.div_ceil(TILE_CELLS);
+        // Largest control difference per tile, over the control points that
+        // influence the tile (B-spline support: one cell before, two after).
+        let mut own = vec![0f32; tiles_x * tiles_y];
+        for ty in 0..tiles_y {
+            for tx in 0..tiles_x {
+                let (i0, i1) = ((tx * TILE_CELLS).saturating_sub(1), ((tx + 1) * TILE_CELLS + 2).min(nx - 1));
+                let (j0, j1) = ((ty * TILE_CELLS).saturating_sub(1), ((ty + 1) * TILE_CELLS + 2).min(ny - 1));
+                let (mut dx, mut dy) = (0f32, 0f32);
+                for j in j0..=j1 {
+                    for i in i0..=i1 {
+                        let c = control[j * nx + i];
+                        if i < i1 {
+                            dx = dx.max((control[j * nx + i + 1] - c).abs());
+                        }
+                        if j < j1 {
+                            dy = dy.max((control[(j + 1) * nx + i] - c).abs());
+                        }
+                    }
+                }
+                own[ty * tiles_x + tx] = dx.hypot(dy) / SPACING_MM as f32;
+            }
+        }
+        let mut tile_slope = vec![0f32; tiles_x * tiles_y];
+        for ty in 0..tiles_y {
+            for tx in 0..tiles_x {
+                let mut m = 0f32;
+                for j in ty.saturating_sub(1)..=(ty + 1).min(tiles_y - 1) {
+                    for i in tx.saturating_sub(1)..=(tx + 1).min(tiles_x - 1) {
+                        m = m.max(own[j * tiles_x + i]);
+                    }
+                }
+                tile_slope[ty * tiles_x + tx] = m;
+            }
+        }
+        Surface { origin, nx, ny, control, tiles_x, tiles_y, tile_slope, z_min, z_max }
+    }
+
+    /// Grid coordinates of `p`, clamped so the 4x4 support is inside the grid
+    /// (clamping extends the surface constantly beyond its extent).
+    #[inline]
+    fn grid_coords(&self, p: Vector2<f64>) -> (usize, f64, usize, f64) {
+        let u = ((p.x - self.origin.x) / SPACING_MM).clamp(1.0, (self.nx - 3) as f64 - 1e-9);
+        let v = ((p.y - self.origin.y) / SPACING_MM).clamp(1.0, (self.ny - 3) as f64 - 1e-9);
+        let (i, j) = (u.floor(), v.floor());
+        (i as usize, u - i, j as usize, v - j)
+    }
+
+    /// Height and gradient at world `p` = (x, y).
+    #[inline]
+    pub fn sample(&self, p: Vector2<f64>) -> HeightSample {
+        let (i, tx, j, ty) = self.grid_coords(p);
+        let (wx, dwx) = bspline_weights(tx);
+        let (wy, dwy) = bspline_weights(ty);
+        let (mut z, mut gx, mut gy) = (0.0, 0.0, 0.0);
+        for (b, (&wyb, &dwyb)) in wy.iter().zip(&dwy).enumerate() {
+            let row = &self.control[(j + b - 1) * self.nx + i - 1..][..4];
+            let (mut r, mut dr) = (0.0, 0.0);
+            for a in 0..4 {
+                let c = row[a] as f64;
+                r += wx[a] * c;
+                dr += dwx[a] * c;
+            }
+            z += wyb * r;
+            gx += wyb * dr;
+            gy += dwyb * r;
+        }
+        HeightSample { z, grad: Vector2::new(gx, gy) / SPACING_MM }
+    }
+
+    /// An upper bound of |grad f| over a disc of radius [`Self::SAFE_RADIUS_MM`]
+    /// around `p` (the point's tile and its neighbours).
+    #[inline]
+    pub fn slope_bound(&self, p: Vector2<f64>) -> f64 {
+        let tile = SPACING_MM * TILE_CELLS as f64;
+        let tx = (((p.x - self.origin.x) / tile).max(0.0) as usize).min(self.tiles_x - 1);
+        let ty = (((p.y - self.origin.y) / tile).max(0.0) as usize).min(self.tiles_y - 1);
+        self.tile_slope[ty * self.tiles_x + tx] as f64
+    }
+
+    /// How far from a point [`Self::slope_bound`] stays valid (one tile).
+    pub const SAFE_RADIUS_MM: f64 = SPACING_MM * TILE_CELLS as f64;
+}
+
+/// A mipmapped RGB texture with mirrored-repeat addressing (mirror images are
+/// not SIFT matches of each other, so repeats cannot fool COLMAP).
+pub struct Texture {
+    levels: Vec<Level>,
+}
+
+struct Level {
+    width: usize,
+    height: usize,
+    texels: Vec<[f32; 3]>,
+}
+
+impl Level {
+    #[inline]
+    fn fetch(&self, i: i64, j: i64) -> [f32; 3] {
+        fn mirror(i: i64, n: usize) -> usize {
+            let n = n as i64;
+            let m = i.rem_euclid(2 * n);
+            (if m >= n { 2 * n - 1 - m } else { m }) as usize
+        }
+        self.texels[mirror(j, self.height) * self.width + mirror(i, self.width)]
+    }
+
+    /// Bilinear sample at level-local texel coordinates (texel centres at integers).
+    #[inline]
+    fn bilinear(&self, s: f64, t: f64) -> [f32; 3] {
+        let (i, j) = (s.floor(), t.floor());
+        let (fs, ft) = ((s - i) as f32, (t - j) as f32);
+        let (i, j) = (i as i64, j as i64);
+        let (a, b, c, d) = (self.fetch(i, j), self.fetch(i + 1, j), self.fetch(i, j + 1), self.fetch(i + 1, j + 1));
+        std::array::from_fn(|k| (a[k] * (1.0 - fs) + b[k] * fs) * (1.0 - ft) + (c[k] * (1.0 - fs) + d[k] * fs) * ft)
+    }
+
+    fn halved(&self) -> Level {
+        let (w, h) = ((self.width / 2).max(1), (self.height / 2).max(1));
+        let texels = (0..w * h)
+            .map(|k| {
+                let (i, j) = ((k % w) as i64 * 2, (k / w) as i64 * 2);
+                let q = [self.fetch(i, j), self.fetch(i + 1, j), self.fetch(i, j + 1), self.fetch(i + 1, j + 1)];
+                std::array::from_fn(|c| 0.25 * (q[0][c] + q[1][c] + q[2][c] + q[3][c]))
+            })
+            .collect();
+        Level { width: w, height: h, texels }
+    }
+}
+
+impl Texture {
+    fn from_level0(level0: Level) -> Self {
+        let mut levels = vec![level0];
+        while levels.last().is_some_and(|l| l.width > 1 || l.height > 1) {
+            let next = levels.last().map(Level::halved).expect("non-empty");
+            levels.push(next);
+        }
+        Texture { levels }
+    }
+
+    pub fn width(&self) -> usize {
+        self.levels[0].width
+    }
+
+    pub fn height(&self) -> usize {
+        self.levels[0].height
+    }
+
+    /// Trilinear sample at level-0 texel coordinates (s, t) for a pixel
+    /// footprint `footprint` texels wide.
+    pub fn sample(&self, s: f64, t: f64, footprint: f64) -> [f32; 3] {
+        let lod = footprint.max(1.0).log2().min((self.levels.len() - 1) as f64);
+        let l0 = lod.floor() as usize;
+        let frac = (lod - l0 as f64) as f32;
+        let at = |l: usize| {
+            let k = (1u64 << l) as f64;
+            self.levels[l].bilinear((s + 0.5) / k - 0.5, (t + 0.5) / k - 0.5)
+        };
+        let a = at(l0);
+        if frac == 0.0 || l0 + 1 >= self.levels.len() {
+            return a;
+        }
+        let b = at(l0 + 1);
+        std::array::from_fn(|c| a[c] * (1.0 - frac) + b[c] * frac)
+    }
+}
+
+fn decode_png(bytes: &[u8]) -> image::RgbImage {
+    image::load_from_memory_with_format(bytes, ImageFormat::Png).expect("embedded fixture png decodes").to_rgb8()
+}
+
+/// The shared tissue texture: a 2x2 mosaic of the real SCARED keyframe image
+/// and video frame, the bottom row mirrored upside down, so that one
+/// sequence's view never contains the same unmirrored patch twice.
+pub fn tissue_texture() -> &'static Texture {
+    static TEXTURE: OnceLock<Texture> = OnceLock::new();
+    TEXTURE.get_or_init(|| {
+        let a = decode_png(include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/scared/Left_Image.png")));
+        let b = decode_png(include_bytes!(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/tests/fixtures/scared/frame_data000000_left.png"
+        )));
+        assert_eq!(a.dimensions(), b.dimensions(), "fixture images differ in size");
+        let (w, h) = (a.width() as usize, a.height() as usize);
+        let mut texels = vec![[0f32; 3]; 4 * w * h];
+        for y in 0..2 * h {
+            for x in 0..2 * w {
+                let (img, sx, sy) = match (x < w, y < h) {
+                    (true, true) => (&a, x, y),
+                    (false, true) => (&b, x - w, y),
+                    (true, false) => (&b, x, 2 * h - 1 - y),
+                    (false, false) => (&a, x - w, 2 * h - 1 - y),
+                };
+                let p = img.get_pixel(sx as u32, sy as u32).0;
+                texels[y * 2 * w + x] = [p[0] as f32, p[1] as f32, p[2] as f32];
+            }
+        }
+        Texture::from_level0(Level { width: 2 * w, height: 2 * h, texels })
+    })
+}
+
+/// Where the texture lies on the tissue: texel coordinates of a world point
+/// are `tex_from_world * (x, y) + offset`.
+#[derive(Clone, Copy, Debug)]
+pub struct TextureMapping {
+    pub tex_from_world: Matrix2<f64>,
+    pub offset: Vector2<f64>,
+}
+
+impl TextureMapping {
+    /// A random rotation and placement of `texture`, keeping the world origin
+    /// (where the cameras look) well inside the mosaic.
+    pub fn random(rng: &mut SplitMix64, texture: &Texture) -> Self {
+        let r = nalgebra::Rotation2::new(rng.range(0.0, std::f64::consts::TAU)).into_inner();
+        let centre = Vector2::new(texture.width() as f64, texture.height() as f64) * 0.5;
+        let jitter = Vector2::new(rng.range(-150.0, 150.0), rng.range(-120.0, 120.0));
+        TextureMapping { tex_from_world: r / TEXEL_MM, offset: centre + jitter }
+    }
+
+    #[inline]
+    pub fn apply(&self, p: Vector2<f64>) -> Vector2<f64> {
+        self.tex_from_world * p + self.offset
+    }
+}
+
+/// Everything the renderer needs about one sequence's tissue.
+pub struct Scene {
+    pub surface: Surface,
+    pub texture: &'static Texture,
+    pub mapping: TextureMapping,
+}
+
+impl Scene {
+    pub fn random(rng: &mut SplitMix64) -> Self {
+        let texture = tissue_texture();
+        let surface = Surface::random(rng);
+        let mapping = TextureMapping::random(rng, texture);
+        Scene { surface, texture, mapping }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn surface() -> Surface {
+        Surface::random(&mut SplitMix64::new(3))
+    }
+
+    #[test]
+    fn gradient_matches_finite_differences() {
+        let s = surface();
+        let mut rng = SplitMix64::new(1);
+        for _ in 0..200 {
+            let p = Vector2::new(rng.range(-100.0, 100.0), rng.range(-90.0, 90.0));
+            let h = 1e-5;
+            let g = s.sample(p).grad;
+            let fx = (s.sample(p + Vector2::new(h, 0.0)).z - s.sample(p - Vector2::new(h, 0.0)).z) / (2.0 * h);
+            let fy = (s.sample(p + Vector2::new(0.0, h)).z - s.sample(p - Vector2::new(0.0, h)).z) / (2.0 * h);
+            assert!((g.x - fx).abs() < 1e-4 && (g.y - fy).abs() < 1e-4, "{g:?} vs ({fx}, {fy})");
+        }
+    }
+
+    #[test]
+    fn slope_bound_holds_and_surface_has_steep_folds() {
+        let s = surface();
+        let mut rng = SplitMix64::new(2);
+        let mut steepest: f64 = 0.0;
+        for _ in 0..100_000 {
+            let p = Vector2::new(rng.range(-120.0, 120.0), rng.range(-100.0, 100.0));
+            let g = s.sample(p).grad.norm();
+            steepest = steepest.max(g);
+            // Anywhere within the safe radius the bound must hold.
+            let q = p + Vector2::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)) * Surface::SAFE_RADIUS_MM * 0.7;
+            assert!(g <= s.slope_bound(q) + 1e-6, "slope {g} > bound {}", s.slope_bound(q));
+        }
+        assert!(steepest > 3.0, "no occluding folds (steepest slope {steepest})");
+    }
+
+    #[test]
+    fn heights_stay_in_the_squashed_range() {
+        let s = surface();
+        assert!(s.z_min > Z_CENTRE_MM - Z_HALF_RANGE_MM && s.z_max < Z_CENTRE_MM + Z_HALF_RANGE_MM);
+        assert!(s.z_max - s.z_min > 15.0, "surface too flat: {} .. {}", s.z_min, s.z_max);
+    }
+
+    #[test]
+    fn texture_is_mirrored_mosaic_and_mipmap_averages() {
+        let t = tissue_texture();
+        assert_eq!((t.width(), t.height()), (2560, 2048));
+        let l0 = &t.levels[0];
+        // Mirrored addressing: the texel left of the mosaic is texel 0.
+        assert_eq!(l0.fetch(-1, 5), l0.fetch(0, 5));
+        // The bottom row mirrors the top row's other image.
+        assert_eq!(l0.fetch(0, 2047), l0.fetch(1280, 0));
+        let mean = |l: &Level| l.texels.iter().map(|p| p[1] as f64).sum::<f64>() / l.texels.len() as f64;
+        assert!((mean(&t.levels[0]) - mean(&t.levels[3])).abs() < 0.5);
+        // A point sample at an integer texel returns that texel.
+        assert_eq!(t.sample(10.0, 20.0, 1.0), l0.fetch(10, 20));
+    }
+}
