@@ -3,4 +3,9 @@
 
 pub mod types;
 pub mod geometry;
+pub mod format_error;
+pub mod opencv_yaml;
+pub mod raster_io;
+pub mod scared;
+pub mod video;
 pub mod synth;
