@@ -14,11 +14,18 @@ fn main() {
         let t0 = Instant::now();
         let light = pose.inverse().translation();
         let v = render::render(&scene, &cam, &pose, &render::Shading { light, noise_key: 1, noise_sigma: 1.5 });
-        eprintln!("{name} render {:?}", t0.elapsed());
+        eprintln!("{name} render {:?} evals/ray {}", t0.elapsed(), render::EVALS.swap(0, std::sync::atomic::Ordering::Relaxed) as f64 / render::RAYS.swap(0, std::sync::atomic::Ordering::Relaxed) as f64);
         let img = image::RgbImage::from_raw(v.rgb.width, v.rgb.height, v.rgb.data.iter().flatten().copied().collect()).unwrap();
         img.save(format!("/tmp/synth_{name}.png")).unwrap();
         let (mn, mx) = v.depth.data.iter().fold((f32::MAX, 0f32), |(a, b), &z| (a.min(z), b.max(z)));
         eprintln!("depth {mn}..{mx}");
+        let zeros: Vec<(usize,usize)> = v.depth.data.iter().enumerate().filter(|(_, z)| **z == 0.0).map(|(i, _)| (i % v.depth.width as usize, i / v.depth.width as usize)).collect();
+        eprintln!("misses {} {:?}", zeros.len(), &zeros[..zeros.len().min(10)]);
+        for &(u, vv) in zeros.iter().take(3) {
+            let ray = pose.inverse().rotation_matrix() * cam.ray(u as u32, vv as u32);
+            let o = pose.inverse().translation();
+            for k in 0..200 { let t = 40.0 + k as f64 * 0.5; let p = o + ray * t; let h = scene.surface.sample(nalgebra::Vector2::new(p.x, p.y)); if (p.z - h.z) > 0.0 { eprintln!("  first crossing near t={t} slope {}", h.grad.norm()); break; } }
+        }
         let d: Vec<u8> = v.depth.data.iter().map(|&z| ((z - 40.0) / 110.0 * 255.0).clamp(0.0, 255.0) as u8).collect();
         image::GrayImage::from_raw(v.depth.width, v.depth.height, d).unwrap().save(format!("/tmp/synth_{name}_d.png")).unwrap();
     }

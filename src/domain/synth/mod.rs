@@ -1,7 +1,755 @@
-//! Synthetic SCARED datasets with ground truth (work in progress).
+//! Synthetic SCARED datasets with ground truth.
+//!
+//! There is no public copy of SCARED, so the pipeline and its tests run on
+//! synthetic sequences that match SCARED in every file-format detail and also
+//! carry what SCARED lacks: the true pose and the true depth of every frame.
+//!
+//! Each sequence is an endoscope sweep ([`trajectory`]) over its own random
+//! tissue surface textured with real SCARED images ([`scene`]), ray cast into
+//! a stereo rig with a real per-dataset SCARED calibration and its distortion
+//! ([`calibrations`], [`render`]). The keyframe gets a structured-light depth
+//! with holes ([`structured_light`]); the video frames get kinematic poses =
+//! true poses with a growing drift and jitter, and the keyframe depth
+//! propagated with those poses by a point splat ([`splat`]): the misaligned
+//! "original" depth that SCARED-C corrects.
+//!
+//! # Dataset layout (as SCARED)
+//! ```text
+//! <dataset_root>/dataset_N/keyframe_M/
+//!     endoscope_calibration.yaml        scaled to the rendered size
+//!     Left_Image.png  Right_Image.png   keyframe images (not a video frame)
+//!     left_depth_map.tiff               H x W x 3 float32 XYZ, left keyframe camera, NaN holes
+//!     right_depth_map.tiff              the same in the right keyframe camera
+//!     data/rgb.mp4                      frames stacked left on top of right, frame k = index k
+//!     data/frame_data.tar.gz            frame_data%06d.json; camera-pose = KINEMATIC frame_from_kf
+//!     data/scene_points.tar.gz          scene_points%06d.tiff, 2H x W x 3, left on top, unknown 0
+//! ```
+//! With `unpacked`, `data/frame_data/` and `data/scene_points/` directories
+//! replace the two archives.
+//!
+//! # Ground-truth layout (never read by the pipeline)
+//! ```text
+//! <ground_truth_root>/synth_config.json      the SynthConfig used
+//! <ground_truth_root>/summary.json           the SynthSummary returned
+//! <ground_truth_root>/dataset_N/keyframe_M/
+//!     cam_from_world.json   true LEFT-camera poses, 4x4 row-major, mm: {"keyframe": M,
+//!                           "frames": [{"frame": k, "cam_from_world": M}, ...]}; the world is
+//!                           the tissue frame (surface z = f(x, y)); true frame_from_kf =
+//!                           frames[k] * inverse(keyframe) (see read_ground_truth_poses)
+//!     depth/depth%06d.exr   true depth (Z, mm) of frame k's left camera, 0 = no surface
+//!     depth/keyframe.exr    true depth of the keyframe's left camera, without holes
+//!     drift.json            {"frames": [{"frame": k, "kinematic_cam_from_true_cam": M,
+//!                           "translation_mm": t, "rotation_deg": a}, ...]}: the kinematic
+//!                           error, kinematic cam_from_world = M * true cam_from_world
+//! ```
+//!
+//! Everything is a function of the config: the same seed gives the same
+//! bytes (own RNG, sorted writes, per-pixel-pure parallel rendering, and a
+//! lossless video codec). Both roots are written to temporary directories
+//! beside them and renamed into place at the end (ground truth first), so a
+//! half-written dataset never looks complete.
 
+pub mod archive;
 pub mod calibrations;
 pub mod render;
 pub mod rng;
 pub mod scene;
+pub mod splat;
+pub mod structured_light;
 pub mod trajectory;
+
+use crate::domain::geometry::{Rigid3, StereoCalibration, camera_centre};
+use crate::domain::opencv_yaml::write_calibration;
+use crate::domain::raster_io::{write_depth_exr, write_rgb_png, write_xyz_tiff};
+use crate::domain::scared::{FrameData, PerFrameKind, write_frame_data, write_scene_points_stacked};
+use crate::domain::types::{DepthMap, FrameIndex, Grid, RgbImage, SequenceId, XyzImage};
+use crate::domain::video::{encode_stacked_video, frame_png_path};
+use anyhow::{Context, bail, ensure};
+use nalgebra::Matrix4;
+use rayon::prelude::*;
+use render::{CameraModel, Shading, View};
+use rng::{SplitMix64, derive};
+use scene::Scene;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+pub use trajectory::{DriftConfig, MotionConfig};
+
+/// What to generate.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SynthConfig {
+    pub seed: u64,
+    /// SCARED dataset numbers (1..=9); each gets its dataset's calibration.
+    pub datasets: Vec<u32>,
+    /// Keyframe sequences per dataset (`keyframe_1` ..).
+    pub keyframes: u32,
+    /// Video frames per sequence (at least 2).
+    pub frames: u32,
+    /// Image scale relative to SCARED's 1280x1024 (intrinsics scaled with it).
+    pub scale: f64,
+    /// `data/frame_data/` and `data/scene_points/` directories instead of `.tar.gz`.
+    pub unpacked: bool,
+    pub motion: MotionConfig,
+    pub drift: DriftConfig,
+    /// Sensor noise, standard deviation in 8-bit levels.
+    pub noise_sigma: f64,
+    /// Video frame rate (frame_data timestamps follow it).
+    pub fps: u32,
+}
+
+impl Default for SynthConfig {
+    /// The main job's dataset: two calibrations, small enough for COLMAP on 2 cores.
+    fn default() -> Self {
+        SynthConfig {
+            seed: 1,
+            datasets: vec![1, 6],
+            keyframes: 2,
+            frames: 20,
+            scale: 0.25,
+            unpacked: false,
+            motion: MotionConfig::default(),
+            drift: DriftConfig::default(),
+            noise_sigma: 1.5,
+            fps: 25,
+        }
+    }
+}
+
+impl SynthConfig {
+    fn validate(&self) -> anyhow::Result<()> {
+        ensure!(!self.datasets.is_empty(), "synth config lists no datasets");
+        let mut sorted = self.datasets.clone();
+        sorted.sort();
+        sorted.dedup();
+        ensure!(sorted.len() == self.datasets.len(), "synth config lists a dataset twice: {:?}", self.datasets);
+        for &d in &self.datasets {
+            calibrations::scared_calibration(d)?;
+        }
+        ensure!(self.keyframes >= 1, "synth config needs at least one keyframe per dataset");
+        ensure!(self.frames >= 2, "synth config needs at least 2 frames per sequence, not {}", self.frames);
+        ensure!(self.scale > 0.0 && self.scale <= 1.0, "synth scale must be in (0, 1], not {}", self.scale);
+        ensure!(self.fps > 0, "synth fps must be positive");
+        ensure!(self.noise_sigma >= 0.0, "synth noise_sigma must not be negative");
+        Ok(())
+    }
+
+    /// The sequences to generate, sorted.
+    pub fn sequences(&self) -> Vec<SequenceId> {
+        let mut datasets = self.datasets.clone();
+        datasets.sort();
+        datasets.iter().flat_map(|&d| (1..=self.keyframes).map(move |k| SequenceId::new(d, k))).collect()
+    }
+
+    /// The rendered stereo calibration of `dataset`.
+    pub fn calibration(&self, dataset: u32) -> anyhow::Result<StereoCalibration> {
+        Ok(calibrations::scared_calibration(dataset)?.scaled(self.scale))
+    }
+}
+
+/// What was generated, per sequence.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SynthSummary {
+    pub sequences: Vec<SequenceSummary>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SequenceSummary {
+    pub sequence: SequenceId,
+    pub frames: u32,
+    pub width: u32,
+    pub height: u32,
+    /// Range of the true depth over the keyframe and all frames (mm).
+    pub depth_min_mm: f32,
+    pub depth_max_mm: f32,
+    /// Share of keyframe pixels with structured-light depth.
+    pub keyframe_valid_fraction: f64,
+    /// Distance between the first and last true camera centre (mm).
+    pub travel_mm: f64,
+    /// Rotation between the first and last true pose (degrees).
+    pub rotation_deg: f64,
+    /// Largest kinematic error over the frames.
+    pub max_drift_mm: f64,
+    pub max_drift_deg: f64,
+}
+
+/// Path of the true depth of `frame` of `seq` under `ground_truth_root`.
+pub fn true_depth_path(ground_truth_root: &Path, seq: SequenceId, frame: FrameIndex) -> PathBuf {
+    ground_truth_root.join(seq.rel_dir()).join(DEPTH_DIR).join(format!("depth{}.exr", frame.padded()))
+}
+
+/// Path of the true (hole-free) depth of the keyframe's left camera.
+pub fn true_keyframe_depth_path(ground_truth_root: &Path, seq: SequenceId) -> PathBuf {
+    ground_truth_root.join(seq.rel_dir()).join(DEPTH_DIR).join("keyframe.exr")
+}
+
+/// True frame_from_kf (left cameras, mm) of every frame of `seq`: what a
+/// perfect pose correction recovers.
+pub fn read_ground_truth_poses(ground_truth_root: &Path, seq: SequenceId) -> anyhow::Result<BTreeMap<FrameIndex, Rigid3>> {
+    let path = ground_truth_root.join(seq.rel_dir()).join(POSES_FILE);
+    let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    let poses: PosesFile = serde_json::from_str(&text).with_context(|| format!("invalid ground truth {}", path.display()))?;
+    let kf = rigid_from_rows(&poses.keyframe).with_context(|| format!("{}: keyframe pose", path.display()))?;
+    let kf_from_world_inv = kf.inverse();
+    poses
+        .frames
+        .iter()
+        .map(|f| {
+            let c = rigid_from_rows(&f.cam_from_world).with_context(|| format!("{}: frame {}", path.display(), f.frame))?;
+            Ok((f.frame, c * kf_from_world_inv))
+        })
+        .collect()
+}
+
+const POSES_FILE: &str = "cam_from_world.json";
+const DEPTH_DIR: &str = "depth";
+const DRIFT_FILE: &str = "drift.json";
+
+type Rows = [[f64; 4]; 4];
+
+fn rows(r: &Rigid3) -> Rows {
+    let m = r.to_matrix4();
+    std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)]))
+}
+
+fn rigid_from_rows(rows: &Rows) -> anyhow::Result<Rigid3> {
+    let m = Matrix4::from_fn(|i, j| rows[i][j]);
+    Ok(Rigid3::from_matrix4(&m, 1e-9)?)
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PosesFile {
+    keyframe: Rows,
+    frames: Vec<FramePose>,
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FramePose {
+    frame: FrameIndex,
+    cam_from_world: Rows,
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct DriftFile {
+    frames: Vec<FrameDrift>,
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FrameDrift {
+    frame: FrameIndex,
+    kinematic_cam_from_true_cam: Rows,
+    translation_mm: f64,
+    rotation_deg: f64,
+}
+
+fn write_json(path: &Path, value: &impl Serialize) -> anyhow::Result<()> {
+    let text = serde_json::to_string_pretty(value).context("json serialisation")?;
+    std::fs::write(path, text + "\n").with_context(|| format!("cannot write {}", path.display()))
+}
+
+fn create_dir(path: &Path) -> anyhow::Result<()> {
+    std::fs::create_dir_all(path).with_context(|| format!("cannot create {}", path.display()))
+}
+
+/// A fresh temporary directory beside `target`, to be renamed onto it.
+fn staging_dir(target: &Path) -> anyhow::Result<tempfile::TempDir> {
+    if target.exists() {
+        let empty = target.is_dir()
+            && std::fs::read_dir(target).with_context(|| format!("cannot list {}", target.display()))?.next().is_none();
+        ensure!(empty, "{} already exists and is not an empty directory", target.display());
+    }
+    let parent = match target.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    create_dir(parent)?;
+    let name = target.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    tempfile::Builder::new()
+        .prefix(&format!(".{name}.partial-"))
+        .tempdir_in(parent)
+        .with_context(|| format!("cannot create a temporary directory in {}", parent.display()))
+}
+
+fn publish(staged: tempfile::TempDir, target: &Path) -> anyhow::Result<()> {
+    let path = staged.keep();
+    // rename(2) replaces an empty directory.
+    std::fs::rename(&path, target).with_context(|| format!("cannot move {} to {}", path.display(), target.display()))
+}
+
+/// Writes a synthetic SCARED dataset to `dataset_root` and its ground truth to
+/// `ground_truth_root` (each must not exist, or be empty).
+pub fn generate(cfg: &SynthConfig, dataset_root: &Path, ground_truth_root: &Path) -> anyhow::Result<SynthSummary> {
+    cfg.validate()?;
+    let data_stage = staging_dir(dataset_root)?;
+    let gt_stage = staging_dir(ground_truth_root)?;
+    let mut sequences = Vec::new();
+    for seq in cfg.sequences() {
+        tracing::info!(sequence = %seq, frames = cfg.frames, "rendering synthetic sequence");
+        let summary = generate_sequence(cfg, seq, data_stage.path(), gt_stage.path())
+            .with_context(|| format!("cannot generate synthetic {seq}"))?;
+        sequences.push(summary);
+    }
+    let summary = SynthSummary { sequences };
+    write_json(&gt_stage.path().join("synth_config.json"), cfg)?;
+    write_json(&gt_stage.path().join("summary.json"), &summary)?;
+    publish(gt_stage, ground_truth_root)?;
+    publish(data_stage, dataset_root)?;
+    Ok(summary)
+}
+
+/// RNG stream purposes, mixed into the seed with the sequence id.
+const STREAM_SCENE: u64 = 1;
+const STREAM_TRAJECTORY: u64 = 2;
+const STREAM_DRIFT: u64 = 3;
+const STREAM_HOLES: u64 = 4;
+const STREAM_NOISE: u64 = 5;
+/// The keyframe's slot in the noise stream (frames use their index).
+const KEYFRAME_SLOT: u64 = u64::MAX;
+
+/// Microsecond timestamp of frame 0 of `seq` (SCARED's clock is Unix time).
+fn first_timestamp_us(seq: SequenceId) -> i64 {
+    1_566_350_071_557_156 + (seq.dataset as i64 * 10 + seq.keyframe as i64) * 3_600_000_000
+}
+
+/// The rig of one dataset: left and right camera models.
+struct Rig {
+    calibration: StereoCalibration,
+    left: CameraModel,
+    right: CameraModel,
+}
+
+impl Rig {
+    fn new(calibration: StereoCalibration) -> Self {
+        Rig {
+            left: CameraModel::new(calibration.left, calibration.left_distortion),
+            right: CameraModel::new(calibration.right, calibration.right_distortion),
+            calibration,
+        }
+    }
+
+    /// Renders both eyes with the left camera at `cam_from_world`, lit from
+    /// the endoscope tip (midway between the two camera centres).
+    fn render(&self, scene: &Scene, cam_from_world: &Rigid3, noise_key: u64, noise_sigma: f64) -> [View; 2] {
+        let right_from_world = self.calibration.right_from_left * *cam_from_world;
+        let light = 0.5 * (camera_centre(cam_from_world) + camera_centre(&right_from_world));
+        let shading = |eye: u64| Shading { light, noise_key: derive(noise_key, &[eye]), noise_sigma };
+        let (l, r) = rayon::join(
+            || render::render(scene, &self.left, cam_from_world, &shading(0)),
+            || render::render(scene, &self.right, &right_from_world, &shading(1)),
+        );
+        [l, r]
+    }
+}
+
+fn stacked(left: &RgbImage, right: &RgbImage) -> RgbImage {
+    let data = left.data.iter().chain(&right.data).copied().collect();
+    Grid::from_vec(left.width, left.height + right.height, data)
+}
+
+fn depth_range(d: &DepthMap) -> (f32, f32) {
+    d.data.iter().filter(|&&z| z > 0.0).fold((f32::MAX, f32::MIN), |(lo, hi), &z| (lo.min(z), hi.max(z)))
+}
+
+/// What one frame contributes to the summary.
+struct FrameResult {
+    depth: (f32, f32),
+    drift: FrameDrift,
+}
+
+fn generate_sequence(cfg: &SynthConfig, seq: SequenceId, data_root: &Path, gt_root: &Path) -> anyhow::Result<SequenceSummary> {
+    let (seq_dir, gt_dir) = (data_root.join(seq.rel_dir()), gt_root.join(seq.rel_dir()));
+    let rig = Rig::new(cfg.calibration(seq.dataset)?);
+    let stream = |purpose: u64| SplitMix64::new(derive(cfg.seed, &[seq.dataset as u64, seq.keyframe as u64, purpose]));
+    let noise_key = |slot: u64| derive(cfg.seed, &[seq.dataset as u64, seq.keyframe as u64, STREAM_NOISE, slot]);
+    let scene = Scene::random(&mut stream(STREAM_SCENE));
+    let traj = trajectory::random_trajectory(&mut stream(STREAM_TRAJECTORY), cfg.frames, &cfg.motion);
+    let errors = trajectory::kinematic_errors(&mut stream(STREAM_DRIFT), cfg.frames, &cfg.drift);
+    let data_dir = seq_dir.join("data");
+    let (fd_dir, sp_dir, frames_dir, depth_dir) =
+        (data_dir.join("frame_data"), data_dir.join("scene_points"), data_dir.join(".frames"), gt_dir.join(DEPTH_DIR));
+    for d in [&fd_dir, &sp_dir, &frames_dir, &depth_dir] {
+        create_dir(d)?;
+    }
+
+    // The keyframe: images, structured-light depth, calibration.
+    let kf = traj.keyframe_cam_from_world;
+    let kf_views = rig.render(&scene, &kf, noise_key(KEYFRAME_SLOT), cfg.noise_sigma);
+    let [kf_left, kf_right] = structured_light::keyframe_depth(
+        &scene,
+        [&rig.left, &rig.right],
+        [&kf_views[0], &kf_views[1]],
+        &kf,
+        &rig.calibration.right_from_left,
+        &mut stream(STREAM_HOLES),
+    );
+    write_calibration(&seq_dir.join("endoscope_calibration.yaml"), &rig.calibration)?;
+    write_rgb_png(&seq_dir.join("Left_Image.png"), &kf_views[0].rgb)?;
+    write_rgb_png(&seq_dir.join("Right_Image.png"), &kf_views[1].rgb)?;
+    write_xyz_tiff(&seq_dir.join("left_depth_map.tiff"), &kf_left)?;
+    write_xyz_tiff(&seq_dir.join("right_depth_map.tiff"), &kf_right)?;
+    write_depth_exr(&true_keyframe_depth_path(gt_root, seq), &kf_views[0].depth)?;
+    let valid = kf_left.data.iter().filter(|p| p[2].is_finite()).count();
+
+    // The video frames.
+    let right_from_left = rig.calibration.right_from_left;
+    let left_from_right = right_from_left.inverse();
+    let t0 = first_timestamp_us(seq);
+    let frames: Vec<FrameResult> = (0..cfg.frames)
+        .into_par_iter()
+        .map(|i| -> anyhow::Result<FrameResult> {
+            let index = FrameIndex(i);
+            let truth = traj.frames_cam_from_world[i as usize];
+            let views = rig.render(&scene, &truth, noise_key(i as u64), cfg.noise_sigma);
+            write_rgb_png(&frame_png_path(&frames_dir, index), &stacked(&views[0].rgb, &views[1].rgb))?;
+            write_depth_exr(&true_depth_path(gt_root, seq, index), &views[0].depth)?;
+            let error = errors[i as usize];
+            let kinematic_frame_from_kf = error * truth * kf.inverse();
+            let fd = FrameData {
+                calibration: rig.calibration,
+                frame_from_kf: kinematic_frame_from_kf,
+                timestamp_us: t0 + (i as i64 * 1_000_000) / cfg.fps as i64,
+            };
+            write_frame_data(&fd_dir.join(PerFrameKind::FrameData.file_name(index)), &fd)?;
+            let left_points: XyzImage = splat::splat(&kf_left, &kinematic_frame_from_kf, &rig.left);
+            let right_points = splat::splat(&kf_right, &(right_from_left * kinematic_frame_from_kf * left_from_right), &rig.right);
+            write_scene_points_stacked(&sp_dir.join(PerFrameKind::ScenePoints.file_name(index)), &left_points, &right_points)?;
+            Ok(FrameResult {
+                depth: depth_range(&views[0].depth),
+                drift: FrameDrift {
+                    frame: index,
+                    kinematic_cam_from_true_cam: rows(&error),
+                    translation_mm: error.translation().norm(),
+                    rotation_deg: error.angle_deg(),
+                },
+            })
+        })
+        .collect::<anyhow::Result<_>>()?;
+
+    let video = data_dir.join("rgb.mp4");
+    let mut encode = encode_stacked_video(&frames_dir, &video, cfg.fps);
+    let out = encode.output().with_context(|| format!("cannot run {encode:?}"))?;
+    if !out.status.success() {
+        bail!("{encode:?} failed: {}", String::from_utf8_lossy(&out.stderr).trim());
+    }
+    std::fs::remove_dir_all(&frames_dir).with_context(|| format!("cannot remove {}", frames_dir.display()))?;
+    if !cfg.unpacked {
+        for dir in [&fd_dir, &sp_dir] {
+            archive::write_tar_gz(dir, &dir.with_extension("tar.gz"))?;
+            std::fs::remove_dir_all(dir).with_context(|| format!("cannot remove {}", dir.display()))?;
+        }
+    }
+
+    let poses = PosesFile {
+        keyframe: rows(&kf),
+        frames: traj
+            .frames_cam_from_world
+            .iter()
+            .enumerate()
+            .map(|(i, c)| FramePose { frame: FrameIndex(i as u32), cam_from_world: rows(c) })
+            .collect(),
+    };
+    write_json(&gt_dir.join(POSES_FILE), &poses)?;
+    let (mut lo, mut hi) = depth_range(&kf_views[0].depth);
+    for f in &frames {
+        (lo, hi) = (lo.min(f.depth.0), hi.max(f.depth.1));
+    }
+    let max_drift_mm = frames.iter().map(|f| f.drift.translation_mm).fold(0.0, f64::max);
+    let max_drift_deg = frames.iter().map(|f| f.drift.rotation_deg).fold(0.0, f64::max);
+    write_json(&gt_dir.join(DRIFT_FILE), &DriftFile { frames: frames.into_iter().map(|f| f.drift).collect() })?;
+    let (first, last) = (traj.frames_cam_from_world[0], traj.frames_cam_from_world[cfg.frames as usize - 1]);
+    Ok(SequenceSummary {
+        sequence: seq,
+        frames: cfg.frames,
+        width: rig.calibration.left.width,
+        height: rig.calibration.left.height,
+        depth_min_mm: lo,
+        depth_max_mm: hi,
+        keyframe_valid_fraction: valid as f64 / kf_left.data.len() as f64,
+        travel_mm: (camera_centre(&last) - camera_centre(&first)).norm(),
+        rotation_deg: (last * first.inverse()).angle_deg(),
+        max_drift_mm,
+        max_drift_deg,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::domain::opencv_yaml::read_calibration;
+    use crate::domain::raster_io::{read_depth_exr, read_rgb_png};
+    use crate::domain::scared::{SequenceFiles, read_keyframe_depth, read_scene_points};
+    use crate::domain::types::xyz_is_valid;
+    use crate::domain::video::{extract_stereo_frames, probe_video};
+    use nalgebra::Vector3;
+    use std::sync::OnceLock;
+
+    fn tiny_config(seed: u64) -> SynthConfig {
+        SynthConfig { seed, datasets: vec![8], keyframes: 1, frames: 5, scale: 0.125, ..SynthConfig::default() }
+    }
+
+    struct Generated {
+        _dir: tempfile::TempDir,
+        data: PathBuf,
+        truth: PathBuf,
+        summary: SynthSummary,
+    }
+
+    fn generate_tiny(cfg: &SynthConfig) -> Generated {
+        let dir = tempfile::tempdir().unwrap();
+        let (data, truth) = (dir.path().join("scared"), dir.path().join("truth"));
+        let summary = generate(cfg, &data, &truth).unwrap();
+        Generated { _dir: dir, data, truth, summary }
+    }
+
+    /// One tiny dataset shared by the read-back tests.
+    fn shared() -> &'static Generated {
+        static G: OnceLock<Generated> = OnceLock::new();
+        G.get_or_init(|| generate_tiny(&tiny_config(7)))
+    }
+
+    const SEQ: SequenceId = SequenceId { dataset: 8, keyframe: 1 };
+
+    fn run(mut c: std::process::Command) {
+        let out = c.output().unwrap();
+        assert!(out.status.success(), "{c:?}: {}", String::from_utf8_lossy(&out.stderr));
+    }
+
+    /// The decoded left video frames of `SEQ`.
+    fn video_frames(g: &Generated, files: &SequenceFiles) -> Vec<RgbImage> {
+        let video = files.video.as_ref().expect("rgb.mp4");
+        let info = probe_video(video).unwrap();
+        let out = tempfile::tempdir().unwrap();
+        let (l, r) = (out.path().join("l"), out.path().join("r"));
+        create_dir(&l).unwrap();
+        create_dir(&r).unwrap();
+        run(extract_stereo_frames(video, &info, &l, &r));
+        let n = g.summary.sequences[0].frames;
+        (0..n).map(|i| read_rgb_png(&frame_png_path(&l, FrameIndex(i))).unwrap()).collect()
+    }
+
+    fn grey(p: [u8; 3]) -> f64 {
+        0.299 * p[0] as f64 + 0.587 * p[1] as f64 + 0.114 * p[2] as f64
+    }
+
+    fn bilinear_grey(img: &RgbImage, u: f64, v: f64) -> Option<f64> {
+        let (x, y) = (u.floor(), v.floor());
+        if x < 0.0 || y < 0.0 || x + 1.0 >= img.width as f64 || y + 1.0 >= img.height as f64 {
+            return None;
+        }
+        let (fx, fy) = (u - x, v - y);
+        let (x, y) = (x as u32, y as u32);
+        let g = |a, b| grey(*img.get(a, b));
+        Some((g(x, y) * (1.0 - fx) + g(x + 1, y) * fx) * (1.0 - fy) + (g(x, y + 1) * (1.0 - fx) + g(x + 1, y + 1) * fx) * fy)
+    }
+
+    /// Mean absolute grey difference between the keyframe image at its valid
+    /// depth pixels and `frame` where those points land under `frame_from_kf`.
+    fn photometric_error(kf: &RgbImage, kf_xyz: &XyzImage, frame: &RgbImage, frame_from_kf: &Rigid3, cam: &CameraModel) -> f64 {
+        let (mut sum, mut n) = (0.0, 0usize);
+        for (i, p) in kf_xyz.data.iter().enumerate().filter(|(_, p)| xyz_is_valid(p)) {
+            let x = frame_from_kf.transform_point(&Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+            if let Some(g) = cam.project(&x).and_then(|uv| bilinear_grey(frame, uv.x, uv.y)) {
+                sum += (g - grey(kf.data[i])).abs();
+                n += 1;
+            }
+        }
+        assert!(n > 1000, "only {n} keyframe points land in the frame");
+        sum / n as f64
+    }
+
+    #[test]
+    fn true_poses_are_photometrically_and_geometrically_consistent_kinematic_ones_are_not() {
+        let g = shared();
+        let files = SequenceFiles::locate(&g.data.join(SEQ.rel_dir())).unwrap();
+        let (w, h) = files.image_size().unwrap();
+        assert_eq!((w, h), (160, 128));
+        let cfg = tiny_config(7);
+        let calib = read_calibration(&files.calibration, w, h).unwrap();
+        let expected = cfg.calibration(8).unwrap();
+        assert_eq!(calib.left, expected.left);
+        assert!((calib.right_from_left.to_matrix4() - expected.right_from_left.to_matrix4()).abs().max() < 1e-12);
+        let kf_xyz = read_keyframe_depth(&files.left_depth).unwrap();
+        let kf_img = read_rgb_png(&files.left_image).unwrap();
+        let kinematic = files.frame_data.as_ref().unwrap().read_all_frame_data(w, h).unwrap();
+        let truth = read_ground_truth_poses(&g.truth, SEQ).unwrap();
+        assert_eq!(kinematic.len(), 5);
+        assert_eq!(truth.keys().copied().collect::<Vec<_>>(), kinematic.iter().map(|(i, _)| *i).collect::<Vec<_>>());
+        let frames = video_frames(g, &files);
+        let cam = CameraModel::new(calib.left, calib.left_distortion);
+        let sp = files.scene_points.as_ref().unwrap();
+        let sp_dir = tempfile::tempdir().unwrap();
+        let scene_points = sp.materialize(PerFrameKind::ScenePoints, sp_dir.path()).unwrap();
+        let drift: DriftFile =
+            serde_json::from_str(&std::fs::read_to_string(g.truth.join(SEQ.rel_dir()).join(DRIFT_FILE)).unwrap()).unwrap();
+        let (mut true_photo, mut kin_photo, mut true_geo, mut kin_geo) = (0.0, 0.0, 0.0, 0.0);
+        for (((index, fd), (_, sp_path)), d) in kinematic.iter().zip(&scene_points).zip(&drift.frames) {
+            assert_eq!(fd.calibration.left, calib.left);
+            let frame = &frames[index.0 as usize];
+            let t = photometric_error(&kf_img, &kf_xyz, frame, &truth[index], &cam);
+            let k = photometric_error(&kf_img, &kf_xyz, frame, &fd.frame_from_kf, &cam);
+            // Geometry: keyframe depth moved with the true pose matches the
+            // frame's true depth; SCARED-style scene points (kinematic) do not.
+            let true_depth = read_depth_exr(&true_depth_path(&g.truth, SEQ, *index)).unwrap();
+            let depth_error = |pts: &XyzImage| {
+                let errs: Vec<f64> = (pts.data.iter().zip(&true_depth.data))
+                    .filter(|(p, z)| xyz_is_valid(p) && **z > 0.0)
+                    .map(|(p, z)| (p[2] as f64 - *z as f64).abs())
+                    .collect();
+                assert!(errs.len() > 1000, "{index}: {} points", errs.len());
+                errs.iter().sum::<f64>() / errs.len() as f64
+            };
+            let moved_true = splat::splat(&kf_xyz, &truth[index], &cam);
+            let (original_left, _) = read_scene_points(sp_path).unwrap();
+            let (tg, kg) = (depth_error(&moved_true), depth_error(&original_left));
+            println!("frame {index}: photometric error true {t:.2} kinematic {k:.2} (grey levels); depth error true {tg:.3} kinematic {kg:.3} mm");
+            // Where the drift moves points by a few pixels (at 1/8 scale, 1 mm
+            // at 85 mm is 1.5 px), it must show; early frames have little drift.
+            if d.translation_mm > 1.0 {
+                assert!(t < 0.5 * k, "frame {index}: true pose error {t} not well below kinematic {k}");
+                assert!(tg < 0.3 * kg, "frame {index}: depth error true {tg} vs kinematic {kg}");
+            }
+            assert!(t < 12.0, "frame {index}: photometric error {t} with the true pose");
+            assert!(tg < 0.5, "frame {index}: true-pose depth error {tg} mm");
+            (true_photo, kin_photo, true_geo, kin_geo) = (true_photo + t, kin_photo + k, true_geo + tg, kin_geo + kg);
+        }
+        println!(
+            "mean over frames: photometric true {:.2} kinematic {:.2}; depth true {:.3} kinematic {:.3} mm",
+            true_photo / 5.0,
+            kin_photo / 5.0,
+            true_geo / 5.0,
+            kin_geo / 5.0
+        );
+    }
+
+    #[test]
+    fn kinematic_poses_are_true_poses_with_the_recorded_drift() {
+        let g = shared();
+        let files = SequenceFiles::locate(&g.data.join(SEQ.rel_dir())).unwrap();
+        let kinematic = files.frame_data.as_ref().unwrap().read_all_frame_data(160, 128).unwrap();
+        let truth = read_ground_truth_poses(&g.truth, SEQ).unwrap();
+        let text = std::fs::read_to_string(g.truth.join(SEQ.rel_dir()).join(DRIFT_FILE)).unwrap();
+        let drift: DriftFile = serde_json::from_str(&text).unwrap();
+        for ((index, fd), d) in kinematic.iter().zip(&drift.frames) {
+            assert_eq!(*index, d.frame);
+            let e = rigid_from_rows(&d.kinematic_cam_from_true_cam).unwrap();
+            let expected = e * truth[index];
+            assert!((fd.frame_from_kf.to_matrix4() - expected.to_matrix4()).abs().max() < 1e-9);
+            assert!((d.translation_mm - e.translation().norm()).abs() < 1e-12);
+        }
+        // Timestamps advance at the frame rate (microseconds).
+        assert_eq!(kinematic[1].1.timestamp_us - kinematic[0].1.timestamp_us, 40_000);
+    }
+
+    #[test]
+    fn magnitudes_are_in_the_stated_ranges_and_keyframe_is_no_video_frame() {
+        let g = shared();
+        let s = &g.summary.sequences[0];
+        let cfg = tiny_config(7);
+        assert!((s.travel_mm - cfg.motion.travel_mm).abs() < 1e-6, "travel {}", s.travel_mm);
+        assert!((s.rotation_deg - cfg.motion.rotation_deg).abs() < 1e-6, "rotation {}", s.rotation_deg);
+        assert!(s.max_drift_mm > 0.7 * cfg.drift.drift_mm && s.max_drift_mm < 1.3 * cfg.drift.drift_mm, "{s:?}");
+        assert!(s.max_drift_deg > 0.7 * cfg.drift.drift_deg && s.max_drift_deg < 1.3 * cfg.drift.drift_deg, "{s:?}");
+        assert!(s.depth_min_mm >= 40.0 && s.depth_max_mm <= 150.0, "{s:?}");
+        assert!(s.depth_max_mm - s.depth_min_mm > 15.0, "{s:?}");
+        assert!(s.keyframe_valid_fraction > 0.5 && s.keyframe_valid_fraction < 0.97, "{s:?}");
+        let files = SequenceFiles::locate(&g.data.join(SEQ.rel_dir())).unwrap();
+        let kf = read_rgb_png(&files.left_image).unwrap();
+        for (i, f) in video_frames(g, &files).iter().enumerate() {
+            let mad = kf.data.iter().zip(&f.data).map(|(a, b)| (grey(*a) - grey(*b)).abs()).sum::<f64>() / kf.data.len() as f64;
+            assert!(mad > 2.0, "keyframe image is (nearly) video frame {i}: {mad}");
+        }
+        let kf_depth = read_depth_exr(&true_keyframe_depth_path(&g.truth, SEQ)).unwrap();
+        assert!(kf_depth.data.iter().all(|&z| (40.0..=150.0).contains(&z)));
+        // Keyframe depth has holes (NaN) but mostly valid points.
+        let xyz = read_keyframe_depth(&files.left_depth).unwrap();
+        let right = read_keyframe_depth(files.right_depth.as_ref().unwrap()).unwrap();
+        let valid = |m: &XyzImage| m.data.iter().filter(|p| xyz_is_valid(p)).count() as f64 / m.data.len() as f64;
+        assert!((valid(&xyz) - s.keyframe_valid_fraction).abs() < 1e-9);
+        assert!(valid(&right) > 0.4, "right keyframe depth valid {}", valid(&right));
+    }
+
+    fn file_hashes(root: &Path) -> BTreeMap<String, blake3::Hash> {
+        fn walk(dir: &Path, root: &Path, out: &mut BTreeMap<String, blake3::Hash>) {
+            for e in std::fs::read_dir(dir).unwrap() {
+                let p = e.unwrap().path();
+                if p.is_dir() {
+                    walk(&p, root, out);
+                } else {
+                    let rel = p.strip_prefix(root).unwrap().to_string_lossy().into_owned();
+                    out.insert(rel, blake3::hash(&std::fs::read(&p).unwrap()));
+                }
+            }
+        }
+        let mut out = BTreeMap::new();
+        walk(root, root, &mut out);
+        out
+    }
+
+    #[test]
+    fn same_seed_gives_identical_files_and_another_seed_different_ones() {
+        let a = shared();
+        let b = generate_tiny(&tiny_config(7));
+        let c = generate_tiny(&tiny_config(8));
+        for (x, y) in [(&a.data, &b.data), (&a.truth, &b.truth)] {
+            let (hx, hy) = (file_hashes(x), file_hashes(y));
+            assert!(hx.len() >= 8, "{hx:?}");
+            assert_eq!(hx, hy);
+        }
+        let (ha, hc) = (file_hashes(&a.data), file_hashes(&c.data));
+        assert_eq!(ha.keys().collect::<Vec<_>>(), hc.keys().collect::<Vec<_>>());
+        for (name, h) in &ha {
+            // Only the calibration is seed-independent (it is the dataset's).
+            if !name.ends_with("endoscope_calibration.yaml") {
+                assert_ne!(*h, hc[name], "{name} does not depend on the seed");
+            }
+        }
+    }
+
+    #[test]
+    fn unpacked_layout_has_directories_and_two_calibrations() {
+        let cfg = SynthConfig { datasets: vec![6, 1], frames: 2, scale: 0.0625, unpacked: true, ..tiny_config(3) };
+        let g = generate_tiny(&cfg);
+        let seqs: Vec<SequenceId> = g.summary.sequences.iter().map(|s| s.sequence).collect();
+        assert_eq!(seqs, vec![SequenceId::new(1, 1), SequenceId::new(6, 1)]);
+        let data = g.data.join("dataset_1/keyframe_1/data");
+        assert!(data.join("frame_data/frame_data000001.json").is_file());
+        assert!(data.join("scene_points/scene_points000001.tiff").is_file());
+        assert!(!data.join("frame_data.tar.gz").exists() && !data.join(".frames").exists());
+        let k1 = read_calibration(&g.data.join("dataset_1/keyframe_1/endoscope_calibration.yaml"), 80, 64).unwrap();
+        let k6 = read_calibration(&g.data.join("dataset_6/keyframe_1/endoscope_calibration.yaml"), 80, 64).unwrap();
+        assert_ne!(k1.left.fx, k6.left.fx);
+        assert!((k1.left.fx - 1035.30811 * 0.0625).abs() < 1e-9);
+        // Nothing is left behind beside the two roots.
+        let names: Vec<_> = std::fs::read_dir(g.data.parent().unwrap()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(names.len(), 2, "{names:?}");
+    }
+
+    #[test]
+    fn bad_configs_and_occupied_roots_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let (d, t) = (dir.path().join("d"), dir.path().join("t"));
+        let err = |cfg: SynthConfig| generate(&cfg, &d, &t).unwrap_err().to_string();
+        assert!(err(SynthConfig { datasets: vec![12], ..tiny_config(1) }).contains("not 12"));
+        assert!(err(SynthConfig { datasets: vec![1, 1], ..tiny_config(1) }).contains("twice"));
+        assert!(err(SynthConfig { frames: 1, ..tiny_config(1) }).contains("at least 2 frames"));
+        assert!(err(SynthConfig { scale: 0.0, ..tiny_config(1) }).contains("scale"));
+        create_dir(&d).unwrap();
+        std::fs::write(d.join("x"), "").unwrap();
+        assert!(err(tiny_config(1)).contains("not an empty directory"));
+        assert!(!t.exists());
+    }
+
+    #[test]
+    fn config_round_trips_through_toml_with_defaults() {
+        let cfg: SynthConfig = toml::from_str("seed = 5\nframes = 8\n[drift]\ndrift_mm = 2.0\ndrift_deg = 0.5\njitter_mm = 0.0\njitter_deg = 0.0\n").unwrap();
+        assert_eq!(cfg.seed, 5);
+        assert_eq!(cfg.frames, 8);
+        assert_eq!(cfg.datasets, vec![1, 6]);
+        assert_eq!(cfg.drift.drift_mm, 2.0);
+        assert!(toml::from_str::<SynthConfig>("sed = 5").is_err());
+    }
+}

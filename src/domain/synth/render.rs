@@ -118,20 +118,28 @@ pub struct Hit {
 const MAX_STEPS: usize = 400;
 /// Gap (mm) below which the ray is on the surface.
 const HIT_EPS_MM: f64 = 1e-6;
+/// Smallest step (mm): stops the march from crawling past a silhouette,
+/// where the gap has a maximum just below zero; it can only miss slivers of
+/// tissue thinner than this along the ray.
+const MIN_STEP_MM: f64 = 2e-3;
 /// Below this gap (mm) Newton steps take over from conservative ones.
 const NEWTON_ZONE_MM: f64 = 0.3;
 
 /// First intersection of the ray `origin + t dir` (t > 0) with the surface.
 /// `dir` must point forward into the scene (`dir.z > 0`); the scene is a
 /// height field seen from below.
+pub static EVALS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+pub static RAYS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
 pub fn cast(scene: &Scene, origin: &Vector3<f64>, dir: &Vector3<f64>) -> Option<Hit> {
     let s = &scene.surface;
+    RAYS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     if dir.z <= 0.0 {
         return None;
     }
     let dxy = Vector2::new(dir.x, dir.y);
     let dxy_norm = dxy.norm();
     let gap = |t: f64| {
+        EVALS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let p = origin + dir * t;
         let h = s.sample(Vector2::new(p.x, p.y));
         (p.z - h.z, dir.z - h.grad.dot(&dxy), p)
@@ -148,7 +156,7 @@ pub fn cast(scene: &Scene, origin: &Vector3<f64>, dir: &Vector3<f64>) -> Option<
             return Some(finish(scene, origin, dir, t));
         }
         let bound = dir.z + s.slope_bound(Vector2::new(p.x, p.y)) * dxy_norm;
-        let safe = (-g / bound).min(max_xy_step);
+        let safe = (-g / bound).min(max_xy_step).max(MIN_STEP_MM);
         let step = if -g < NEWTON_ZONE_MM && dg > 0.0 { (-g / dg).max(safe) } else { safe };
         let t_next = t + step;
         let (g_next, dg_next, p_next) = gap(t_next);
@@ -209,12 +217,12 @@ pub struct Shading {
 // "Models of light reflection for computer synthesized pictures", SIGGRAPH
 // 1977), with a gentle falloff with distance (real endoscopes' auto exposure
 // hides most of the inverse-square law).
-const AMBIENT: f64 = 0.35;
-const DIFFUSE: f64 = 0.8;
-const SPECULAR: f64 = 70.0;
-const SHININESS: i32 = 60;
+const AMBIENT: f64 = 0.6;
+const DIFFUSE: f64 = 0.45;
+const SPECULAR: f64 = 90.0;
+const SHININESS: i32 = 120;
 const FALLOFF_REF_MM: f64 = 85.0;
-const FALLOFF_EXP: f64 = 0.7;
+const FALLOFF_EXP: f64 = 0.5;
 
 /// One rendered camera view.
 pub struct View {
@@ -331,7 +339,7 @@ fn shade_hit(
     let view = (origin - hit.point).normalize();
     let half = (l + view).normalize();
     let diffuse = n.dot(&l).max(0.0);
-    let spec = SPECULAR * n.dot(&half).max(0.0).powi(SHININESS);
+    let spec = SPECULAR * scene.wetness(Vector2::new(hit.point.x, hit.point.y)) * n.dot(&half).max(0.0).powi(SHININESS);
     let falloff = (FALLOFF_REF_MM / dist).powf(FALLOFF_EXP);
     let gain = (AMBIENT + DIFFUSE * diffuse) * falloff;
     let rgb = std::array::from_fn(|c| albedo[c] as f64 * gain + spec * falloff);

@@ -17,7 +17,7 @@
 //! mipmap (Williams, "Pyramidal parametrics", SIGGRAPH 1983) so that sub-pixel
 //! texture detail is filtered rather than aliased.
 
-use super::rng::SplitMix64;
+use super::rng::{SplitMix64, mix64};
 use image::ImageFormat;
 use nalgebra::{Matrix2, Vector2};
 use rayon::prelude::*;
@@ -364,9 +364,12 @@ fn decode_png(bytes: &[u8]) -> image::RgbImage {
     image::load_from_memory_with_format(bytes, ImageFormat::Png).expect("embedded fixture png decodes").to_rgb8()
 }
 
+/// Width of the cross-fade between mosaic tiles (texels): hides the seams.
+const SEAM_BLEND_TEXELS: f64 = 96.0;
+
 /// The shared tissue texture: a 2x2 mosaic of the real SCARED keyframe image
-/// and video frame, the bottom row mirrored upside down, so that one
-/// sequence's view never contains the same unmirrored patch twice.
+/// and video frame, the bottom row mirrored upside down (so one view never
+/// contains the same unmirrored patch twice), tiles cross-faded at the seams.
 pub fn tissue_texture() -> &'static Texture {
     static TEXTURE: OnceLock<Texture> = OnceLock::new();
     TEXTURE.get_or_init(|| {
@@ -376,21 +379,39 @@ pub fn tissue_texture() -> &'static Texture {
             "/tests/fixtures/scared/frame_data000000_left.png"
         )));
         assert_eq!(a.dimensions(), b.dimensions(), "fixture images differ in size");
-        let (w, h) = (a.width() as usize, a.height() as usize);
-        let mut texels = vec![[0f32; 3]; 4 * w * h];
-        for y in 0..2 * h {
-            for x in 0..2 * w {
-                let (img, sx, sy) = match (x < w, y < h) {
-                    (true, true) => (&a, x, y),
-                    (false, true) => (&b, x - w, y),
-                    (true, false) => (&b, x, 2 * h - 1 - y),
-                    (false, false) => (&a, x - w, 2 * h - 1 - y),
-                };
-                let p = img.get_pixel(sx as u32, sy as u32).0;
-                texels[y * 2 * w + x] = [p[0] as f32, p[1] as f32, p[2] as f32];
+        let (w, h) = (a.width() as i64, a.height() as i64);
+        let mirror = |i: i64, n: i64| if i < 0 { -1 - i } else if i >= n { 2 * n - 1 - i } else { i };
+        // Tile (col, row): its image, and whether it is flipped upside down.
+        let tile = |col: i64, row: i64, x: i64, y: i64| -> [f32; 3] {
+            let (img, flip) = match (col, row) {
+                (0, 0) => (&a, false),
+                (1, 0) => (&b, false),
+                (0, _) => (&b, true),
+                _ => (&a, true),
+            };
+            let (lx, ly) = (mirror(x - col * w, w), mirror(y - row * h, h));
+            let ly = if flip { h - 1 - ly } else { ly };
+            img.get_pixel(lx as u32, ly as u32).0.map(|c| c as f32)
+        };
+        let weight = |t: i64, seam: i64| smoothstep(((t as f64 + 0.5 - seam as f64) / SEAM_BLEND_TEXELS + 0.5).clamp(0.0, 1.0));
+        let mut texels = vec![[0f32; 3]; 4 * (w * h) as usize];
+        texels.par_chunks_mut(2 * w as usize).enumerate().for_each(|(y, row)| {
+            let y = y as i64;
+            let wy = weight(y, h) as f32;
+            for (x, t) in row.iter_mut().enumerate() {
+                let x = x as i64;
+                let wx = weight(x, w) as f32;
+                let mut acc = [0f32; 3];
+                for (col, row_, wt) in [(0, 0, (1.0 - wx) * (1.0 - wy)), (1, 0, wx * (1.0 - wy)), (0, 1, (1.0 - wx) * wy), (1, 1, wx * wy)] {
+                    if wt > 0.0 {
+                        let p = tile(col, row_, x, y);
+                        (0..3).for_each(|c| acc[c] += wt * p[c]);
+                    }
+                }
+                *t = acc;
             }
-        }
-        Texture::from_level0(Level { width: 2 * w, height: 2 * h, texels })
+        });
+        Texture::from_level0(Level { width: 2 * w as usize, height: 2 * h as usize, texels })
     })
 }
 
@@ -423,6 +444,18 @@ pub struct Scene {
     pub surface: Surface,
     pub texture: &'static Texture,
     pub mapping: TextureMapping,
+    /// Seed of the wet-patch pattern.
+    wet_key: u64,
+}
+
+/// Size of the wet patches that make specular glints (mm).
+const WET_CELL_MM: f64 = 1.5;
+/// A 37 degree rotation (cos, sin) for the second noise octave.
+const ROTATE_37: Matrix2<f64> = Matrix2::new(0.798_635_510_047_292_8, -0.601_815_023_152_048_3, 0.601_815_023_152_048_3, 0.798_635_510_047_292_8);
+
+#[inline]
+fn smoothstep(t: f64) -> f64 {
+    t * t * (3.0 - 2.0 * t)
 }
 
 impl Scene {
@@ -430,7 +463,30 @@ impl Scene {
         let texture = tissue_texture();
         let surface = Surface::random(rng);
         let mapping = TextureMapping::random(rng, texture);
-        Scene { surface, texture, mapping }
+        Scene { surface, texture, mapping, wet_key: rng.next_u64() }
+    }
+
+    /// How wet (glossy) the tissue is at world `p`, in [0, 1]: smooth value
+    /// noise (Perlin, "An image synthesizer", SIGGRAPH 1985, lattice variant)
+    /// thresholded so that glints appear in small patches, as on real mucosa,
+    /// rather than as one broad Phong highlight.
+    pub fn wetness(&self, p: Vector2<f64>) -> f64 {
+        // Two octaves on rotated lattices, so the lattice's squares do not show.
+        let n = 0.6 * self.value_noise(p / WET_CELL_MM, 0) + 0.4 * self.value_noise(ROTATE_37 * p / (0.55 * WET_CELL_MM), 1);
+        smoothstep(((n - 0.55) / 0.2).clamp(0.0, 1.0))
+    }
+
+    /// Lattice value noise in [0, 1] with smoothstep interpolation.
+    fn value_noise(&self, q: Vector2<f64>, octave: u64) -> f64 {
+        let (i, j) = (q.x.floor(), q.y.floor());
+        let (fu, fv) = (smoothstep(q.x - i), smoothstep(q.y - j));
+        let key = mix64(self.wet_key ^ octave);
+        let lattice = |a: f64, b: f64| {
+            let h = mix64(key ^ mix64((a as i64) as u64) ^ mix64((b as i64) as u64).rotate_left(32));
+            (h >> 11) as f64 / (1u64 << 53) as f64
+        };
+        (lattice(i, j) * (1.0 - fu) + lattice(i + 1.0, j) * fu) * (1.0 - fv)
+            + (lattice(i, j + 1.0) * (1.0 - fu) + lattice(i + 1.0, j + 1.0) * fu) * fv
     }
 }
 
@@ -486,8 +542,9 @@ mod tests {
         let l0 = &t.levels[0];
         // Mirrored addressing: the texel left of the mosaic is texel 0.
         assert_eq!(l0.fetch(-1, 5), l0.fetch(0, 5));
-        // The bottom row mirrors the top row's other image.
-        assert_eq!(l0.fetch(0, 2047), l0.fetch(1280, 0));
+        // Away from the seams: the bottom row mirrors the top row's other image.
+        assert_eq!(l0.fetch(2000, 2047), l0.fetch(720, 0));
+        assert_eq!(l0.fetch(5, 5), decode_png(include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/scared/Left_Image.png"))).get_pixel(5, 5).0.map(|c| c as f32));
         let mean = |l: &Level| l.texels.iter().map(|p| p[1] as f64).sum::<f64>() / l.texels.len() as f64;
         assert!((mean(&t.levels[0]) - mean(&t.levels[3])).abs() < 0.5);
         // A point sample at an integer texel returns that texel.
