@@ -15,3 +15,4 @@ pub mod layout;
 pub mod colmap;
 pub mod scale;
 pub mod pose_eval;
+pub mod synth;
