@@ -23,8 +23,16 @@ command = "cp {input.frames} {out}/"
 "#;
 
 fn scaredc(dir: &Path, args: &[&str]) -> serde_json::Value {
-    let out = Command::new(env!("CARGO_BIN_EXE_scaredc")).args(args).current_dir(dir).output().expect("scaredc runs");
-    assert!(out.status.success(), "scaredc {args:?} failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    let out = Command::new(env!("CARGO_BIN_EXE_scaredc"))
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .expect("scaredc runs");
+    assert!(
+        out.status.success(),
+        "scaredc {args:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     serde_json::from_slice(&out.stdout).expect("run --json prints JSON")
 }
 
@@ -38,7 +46,11 @@ fn main() {
             let frames = dir.join(format!("data/dataset_{d}/keyframe_{k}/frames"));
             std::fs::create_dir_all(&frames).unwrap();
             for f in 0..FRAMES {
-                std::fs::write(frames.join(format!("{f:06}.txt")), format!("dataset {d} keyframe {k} frame {f}\n")).unwrap();
+                std::fs::write(
+                    frames.join(format!("{f:06}.txt")),
+                    format!("dataset {d} keyframe {k} frame {f}\n"),
+                )
+                .unwrap();
                 inputs += 1;
             }
         }
@@ -60,7 +72,11 @@ fn walk_files(dir: &Path) -> usize {
         .unwrap()
         .map(|e| {
             let e = e.unwrap();
-            if e.file_type().unwrap().is_dir() { walk_files(&e.path()) } else { 1 }
+            if e.file_type().unwrap().is_dir() {
+                walk_files(&e.path())
+            } else {
+                1
+            }
         })
         .sum()
 }
