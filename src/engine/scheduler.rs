@@ -21,7 +21,7 @@ use super::executor::{Executor, Job};
 use super::hash::ContentHash;
 use super::key::TaskKey;
 use super::session::{Session, Upstream, Verdict};
-use super::task::{OutputManifest, TaskId};
+use super::task::{OutputManifest, TaskId, TaskSpec};
 
 #[derive(Clone, Copy, Debug, Default)]
 pub struct RunOptions {
@@ -95,21 +95,18 @@ pub fn run(
     let n = tasks.len();
     let bars = Progress::new(session, opts.progress);
 
-    let mut results: Vec<Option<(ContentHash, OutputManifest)>> = vec![None; n];
-    let mut outcomes: Vec<Option<TaskOutcome>> = vec![None; n];
-    let mut waiting: Vec<usize> = (0..n).map(|i| session.graph.deps(i).len()).collect();
-    let mut ready: VecDeque<usize> = (0..n).filter(|&i| waiting[i] == 0).collect();
-    let mut pending: HashMap<usize, Arc<Pending>> = HashMap::new();
-    let mut owners: HashMap<String, TaskId> = HashMap::new();
-    let mut stopped = false;
-
-    let outcome = |i: usize, status: Status, reason: String| TaskOutcome {
-        id: tasks[i].id.clone(),
-        stage: tasks[i].stage.clone(),
-        sequence: tasks[i].group.clone(),
-        status,
-        reason,
+    let mut board = Board {
+        session,
+        fail_fast: opts.fail_fast,
+        results: vec![None; n],
+        outcomes: vec![None; n],
+        waiting: (0..n).map(|i| session.graph.deps(i).len()).collect(),
+        ready: VecDeque::new(),
+        owners: HashMap::new(),
+        stopped: false,
     };
+    board.ready = (0..n).filter(|&i| board.waiting[i] == 0).collect();
+    let mut pending: HashMap<usize, Arc<Pending>> = HashMap::new();
 
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(executor.capacity() as usize)
@@ -119,16 +116,16 @@ pub fn run(
     let mut running_cost = 0u32;
     let mut running = 0usize;
 
-    pool.in_place_scope(|scope| -> anyhow::Result<()> {
+    pool.in_place_scope(|scope| {
         loop {
             // Settle or start ready tasks, in order.
-            while let Some(&i) = ready.front() {
-                if stopped {
+            while let Some(&i) = board.ready.front() {
+                if board.stopped {
                     break;
                 }
                 let spec = &tasks[i];
-                if !pending.contains_key(&i) {
-                    let upstream = session.upstream_of(i, &results);
+                if let std::collections::hash_map::Entry::Vacant(slot) = pending.entry(i) {
+                    let upstream = session.upstream_of(i, &board.results);
                     let decided = session.key_for(spec, &upstream).and_then(|key| {
                         let kh = key.hash();
                         let v = session.check(spec, &key, kh)?;
@@ -136,10 +133,9 @@ pub fn run(
                     });
                     match decided {
                         Err(e) => {
-                            ready.pop_front();
-                            outcomes[i] = Some(outcome(i, Status::Failed, format!("{e:#}")));
+                            board.ready.pop_front();
+                            board.fail(i, &e);
                             bars.inc(&spec.stage);
-                            stopped |= opts.fail_fast;
                             continue;
                         }
                         Ok((
@@ -151,7 +147,7 @@ pub fn run(
                                 materialised,
                             },
                         )) => {
-                            ready.pop_front();
+                            board.ready.pop_front();
                             let reason = match (restore.len(), materialised) {
                                 (0, true) => "up to date".to_string(),
                                 (0, false) => "result found in cache".to_string(),
@@ -160,39 +156,24 @@ pub fn run(
                                     record.manifest.len()
                                 ),
                             };
-                            let done = claim_outputs(&mut owners, &record).and_then(|()| {
-                                if restore.is_empty() && materialised {
-                                    Ok(())
-                                } else {
-                                    session.materialise(&record, &restore)
-                                }
-                            });
-                            finish(
-                                session,
+                            let link = !(restore.is_empty() && materialised);
+                            board.settle(
                                 i,
                                 &record,
-                                done,
+                                link.then_some(restore.as_slice()),
                                 Status::Cached,
                                 reason,
-                                &mut results,
-                                &mut outcomes,
-                                &mut waiting,
-                                &mut ready,
-                                &outcome,
                             );
                             bars.inc(&spec.stage);
                             continue;
                         }
                         Ok((key, key_hash, Verdict::Run(reasons))) => {
-                            pending.insert(
-                                i,
-                                Arc::new(Pending {
-                                    key,
-                                    key_hash,
-                                    upstream,
-                                    reasons,
-                                }),
-                            );
+                            slot.insert(Arc::new(Pending {
+                                key,
+                                key_hash,
+                                upstream,
+                                reasons,
+                            }));
                         }
                     }
                 }
@@ -200,7 +181,7 @@ pub fn run(
                 if running > 0 && running_cost + cost > executor.capacity() {
                     break;
                 }
-                ready.pop_front();
+                board.ready.pop_front();
                 running += 1;
                 running_cost += cost;
                 let p = Arc::clone(&pending[&i]);
@@ -224,7 +205,6 @@ pub fn run(
             running -= 1;
             running_cost -= executor.cost(&tasks[i].resources);
             let p = pending.remove(&i).expect("running tasks are pending");
-            let reason = p.reasons.join("; ");
             let record = r.and_then(|()| {
                 session.cache.read_action(&p.key_hash)?.ok_or_else(|| {
                     anyhow::anyhow!("the executor reported success but the cache has no result")
@@ -232,41 +212,30 @@ pub fn run(
             });
             match record {
                 Ok(record) => {
-                    let done = claim_outputs(&mut owners, &record).and_then(|()| {
-                        session.materialise(
-                            &record,
-                            &record.manifest.keys().cloned().collect::<Vec<_>>(),
-                        )
-                    });
-                    finish(
-                        session,
+                    let all: Vec<String> = record.manifest.keys().cloned().collect();
+                    board.settle(
                         i,
                         &record,
-                        done,
+                        Some(&all),
                         Status::Executed,
-                        reason,
-                        &mut results,
-                        &mut outcomes,
-                        &mut waiting,
-                        &mut ready,
-                        &outcome,
+                        p.reasons.join("; "),
                     );
                 }
-                Err(e) => {
-                    tracing::debug!("{e:#}");
-                    outcomes[i] = Some(outcome(i, Status::Failed, format!("{e:#}")));
-                    stopped |= opts.fail_fast;
-                }
+                Err(e) => board.fail(i, &e),
             }
             bars.inc(&tasks[i].stage);
         }
-        Ok(())
-    })?;
+    });
     if let Err(e) = session.stat.save() {
         tracing::warn!("cannot save the stat cache: {e}");
     }
 
     // Whatever did not run was blocked by a failure (or a fail-fast stop).
+    let Board {
+        results,
+        mut outcomes,
+        ..
+    } = board;
     for i in 0..n {
         if outcomes[i].is_none() {
             let cause = session.graph.deps(i).iter().find_map(|&d| {
@@ -280,7 +249,7 @@ pub fn run(
                 Some((d, _)) => format!("upstream task {d} was skipped"),
                 None => "run stopped after a failure (--fail-fast)".to_string(),
             };
-            outcomes[i] = Some(outcome(i, Status::Skipped, reason));
+            outcomes[i] = Some(outcome(&tasks[i], Status::Skipped, reason));
         }
     }
     bars.finish();
@@ -299,33 +268,66 @@ pub fn run(
     ))
 }
 
-/// Records a finished task (or its materialisation failure) and releases its dependents.
-#[allow(clippy::too_many_arguments)]
-fn finish(
-    session: &Session,
-    i: usize,
-    record: &ActionRecord,
-    done: anyhow::Result<()>,
-    status: Status,
-    reason: String,
-    results: &mut [Option<(ContentHash, OutputManifest)>],
-    outcomes: &mut [Option<TaskOutcome>],
-    waiting: &mut [usize],
-    ready: &mut VecDeque<usize>,
-    outcome: &dyn Fn(usize, Status, String) -> TaskOutcome,
-) {
-    match done {
-        Ok(()) => {
-            results[i] = Some((record.key_hash, record.manifest.clone()));
-            outcomes[i] = Some(outcome(i, status, reason));
-            for &d in session.graph.dependents(i) {
-                waiting[d] -= 1;
-                if waiting[d] == 0 {
-                    ready.push_back(d);
-                }
+fn outcome(spec: &TaskSpec, status: Status, reason: String) -> TaskOutcome {
+    TaskOutcome {
+        id: spec.id.clone(),
+        stage: spec.stage.clone(),
+        sequence: spec.group.clone(),
+        status,
+        reason,
+    }
+}
+
+/// The scheduler's bookkeeping, owned by the driver thread.
+struct Board<'a> {
+    session: &'a Session,
+    fail_fast: bool,
+    results: Vec<Option<(ContentHash, OutputManifest)>>,
+    outcomes: Vec<Option<TaskOutcome>>,
+    /// Unfinished dependencies per task.
+    waiting: Vec<usize>,
+    ready: VecDeque<usize>,
+    /// Out-tree path -> the task that produced it this run.
+    owners: HashMap<String, TaskId>,
+    stopped: bool,
+}
+
+impl Board<'_> {
+    fn fail(&mut self, i: usize, e: &anyhow::Error) {
+        tracing::debug!("{e:#}");
+        self.outcomes[i] = Some(outcome(
+            &self.session.graph.tasks()[i],
+            Status::Failed,
+            format!("{e:#}"),
+        ));
+        self.stopped |= self.fail_fast;
+    }
+
+    /// Materialises a task's result (`link`: the files to link, `None` if the
+    /// out tree already holds it), records the outcome and releases its dependents.
+    fn settle(
+        &mut self,
+        i: usize,
+        record: &ActionRecord,
+        link: Option<&[String]>,
+        status: Status,
+        reason: String,
+    ) {
+        let done = claim_outputs(&mut self.owners, record).and_then(|()| match link {
+            Some(files) => self.session.materialise(record, files),
+            None => Ok(()),
+        });
+        if let Err(e) = done {
+            return self.fail(i, &e);
+        }
+        self.results[i] = Some((record.key_hash, record.manifest.clone()));
+        self.outcomes[i] = Some(outcome(&self.session.graph.tasks()[i], status, reason));
+        for &d in self.session.graph.dependents(i) {
+            self.waiting[d] -= 1;
+            if self.waiting[d] == 0 {
+                self.ready.push_back(d);
             }
         }
-        Err(e) => outcomes[i] = Some(outcome(i, Status::Failed, format!("{e:#}"))),
     }
 }
 
