@@ -82,6 +82,8 @@ pub enum Command {
     Verify,
     /// Remove the materialised outputs (the cache keeps them).
     Clean,
+    /// Generate the synthetic SCARED-format dataset (with ground truth).
+    Synth(SynthArgs),
     /// Internal: run one task and commit it to the cache (used by cluster jobs).
     #[command(hide = true)]
     ExecTask {
@@ -131,4 +133,28 @@ pub enum ProvFormat {
     Tree,
     Json,
     ProvJson,
+}
+
+#[derive(Args, Debug)]
+pub struct SynthArgs {
+    /// Folder for `dataset/` (SCARED layout) and `ground_truth/` (true poses and depth).
+    #[arg(long, default_value = "data/synthetic")]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// SCARED dataset numbers; each gets that dataset's calibration.
+    #[arg(long, value_delimiter = ',', default_values_t = [1u32, 6])]
+    pub datasets: Vec<u32>,
+    /// Keyframe sequences per dataset.
+    #[arg(long, default_value_t = 2)]
+    pub keyframes: u32,
+    /// Video frames per sequence.
+    #[arg(long, default_value_t = 20)]
+    pub frames: u32,
+    /// Image scale relative to SCARED's 1280x1024.
+    #[arg(long, default_value_t = 0.25)]
+    pub scale: f64,
+    /// Write data/frame_data/ and data/scene_points/ folders instead of .tar.gz.
+    #[arg(long)]
+    pub unpacked: bool,
 }

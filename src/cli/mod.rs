@@ -7,6 +7,7 @@
 
 mod args;
 mod commands;
+mod synth;
 
 use std::process::ExitCode;
 
@@ -39,6 +40,7 @@ fn dispatch(cli: &Cli) -> anyhow::Result<ExitCode> {
         Command::Gc { dry_run } => commands::gc(g, *dry_run),
         Command::Verify => commands::verify(g),
         Command::Clean => commands::clean(g),
+        Command::Synth(a) => synth::synth(a),
         Command::ExecTask { task, key } => commands::exec_task(g, task, key),
     }
 }

@@ -25,6 +25,13 @@ pub fn frame_png_path(dir: &Path, index: FrameIndex) -> PathBuf {
     dir.join(format!("{}.png", index.padded()))
 }
 
+/// `dir/%06d.png` as an ffmpeg image-sequence pattern: a `%` in the
+/// directory itself must be doubled, or ffmpeg reads it as a conversion.
+fn sequence_pattern(dir: &Path) -> std::ffi::OsString {
+    let escaped = dir.to_string_lossy().replace('%', "%%");
+    Path::new(&escaped).join(FRAME_PATTERN).into_os_string()
+}
+
 fn ffmpeg() -> Command {
     let mut c = Command::new("ffmpeg");
     c.args(["-hide_banner", "-loglevel", "error", "-nostdin", "-y"]);
@@ -45,7 +52,7 @@ pub fn encode_stacked_video(left_right_frames: &Path, out_mp4: &Path, fps: u32) 
     c.arg("-framerate")
         .arg(fps.to_string())
         .args(["-start_number", "0", "-i"])
-        .arg(left_right_frames.join(FRAME_PATTERN))
+        .arg(sequence_pattern(left_right_frames))
         .args([
             "-c:v",
             "libx264rgb",
@@ -218,7 +225,7 @@ pub fn extract_stereo_frames(
             "-pix_fmt",
             "rgb24",
         ])
-        .arg(dir.join(FRAME_PATTERN));
+        .arg(sequence_pattern(dir));
     }
     c
 }
@@ -437,5 +444,35 @@ pub(crate) mod tests {
         }
         assert!(!frame_png_path(&left, FrameIndex(3)).exists());
         assert_eq!(std::fs::read_dir(&left).unwrap().count(), 3);
+    }
+}
+
+#[cfg(test)]
+mod percent_regression {
+    use super::tests::run;
+    use super::*;
+
+    /// The engine once staged outputs under `frames%2Fdataset_1...`, and
+    /// ffmpeg read the `%2F` as a pattern conversion ("Cannot write more
+    /// than one file with the same name").
+    #[test]
+    fn percent_in_output_dir_regression() {
+        let dir = tempfile::tempdir().unwrap();
+        let mp4 = dir.path().join("rgb.mp4");
+        let mut c = ffmpeg();
+        c.args(["-f", "lavfi", "-i", "testsrc=size=32x48:rate=10", "-frames:v", "3"])
+            .args(["-pix_fmt", "yuv420p"])
+            .arg(&mp4);
+        run(c);
+        let info = probe_video(&mp4).unwrap();
+        let base = dir.path().join("frames%2Fdataset_1%06d");
+        let (left, right) = (base.join("left"), base.join("right"));
+        std::fs::create_dir_all(&left).unwrap();
+        std::fs::create_dir_all(&right).unwrap();
+        run(extract_stereo_frames(&mp4, &info, &left, &right));
+        for k in 0..3 {
+            assert!(frame_png_path(&left, FrameIndex(k)).is_file(), "left {k}");
+            assert!(frame_png_path(&right, FrameIndex(k)).is_file(), "right {k}");
+        }
     }
 }

@@ -275,13 +275,32 @@ fn list_sharded(dir: &Path) -> anyhow::Result<Vec<(String, String)>> {
     Ok(out)
 }
 
-/// A task id as one path component: `/` -> `%2F`, `%` -> `%25`.
+/// A task id as one path component: `/` -> `+s`, `+` -> `+p`.
+///
+/// No `%`: staging paths end up in tools' printf-style patterns (ffmpeg's
+/// `%06d.png`), where a `%2F` in a directory name is read as a conversion.
 pub fn escape_id(id: &TaskId) -> String {
-    id.as_str().replace('%', "%25").replace('/', "%2F")
+    id.as_str().replace('+', "+p").replace('/', "+s")
 }
 
 pub fn unescape_id(s: &str) -> TaskId {
-    TaskId(s.replace("%2F", "/").replace("%25", "%"))
+    let mut out = String::with_capacity(s.len());
+    let mut chars = s.chars();
+    while let Some(c) = chars.next() {
+        match (c, c == '+') {
+            (_, true) => match chars.next() {
+                Some('s') => out.push('/'),
+                Some('p') => out.push('+'),
+                Some(other) => {
+                    out.push('+');
+                    out.push(other);
+                }
+                None => out.push('+'),
+            },
+            (c, false) => out.push(c),
+        }
+    }
+    TaskId(out)
 }
 
 /// Writes `bytes` to a temp file beside `path` and renames it into place, so
@@ -306,9 +325,12 @@ mod tests {
 
     #[test]
     fn ids_escape_reversibly() {
-        let id = TaskId("a/b%2Fc".into());
-        assert_eq!(unescape_id(&escape_id(&id)), id);
-        assert!(!escape_id(&id).contains('/'));
+        for raw in ["a/b%2Fc", "a+s/b++", "frames/dataset_1/keyframe_1", "+"] {
+            let id = TaskId(raw.into());
+            assert_eq!(unescape_id(&escape_id(&id)), id);
+            assert!(!escape_id(&id).contains('/'));
+            assert_eq!(escape_id(&id).contains('%'), raw.contains('%'));
+        }
     }
 
     #[test]
