@@ -1,0 +1,1349 @@
+//! Bouguet stereo rectification, as OpenCV's `stereoRectify`,
+//! `initUndistortRectifyMap` and bilinear `remap`.
+//!
+//! Algorithm: J.-Y. Bouguet's Camera Calibration Toolbox for Matlab
+//! (`rectify_stereo_pair.m`), as ported to OpenCV (`cvStereoRectify` in
+//! calib3d/src/calibration.cpp, G. Bradski and A. Kaehler, *Learning OpenCV*,
+//! 2008, ch. 12): split the rotation between the cameras in half, then rotate
+//! both so the baseline is the new x (or y) axis; choose one focal length
+//! (the mean vertical focal length) and principal points that centre the
+//! undistorted image corners; finally scale the focal length between the
+//! "all pixels valid" (`alpha = 0`) and "no source pixel lost" (`alpha = 1`)
+//! rectangles found by undistorting a 9x9 grid of image points.
+//!
+//! This is a re-implementation, not a binding, and it follows OpenCV step for
+//! step (including where OpenCV rounds intermediate points to `f32` and its
+//! fixed five-iteration point undistortion), because the SCARED tooling and
+//! the stereo networks evaluated on it rectify with OpenCV: agreeing with it
+//! to 1e-6 keeps our ground-truth disparities on the same pixel grid as the
+//! images those networks see. The test suite checks agreement against `cv2`.
+//!
+//! Conventions: pixel coordinates are OpenCV's (top-left pixel centre at
+//! (0, 0)); `R1` maps points from the unrectified left camera to the
+//! rectified left camera (`rect_left_from_left`), `P1`/`P2` project points
+//! given in the *rectified left* frame (P2 carries the baseline as
+//! `P2[0,3] = f * Tx`, `Tx < 0` for a right camera to the right).
+
+use crate::domain::geometry::{Distortion, PinholeIntrinsics, StereoCalibration};
+use crate::domain::types::{GreyImage, Grid};
+use nalgebra::{Matrix3, Matrix3x4, Matrix4, Vector2, Vector3};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// How to scale the rectified focal length (OpenCV's `alpha`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum RectifyScaling {
+    /// OpenCV's default `alpha = -1`: keep the mean vertical focal length, no
+    /// zoom (some invalid pixels, some source pixels lost).
+    NoScaling,
+    /// `alpha` in [0, 1]: 0 zooms in until only valid pixels remain, 1 zooms
+    /// out until every source pixel is kept; values in between interpolate.
+    /// Values above 1 are clamped to 1 (as OpenCV does).
+    Alpha(f64),
+}
+
+/// Options of [`stereo_rectify`]; `Default` is OpenCV's default call
+/// (`flags = CALIB_ZERO_DISPARITY`, `alpha = -1`, `newImageSize = imageSize`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RectifyOptions {
+    pub scaling: RectifyScaling,
+    /// `CALIB_ZERO_DISPARITY`: both rectified principal points equal, so a
+    /// point at infinity has disparity 0 and Z = f B / d exactly.
+    pub zero_disparity: bool,
+    /// Size of the rectified images; `None` keeps the calibration size
+    /// (OpenCV's `newImageSize = Size()`).
+    pub new_size: Option<(u32, u32)>,
+}
+
+impl Default for RectifyOptions {
+    fn default() -> Self {
+        RectifyOptions {
+            scaling: RectifyScaling::NoScaling,
+            zero_disparity: true,
+            new_size: None,
+        }
+    }
+}
+
+/// An integer pixel rectangle with cv::Rect semantics (x, y of the top-left
+/// pixel; empty rectangles are all zero).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PixelRect {
+    pub x: i32,
+    pub y: i32,
+    pub width: i32,
+    pub height: i32,
+}
+
+impl PixelRect {
+    /// cv::Rect's `&`: the intersection, or the all-zero rectangle.
+    fn intersect(&self, other: &PixelRect) -> PixelRect {
+        let x0 = self.x.max(other.x);
+        let y0 = self.y.max(other.y);
+        let x1 = (self.x + self.width).min(other.x + other.width);
+        let y1 = (self.y + self.height).min(other.y + other.height);
+        if x1 <= x0 || y1 <= y0 {
+            return PixelRect {
+                x: 0,
+                y: 0,
+                width: 0,
+                height: 0,
+            };
+        }
+        PixelRect {
+            x: x0,
+            y: y0,
+            width: x1 - x0,
+            height: y1 - y0,
+        }
+    }
+
+    /// Whether pixel (x, y) lies at least `margin` pixels inside.
+    pub fn contains_with_margin(&self, x: i32, y: i32, margin: i32) -> bool {
+        x >= self.x + margin
+            && y >= self.y + margin
+            && x < self.x + self.width - margin
+            && y < self.y + self.height - margin
+    }
+}
+
+/// Output of [`stereo_rectify`]: OpenCV's R1 R2 P1 P2 Q and valid-pixel ROIs.
+///
+/// Serialises with the matrices as row-major nested arrays (nalgebra is
+/// built without serde here).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(into = "RectificationRecord", from = "RectificationRecord")]
+pub struct Rectification {
+    /// `rect_left_from_left`.
+    pub r1: Matrix3<f64>,
+    /// `rect_right_from_right`.
+    pub r2: Matrix3<f64>,
+    pub p1: Matrix3x4<f64>,
+    pub p2: Matrix3x4<f64>,
+    /// Disparity-to-depth matrix: `Q [x y d 1]^T ~ [X Y Z 1]^T` in the
+    /// rectified left frame.
+    pub q: Matrix4<f64>,
+    /// Rectified image size (width, height).
+    pub size: (u32, u32),
+    /// Rectangles of the rectified images in which every pixel is valid.
+    pub valid_roi_left: PixelRect,
+    pub valid_roi_right: PixelRect,
+}
+
+/// Serde form of [`Rectification`]: matrices as rows.
+#[derive(Serialize, Deserialize)]
+struct RectificationRecord {
+    r1: [[f64; 3]; 3],
+    r2: [[f64; 3]; 3],
+    p1: [[f64; 4]; 3],
+    p2: [[f64; 4]; 3],
+    q: [[f64; 4]; 4],
+    size: (u32, u32),
+    valid_roi_left: PixelRect,
+    valid_roi_right: PixelRect,
+}
+
+fn rows<const R: usize, const C: usize>(m: &nalgebra::SMatrix<f64, R, C>) -> [[f64; C]; R] {
+    std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)]))
+}
+
+fn from_rows<const R: usize, const C: usize>(r: &[[f64; C]; R]) -> nalgebra::SMatrix<f64, R, C> {
+    nalgebra::SMatrix::from_fn(|i, j| r[i][j])
+}
+
+impl From<Rectification> for RectificationRecord {
+    fn from(r: Rectification) -> Self {
+        RectificationRecord {
+            r1: rows(&r.r1),
+            r2: rows(&r.r2),
+            p1: rows(&r.p1),
+            p2: rows(&r.p2),
+            q: rows(&r.q),
+            size: r.size,
+            valid_roi_left: r.valid_roi_left,
+            valid_roi_right: r.valid_roi_right,
+        }
+    }
+}
+
+impl From<RectificationRecord> for Rectification {
+    fn from(r: RectificationRecord) -> Self {
+        Rectification {
+            r1: from_rows(&r.r1),
+            r2: from_rows(&r.r2),
+            p1: from_rows(&r.p1),
+            p2: from_rows(&r.p2),
+            q: from_rows(&r.q),
+            size: r.size,
+            valid_roi_left: r.valid_roi_left,
+            valid_roi_right: r.valid_roi_right,
+        }
+    }
+}
+
+impl Rectification {
+    /// Rectified focal length in pixels (equal for x and y, both cameras).
+    pub fn focal_px(&self) -> f64 {
+        self.p1[(0, 0)]
+    }
+
+    /// Baseline in mm, positive: `-P2[0,3] / P2[0,0]` (the rectified one;
+    /// the unrectified `fx` and `|T|` are a slip to avoid).
+    pub fn baseline_mm(&self) -> f64 {
+        -self.p2[(0, 3)] / self.p2[(0, 0)]
+    }
+
+    /// Disparity of a point at infinity, `cx_left - cx_right` (0 with
+    /// `zero_disparity`).
+    pub fn disparity_offset(&self) -> f64 {
+        self.p1[(0, 2)] - self.p2[(0, 2)]
+    }
+
+    /// Whether the baseline is horizontal (disparity along x), the only
+    /// layout the stereo code here handles.
+    pub fn is_horizontal(&self) -> bool {
+        self.p2[(1, 3)] == 0.0
+    }
+
+    /// Pinhole model of the rectified left camera.
+    pub fn rectified_left(&self) -> PinholeIntrinsics {
+        let k: Matrix3<f64> = self.p1.fixed_view::<3, 3>(0, 0).into_owned();
+        PinholeIntrinsics::from_matrix(&k, self.size.0, self.size.1)
+    }
+}
+
+/// Why rectification is impossible.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum RectifyError {
+    #[error("stereo baseline is zero")]
+    ZeroBaseline,
+    #[error("calibration image sizes differ (left {0}x{1}, right {2}x{3})")]
+    SizeMismatch(u32, u32, u32, u32),
+}
+
+/// OpenCV's `Rodrigues` for a 3x3 matrix: orthonormalise by SVD (R = U V^T),
+/// then the axis-angle vector with `theta = acos((tr R - 1) / 2)`.
+fn rotation_vector(r: &Matrix3<f64>) -> Vector3<f64> {
+    let svd = r.svd(true, true);
+    let r = svd.u.expect("u requested") * svd.v_t.expect("v_t requested");
+    let v = Vector3::new(
+        r[(2, 1)] - r[(1, 2)],
+        r[(0, 2)] - r[(2, 0)],
+        r[(1, 0)] - r[(0, 1)],
+    );
+    let s = (v.norm_squared() * 0.25).sqrt();
+    let c = ((r.trace() - 1.0) * 0.5).clamp(-1.0, 1.0);
+    let theta = c.acos();
+    if s >= 1e-5 {
+        return v * (theta / (2.0 * s));
+    }
+    if c > 0.0 {
+        return Vector3::zeros();
+    }
+    // Rotation by ~180 degrees: the axis comes from the diagonal, with signs
+    // fixed from the off-diagonal terms exactly as OpenCV does.
+    let mut axis = Vector3::new(
+        ((r[(0, 0)] + 1.0) * 0.5).max(0.0).sqrt(),
+        ((r[(1, 1)] + 1.0) * 0.5).max(0.0).sqrt() * if r[(0, 1)] < 0.0 { -1.0 } else { 1.0 },
+        ((r[(2, 2)] + 1.0) * 0.5).max(0.0).sqrt() * if r[(0, 2)] < 0.0 { -1.0 } else { 1.0 },
+    );
+    if axis.x.abs() < axis.y.abs()
+        && axis.x.abs() < axis.z.abs()
+        && (r[(1, 2)] > 0.0) != (axis.y * axis.z > 0.0)
+    {
+        axis.z = -axis.z;
+    }
+    axis * (theta / axis.norm())
+}
+
+/// OpenCV's `Rodrigues` for a vector: `R = cos t I + (1 - cos t) r r^T + sin t [r]x`.
+fn rotation_matrix(v: &Vector3<f64>) -> Matrix3<f64> {
+    let theta = v.norm();
+    if theta < f64::EPSILON {
+        return Matrix3::identity();
+    }
+    let r = v / theta;
+    let (s, c) = theta.sin_cos();
+    Matrix3::identity() * c + r * r.transpose() * (1.0 - c) + r.cross_matrix() * s
+}
+
+/// OpenCV's `undistortPoints` to normalised coordinates with its default
+/// fixed five fixed-point iterations (no convergence test), which is what
+/// `stereoRectify` uses; OpenCV multiplies by `1/fx` rather than dividing.
+fn undistort_normalised(k: &PinholeIntrinsics, d: &Distortion, u: f64, v: f64) -> Vector2<f64> {
+    let x0 = (u - k.cx) * (1.0 / k.fx);
+    let y0 = (v - k.cy) * (1.0 / k.fy);
+    let (mut x, mut y) = (x0, y0);
+    for _ in 0..5 {
+        let r2 = x * x + y * y;
+        let icdist = 1.0 / (1.0 + ((d.k3 * r2 + d.k2) * r2 + d.k1) * r2);
+        let delta_x = 2.0 * d.p1 * x * y + d.p2 * (r2 + 2.0 * x * x);
+        let delta_y = d.p1 * (r2 + 2.0 * y * y) + 2.0 * d.p2 * x * y;
+        x = (x0 - delta_x) * icdist;
+        y = (y0 - delta_y) * icdist;
+    }
+    Vector2::new(x, y)
+}
+
+/// An axis-aligned rectangle in continuous coordinates.
+#[derive(Clone, Copy, Debug)]
+struct RectF {
+    x: f64,
+    y: f64,
+    width: f64,
+    height: f64,
+}
+
+/// OpenCV's `getUndistortRectangles` (`icvGetRectangles`): undistort a 9x9
+/// grid over the image, rectify by R and project by P; `inner` is bounded by
+/// the grid's border rows/columns (all pixels valid), `outer` contains all
+/// grid points (no pixel lost).
+fn undistort_rectangles(
+    k: &PinholeIntrinsics,
+    d: &Distortion,
+    r: &Matrix3<f64>,
+    p: &Matrix3x4<f64>,
+) -> (RectF, RectF) {
+    const N: u32 = 9;
+    let rr = p.fixed_view::<3, 3>(0, 0) * r;
+    let (mut ix0, mut ix1, mut iy0, mut iy1) = (
+        -f32::MAX as f64,
+        f32::MAX as f64,
+        -f32::MAX as f64,
+        f32::MAX as f64,
+    );
+    let (mut ox0, mut ox1, mut oy0, mut oy1) = (
+        f32::MAX as f64,
+        -f32::MAX as f64,
+        f32::MAX as f64,
+        -f32::MAX as f64,
+    );
+    for gy in 0..N {
+        for gx in 0..N {
+            let u = gx as f64 * (k.width - 1) as f64 / (N - 1) as f64;
+            let v = gy as f64 * (k.height - 1) as f64 / (N - 1) as f64;
+            let n = undistort_normalised(k, d, u, v);
+            let w = 1.0 / (rr[(2, 0)] * n.x + rr[(2, 1)] * n.y + rr[(2, 2)]);
+            let px = (rr[(0, 0)] * n.x + rr[(0, 1)] * n.y + rr[(0, 2)]) * w;
+            let py = (rr[(1, 0)] * n.x + rr[(1, 1)] * n.y + rr[(1, 2)]) * w;
+            ox0 = ox0.min(px);
+            ox1 = ox1.max(px);
+            oy0 = oy0.min(py);
+            oy1 = oy1.max(py);
+            if gx == 0 {
+                ix0 = ix0.max(px);
+            }
+            if gx == N - 1 {
+                ix1 = ix1.min(px);
+            }
+            if gy == 0 {
+                iy0 = iy0.max(py);
+            }
+            if gy == N - 1 {
+                iy1 = iy1.min(py);
+            }
+        }
+    }
+    (
+        RectF {
+            x: ix0,
+            y: iy0,
+            width: ix1 - ix0,
+            height: iy1 - iy0,
+        },
+        RectF {
+            x: ox0,
+            y: oy0,
+            width: ox1 - ox0,
+            height: oy1 - oy0,
+        },
+    )
+}
+
+/// Principal point that centres the four undistorted, rotated image corners
+/// projected with focal `fc` (before the alpha scaling). OpenCV does this in
+/// `f32` points; we round where it does so both agree to float precision.
+fn centring_principal_point(
+    k: &PinholeIntrinsics,
+    d: &Distortion,
+    r: &Matrix3<f64>,
+    fc: f64,
+) -> Vector2<f64> {
+    let (nx, ny) = (k.width as f64, k.height as f64);
+    let mut sum = Vector2::zeros();
+    for (u, v) in [
+        (0.0, 0.0),
+        (nx - 1.0, 0.0),
+        (0.0, ny - 1.0),
+        (nx - 1.0, ny - 1.0),
+    ] {
+        let n = undistort_normalised(k, d, u as f32 as f64, v as f32 as f64);
+        let x = Vector3::new(n.x as f32 as f64, n.y as f32 as f64, 1.0);
+        let y = r * x;
+        let iz = 1.0 / y.z;
+        sum += Vector2::new(
+            (fc * (y.x * iz)) as f32 as f64,
+            (fc * (y.y * iz)) as f32 as f64,
+        );
+    }
+    let avg = sum / 4.0;
+    Vector2::new((nx - 1.0) / 2.0 - avg.x, (ny - 1.0) / 2.0 - avg.y)
+}
+
+/// Bouguet rectification of a calibrated rig, as OpenCV's `stereoRectify`.
+pub fn stereo_rectify(
+    calib: &StereoCalibration,
+    opts: &RectifyOptions,
+) -> Result<Rectification, RectifyError> {
+    let (kl, kr) = (&calib.left, &calib.right);
+    if (kl.width, kl.height) != (kr.width, kr.height) {
+        return Err(RectifyError::SizeMismatch(
+            kl.width, kl.height, kr.width, kr.height,
+        ));
+    }
+    let (nx, ny) = (kl.width as f64, kl.height as f64);
+    let r = calib.right_from_left.rotation_matrix();
+    let t_in = calib.right_from_left.translation();
+
+    // Half of the inverse rotation for each camera (Bouguet's averaging).
+    let r_r = rotation_matrix(&(rotation_vector(&r) * -0.5));
+    let t = r_r * t_in;
+    let idx = if t.x.abs() > t.y.abs() { 0 } else { 1 };
+    let c = t[idx];
+    let nt = t.norm();
+    if nt <= 0.0 {
+        return Err(RectifyError::ZeroBaseline);
+    }
+    let mut uu = Vector3::zeros();
+    uu[idx] = if c > 0.0 { 1.0 } else { -1.0 };
+    // Rotate the half-rotated baseline onto the x (or y) axis.
+    let mut ww = t.cross(&uu);
+    let nw = ww.norm();
+    if nw > 0.0 {
+        ww *= (c.abs() / nt).acos() / nw;
+    }
+    let w_r = rotation_matrix(&ww);
+    let r1 = w_r * r_r.transpose();
+    let r2 = w_r * r_r;
+    let t = r2 * t_in;
+
+    let (new_w, new_h) = opts.new_size.unwrap_or((kl.width, kl.height));
+    let (new_wf, new_hf) = (new_w as f64, new_h as f64);
+    let ratio = if idx == 1 {
+        new_wf / nx / 2.0
+    } else {
+        new_hf / ny / 2.0
+    };
+    // OpenCV takes the focal length across the baseline (fy for horizontal rigs).
+    let (fl, fr) = if idx == 0 {
+        (kl.fy, kr.fy)
+    } else {
+        (kl.fx, kr.fx)
+    };
+    let mut fc_new = (fl + fr) * ratio;
+
+    let mut cc = [
+        centring_principal_point(kl, &calib.left_distortion, &r1, fc_new),
+        centring_principal_point(kr, &calib.right_distortion, &r2, fc_new),
+    ];
+    if opts.zero_disparity {
+        let m = (cc[0] + cc[1]) * 0.5;
+        cc = [m, m];
+    } else {
+        // Keep the coordinate across the baseline equal, or the epipolar
+        // lines would not align.
+        let other = 1 - idx;
+        let m = (cc[0][other] + cc[1][other]) * 0.5;
+        cc[0][other] = m;
+        cc[1][other] = m;
+    }
+    let t_idx = t[idx];
+
+    let projection = |f: f64, c: &Vector2<f64>, baseline_term: f64| {
+        let mut p = Matrix3x4::zeros();
+        p[(0, 0)] = f;
+        p[(1, 1)] = f;
+        p[(0, 2)] = c.x;
+        p[(1, 2)] = c.y;
+        p[(2, 2)] = 1.0;
+        p[(idx, 3)] = baseline_term;
+        p
+    };
+    let p1_0 = projection(fc_new, &cc[0], 0.0);
+    let p2_0 = projection(fc_new, &cc[1], t_idx * fc_new);
+    let (inner1, outer1) = undistort_rectangles(kl, &calib.left_distortion, &r1, &p1_0);
+    let (inner2, outer2) = undistort_rectangles(kr, &calib.right_distortion, &r2, &p2_0);
+
+    let c1_0 = cc[0];
+    let c2_0 = cc[1];
+    let c1 = Vector2::new(new_wf * c1_0.x / nx, new_hf * c1_0.y / ny);
+    let c2 = Vector2::new(new_wf * c2_0.x / nx, new_hf * c2_0.y / ny);
+    let s = match opts.scaling {
+        RectifyScaling::NoScaling => 1.0,
+        RectifyScaling::Alpha(alpha) => {
+            let alpha = alpha.min(1.0);
+            // Largest zoom that keeps each rectangle's edges outside the
+            // viewport (s0) and smallest that keeps them inside (s1).
+            let ratios = |c: &Vector2<f64>, c0: &Vector2<f64>, r: &RectF| {
+                [
+                    c.x / (c0.x - r.x),
+                    c.y / (c0.y - r.y),
+                    (new_wf - 1.0 - c.x) / (r.x + r.width - c0.x),
+                    (new_hf - 1.0 - c.y) / (r.y + r.height - c0.y),
+                ]
+            };
+            let s0 = ratios(&c1, &c1_0, &inner1)
+                .into_iter()
+                .chain(ratios(&c2, &c2_0, &inner2))
+                .fold(f64::NEG_INFINITY, f64::max);
+            let s1 = ratios(&c1, &c1_0, &outer1)
+                .into_iter()
+                .chain(ratios(&c2, &c2_0, &outer2))
+                .fold(f64::INFINITY, f64::min);
+            s0 * (1.0 - alpha) + s1 * alpha
+        }
+    };
+    fc_new *= s;
+    let p1 = projection(fc_new, &c1, 0.0);
+    let p2 = projection(fc_new, &c2, t_idx * fc_new);
+    let viewport = PixelRect {
+        x: 0,
+        y: 0,
+        width: new_w as i32,
+        height: new_h as i32,
+    };
+    let roi = |inner: &RectF, c0: &Vector2<f64>, c: &Vector2<f64>| {
+        PixelRect {
+            x: ((inner.x - c0.x) * s + c.x).ceil() as i32,
+            y: ((inner.y - c0.y) * s + c.y).ceil() as i32,
+            width: (inner.width * s).floor() as i32,
+            height: (inner.height * s).floor() as i32,
+        }
+        .intersect(&viewport)
+    };
+    let dc = if idx == 0 { c1.x - c2.x } else { c1.y - c2.y };
+    #[rustfmt::skip]
+    let q = Matrix4::new(
+        1.0, 0.0, 0.0, -c1.x,
+        0.0, 1.0, 0.0, -c1.y,
+        0.0, 0.0, 0.0, fc_new,
+        0.0, 0.0, -1.0 / t_idx, dc / t_idx,
+    );
+    Ok(Rectification {
+        r1,
+        r2,
+        p1,
+        p2,
+        q,
+        size: (new_w, new_h),
+        valid_roi_left: roi(&inner1, &c1_0, &c1),
+        valid_roi_right: roi(&inner2, &c2_0, &c2),
+    })
+}
+
+/// Per rectified pixel, the source pixel position (OpenCV convention) to
+/// sample: OpenCV's `initUndistortRectifyMap` with `CV_32FC1` maps.
+pub type RemapTable = Grid<[f32; 2]>;
+
+/// OpenCV's `initUndistortRectifyMap`: for each pixel of the new image, undo
+/// P and R to a normalised ray, apply the distortion, project with K.
+pub fn undistort_rectify_map(
+    k: &PinholeIntrinsics,
+    d: &Distortion,
+    r: &Matrix3<f64>,
+    p: &Matrix3x4<f64>,
+    size: (u32, u32),
+) -> RemapTable {
+    let (w, h) = size;
+    let ir = (p.fixed_view::<3, 3>(0, 0) * r)
+        .try_inverse()
+        .expect("rectifying homography is invertible (R orthonormal, f > 0)");
+    let mut data = vec![[0f32; 2]; w as usize * h as usize];
+    data.par_chunks_mut(w as usize)
+        .enumerate()
+        .for_each(|(i, row)| {
+            for (j, out) in row.iter_mut().enumerate() {
+                let ray = ir * Vector3::new(j as f64, i as f64, 1.0);
+                let iw = 1.0 / ray.z;
+                let (xd, yd) = d.distort(ray.x * iw, ray.y * iw);
+                *out = [(k.fx * xd + k.cx) as f32, (k.fy * yd + k.cy) as f32];
+            }
+        });
+    Grid::from_vec(w, h, data)
+}
+
+/// A pixel type that [`remap_bilinear`] can interpolate.
+pub trait RemapPixel: Copy + Send + Sync {
+    /// The border value (OpenCV's BORDER_CONSTANT with 0).
+    const ZERO: Self;
+    /// Bilinear blend of `[p00, p10, p01, p11]` (x then y neighbours) at
+    /// fractional offsets `ax`, `ay` in [0, 1).
+    fn blend(p: [Self; 4], ax: f32, ay: f32) -> Self;
+}
+
+/// Two lerps along x, one along y, in f32 (as OpenCV's 4.11+/5.x remap).
+#[inline]
+fn lerp2(p: [f32; 4], ax: f32, ay: f32) -> f32 {
+    let top = p[0] + ax * (p[1] - p[0]);
+    let bottom = p[2] + ax * (p[3] - p[2]);
+    top + ay * (bottom - top)
+}
+
+impl RemapPixel for f32 {
+    const ZERO: Self = 0.0;
+    fn blend(p: [f32; 4], ax: f32, ay: f32) -> f32 {
+        lerp2(p, ax, ay)
+    }
+}
+
+impl RemapPixel for u8 {
+    const ZERO: Self = 0;
+    fn blend(p: [u8; 4], ax: f32, ay: f32) -> u8 {
+        // cvRound: round half to even.
+        lerp2(p.map(f32::from), ax, ay)
+            .round_ties_even()
+            .clamp(0.0, 255.0) as u8
+    }
+}
+
+impl RemapPixel for [u8; 3] {
+    const ZERO: Self = [0; 3];
+    fn blend(p: [[u8; 3]; 4], ax: f32, ay: f32) -> [u8; 3] {
+        std::array::from_fn(|c| u8::blend([p[0][c], p[1][c], p[2][c], p[3][c]], ax, ay))
+    }
+}
+
+/// Bilinear remap with a zero border, as OpenCV's `remap(INTER_LINEAR,
+/// BORDER_CONSTANT)` with float maps. Sample positions are used exactly, as
+/// OpenCV 4.11+/5.x does (older OpenCV snapped them to 1/32 pixel, which
+/// changes 8-bit results by a grey level or two at sharp edges).
+pub fn remap_bilinear<T: RemapPixel>(src: &Grid<T>, map: &RemapTable) -> Grid<T> {
+    let (sw, sh) = (src.width as i64, src.height as i64);
+    let fetch = |x: i64, y: i64| {
+        if x < 0 || y < 0 || x >= sw || y >= sh {
+            T::ZERO
+        } else {
+            *src.get(x as u32, y as u32)
+        }
+    };
+    let mut data = vec![T::ZERO; map.data.len()];
+    data.par_chunks_mut(map.width as usize)
+        .zip(map.data.par_chunks(map.width as usize))
+        .for_each(|(out, m)| {
+            for (o, &[mx, my]) in out.iter_mut().zip(m) {
+                // Far outside (or NaN): border value; also keeps the casts exact.
+                if !(mx.abs() < 1e9 && my.abs() < 1e9) {
+                    continue;
+                }
+                let (fx, fy) = (mx.floor(), my.floor());
+                let (x, y) = (fx as i64, fy as i64);
+                let p = [
+                    fetch(x, y),
+                    fetch(x + 1, y),
+                    fetch(x, y + 1),
+                    fetch(x + 1, y + 1),
+                ];
+                *o = T::blend(p, mx - fx, my - fy);
+            }
+        });
+    Grid::from_vec(map.width, map.height, data)
+}
+
+/// Rectification plus the two remap tables, ready to rectify image pairs.
+#[derive(Clone, Debug)]
+pub struct StereoRectifier {
+    pub rect: Rectification,
+    pub left_map: RemapTable,
+    pub right_map: RemapTable,
+}
+
+impl StereoRectifier {
+    pub fn new(calib: &StereoCalibration, opts: &RectifyOptions) -> Result<Self, RectifyError> {
+        let rect = stereo_rectify(calib, opts)?;
+        let left_map = undistort_rectify_map(
+            &calib.left,
+            &calib.left_distortion,
+            &rect.r1,
+            &rect.p1,
+            rect.size,
+        );
+        let right_map = undistort_rectify_map(
+            &calib.right,
+            &calib.right_distortion,
+            &rect.r2,
+            &rect.p2,
+            rect.size,
+        );
+        Ok(StereoRectifier {
+            rect,
+            left_map,
+            right_map,
+        })
+    }
+
+    /// Rectifies an unrectified (distorted) left/right pair.
+    pub fn rectify_pair<T: RemapPixel>(
+        &self,
+        left: &Grid<T>,
+        right: &Grid<T>,
+    ) -> (Grid<T>, Grid<T>) {
+        (
+            remap_bilinear(left, &self.left_map),
+            remap_bilinear(right, &self.right_map),
+        )
+    }
+}
+
+/// Vertical misalignment of a rectified pair, from matched corners.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct VerticalOffset {
+    /// Corners matched with NCC above the acceptance threshold.
+    pub matches: usize,
+    /// Median |y_right - y_left| in pixels (subpixel).
+    pub median_abs_dy: f64,
+    /// Median signed y_right - y_left in pixels.
+    pub median_dy: f64,
+}
+
+/// Measures how well a rectified pair is aligned: strongest Harris corners
+/// (C. Harris and M. Stephens, "A combined corner and edge detector", 1988)
+/// in the left image, each matched in the right image by normalised
+/// cross-correlation of a 15x15 patch over disparities 0..=max_disp and
+/// vertical offsets -4..=4, refined to subpixel by a parabola through the NCC
+/// peak's vertical neighbours. Corners whose best NCC is below 0.9 or whose
+/// peak sits at the search edge are dropped.
+pub fn measure_vertical_offset(
+    left: &GreyImage,
+    right: &GreyImage,
+    max_disp: u32,
+) -> VerticalOffset {
+    const HALF: i32 = 7;
+    const DY: i32 = 4;
+    const MAX_CORNERS: usize = 600;
+    let margin = HALF + DY + 2;
+    let corners = harris_corners(left, margin as u32, MAX_CORNERS);
+    let mut dys: Vec<f64> = corners
+        .par_iter()
+        .filter_map(|&(x, y)| {
+            let (x, y) = (x as i32, y as i32);
+            let tpl = Patch::new(left, x, y, HALF)?;
+            let mut best = (f64::NEG_INFINITY, 0, 0);
+            let mut scores =
+                vec![[f64::NEG_INFINITY; (2 * DY + 1) as usize]; max_disp as usize + 1];
+            for d in 0..=max_disp as i32 {
+                for dy in -DY..=DY {
+                    let Some(p) = Patch::new(right, x - d, y + dy, HALF) else {
+                        continue;
+                    };
+                    let s = tpl.ncc(&p);
+                    scores[d as usize][(dy + DY) as usize] = s;
+                    if s > best.0 {
+                        best = (s, d, dy);
+                    }
+                }
+            }
+            let (score, d, dy) = best;
+            if score < 0.9 || dy.abs() == DY {
+                return None;
+            }
+            let row = &scores[d as usize];
+            let (a, b, c) = (
+                row[(dy + DY - 1) as usize],
+                row[(dy + DY) as usize],
+                row[(dy + DY + 1) as usize],
+            );
+            Some(dy as f64 + parabola_peak(a, b, c))
+        })
+        .collect();
+    let matches = dys.len();
+    let median_dy = median(&mut dys);
+    let mut abs: Vec<f64> = dys.iter().map(|v| v.abs()).collect();
+    VerticalOffset {
+        matches,
+        median_abs_dy: median(&mut abs),
+        median_dy,
+    }
+}
+
+/// Offset in (-0.5, 0.5) of the extremum of a parabola through
+/// (-1, a), (0, b), (1, c); 0 when flat.
+pub(crate) fn parabola_peak(a: f64, b: f64, c: f64) -> f64 {
+    let den = a - 2.0 * b + c;
+    if den == 0.0 {
+        0.0
+    } else {
+        (0.5 * (a - c) / den).clamp(-0.5, 0.5)
+    }
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// A mean-subtracted square patch, for NCC.
+struct Patch {
+    values: Vec<f64>,
+    norm: f64,
+}
+
+impl Patch {
+    fn new(img: &GreyImage, cx: i32, cy: i32, half: i32) -> Option<Patch> {
+        let (w, h) = (img.width as i32, img.height as i32);
+        if cx - half < 0 || cy - half < 0 || cx + half >= w || cy + half >= h {
+            return None;
+        }
+        let mut values = Vec::with_capacity(((2 * half + 1) * (2 * half + 1)) as usize);
+        for y in cy - half..=cy + half {
+            for x in cx - half..=cx + half {
+                values.push(*img.get(x as u32, y as u32) as f64);
+            }
+        }
+        let mean = values.iter().sum::<f64>() / values.len() as f64;
+        values.iter_mut().for_each(|v| *v -= mean);
+        let norm = values.iter().map(|v| v * v).sum::<f64>().sqrt();
+        Some(Patch { values, norm })
+    }
+
+    fn ncc(&self, other: &Patch) -> f64 {
+        let den = self.norm * other.norm;
+        if den == 0.0 {
+            return f64::NEG_INFINITY;
+        }
+        self.values
+            .iter()
+            .zip(&other.values)
+            .map(|(a, b)| a * b)
+            .sum::<f64>()
+            / den
+    }
+}
+
+/// Strongest Harris corners (k = 0.04, 5x5 box-summed structure tensor of
+/// central-difference gradients), non-maximum suppressed in 11x11
+/// neighbourhoods, at least `margin` pixels from the border, best first.
+fn harris_corners(img: &GreyImage, margin: u32, max_corners: usize) -> Vec<(u32, u32)> {
+    let (w, h) = (img.width as usize, img.height as usize);
+    let at = |x: usize, y: usize| *img.get(x as u32, y as u32) as f64;
+    let mut tensor = vec![[0f64; 3]; w * h];
+    for y in 1..h - 1 {
+        for x in 1..w - 1 {
+            let gx = 0.5 * (at(x + 1, y) - at(x - 1, y));
+            let gy = 0.5 * (at(x, y + 1) - at(x, y - 1));
+            tensor[y * w + x] = [gx * gx, gx * gy, gy * gy];
+        }
+    }
+    let mut response = vec![f64::NEG_INFINITY; w * h];
+    response
+        .par_chunks_mut(w)
+        .enumerate()
+        .skip(3)
+        .take(h.saturating_sub(6))
+        .for_each(|(y, row)| {
+            for (x, r) in row.iter_mut().enumerate().skip(3).take(w - 6) {
+                let mut s = [0f64; 3];
+                for yy in y - 2..=y + 2 {
+                    for t in &tensor[yy * w + x - 2..=yy * w + x + 2] {
+                        s[0] += t[0];
+                        s[1] += t[1];
+                        s[2] += t[2];
+                    }
+                }
+                let tr = s[0] + s[2];
+                *r = s[0] * s[2] - s[1] * s[1] - 0.04 * tr * tr;
+            }
+        });
+    const NMS: usize = 5;
+    let m = (margin as usize).max(NMS);
+    let mut corners: Vec<(f64, u32, u32)> = Vec::new();
+    for y in m..h.saturating_sub(m) {
+        for x in m..w.saturating_sub(m) {
+            let r = response[y * w + x];
+            if r <= 0.0 {
+                continue;
+            }
+            let is_max = (y - NMS..=y + NMS).all(|yy| {
+                (x - NMS..=x + NMS).all(|xx| (xx, yy) == (x, y) || response[yy * w + xx] < r)
+            });
+            if is_max {
+                corners.push((r, x as u32, y as u32));
+            }
+        }
+    }
+    corners.sort_by(|a, b| b.0.total_cmp(&a.0).then((a.1, a.2).cmp(&(b.1, b.2))));
+    corners
+        .into_iter()
+        .take(max_corners)
+        .map(|(_, x, y)| (x, y))
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::domain::geometry::Rigid3;
+    use nalgebra::{Rotation3, UnitQuaternion};
+
+    #[test]
+    fn rodrigues_round_trips_including_half_turn() {
+        for v in [
+            Vector3::new(0.01, -0.02, 0.3),
+            Vector3::new(0.0, std::f64::consts::PI, 0.0),
+            Vector3::zeros(),
+        ] {
+            let m = rotation_matrix(&v);
+            let back = rotation_vector(&m);
+            assert!(
+                (rotation_matrix(&back) - m).abs().max() < 1e-12,
+                "{v:?} -> {back:?}"
+            );
+        }
+        let m = Rotation3::from_euler_angles(0.1, 0.2, -0.3).into_inner();
+        assert!((rotation_matrix(&rotation_vector(&m)) - m).abs().max() < 1e-12);
+    }
+
+    #[test]
+    fn undistort_inverts_distort() {
+        let k = PinholeIntrinsics {
+            width: 640,
+            height: 480,
+            fx: 500.0,
+            fy: 510.0,
+            cx: 320.0,
+            cy: 240.0,
+        };
+        let d = Distortion {
+            k1: -0.05,
+            k2: 0.01,
+            p1: 0.001,
+            p2: -0.0005,
+            k3: 0.0,
+        };
+        let (xd, yd) = d.distort(0.2, -0.15);
+        let n = undistort_normalised(&k, &d, k.fx * xd + k.cx, k.fy * yd + k.cy);
+        assert!(
+            (n.x - 0.2).abs() < 1e-8 && (n.y + 0.15).abs() < 1e-8,
+            "{n:?}"
+        );
+    }
+
+    /// An ideal rig (no distortion, identical cameras, pure x baseline) is
+    /// already rectified: R1 = R2 = I and the pair is a shifted copy.
+    #[test]
+    fn ideal_rig_rectifies_to_identity() {
+        let k = PinholeIntrinsics {
+            width: 64,
+            height: 48,
+            fx: 50.0,
+            fy: 50.0,
+            cx: 31.5,
+            cy: 23.5,
+        };
+        let calib = StereoCalibration {
+            left: k,
+            left_distortion: Distortion::default(),
+            right: k,
+            right_distortion: Distortion::default(),
+            right_from_left: Rigid3::from_rotation_translation(
+                UnitQuaternion::identity(),
+                Vector3::new(-4.0, 0.0, 0.0),
+            ),
+        };
+        let rect = stereo_rectify(&calib, &RectifyOptions::default()).unwrap();
+        assert!((rect.r1 - Matrix3::identity()).abs().max() < 1e-12);
+        assert!((rect.r2 - Matrix3::identity()).abs().max() < 1e-12);
+        assert!((rect.focal_px() - 50.0).abs() < 1e-9);
+        assert!((rect.baseline_mm() - 4.0).abs() < 1e-9);
+        assert!(rect.is_horizontal() && rect.disparity_offset() == 0.0);
+        let map = undistort_rectify_map(&k, &Distortion::default(), &rect.r1, &rect.p1, rect.size);
+        let [mx, my] = *map.get(10, 20);
+        assert!((mx - 10.0).abs() < 1e-3 && (my - 20.0).abs() < 1e-3);
+    }
+
+    #[test]
+    fn remap_is_float_bilinear_with_zero_border() {
+        let src = Grid::from_vec(2, 2, vec![0u8, 255, 0, 100]);
+        let at = |x: f32, y: f32| remap_bilinear(&src, &Grid::from_vec(1, 1, vec![[x, y]])).data[0];
+        // 127.5 rounds half to even.
+        assert_eq!(at(0.5, 0.0), 128);
+        // No 1/32 snapping: 255 / 64 = 3.98 rounds to 4.
+        assert_eq!(at(1.0 / 64.0, 0.0), 4);
+        // x = 0.5, y = 0.5: (0 + 255 + 0 + 100) / 4 = 88.75.
+        assert_eq!(at(0.5, 0.5), 89);
+        // Half outside: the border contributes zeros.
+        assert_eq!(at(1.5, 0.0), 128);
+        assert_eq!(at(f32::NAN, 0.0), 0);
+        assert_eq!(at(-3.0, 0.0), 0);
+    }
+
+    /// The real dataset-8 calibration of tests/fixtures/scared (SCARED's
+    /// `frame_data000000.json`), read minimally here; the full frame_data
+    /// reader lives elsewhere.
+    pub(crate) fn scared_calibration() -> StereoCalibration {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/tests/fixtures/scared/frame_data000000.json"
+        );
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+        let c = &v["camera-calibration"];
+        let m = |key: &str| -> Vec<Vec<f64>> { serde_json::from_value(c[key].clone()).unwrap() };
+        let k = |key: &str| {
+            let k = m(key);
+            PinholeIntrinsics {
+                width: 1280,
+                height: 1024,
+                fx: k[0][0],
+                fy: k[1][1],
+                cx: k[0][2],
+                cy: k[1][2],
+            }
+        };
+        let d = |key: &str| Distortion::from_slice(&m(key)[0].clone().try_into().unwrap());
+        let (r, t) = (m("R"), m("T"));
+        let mut rt = Matrix4::identity();
+        for i in 0..3 {
+            for j in 0..3 {
+                rt[(i, j)] = r[i][j];
+            }
+            rt[(i, 3)] = t[i][0];
+        }
+        StereoCalibration {
+            left: k("KL"),
+            left_distortion: d("DL"),
+            right: k("KR"),
+            right_distortion: d("DR"),
+            right_from_left: Rigid3::from_matrix4(&rt, 1e-6).unwrap(),
+        }
+    }
+
+    pub(crate) fn load_rgb(path: &std::path::Path) -> Grid<[u8; 3]> {
+        let img = image::open(path)
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+            .to_rgb8();
+        let (w, h) = img.dimensions();
+        Grid::from_vec(w, h, img.pixels().map(|p| p.0).collect())
+    }
+
+    fn fixture(name: &str) -> std::path::PathBuf {
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fixtures/scared")
+            .join(name)
+    }
+
+    fn synthetic_wide() -> StereoCalibration {
+        StereoCalibration {
+            left: PinholeIntrinsics {
+                width: 640,
+                height: 480,
+                fx: 800.0,
+                fy: 805.0,
+                cx: 330.0,
+                cy: 235.0,
+            },
+            left_distortion: Distortion {
+                k1: -0.25,
+                k2: 0.08,
+                p1: 0.001,
+                p2: -0.0005,
+                k3: 0.0,
+            },
+            right: PinholeIntrinsics {
+                width: 640,
+                height: 480,
+                fx: 790.0,
+                fy: 798.0,
+                cx: 310.0,
+                cy: 250.0,
+            },
+            right_distortion: Distortion {
+                k1: -0.2,
+                k2: 0.05,
+                p1: -0.001,
+                p2: 0.0008,
+                k3: 0.01,
+            },
+            right_from_left: Rigid3::from_rotation_translation(
+                UnitQuaternion::from_euler_angles(0.02, -0.05, 0.01),
+                Vector3::new(-60.0, 1.5, 2.0),
+            ),
+        }
+    }
+
+    fn synthetic_vertical() -> StereoCalibration {
+        StereoCalibration {
+            left: PinholeIntrinsics {
+                width: 320,
+                height: 400,
+                fx: 420.0,
+                fy: 418.0,
+                cx: 161.0,
+                cy: 197.0,
+            },
+            left_distortion: Distortion {
+                k1: 0.05,
+                k2: -0.01,
+                p1: 0.0,
+                p2: 0.0,
+                k3: 0.0,
+            },
+            right: PinholeIntrinsics {
+                width: 320,
+                height: 400,
+                fx: 425.0,
+                fy: 421.0,
+                cx: 158.0,
+                cy: 205.0,
+            },
+            right_distortion: Distortion {
+                k1: 0.03,
+                k2: 0.0,
+                p1: 0.0005,
+                p2: 0.0,
+                k3: 0.0,
+            },
+            right_from_left: Rigid3::from_rotation_translation(
+                UnitQuaternion::from_euler_angles(-0.03, 0.01, 0.04),
+                Vector3::new(1.0, -50.0, 3.0),
+            ),
+        }
+    }
+
+    fn case_json(
+        name: &str,
+        calib: &StereoCalibration,
+        opts: &RectifyOptions,
+    ) -> serde_json::Value {
+        let k = |k: &PinholeIntrinsics| {
+            let m = k.matrix();
+            (0..3)
+                .map(|i| (0..3).map(|j| m[(i, j)]).collect::<Vec<_>>())
+                .collect::<Vec<_>>()
+        };
+        let r = calib.right_from_left.rotation_matrix();
+        let alpha = match opts.scaling {
+            RectifyScaling::NoScaling => -1.0,
+            RectifyScaling::Alpha(a) => a,
+        };
+        serde_json::json!({
+            "name": name,
+            "K1": k(&calib.left), "D1": calib.left_distortion.to_array(),
+            "K2": k(&calib.right), "D2": calib.right_distortion.to_array(),
+            "R": (0..3).map(|i| (0..3).map(|j| r[(i, j)]).collect::<Vec<_>>()).collect::<Vec<_>>(),
+            "T": calib.right_from_left.translation().as_slice(),
+            "size": [calib.left.width, calib.left.height],
+            "alpha": alpha,
+            "zero_disparity": opts.zero_disparity,
+            "new_size": opts.new_size.map_or([0, 0], |(w, h)| [w, h]),
+        })
+    }
+
+    fn json_matrix(v: &serde_json::Value) -> nalgebra::DMatrix<f64> {
+        let rows: Vec<Vec<f64>> = serde_json::from_value(v.clone()).unwrap();
+        nalgebra::DMatrix::from_fn(rows.len(), rows[0].len(), |i, j| rows[i][j])
+    }
+
+    /// Max |ours - opencv| relative to max |opencv| over the matrix.
+    fn rel_diff<R: nalgebra::Dim, C: nalgebra::Dim, S: nalgebra::RawStorage<f64, R, C>>(
+        ours: &nalgebra::Matrix<f64, R, C, S>,
+        cv: &nalgebra::DMatrix<f64>,
+    ) -> f64 {
+        assert_eq!((ours.nrows(), ours.ncols()), cv.shape());
+        let diff = (0..cv.nrows())
+            .flat_map(|i| (0..cv.ncols()).map(move |j| (i, j)))
+            .map(|(i, j)| (ours[(i, j)] - cv[(i, j)]).abs())
+            .fold(0.0, f64::max);
+        diff / cv.abs().max()
+    }
+
+    fn json_rect(v: &serde_json::Value) -> PixelRect {
+        let r: [i32; 4] = serde_json::from_value(v.clone()).unwrap();
+        PixelRect {
+            x: r[0],
+            y: r[1],
+            width: r[2],
+            height: r[3],
+        }
+    }
+
+    fn run_opencv(request: &serde_json::Value, dir: &std::path::Path) -> serde_json::Value {
+        let req_path = dir.join("request.json");
+        std::fs::write(&req_path, serde_json::to_vec(request).unwrap()).unwrap();
+        let script = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/tests/opencv/rectify_reference.py"
+        );
+        let out = std::process::Command::new("python3")
+            .arg(script)
+            .arg(&req_path)
+            .output()
+            .expect(
+                "python3 must be installed (with opencv-python-headless and numpy) for this test",
+            );
+        assert!(
+            out.status.success(),
+            "opencv reference failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice(&out.stdout).unwrap()
+    }
+
+    fn read_map(path: &std::path::Path, w: u32, h: u32) -> RemapTable {
+        let bytes = std::fs::read(path).unwrap();
+        let v: Vec<[f32; 2]> = bytes
+            .chunks_exact(8)
+            .map(|c| {
+                [
+                    f32::from_le_bytes(c[0..4].try_into().unwrap()),
+                    f32::from_le_bytes(c[4..8].try_into().unwrap()),
+                ]
+            })
+            .collect();
+        Grid::from_vec(w, h, v)
+    }
+
+    /// R1 R2 P1 P2 Q and the ROIs agree with cv2.stereoRectify to 1e-6
+    /// (relative to each matrix's largest entry) on the real dataset-8 rig
+    /// with several alphas and on two synthetic rigs covering strong
+    /// distortion, no CALIB_ZERO_DISPARITY, a vertical baseline and a new
+    /// image size; the remap tables and the rectified real frame agree too.
+    #[test]
+    fn rectification_agrees_with_opencv() {
+        let scared = scared_calibration();
+        let cases: Vec<(&str, StereoCalibration, RectifyOptions)> = vec![
+            ("scared_d8_default", scared, RectifyOptions::default()),
+            (
+                "scared_d8_alpha0",
+                scared,
+                RectifyOptions {
+                    scaling: RectifyScaling::Alpha(0.0),
+                    ..Default::default()
+                },
+            ),
+            (
+                "scared_d8_alpha_half_nonzero",
+                scared,
+                RectifyOptions {
+                    scaling: RectifyScaling::Alpha(0.5),
+                    zero_disparity: false,
+                    new_size: None,
+                },
+            ),
+            (
+                "synthetic_wide_alpha0",
+                synthetic_wide(),
+                RectifyOptions {
+                    scaling: RectifyScaling::Alpha(0.0),
+                    zero_disparity: false,
+                    new_size: None,
+                },
+            ),
+            (
+                "synthetic_vertical_alpha1_resized",
+                synthetic_vertical(),
+                RectifyOptions {
+                    scaling: RectifyScaling::Alpha(1.0),
+                    zero_disparity: true,
+                    new_size: Some((480, 600)),
+                },
+            ),
+        ];
+        let dir = tempfile::tempdir().unwrap();
+        let p = |n: &str| dir.path().join(n).to_string_lossy().into_owned();
+        let request = serde_json::json!({
+            "cases": cases.iter().map(|(n, c, o)| case_json(n, c, o)).collect::<Vec<_>>(),
+            "remap": [
+                {"case": "scared_d8_default", "camera": 1, "input": fixture("frame_data000000_left.png"),
+                 "output": p("left.png"), "map_out": p("left.map")},
+                {"case": "scared_d8_default", "camera": 2, "input": fixture("frame_data000000_right.png"),
+                 "output": p("right.png"), "map_out": p("right.map")},
+            ],
+        });
+        let answer = run_opencv(&request, dir.path());
+        println!("opencv {}", answer["opencv"]);
+        let mut worst: f64 = 0.0;
+        let mut rects = std::collections::BTreeMap::new();
+        for (name, calib, opts) in &cases {
+            let ours = stereo_rectify(calib, opts).unwrap();
+            let cv = &answer["cases"][name];
+            let diffs = [
+                ("R1", rel_diff(&ours.r1, &json_matrix(&cv["R1"]))),
+                ("R2", rel_diff(&ours.r2, &json_matrix(&cv["R2"]))),
+                ("P1", rel_diff(&ours.p1, &json_matrix(&cv["P1"]))),
+                ("P2", rel_diff(&ours.p2, &json_matrix(&cv["P2"]))),
+                ("Q", rel_diff(&ours.q, &json_matrix(&cv["Q"]))),
+            ];
+            println!("{name}: relative differences {diffs:?}");
+            for (m, d) in diffs {
+                assert!(d < 1e-6, "{name} {m} differs from opencv by {d:e} relative");
+                worst = worst.max(d);
+            }
+            assert_eq!(ours.valid_roi_left, json_rect(&cv["roi1"]), "{name} roi1");
+            assert_eq!(ours.valid_roi_right, json_rect(&cv["roi2"]), "{name} roi2");
+            rects.insert(*name, ours);
+        }
+        println!("worst relative difference over all matrices: {worst:e}");
+
+        let rectifier = StereoRectifier::new(&scared, &RectifyOptions::default()).unwrap();
+        assert_eq!(rectifier.rect, rects["scared_d8_default"]);
+        let (w, h) = rectifier.rect.size;
+        for (ours, cv) in [
+            (&rectifier.left_map, "left.map"),
+            (&rectifier.right_map, "right.map"),
+        ] {
+            let cv = read_map(&dir.path().join(cv), w, h);
+            let d = ours
+                .data
+                .iter()
+                .zip(&cv.data)
+                .map(|(a, b)| (a[0] - b[0]).abs().max((a[1] - b[1]).abs()))
+                .fold(0.0, f32::max);
+            println!("remap table max |ours - opencv| = {d:e} px");
+            assert!(d < 1e-3, "remap tables differ by {d} px");
+        }
+        let left = load_rgb(&fixture("frame_data000000_left.png"));
+        let right = load_rgb(&fixture("frame_data000000_right.png"));
+        let (rl, rr) = rectifier.rectify_pair(&left, &right);
+        for (ours, cv, roi) in [
+            (&rl, "left.png", rectifier.rect.valid_roi_left),
+            (&rr, "right.png", rectifier.rect.valid_roi_right),
+        ] {
+            let cv = load_rgb(&dir.path().join(cv));
+            let (mut max_diff, mut differing) = (0u8, 0usize);
+            for y in 0..h {
+                for x in 0..w {
+                    if !roi.contains_with_margin(x as i32, y as i32, 2) {
+                        continue;
+                    }
+                    let (a, b) = (ours.get(x, y), cv.get(x, y));
+                    let d = (0..3).map(|c| a[c].abs_diff(b[c])).max().unwrap();
+                    max_diff = max_diff.max(d);
+                    differing += (d > 0) as usize;
+                }
+            }
+            println!(
+                "rectified image vs opencv inside the valid roi: max {max_diff} grey levels, {differing} pixels differ"
+            );
+            assert!(
+                max_diff <= 1,
+                "rectified image differs from opencv by {max_diff} grey levels"
+            );
+        }
+    }
+
+    #[test]
+    fn parabola_peak_finds_vertex() {
+        // y = -(x - 0.25)^2 sampled at -1, 0, 1.
+        let f = |x: f64| -(x - 0.25) * (x - 0.25);
+        assert!((parabola_peak(f(-1.0), f(0.0), f(1.0)) - 0.25).abs() < 1e-12);
+        assert_eq!(parabola_peak(1.0, 1.0, 1.0), 0.0);
+    }
+}
