@@ -10,7 +10,7 @@
 //!   whose actions call into `domain`.
 //! - [`cli`]: the command line on top.
 
-pub mod cli;
 pub mod domain;
 pub mod engine;
 pub mod stages;
+pub mod cli;

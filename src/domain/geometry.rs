@@ -13,9 +13,7 @@
 //! and [`PinholeIntrinsics::from_colmap`] convert exactly (cx_colmap =
 //! cx_opencv + 0.5, same for cy).
 
-use nalgebra::{
-    Isometry3, Matrix3, Matrix4, Point3, Rotation3, Translation3, UnitQuaternion, Vector2, Vector3,
-};
+use nalgebra::{Isometry3, Matrix3, Matrix4, Point3, Rotation3, Translation3, UnitQuaternion, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
 /// A proper rigid transform (rotation + translation, translation in mm).
@@ -41,14 +39,8 @@ impl Rigid3 {
         Rigid3(Isometry3::identity())
     }
 
-    pub fn from_rotation_translation(
-        rotation: UnitQuaternion<f64>,
-        translation: Vector3<f64>,
-    ) -> Self {
-        Rigid3(Isometry3::from_parts(
-            Translation3::from(translation),
-            rotation,
-        ))
+    pub fn from_rotation_translation(rotation: UnitQuaternion<f64>, translation: Vector3<f64>) -> Self {
+        Rigid3(Isometry3::from_parts(Translation3::from(translation), rotation))
     }
 
     /// From COLMAP's image record: quaternion (qw, qx, qy, qz) and translation
@@ -69,11 +61,7 @@ impl Rigid3 {
     /// (SCARED's poses are stored as float and drift from exact orthonormality).
     pub fn from_matrix4(m: &Matrix4<f64>, tol: f64) -> Result<Self, RigidError> {
         let bottom = m.fixed_view::<1, 4>(3, 0);
-        if (bottom - nalgebra::RowVector4::new(0.0, 0.0, 0.0, 1.0))
-            .abs()
-            .max()
-            > 1e-9
-        {
+        if (bottom - nalgebra::RowVector4::new(0.0, 0.0, 0.0, 1.0)).abs().max() > 1e-9 {
             return Err(RigidError::BadBottomRow);
         }
         let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
@@ -149,14 +137,7 @@ pub struct PinholeIntrinsics {
 
 impl PinholeIntrinsics {
     pub fn from_matrix(k: &Matrix3<f64>, width: u32, height: u32) -> Self {
-        PinholeIntrinsics {
-            width,
-            height,
-            fx: k[(0, 0)],
-            fy: k[(1, 1)],
-            cx: k[(0, 2)],
-            cy: k[(1, 2)],
-        }
+        PinholeIntrinsics { width, height, fx: k[(0, 0)], fy: k[(1, 1)], cx: k[(0, 2)], cy: k[(1, 2)] }
     }
 
     pub fn matrix(&self) -> Matrix3<f64> {
@@ -170,14 +151,7 @@ impl PinholeIntrinsics {
 
     /// Inverse of [`to_colmap`](Self::to_colmap).
     pub fn from_colmap(params: [f64; 4], width: u32, height: u32) -> Self {
-        PinholeIntrinsics {
-            width,
-            height,
-            fx: params[0],
-            fy: params[1],
-            cx: params[2] - 0.5,
-            cy: params[3] - 0.5,
-        }
+        PinholeIntrinsics { width, height, fx: params[0], fy: params[1], cx: params[2] - 0.5, cy: params[3] - 0.5 }
     }
 
     /// Intrinsics of the same camera with the image resized by `s` (pixel
@@ -233,13 +207,7 @@ pub struct Distortion {
 
 impl Distortion {
     pub fn from_slice(d: &[f64; 5]) -> Self {
-        Distortion {
-            k1: d[0],
-            k2: d[1],
-            p1: d[2],
-            p2: d[3],
-            k3: d[4],
-        }
+        Distortion { k1: d[0], k2: d[1], p1: d[2], p2: d[3], k3: d[4] }
     }
 
     pub fn to_array(&self) -> [f64; 5] {
@@ -276,11 +244,7 @@ impl StereoCalibration {
 
     /// The same rig with both images resized by `s`.
     pub fn scaled(&self, s: f64) -> Self {
-        StereoCalibration {
-            left: self.left.scaled(s),
-            right: self.right.scaled(s),
-            ..*self
-        }
+        StereoCalibration { left: self.left.scaled(s), right: self.right.scaled(s), ..*self }
     }
 }
 
@@ -289,14 +253,7 @@ mod tests {
     use super::*;
 
     fn k() -> PinholeIntrinsics {
-        PinholeIntrinsics {
-            width: 1280,
-            height: 1024,
-            fx: 1035.3,
-            fy: 1035.1,
-            cx: 596.96,
-            cy: 520.41,
-        }
+        PinholeIntrinsics { width: 1280, height: 1024, fx: 1035.3, fy: 1035.1, cx: 596.96, cy: 520.41 }
     }
 
     #[test]
@@ -361,16 +318,10 @@ mod tests {
     fn from_matrix4_rejects_non_rigid() {
         let mut m = Matrix4::identity();
         m[(0, 0)] = 2.0;
-        assert!(matches!(
-            Rigid3::from_matrix4(&m, 1e-4),
-            Err(RigidError::NotOrthonormal(_))
-        ));
+        assert!(matches!(Rigid3::from_matrix4(&m, 1e-4), Err(RigidError::NotOrthonormal(_))));
         let mut m = Matrix4::identity();
         m[(0, 0)] = -1.0;
-        assert!(matches!(
-            Rigid3::from_matrix4(&m, 1e-4),
-            Err(RigidError::Reflection(_))
-        ));
+        assert!(matches!(Rigid3::from_matrix4(&m, 1e-4), Err(RigidError::Reflection(_))));
     }
 
     #[test]

@@ -1,6 +1,6 @@
 //! SCARED-specific science and formats. Nothing here knows about the cache,
 //! task keys or the scheduler.
 
+pub mod types;
 pub mod geometry;
 pub mod rectify;
-pub mod types;

@@ -76,26 +76,14 @@ pub struct Grid<T> {
 
 impl<T: Clone> Grid<T> {
     pub fn filled(width: u32, height: u32, value: T) -> Self {
-        Grid {
-            width,
-            height,
-            data: vec![value; width as usize * height as usize],
-        }
+        Grid { width, height, data: vec![value; width as usize * height as usize] }
     }
 }
 
 impl<T> Grid<T> {
     pub fn from_vec(width: u32, height: u32, data: Vec<T>) -> Self {
-        assert_eq!(
-            data.len(),
-            width as usize * height as usize,
-            "grid size mismatch"
-        );
-        Grid {
-            width,
-            height,
-            data,
-        }
+        assert_eq!(data.len(), width as usize * height as usize, "grid size mismatch");
+        Grid { width, height, data }
     }
 
     #[inline]
@@ -147,10 +135,7 @@ mod tests {
 
     #[test]
     fn sequence_id_parses_both_forms() {
-        assert_eq!(
-            SequenceId::parse("dataset_1/keyframe_2"),
-            Some(SequenceId::new(1, 2))
-        );
+        assert_eq!(SequenceId::parse("dataset_1/keyframe_2"), Some(SequenceId::new(1, 2)));
         assert_eq!(SequenceId::parse("7_4"), Some(SequenceId::new(7, 4)));
         assert_eq!(SequenceId::parse("dataset_x/keyframe_2"), None);
         assert_eq!(SequenceId::new(3, 5).to_string(), "dataset_3/keyframe_5");

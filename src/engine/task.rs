@@ -53,12 +53,7 @@ pub struct Resources {
 
 impl Default for Resources {
     fn default() -> Self {
-        Resources {
-            threads: 1,
-            mem_mb: 1024,
-            time_min: 60,
-            gpus: 0,
-        }
+        Resources { threads: 1, mem_mb: 1024, time_min: 60, gpus: 0 }
     }
 }
 
@@ -200,9 +195,9 @@ impl TaskContext {
 
     /// The manifest of a declared upstream task.
     pub fn upstream(&self, dep: &TaskId) -> anyhow::Result<&OutputManifest> {
-        self.upstream.get(dep).ok_or_else(|| {
-            anyhow::anyhow!("task {} did not declare {} as a dependency", self.id, dep)
-        })
+        self.upstream
+            .get(dep)
+            .ok_or_else(|| anyhow::anyhow!("task {} did not declare {} as a dependency", self.id, dep))
     }
 
     /// Absolute path of one upstream output (materialised in the out tree).
@@ -232,17 +227,12 @@ impl TaskContext {
     /// Runs an external command with stdout and stderr captured to `log`
     /// (out-tree-relative, kept with the outputs), records it for provenance,
     /// and fails with the log's tail if it exits non-zero.
-    pub fn run_command(
-        &mut self,
-        cmd: &mut std::process::Command,
-        log: &str,
-    ) -> anyhow::Result<()> {
+    pub fn run_command(&mut self, cmd: &mut std::process::Command, log: &str) -> anyhow::Result<()> {
         use anyhow::Context;
         use std::process::Stdio;
         let log_path = self.staging.join(log);
         if let Some(parent) = log_path.parent() {
-            std::fs::create_dir_all(parent)
-                .with_context(|| format!("creating {}", parent.display()))?;
+            std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
         }
         let mut log_file = std::fs::OpenOptions::new()
             .create(true)
@@ -253,12 +243,7 @@ impl TaskContext {
         argv.extend(cmd.get_args().map(|a| a.to_string_lossy().into_owned()));
         let env: BTreeMap<String, String> = cmd
             .get_envs()
-            .filter_map(|(k, v)| {
-                Some((
-                    k.to_string_lossy().into_owned(),
-                    v?.to_string_lossy().into_owned(),
-                ))
-            })
+            .filter_map(|(k, v)| Some((k.to_string_lossy().into_owned(), v?.to_string_lossy().into_owned())))
             .collect();
         {
             use std::io::Write;
@@ -271,12 +256,7 @@ impl TaskContext {
             .stderr(Stdio::from(log_file))
             .status()
             .with_context(|| format!("cannot start {}", argv[0]))?;
-        self.commands.push(CommandRecord {
-            argv: argv.clone(),
-            env,
-            exit_code: status.code(),
-            log: log.to_string(),
-        });
+        self.commands.push(CommandRecord { argv: argv.clone(), env, exit_code: status.code(), log: log.to_string() });
         if !status.success() {
             let text = std::fs::read_to_string(&log_path).unwrap_or_default();
             let tail: Vec<&str> = text.lines().rev().take(15).collect();
@@ -284,9 +264,7 @@ impl TaskContext {
             anyhow::bail!(
                 "{} exited with {} (log {}):\n{}",
                 argv[0],
-                status
-                    .code()
-                    .map_or("a signal".to_string(), |c| format!("status {c}")),
+                status.code().map_or("a signal".to_string(), |c| format!("status {c}")),
                 log,
                 tail.join("\n")
             );
