@@ -4,3 +4,6 @@
 pub mod types;
 pub mod geometry;
 pub mod rectify;
+pub mod disparity;
+pub mod metrics;
+pub mod stereo;

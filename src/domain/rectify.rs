@@ -25,6 +25,7 @@
 //! `P2[0,3] = f * Tx`, `Tx < 0` for a right camera to the right).
 
 use crate::domain::geometry::{Distortion, PinholeIntrinsics, StereoCalibration};
+use crate::domain::stereo::parabola_vertex;
 use crate::domain::types::{GreyImage, Grid};
 use nalgebra::{Matrix3, Matrix3x4, Matrix4, Vector2, Vector3};
 use rayon::prelude::*;
@@ -711,7 +712,7 @@ pub struct VerticalOffset {
 /// cross-correlation of a 15x15 patch over disparities 0..=max_disp and
 /// vertical offsets -4..=4, refined to subpixel by a parabola through the NCC
 /// peak's vertical neighbours. Corners whose best NCC is below 0.9 or whose
-/// peak sits at the search edge are dropped.
+/// peak sits at the edge of the search window are dropped.
 pub fn measure_vertical_offset(
     left: &GreyImage,
     right: &GreyImage,
@@ -720,22 +721,23 @@ pub fn measure_vertical_offset(
     const HALF: i32 = 7;
     const DY: i32 = 4;
     const MAX_CORNERS: usize = 600;
-    let margin = HALF + DY + 2;
-    let corners = harris_corners(left, margin as u32, MAX_CORNERS);
+    let corners = harris_corners(left, (HALF + DY + 2) as u32, MAX_CORNERS);
+    let (w, h) = (right.width as i32, right.height as i32);
     let mut dys: Vec<f64> = corners
         .par_iter()
         .filter_map(|&(x, y)| {
             let (x, y) = (x as i32, y as i32);
-            let tpl = Patch::new(left, x, y, HALF)?;
-            let mut best = (f64::NEG_INFINITY, 0, 0);
+            let tpl = Template::new(left, x, y, HALF);
+            let d_hi = (max_disp as i32).min(x - HALF);
             let mut scores =
-                vec![[f64::NEG_INFINITY; (2 * DY + 1) as usize]; max_disp as usize + 1];
-            for d in 0..=max_disp as i32 {
+                vec![[f64::NEG_INFINITY; (2 * DY + 1) as usize]; (d_hi + 1).max(0) as usize];
+            let mut best = (f64::NEG_INFINITY, 0, 0);
+            for d in 0..=d_hi {
                 for dy in -DY..=DY {
-                    let Some(p) = Patch::new(right, x - d, y + dy, HALF) else {
+                    if y + dy - HALF < 0 || y + dy + HALF >= h || x - d + HALF >= w {
                         continue;
-                    };
-                    let s = tpl.ncc(&p);
+                    }
+                    let s = tpl.ncc(right, x - d, y + dy);
                     scores[d as usize][(dy + DY) as usize] = s;
                     if s > best.0 {
                         best = (s, d, dy);
@@ -743,7 +745,7 @@ pub fn measure_vertical_offset(
                 }
             }
             let (score, d, dy) = best;
-            if score < 0.9 || dy.abs() == DY {
+            if score < 0.9 || dy.abs() == DY || d == 0 || d == max_disp as i32 {
                 return None;
             }
             let row = &scores[d as usize];
@@ -752,7 +754,7 @@ pub fn measure_vertical_offset(
                 row[(dy + DY) as usize],
                 row[(dy + DY + 1) as usize],
             );
-            Some(dy as f64 + parabola_peak(a, b, c))
+            Some(dy as f64 + parabola_vertex(a, b, c))
         })
         .collect();
     let matches = dys.len();
@@ -762,17 +764,6 @@ pub fn measure_vertical_offset(
         matches,
         median_abs_dy: median(&mut abs),
         median_dy,
-    }
-}
-
-/// Offset in (-0.5, 0.5) of the extremum of a parabola through
-/// (-1, a), (0, b), (1, c); 0 when flat.
-pub(crate) fn parabola_peak(a: f64, b: f64, c: f64) -> f64 {
-    let den = a - 2.0 * b + c;
-    if den == 0.0 {
-        0.0
-    } else {
-        (0.5 * (a - c) / den).clamp(-0.5, 0.5)
     }
 }
 
@@ -789,41 +780,53 @@ fn median(v: &mut [f64]) -> f64 {
     }
 }
 
-/// A mean-subtracted square patch, for NCC.
-struct Patch {
+/// A mean-subtracted square patch, correlated against image positions
+/// without copying them: with a zero-mean template, NCC = sum(a b) /
+/// (|a| sqrt(sum b^2 - (sum b)^2 / n)).
+struct Template {
     values: Vec<f64>,
     norm: f64,
+    half: i32,
 }
 
-impl Patch {
-    fn new(img: &GreyImage, cx: i32, cy: i32, half: i32) -> Option<Patch> {
-        let (w, h) = (img.width as i32, img.height as i32);
-        if cx - half < 0 || cy - half < 0 || cx + half >= w || cy + half >= h {
-            return None;
-        }
+impl Template {
+    /// The caller keeps the patch inside the image.
+    fn new(img: &GreyImage, cx: i32, cy: i32, half: i32) -> Template {
         let mut values = Vec::with_capacity(((2 * half + 1) * (2 * half + 1)) as usize);
         for y in cy - half..=cy + half {
-            for x in cx - half..=cx + half {
-                values.push(*img.get(x as u32, y as u32) as f64);
-            }
+            let row = img.row(y as u32);
+            values.extend(
+                row[(cx - half) as usize..=(cx + half) as usize]
+                    .iter()
+                    .map(|&v| v as f64),
+            );
         }
         let mean = values.iter().sum::<f64>() / values.len() as f64;
         values.iter_mut().for_each(|v| *v -= mean);
         let norm = values.iter().map(|v| v * v).sum::<f64>().sqrt();
-        Some(Patch { values, norm })
+        Template { values, norm, half }
     }
 
-    fn ncc(&self, other: &Patch) -> f64 {
-        let den = self.norm * other.norm;
-        if den == 0.0 {
-            return f64::NEG_INFINITY;
+    /// NCC with the patch of `img` centred at (cx, cy), inside the image.
+    fn ncc(&self, img: &GreyImage, cx: i32, cy: i32) -> f64 {
+        let side = (2 * self.half + 1) as usize;
+        let (mut sab, mut sb, mut sbb) = (0.0, 0.0, 0.0);
+        for (i, y) in (cy - self.half..=cy + self.half).enumerate() {
+            let row = &img.row(y as u32)[(cx - self.half) as usize..][..side];
+            for (&a, &b) in self.values[i * side..(i + 1) * side].iter().zip(row) {
+                let b = b as f64;
+                sab += a * b;
+                sb += b;
+                sbb += b * b;
+            }
         }
-        self.values
-            .iter()
-            .zip(&other.values)
-            .map(|(a, b)| a * b)
-            .sum::<f64>()
-            / den
+        let var = sbb - sb * sb / self.values.len() as f64;
+        let den = self.norm * var.max(0.0).sqrt();
+        if den == 0.0 {
+            f64::NEG_INFINITY
+        } else {
+            sab / den
+        }
     }
 }
 
@@ -1337,13 +1340,142 @@ mod tests {
                 "rectified image differs from opencv by {max_diff} grey levels"
             );
         }
+
+        // Row alignment of the real frame, ours and OpenCV's. This fixture's
+        // stored calibration leaves ~0.9 px (rectified disparities ~150 px
+        // make dy = d * dTy / B sensitive to 0.01 mm of T_y); the figure is
+        // printed, and ours must equal OpenCV's.
+        use crate::domain::stereo::grey_from_rgb;
+        let max_disp = 256;
+        let ours = measure_vertical_offset(&grey_from_rgb(&rl), &grey_from_rgb(&rr), max_disp);
+        let cv = measure_vertical_offset(
+            &grey_from_rgb(&load_rgb(&dir.path().join("left.png"))),
+            &grey_from_rgb(&load_rgb(&dir.path().join("right.png"))),
+            max_disp,
+        );
+        let raw = measure_vertical_offset(&grey_from_rgb(&left), &grey_from_rgb(&right), max_disp);
+        println!(
+            "real frame vertical offset: unrectified {raw:?}; rectified ours {ours:?}; rectified opencv {cv:?}"
+        );
+        assert!(ours.matches >= 100, "only {} matches", ours.matches);
+        assert!(
+            (ours.median_abs_dy - cv.median_abs_dy).abs() < 0.02,
+            "ours {ours:?} opencv {cv:?}"
+        );
     }
 
+    /// Renders a textured plane `n . x_in_left = dist` through a distorted
+    /// camera whose pose is `cam_from_left`: exact ground truth for a rig.
+    fn render_plane(k: &PinholeIntrinsics, d: &Distortion, cam_from_left: &Rigid3) -> GreyImage {
+        let tex = crate::domain::stereo::sgm::tests::Texture::new(3);
+        let n = Vector3::new(0.15, -0.1, 1.0).normalize();
+        let dist = 50.0;
+        // Texture axes in the plane, scaled to ~1 texture unit per pixel at 50 mm.
+        let e1 = n.cross(&Vector3::y()).normalize() * 6.0;
+        let e2 = n.cross(&e1).normalize() * 6.0;
+        let left_from_cam = cam_from_left.inverse();
+        let centre = left_from_cam.translation();
+        let rot = left_from_cam.rotation_matrix();
+        let mut img = Grid::filled(k.width, k.height, 0f32);
+        for v in 0..k.height {
+            for u in 0..k.width {
+                let ray = undistort_normalised(k, d, u as f64, v as f64);
+                let dir = rot * Vector3::new(ray.x, ray.y, 1.0);
+                let x = centre + dir * ((dist - n.dot(&centre)) / n.dot(&dir));
+                *img.get_mut(u, v) = tex.at(e1.dot(&x), e2.dot(&x));
+            }
+        }
+        img
+    }
+
+    /// On a synthetic distorted, rotated rig with a 0.15 mm vertical baseline
+    /// component, rows are misaligned by pixels before rectification and
+    /// aligned to well under 0.5 px after it.
     #[test]
-    fn parabola_peak_finds_vertex() {
-        // y = -(x - 0.25)^2 sampled at -1, 0, 1.
-        let f = |x: f64| -(x - 0.25) * (x - 0.25);
-        assert!((parabola_peak(f(-1.0), f(0.0), f(1.0)) - 0.25).abs() < 1e-12);
-        assert_eq!(parabola_peak(1.0, 1.0, 1.0), 0.0);
+    fn synthetic_rig_rectification_aligns_rows() {
+        let calib = StereoCalibration {
+            left: PinholeIntrinsics {
+                width: 320,
+                height: 256,
+                fx: 300.0,
+                fy: 300.0,
+                cx: 160.0,
+                cy: 128.0,
+            },
+            left_distortion: Distortion {
+                k1: -0.08,
+                k2: 0.01,
+                p1: 0.0,
+                p2: 0.0,
+                k3: 0.0,
+            },
+            right: PinholeIntrinsics {
+                width: 320,
+                height: 256,
+                fx: 302.0,
+                fy: 301.0,
+                cx: 165.0,
+                cy: 125.0,
+            },
+            right_distortion: Distortion {
+                k1: -0.06,
+                k2: 0.0,
+                p1: 0.001,
+                p2: 0.0,
+                k3: 0.0,
+            },
+            right_from_left: Rigid3::from_rotation_translation(
+                UnitQuaternion::from_euler_angles(0.004, -0.01, 0.006),
+                Vector3::new(-4.3, 0.15, 0.05),
+            ),
+        };
+        let left = render_plane(&calib.left, &calib.left_distortion, &Rigid3::identity());
+        let right = render_plane(
+            &calib.right,
+            &calib.right_distortion,
+            &calib.right_from_left,
+        );
+        let raw = measure_vertical_offset(&left, &right, 64);
+        let (rl, rr) = StereoRectifier::new(&calib, &RectifyOptions::default())
+            .unwrap()
+            .rectify_pair(&left, &right);
+        let rect = measure_vertical_offset(&rl, &rr, 64);
+        println!("synthetic rig: unrectified {raw:?}, rectified {rect:?}");
+        assert!(
+            raw.median_abs_dy > 1.0,
+            "unrectified |dy| {}",
+            raw.median_abs_dy
+        );
+        assert!(rect.matches >= 50, "only {} matches", rect.matches);
+        assert!(
+            rect.median_abs_dy < 0.1,
+            "rectified |dy| {}",
+            rect.median_abs_dy
+        );
+    }
+
+    /// The measurement itself: a known subpixel vertical shift is recovered.
+    #[test]
+    fn vertical_offset_measures_a_known_shift() {
+        let tex = crate::domain::stereo::sgm::tests::Texture::new(5);
+        let (w, h) = (200, 160);
+        let left = Grid::from_vec(
+            w,
+            h,
+            (0..w * h)
+                .map(|i| tex.at((i % w) as f64, (i / w) as f64))
+                .collect(),
+        );
+        // Right: shifted 12 px left and 0.3 px down (y_right = y_left + 0.3).
+        let right = Grid::from_vec(
+            w,
+            h,
+            (0..w * h)
+                .map(|i| tex.at((i % w) as f64 + 12.0, (i / w) as f64 - 0.3))
+                .collect(),
+        );
+        let off = measure_vertical_offset(&left, &right, 32);
+        assert!(off.matches >= 50, "{off:?}");
+        assert!((off.median_dy - 0.3).abs() < 0.05, "{off:?}");
     }
 }

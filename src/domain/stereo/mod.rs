@@ -1,0 +1,135 @@
+//! Stereo models that turn a rectified pair into a left-image disparity.
+//!
+//! Two kinds: [`sgm`], the built-in CPU semi-global matcher, and
+//! [`external`], the protocol by which an external command (e.g. a
+//! FoundationStereo wrapper) is handed rectified pairs and returns float
+//! disparities. Both produce `Grid<f32>` disparities in rectified left-image
+//! pixels (`x_left - x_right`), 0 or non-finite where invalid.
+//!
+//! Also here: the domain side of the "match one pair" utility command
+//! ([`match_png_pair`]), and small helpers shared with rectification checks.
+
+pub mod external;
+pub mod sgm;
+
+use crate::domain::disparity::write_pfm;
+use crate::domain::types::{GreyImage, Grid, RgbImage};
+use anyhow::Context;
+use std::path::Path;
+
+/// Offset in [-0.5, 0.5] of the vertex of the parabola through (-1, a),
+/// (0, b), (1, c) (the standard subpixel refinement of a discrete extremum);
+/// 0 when the three values are collinear.
+pub(crate) fn parabola_vertex(a: f64, b: f64, c: f64) -> f64 {
+    let den = a - 2.0 * b + c;
+    if den == 0.0 {
+        0.0
+    } else {
+        (0.5 * (a - c) / den).clamp(-0.5, 0.5)
+    }
+}
+
+/// Luma of an RGB image, with OpenCV's `cvtColor(RGB2GRAY)` weights (ITU-R
+/// BT.601: 0.299 R + 0.587 G + 0.114 B), as f32 in [0, 255].
+pub fn grey_from_rgb(img: &RgbImage) -> GreyImage {
+    Grid::from_vec(
+        img.width,
+        img.height,
+        img.data
+            .iter()
+            .map(|p| 0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32)
+            .collect(),
+    )
+}
+
+/// Reads an 8- or 16-bit PNG (grey, grey+alpha, RGB or RGBA) as RGB.
+pub fn read_png_rgb(path: &Path) -> anyhow::Result<RgbImage> {
+    let img = image::ImageReader::open(path)
+        .with_context(|| format!("cannot open {}", path.display()))?
+        .with_guessed_format()
+        .with_context(|| format!("cannot read {}", path.display()))?
+        .decode()
+        .with_context(|| format!("cannot decode image {}", path.display()))?
+        .to_rgb8();
+    let (w, h) = img.dimensions();
+    Ok(Grid::from_vec(w, h, img.pixels().map(|p| p.0).collect()))
+}
+
+/// The "match one pair" utility: runs the built-in matcher on a rectified
+/// PNG pair and writes the disparity as PFM (invalid = 0), atomically.
+pub fn match_png_pair(
+    left: &Path,
+    right: &Path,
+    output: &Path,
+    params: &sgm::SgmParams,
+) -> anyhow::Result<()> {
+    let l = grey_from_rgb(&read_png_rgb(left)?);
+    let r = grey_from_rgb(&read_png_rgb(right)?);
+    let disp = sgm::sgm_disparity(&l, &r, params)
+        .with_context(|| format!("cannot match {} with {}", left.display(), right.display()))?;
+    write_pfm(output, &disp)?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parabola_vertex_finds_vertex() {
+        // y = (x - 0.25)^2 sampled at -1, 0, 1.
+        let f = |x: f64| (x - 0.25) * (x - 0.25);
+        assert!((parabola_vertex(f(-1.0), f(0.0), f(1.0)) - 0.25).abs() < 1e-12);
+        assert_eq!(parabola_vertex(1.0, 1.0, 1.0), 0.0);
+        assert_eq!(parabola_vertex(0.0, 1.0, 100.0), -0.5);
+    }
+
+    #[test]
+    fn grey_uses_bt601_weights() {
+        let img = Grid::from_vec(3, 1, vec![[255, 0, 0], [0, 255, 0], [0, 0, 255]]);
+        let g = grey_from_rgb(&img);
+        assert!((g.data[0] - 76.245).abs() < 1e-3 && (g.data[1] - 149.685).abs() < 1e-3);
+        assert!((g.data[2] - 29.07).abs() < 1e-3);
+    }
+
+    #[test]
+    fn match_png_pair_writes_pfm_disparity() {
+        let (l, r, truth) = sgm::tests::plane_pair(96, 64, 0.0, 0.0, 6.0);
+        let dir = tempfile::tempdir().unwrap();
+        let save = |g: &GreyImage, name: &str| {
+            let p = dir.path().join(name);
+            let img = image::GrayImage::from_vec(
+                g.width,
+                g.height,
+                g.data.iter().map(|&v| v.round() as u8).collect(),
+            )
+            .unwrap();
+            img.save(&p).unwrap();
+            p
+        };
+        let (lp, rp) = (save(&l, "l.png"), save(&r, "r.png"));
+        let out = dir.path().join("d.pfm");
+        match_png_pair(
+            &lp,
+            &rp,
+            &out,
+            &sgm::SgmParams {
+                max_disp: 16,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let d = crate::domain::disparity::read_pfm(&out).unwrap();
+        assert_eq!((d.width, d.height), (96, 64));
+        let v = *d.get(50, 30);
+        assert!((v - truth.get(50, 30)).abs() < 0.5, "disparity {v}");
+        let err = match_png_pair(
+            &dir.path().join("missing.png"),
+            &rp,
+            &out,
+            &Default::default(),
+        )
+        .unwrap_err();
+        assert!(format!("{err:#}").contains("missing.png"), "{err:#}");
+    }
+}
