@@ -92,6 +92,72 @@ mod tests {
         assert!((g.data[2] - 29.07).abs() < 1e-3);
     }
 
+    /// The point of the matcher in scaredc: on synthetic data, its depth
+    /// must tell correct ground truth from one with a 5 % scale error (the
+    /// kind of error SCARED-C corrects).
+    #[test]
+    fn sgm_depth_separates_true_from_scale_error_ground_truth() {
+        use crate::domain::disparity::depth_from_disparity;
+        use crate::domain::geometry::{Distortion, PinholeIntrinsics, Rigid3, StereoCalibration};
+        use crate::domain::metrics::{DepthSums, evaluate_frame};
+        use crate::domain::rectify::{RectifyOptions, stereo_rectify};
+        let k = PinholeIntrinsics {
+            width: 160,
+            height: 120,
+            fx: 200.0,
+            fy: 200.0,
+            cx: 79.5,
+            cy: 59.5,
+        };
+        let rect = stereo_rectify(
+            &StereoCalibration {
+                left: k,
+                left_distortion: Distortion::default(),
+                right: k,
+                right_distortion: Distortion::default(),
+                right_from_left: Rigid3::from_rotation_translation(
+                    nalgebra::UnitQuaternion::identity(),
+                    nalgebra::Vector3::new(-4.0, 0.0, 0.0),
+                ),
+            },
+            &RectifyOptions::default(),
+        )
+        .unwrap();
+        // Disparity 8..20 px: depth 40..100 mm.
+        let (l, r, mut truth) = sgm::tests::plane_pair(160, 120, 0.05, 0.03, 8.0);
+        // As ground_truth_from_points: no truth where the match falls off the right image.
+        for (i, d) in truth.data.iter_mut().enumerate() {
+            if ((i % 160) as f32) - *d < -0.5 {
+                *d = 0.0;
+            }
+        }
+        let est = sgm::sgm_disparity(
+            &l,
+            &r,
+            &sgm::SgmParams {
+                max_disp: 32,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let depth = depth_from_disparity(&est, &rect);
+        let true_depth = depth_from_disparity(&truth, &rect);
+        let wrong_depth =
+            Grid::from_vec(160, 120, true_depth.data.iter().map(|z| z * 1.05).collect());
+        let score = |gt: &Grid<f32>| {
+            evaluate_frame::<DepthSums>("f", &depth, gt)
+                .unwrap()
+                .0
+                .metrics
+                .unwrap()
+        };
+        let (good, bad) = (score(&true_depth), score(&wrong_depth));
+        println!("sgm depth vs true: {good:?}\nsgm depth vs 5 % scaled: {bad:?}");
+        assert!(good.abs_rel < 0.01, "{good:?}");
+        assert!(bad.abs_rel > 0.04, "{bad:?}");
+        assert!(good.delta_1_25 > 0.98);
+    }
+
     #[test]
     fn match_png_pair_writes_pfm_disparity() {
         let (l, r, truth) = sgm::tests::plane_pair(96, 64, 0.0, 0.0, 6.0);

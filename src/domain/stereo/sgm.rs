@@ -147,33 +147,56 @@ fn match_pair(
     )))
 }
 
+/// Runs `f` compiled for AVX2 + POPCNT when the CPU has them (the default
+/// x86-64 target has only SSE2 and no popcount instruction; the hot loops
+/// here auto-vectorise over disparities). `f` and the kernels it calls must
+/// be `#[inline(always)]`-reachable for the features to apply to them.
+#[inline(always)]
+fn with_simd<R>(f: impl FnOnce() -> R) -> R {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx2,popcnt")]
+        fn run<R>(f: impl FnOnce() -> R) -> R {
+            f()
+        }
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("popcnt") {
+            // SAFETY: the features `run` is compiled for were just detected.
+            return unsafe { run(f) };
+        }
+    }
+    f()
+}
+
 /// 9x7 census: bit set where the neighbour is darker than the centre
 /// (62 bits; borders replicate).
 fn census_9x7(img: &GreyImage) -> Vec<u64> {
-    let (w, h) = (img.width as i64, img.height as i64);
-    let mut out = vec![0u64; (w * h) as usize];
-    out.par_chunks_mut(w as usize)
-        .enumerate()
-        .for_each(|(y, row)| {
-            let y = y as i64;
-            let rows: Vec<&[f32]> = (-3..=3)
-                .map(|dy| img.row((y + dy).clamp(0, h - 1) as u32))
-                .collect();
-            for (x, bits) in row.iter_mut().enumerate() {
-                let x = x as i64;
-                let c = rows[3][x as usize];
-                let mut b = 0u64;
-                for (dy, r) in rows.iter().enumerate() {
-                    for dx in -4..=4i64 {
-                        if dy == 3 && dx == 0 {
-                            continue;
-                        }
-                        b = (b << 1) | (r[(x + dx).clamp(0, w - 1) as usize] < c) as u64;
+    const RX: usize = 4;
+    const RY: usize = 3;
+    let (w, h) = (img.width as usize, img.height as usize);
+    // Replicate-padded copy, so the inner loops need no clamping.
+    let pw = w + 2 * RX;
+    let padded: Vec<f32> = (0..h + 2 * RY)
+        .flat_map(|py| {
+            let row = img.row((py.saturating_sub(RY)).min(h - 1) as u32);
+            (0..pw).map(move |px| row[px.saturating_sub(RX).min(w - 1)])
+        })
+        .collect();
+    let mut out = vec![0u64; w * h];
+    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        let window = &padded[y * pw..(y + 2 * RY + 1) * pw];
+        for (x, bits) in row.iter_mut().enumerate() {
+            let c = window[RY * pw + x + RX];
+            let mut b = 0u64;
+            for (dy, r) in window.chunks_exact(pw).enumerate() {
+                for (dx, &v) in r[x..x + 2 * RX + 1].iter().enumerate() {
+                    if dy != RY || dx != RX {
+                        b = (b << 1) | (v < c) as u64;
                     }
                 }
-                *bits = b;
             }
-        });
+            *bits = b;
+        }
+    });
     out
 }
 
@@ -185,12 +208,14 @@ fn cost_volume(cl: &[u64], cr: &[u64], w: usize, h: usize, nd: usize) -> Vec<u8>
         .enumerate()
         .for_each(|(y, row)| {
             let (l, r) = (&cl[y * w..(y + 1) * w], &cr[y * w..(y + 1) * w]);
-            for (x, c) in row.chunks_exact_mut(nd).enumerate() {
-                let lx = l[x];
-                for (d, c) in c.iter_mut().enumerate().take(x + 1) {
-                    *c = (lx ^ r[x - d]).count_ones() as u8;
+            with_simd(|| {
+                for (x, c) in row.chunks_exact_mut(nd).enumerate() {
+                    let lx = l[x];
+                    for (d, c) in c.iter_mut().enumerate().take(x + 1) {
+                        *c = (lx ^ r[x - d]).count_ones() as u8;
+                    }
                 }
-            }
+            })
         });
     cost
 }
@@ -233,21 +258,25 @@ fn padded_zeros(nd: usize, count: usize) -> Vec<i16> {
     v
 }
 
-/// One horizontal path along a row's costs, added into the row's sums.
-fn horizontal_path(
-    c: &[u8],
-    s: &mut [u16],
-    nd: usize,
-    xs: impl Iterator<Item = usize>,
-    p1: i16,
-    p2: i16,
-) {
-    let (mut a, mut b) = (padded_zeros(nd, 1), padded_zeros(nd, 1));
-    let mut prev_min = 0;
-    for x in xs {
-        prev_min = path_step(&c[x * nd..(x + 1) * nd], &a, prev_min, &mut b, p1, p2);
-        accumulate(&mut s[x * nd..(x + 1) * nd], &b);
-        std::mem::swap(&mut a, &mut b);
+/// The left-to-right and right-to-left paths along one row's costs, added
+/// into the row's sums. Both run in the same loop: each path is a serial
+/// dependency chain, and two independent chains keep the CPU busy.
+#[inline(always)]
+fn horizontal_paths(c: &[u8], s: &mut [u16], nd: usize, p1: i16, p2: i16) {
+    let w = c.len() / nd;
+    let mut bufs = padded_zeros(nd, 4);
+    let (fwd, bwd) = bufs.split_at_mut(2 * (nd + 2));
+    let (mut fa, mut fb) = fwd.split_at_mut(nd + 2);
+    let (mut ba, mut bb) = bwd.split_at_mut(nd + 2);
+    let (mut fmin, mut bmin) = (0, 0);
+    for i in 0..w {
+        let (xf, xb) = (i, w - 1 - i);
+        fmin = path_step(&c[xf * nd..(xf + 1) * nd], fa, fmin, fb, p1, p2);
+        bmin = path_step(&c[xb * nd..(xb + 1) * nd], ba, bmin, bb, p1, p2);
+        accumulate(&mut s[xf * nd..(xf + 1) * nd], fb);
+        accumulate(&mut s[xb * nd..(xb + 1) * nd], bb);
+        std::mem::swap(&mut fa, &mut fb);
+        std::mem::swap(&mut ba, &mut bb);
     }
 }
 
@@ -257,10 +286,7 @@ fn aggregate(cost: &[u8], w: usize, h: usize, nd: usize, p1: i16, p2: i16) -> Ve
     // Left-to-right and right-to-left, rows independent.
     sum.par_chunks_mut(w * nd)
         .zip(cost.par_chunks(w * nd))
-        .for_each(|(s, c)| {
-            horizontal_path(c, s, nd, 0..w, p1, p2);
-            horizontal_path(c, s, nd, (0..w).rev(), p1, p2);
-        });
+        .for_each(|(s, c)| with_simd(|| horizontal_paths(c, s, nd, p1, p2)));
     // Down (rows in order) and up: vertical and both diagonals.
     vertical_sweep(cost, &mut sum, w, h, nd, p1, p2, false);
     vertical_sweep(cost, &mut sum, w, h, nd, p1, p2, true);
@@ -297,22 +323,25 @@ fn vertical_sweep(
             .zip(s_row.par_chunks_mut(CHUNK * nd))
             .enumerate()
             .for_each(|(chunk, ((cur, cur_min), s))| {
-                for k in 0..cur_min.len() / 3 {
-                    let x = chunk * CHUNK + k;
-                    let c = &c_row[x * nd..(x + 1) * nd];
-                    for (path, dx) in [0i64, -1, 1].into_iter().enumerate() {
-                        let px = x as i64 + dx;
-                        let (p, pm) = if i == 0 || px < 0 || px >= w as i64 {
-                            (&start[..], 0)
-                        } else {
-                            let j = px as usize * 3 + path;
-                            (&prev_ref[j * stride..(j + 1) * stride], prev_min_ref[j])
-                        };
-                        let out = &mut cur[(k * 3 + path) * stride..(k * 3 + path + 1) * stride];
-                        cur_min[k * 3 + path] = path_step(c, p, pm, out, p1, p2);
-                        accumulate(&mut s[k * nd..(k + 1) * nd], out);
+                with_simd(|| {
+                    for k in 0..cur_min.len() / 3 {
+                        let x = chunk * CHUNK + k;
+                        let c = &c_row[x * nd..(x + 1) * nd];
+                        for (path, dx) in [0i64, -1, 1].into_iter().enumerate() {
+                            let px = x as i64 + dx;
+                            let (p, pm) = if i == 0 || px < 0 || px >= w as i64 {
+                                (&start[..], 0)
+                            } else {
+                                let j = px as usize * 3 + path;
+                                (&prev_ref[j * stride..(j + 1) * stride], prev_min_ref[j])
+                            };
+                            let out =
+                                &mut cur[(k * 3 + path) * stride..(k * 3 + path + 1) * stride];
+                            cur_min[k * 3 + path] = path_step(c, p, pm, out, p1, p2);
+                            accumulate(&mut s[k * nd..(k + 1) * nd], out);
+                        }
                     }
-                }
+                })
             });
         std::mem::swap(&mut prev, &mut cur);
         std::mem::swap(&mut prev_min, &mut cur_min);
@@ -320,30 +349,37 @@ fn vertical_sweep(
 }
 
 /// Winner-takes-all with parabola refinement and the left-right check
-/// against the right-image disparity `argmin_d S(x_r + d, d)`.
+/// against the right-image disparity `argmin_d S(x_r + d, d)`, both found in
+/// one pass over each row of S (ties go to the smaller disparity).
 fn select_disparity(sum: &[u16], w: usize, h: usize, nd: usize, lr_max_diff: u32) -> Vec<f32> {
     let mut out = vec![0f32; w * h];
     out.par_chunks_mut(w)
         .zip(sum.par_chunks(w * nd))
         .for_each(|(out, s)| {
-            let at = |x: usize, d: usize| s[x * nd + d];
-            let right: Vec<usize> = (0..w)
-                .map(|xr| {
-                    (0..nd.min(w - xr))
-                        .min_by_key(|&d| (at(xr + d, d), d))
-                        .expect("nd >= 1")
-                })
-                .collect();
-            for (x, o) in out.iter_mut().enumerate() {
+            // (cost, disparity) of the best match of each right-image pixel.
+            let mut right = vec![(u16::MAX, 0usize); w];
+            let mut left = vec![0usize; w];
+            for (x, l) in left.iter_mut().enumerate() {
                 let dmax = (nd - 1).min(x);
-                let d = (0..=dmax)
-                    .min_by_key(|&d| (at(x, d), d))
-                    .expect("dmax >= 0");
-                if d == 0 || right[x - d].abs_diff(d) > lr_max_diff as usize {
+                let (mut best, mut bd) = (u16::MAX, 0);
+                for (d, &v) in s[x * nd..x * nd + dmax + 1].iter().enumerate() {
+                    if v < best {
+                        (best, bd) = (v, d);
+                    }
+                    let r = &mut right[x - d];
+                    if v < r.0 {
+                        *r = (v, d);
+                    }
+                }
+                *l = bd;
+            }
+            for (x, (o, &d)) in out.iter_mut().zip(&left).enumerate() {
+                if d == 0 || right[x - d].1.abs_diff(d) > lr_max_diff as usize {
                     continue;
                 }
-                let frac = if d < dmax {
-                    parabola_vertex(at(x, d - 1) as f64, at(x, d) as f64, at(x, d + 1) as f64)
+                let at = |d: usize| s[x * nd + d] as f64;
+                let frac = if d < (nd - 1).min(x) {
+                    parabola_vertex(at(d - 1), at(d), at(d + 1))
                 } else {
                     0.0
                 };
@@ -353,34 +389,54 @@ fn select_disparity(sum: &[u16], w: usize, h: usize, nd: usize, lr_max_diff: u32
     out
 }
 
+/// Median of 9 values by the 19 compare-exchange network of A. Paeth
+/// ("Median finding on a 3x3 grid", Graphics Gems, 1990): branch-free, so
+/// it does not stall on noisy disparities as a sort does.
+#[inline]
+fn median9(mut p: [f32; 9]) -> f32 {
+    let mut op = |a: usize, b: usize| {
+        let (lo, hi) = (p[a].min(p[b]), p[a].max(p[b]));
+        p[a] = lo;
+        p[b] = hi;
+    };
+    #[rustfmt::skip]
+    let network = [
+        (1, 2), (4, 5), (7, 8), (0, 1), (3, 4), (6, 7), (1, 2), (4, 5), (7, 8), (0, 3),
+        (5, 8), (4, 7), (3, 6), (1, 4), (2, 5), (4, 7), (4, 2), (6, 4), (4, 2),
+    ];
+    for (a, b) in network {
+        op(a, b);
+    }
+    p[4]
+}
+
 /// 3x3 median over the valid (non-zero) neighbours of each valid pixel;
 /// removes isolated outliers without filling holes.
 fn median_3x3_valid(disp: &Grid<f32>) -> Grid<f32> {
-    let (w, h) = (disp.width as i64, disp.height as i64);
-    let mut out = vec![0f32; disp.data.len()];
-    out.par_chunks_mut(w as usize)
-        .enumerate()
-        .for_each(|(y, row)| {
-            let y = y as i64;
-            let mut v = Vec::with_capacity(9);
-            for (x, o) in row.iter_mut().enumerate() {
-                let x = x as i64;
-                if *disp.get(x as u32, y as u32) <= 0.0 {
-                    continue;
-                }
-                v.clear();
-                for yy in (y - 1).max(0)..=(y + 1).min(h - 1) {
-                    for xx in (x - 1).max(0)..=(x + 1).min(w - 1) {
-                        let d = *disp.get(xx as u32, yy as u32);
-                        if d > 0.0 {
-                            v.push(d);
-                        }
-                    }
-                }
-                v.sort_by(f32::total_cmp);
-                *o = v[v.len() / 2];
+    let (w, h) = (disp.width as usize, disp.height as usize);
+    let mut out = vec![0f32; w * h];
+    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        let (y0, y1) = (y.saturating_sub(1), (y + 1).min(h - 1));
+        for (x, o) in row.iter_mut().enumerate() {
+            if disp.data[y * w + x] <= 0.0 {
+                continue;
             }
-        });
+            let mut v = [0f32; 9];
+            let mut n = 0;
+            for r in (y0..=y1).map(|yy| disp.row(yy as u32)) {
+                for &d in &r[x.saturating_sub(1)..(x + 2).min(w)] {
+                    v[n] = d;
+                    n += (d > 0.0) as usize;
+                }
+            }
+            *o = if n == 9 {
+                median9(v)
+            } else {
+                v[..n].sort_unstable_by(f32::total_cmp);
+                v[n / 2]
+            };
+        }
+    });
     Grid::from_vec(disp.width, disp.height, out)
 }
 
@@ -567,6 +623,33 @@ pub(crate) mod tests {
         assert_eq!(&out[1..4], &[1, 3, 5]);
         assert_eq!(m, 1);
         assert_eq!((out[0], out[4]), (PAD, PAD));
+    }
+
+    #[test]
+    fn median9_matches_sorting() {
+        let mut s = 12345u32;
+        for _ in 0..1000 {
+            let v: [f32; 9] = std::array::from_fn(|_| {
+                s = s.wrapping_mul(1664525).wrapping_add(1013904223);
+                (s >> 24) as f32
+            });
+            let mut sorted = v;
+            sorted.sort_by(f32::total_cmp);
+            assert_eq!(median9(v), sorted[4], "{v:?}");
+        }
+    }
+
+    #[test]
+    fn median_filter_ignores_invalid_neighbours() {
+        let mut d = Grid::filled(5, 5, 10f32);
+        *d.get_mut(2, 2) = 50.0; // outlier among valid neighbours
+        *d.get_mut(0, 0) = 0.0; // hole stays a hole
+        *d.get_mut(4, 0) = 30.0;
+        let m = median_3x3_valid(&d);
+        assert_eq!(*m.get(2, 2), 10.0);
+        assert_eq!(*m.get(0, 0), 0.0);
+        // Corner (4, 0): valid neighbours 30, 10, 10, 10 -> upper median 10.
+        assert_eq!(*m.get(4, 0), 10.0);
     }
 
     #[test]

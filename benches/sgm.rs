@@ -1,0 +1,52 @@
+//! Speed of the built-in semi-global matcher on a synthetic 640x512 pair.
+//!
+//! Run with `cargo bench --bench sgm`; prints the median wall time of 5 runs
+//! (after one warm-up) per setting, in ms per pair.
+
+use scaredc::domain::stereo::sgm::{SgmParams, sgm_disparity};
+use scaredc::domain::types::{GreyImage, Grid};
+use std::time::Instant;
+
+/// Smoothed pseudo-random texture, and the same texture seen with a
+/// disparity ramp of 20..60 px (so the matcher does real work).
+fn pair(w: u32, h: u32) -> (GreyImage, GreyImage) {
+    let mut s = 0x9e3779b97f4a7c15u64;
+    let noise: Vec<f32> = (0..(w + 64) * h)
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 56) as f32
+        })
+        .collect();
+    let nw = (w + 64) as usize;
+    let at = |x: usize, y: usize| noise[y.min(h as usize - 1) * nw + x.min(nw - 1)];
+    let smooth = |x: usize, y: usize| (at(x, y) + at(x + 1, y) + at(x, y + 1) + at(x + 1, y + 1)) / 4.0;
+    let left: Vec<f32> = (0..w * h).map(|i| smooth((i % w) as usize + 64, (i / w) as usize)).collect();
+    let right: Vec<f32> = (0..w * h)
+        .map(|i| {
+            let (x, y) = ((i % w) as usize, (i / w) as usize);
+            let d = 20 + 40 * x / w as usize;
+            smooth(x + 64 + d.min(63), y)
+        })
+        .collect();
+    (Grid::from_vec(w, h, left), Grid::from_vec(w, h, right))
+}
+
+fn main() {
+    let (l, r) = pair(640, 512);
+    println!("sgm on 640x512, {} rayon threads", rayon::current_num_threads());
+    for (max_disp, scale) in [(64, 1.0), (128, 1.0), (128, 0.5)] {
+        let params = SgmParams { max_disp, scale, ..Default::default() };
+        sgm_disparity(&l, &r, &params).expect("valid parameters");
+        let mut times: Vec<f64> = (0..5)
+            .map(|_| {
+                let t = Instant::now();
+                std::hint::black_box(sgm_disparity(&l, &r, &params).expect("valid parameters"));
+                t.elapsed().as_secs_f64() * 1e3
+            })
+            .collect();
+        times.sort_by(f64::total_cmp);
+        println!("max_disp {max_disp:3} scale {scale:.2}: {:7.1} ms/pair (median of 5)", times[2]);
+    }
+}
