@@ -25,7 +25,7 @@
 
 use crate::domain::rectify::Rectification;
 use crate::domain::types::{DepthMap, Grid, XyzImage, xyz_is_valid};
-use nalgebra::{Vector3, Vector4};
+use nalgebra::{Vector2, Vector3, Vector4};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -39,26 +39,34 @@ pub struct GroundTruth {
 }
 
 /// Ground truth from points `x_in_left` (unrectified left camera, mm).
+///
+/// # Panics
+/// If the rectification is not horizontal (SCARED's rigs all are).
 pub fn ground_truth_from_points(
     points: impl IntoIterator<Item = Vector3<f64>>,
     rect: &Rectification,
 ) -> GroundTruth {
+    assert!(
+        rect.is_horizontal(),
+        "ground truth needs a horizontal stereo rig"
+    );
     let (w, h) = rect.size;
     let mut depth = Grid::filled(w, h, f32::INFINITY);
     let mut disparity = Grid::filled(w, h, 0f32);
-    let inside = |u: f64, v: f64| {
-        let (x, y) = ((u + 0.5).floor(), (v + 0.5).floor());
-        (x >= 0.0 && y >= 0.0 && x < w as f64 && y < h as f64).then_some((x as u32, y as u32))
-    };
+    // Both rectified images share the left one's pixel grid.
+    let grid = rect.rectified_left();
     for x_in_left in points {
         let x_in_rect = rect.r1 * x_in_left;
-        if !(x_in_rect.z > 0.0) {
+        if x_in_rect.z.is_nan() || x_in_rect.z <= 0.0 {
             continue;
         }
         let hp = Vector4::new(x_in_rect.x, x_in_rect.y, x_in_rect.z, 1.0);
         let (pl, pr) = (rect.p1 * hp, rect.p2 * hp);
         let (ul, vl, ur) = (pl.x / pl.z, pl.y / pl.z, pr.x / pr.z);
-        let (Some((px, py)), Some(_)) = (inside(ul, vl), inside(ur, vl)) else {
+        let (Some((px, py)), Some(_)) = (
+            grid.pixel_of(&Vector2::new(ul, vl)),
+            grid.pixel_of(&Vector2::new(ur, vl)),
+        ) else {
             continue;
         };
         let z = x_in_rect.z as f32;
@@ -90,7 +98,14 @@ pub fn ground_truth_from_xyz(xyz: &XyzImage, rect: &Rectification) -> GroundTrut
 
 /// Depth (mm, rectified left frame) of a rectified-left disparity; 0 where
 /// the disparity is invalid (0, negative after the offset, or non-finite).
+///
+/// # Panics
+/// If the rectification is not horizontal.
 pub fn depth_from_disparity(disparity: &Grid<f32>, rect: &Rectification) -> DepthMap {
+    assert!(
+        rect.is_horizontal(),
+        "depth from disparity needs a horizontal stereo rig"
+    );
     let fb = rect.focal_px() * rect.baseline_mm();
     let doffs = rect.disparity_offset();
     Grid::from_vec(

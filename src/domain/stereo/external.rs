@@ -68,7 +68,8 @@ fn check_id(id: &str) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Writes `bytes` to `path` through a temporary file in the same directory.
+/// Creates `path` through a temporary file in the same directory, renamed
+/// into place once `write` has filled it.
 fn write_atomic(
     path: &Path,
     write: impl FnOnce(&mut std::fs::File) -> anyhow::Result<()>,
