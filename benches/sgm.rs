@@ -1,4 +1,5 @@
-//! Speed of the built-in semi-global matcher on a synthetic 640x512 pair.
+//! Speed of the built-in semi-global matcher on synthetic 640x512 pairs and
+//! on a 1280x1024 (SCARED-size) pair with the default parameters.
 //!
 //! Run with `cargo bench --bench sgm`; prints the median wall time of 5 runs
 //! (after one warm-up) per setting, in ms per pair.
@@ -33,20 +34,30 @@ fn pair(w: u32, h: u32) -> (GreyImage, GreyImage) {
     (Grid::from_vec(w, h, left), Grid::from_vec(w, h, right))
 }
 
+fn time_ms(l: &GreyImage, r: &GreyImage, params: &SgmParams) -> f64 {
+    sgm_disparity(l, r, params).expect("valid parameters");
+    let mut times: Vec<f64> = (0..5)
+        .map(|_| {
+            let t = Instant::now();
+            std::hint::black_box(sgm_disparity(l, r, params).expect("valid parameters"));
+            t.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    times.sort_by(f64::total_cmp);
+    times[2]
+}
+
 fn main() {
+    println!("sgm, {} rayon threads, median of 5 runs", rayon::current_num_threads());
     let (l, r) = pair(640, 512);
-    println!("sgm on 640x512, {} rayon threads", rayon::current_num_threads());
     for (max_disp, scale) in [(64, 1.0), (128, 1.0), (128, 0.5)] {
         let params = SgmParams { max_disp, scale, ..Default::default() };
-        sgm_disparity(&l, &r, &params).expect("valid parameters");
-        let mut times: Vec<f64> = (0..5)
-            .map(|_| {
-                let t = Instant::now();
-                std::hint::black_box(sgm_disparity(&l, &r, &params).expect("valid parameters"));
-                t.elapsed().as_secs_f64() * 1e3
-            })
-            .collect();
-        times.sort_by(f64::total_cmp);
-        println!("max_disp {max_disp:3} scale {scale:.2}: {:7.1} ms/pair (median of 5)", times[2]);
+        let ms = time_ms(&l, &r, &params);
+        println!("640x512   max_disp {max_disp:3} scale {scale:.2}: {ms:7.1} ms/pair");
     }
+    // What the pipeline runs on SCARED frames: defaults (256 px matched at half size).
+    let (l, r) = pair(1280, 1024);
+    let params = SgmParams::default();
+    let ms = time_ms(&l, &r, &params);
+    println!("1280x1024 defaults (max_disp {} scale {:.2}): {ms:7.1} ms/pair", params.max_disp, params.scale);
 }

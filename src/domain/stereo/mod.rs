@@ -136,6 +136,7 @@ mod tests {
             &r,
             &sgm::SgmParams {
                 max_disp: 32,
+                scale: 1.0,
                 ..Default::default()
             },
         )
@@ -181,6 +182,7 @@ mod tests {
             &out,
             &sgm::SgmParams {
                 max_disp: 16,
+                scale: 1.0,
                 ..Default::default()
             },
         )

@@ -50,11 +50,13 @@ pub struct SgmParams {
 
 impl Default for SgmParams {
     fn default() -> Self {
+        // Suits SCARED's 1280x1024 rectified pairs, whose disparities reach
+        // ~200 px at 20-30 mm: matched at 640x512 with 128 disparities.
         SgmParams {
-            max_disp: 128,
+            max_disp: 256,
             p1: 10,
             p2: 120,
-            scale: 1.0,
+            scale: 0.5,
             lr_max_diff: 1,
         }
     }
@@ -702,6 +704,7 @@ pub(crate) mod tests {
         let (l, r, truth) = plane_pair(160, 120, 0.05, 0.03, 8.0);
         let params = SgmParams {
             max_disp: 32,
+            scale: 1.0,
             ..Default::default()
         };
         let est = sgm_disparity(&l, &r, &params).unwrap();
@@ -757,6 +760,7 @@ pub(crate) mod tests {
         assert_eq!(
             bad(SgmParams {
                 max_disp: 21,
+                scale: 1.0,
                 ..Default::default()
             }),
             SgmError::BadMaxDisp { got: 21, max: 20 }
