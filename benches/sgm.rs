@@ -22,8 +22,11 @@ fn pair(w: u32, h: u32) -> (GreyImage, GreyImage) {
         .collect();
     let nw = (w + 64) as usize;
     let at = |x: usize, y: usize| noise[y.min(h as usize - 1) * nw + x.min(nw - 1)];
-    let smooth = |x: usize, y: usize| (at(x, y) + at(x + 1, y) + at(x, y + 1) + at(x + 1, y + 1)) / 4.0;
-    let left: Vec<f32> = (0..w * h).map(|i| smooth((i % w) as usize + 64, (i / w) as usize)).collect();
+    let smooth =
+        |x: usize, y: usize| (at(x, y) + at(x + 1, y) + at(x, y + 1) + at(x + 1, y + 1)) / 4.0;
+    let left: Vec<f32> = (0..w * h)
+        .map(|i| smooth((i % w) as usize + 64, (i / w) as usize))
+        .collect();
     let right: Vec<f32> = (0..w * h)
         .map(|i| {
             let (x, y) = ((i % w) as usize, (i / w) as usize);
@@ -48,10 +51,17 @@ fn time_ms(l: &GreyImage, r: &GreyImage, params: &SgmParams) -> f64 {
 }
 
 fn main() {
-    println!("sgm, {} rayon threads, median of 5 runs", rayon::current_num_threads());
+    println!(
+        "sgm, {} rayon threads, median of 5 runs",
+        rayon::current_num_threads()
+    );
     let (l, r) = pair(640, 512);
     for (max_disp, scale) in [(64, 1.0), (128, 1.0), (128, 0.5)] {
-        let params = SgmParams { max_disp, scale, ..Default::default() };
+        let params = SgmParams {
+            max_disp,
+            scale,
+            ..Default::default()
+        };
         let ms = time_ms(&l, &r, &params);
         println!("640x512   max_disp {max_disp:3} scale {scale:.2}: {ms:7.1} ms/pair");
     }
@@ -59,5 +69,8 @@ fn main() {
     let (l, r) = pair(1280, 1024);
     let params = SgmParams::default();
     let ms = time_ms(&l, &r, &params);
-    println!("1280x1024 defaults (max_disp {} scale {:.2}): {ms:7.1} ms/pair", params.max_disp, params.scale);
+    println!(
+        "1280x1024 defaults (max_disp {} scale {:.2}): {ms:7.1} ms/pair",
+        params.max_disp, params.scale
+    );
 }
