@@ -16,3 +16,7 @@ pub mod colmap;
 pub mod scale;
 pub mod pose_eval;
 pub mod synth;
+pub mod rectify;
+pub mod disparity;
+pub mod metrics;
+pub mod stereo;
