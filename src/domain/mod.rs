@@ -3,3 +3,4 @@
 
 pub mod types;
 pub mod geometry;
+pub mod reproject;
