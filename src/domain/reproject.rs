@@ -15,8 +15,12 @@
 //! keeps the nearest surface per pixel. Points behind the camera, outside
 //! `[min_depth_mm, max_depth_mm]` or outside the image are dropped (there is
 //! no wrap-around: a point left of column 0 never lands on the previous row).
-//! The output is the frame's scene points ([`XyzImage`], frame left camera,
-//! invalid = all-zero) and its depth ([`DepthMap`], Z in mm, invalid = 0).
+//! The output is the frame's depth ([`DepthMap`], Z in mm, invalid = 0) and
+//! its scene points ([`XyzImage`], frame left camera, invalid = all-zero).
+//! The scene point of a pixel is the point at its depth on the ray through
+//! the pixel centre, so the two outputs agree exactly (a reader unprojecting
+//! the depth map gets the same points), and the z-buffer only has to carry
+//! depth.
 //!
 //! # Holes, and the choice made about them
 //! Splatting one point per keyframe pixel leaves pinholes wherever the frame
@@ -36,8 +40,7 @@
 //! depth, not in depth: 1/Z is affine in (u, v) across a plane seen by a
 //! pinhole camera (perspective-correct interpolation, Heckbert & Moreton,
 //! "Interpolation for polygon texture mapping and shading", 1991), so the fill
-//! is exact for a locally planar surface. The XYZ of a filled pixel is the
-//! point at that depth on the ray through the pixel centre.
+//! is exact for a locally planar surface.
 //!
 //! We deliberately keep the written value of a splatted pixel the depth of
 //! its nearest point rather than resampling at the pixel centre: the point
@@ -48,11 +51,14 @@
 //! matter.
 //!
 //! # Speed
-//! The keyframe points are stored once as f32 structure-of-arrays; each frame
-//! is a single pass over them with a 3x4 transform in f32 (coordinates of
-//! ~100 mm keep ~1e-5 mm precision), writing into buffers the caller reuses
-//! ([`Reprojection`]); [`Reprojector::reproject_each`] runs frames in
-//! parallel on the current rayon pool with one buffer set per worker.
+//! The work is bound by memory traffic, so it is kept to one read of the
+//! points and one write of each output: the keyframe points are stored once
+//! as f32 structure-of-arrays (coordinates of ~100 mm keep ~1e-5 mm
+//! precision); a frame is one pass over them with a 3x4 transform in f32
+//! that touches only the depth buffer, then one sequential pass that writes
+//! the scene points. Buffers are reused across frames ([`Reprojection`]);
+//! [`Reprojector::reproject_each`] runs frames in parallel on the current
+//! rayon pool with one buffer set per worker.
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -142,7 +148,7 @@ pub struct FrameJob {
 ///
 /// Reuse one value across frames: [`Reprojector::reproject_into`] only
 /// reallocates when the image size changes.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug)]
 pub struct Reprojection {
     /// Scene points in the frame's left camera (mm); invalid = [0, 0, 0].
     pub xyz: XyzImage,
@@ -164,10 +170,9 @@ impl Reprojection {
         if (self.depth.width, self.depth.height) != (width, height) {
             *self = Reprojection::new(width, height);
         }
-        // While splatting the z-buffer is the depth map itself; +inf means
-        // "nothing yet" so the nearest-point test needs no special case.
+        // While splatting, the depth map is the z-buffer: +inf = nothing yet
+        // (so the depth test needs no special case); `finish` makes it 0.
         self.depth.data.fill(f32::INFINITY);
-        self.xyz.data.fill([0.0; 3]);
     }
 
     /// Number of valid pixels.
@@ -245,15 +250,13 @@ impl Reprojector {
     ) {
         let (w, h) = (intrinsics.width, intrinsics.height);
         out.reset(w, h);
-        self.splat(frame_from_kf, intrinsics, out);
+        let zbuf = &mut out.depth.data;
+        self.splat(frame_from_kf, intrinsics, zbuf);
         if self.params.fill > 0 {
-            fill_holes(out, intrinsics, self.params.fill, self.params.edge);
+            let p = &self.params;
+            fill_holes(zbuf, &mut out.fills, w as usize, p.fill as usize, p.edge);
         }
-        for z in out.depth.data.iter_mut() {
-            if *z == f32::INFINITY {
-                *z = 0.0;
-            }
-        }
+        finish(intrinsics, &mut out.depth, &mut out.xyz);
     }
 
     /// [`reproject_into`](Self::reproject_into) with fresh buffers.
@@ -285,42 +288,79 @@ impl Reprojector {
         )
     }
 
-    /// The z-buffered splat; `out` holds +inf depth and zero XYZ on entry.
-    fn splat(&self, frame_from_kf: &Rigid3, k: &PinholeIntrinsics, out: &mut Reprojection) {
+    /// The z-buffered splat (`zbuf` holds +inf on entry).
+    ///
+    /// Points go in chunks through two loops: the first computes each
+    /// point's pixel without a branch (so it vectorises; a point that misses
+    /// gets an index past the end), the second scatters with a branch-free
+    /// minimum. A data-dependent branch per point is what dominated a
+    /// straightforward loop: where the frame sees the surface smaller,
+    /// several points compete for a pixel and the z test is a coin toss for
+    /// the branch predictor (whether a point is in the image comes in long
+    /// runs, so that test is cheap).
+    fn splat(&self, frame_from_kf: &Rigid3, k: &PinholeIntrinsics, zbuf: &mut [f32]) {
+        const CHUNK: usize = 512;
         let r = frame_from_kf.rotation_matrix().cast::<f32>();
         let t = frame_from_kf.translation().cast::<f32>();
         let (fx, fy) = (k.fx as f32, k.fy as f32);
-        // Rounding to the nearest centre is floor(u + 0.5); folding the 0.5
-        // into the principal point makes it one truncation of a value that
-        // the bounds test has already made non-negative.
-        let (cx, cy) = (k.cx as f32 + 0.5, k.cy as f32 + 0.5);
-        let (wf, hf) = (k.width as f32, k.height as f32);
-        let w = k.width as usize;
+        let (cx, cy) = (k.cx as f32, k.cy as f32);
+        // Pixel i covers [i - 0.5, i + 0.5).
+        let (u_end, v_end) = (k.width as f32 - 0.5, k.height as f32 - 0.5);
+        let w = k.width;
         let (zmin, zmax) = (self.params.min_depth_mm, self.params.max_depth_mm);
-        let depth = &mut out.depth.data;
-        let xyz = &mut out.xyz.data;
-        for ((&px, &py), &pz) in self.x.iter().zip(&self.y).zip(&self.z) {
-            let zc = r[(2, 0)] * px + r[(2, 1)] * py + r[(2, 2)] * pz + t[2];
-            if !(zc >= zmin && zc <= zmax) {
-                continue;
+        let mut pixel = [0u32; CHUNK];
+        let mut depth = [0f32; CHUNK];
+        let chunks = self
+            .x
+            .chunks(CHUNK)
+            .zip(self.y.chunks(CHUNK))
+            .zip(self.z.chunks(CHUNK));
+        for ((xs, ys), zs) in chunks {
+            let n = xs.len();
+            let out = pixel[..n].iter_mut().zip(&mut depth[..n]);
+            for (((&px, &py), &pz), (pi, di)) in xs.iter().zip(ys).zip(zs).zip(out) {
+                let xc = r[(0, 0)] * px + r[(0, 1)] * py + r[(0, 2)] * pz + t[0];
+                let yc = r[(1, 0)] * px + r[(1, 1)] * py + r[(1, 2)] * pz + t[1];
+                let zc = r[(2, 0)] * px + r[(2, 1)] * py + r[(2, 2)] * pz + t[2];
+                let inv = 1.0 / zc;
+                let u = fx * xc * inv + cx;
+                let v = fy * yc * inv + cy;
+                // Non-short-circuit `&`: all the tests are cheap, and a
+                // branch here would stop the loop vectorising. NaN fails all.
+                let keep = (zc >= zmin)
+                    & (zc <= zmax)
+                    & (u >= -0.5)
+                    & (u < u_end)
+                    & (v >= -0.5)
+                    & (v < v_end);
+                let i = round_to_int(v)
+                    .wrapping_mul(w)
+                    .wrapping_add(round_to_int(u));
+                *pi = if keep { i } else { u32::MAX };
+                *di = zc;
             }
-            let xc = r[(0, 0)] * px + r[(0, 1)] * py + r[(0, 2)] * pz + t[0];
-            let yc = r[(1, 0)] * px + r[(1, 1)] * py + r[(1, 2)] * pz + t[1];
-            let inv = 1.0 / zc;
-            let u = fx * xc * inv + cx;
-            let v = fy * yc * inv + cy;
-            if !(u >= 0.0 && u < wf && v >= 0.0 && v < hf) {
-                continue;
-            }
-            let i = v as usize * w + u as usize;
-            // Strict: on an exact tie the earlier keyframe pixel wins, so
-            // the output does not depend on anything but the input order.
-            if zc < depth[i] {
-                depth[i] = zc;
-                xyz[i] = [xc, yc, zc];
+            for (&i, &z) in pixel[..n].iter().zip(&depth[..n]) {
+                if let Some(best) = zbuf.get_mut(i as usize) {
+                    *best = best.min(z);
+                }
             }
         }
     }
+}
+
+/// The nearest integer to `x` (ties to even) for |x| < 2^22, as u32 bits;
+/// garbage outside that range.
+///
+/// Adding 1.5 * 2^23 leaves no fraction bits, so the FPU's own
+/// round-to-nearest does the rounding and the integer sits in the low
+/// mantissa bits (the well-known "magic number" conversion, as in Lua 5.1's
+/// `lua_number2int` with 1.5 * 2^52 for doubles). Unlike `as`, which
+/// saturates, it vectorises. Ties differ from [`PinholeIntrinsics::pixel_of`] (which rounds
+/// them up) only for a point exactly on a pixel edge.
+#[inline]
+fn round_to_int(x: f32) -> u32 {
+    const MAGIC: f32 = 12_582_912.0;
+    (x + MAGIC).to_bits().wrapping_sub(MAGIC.to_bits())
 }
 
 /// The lines through a hole along which it may be bracketed: the row, the
@@ -330,24 +370,27 @@ impl Reprojector {
 const LINES: [(isize, isize); 4] = [(1, 0), (0, 1), (1, 1), (1, -1)];
 
 /// Closes holes of at most `max_hole` px that lie inside one surface (see the
-/// module doc). Works on the z-buffer (invalid = +inf).
-fn fill_holes(out: &mut Reprojection, k: &PinholeIntrinsics, max_hole: u32, edge: EdgeThreshold) {
-    let (w, h) = (k.width as usize, k.height as usize);
-    let n = max_hole as usize;
-    let depth = &out.depth.data;
-    let fills = &mut out.fills;
+/// module doc), in a z-buffer of rows of `w` (invalid = +inf).
+fn fill_holes(
+    zbuf: &mut [f32],
+    fills: &mut Vec<(usize, f32)>,
+    w: usize,
+    max_hole: usize,
+    edge: EdgeThreshold,
+) {
+    let h = zbuf.len() / w;
     fills.clear();
-    // Nearest valid pixel from (x, y) walking (dx, dy), within n steps:
-    // (steps, depth).
-    let probe = |x: usize, y: usize, dx: isize, dy: isize| -> Option<(usize, f32)> {
+    // Nearest valid pixel from (x, y) walking (dx, dy), within max_hole
+    // steps: (steps, depth).
+    let probe = |x: usize, y: usize, (dx, dy): (isize, isize)| -> Option<(usize, f32)> {
         let (mut xi, mut yi) = (x as isize, y as isize);
-        for step in 1..=n {
+        for step in 1..=max_hole {
             xi += dx;
             yi += dy;
             if xi < 0 || yi < 0 || xi >= w as isize || yi >= h as isize {
                 return None;
             }
-            let z = depth[yi as usize * w + xi as usize];
+            let z = zbuf[yi as usize * w + xi as usize];
             if z.is_finite() {
                 return Some((step, z));
             }
@@ -356,39 +399,62 @@ fn fill_holes(out: &mut Reprojection, k: &PinholeIntrinsics, max_hole: u32, edge
     };
     for y in 0..h {
         for x in 0..w {
-            if depth[y * w + x].is_finite() {
+            if zbuf[y * w + x].is_finite() {
                 continue;
             }
-            let found = LINES.map(|(dx, dy)| [probe(x, y, -dx, -dy), probe(x, y, dx, dy)]);
+            let found = LINES.map(|(dx, dy)| [probe(x, y, (-dx, -dy)), probe(x, y, (dx, dy))]);
+            let bracket = |[a, b]: [Option<(usize, f32)>; 2]| match (a, b) {
+                (Some(a), Some(b)) if a.0 + b.0 - 1 <= max_hole => Some((a, b)),
+                _ => None,
+            };
+            if found.iter().all(|&pair| bracket(pair).is_none()) {
+                continue;
+            }
             let (mut near, mut far) = (f32::INFINITY, 0.0f32);
             for &(_, z) in found.iter().flatten().flatten() {
                 near = near.min(z);
                 far = far.max(z);
             }
-            if !(near <= far && edge.same_surface(near, far)) {
+            if !edge.same_surface(near, far) {
                 continue;
             }
             // Perspective-correct: average the inverse depth interpolated
-            // along each complete bracket.
-            let (mut inv_sum, mut brackets) = (0.0f32, 0u32);
-            for pair in found {
-                if let [Some((da, za)), Some((db, zb))] = pair
-                    && da + db - 1 <= n
-                {
-                    inv_sum += (db as f32 / za + da as f32 / zb) / (da + db) as f32;
-                    brackets += 1;
-                }
+            // along each bracket.
+            let (mut inv_sum, mut count) = (0.0f32, 0u32);
+            for ((da, za), (db, zb)) in found.into_iter().filter_map(bracket) {
+                inv_sum += (db as f32 / za + da as f32 / zb) / (da + db) as f32;
+                count += 1;
             }
-            if brackets > 0 {
-                fills.push((y * w + x, brackets as f32 / inv_sum));
-            }
+            fills.push((y * w + x, count as f32 / inv_sum));
         }
     }
-    let (fx, fy, cx, cy) = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
     for &(i, z) in fills.iter() {
-        let (u, v) = ((i % w) as f32, (i / w) as f32);
-        out.depth.data[i] = z;
-        out.xyz.data[i] = [(u - cx) / fx * z, (v - cy) / fy * z, z];
+        zbuf[i] = z;
+    }
+}
+
+/// Turns the z-buffer (`depth`) into the outputs: +inf becomes 0, and every
+/// valid pixel gets its scene point on the ray through its centre.
+fn finish(k: &PinholeIntrinsics, depth: &mut DepthMap, xyz: &mut XyzImage) {
+    let w = k.width as usize;
+    let (cx, cy) = (k.cx as f32, k.cy as f32);
+    let (inv_fx, inv_fy) = ((1.0 / k.fx) as f32, (1.0 / k.fy) as f32);
+    let rows = depth
+        .data
+        .chunks_exact_mut(w)
+        .zip(xyz.data.chunks_exact_mut(w));
+    for (v, (zs, ps)) in rows.enumerate() {
+        let ray_y = (v as f32 - cy) * inv_fy;
+        for (u, (z, p)) in zs.iter_mut().zip(ps).enumerate() {
+            let ray_x = (u as f32 - cx) * inv_fx;
+            let valid = z.is_finite();
+            *p = if valid {
+                [ray_x * *z, ray_y * *z, *z]
+            } else {
+                [0.0; 3]
+            };
+            *z = if valid { *z } else { 0.0 };
+        }
     }
 }
 
@@ -465,7 +531,7 @@ mod tests {
     /// analytically and checks `out` against it. Every valid pixel's depth
     /// must lie within the range the plane spans over the pixel's footprint
     /// (its nearest point may have landed anywhere in it), widened by `slack`
-    /// (relative); XYZ must lie on the plane with Z equal to the depth.
+    /// (relative); XYZ must be the point at that depth on the pixel's ray.
     /// Returns the fraction of valid pixels among those off the frame's
     /// border whose plane point the keyframe saw at least 2 px inside its own.
     fn check_against_plane(
@@ -514,11 +580,12 @@ mod tests {
                     z >= lo && z <= hi,
                     "pixel ({u}, {v}): depth {z} outside [{lo}, {hi}]"
                 );
+                let want = k.unproject(u as f64, v as f64, z);
                 assert_eq!(p[2] as f64, z);
-                let x = Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
                 assert!(
-                    (nf.dot(&x) - df).abs() < (slack + 1e-5) * df.abs(),
-                    "pixel ({u}, {v}): xyz {x:?} off the plane"
+                    (p[0] as f64 - want.x).abs() < 1e-5 * z
+                        && (p[1] as f64 - want.y).abs() < 1e-5 * z,
+                    "pixel ({u}, {v}): xyz {p:?} off its ray"
                 );
             }
         }
@@ -546,9 +613,15 @@ mod tests {
         let out = Reprojector::new(&kf, params(0))
             .unwrap()
             .reproject(&Rigid3::identity(), &k);
-        assert_eq!(out.xyz, kf);
-        for (z, p) in out.depth.data.iter().zip(&kf.data) {
-            assert_eq!(*z, p[2]);
+        // Depth bit for bit; XYZ to f32 rounding (it is recomputed on the
+        // pixel's ray, which is where the keyframe points lie).
+        for (i, p) in kf.data.iter().enumerate() {
+            assert_eq!(out.depth.data[i], p[2]);
+            let q = out.xyz.data[i];
+            assert!(
+                (0..3).all(|c| (q[c] - p[c]).abs() <= 1e-6 * p[2]),
+                "pixel {i}: {q:?} vs {p:?}"
+            );
         }
     }
 
@@ -559,29 +632,29 @@ mod tests {
     #[test]
     fn floor_rounding_bias_regression() {
         let k = k(40, 30);
-        let z = 100.0;
-        let kf = depth_keyframe(&k, |_, _| z as f32);
-        let rep = Reprojector::new(&kf, params(0)).unwrap();
-        // A sideways move by t mm shifts a fronto-parallel plane at depth z
-        // by fx t / z px.
-        let shifted = |px: f64| rep.reproject(&pose(0.0, 0.0, 0.0, [px * z / k.fx, 0.0, 0.0]), &k);
+        // Depth tags each point with its keyframe column.
+        let tag = |u: u32| 100.0 + 0.01 * u as f32;
+        let rep = Reprojector::new(&depth_keyframe(&k, |u, _| tag(u)), params(0)).unwrap();
+        // A sideways move by t mm shifts a fronto-parallel surface at depth
+        // z by fx t / z px.
+        let shifted =
+            |px: f64| rep.reproject(&pose(0.0, 0.0, 0.0, [px * 100.0 / k.fx, 0.0, 0.0]), &k);
         for px in [-0.4, 0.4] {
             let out = shifted(px);
             for v in 0..k.height {
                 for u in 0..k.width {
-                    let want = kf.get(u, v)[0] + (px * z / k.fx) as f32;
                     assert!(
-                        (out.xyz.get(u, v)[0] - want).abs() < 1e-4,
+                        (*out.depth.get(u, v) - tag(u)).abs() < 1e-4,
                         "shift {px} moved pixel ({u}, {v})"
                     );
                 }
             }
         }
+        // Past half a pixel every point moves one pixel right, leaving
+        // column 0 empty.
         let out = shifted(0.6);
-        // Every point moved one pixel right; column 0 is left empty.
         assert!((0..k.height).all(|v| *out.depth.get(0, v) == 0.0));
-        let want = kf.get(4, 7)[0] + (0.6 * z / k.fx) as f32;
-        assert!((out.xyz.get(5, 7)[0] - want).abs() < 1e-4);
+        assert!((1..k.width).all(|u| (*out.depth.get(u, 7) - tag(u - 1)).abs() < 1e-4));
     }
 
     #[test]
