@@ -4,3 +4,4 @@
 pub mod types;
 pub mod geometry;
 pub mod reproject;
+pub mod split;
