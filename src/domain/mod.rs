@@ -5,3 +5,4 @@ pub mod types;
 pub mod geometry;
 pub mod reproject;
 pub mod split;
+pub mod overlay;
