@@ -65,7 +65,7 @@ const SEPARATOR_COLOUR: [u8; 3] = [255, 255, 255];
 
 /// Turbo colour of `x` in [0, 1] (clamped).
 pub fn turbo(x: f32) -> [u8; 3] {
-    const R: [f32; 6] = [
+    const R: [f64; 6] = [
         0.13572138,
         4.61539260,
         -42.66032258,
@@ -73,7 +73,7 @@ pub fn turbo(x: f32) -> [u8; 3] {
         -152.94239396,
         59.28637943,
     ];
-    const G: [f32; 6] = [
+    const G: [f64; 6] = [
         0.09140261,
         2.19418839,
         4.84296658,
@@ -81,7 +81,7 @@ pub fn turbo(x: f32) -> [u8; 3] {
         4.27729857,
         2.82956604,
     ];
-    const B: [f32; 6] = [
+    const B: [f64; 6] = [
         0.10667330,
         12.64194608,
         -60.58204836,
@@ -89,9 +89,9 @@ pub fn turbo(x: f32) -> [u8; 3] {
         -89.90310912,
         27.34824973,
     ];
-    let x = x.clamp(0.0, 1.0);
+    let x = x.clamp(0.0, 1.0) as f64;
     // Horner's rule for the degree-5 polynomial.
-    let eval = |c: &[f32; 6]| c.iter().rev().fold(0.0f32, |acc, &k| acc * x + k);
+    let eval = |c: &[f64; 6]| c.iter().rev().fold(0.0, |acc, &k| acc * x + k);
     [R, G, B].map(|c| (eval(&c).clamp(0.0, 1.0) * 255.0).round() as u8)
 }
 
