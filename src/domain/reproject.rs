@@ -822,6 +822,33 @@ mod tests {
     }
 
     #[test]
+    fn fill_interpolates_inverse_depth_exactly_on_a_plane() {
+        let k = k(40, 20);
+        // 1/Z affine in u is a plane; steep (1.7 % per px at u = 20), where
+        // interpolating Z itself would be off by ~3e-4.
+        let inv_z = |u: u32| 0.02 + 0.0005 * u as f32;
+        let kf = with_holes(
+            depth_keyframe(&k, |u, _| 1.0 / inv_z(u)),
+            &[(19, 10), (20, 10), (21, 10)],
+        );
+        let p = ReprojectParams {
+            fill: 3,
+            edge: EdgeThreshold::Relative(0.2),
+            ..params(0)
+        };
+        let out = Reprojector::new(&kf, p)
+            .unwrap()
+            .reproject(&Rigid3::identity(), &k);
+        for u in 19..22 {
+            let (got, want) = (*out.depth.get(u, 10), 1.0 / inv_z(u));
+            assert!(
+                (got - want).abs() < 1e-5 * want,
+                "pixel ({u}, 10): {got} vs {want}"
+            );
+        }
+    }
+
+    #[test]
     fn fill_closes_pinholes_of_a_closer_frame_accurately() {
         let k = k(320, 256);
         let n = Vector3::new(-0.1, 0.25, -1.0).normalize();
