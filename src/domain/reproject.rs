@@ -12,7 +12,8 @@
 //! [`PinholeIntrinsics::pixel_of`]; the published SCARED-C code used floor,
 //! which shifts everything by half a pixel on average). A z-buffer (Catmull,
 //! "A subdivision algorithm for computer display of curved surfaces", 1974)
-//! keeps the nearest surface per pixel. Points behind the camera, outside
+//! keeps the nearest surface per pixel (a minimum, so the result does not
+//! depend on the order of the points). Points behind the camera, outside
 //! `[min_depth_mm, max_depth_mm]` or outside the image are dropped (there is
 //! no wrap-around: a point left of column 0 never lands on the previous row).
 //! The output is the frame's depth ([`DepthMap`], Z in mm, invalid = 0) and
@@ -30,8 +31,8 @@
 //! surface, judged on the splatted (unfilled) buffer so the result does not
 //! depend on scan order:
 //! - along a row, a column or a diagonal it must be bracketed by two valid
-//!   pixels with at most `N` invalid pixels between them (a hole on the image border or at
-//!   the rim of the reprojected surface stays a hole);
+//!   pixels with at most `N` invalid pixels between them (a hole on the
+//!   image border or at the rim of the reprojected surface stays a hole);
 //! - every valid pixel found within `N` px in the eight directions must agree
 //!   with the others within `edge` (mm or relative); a hole next to a depth
 //!   jump therefore stays a hole, so filling never bridges an occlusion edge.
@@ -42,13 +43,12 @@
 //! "Interpolation for polygon texture mapping and shading", 1991), so the fill
 //! is exact for a locally planar surface.
 //!
-//! We deliberately keep the written value of a splatted pixel the depth of
-//! its nearest point rather than resampling at the pixel centre: the point
-//! lies within half a pixel of the centre, which on SCARED's surfaces (fx ~
-//! 1000 px, depth 30-300 mm) moves depth by far less than the structured-light
-//! noise (a 60 degree slope at 100 mm: 0.09 mm, 0.09 %), and resampling would
-//! need surface normals, which are unreliable exactly at the edges that
-//! matter.
+//! A splatted pixel keeps the depth of the nearest of the points that land
+//! in it rather than a value resampled at its centre: that point lies within
+//! half a pixel of the centre, which at fx ~ 1000 px moves depth by
+//! tan(slope) / 2000 relative (0.09 % on a 60 degree slope), small against
+//! the AbsRel <= 1 % the corrected data is held to; resampling would need
+//! surface normals, which are unreliable exactly at the edges that matter.
 //!
 //! # Speed
 //! The work is bound by memory traffic, so it is kept to one read of the
@@ -91,8 +91,8 @@ impl EdgeThreshold {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ReprojectParams {
-    /// Largest hole (px along a row, column or diagonal) that may be closed; 0 = holes
-    /// stay invalid.
+    /// Largest hole (px along a row, column or diagonal) that may be
+    /// closed; 0 = holes stay invalid.
     pub fill: u32,
     /// Depth jump above which two pixels are on different surfaces (fill
     /// never interpolates across it).
@@ -105,10 +105,10 @@ pub struct ReprojectParams {
 }
 
 impl Default for ReprojectParams {
-    /// Holes stay holes; 5 % is well above the depth change between
-    /// neighbouring pixels of a 70 degree slope at fx ~ 1000 (about 0.3 %)
-    /// and well below the jump at an instrument's silhouette; 1 mm to 1 m
-    /// brackets every SCARED scene (30-300 mm) with margin.
+    /// Holes stay holes; 5 % is well above the depth change across the 2N
+    /// px a small fill looks at on a 70 degree slope at fx ~ 1000 (0.3 %
+    /// per px) and well below the jump at an instrument's silhouette; 1 mm to
+    /// 1 m brackets every SCARED scene (30-300 mm) with margin.
     fn default() -> Self {
         ReprojectParams {
             fill: 0,
@@ -250,6 +250,9 @@ impl Reprojector {
     ) {
         let (w, h) = (intrinsics.width, intrinsics.height);
         out.reset(w, h);
+        if w == 0 || h == 0 {
+            return;
+        }
         let zbuf = &mut out.depth.data;
         self.splat(frame_from_kf, intrinsics, zbuf);
         if self.params.fill > 0 {
@@ -273,7 +276,8 @@ impl Reprojector {
     /// Renders every job in parallel on the current rayon pool and hands each
     /// result to `sink` (which typically writes it out); buffers are reused
     /// per worker, so memory stays at a few frames whatever the sequence
-    /// length. Stops at the first error `sink` returns.
+    /// length. After `sink` fails no new frame starts (frames in flight
+    /// finish) and one of the errors is returned.
     pub fn reproject_each<E, F>(&self, jobs: &[FrameJob], sink: F) -> Result<(), E>
     where
         E: Send,
@@ -908,6 +912,15 @@ mod tests {
             }
         });
         assert_eq!(err, Err(FrameIndex(3)));
+    }
+
+    #[test]
+    fn an_empty_image_gives_empty_outputs() {
+        let kf = depth_keyframe(&k(4, 4), |_, _| 50.0);
+        let out = Reprojector::new(&kf, params(2))
+            .unwrap()
+            .reproject(&Rigid3::identity(), &k(0, 3));
+        assert!(out.depth.data.is_empty() && out.xyz.data.is_empty());
     }
 
     #[test]
