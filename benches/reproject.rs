@@ -21,7 +21,7 @@ use scaredc::domain::reproject::{FrameJob, ReprojectParams, Reprojector};
 use scaredc::domain::types::{FrameIndex, Grid, XyzImage};
 
 const FRAMES: u32 = 24;
-const ROUNDS: usize = 7;
+const ROUNDS: usize = 15;
 
 fn intrinsics() -> PinholeIntrinsics {
     // SCARED datasets 1-3, left camera.

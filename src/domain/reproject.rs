@@ -60,6 +60,8 @@
 //! [`Reprojector::reproject_each`] runs frames in parallel on the current
 //! rayon pool with one buffer set per worker.
 
+use std::sync::{Mutex, PoisonError};
+
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -283,13 +285,20 @@ impl Reprojector {
         E: Send,
         F: Fn(FrameIndex, &Reprojection) -> Result<(), E> + Sync,
     {
-        jobs.par_iter().try_for_each_init(
-            || Reprojection::new(0, 0),
-            |out, job| {
-                self.reproject_into(&job.frame_from_kf, &job.intrinsics, out);
-                sink(job.frame, out)
-            },
-        )
+        // A pool rather than rayon's `*_init`, which may call its init once
+        // per split of the job list: fresh 21 MB buffers (page faults,
+        // zeroing) cost as much as a frame's work. This keeps one per worker.
+        let pool = Mutex::new(Vec::new());
+        let take = || pool.lock().unwrap_or_else(PoisonError::into_inner).pop();
+        jobs.par_iter().try_for_each(|job| {
+            let mut out = take().unwrap_or_else(|| Reprojection::new(0, 0));
+            self.reproject_into(&job.frame_from_kf, &job.intrinsics, &mut out);
+            let result = sink(job.frame, &out);
+            pool.lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .push(out);
+            result
+        })
     }
 
     /// The z-buffered splat (`zbuf` holds +inf on entry).
