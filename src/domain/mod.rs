@@ -20,3 +20,6 @@ pub mod rectify;
 pub mod disparity;
 pub mod metrics;
 pub mod stereo;
+pub mod reproject;
+pub mod split;
+pub mod overlay;
