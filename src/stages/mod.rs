@@ -11,6 +11,7 @@ pub mod command;
 pub mod frames;
 pub mod colmap;
 pub mod scale;
+pub mod reproject;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -52,6 +53,7 @@ pub fn registry() -> Vec<Box<dyn StageKind>> {
     vec![Box::new(command::CommandStage), Box::new(frames::FramesStage),
         Box::new(colmap::ColmapStage),
         Box::new(scale::ScaleStage),
+        Box::new(reproject::ReprojectStage),
     ]
 }
 

@@ -1,0 +1,355 @@
+//! The `reproject` stage: the keyframe's structured-light depth pushed into
+//! every registered frame (SCARED-C §2.2, last paragraph), in two variants
+//! produced side by side so they can be compared:
+//! - **corrected**: through the recovered metric poses (`scale` stage), in
+//!   the SCARED-C release layout directly under `SEQ/`
+//!   (`rgb_frames/`, `scene_points/`, `depth/`, `frame_data/` with the
+//!   corrected `camera-pose`, `intrinsics.yaml`, `frame_log.json`);
+//! - **original**: through SCARED's kinematic `camera-pose`, which is how
+//!   SCARED made its non-keyframe depth, under `SEQ/original/` (every frame
+//!   that has a kinematic pose).
+//!
+//! Plus `SEQ/overlays/overlay%06d.png` for a few frames: the image with the
+//! kinematic (left) and corrected (right) depth blended on top.
+//!
+//! Every depth map's provenance names exactly what it was made from: the
+//! keyframe depth, the COLMAP model, the scale record and poses, and the
+//! frame image it belongs to (original: the keyframe depth and that frame's
+//! kinematic pose archive).
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use anyhow::Context;
+use serde::{Deserialize, Serialize};
+
+use super::colmap::{Registration, model_dir, registration_json};
+use super::frames::{FrameList, frames_json, left_frame};
+use super::scale::{poses_json, scale_json};
+use super::sequence::{Located, PlanFailure, params_json, read_json, rel, stage_dir};
+use super::{PlanContext, StageKind};
+use crate::domain::geometry::PinholeIntrinsics;
+use crate::domain::opencv_yaml::read_calibration;
+use crate::domain::overlay::{OverlayParams, kinematic_vs_corrected};
+use crate::domain::raster_io::{read_rgb_png, write_rgb_png};
+use crate::domain::release::{
+    FrameLog, ReleasePaths, write_intrinsics_yaml, write_release_depth, write_release_scene_points,
+};
+use crate::domain::reproject::{EdgeThreshold, FrameJob, ReprojectParams, Reprojection, Reprojector};
+use crate::domain::scale::MetricPoses;
+use crate::domain::scared::{FrameData, FrameDataSource, read_keyframe_depth, write_frame_data};
+use crate::domain::types::{DepthMap, FrameIndex, SequenceId};
+use crate::engine::config::StageDecl;
+use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec, UsedRef};
+
+pub struct ReprojectStage;
+
+/// Which pinhole the depth is projected with.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum IntrinsicsSource {
+    /// The dataset's own calibration (M1): the camera the images were taken with.
+    #[default]
+    Calibration,
+    /// COLMAP's bundle-adjusted camera (what the poses were estimated with).
+    Colmap,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ReprojectStageParams {
+    /// Close holes of up to this many pixels inside a surface (0: holes stay invalid).
+    pub fill: u32,
+    /// A hole next to a depth jump above this stays a hole.
+    pub edge: EdgeThreshold,
+    pub min_depth_mm: f32,
+    pub max_depth_mm: f32,
+    pub intrinsics: IntrinsicsSource,
+    /// Overlay PNGs for this many frames (first, evenly spaced, last).
+    pub overlays: u32,
+}
+
+impl Default for ReprojectStageParams {
+    fn default() -> Self {
+        let r = ReprojectParams::default();
+        ReprojectStageParams {
+            fill: r.fill,
+            edge: r.edge,
+            min_depth_mm: r.min_depth_mm,
+            max_depth_mm: r.max_depth_mm,
+            intrinsics: IntrinsicsSource::default(),
+            overlays: 3,
+        }
+    }
+}
+
+impl ReprojectStageParams {
+    fn domain(&self) -> ReprojectParams {
+        ReprojectParams {
+            fill: self.fill,
+            edge: self.edge,
+            min_depth_mm: self.min_depth_mm,
+            max_depth_mm: self.max_depth_mm,
+        }
+    }
+}
+
+fn release(seq: &SequenceId) -> ReleasePaths {
+    ReleasePaths::new(std::path::Path::new(&seq.rel_dir()))
+}
+
+fn path_str(p: std::path::PathBuf) -> String {
+    p.to_string_lossy().into_owned()
+}
+
+pub fn depth_path(seq: &SequenceId, f: FrameIndex) -> String {
+    path_str(release(seq).depth(f))
+}
+
+pub fn scene_points_path(seq: &SequenceId, f: FrameIndex) -> String {
+    path_str(release(seq).scene_points(f))
+}
+
+pub fn rgb_frame_path(seq: &SequenceId, f: FrameIndex) -> String {
+    path_str(release(seq).rgb_frame(f))
+}
+
+pub fn frame_log_path(seq: &SequenceId) -> String {
+    path_str(release(seq).frame_log())
+}
+
+fn original(seq: &SequenceId) -> ReleasePaths {
+    ReleasePaths::new(&std::path::Path::new(&seq.rel_dir()).join("original"))
+}
+
+pub fn original_depth_path(seq: &SequenceId, f: FrameIndex) -> String {
+    path_str(original(seq).depth(f))
+}
+
+pub fn original_scene_points_path(seq: &SequenceId, f: FrameIndex) -> String {
+    path_str(original(seq).scene_points(f))
+}
+
+impl StageKind for ReprojectStage {
+    fn kind(&self) -> &'static str {
+        "reproject"
+    }
+
+    fn version(&self) -> u32 {
+        1
+    }
+
+    fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
+        let scale_stage = ctx.after_of_kind(decl, "scale")?.name.clone();
+        let colmap_stage = ctx.after_of_kind(ctx.config().stage(&scale_stage).context("scale stage")?, "colmap")?.name.clone();
+        let frames_stage = ctx.after_of_kind(ctx.config().stage(&colmap_stage).context("colmap stage")?, "frames")?.name.clone();
+        let root = ctx.dataset_root();
+        let scale_tasks = ctx.upstream_tasks(&scale_stage)?;
+        let mut tasks = Vec::new();
+        for seq in ctx.sequences() {
+            let scale_task = TaskId::new(&scale_stage, Some(&seq.rel_dir()));
+            if !scale_tasks.iter().any(|t| t.id == scale_task) {
+                continue; // keyframe-only sequence
+            }
+            let params: ReprojectStageParams = ctx.params(decl, Some(seq))?;
+            let deps = Deps {
+                scale: scale_task,
+                colmap: ctx.upstream_task(&colmap_stage, Some(seq))?,
+                frames: ctx.upstream_task(&frames_stage, Some(seq))?,
+            };
+            let located = Located::find(root, *seq);
+            let (action, inputs): (Arc<dyn Action>, Vec<String>) = match &located {
+                Ok(l) => {
+                    let frame_data = l.files.frame_data.clone().context("a sequence with video has frame_data")?;
+                    let mut inputs = vec![rel(root, &l.files.left_depth), rel(root, &l.files.calibration)];
+                    inputs.extend(Located::source_inputs(root, &frame_data));
+                    inputs.sort();
+                    let action = ReprojectAction {
+                        seq: *seq,
+                        deps: deps.clone(),
+                        depth: rel(root, &l.files.left_depth),
+                        calibration: rel(root, &l.files.calibration),
+                        frame_data: match &frame_data {
+                            FrameDataSource::Dir(p) => (false, rel(root, p)),
+                            FrameDataSource::Tar(p) => (true, rel(root, p)),
+                        },
+                        frame_data_inputs: Located::source_inputs(root, &frame_data),
+                        params: params.clone(),
+                    };
+                    (Arc::new(action), inputs)
+                }
+                Err(e) => (PlanFailure::action(anyhow::anyhow!("{e:#}")), Vec::new()),
+            };
+            let mut t = ctx.task(decl, self.version(), Some(seq), params_json(&params)?, action);
+            t.inputs = inputs;
+            t.deps = vec![deps.frames, deps.colmap, deps.scale];
+            tasks.push(t);
+        }
+        Ok(tasks)
+    }
+}
+
+#[derive(Clone)]
+struct Deps {
+    scale: TaskId,
+    colmap: TaskId,
+    frames: TaskId,
+}
+
+struct ReprojectAction {
+    seq: SequenceId,
+    deps: Deps,
+    depth: String,
+    calibration: String,
+    /// (is_tar, dataset-relative path)
+    frame_data: (bool, String),
+    frame_data_inputs: Vec<String>,
+    params: ReprojectStageParams,
+}
+
+impl ReprojectAction {
+    fn frame_data_source(&self, ctx: &TaskContext) -> FrameDataSource {
+        let p = ctx.input_path(&self.frame_data.1);
+        if self.frame_data.0 { FrameDataSource::Tar(p) } else { FrameDataSource::Dir(p) }
+    }
+
+    /// What frame `f`'s kinematic pose was read from.
+    fn frame_data_input(&self, f: FrameIndex) -> String {
+        let name = format!("frame_data{}.json", f.padded());
+        self.frame_data_inputs
+            .iter()
+            .find(|p| p.ends_with(&name))
+            .or_else(|| self.frame_data_inputs.first())
+            .cloned()
+            .unwrap_or_default()
+    }
+}
+
+impl Action for ReprojectAction {
+    fn run(&self, ctx: &mut TaskContext) -> anyhow::Result<()> {
+        let seq = &self.seq;
+        let list: FrameList = read_json(&ctx.upstream_file(&self.deps.frames, &frames_json(seq))?)?;
+        let registration: Registration =
+            read_json(&ctx.upstream_file(&self.deps.colmap, &registration_json(seq))?)?;
+        let poses = MetricPoses::read_json(&ctx.upstream_file(&self.deps.scale, &poses_json(seq))?)?;
+        let calib = read_calibration(&ctx.input_path(&self.calibration), list.width, list.height)?;
+        let kinematic: BTreeMap<FrameIndex, FrameData> = self
+            .frame_data_source(ctx)
+            .read_all_frame_data(list.width, list.height)?
+            .into_iter()
+            .collect();
+        let depth_path = ctx.input_path(&self.depth);
+        let kf_xyz = read_keyframe_depth(&depth_path)?;
+        let reprojector = Reprojector::new(&kf_xyz, self.params.domain())
+            .with_context(|| format!("reprojecting {}", depth_path.display()))?;
+        let intrinsics: PinholeIntrinsics = match self.params.intrinsics {
+            IntrinsicsSource::Calibration => calib.left,
+            IntrinsicsSource::Colmap => poses.intrinsics,
+        };
+
+        let out = ctx.out_dir().to_path_buf();
+        let corrected = ReleasePaths::new(&out.join(seq.rel_dir()));
+        corrected.create_dirs()?;
+        let orig = ReleasePaths::new(&out.join(seq.rel_dir()).join("original"));
+        std::fs::create_dir_all(orig.depth(FrameIndex(0)).parent().context("dir")?)?;
+        std::fs::create_dir_all(orig.scene_points(FrameIndex(0)).parent().context("dir")?)?;
+
+        let corrected_jobs: Vec<FrameJob> = poses
+            .frames
+            .iter()
+            .map(|(f, p)| FrameJob { frame: *f, frame_from_kf: p.frame_from_kf, intrinsics })
+            .collect();
+        let original_jobs: Vec<FrameJob> = kinematic
+            .iter()
+            .map(|(f, fd)| FrameJob { frame: *f, frame_from_kf: fd.frame_from_kf, intrinsics })
+            .collect();
+        reprojector.reproject_each(&corrected_jobs, |f, r| write_frame(&corrected, f, r))?;
+        reprojector.reproject_each(&original_jobs, |f, r| write_frame(&orig, f, r))?;
+
+        // Release frame images, corrected frame_data, intrinsics, frame log.
+        let mut log = FrameLog::new();
+        for f in &list.frames {
+            if poses.frames.contains_key(f) {
+                log.register(*f).map_err(|c| anyhow::anyhow!("frame {} logged twice", c.0))?;
+            }
+        }
+        for ex in &registration.excluded {
+            let reason = serde_json::to_value(&ex.reason)?;
+            let reason = reason.get("kind").and_then(|k| k.as_str()).unwrap_or("excluded").to_string();
+            log.exclude(ex.frame, &reason).map_err(|c| anyhow::anyhow!("frame {} logged twice", c.0))?;
+        }
+        for (f, pose) in &poses.frames {
+            let src = ctx.upstream_file(&self.deps.frames, &left_frame(seq, *f))?;
+            let dst = corrected.rgb_frame(*f);
+            if std::fs::hard_link(&src, &dst).is_err() {
+                std::fs::copy(&src, &dst).with_context(|| format!("copying {}", src.display()))?;
+            }
+            let k = kinematic.get(f).with_context(|| format!("frame {f} has no frame_data"))?;
+            let fd = FrameData { calibration: k.calibration, frame_from_kf: pose.frame_from_kf, timestamp_us: k.timestamp_us };
+            write_frame_data(&corrected.frame_data(*f), &fd)?;
+        }
+        write_intrinsics_yaml(&corrected.intrinsics(), &intrinsics, &calib.left_distortion)?;
+        log.write(&corrected.frame_log())?;
+        self.write_overlays(ctx, &poses, &out)?;
+        self.note_provenance(ctx, &poses, &kinematic);
+        Ok(())
+    }
+}
+
+impl ReprojectAction {
+    fn write_overlays(&self, ctx: &TaskContext, poses: &MetricPoses, out: &std::path::Path) -> anyhow::Result<()> {
+        let frames: Vec<FrameIndex> = poses.frames.keys().copied().collect();
+        let n = (self.params.overlays as usize).min(frames.len());
+        if n == 0 {
+            return Ok(());
+        }
+        let picks: Vec<FrameIndex> = (0..n)
+            .map(|i| frames[if n == 1 { 0 } else { i * (frames.len() - 1) / (n - 1) }])
+            .collect();
+        let corrected = ReleasePaths::new(&out.join(self.seq.rel_dir()));
+        let orig = ReleasePaths::new(&out.join(self.seq.rel_dir()).join("original"));
+        for f in picks {
+            let rgb = read_rgb_png(&ctx.upstream_file(&self.deps.frames, &left_frame(&self.seq, f))?)?;
+            let read = |p: std::path::PathBuf| -> anyhow::Result<DepthMap> { Ok(crate::domain::raster_io::read_depth_exr(&p)?) };
+            let (Ok(kin), Ok(cor)) = (read(orig.depth(f)), read(corrected.depth(f))) else { continue };
+            if let Some(img) = kinematic_vs_corrected(&rgb, &kin, &cor, &OverlayParams::default())? {
+                let p = out.join(stage_dir(&self.seq, &format!("overlays/overlay{}.png", f.padded())));
+                std::fs::create_dir_all(p.parent().context("dir")?)?;
+                write_rgb_png(&p, &img)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Narrows each depth map's and scene-point file's provenance to exactly
+    /// what it was made from.
+    fn note_provenance(&self, ctx: &mut TaskContext, poses: &MetricPoses, kinematic: &BTreeMap<FrameIndex, FrameData>) {
+        let seq = &self.seq;
+        let model: Vec<UsedRef> = ["cameras.bin", "images.bin", "points3D.bin"]
+            .iter()
+            .map(|f| UsedRef::Upstream(self.deps.colmap.clone(), format!("{}/{f}", model_dir(seq))))
+            .collect();
+        for f in poses.frames.keys() {
+            let mut used = vec![
+                UsedRef::Input(self.depth.clone()),
+                UsedRef::Upstream(self.deps.scale.clone(), scale_json(seq)),
+                UsedRef::Upstream(self.deps.scale.clone(), poses_json(seq)),
+                UsedRef::Upstream(self.deps.frames.clone(), left_frame(seq, *f)),
+            ];
+            used.extend(model.iter().cloned());
+            ctx.note_uses(&depth_path(seq, *f), used.clone());
+            ctx.note_uses(&scene_points_path(seq, *f), used);
+        }
+        for f in kinematic.keys() {
+            let used = vec![UsedRef::Input(self.depth.clone()), UsedRef::Input(self.frame_data_input(*f))];
+            ctx.note_uses(&original_depth_path(seq, *f), used.clone());
+            ctx.note_uses(&original_scene_points_path(seq, *f), used);
+        }
+    }
+}
+
+fn write_frame(paths: &ReleasePaths, f: FrameIndex, r: &Reprojection) -> anyhow::Result<()> {
+    write_release_depth(&paths.depth(f), &r.depth)?;
+    write_release_scene_points(&paths.scene_points(f), &r.xyz)?;
+    Ok(())
+}

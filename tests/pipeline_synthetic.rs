@@ -1,0 +1,175 @@
+//! End-to-end accuracy of the SCARED-C pipeline on a synthetic SCARED
+//! dataset with ground truth, with real ffmpeg and real COLMAP.
+//!
+//! One small dataset (two calibrations, one sequence each, 20 frames at
+//! 320x256) is generated and run once; the tests then check the issue's
+//! accuracy targets: scale within 1 % of the truth, camera centres within
+//! 0.5 mm and rotations within 0.2 degree after aligning only by the
+//! keyframe, and corrected depth AbsRel <= 0.01 and delta<1.25 >= 99.5 %
+//! against the true depth, with the original (kinematic) depth measured the
+//! same way and clearly worse.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use scaredc::domain::metrics::{DepthAccumulator, DepthMetrics};
+use scaredc::domain::pose_eval::evaluate_poses;
+use scaredc::domain::raster_io::read_depth_exr;
+use scaredc::domain::release::FrameLog;
+use scaredc::domain::scale::MetricPoses;
+use scaredc::domain::synth::{read_ground_truth_poses, true_depth_path};
+use scaredc::domain::geometry::Rigid3;
+use scaredc::domain::types::{FrameIndex, SequenceId};
+
+const PIPELINE: &str = r#"
+[pipeline]
+dataset = "synthetic/dataset"
+
+[stages.frames]
+kind = "frames"
+
+[stages.colmap]
+kind = "colmap"
+after = ["frames"]
+threads = 2
+[stages.colmap.params]
+refine_focal = false
+refine_principal_point = false
+
+[stages.scale]
+kind = "scale"
+after = ["colmap"]
+
+[stages.reproject]
+kind = "reproject"
+after = ["scale"]
+"#;
+
+struct Fixture {
+    project: common::Project,
+    run: common::Run,
+}
+
+fn fixture() -> &'static Fixture {
+    static F: OnceLock<Fixture> = OnceLock::new();
+    F.get_or_init(|| {
+        let project = common::Project::new(PIPELINE, &[]);
+        project.ok(&[
+            "synth", "--out", "synthetic", "--datasets", "1,6", "--keyframes", "1", "--frames", "20",
+        ]);
+        let run = project.run();
+        Fixture { project, run }
+    })
+}
+
+fn sequences() -> Vec<SequenceId> {
+    vec![SequenceId::new(1, 1), SequenceId::new(6, 1)]
+}
+
+fn gt_root(p: &common::Project) -> PathBuf {
+    p.path("synthetic/ground_truth")
+}
+
+fn poses(p: &common::Project, seq: SequenceId) -> MetricPoses {
+    MetricPoses::read_json(&p.path(&format!("out/{}/scale/poses.json", seq.rel_dir()))).unwrap()
+}
+
+#[test]
+fn every_task_succeeds() {
+    let f = fixture();
+    assert_eq!(f.run.count("failed"), 0, "{}", serde_json::to_string_pretty(&f.run.0).unwrap());
+    assert_eq!(f.run.count("skipped"), 0);
+}
+
+#[test]
+fn poses_match_ground_truth_within_half_a_millimetre() {
+    let f = fixture();
+    for seq in sequences() {
+        let est = poses(&f.project, seq).frame_from_kf();
+        let truth = read_ground_truth_poses(&gt_root(&f.project), seq).unwrap();
+        // Ground truth is frame_from_kf: the keyframe is the world.
+        let acc = evaluate_poses(&est, &truth, &Rigid3::identity()).unwrap();
+        let kin = kinematic_accuracy(&f.project, seq, &truth);
+        let e = acc.errors.as_ref().expect("registered frames");
+        println!(
+            "{seq}: registered {}/{} ({:.0} %); corrected centre RMSE {:.3} mm, rotation RMSE {:.3} deg; kinematic centre RMSE {:.3} mm, rotation RMSE {:.3} deg",
+            acc.registered, acc.frames, 100.0 * acc.registration_rate, e.centre_rmse_mm, e.rotation_rmse_deg,
+            kin.0, kin.1
+        );
+        assert_eq!(acc.registration_rate, 1.0, "{seq}: every synthetic frame registers");
+        assert!(e.centre_rmse_mm < 0.5, "{seq}: centre RMSE {} mm", e.centre_rmse_mm);
+        assert!(e.rotation_rmse_deg < 0.2, "{seq}: rotation RMSE {} deg", e.rotation_rmse_deg);
+        assert!(kin.0 > 2.0 * e.centre_rmse_mm, "{seq}: kinematic poses should be clearly worse");
+    }
+}
+
+/// Centre and rotation RMSE of SCARED's kinematic poses, measured the same way.
+fn kinematic_accuracy(p: &common::Project, seq: SequenceId, truth: &BTreeMap<FrameIndex, Rigid3>) -> (f64, f64) {
+    let dir = p.path(&format!("synthetic/dataset/{}", seq.rel_dir()));
+    let files = scaredc::domain::scared::SequenceFiles::locate(&dir).unwrap();
+    let (w, h) = files.image_size().unwrap();
+    let kin: BTreeMap<FrameIndex, Rigid3> = files
+        .frame_data
+        .unwrap()
+        .read_all_frame_data(w, h)
+        .unwrap()
+        .into_iter()
+        .map(|(f, fd)| (f, fd.frame_from_kf))
+        .collect();
+    let e = evaluate_poses(&kin, truth, &Rigid3::identity()).unwrap().errors.unwrap();
+    (e.centre_rmse_mm, e.rotation_rmse_deg)
+}
+
+#[test]
+fn scale_is_within_one_percent() {
+    let f = fixture();
+    for seq in sequences() {
+        let est = poses(&f.project, seq);
+        let truth = read_ground_truth_poses(&gt_root(&f.project), seq).unwrap();
+        // The scale error shows as the ratio of path lengths from the keyframe.
+        let (mut num, mut den) = (0.0, 0.0);
+        for (frame, p) in &est.frames {
+            let t = truth[frame].inverse().translation().norm();
+            num += p.frame_from_kf.inverse().translation().norm() * t;
+            den += t * t;
+        }
+        let ratio = num / den;
+        println!("{seq}: scale {:.4} (metric/model), path-length ratio to truth {ratio:.4}", est.scale);
+        assert!((ratio - 1.0).abs() < 0.01, "{seq}: scale off by {:.2} %", 100.0 * (ratio - 1.0));
+    }
+}
+
+fn depth_accuracy(p: &common::Project, seq: SequenceId, variant: &str) -> DepthMetrics {
+    let log = FrameLog::read(&p.path(&format!("out/{}/frame_log.json", seq.rel_dir()))).unwrap();
+    let mut acc = DepthAccumulator::new(0.0);
+    for f in log.registered() {
+        let rel = match variant {
+            "corrected" => format!("out/{}/depth/depth{}.exr", seq.rel_dir(), f.padded()),
+            _ => format!("out/{}/original/depth/depth{}.exr", seq.rel_dir(), f.padded()),
+        };
+        let pred = read_depth_exr(&p.path(&rel)).unwrap();
+        let gt = read_depth_exr(&true_depth_path(&gt_root(p), seq, f)).unwrap();
+        acc.add_frame(&f.padded(), &pred, &gt).unwrap();
+    }
+    acc.summary().pooled.expect("evaluated pixels")
+}
+
+#[test]
+fn corrected_depth_matches_true_depth_and_original_is_worse() {
+    let f = fixture();
+    for seq in sequences() {
+        let c = depth_accuracy(&f.project, seq, "corrected");
+        let o = depth_accuracy(&f.project, seq, "original");
+        println!(
+            "{seq}: corrected AbsRel {:.4} delta1 {:.4} MAE {:.3} mm | original AbsRel {:.4} delta1 {:.4} MAE {:.3} mm",
+            c.abs_rel, c.delta_1_25, c.mae_mm, o.abs_rel, o.delta_1_25, o.mae_mm
+        );
+        assert!(c.abs_rel <= 0.01, "{seq}: corrected AbsRel {}", c.abs_rel);
+        assert!(c.delta_1_25 >= 0.995, "{seq}: corrected delta1 {}", c.delta_1_25);
+        assert!(o.abs_rel > 2.0 * c.abs_rel, "{seq}: original AbsRel {} not clearly worse", o.abs_rel);
+    }
+}
+
