@@ -72,7 +72,11 @@ impl CameraModel {
                 *r = Self::ray_at(&intrinsics, &distortion, u as f64, v as f64);
             }
         });
-        CameraModel { intrinsics, distortion, rays }
+        CameraModel {
+            intrinsics,
+            distortion,
+            rays,
+        }
     }
 
     fn ray_at(k: &PinholeIntrinsics, d: &Distortion, u: f64, v: f64) -> [f64; 2] {
@@ -99,7 +103,9 @@ impl CameraModel {
         if x_in_cam.z <= 0.0 {
             return None;
         }
-        let (xd, yd) = self.distortion.distort(x_in_cam.x / x_in_cam.z, x_in_cam.y / x_in_cam.z);
+        let (xd, yd) = self
+            .distortion
+            .distort(x_in_cam.x / x_in_cam.z, x_in_cam.y / x_in_cam.z);
         let k = &self.intrinsics;
         Some(Vector2::new(k.fx * xd + k.cx, k.fy * yd + k.cy))
     }
@@ -117,7 +123,7 @@ pub struct Hit {
 
 const MAX_STEPS: usize = 400;
 /// Gap (mm) below which the ray is on the surface.
-const HIT_EPS_MM: f64 = 1e-6;
+const HIT_EPS_MM: f64 = 1e-5;
 /// Smallest step (mm): stops the march from crawling past a silhouette,
 /// where the gap has a maximum just below zero; it can only miss slivers of
 /// tissue thinner than this along the ray.
@@ -128,18 +134,14 @@ const NEWTON_ZONE_MM: f64 = 0.3;
 /// First intersection of the ray `origin + t dir` (t > 0) with the surface.
 /// `dir` must point forward into the scene (`dir.z > 0`); the scene is a
 /// height field seen from below.
-pub static EVALS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-pub static RAYS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
 pub fn cast(scene: &Scene, origin: &Vector3<f64>, dir: &Vector3<f64>) -> Option<Hit> {
     let s = &scene.surface;
-    RAYS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     if dir.z <= 0.0 {
         return None;
     }
     let dxy = Vector2::new(dir.x, dir.y);
     let dxy_norm = dxy.norm();
     let gap = |t: f64| {
-        EVALS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let p = origin + dir * t;
         let h = s.sample(Vector2::new(p.x, p.y));
         (p.z - h.z, dir.z - h.grad.dot(&dxy), p)
@@ -150,18 +152,35 @@ pub fn cast(scene: &Scene, origin: &Vector3<f64>, dir: &Vector3<f64>) -> Option<
         // Origin under the surface: the camera is inside the tissue.
         return None;
     }
-    let max_xy_step = if dxy_norm > 0.0 { Surface::SAFE_RADIUS_MM / dxy_norm } else { f64::INFINITY };
+    let max_xy_step = if dxy_norm > 0.0 {
+        Surface::SAFE_RADIUS_MM / dxy_norm
+    } else {
+        f64::INFINITY
+    };
     for _ in 0..MAX_STEPS {
         if g > -HIT_EPS_MM {
             return Some(finish(scene, origin, dir, t));
         }
-        let bound = dir.z + s.slope_bound(Vector2::new(p.x, p.y)) * dxy_norm;
-        let safe = (-g / bound).min(max_xy_step).max(MIN_STEP_MM);
-        let step = if -g < NEWTON_ZONE_MM && dg > 0.0 { (-g / dg).max(safe) } else { safe };
+        // Two safe steps, both kept within the tile neighbourhood where the
+        // bounds hold: by the slope bound, and straight to the lowest height.
+        let b = s.bounds(Vector2::new(p.x, p.y));
+        let by_slope = -g / (dir.z + b.slope as f64 * dxy_norm);
+        let by_height = (b.z_min as f64 - p.z) / dir.z;
+        let safe = by_slope.max(by_height).min(max_xy_step).max(MIN_STEP_MM);
+        let step = if -g < NEWTON_ZONE_MM && dg > 0.0 {
+            (-g / dg).max(safe)
+        } else {
+            safe
+        };
         let t_next = t + step;
         let (g_next, dg_next, p_next) = gap(t_next);
         if g_next >= 0.0 {
-            return Some(finish(scene, origin, dir, illinois(&gap, t, g, t_next, g_next)));
+            return Some(finish(
+                scene,
+                origin,
+                dir,
+                illinois(&gap, t, g, t_next, g_next),
+            ));
         }
         (t, g, dg, p) = (t_next, g_next, dg_next, p_next);
     }
@@ -169,7 +188,13 @@ pub fn cast(scene: &Scene, origin: &Vector3<f64>, dir: &Vector3<f64>) -> Option<
 }
 
 /// Root of the gap in [a, b] with g(a) < 0 <= g(b) (Illinois regula falsi).
-fn illinois(gap: &impl Fn(f64) -> (f64, f64, Vector3<f64>), mut a: f64, mut ga: f64, mut b: f64, mut gb: f64) -> f64 {
+fn illinois(
+    gap: &impl Fn(f64) -> (f64, f64, Vector3<f64>),
+    mut a: f64,
+    mut ga: f64,
+    mut b: f64,
+    mut gb: f64,
+) -> f64 {
     let mut side = 0;
     for _ in 0..60 {
         let c = (a * gb - b * ga) / (gb - ga);
@@ -199,7 +224,11 @@ fn finish(scene: &Scene, origin: &Vector3<f64>, dir: &Vector3<f64>, t: f64) -> H
     let h = scene.surface.sample(Vector2::new(p.x, p.y));
     // The surface z = f(x, y) seen from below: the camera-side normal.
     let normal = Vector3::new(h.grad.x, h.grad.y, -1.0).normalize();
-    Hit { t, point: Vector3::new(p.x, p.y, h.z), normal }
+    Hit {
+        t,
+        point: Vector3::new(p.x, p.y, h.z),
+        normal,
+    }
 }
 
 /// Lighting and sensor model.
@@ -241,13 +270,22 @@ struct Sample {
     cos_incidence: f64,
 }
 
-const MISS: Sample = Sample { rgb: [0.0; 3], depth: 0.0, cos_incidence: 0.0 };
+const MISS: Sample = Sample {
+    rgb: [0.0; 3],
+    depth: 0.0,
+    cos_incidence: 0.0,
+};
 
 /// Relative depth jump to a 4-neighbour that marks a pixel for supersampling.
 const EDGE_JUMP: f64 = 0.02;
 
 /// Renders `camera` at pose `cam_from_world`.
-pub fn render(scene: &Scene, camera: &CameraModel, cam_from_world: &Rigid3, shading: &Shading) -> View {
+pub fn render(
+    scene: &Scene,
+    camera: &CameraModel,
+    cam_from_world: &Rigid3,
+    shading: &Shading,
+) -> View {
     let k = camera.intrinsics;
     let (w, h) = (k.width as usize, k.height as usize);
     let world_from_cam = cam_from_world.inverse();
@@ -260,7 +298,16 @@ pub fn render(scene: &Scene, camera: &CameraModel, cam_from_world: &Rigid3, shad
         let dir = rot * ray_cam;
         match cast(scene, &origin, &dir) {
             None => MISS,
-            Some(hit) => shade_hit(scene, &origin, &dir, &hit, &du, &dv, footprint_scale, shading),
+            Some(hit) => shade_hit(
+                scene,
+                &origin,
+                &dir,
+                &hit,
+                &du,
+                &dv,
+                footprint_scale,
+                shading,
+            ),
         }
     };
     let mut samples = vec![MISS; w * h];
@@ -273,8 +320,15 @@ pub fn render(scene: &Scene, camera: &CameraModel, cam_from_world: &Rigid3, shad
     // neighbour's depth jumps (the centre sample keeps defining the depth).
     let is_edge = |u: usize, v: usize| {
         let z = samples[v * w + u].depth;
-        let nb = [(u.wrapping_sub(1), v), (u + 1, v), (u, v.wrapping_sub(1)), (u, v + 1)];
-        nb.iter().any(|&(a, b)| a < w && b < h && (samples[b * w + a].depth - z).abs() > EDGE_JUMP * z.max(1.0))
+        let nb = [
+            (u.wrapping_sub(1), v),
+            (u + 1, v),
+            (u, v.wrapping_sub(1)),
+            (u, v + 1),
+        ];
+        nb.iter().any(|&(a, b)| {
+            a < w && b < h && (samples[b * w + a].depth - z).abs() > EDGE_JUMP * z.max(1.0)
+        })
     };
     let colours: Vec<[f64; 3]> = (0..h)
         .into_par_iter()
@@ -305,8 +359,16 @@ pub fn render(scene: &Scene, camera: &CameraModel, cam_from_world: &Rigid3, shad
         .collect();
     View {
         rgb: Grid::from_vec(k.width, k.height, rgb),
-        depth: Grid::from_vec(k.width, k.height, samples.iter().map(|s| s.depth as f32).collect()),
-        cos_incidence: Grid::from_vec(k.width, k.height, samples.iter().map(|s| s.cos_incidence as f32).collect()),
+        depth: Grid::from_vec(
+            k.width,
+            k.height,
+            samples.iter().map(|s| s.depth as f32).collect(),
+        ),
+        cos_incidence: Grid::from_vec(
+            k.width,
+            k.height,
+            samples.iter().map(|s| s.cos_incidence as f32).collect(),
+        ),
     }
 }
 
@@ -339,10 +401,146 @@ fn shade_hit(
     let view = (origin - hit.point).normalize();
     let half = (l + view).normalize();
     let diffuse = n.dot(&l).max(0.0);
-    let spec = SPECULAR * scene.wetness(Vector2::new(hit.point.x, hit.point.y)) * n.dot(&half).max(0.0).powi(SHININESS);
+    let spec = SPECULAR
+        * scene.wetness(Vector2::new(hit.point.x, hit.point.y))
+        * n.dot(&half).max(0.0).powi(SHININESS);
     let falloff = (FALLOFF_REF_MM / dist).powf(FALLOFF_EXP);
     let gain = (AMBIENT + DIFFUSE * diffuse) * falloff;
     let rgb = std::array::from_fn(|c| albedo[c] as f64 * gain + spec * falloff);
     // The camera-frame ray is (x, y, 1), so the ray parameter is the depth Z.
-    Sample { rgb, depth: hit.t, cos_incidence: -n_dot_d / dir.norm() }
+    Sample {
+        rgb,
+        depth: hit.t,
+        cos_incidence: -n_dot_d / dir.norm(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::domain::synth::calibrations::scared_calibration;
+    use crate::domain::synth::rng::SplitMix64;
+    use nalgebra::UnitQuaternion;
+
+    fn scene() -> Scene {
+        Scene::random(&mut SplitMix64::new(11))
+    }
+
+    #[test]
+    fn undistort_inverts_opencv_distortion() {
+        let scared = scared_calibration(8).unwrap().left_distortion;
+        let strong = Distortion {
+            k1: -0.25,
+            k2: 0.08,
+            p1: 0.002,
+            p2: -0.0015,
+            k3: -0.01,
+        };
+        for d in [scared, strong] {
+            for i in -7..=7 {
+                for j in -6..=6 {
+                    let (x, y) = (i as f64 * 0.09, j as f64 * 0.09);
+                    let (xd, yd) = d.distort(x, y);
+                    let (ux, uy) = undistort(&d, xd, yd);
+                    assert!(
+                        (ux - x).abs() < 1e-12 && (uy - y).abs() < 1e-12,
+                        "{d:?} at ({x}, {y}): ({ux}, {uy})"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn pixel_rays_project_back_to_their_pixels() {
+        let c = scared_calibration(1).unwrap().scaled(0.125);
+        let cam = CameraModel::new(c.left, c.left_distortion);
+        for (u, v) in [(0u32, 0u32), (159, 127), (80, 3), (17, 100)] {
+            let uv = cam.project(&(cam.ray(u, v) * 73.0)).unwrap();
+            assert!(
+                (uv.x - u as f64).abs() < 1e-9 && (uv.y - v as f64).abs() < 1e-9,
+                "{u} {v}: {uv:?}"
+            );
+        }
+        let sub = cam.project(&cam.ray_subpixel(10.25, 20.75)).unwrap();
+        assert!((sub.x - 10.25).abs() < 1e-9 && (sub.y - 20.75).abs() < 1e-9);
+    }
+
+    #[test]
+    fn cast_finds_the_first_crossing_of_the_surface() {
+        let scene = scene();
+        let s = &scene.surface;
+        let gap = |o: &Vector3<f64>, d: &Vector3<f64>, t: f64| {
+            let p = o + d * t;
+            p.z - s.sample(Vector2::new(p.x, p.y)).z
+        };
+        let mut rng = SplitMix64::new(4);
+        let mut grazing = 0;
+        for _ in 0..400 {
+            let o = Vector3::new(
+                rng.range(-10.0, 10.0),
+                rng.range(-10.0, 10.0),
+                rng.range(0.0, 5.0),
+            );
+            let d = Vector3::new(rng.range(-0.7, 0.7), rng.range(-0.6, 0.6), 1.0);
+            let hit = cast(&scene, &o, &d).expect("every forward ray meets the tissue");
+            assert!(gap(&o, &d, hit.t).abs() < 1e-4, "not on the surface");
+            // Brute force: no crossing before the reported one.
+            let step = 0.01;
+            let mut t = (s.z_min - o.z) / d.z;
+            while t < hit.t - step {
+                assert!(
+                    gap(&o, &d, t) < 0.0,
+                    "missed an earlier crossing at t = {t} (hit at {})",
+                    hit.t
+                );
+                t += step;
+            }
+            if hit.normal.dot(&d.normalize()).abs() < 0.3 {
+                grazing += 1;
+            }
+        }
+        assert!(grazing > 0, "no grazing ray was tested");
+    }
+
+    #[test]
+    fn depth_is_the_camera_z_of_the_hit_and_rendering_ignores_thread_count() {
+        let scene = scene();
+        let c = scared_calibration(6).unwrap().scaled(0.0625);
+        let cam = CameraModel::new(c.left, c.left_distortion);
+        let cam_from_world = Rigid3::from_rotation_translation(
+            UnitQuaternion::from_euler_angles(0.03, -0.02, 0.5),
+            Vector3::new(1.0, -2.0, -3.0),
+        );
+        let shading = Shading {
+            light: camera_centre_of(&cam_from_world),
+            noise_key: 9,
+            noise_sigma: 1.5,
+        };
+        let in_pool = |n: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build()
+                .unwrap();
+            pool.install(|| render(&scene, &cam, &cam_from_world, &shading))
+        };
+        let (one, two) = (in_pool(1), in_pool(2));
+        assert_eq!(one.rgb, two.rgb);
+        assert_eq!(one.depth, two.depth);
+        let world_from_cam = cam_from_world.inverse();
+        for (u, v) in [(0u32, 0u32), (40, 32), (79, 63)] {
+            let dir = world_from_cam.rotation_matrix() * cam.ray(u, v);
+            let hit = cast(&scene, &world_from_cam.translation(), &dir).unwrap();
+            let z = cam_from_world.transform_point(&hit.point).z;
+            assert!(
+                (*one.depth.get(u, v) as f64 - z).abs() < 1e-3,
+                "({u}, {v}): {} vs {z}",
+                one.depth.get(u, v)
+            );
+        }
+    }
+
+    fn camera_centre_of(cam_from_world: &Rigid3) -> Vector3<f64> {
+        crate::domain::geometry::camera_centre(cam_from_world)
+    }
 }
