@@ -401,9 +401,13 @@ fn shade_hit(
     let view = (origin - hit.point).normalize();
     let half = (l + view).normalize();
     let diffuse = n.dot(&l).max(0.0);
-    let spec = SPECULAR
-        * scene.wetness(Vector2::new(hit.point.x, hit.point.y))
-        * n.dot(&half).max(0.0).powi(SHININESS);
+    let phong = n.dot(&half).max(0.0).powi(SHININESS);
+    // Wetness only matters where a glint could be visible (saves the noise).
+    let spec = if phong > 1e-4 {
+        SPECULAR * phong * scene.wetness(Vector2::new(hit.point.x, hit.point.y))
+    } else {
+        0.0
+    };
     let falloff = (FALLOFF_REF_MM / dist).powf(FALLOFF_EXP);
     let gain = (AMBIENT + DIFFUSE * diffuse) * falloff;
     let rgb = std::array::from_fn(|c| albedo[c] as f64 * gain + spec * falloff);
