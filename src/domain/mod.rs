@@ -8,4 +8,5 @@ pub mod opencv_yaml;
 pub mod raster_io;
 pub mod scared;
 pub mod video;
+pub mod release;
 pub mod synth;
