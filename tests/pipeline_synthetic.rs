@@ -12,16 +12,16 @@
 mod common;
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::OnceLock;
 
 use scaredc::domain::metrics::{DepthAccumulator, DepthMetrics};
-use scaredc::domain::pose_eval::evaluate_poses;
+use scaredc::domain::pose_eval::{evaluate_poses, similarity_scale};
 use scaredc::domain::raster_io::read_depth_exr;
 use scaredc::domain::release::FrameLog;
 use scaredc::domain::scale::MetricPoses;
 use scaredc::domain::synth::{read_ground_truth_poses, true_depth_path};
-use scaredc::domain::geometry::Rigid3;
+use scaredc::domain::geometry::{Rigid3, camera_centre};
 use scaredc::domain::types::{FrameIndex, SequenceId};
 
 const PIPELINE: &str = r#"
@@ -129,16 +129,19 @@ fn scale_is_within_one_percent() {
     for seq in sequences() {
         let est = poses(&f.project, seq);
         let truth = read_ground_truth_poses(&gt_root(&f.project), seq).unwrap();
-        // The scale error shows as the ratio of path lengths from the keyframe.
-        let (mut num, mut den) = (0.0, 0.0);
+        // The true scale of this reconstruction is the one of the best
+        // similarity onto the true camera centres (keyframe included), so
+        // pose noise does not pass for scale error.
+        let mut from = vec![camera_centre(&Rigid3::identity())];
+        let mut to = vec![camera_centre(&Rigid3::identity())];
         for (frame, p) in &est.frames {
-            let t = truth[frame].inverse().translation().norm();
-            num += p.frame_from_kf.inverse().translation().norm() * t;
-            den += t * t;
+            from.push(camera_centre(&p.frame_from_kf));
+            to.push(camera_centre(&truth[frame]));
         }
-        let ratio = num / den;
-        println!("{seq}: scale {:.4} (metric/model), path-length ratio to truth {ratio:.4}", est.scale);
-        assert!((ratio - 1.0).abs() < 0.01, "{seq}: scale off by {:.2} %", 100.0 * (ratio - 1.0));
+        let c = similarity_scale(&from, &to).unwrap();
+        let error = 1.0 / c - 1.0;
+        println!("{seq}: scale {:.4} mm per model unit, {:+.3} % from the true scale", est.scale, 100.0 * error);
+        assert!(error.abs() < 0.01, "{seq}: scale off by {:.2} %", 100.0 * error);
     }
 }
 

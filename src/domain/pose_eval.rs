@@ -12,6 +12,7 @@
 
 use std::collections::BTreeMap;
 
+use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::domain::geometry::{Rigid3, camera_centre};
@@ -103,8 +104,54 @@ pub fn evaluate_poses(
     })
 }
 
+/// The scale of the best similarity transform taking `from` points onto `to`
+/// points (Umeyama, "Least-squares estimation of transformation parameters
+/// between two point patterns", PAMI 1991, eq. 42), or `None` for fewer than
+/// three points or a degenerate configuration.
+///
+/// Used to define the *true* scale of a reconstruction independently of its
+/// pose noise: for metric estimates it is true/estimated length, so a
+/// recovered scale is off by `1 / similarity_scale - 1`.
+pub fn similarity_scale(from: &[Vector3<f64>], to: &[Vector3<f64>]) -> Option<f64> {
+    if from.len() != to.len() || from.len() < 3 {
+        return None;
+    }
+    let n = from.len() as f64;
+    let mean = |v: &[Vector3<f64>]| v.iter().sum::<Vector3<f64>>() / n;
+    let (mx, my) = (mean(from), mean(to));
+    let mut cov = Matrix3::zeros();
+    let mut var_x = 0.0;
+    for (x, y) in from.iter().zip(to) {
+        let (xc, yc) = (x - mx, y - my);
+        cov += yc * xc.transpose();
+        var_x += xc.norm_squared();
+    }
+    cov /= n;
+    var_x /= n;
+    if var_x <= f64::EPSILON {
+        return None;
+    }
+    let svd = cov.svd(true, true);
+    let (u, v_t) = (svd.u?, svd.v_t?);
+    let d = if (u.determinant() * v_t.determinant()) < 0.0 { -1.0 } else { 1.0 };
+    let sv = svd.singular_values;
+    Some((sv[0] + sv[1] + d * sv[2]) / var_x)
+}
+
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn similarity_scale_recovers_a_known_scale() {
+        let from: Vec<Vector3<f64>> = (0..10)
+            .map(|i| Vector3::new(i as f64, (i * i) as f64 * 0.1, (i as f64).sin()))
+            .collect();
+        let r = nalgebra::Rotation3::from_euler_angles(0.3, -0.2, 0.9);
+        let to: Vec<Vector3<f64>> = from.iter().map(|x| r * x * 2.5 + Vector3::new(1.0, -2.0, 3.0)).collect();
+        let s = super::similarity_scale(&from, &to).unwrap();
+        assert!((s - 2.5).abs() < 1e-12, "{s}");
+        assert!(super::similarity_scale(&from[..2], &to[..2]).is_none());
+    }
+
     use super::*;
     use nalgebra::{UnitQuaternion, Vector3};
 
