@@ -12,6 +12,7 @@ pub mod frames;
 pub mod colmap;
 pub mod scale;
 pub mod reproject;
+pub mod split;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -54,6 +55,7 @@ pub fn registry() -> Vec<Box<dyn StageKind>> {
         Box::new(colmap::ColmapStage),
         Box::new(scale::ScaleStage),
         Box::new(reproject::ReprojectStage),
+        Box::new(split::SplitStage),
     ]
 }
 
