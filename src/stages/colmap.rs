@@ -141,7 +141,8 @@ impl Action for ColmapAction {
             }
         }
         let counts = feature_counts_from_log(&extractor_log);
-        let chosen = select_model(&ws.sparse_dir(), &linked, &counts, self.params.min_registered)?;
+        let chosen = select_model(&ws.sparse_dir(), &linked, &counts, self.params.min_registered)
+            .with_context(|| format!("registering {} with {} frames", keyframe.display(), linked.len()))?;
         let out_model = ctx.out_dir().join(model_dir(&self.seq));
         std::fs::create_dir_all(&out_model)?;
         for f in MODEL_FILES {
