@@ -210,7 +210,7 @@ fn render_node<'a>(
     r: &'a FileProvenance,
     by_path: &BTreeMap<(&str, ContentHash), &'a FileProvenance>,
     indent: &str,
-    shown: &mut BTreeSet<(String, ContentHash)>,
+    shown: &mut BTreeSet<ContentHash>,
     out: &mut String,
 ) {
     use std::fmt::Write;
@@ -221,7 +221,9 @@ fn render_node<'a>(
         &r.blake3[..12.min(r.blake3.len())],
         r.size
     );
-    let first = shown.insert((r.path.clone(), r.key));
+    // A task that made several of the files used is shown once: a frame
+    // sequence would otherwise repeat its extraction hundreds of times.
+    let first = shown.insert(r.key);
     let _ = writeln!(
         out,
         "{indent}└─ task {} (stage {}, ran {} on {}, key {})",
@@ -232,7 +234,7 @@ fn render_node<'a>(
         r.key.short()
     );
     if !first {
-        let _ = writeln!(out, "{indent}   (inputs shown above)");
+        let _ = writeln!(out, "{indent}   (task shown above)");
         return;
     }
     let child_indent = format!("{indent}   ");
