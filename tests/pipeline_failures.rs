@@ -41,8 +41,18 @@ fn write_png(path: &Path, w: u32, h: u32, f: impl Fn(u32, u32) -> [u8; 3]) {
 fn each_bad_input_fails_only_its_sequence_with_a_clear_error() {
     let p = common::Project::new(PIPELINE, &[]);
     p.ok(&[
-        "synth", "--out", "synthetic", "--datasets", "1,2,3,6,7,8", "--keyframes", "1", "--frames", "8",
-        "--scale", "0.25", "--unpacked",
+        "synth",
+        "--out",
+        "synthetic",
+        "--datasets",
+        "1,2,3,6,7,8",
+        "--keyframes",
+        "1",
+        "--frames",
+        "8",
+        "--scale",
+        "0.25",
+        "--unpacked",
     ]);
     let seq = |d: u32| p.path(&format!("synthetic/dataset/dataset_{d}/keyframe_1"));
     // 2: malformed calibration YAML.
@@ -68,14 +78,22 @@ fn each_bad_input_fails_only_its_sequence_with_a_clear_error() {
     let frames = p.path("black");
     std::fs::create_dir_all(&frames).unwrap();
     for k in 0..8 {
-        write_png(&frames.join(format!("{k:06}.png")), w, 2 * h, |_, _| [0, 0, 0]);
+        write_png(&frames.join(format!("{k:06}.png")), w, 2 * h, |_, _| {
+            [0, 0, 0]
+        });
     }
     let _ = std::fs::remove_file(&mp4);
-    let st = scaredc::domain::video::encode_stacked_video(&frames, &mp4, 25).status().unwrap();
+    let st = scaredc::domain::video::encode_stacked_video(&frames, &mp4, 25)
+        .status()
+        .unwrap();
     assert!(st.success());
 
     let out = p.output(&["run", "--json"]);
-    assert_eq!(out.status.code(), Some(1), "a failed task makes the exit status 1");
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "a failed task makes the exit status 1"
+    );
     let run = common::Run(serde_json::from_slice(&out.stdout).unwrap());
     let reason = |id: &str| {
         let r = run.reason(id);
@@ -84,15 +102,24 @@ fn each_bad_input_fails_only_its_sequence_with_a_clear_error() {
     };
 
     // The healthy sequence finishes.
-    assert!(run.executed().contains(&"reproject/dataset_1/keyframe_1".to_string()));
+    assert!(
+        run.executed()
+            .contains(&"reproject/dataset_1/keyframe_1".to_string())
+    );
     assert!(p.path("out/dataset_1/keyframe_1/frame_log.json").is_file());
 
     let r = reason("colmap/dataset_2/keyframe_1");
-    assert!(r.contains("endoscope_calibration.yaml") && r.contains("M1"), "{r}");
+    assert!(
+        r.contains("endoscope_calibration.yaml") && r.contains("M1"),
+        "{r}"
+    );
     let r = reason("scale/dataset_3/keyframe_1");
     assert!(r.contains("left_depth_map.tiff"), "{r}");
     let r = reason("frames/dataset_6/keyframe_1");
-    assert!(r.contains("rgb.mp4") && r.contains('8') && r.contains('7'), "{r}");
+    assert!(
+        r.contains("rgb.mp4") && r.contains('8') && r.contains('7'),
+        "{r}"
+    );
     let r = reason("colmap/dataset_7/keyframe_1");
     assert!(r.contains("keyframe"), "{r}");
     let r = reason("colmap/dataset_8/keyframe_1");
@@ -102,11 +129,17 @@ fn each_bad_input_fails_only_its_sequence_with_a_clear_error() {
     // anything in the out tree that looks like a finished release.
     for d in [2, 3, 6, 7, 8] {
         assert!(
-            !p.path(&format!("out/dataset_{d}/keyframe_1/frame_log.json")).exists(),
+            !p.path(&format!("out/dataset_{d}/keyframe_1/frame_log.json"))
+                .exists(),
             "dataset_{d} has a frame log"
         );
         let id = format!("reproject/dataset_{d}/keyframe_1");
         assert!(run.ids("skipped").contains(&id), "{id} should be skipped");
     }
-    assert_eq!(run.count("failed"), 5, "{}", serde_json::to_string_pretty(&run.0).unwrap());
+    assert_eq!(
+        run.count("failed"),
+        5,
+        "{}",
+        serde_json::to_string_pretty(&run.0).unwrap()
+    );
 }

@@ -38,39 +38,87 @@ after = ["reproject"]
 #[test]
 fn changing_reproject_fill_reruns_only_reprojection_and_what_follows() {
     let p = common::Project::new(PIPELINE, &[]);
-    p.ok(&["synth", "--out", "synthetic", "--datasets", "1", "--keyframes", "1", "--frames", "8"]);
+    p.ok(&[
+        "synth",
+        "--out",
+        "synthetic",
+        "--datasets",
+        "1",
+        "--keyframes",
+        "1",
+        "--frames",
+        "8",
+    ]);
     let first = p.run();
-    assert_eq!(first.count("failed"), 0, "{}", serde_json::to_string_pretty(&first.0).unwrap());
+    assert_eq!(
+        first.count("failed"),
+        0,
+        "{}",
+        serde_json::to_string_pretty(&first.0).unwrap()
+    );
     assert_eq!(first.count("executed"), 5);
     assert_eq!(p.run().count("executed"), 0, "a second run is a no-op");
 
     p.edit_pipeline("fill = 0", "fill = 2");
     let status = p.ok(&["status"]);
-    assert!(status.contains("reproject.fill") && status.contains("0 -> 2"), "{status}");
+    assert!(
+        status.contains("reproject.fill") && status.contains("0 -> 2"),
+        "{status}"
+    );
     let run = p.run();
     assert_eq!(
         run.executed(),
-        vec!["reproject/dataset_1/keyframe_1".to_string(), "split".to_string()],
+        vec![
+            "reproject/dataset_1/keyframe_1".to_string(),
+            "split".to_string()
+        ],
         "only reprojection and the split rerun"
     );
     let cached = run.ids("cached");
-    for id in ["frames/dataset_1/keyframe_1", "colmap/dataset_1/keyframe_1", "scale/dataset_1/keyframe_1"] {
-        assert!(cached.contains(&id.to_string()), "{id} should be a cache hit");
+    for id in [
+        "frames/dataset_1/keyframe_1",
+        "colmap/dataset_1/keyframe_1",
+        "scale/dataset_1/keyframe_1",
+    ] {
+        assert!(
+            cached.contains(&id.to_string()),
+            "{id} should be a cache hit"
+        );
     }
 }
 
 #[test]
 fn depth_map_provenance_names_its_inputs() {
     let p = common::Project::new(PIPELINE, &[]);
-    p.ok(&["synth", "--out", "synthetic", "--datasets", "6", "--keyframes", "1", "--frames", "8"]);
+    p.ok(&[
+        "synth",
+        "--out",
+        "synthetic",
+        "--datasets",
+        "6",
+        "--keyframes",
+        "1",
+        "--frames",
+        "8",
+    ]);
     assert_eq!(p.run().count("failed"), 0);
-    let prov = p.ok(&["provenance", "out/dataset_6/keyframe_1/depth/depth000003.exr", "--json"]);
+    let prov = p.ok(&[
+        "provenance",
+        "out/dataset_6/keyframe_1/depth/depth000003.exr",
+        "--json",
+    ]);
     let trace: serde_json::Value = serde_json::from_str(&prov).unwrap();
     // The depth map's own record: exactly what it was made from.
     let own = &trace["records"][0];
     assert_eq!(own["path"], "dataset_6/keyframe_1/depth/depth000003.exr");
     let mut used: Vec<String> = own["inputs"].as_object().unwrap().keys().cloned().collect();
-    used.extend(own["upstream"].as_array().unwrap().iter().map(|u| u["path"].as_str().unwrap().to_string()));
+    used.extend(
+        own["upstream"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|u| u["path"].as_str().unwrap().to_string()),
+    );
     used.sort();
     assert_eq!(
         used,
@@ -84,8 +132,12 @@ fn depth_map_provenance_names_its_inputs() {
             "dataset_6/keyframe_1/scale/scale.json",
         ]
     );
-    let hash = common::hash_of(&p.path("synthetic/dataset/dataset_6/keyframe_1/left_depth_map.tiff"));
-    assert_eq!(own["inputs"]["dataset_6/keyframe_1/left_depth_map.tiff"], hash.as_str());
+    let hash =
+        common::hash_of(&p.path("synthetic/dataset/dataset_6/keyframe_1/left_depth_map.tiff"));
+    assert_eq!(
+        own["inputs"]["dataset_6/keyframe_1/left_depth_map.tiff"],
+        hash.as_str()
+    );
     // The walk reaches the raw video the frame came from.
     assert!(prov.contains("dataset_6/keyframe_1/data/rgb.mp4"), "{prov}");
 }

@@ -15,13 +15,13 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::OnceLock;
 
+use scaredc::domain::geometry::{Rigid3, camera_centre};
 use scaredc::domain::metrics::{DepthAccumulator, DepthMetrics};
 use scaredc::domain::pose_eval::{evaluate_poses, similarity_scale};
 use scaredc::domain::raster_io::read_depth_exr;
 use scaredc::domain::release::FrameLog;
 use scaredc::domain::scale::MetricPoses;
 use scaredc::domain::synth::{read_ground_truth_poses, true_depth_path};
-use scaredc::domain::geometry::{Rigid3, camera_centre};
 use scaredc::domain::types::{FrameIndex, SequenceId};
 
 const PIPELINE: &str = r#"
@@ -58,7 +58,15 @@ fn fixture() -> &'static Fixture {
     F.get_or_init(|| {
         let project = common::Project::new(PIPELINE, &[]);
         project.ok(&[
-            "synth", "--out", "synthetic", "--datasets", "1,6", "--keyframes", "1", "--frames", "20",
+            "synth",
+            "--out",
+            "synthetic",
+            "--datasets",
+            "1,6",
+            "--keyframes",
+            "1",
+            "--frames",
+            "20",
         ]);
         let run = project.run();
         Fixture { project, run }
@@ -80,7 +88,12 @@ fn poses(p: &common::Project, seq: SequenceId) -> MetricPoses {
 #[test]
 fn every_task_succeeds() {
     let f = fixture();
-    assert_eq!(f.run.count("failed"), 0, "{}", serde_json::to_string_pretty(&f.run.0).unwrap());
+    assert_eq!(
+        f.run.count("failed"),
+        0,
+        "{}",
+        serde_json::to_string_pretty(&f.run.0).unwrap()
+    );
     assert_eq!(f.run.count("skipped"), 0);
 }
 
@@ -96,18 +109,41 @@ fn poses_match_ground_truth_within_half_a_millimetre() {
         let e = acc.errors.as_ref().expect("registered frames");
         println!(
             "{seq}: registered {}/{} ({:.0} %); corrected centre RMSE {:.3} mm, rotation RMSE {:.3} deg; kinematic centre RMSE {:.3} mm, rotation RMSE {:.3} deg",
-            acc.registered, acc.frames, 100.0 * acc.registration_rate, e.centre_rmse_mm, e.rotation_rmse_deg,
-            kin.0, kin.1
+            acc.registered,
+            acc.frames,
+            100.0 * acc.registration_rate,
+            e.centre_rmse_mm,
+            e.rotation_rmse_deg,
+            kin.0,
+            kin.1
         );
-        assert_eq!(acc.registration_rate, 1.0, "{seq}: every synthetic frame registers");
-        assert!(e.centre_rmse_mm < 0.5, "{seq}: centre RMSE {} mm", e.centre_rmse_mm);
-        assert!(e.rotation_rmse_deg < 0.2, "{seq}: rotation RMSE {} deg", e.rotation_rmse_deg);
-        assert!(kin.0 > 2.0 * e.centre_rmse_mm, "{seq}: kinematic poses should be clearly worse");
+        assert_eq!(
+            acc.registration_rate, 1.0,
+            "{seq}: every synthetic frame registers"
+        );
+        assert!(
+            e.centre_rmse_mm < 0.5,
+            "{seq}: centre RMSE {} mm",
+            e.centre_rmse_mm
+        );
+        assert!(
+            e.rotation_rmse_deg < 0.2,
+            "{seq}: rotation RMSE {} deg",
+            e.rotation_rmse_deg
+        );
+        assert!(
+            kin.0 > 2.0 * e.centre_rmse_mm,
+            "{seq}: kinematic poses should be clearly worse"
+        );
     }
 }
 
 /// Centre and rotation RMSE of SCARED's kinematic poses, measured the same way.
-fn kinematic_accuracy(p: &common::Project, seq: SequenceId, truth: &BTreeMap<FrameIndex, Rigid3>) -> (f64, f64) {
+fn kinematic_accuracy(
+    p: &common::Project,
+    seq: SequenceId,
+    truth: &BTreeMap<FrameIndex, Rigid3>,
+) -> (f64, f64) {
     let dir = p.path(&format!("synthetic/dataset/{}", seq.rel_dir()));
     let files = scaredc::domain::scared::SequenceFiles::locate(&dir).unwrap();
     let (w, h) = files.image_size().unwrap();
@@ -119,7 +155,10 @@ fn kinematic_accuracy(p: &common::Project, seq: SequenceId, truth: &BTreeMap<Fra
         .into_iter()
         .map(|(f, fd)| (f, fd.frame_from_kf))
         .collect();
-    let e = evaluate_poses(&kin, truth, &Rigid3::identity()).unwrap().errors.unwrap();
+    let e = evaluate_poses(&kin, truth, &Rigid3::identity())
+        .unwrap()
+        .errors
+        .unwrap();
     (e.centre_rmse_mm, e.rotation_rmse_deg)
 }
 
@@ -140,8 +179,16 @@ fn scale_is_within_one_percent() {
         }
         let c = similarity_scale(&from, &to).unwrap();
         let error = 1.0 / c - 1.0;
-        println!("{seq}: scale {:.4} mm per model unit, {:+.3} % from the true scale", est.scale, 100.0 * error);
-        assert!(error.abs() < 0.01, "{seq}: scale off by {:.2} %", 100.0 * error);
+        println!(
+            "{seq}: scale {:.4} mm per model unit, {:+.3} % from the true scale",
+            est.scale,
+            100.0 * error
+        );
+        assert!(
+            error.abs() < 0.01,
+            "{seq}: scale off by {:.2} %",
+            100.0 * error
+        );
     }
 }
 
@@ -151,7 +198,11 @@ fn depth_accuracy(p: &common::Project, seq: SequenceId, variant: &str) -> DepthM
     for f in log.registered() {
         let rel = match variant {
             "corrected" => format!("out/{}/depth/depth{}.exr", seq.rel_dir(), f.padded()),
-            _ => format!("out/{}/original/depth/depth{}.exr", seq.rel_dir(), f.padded()),
+            _ => format!(
+                "out/{}/original/depth/depth{}.exr",
+                seq.rel_dir(),
+                f.padded()
+            ),
         };
         let pred = read_depth_exr(&p.path(&rel)).unwrap();
         let gt = read_depth_exr(&true_depth_path(&gt_root(p), seq, f)).unwrap();
@@ -171,8 +222,15 @@ fn corrected_depth_matches_true_depth_and_original_is_worse() {
             c.abs_rel, c.delta_1_25, c.mae_mm, o.abs_rel, o.delta_1_25, o.mae_mm
         );
         assert!(c.abs_rel <= 0.01, "{seq}: corrected AbsRel {}", c.abs_rel);
-        assert!(c.delta_1_25 >= 0.995, "{seq}: corrected delta1 {}", c.delta_1_25);
-        assert!(o.abs_rel > 2.0 * c.abs_rel, "{seq}: original AbsRel {} not clearly worse", o.abs_rel);
+        assert!(
+            c.delta_1_25 >= 0.995,
+            "{seq}: corrected delta1 {}",
+            c.delta_1_25
+        );
+        assert!(
+            o.abs_rel > 2.0 * c.abs_rel,
+            "{seq}: original AbsRel {} not clearly worse",
+            o.abs_rel
+        );
     }
 }
-

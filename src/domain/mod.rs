@@ -3,23 +3,23 @@
 //!
 //! Reading order: shared types and geometry, file formats, then the science.
 
-pub mod types;
-pub mod geometry;
-pub mod format_error;
-pub mod opencv_yaml;
-pub mod raster_io;
-pub mod scared;
-pub mod video;
-pub mod release;
-pub mod layout;
 pub mod colmap;
-pub mod scale;
-pub mod pose_eval;
-pub mod synth;
-pub mod rectify;
 pub mod disparity;
+pub mod format_error;
+pub mod geometry;
+pub mod layout;
 pub mod metrics;
-pub mod stereo;
-pub mod reproject;
-pub mod split;
+pub mod opencv_yaml;
 pub mod overlay;
+pub mod pose_eval;
+pub mod raster_io;
+pub mod rectify;
+pub mod release;
+pub mod reproject;
+pub mod scale;
+pub mod scared;
+pub mod split;
+pub mod stereo;
+pub mod synth;
+pub mod types;
+pub mod video;

@@ -133,7 +133,11 @@ pub fn similarity_scale(from: &[Vector3<f64>], to: &[Vector3<f64>]) -> Option<f6
     }
     let svd = cov.svd(true, true);
     let (u, v_t) = (svd.u?, svd.v_t?);
-    let d = if (u.determinant() * v_t.determinant()) < 0.0 { -1.0 } else { 1.0 };
+    let d = if (u.determinant() * v_t.determinant()) < 0.0 {
+        -1.0
+    } else {
+        1.0
+    };
     let sv = svd.singular_values;
     Some((sv[0] + sv[1] + d * sv[2]) / var_x)
 }
@@ -146,7 +150,10 @@ mod tests {
             .map(|i| Vector3::new(i as f64, (i * i) as f64 * 0.1, (i as f64).sin()))
             .collect();
         let r = nalgebra::Rotation3::from_euler_angles(0.3, -0.2, 0.9);
-        let to: Vec<Vector3<f64>> = from.iter().map(|x| r * x * 2.5 + Vector3::new(1.0, -2.0, 3.0)).collect();
+        let to: Vec<Vector3<f64>> = from
+            .iter()
+            .map(|x| r * x * 2.5 + Vector3::new(1.0, -2.0, 3.0))
+            .collect();
         let s = super::similarity_scale(&from, &to).unwrap();
         assert!((s - 2.5).abs() < 1e-12, "{s}");
         assert!(super::similarity_scale(&from[..2], &to[..2]).is_none());

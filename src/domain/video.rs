@@ -460,9 +460,16 @@ mod percent_regression {
         let dir = tempfile::tempdir().unwrap();
         let mp4 = dir.path().join("rgb.mp4");
         let mut c = ffmpeg();
-        c.args(["-f", "lavfi", "-i", "testsrc=size=32x48:rate=10", "-frames:v", "3"])
-            .args(["-pix_fmt", "yuv420p"])
-            .arg(&mp4);
+        c.args([
+            "-f",
+            "lavfi",
+            "-i",
+            "testsrc=size=32x48:rate=10",
+            "-frames:v",
+            "3",
+        ])
+        .args(["-pix_fmt", "yuv420p"])
+        .arg(&mp4);
         run(c);
         let info = probe_video(&mp4).unwrap();
         let base = dir.path().join("frames%2Fdataset_1%06d");

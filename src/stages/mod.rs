@@ -6,12 +6,12 @@
 //! stages it comes after through [`PlanContext`]. To add a kind, implement
 //! [`StageKind`] and add one line to [`registry`].
 
-pub mod sequence;
+pub mod colmap;
 pub mod command;
 pub mod frames;
-pub mod colmap;
-pub mod scale;
 pub mod reproject;
+pub mod scale;
+pub mod sequence;
 pub mod split;
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -51,7 +51,9 @@ pub trait StageKind: Send + Sync {
 
 /// Every stage kind scaredc knows. Adding a kind is one line here.
 pub fn registry() -> Vec<Box<dyn StageKind>> {
-    vec![Box::new(command::CommandStage), Box::new(frames::FramesStage),
+    vec![
+        Box::new(command::CommandStage),
+        Box::new(frames::FramesStage),
         Box::new(colmap::ColmapStage),
         Box::new(scale::ScaleStage),
         Box::new(reproject::ReprojectStage),

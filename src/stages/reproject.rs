@@ -35,7 +35,9 @@ use crate::domain::raster_io::{read_rgb_png, write_rgb_png};
 use crate::domain::release::{
     FrameLog, ReleasePaths, write_intrinsics_yaml, write_release_depth, write_release_scene_points,
 };
-use crate::domain::reproject::{EdgeThreshold, FrameJob, ReprojectParams, Reprojection, Reprojector};
+use crate::domain::reproject::{
+    EdgeThreshold, FrameJob, ReprojectParams, Reprojection, Reprojector,
+};
 use crate::domain::scale::MetricPoses;
 use crate::domain::scared::{FrameData, FrameDataSource, read_keyframe_depth, write_frame_data};
 use crate::domain::types::{DepthMap, FrameIndex, SequenceId};
@@ -141,8 +143,20 @@ impl StageKind for ReprojectStage {
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
         let scale_stage = ctx.after_of_kind(decl, "scale")?.name.clone();
-        let colmap_stage = ctx.after_of_kind(ctx.config().stage(&scale_stage).context("scale stage")?, "colmap")?.name.clone();
-        let frames_stage = ctx.after_of_kind(ctx.config().stage(&colmap_stage).context("colmap stage")?, "frames")?.name.clone();
+        let colmap_stage = ctx
+            .after_of_kind(
+                ctx.config().stage(&scale_stage).context("scale stage")?,
+                "colmap",
+            )?
+            .name
+            .clone();
+        let frames_stage = ctx
+            .after_of_kind(
+                ctx.config().stage(&colmap_stage).context("colmap stage")?,
+                "frames",
+            )?
+            .name
+            .clone();
         let root = ctx.dataset_root();
         let scale_tasks = ctx.upstream_tasks(&scale_stage)?;
         let mut tasks = Vec::new();
@@ -160,8 +174,15 @@ impl StageKind for ReprojectStage {
             let located = Located::find(root, *seq);
             let (action, inputs): (Arc<dyn Action>, Vec<String>) = match &located {
                 Ok(l) => {
-                    let frame_data = l.files.frame_data.clone().context("a sequence with video has frame_data")?;
-                    let mut inputs = vec![rel(root, &l.files.left_depth), rel(root, &l.files.calibration)];
+                    let frame_data = l
+                        .files
+                        .frame_data
+                        .clone()
+                        .context("a sequence with video has frame_data")?;
+                    let mut inputs = vec![
+                        rel(root, &l.files.left_depth),
+                        rel(root, &l.files.calibration),
+                    ];
                     inputs.extend(Located::source_inputs(root, &frame_data));
                     inputs.sort();
                     let action = ReprojectAction {
@@ -180,7 +201,13 @@ impl StageKind for ReprojectStage {
                 }
                 Err(e) => (PlanFailure::action(anyhow::anyhow!("{e:#}")), Vec::new()),
             };
-            let mut t = ctx.task(decl, self.version(), Some(seq), params_json(&params)?, action);
+            let mut t = ctx.task(
+                decl,
+                self.version(),
+                Some(seq),
+                params_json(&params)?,
+                action,
+            );
             t.inputs = inputs;
             t.deps = vec![deps.frames, deps.colmap, deps.scale];
             tasks.push(t);
@@ -210,7 +237,11 @@ struct ReprojectAction {
 impl ReprojectAction {
     fn frame_data_source(&self, ctx: &TaskContext) -> FrameDataSource {
         let p = ctx.input_path(&self.frame_data.1);
-        if self.frame_data.0 { FrameDataSource::Tar(p) } else { FrameDataSource::Dir(p) }
+        if self.frame_data.0 {
+            FrameDataSource::Tar(p)
+        } else {
+            FrameDataSource::Dir(p)
+        }
     }
 
     /// What frame `f`'s kinematic pose was read from.
@@ -231,7 +262,8 @@ impl Action for ReprojectAction {
         let list: FrameList = read_json(&ctx.upstream_file(&self.deps.frames, &frames_json(seq))?)?;
         let registration: Registration =
             read_json(&ctx.upstream_file(&self.deps.colmap, &registration_json(seq))?)?;
-        let poses = MetricPoses::read_json(&ctx.upstream_file(&self.deps.scale, &poses_json(seq))?)?;
+        let poses =
+            MetricPoses::read_json(&ctx.upstream_file(&self.deps.scale, &poses_json(seq))?)?;
         let calib = read_calibration(&ctx.input_path(&self.calibration), list.width, list.height)?;
         let kinematic: BTreeMap<FrameIndex, FrameData> = self
             .frame_data_source(ctx)
@@ -257,11 +289,19 @@ impl Action for ReprojectAction {
         let corrected_jobs: Vec<FrameJob> = poses
             .frames
             .iter()
-            .map(|(f, p)| FrameJob { frame: *f, frame_from_kf: p.frame_from_kf, intrinsics })
+            .map(|(f, p)| FrameJob {
+                frame: *f,
+                frame_from_kf: p.frame_from_kf,
+                intrinsics,
+            })
             .collect();
         let original_jobs: Vec<FrameJob> = kinematic
             .iter()
-            .map(|(f, fd)| FrameJob { frame: *f, frame_from_kf: fd.frame_from_kf, intrinsics })
+            .map(|(f, fd)| FrameJob {
+                frame: *f,
+                frame_from_kf: fd.frame_from_kf,
+                intrinsics,
+            })
             .collect();
         reprojector.reproject_each(&corrected_jobs, |f, r| write_frame(&corrected, f, r))?;
         reprojector.reproject_each(&original_jobs, |f, r| write_frame(&orig, f, r))?;
@@ -270,13 +310,19 @@ impl Action for ReprojectAction {
         let mut log = FrameLog::new();
         for f in &list.frames {
             if poses.frames.contains_key(f) {
-                log.register(*f).map_err(|c| anyhow::anyhow!("frame {} logged twice", c.0))?;
+                log.register(*f)
+                    .map_err(|c| anyhow::anyhow!("frame {} logged twice", c.0))?;
             }
         }
         for ex in &registration.excluded {
             let reason = serde_json::to_value(&ex.reason)?;
-            let reason = reason.get("kind").and_then(|k| k.as_str()).unwrap_or("excluded").to_string();
-            log.exclude(ex.frame, &reason).map_err(|c| anyhow::anyhow!("frame {} logged twice", c.0))?;
+            let reason = reason
+                .get("kind")
+                .and_then(|k| k.as_str())
+                .unwrap_or("excluded")
+                .to_string();
+            log.exclude(ex.frame, &reason)
+                .map_err(|c| anyhow::anyhow!("frame {} logged twice", c.0))?;
         }
         for (f, pose) in &poses.frames {
             let src = ctx.upstream_file(&self.deps.frames, &left_frame(seq, *f))?;
@@ -284,8 +330,14 @@ impl Action for ReprojectAction {
             if std::fs::hard_link(&src, &dst).is_err() {
                 std::fs::copy(&src, &dst).with_context(|| format!("copying {}", src.display()))?;
             }
-            let k = kinematic.get(f).with_context(|| format!("frame {f} has no frame_data"))?;
-            let fd = FrameData { calibration: k.calibration, frame_from_kf: pose.frame_from_kf, timestamp_us: k.timestamp_us };
+            let k = kinematic
+                .get(f)
+                .with_context(|| format!("frame {f} has no frame_data"))?;
+            let fd = FrameData {
+                calibration: k.calibration,
+                frame_from_kf: pose.frame_from_kf,
+                timestamp_us: k.timestamp_us,
+            };
             write_frame_data(&corrected.frame_data(*f), &fd)?;
         }
         write_intrinsics_yaml(&corrected.intrinsics(), &intrinsics, &calib.left_distortion)?;
@@ -297,23 +349,43 @@ impl Action for ReprojectAction {
 }
 
 impl ReprojectAction {
-    fn write_overlays(&self, ctx: &TaskContext, poses: &MetricPoses, out: &std::path::Path) -> anyhow::Result<()> {
+    fn write_overlays(
+        &self,
+        ctx: &TaskContext,
+        poses: &MetricPoses,
+        out: &std::path::Path,
+    ) -> anyhow::Result<()> {
         let frames: Vec<FrameIndex> = poses.frames.keys().copied().collect();
         let n = (self.params.overlays as usize).min(frames.len());
         if n == 0 {
             return Ok(());
         }
         let picks: Vec<FrameIndex> = (0..n)
-            .map(|i| frames[if n == 1 { 0 } else { i * (frames.len() - 1) / (n - 1) }])
+            .map(|i| {
+                frames[if n == 1 {
+                    0
+                } else {
+                    i * (frames.len() - 1) / (n - 1)
+                }]
+            })
             .collect();
         let corrected = ReleasePaths::new(&out.join(self.seq.rel_dir()));
         let orig = ReleasePaths::new(&out.join(self.seq.rel_dir()).join("original"));
         for f in picks {
-            let rgb = read_rgb_png(&ctx.upstream_file(&self.deps.frames, &left_frame(&self.seq, f))?)?;
-            let read = |p: std::path::PathBuf| -> anyhow::Result<DepthMap> { Ok(crate::domain::raster_io::read_depth_exr(&p)?) };
-            let (Ok(kin), Ok(cor)) = (read(orig.depth(f)), read(corrected.depth(f))) else { continue };
-            if let Some(img) = kinematic_vs_corrected(&rgb, &kin, &cor, &OverlayParams::default())? {
-                let p = out.join(stage_dir(&self.seq, &format!("overlays/overlay{}.png", f.padded())));
+            let rgb =
+                read_rgb_png(&ctx.upstream_file(&self.deps.frames, &left_frame(&self.seq, f))?)?;
+            let read = |p: std::path::PathBuf| -> anyhow::Result<DepthMap> {
+                Ok(crate::domain::raster_io::read_depth_exr(&p)?)
+            };
+            let (Ok(kin), Ok(cor)) = (read(orig.depth(f)), read(corrected.depth(f))) else {
+                continue;
+            };
+            if let Some(img) = kinematic_vs_corrected(&rgb, &kin, &cor, &OverlayParams::default())?
+            {
+                let p = out.join(stage_dir(
+                    &self.seq,
+                    &format!("overlays/overlay{}.png", f.padded()),
+                ));
                 std::fs::create_dir_all(p.parent().context("dir")?)?;
                 write_rgb_png(&p, &img)?;
             }
@@ -323,7 +395,12 @@ impl ReprojectAction {
 
     /// Narrows each depth map's and scene-point file's provenance to exactly
     /// what it was made from.
-    fn note_provenance(&self, ctx: &mut TaskContext, poses: &MetricPoses, kinematic: &BTreeMap<FrameIndex, FrameData>) {
+    fn note_provenance(
+        &self,
+        ctx: &mut TaskContext,
+        poses: &MetricPoses,
+        kinematic: &BTreeMap<FrameIndex, FrameData>,
+    ) {
         let seq = &self.seq;
         let model: Vec<UsedRef> = ["cameras.bin", "images.bin", "points3D.bin"]
             .iter()
@@ -341,7 +418,10 @@ impl ReprojectAction {
             ctx.note_uses(&scene_points_path(seq, *f), used);
         }
         for f in kinematic.keys() {
-            let used = vec![UsedRef::Input(self.depth.clone()), UsedRef::Input(self.frame_data_input(*f))];
+            let used = vec![
+                UsedRef::Input(self.depth.clone()),
+                UsedRef::Input(self.frame_data_input(*f)),
+            ];
             ctx.note_uses(&original_depth_path(seq, *f), used.clone());
             ctx.note_uses(&original_scene_points_path(seq, *f), used);
         }

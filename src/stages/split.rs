@@ -55,8 +55,17 @@ impl StageKind for SplitStage {
             .iter()
             .filter_map(|t| Some((SequenceId::parse(t.group.as_deref()?)?, t.id.clone())))
             .collect();
-        let action = SplitAction { params: params.clone(), sources: sources.clone() };
-        let mut t = ctx.task(decl, self.version(), None, params_json(&params)?, Arc::new(action));
+        let action = SplitAction {
+            params: params.clone(),
+            sources: sources.clone(),
+        };
+        let mut t = ctx.task(
+            decl,
+            self.version(),
+            None,
+            params_json(&params)?,
+            Arc::new(action),
+        );
         t.deps = sources.into_iter().map(|(_, id)| id).collect();
         Ok(vec![t])
     }
@@ -83,7 +92,10 @@ impl Action for SplitAction {
         let outcome = split(&pairs, &self.params).context("splitting the release")?;
         if !outcome.missing.is_empty() {
             let names: Vec<String> = outcome.missing.iter().map(SequenceId::short).collect();
-            tracing::info!("split: the preset names sequences the dataset lacks: {}", names.join(" "));
+            tracing::info!(
+                "split: the preset names sequences the dataset lacks: {}",
+                names.join(" ")
+            );
         }
         let dir = ctx.out_dir().join("splits");
         std::fs::create_dir_all(&dir)?;
