@@ -29,8 +29,8 @@ use std::path::{Path, PathBuf};
 use nalgebra::{Matrix4, Vector2};
 use serde::{Deserialize, Serialize};
 
-use crate::domain::colmap::{Image, Model, RegisteredSequence};
-use crate::domain::geometry::{PinholeIntrinsics, Rigid3, RigidError};
+use crate::domain::colmap::{Image, Model, Point3D, RegisteredSequence};
+use crate::domain::geometry::{PinholeIntrinsics, Rigid3, RigidError, camera_centre};
 use crate::domain::types::{FrameIndex, XyzImage, xyz_is_valid};
 
 /// Filters and acceptance thresholds of scale recovery.
@@ -40,6 +40,10 @@ pub struct ScaleParams {
     /// Points seen by fewer images are skipped (two-view points are the
     /// least reliable).
     pub min_track_length: usize,
+    /// Points whose widest triangulation angle (between the keyframe's ray
+    /// and any other ray of the track, degrees) is smaller are skipped:
+    /// low-parallax points have noisy, biased depth along the ray.
+    pub min_triangulation_angle_deg: f64,
     /// Points whose mean reprojection error (COLMAP's `error`, px) is higher
     /// are skipped.
     pub max_reprojection_error: f64,
@@ -58,6 +62,7 @@ impl Default for ScaleParams {
     fn default() -> Self {
         ScaleParams {
             min_track_length: 3,
+            min_triangulation_angle_deg: 0.0,
             max_reprojection_error: 2.0,
             mad_k: 3.0,
             min_points: 20,
@@ -95,6 +100,7 @@ impl ScaleParams {
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Rejections {
     pub short_track: usize,
+    pub low_triangulation_angle: usize,
     pub high_reprojection_error: usize,
     /// D̂ <= 0: behind the keyframe camera.
     pub not_in_front: usize,
@@ -205,6 +211,23 @@ pub enum DepthSample {
     Invalid,
 }
 
+/// The widest angle (degrees) between the keyframe's ray to `point` and the
+/// ray of any other image in its track.
+fn triangulation_angle_deg(model: &Model, kf_from_world: &Rigid3, point: &Point3D) -> f64 {
+    let x = nalgebra::Vector3::from(point.xyz);
+    let kf_ray = x - camera_centre(kf_from_world);
+    point
+        .track
+        .iter()
+        .filter_map(|t| model.images.get(&t.image_id))
+        .map(|im| {
+            (x - camera_centre(&im.cam_from_world()))
+                .angle(&kf_ray)
+                .to_degrees()
+        })
+        .fold(0.0, f64::max)
+}
+
 /// Z of `depth` at `uv` (OpenCV convention), as described in the module doc.
 pub fn sample_depth(depth: &XyzImage, uv: &Vector2<f64>) -> DepthSample {
     let (w, h) = (depth.width as f64, depth.height as f64);
@@ -284,6 +307,13 @@ pub fn recover_scale(
         }
         if !(point.error <= params.max_reprojection_error) {
             rejected.high_reprojection_error += 1;
+            continue;
+        }
+        if params.min_triangulation_angle_deg > 0.0
+            && triangulation_angle_deg(model, &kf_from_world, point)
+                < params.min_triangulation_angle_deg
+        {
+            rejected.low_triangulation_angle += 1;
             continue;
         }
         let x_in_kf = kf_from_world.transform_point(&point.xyz.into());
