@@ -1,5 +1,5 @@
 //! Disparity in rectified stereo: ground truth from 3-D points, depth from a
-//! predicted disparity, and float disparity files (PFM).
+//! predicted disparity, and float disparity files (PFM, float TIFF, EXR).
 //!
 //! Ground truth: points in the *unrectified* left camera (SCARED's keyframe
 //! structured-light XYZ, depth reprojected into a frame, synthetic truth) are
@@ -19,10 +19,14 @@
 //!
 //! PFM ("Portable Float Map", as written by Middlebury and most stereo
 //! networks): `Pf\n<w> <h>\n<scale>\n` then little-endian (scale < 0) or
-//! big-endian (scale > 0) f32 rows from the *bottom* row up. Disparities are
-//! never stored as 8/16-bit PNG with a guessed scale. Invalid = 0 in files we
-//! write; readers accept 0 or non-finite as invalid.
+//! big-endian (scale > 0) f32 rows from the *bottom* row up. Single-channel
+//! float32 TIFF and EXR (channel `Z`, as scaredc's depth maps) are read and
+//! written through [`crate::domain::raster_io`]; the extension decides.
+//! Disparities are never stored as 8/16-bit PNG with a guessed scale.
+//! Invalid = 0 in files we write; readers accept 0 or non-finite as invalid.
 
+use crate::domain::format_error::FormatError;
+use crate::domain::raster_io::{read_depth_exr, read_float_tiff, write_depth_exr, write_float_tiff};
 use crate::domain::rectify::Rectification;
 use crate::domain::types::{DepthMap, Grid, XyzImage, xyz_is_valid};
 use nalgebra::{Vector2, Vector3, Vector4};
@@ -136,8 +140,10 @@ pub enum DisparityIoError {
     },
     #[error("{path}: not a greyscale PFM ({reason})")]
     BadPfm { path: PathBuf, reason: String },
-    #[error("{path}: unsupported disparity format (expected .pfm)")]
+    #[error("{path}: unsupported disparity format (expected .pfm, .tif, .tiff or .exr)")]
     UnsupportedFormat { path: PathBuf },
+    #[error(transparent)]
+    Raster(#[from] FormatError),
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> DisparityIoError + '_ {
@@ -232,19 +238,51 @@ pub fn read_pfm(path: &Path) -> Result<Grid<f32>, DisparityIoError> {
     Ok(Grid::from_vec(w as u32, h as u32, data))
 }
 
-/// Reads a float disparity file by extension (PFM; TIFF/EXR once the raster
-/// io lands).
+/// A float disparity file format, chosen by extension.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DisparityFormat {
+    Pfm,
+    /// Single-channel float32 TIFF (`.tif`, `.tiff`).
+    Tiff,
+    /// Single-channel float32 OpenEXR, channel `Z`.
+    Exr,
+}
+
+impl DisparityFormat {
+    /// The format of `path` by its extension (case-insensitive).
+    pub fn of(path: &Path) -> Result<DisparityFormat, DisparityIoError> {
+        match path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(str::to_ascii_lowercase)
+            .as_deref()
+        {
+            Some("pfm") => Ok(DisparityFormat::Pfm),
+            Some("tif" | "tiff") => Ok(DisparityFormat::Tiff),
+            Some("exr") => Ok(DisparityFormat::Exr),
+            _ => Err(DisparityIoError::UnsupportedFormat {
+                path: path.to_path_buf(),
+            }),
+        }
+    }
+}
+
+/// Reads a float disparity file (PFM, float TIFF or EXR) by extension.
 pub fn read_disparity(path: &Path) -> Result<Grid<f32>, DisparityIoError> {
-    match path
-        .extension()
-        .and_then(|e| e.to_str())
-        .map(str::to_ascii_lowercase)
-        .as_deref()
-    {
-        Some("pfm") => read_pfm(path),
-        _ => Err(DisparityIoError::UnsupportedFormat {
-            path: path.to_path_buf(),
-        }),
+    Ok(match DisparityFormat::of(path)? {
+        DisparityFormat::Pfm => read_pfm(path)?,
+        DisparityFormat::Tiff => read_float_tiff(path)?,
+        DisparityFormat::Exr => read_depth_exr(path)?,
+    })
+}
+
+/// Writes a float disparity file (PFM, float TIFF or EXR) by extension,
+/// atomically (temp file renamed into place).
+pub fn write_disparity(path: &Path, img: &Grid<f32>) -> Result<(), DisparityIoError> {
+    match DisparityFormat::of(path)? {
+        DisparityFormat::Pfm => write_pfm(path, img),
+        DisparityFormat::Tiff => Ok(write_float_tiff(path, img)?),
+        DisparityFormat::Exr => Ok(write_depth_exr(path, img)?),
     }
 }
 
@@ -386,5 +424,23 @@ mod tests {
             read_disparity(&png),
             Err(DisparityIoError::UnsupportedFormat { .. })
         ));
+    }
+
+    #[test]
+    fn disparity_files_round_trip_in_every_format() {
+        let dir = tempfile::tempdir().unwrap();
+        let img = Grid::from_vec(3, 2, vec![1.5, 0.0, 3.25, 40.0, 7.0, 0.125]);
+        for name in ["d.pfm", "d.tiff", "d.TIF", "d.exr"] {
+            let p = dir.path().join(name);
+            write_disparity(&p, &img).unwrap();
+            assert_eq!(read_disparity(&p).unwrap(), img, "{name}");
+        }
+        let e = write_disparity(&dir.path().join("d.png"), &img).unwrap_err();
+        assert!(e.to_string().contains("d.png") && e.to_string().contains(".exr"), "{e}");
+        // A 3-channel TIFF is not a disparity; the error names the file.
+        let xyz = dir.path().join("xyz.tiff");
+        crate::domain::raster_io::write_xyz_tiff(&xyz, &Grid::filled(2, 2, [1.0f32; 3])).unwrap();
+        let e = read_disparity(&xyz).unwrap_err().to_string();
+        assert!(e.contains("xyz.tiff") && e.contains("channel"), "{e}");
     }
 }
