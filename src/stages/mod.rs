@@ -11,6 +11,7 @@ pub mod command;
 pub mod frames;
 pub mod colmap;
 pub mod scale;
+pub mod reproject;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
