@@ -289,7 +289,7 @@ impl Action for CommandAction {
 }
 
 /// Replaces `{name}` by `value(name)`; `{{` and `}}` are literal braces.
-fn expand(
+pub(super) fn expand(
     template: &str,
     mut value: impl FnMut(&str) -> anyhow::Result<String>,
 ) -> anyhow::Result<String> {
@@ -315,7 +315,7 @@ fn expand(
     Ok(out)
 }
 
-fn shell_quote(s: &str) -> String {
+pub(super) fn shell_quote(s: &str) -> String {
     if !s.is_empty()
         && s.chars()
             .all(|c| c.is_ascii_alphanumeric() || "/._-+=:,@".contains(c))

@@ -12,6 +12,7 @@ pub mod frames;
 pub mod colmap;
 pub mod scale;
 pub mod reproject;
+pub mod eval;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -53,6 +54,7 @@ pub fn registry() -> Vec<Box<dyn StageKind>> {
     vec![Box::new(command::CommandStage), Box::new(frames::FramesStage),
         Box::new(colmap::ColmapStage),
         Box::new(scale::ScaleStage),
+        Box::new(eval::EvalStage),
     ]
 }
 

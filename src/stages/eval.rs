@@ -1,0 +1,1489 @@
+//! The `eval` stage: stereo evaluation of one sequence (SCARED-C §3.1,
+//! Tables 1 and 4). A stereo model predicts, from the images alone, the
+//! disparity of every registered frame's rectified video pair and of the
+//! keyframe pair; the prediction is scored against ground truth made from
+//! each version of the data. The model never sees the depth labels, so the
+//! better the labels fit the images, the better the scores (the paper's
+//! argument for its corrected depth):
+//!
+//! - `original`: the frame's depth as SCARED made it, the keyframe depth
+//!   moved with the kinematic poses (`SEQ/original/scene_points/`);
+//! - `corrected`: SCARED-C's depth (`SEQ/scene_points/`);
+//! - `keyframes`: the keyframe's `Left_Image.png`/`Right_Image.png` against
+//!   its structured-light `left_depth_map.tiff` (the reference row);
+//! - `true` (synthetic data, only with the `ground_truth` param): the true
+//!   depth of the frame.
+//!
+//! Both images are rectified with the sequence's `endoscope_calibration.yaml`
+//! (Bouguet, as OpenCV, see `domain::rectify`). Ground-truth disparity comes
+//! from the labels' 3-D points projected through the rectification
+//! (`domain::disparity`); depth from the predicted disparity uses the
+//! rectified focal length and baseline of P2. Disparity (EPE, RMSE, Bad-1/2/3,
+//! KITTI D1) and depth (AbsRel, SqRel, RMSE, RMSElog, MAE, delta < 1.25^k)
+//! metrics are summarised pooled and as the mean of frames; frames whose
+//! ground truth covers less than `min_coverage` of the image are listed and
+//! excluded (`domain::metrics`). With ground truth the reprojected depth maps
+//! are also scored directly against the true depth, no stereo model involved
+//! (`depth_vs_true`: the release summary's "depth accuracy where ground truth
+//! exists").
+//!
+//! Outputs: `SEQ/STAGE/metrics.json` ([`SequenceMetrics`]) and, for
+//! `error_maps` frames spread evenly over the registered ones,
+//! `SEQ/STAGE/error_map_%06d.png`: |disparity error| against the original
+//! (left) and the corrected (right) ground truth, Turbo from 0 (blue) to
+//! `error_map_max_px` (red), the dimmed image where there is no ground truth,
+//! black where there is ground truth but no prediction.
+//!
+//! Models ([`ModelParam`]): `"sgm"`, the built-in semi-global matcher, with
+//! [`SgmOptions`] defaulting to the image size; or an external command
+//! (`domain::stereo::external`): every rectified pair is written to a scratch
+//! job directory, the command runs once per sequence with `sh -c` in the
+//! pipeline file's directory (placeholders `{manifest}`, `{weights}`,
+//! `{threads}`, shell-quoted; output in `logs/STAGE/SEQ.log`), and the float
+//! disparities it wrote are read back. The command and its `version` are
+//! params and the weights file an input, so all three are in the key.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Component, Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::{Context, bail, ensure};
+use nalgebra::Vector3;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::command::{expand, shell_quote};
+use super::frames::{FrameList, frames_json, left_frame, right_frame};
+use super::reproject::{frame_log_path, original_scene_points_path, scene_points_path};
+use super::sequence::{
+    Located, PlanFailure, log_path, params_json, read_json, rel, stage_dir, write_json,
+};
+use super::{PlanContext, StageKind};
+use crate::domain::disparity::{
+    GroundTruth, depth_from_disparity, ground_truth_from_points, ground_truth_from_xyz,
+};
+use crate::domain::metrics::{
+    DEFAULT_MIN_COVERAGE, DepthAccumulator, DepthMetrics, DisparityAccumulator, DisparityMetrics,
+    Summary, is_valid_pair,
+};
+use crate::domain::opencv_yaml::read_calibration;
+use crate::domain::overlay::{side_by_side, turbo};
+use crate::domain::raster_io::{read_depth_exr, read_rgb_png, read_xyz_tiff, write_rgb_png};
+use crate::domain::rectify::{RectifyOptions, StereoRectifier};
+use crate::domain::release::FrameLog;
+use crate::domain::scared::read_keyframe_depth;
+use crate::domain::stereo::external::{ExternalPair, MANIFEST, read_outputs, write_job};
+use crate::domain::stereo::grey_from_rgb;
+use crate::domain::stereo::sgm::{SgmParams, sgm_disparity};
+use crate::domain::synth::render::CameraModel;
+use crate::domain::synth::true_depth_path;
+use crate::domain::types::{
+    DepthMap, FrameIndex, Grid, RgbImage, SequenceId, XyzImage, xyz_is_valid,
+};
+use crate::engine::config::StageDecl;
+use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec};
+
+pub struct EvalStage;
+
+/// The stereo model.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(
+    untagged,
+    expecting = "`model` is \"sgm\" or a table { command = \"...\", version = \"...\", weights = \"...\" }"
+)]
+pub enum ModelParam {
+    Builtin(BuiltinModel),
+    External(ExternalModel),
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BuiltinModel {
+    /// [`crate::domain::stereo::sgm`].
+    Sgm,
+}
+
+/// An external stereo model (a network behind a wrapper script).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExternalModel {
+    /// Shell command run once per sequence in the pipeline file's directory;
+    /// must use `{manifest}`, may use `{weights}` and `{threads}`.
+    pub command: String,
+    /// Version of the model and its wrapper, for the key: change it when
+    /// either changes (scaredc cannot see inside the command).
+    pub version: String,
+    /// Weights file (relative to the pipeline file's directory, or
+    /// absolute); hashed into the key.
+    #[serde(default)]
+    pub weights: Option<String>,
+}
+
+/// Overrides of the built-in matcher's params; an unset one follows the
+/// image width (see [`SgmOptions::resolve`]) or [`SgmParams::default`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SgmOptions {
+    pub max_disp: Option<u32>,
+    pub scale: Option<f64>,
+    pub p1: Option<u16>,
+    pub p2: Option<u16>,
+    pub lr_max_diff: Option<u32>,
+}
+
+/// Widest image the matcher works on by default (SCARED's 1280 px frames
+/// are matched at half size, as [`SgmParams::default`]).
+const AUTO_MATCH_WIDTH: f64 = 640.0;
+
+impl SgmOptions {
+    /// The matcher's params for images `width` px wide. Unset `max_disp` is
+    /// a fifth of the width rounded up to 16 (SCARED's 1280 px frames reach
+    /// ~200 px of disparity at 20-30 mm: 256, as the default); unset `scale`
+    /// matches at most [`AUTO_MATCH_WIDTH`] px wide.
+    pub fn resolve(&self, width: u32) -> SgmParams {
+        let d = SgmParams::default();
+        let auto_max_disp = ((width / 5).div_ceil(16).max(1) * 16).min(width.max(1));
+        SgmParams {
+            max_disp: self.max_disp.unwrap_or(auto_max_disp),
+            p1: self.p1.unwrap_or(d.p1),
+            p2: self.p2.unwrap_or(d.p2),
+            scale: self
+                .scale
+                .unwrap_or((AUTO_MATCH_WIDTH / width.max(1) as f64).min(1.0)),
+            lr_max_diff: self.lr_max_diff.unwrap_or(d.lr_max_diff),
+        }
+    }
+
+    fn validate(&self) -> anyhow::Result<()> {
+        if let Some(s) = self.scale {
+            ensure!(s > 0.0 && s <= 1.0, "sgm.scale must be in (0, 1], got {s}");
+        }
+        ensure!(self.max_disp != Some(0), "sgm.max_disp must be at least 1");
+        Ok(())
+    }
+}
+
+/// `[stages.eval.params]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvalParams {
+    pub model: ModelParam,
+    /// Built-in matcher overrides (only with `model = "sgm"`).
+    pub sgm: SgmOptions,
+    /// Frames whose ground truth covers less of the image are excluded.
+    pub min_coverage: f64,
+    /// How many frames get an error map.
+    pub error_maps: u32,
+    /// |disparity error| shown at the red end of the error maps.
+    pub error_map_max_px: f32,
+    /// Root of a synthetic dataset's ground truth (relative to the pipeline
+    /// file's directory, or absolute): adds the `true` variant.
+    pub ground_truth: Option<String>,
+}
+
+impl Default for EvalParams {
+    fn default() -> Self {
+        EvalParams {
+            model: ModelParam::Builtin(BuiltinModel::Sgm),
+            sgm: SgmOptions::default(),
+            min_coverage: DEFAULT_MIN_COVERAGE,
+            error_maps: 3,
+            error_map_max_px: 5.0,
+            ground_truth: None,
+        }
+    }
+}
+
+/// Placeholders of an external model's command.
+const PLACEHOLDERS: [&str; 3] = ["manifest", "weights", "threads"];
+
+impl EvalParams {
+    fn validate(&self) -> anyhow::Result<()> {
+        ensure!(
+            (0.0..=1.0).contains(&self.min_coverage),
+            "min_coverage must be in [0, 1], got {}",
+            self.min_coverage
+        );
+        ensure!(
+            self.error_map_max_px.is_finite() && self.error_map_max_px > 0.0,
+            "error_map_max_px must be positive, got {}",
+            self.error_map_max_px
+        );
+        self.sgm.validate()?;
+        if let ModelParam::External(m) = &self.model {
+            ensure!(
+                self.sgm == SgmOptions::default(),
+                "sgm params apply to model = \"sgm\" only"
+            );
+            ensure!(!m.version.trim().is_empty(), "model.version is empty");
+            let mut used = BTreeSet::new();
+            expand(&m.command, |name| {
+                ensure!(
+                    PLACEHOLDERS.contains(&name),
+                    "model.command: unknown placeholder {{{name}}} (known: {})",
+                    PLACEHOLDERS.map(|p| format!("{{{p}}}")).join(", ")
+                );
+                used.insert(name.to_string());
+                Ok(String::new())
+            })?;
+            ensure!(
+                used.contains("manifest"),
+                "model.command must pass the pairs' manifest as {{manifest}}"
+            );
+            ensure!(
+                !used.contains("weights") || m.weights.is_some(),
+                "model.command uses {{weights}} but model.weights is not set"
+            );
+        }
+        Ok(())
+    }
+}
+
+/// One version of the ground truth.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Variant {
+    Original,
+    Corrected,
+    Keyframes,
+    True,
+}
+
+impl Variant {
+    pub const ALL: [Variant; 4] = [
+        Variant::Original,
+        Variant::Corrected,
+        Variant::Keyframes,
+        Variant::True,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Variant::Original => "original",
+            Variant::Corrected => "corrected",
+            Variant::Keyframes => "keyframes",
+            Variant::True => "true",
+        }
+    }
+}
+
+/// `SEQ/STAGE/metrics.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SequenceMetrics {
+    /// `dataset_N/keyframe_M`.
+    pub sequence: String,
+    pub model: ModelParam,
+    /// The built-in matcher's params as resolved for the image size (`None`
+    /// for an external model).
+    pub sgm: Option<SgmParams>,
+    pub rectification: RectificationInfo,
+    pub min_coverage: f64,
+    /// The registered frames evaluated (the keyframe pair comes on top).
+    pub frames: Vec<FrameIndex>,
+    /// Stereo prediction against each ground truth. Per-frame entries are
+    /// labelled by the padded frame index, the keyframe pair `keyframe`.
+    pub variants: BTreeMap<Variant, VariantMetrics>,
+    /// `original` and `corrected` reprojected depth against the true depth
+    /// (empty without ground truth).
+    pub depth_vs_true: BTreeMap<Variant, DepthVsTrue>,
+}
+
+/// The rectified geometry depth was computed with.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RectificationInfo {
+    pub width: u32,
+    pub height: u32,
+    pub focal_px: f64,
+    pub baseline_mm: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct VariantMetrics {
+    /// Pixels in the pooled disparity metrics.
+    pub pixels: u64,
+    pub disparity: Summary<DisparityMetrics>,
+    pub depth: Summary<DepthMetrics>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DepthVsTrue {
+    /// Pixels in the pooled metrics.
+    pub pixels: u64,
+    pub depth: Summary<DepthMetrics>,
+}
+
+/// Evaluated pixels of the frames a summary's pooled metrics include.
+pub fn pooled_pixels<M>(s: &Summary<M>) -> u64 {
+    s.frames
+        .iter()
+        .filter(|f| !s.excluded.contains(&f.frame))
+        .map(|f| f.evaluated_pixels)
+        .sum()
+}
+
+/// Out-tree path of a sequence's metrics written by eval stage `stage`.
+pub fn metrics_json(stage: &str, seq: &SequenceId) -> String {
+    stage_dir(seq, &format!("{stage}/metrics.json"))
+}
+
+pub fn error_map_png(stage: &str, seq: &SequenceId, f: FrameIndex) -> String {
+    stage_dir(seq, &format!("{stage}/error_map_{}.png", f.padded()))
+}
+
+impl StageKind for EvalStage {
+    fn kind(&self) -> &'static str {
+        "eval"
+    }
+
+    fn version(&self) -> u32 {
+        1
+    }
+
+    fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
+        let frames_stage = ctx.after_of_kind(decl, "frames")?.name.clone();
+        let reproject_stage = ctx.after_of_kind(decl, "reproject")?.name.clone();
+        let reproject_tasks = ctx.upstream_tasks(&reproject_stage)?;
+        let pipeline_dir = pipeline_dir(ctx)?;
+        let mut tasks = Vec::new();
+        for seq in ctx.sequences() {
+            let params: EvalParams = ctx.params(decl, Some(seq))?;
+            params
+                .validate()
+                .with_context(|| format!("stages.{}.params (for {seq})", decl.name))?;
+            let model = resolve_model(&params, ctx.dataset_root(), &pipeline_dir)
+                .with_context(|| format!("stages.{}.params.model", decl.name))?;
+            let frames_task = ctx.upstream_task(&frames_stage, Some(seq))?;
+            let reproject_task = Some(TaskId::new(&reproject_stage, Some(&seq.rel_dir())))
+                .filter(|id| reproject_tasks.iter().any(|t| &t.id == id));
+            let planned = plan_sequence(
+                &decl.name,
+                ctx.dataset_root(),
+                &pipeline_dir,
+                *seq,
+                &params,
+                model,
+                frames_task.clone(),
+                reproject_task.clone(),
+            );
+            let (action, inputs): (Arc<dyn Action>, Vec<String>) = match planned {
+                Ok((action, inputs)) => (Arc::new(action), inputs),
+                Err(e) => (PlanFailure::action(e), Vec::new()),
+            };
+            let mut t = ctx.task(
+                decl,
+                self.version(),
+                Some(seq),
+                params_json(&params)?,
+                action,
+            );
+            t.inputs = inputs;
+            t.deps = std::iter::once(frames_task).chain(reproject_task).collect();
+            tasks.push(t);
+        }
+        Ok(tasks)
+    }
+}
+
+/// The directory relative params are resolved against.
+fn pipeline_dir(ctx: &PlanContext) -> anyhow::Result<PathBuf> {
+    let dir = match ctx.config().path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    std::path::absolute(dir).with_context(|| format!("cannot resolve {}", dir.display()))
+}
+
+/// The model as the action runs it: the weights as a task input.
+#[derive(Clone, Debug)]
+enum Model {
+    Sgm(SgmOptions),
+    External {
+        command: String,
+        /// Dataset-relative input path.
+        weights: Option<String>,
+        /// Where the command runs (the pipeline file's directory).
+        cwd: PathBuf,
+    },
+}
+
+fn resolve_model(
+    params: &EvalParams,
+    dataset_root: &Path,
+    pipeline_dir: &Path,
+) -> anyhow::Result<Model> {
+    Ok(match &params.model {
+        ModelParam::Builtin(BuiltinModel::Sgm) => Model::Sgm(params.sgm),
+        ModelParam::External(m) => {
+            let weights = match &m.weights {
+                Some(w) => {
+                    let path = pipeline_dir.join(w);
+                    if !path.is_file() {
+                        bail!("weights file {} does not exist", path.display());
+                    }
+                    Some(relative_to(dataset_root, &path))
+                }
+                None => None,
+            };
+            Model::External {
+                command: m.command.clone(),
+                weights,
+                cwd: pipeline_dir.to_path_buf(),
+            }
+        }
+    })
+}
+
+/// The action and inputs of one sequence, or the problem with its files.
+#[allow(clippy::too_many_arguments)]
+fn plan_sequence(
+    stage: &str,
+    root: &Path,
+    pipeline_dir: &Path,
+    seq: SequenceId,
+    params: &EvalParams,
+    model: Model,
+    frames_task: TaskId,
+    reproject_task: Option<TaskId>,
+) -> anyhow::Result<(EvalAction, Vec<String>)> {
+    let files = Located::find(root, seq)?.files;
+    let true_depth = match &params.ground_truth {
+        Some(gt) => Some(true_depth_inputs(root, &pipeline_dir.join(gt), seq)?),
+        None => None,
+    };
+    let action = EvalAction {
+        stage: stage.to_string(),
+        seq,
+        frames_task,
+        reproject_task,
+        calibration: rel(root, &files.calibration),
+        left_image: rel(root, &files.left_image),
+        right_image: rel(root, &files.right_image),
+        left_depth: rel(root, &files.left_depth),
+        model_param: params.model.clone(),
+        model,
+        min_coverage: params.min_coverage,
+        error_maps: params.error_maps,
+        error_map_max_px: params.error_map_max_px,
+        true_depth,
+    };
+    let mut inputs = vec![
+        action.calibration.clone(),
+        action.left_image.clone(),
+        action.right_image.clone(),
+        action.left_depth.clone(),
+    ];
+    if let Model::External {
+        weights: Some(w), ..
+    } = &action.model
+    {
+        inputs.push(w.clone());
+    }
+    inputs.extend(action.true_depth.iter().flat_map(|m| m.values().cloned()));
+    inputs.sort();
+    inputs.dedup();
+    Ok((action, inputs))
+}
+
+/// The true depth files of `seq` under a ground-truth root, by frame, as
+/// dataset-relative inputs.
+fn true_depth_inputs(
+    root: &Path,
+    gt_root: &Path,
+    seq: SequenceId,
+) -> anyhow::Result<BTreeMap<FrameIndex, String>> {
+    let probe = true_depth_path(gt_root, seq, FrameIndex(0));
+    let dir = probe.parent().context("true depth path has a directory")?;
+    let entries = std::fs::read_dir(dir)
+        .with_context(|| format!("ground truth: cannot list {}", dir.display()))?;
+    let mut found = BTreeMap::new();
+    for entry in entries {
+        let name = entry?.file_name();
+        let name = name.to_string_lossy();
+        let Some(f) = name
+            .strip_prefix("depth")
+            .and_then(|n| n.strip_suffix(".exr"))
+            .filter(|n| n.len() == 6)
+            .and_then(|n| n.parse().ok())
+            .map(FrameIndex)
+        else {
+            continue;
+        };
+        found.insert(f, relative_to(root, &true_depth_path(gt_root, seq, f)));
+    }
+    Ok(found)
+}
+
+/// Lexically normalised absolute path (`.` dropped, `..` folded).
+fn normalise(p: &Path) -> PathBuf {
+    let mut out = PathBuf::new();
+    for c in p.components() {
+        match c {
+            Component::CurDir => {}
+            Component::ParentDir => {
+                out.pop();
+            }
+            c => out.push(c),
+        }
+    }
+    out
+}
+
+/// `path` relative to `base` (both absolute), `/`-separated, with `..` where
+/// it lies outside: how a file beside the dataset (ground truth, weights)
+/// becomes a task input whose name moves with the project.
+fn relative_to(base: &Path, path: &Path) -> String {
+    let (base, path) = (normalise(base), normalise(path));
+    let common = base
+        .components()
+        .zip(path.components())
+        .take_while(|(a, b)| a == b)
+        .count();
+    let ups = base.components().count() - common;
+    std::iter::repeat_n("..".to_string(), ups)
+        .chain(
+            path.components()
+                .skip(common)
+                .map(|c| c.as_os_str().to_string_lossy().into_owned()),
+        )
+        .collect::<Vec<_>>()
+        .join("/")
+}
+
+struct EvalAction {
+    stage: String,
+    seq: SequenceId,
+    frames_task: TaskId,
+    reproject_task: Option<TaskId>,
+    calibration: String,
+    left_image: String,
+    right_image: String,
+    left_depth: String,
+    model_param: ModelParam,
+    model: Model,
+    min_coverage: f64,
+    error_maps: u32,
+    error_map_max_px: f32,
+    /// Dataset-relative true depth per frame, with ground truth.
+    true_depth: Option<BTreeMap<FrameIndex, String>>,
+}
+
+/// A stereo pair: the keyframe's or a video frame's.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum PairId {
+    Keyframe,
+    Frame(FrameIndex),
+}
+
+impl PairId {
+    /// Label in the metrics and id in an external job.
+    fn label(self) -> String {
+        match self {
+            PairId::Keyframe => "keyframe".to_string(),
+            PairId::Frame(f) => f.padded(),
+        }
+    }
+}
+
+/// The files of one pair and of its ground truths.
+struct PairFiles {
+    id: PairId,
+    left: PathBuf,
+    right: PathBuf,
+    truth: TruthFiles,
+}
+
+enum TruthFiles {
+    /// Structured-light XYZ (NaN holes).
+    Keyframe(PathBuf),
+    Frame {
+        original: PathBuf,
+        corrected: PathBuf,
+        true_depth: Option<PathBuf>,
+    },
+}
+
+/// What predicts the disparities.
+enum Predictor {
+    Sgm(SgmParams),
+    /// The job directory the external command wrote its outputs into.
+    External(tempfile::TempDir),
+}
+
+/// What one pair contributes, before it is added (in pair order, so sums
+/// are deterministic) to the accumulators.
+struct PairOutcome {
+    label: String,
+    frame: Option<FrameIndex>,
+    disparity: Grid<f32>,
+    depth: DepthMap,
+    truths: Vec<(Variant, GroundTruth)>,
+    /// (variant, its reprojected depth, the true depth).
+    vs_true: Vec<(Variant, DepthMap, DepthMap)>,
+    error_map: Option<RgbImage>,
+}
+
+impl Action for EvalAction {
+    fn run(&self, ctx: &mut TaskContext) -> anyhow::Result<()> {
+        let list: FrameList =
+            read_json(&ctx.upstream_file(&self.frames_task, &frames_json(&self.seq))?)?;
+        let size = (list.width, list.height);
+        let calib_path = ctx.input_path(&self.calibration);
+        let calib = read_calibration(&calib_path, list.width, list.height)?;
+        let rectifier = StereoRectifier::new(&calib, &RectifyOptions::default())
+            .with_context(|| format!("cannot rectify with {}", calib_path.display()))?;
+        ensure!(
+            rectifier.rect.is_horizontal(),
+            "{}: the stereo rig is not horizontal",
+            calib_path.display()
+        );
+        let frames = self.registered_frames(ctx, &list)?;
+        let pairs = self.pair_files(ctx, &frames)?;
+        let predictor = match &self.model {
+            Model::Sgm(options) => Predictor::Sgm(options.resolve(list.width)),
+            Model::External {
+                command,
+                weights,
+                cwd,
+            } => Predictor::External(self.run_external(
+                ctx,
+                &rectifier,
+                size,
+                &pairs,
+                command,
+                weights.as_deref(),
+                cwd,
+            )?),
+        };
+        let camera = self
+            .true_depth
+            .as_ref()
+            .map(|_| CameraModel::new(calib.left, calib.left_distortion));
+        let mapped = spread(&frames, self.error_maps);
+        let mut acc = Accumulators::new(
+            self.min_coverage,
+            self.reproject_task.is_some(),
+            self.true_depth.is_some(),
+        );
+        // Bounded batches: each pair holds a dozen full-size grids.
+        let batch = 2 * rayon::current_num_threads().max(1);
+        for chunk in pairs.chunks(batch) {
+            let outcomes: Vec<PairOutcome> = chunk
+                .par_iter()
+                .map(|p| {
+                    let with_map = matches!(p.id, PairId::Frame(f) if mapped.contains(&f));
+                    self.evaluate_pair(p, &rectifier, size, &predictor, camera.as_ref(), with_map)
+                        .with_context(|| format!("{} pair {}", self.seq, p.id.label()))
+                })
+                .collect::<anyhow::Result<_>>()?;
+            for o in &outcomes {
+                acc.add(o)?;
+                if let (Some(img), Some(f)) = (&o.error_map, o.frame) {
+                    let path = ctx.out_dir().join(error_map_png(&self.stage, &self.seq, f));
+                    std::fs::create_dir_all(path.parent().context("error map dir")?)?;
+                    write_rgb_png(&path, img)?;
+                }
+            }
+        }
+        let rect = &rectifier.rect;
+        let (variants, depth_vs_true) = acc.finish();
+        let metrics = SequenceMetrics {
+            sequence: self.seq.rel_dir(),
+            model: self.model_param.clone(),
+            sgm: match &predictor {
+                Predictor::Sgm(p) => Some(*p),
+                Predictor::External(_) => None,
+            },
+            rectification: RectificationInfo {
+                width: rect.size.0,
+                height: rect.size.1,
+                focal_px: rect.focal_px(),
+                baseline_mm: rect.baseline_mm(),
+            },
+            min_coverage: self.min_coverage,
+            frames,
+            variants,
+            depth_vs_true,
+        };
+        write_json(ctx, &metrics_json(&self.stage, &self.seq), &metrics)
+    }
+}
+
+impl EvalAction {
+    /// The frames the reprojection published (none without a reproject task).
+    fn registered_frames(
+        &self,
+        ctx: &TaskContext,
+        list: &FrameList,
+    ) -> anyhow::Result<Vec<FrameIndex>> {
+        let Some(task) = &self.reproject_task else {
+            return Ok(Vec::new());
+        };
+        let path = ctx.upstream_file(task, &frame_log_path(&self.seq))?;
+        let registered = FrameLog::read(&path)?.registered();
+        let extracted: BTreeSet<FrameIndex> = list.frames.iter().copied().collect();
+        if let Some(f) = registered.iter().find(|f| !extracted.contains(f)) {
+            bail!(
+                "{}: frame {f} is registered but the frames stage did not extract it",
+                path.display()
+            );
+        }
+        Ok(registered)
+    }
+
+    /// Every pair's files, sorted by label (frames, then the keyframe).
+    fn pair_files(
+        &self,
+        ctx: &TaskContext,
+        frames: &[FrameIndex],
+    ) -> anyhow::Result<Vec<PairFiles>> {
+        let mut pairs = Vec::with_capacity(frames.len() + 1);
+        for &f in frames {
+            let reproject = self
+                .reproject_task
+                .as_ref()
+                .context("frames need reproject")?;
+            let true_depth = match &self.true_depth {
+                Some(map) => Some(ctx.input_path(map.get(&f).with_context(|| {
+                    format!("ground truth has no true depth for {} frame {f}", self.seq)
+                })?)),
+                None => None,
+            };
+            pairs.push(PairFiles {
+                id: PairId::Frame(f),
+                left: ctx.upstream_file(&self.frames_task, &left_frame(&self.seq, f))?,
+                right: ctx.upstream_file(&self.frames_task, &right_frame(&self.seq, f))?,
+                truth: TruthFiles::Frame {
+                    original: ctx
+                        .upstream_file(reproject, &original_scene_points_path(&self.seq, f))?,
+                    corrected: ctx.upstream_file(reproject, &scene_points_path(&self.seq, f))?,
+                    true_depth,
+                },
+            });
+        }
+        pairs.push(PairFiles {
+            id: PairId::Keyframe,
+            left: ctx.input_path(&self.left_image),
+            right: ctx.input_path(&self.right_image),
+            truth: TruthFiles::Keyframe(ctx.input_path(&self.left_depth)),
+        });
+        Ok(pairs)
+    }
+
+    /// Writes every rectified pair into a job directory, runs the external
+    /// command once over all of them, and returns the job directory. Each
+    /// pair gets its own subdirectory and manifest, so its output can later
+    /// be read back alone; the command gets one manifest listing them all.
+    #[allow(clippy::too_many_arguments)]
+    fn run_external(
+        &self,
+        ctx: &mut TaskContext,
+        rectifier: &StereoRectifier,
+        size: (u32, u32),
+        pairs: &[PairFiles],
+        command: &str,
+        weights: Option<&str>,
+        cwd: &Path,
+    ) -> anyhow::Result<tempfile::TempDir> {
+        let job = tempfile::Builder::new()
+            .prefix("scaredc-eval-")
+            .tempdir()
+            .context("creating a scratch directory for the stereo model")?;
+        let manifests: Vec<PathBuf> = pairs
+            .par_iter()
+            .map(|p| {
+                let (l, r) = load_rectified(p, rectifier, size)?;
+                let id = p.id.label();
+                write_job(
+                    &job.path().join(&id),
+                    &[ExternalPair {
+                        id: &id,
+                        left: &l,
+                        right: &r,
+                    }],
+                )
+            })
+            .collect::<anyhow::Result<_>>()?;
+        let mut all = String::new();
+        for m in &manifests {
+            all.push_str(
+                &std::fs::read_to_string(m).with_context(|| format!("reading {}", m.display()))?,
+            );
+        }
+        let manifest = job.path().join(MANIFEST);
+        std::fs::write(&manifest, all)
+            .with_context(|| format!("writing {}", manifest.display()))?;
+        let threads = ctx.threads().to_string();
+        let weights = weights.map(|w| ctx.input_path(w));
+        let text = expand(command, |name| {
+            let path = match name {
+                "manifest" => manifest.as_path(),
+                "weights" => weights.as_deref().context("model.weights is not set")?,
+                "threads" => return Ok(threads.clone()),
+                other => bail!("unknown placeholder {{{other}}} in model.command"),
+            };
+            Ok(shell_quote(&path.to_string_lossy()))
+        })?;
+        let mut cmd = std::process::Command::new("sh");
+        cmd.arg("-c").arg(&text).current_dir(cwd);
+        ctx.run_command(&mut cmd, &log_path(&self.stage, &self.seq))?;
+        Ok(job)
+    }
+
+    fn evaluate_pair(
+        &self,
+        p: &PairFiles,
+        rectifier: &StereoRectifier,
+        size: (u32, u32),
+        predictor: &Predictor,
+        camera: Option<&CameraModel>,
+        with_error_map: bool,
+    ) -> anyhow::Result<PairOutcome> {
+        let rect = &rectifier.rect;
+        let needs_images = matches!(predictor, Predictor::Sgm(_)) || with_error_map;
+        let rectified = if needs_images {
+            Some(load_rectified(p, rectifier, size)?)
+        } else {
+            None
+        };
+        let label = p.id.label();
+        let disparity = match (predictor, &rectified) {
+            (Predictor::Sgm(params), Some((l, r))) => {
+                sgm_disparity(&grey_from_rgb(l), &grey_from_rgb(r), params)?
+            }
+            (Predictor::External(job), _) => {
+                let mut out = read_outputs(&job.path().join(&label).join(MANIFEST))?;
+                out.pop().context("external job lists no pair")?.1
+            }
+            (Predictor::Sgm(_), None) => unreachable!("sgm pairs are always loaded"),
+        };
+        let depth = depth_from_disparity(&disparity, rect);
+        let mut truths = Vec::new();
+        let mut vs_true = Vec::new();
+        match &p.truth {
+            TruthFiles::Keyframe(path) => {
+                let xyz = read_keyframe_depth(path)?;
+                truths.push((Variant::Keyframes, ground_truth_from_xyz(&xyz, rect)));
+            }
+            TruthFiles::Frame {
+                original,
+                corrected,
+                true_depth,
+            } => {
+                let original = read_xyz_tiff(original)?;
+                let corrected = read_xyz_tiff(corrected)?;
+                truths.push((Variant::Original, ground_truth_from_xyz(&original, rect)));
+                truths.push((Variant::Corrected, ground_truth_from_xyz(&corrected, rect)));
+                if let Some(path) = true_depth {
+                    let z = read_depth_exr(path)?;
+                    ensure!(
+                        (z.width, z.height) == size,
+                        "{}: true depth is {}x{}, the frames are {}x{}",
+                        path.display(),
+                        z.width,
+                        z.height,
+                        size.0,
+                        size.1
+                    );
+                    let camera = camera.context("true depth needs the camera model")?;
+                    truths.push((
+                        Variant::True,
+                        ground_truth_from_points(points_of_depth(&z, camera), rect),
+                    ));
+                    vs_true.push((Variant::Original, depth_of_points(&original), z.clone()));
+                    vs_true.push((Variant::Corrected, depth_of_points(&corrected), z));
+                }
+            }
+        }
+        let error_map = match (&rectified, with_error_map) {
+            (Some((left, _)), true) => {
+                let gt = |v: Variant| {
+                    truths
+                        .iter()
+                        .find(|(t, _)| *t == v)
+                        .map(|(_, g)| &g.disparity)
+                        .context("error maps need original and corrected ground truth")
+                };
+                let max = self.error_map_max_px;
+                let a = error_panel(left, &disparity, gt(Variant::Original)?, max);
+                let b = error_panel(left, &disparity, gt(Variant::Corrected)?, max);
+                Some(side_by_side(&a, &b, 2)?)
+            }
+            _ => None,
+        };
+        Ok(PairOutcome {
+            label,
+            frame: match p.id {
+                PairId::Frame(f) => Some(f),
+                PairId::Keyframe => None,
+            },
+            disparity,
+            depth,
+            truths,
+            vs_true,
+            error_map,
+        })
+    }
+}
+
+/// Reads an unrectified pair (checking its size against the calibration's)
+/// and rectifies it.
+fn load_rectified(
+    p: &PairFiles,
+    rectifier: &StereoRectifier,
+    size: (u32, u32),
+) -> anyhow::Result<(RgbImage, RgbImage)> {
+    let load = |path: &Path| -> anyhow::Result<RgbImage> {
+        let img = read_rgb_png(path)?;
+        ensure!(
+            (img.width, img.height) == size,
+            "{}: image is {}x{}, the calibration is for {}x{}",
+            path.display(),
+            img.width,
+            img.height,
+            size.0,
+            size.1
+        );
+        Ok(img)
+    };
+    Ok(rectifier.rectify_pair(&load(&p.left)?, &load(&p.right)?))
+}
+
+/// The camera-frame points of a depth map from a distorted camera (each
+/// pixel centre's exact undistorted ray, scaled to its depth).
+fn points_of_depth<'a>(
+    z: &'a DepthMap,
+    camera: &'a CameraModel,
+) -> impl Iterator<Item = Vector3<f64>> + 'a {
+    (0..z.height).flat_map(move |v| {
+        (0..z.width).filter_map(move |u| {
+            let d = *z.get(u, v);
+            (d.is_finite() && d > 0.0).then(|| camera.ray(u, v) * d as f64)
+        })
+    })
+}
+
+/// The Z channel of valid points (a release scene-point image is its depth
+/// map: each point lies on its pixel's ray at the pixel's depth).
+fn depth_of_points(xyz: &XyzImage) -> DepthMap {
+    Grid::from_vec(
+        xyz.width,
+        xyz.height,
+        xyz.data
+            .iter()
+            .map(|p| if xyz_is_valid(p) { p[2] } else { 0.0 })
+            .collect(),
+    )
+}
+
+/// `n` of `frames` spread evenly, first and last included (the middle one
+/// for `n = 1`).
+fn spread(frames: &[FrameIndex], n: u32) -> BTreeSet<FrameIndex> {
+    let len = frames.len();
+    match (n as usize).min(len) {
+        0 => BTreeSet::new(),
+        1 => BTreeSet::from([frames[len / 2]]),
+        k => (0..k).map(|i| frames[i * (len - 1) / (k - 1)]).collect(),
+    }
+}
+
+/// |pred - gt| in Turbo over `left`: dimmed image without ground truth,
+/// black with ground truth but without a prediction.
+fn error_panel(left: &RgbImage, pred: &Grid<f32>, gt: &Grid<f32>, max_px: f32) -> RgbImage {
+    let data = left
+        .data
+        .iter()
+        .zip(pred.data.iter().zip(&gt.data))
+        .map(|(px, (&p, &g))| {
+            if !(g.is_finite() && g > 0.0) {
+                let luma = 0.299 * px[0] as f32 + 0.587 * px[1] as f32 + 0.114 * px[2] as f32;
+                [(0.4 * luma).round() as u8; 3]
+            } else if is_valid_pair(p, g) {
+                turbo((p - g).abs() / max_px)
+            } else {
+                [0, 0, 0]
+            }
+        })
+        .collect();
+    Grid::from_vec(left.width, left.height, data)
+}
+
+/// The accumulators of one sequence, one pair per expected variant.
+struct Accumulators {
+    min_coverage: f64,
+    variants: BTreeMap<Variant, (DisparityAccumulator, DepthAccumulator)>,
+    vs_true: BTreeMap<Variant, DepthAccumulator>,
+}
+
+impl Accumulators {
+    /// Every variant the sequence can have is present, even without frames,
+    /// so a missing result shows as zero frames rather than a missing key.
+    fn new(min_coverage: f64, frames: bool, truth: bool) -> Self {
+        let mut variants = BTreeMap::new();
+        let mut vs_true = BTreeMap::new();
+        let pair = || {
+            (
+                DisparityAccumulator::new(min_coverage),
+                DepthAccumulator::new(min_coverage),
+            )
+        };
+        variants.insert(Variant::Keyframes, pair());
+        if frames {
+            variants.insert(Variant::Original, pair());
+            variants.insert(Variant::Corrected, pair());
+            if truth {
+                variants.insert(Variant::True, pair());
+                vs_true.insert(Variant::Original, DepthAccumulator::new(min_coverage));
+                vs_true.insert(Variant::Corrected, DepthAccumulator::new(min_coverage));
+            }
+        }
+        Accumulators {
+            min_coverage,
+            variants,
+            vs_true,
+        }
+    }
+
+    fn add(&mut self, o: &PairOutcome) -> anyhow::Result<()> {
+        let min = self.min_coverage;
+        for (v, gt) in &o.truths {
+            let (d, z) = self
+                .variants
+                .entry(*v)
+                .or_insert_with(|| (DisparityAccumulator::new(min), DepthAccumulator::new(min)));
+            d.add_frame(&o.label, &o.disparity, &gt.disparity)?;
+            z.add_frame(&o.label, &o.depth, &gt.depth)?;
+        }
+        for (v, reprojected, truth) in &o.vs_true {
+            self.vs_true
+                .entry(*v)
+                .or_insert_with(|| DepthAccumulator::new(min))
+                .add_frame(&o.label, reprojected, truth)
+                .with_context(|| format!("frame {}: {} depth vs true depth", o.label, v.name()))?;
+        }
+        Ok(())
+    }
+
+    fn finish(
+        self,
+    ) -> (
+        BTreeMap<Variant, VariantMetrics>,
+        BTreeMap<Variant, DepthVsTrue>,
+    ) {
+        let variants = self
+            .variants
+            .into_iter()
+            .map(|(v, (d, z))| {
+                let disparity = d.summary();
+                (
+                    v,
+                    VariantMetrics {
+                        pixels: pooled_pixels(&disparity),
+                        disparity,
+                        depth: z.summary(),
+                    },
+                )
+            })
+            .collect();
+        let vs_true = self
+            .vs_true
+            .into_iter()
+            .map(|(v, z)| {
+                let depth = z.summary();
+                (
+                    v,
+                    DepthVsTrue {
+                        pixels: pooled_pixels(&depth),
+                        depth,
+                    },
+                )
+            })
+            .collect();
+        (variants, vs_true)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::domain::geometry::{Distortion, PinholeIntrinsics, Rigid3, StereoCalibration};
+    use crate::domain::opencv_yaml::write_calibration;
+    use crate::domain::raster_io::{write_depth_exr, write_xyz_tiff};
+    use crate::domain::stereo::sgm::tests::plane_pair;
+    use crate::engine::task::{OutputFile, OutputManifest};
+
+    #[test]
+    fn sgm_options_follow_the_image_width() {
+        // SCARED full size: the matcher's own defaults.
+        assert_eq!(SgmOptions::default().resolve(1280), SgmParams::default());
+        // The synthetic default size: full resolution, 64 disparities.
+        let small = SgmOptions::default().resolve(320);
+        assert_eq!((small.max_disp, small.scale), (64, 1.0));
+        let given = SgmOptions {
+            max_disp: Some(40),
+            scale: Some(0.75),
+            ..Default::default()
+        }
+        .resolve(320);
+        assert_eq!((given.max_disp, given.scale, given.p2), (40, 0.75, 120));
+        assert_eq!(SgmOptions::default().resolve(30).max_disp, 16);
+    }
+
+    fn parse(text: &str) -> anyhow::Result<EvalParams> {
+        let p: EvalParams = toml::from_str(text)?;
+        p.validate()?;
+        Ok(p)
+    }
+
+    #[test]
+    fn params_take_the_builtin_or_an_external_model() {
+        assert_eq!(parse("").unwrap(), EvalParams::default());
+        let p = parse("model = \"sgm\"\nsgm = { max_disp = 96 }").unwrap();
+        assert_eq!(p.sgm.max_disp, Some(96));
+        let p = parse(
+            "model = { command = \"run {manifest} --ckpt {weights}\", version = \"fs-1\", weights = \"w.pth\" }",
+        )
+        .unwrap();
+        let ModelParam::External(m) = &p.model else {
+            panic!("{p:?}")
+        };
+        assert_eq!(
+            (m.version.as_str(), m.weights.as_deref()),
+            ("fs-1", Some("w.pth"))
+        );
+        // The key holds the model as written.
+        let json = params_json(&p).unwrap();
+        assert_eq!(json["model"]["command"], "run {manifest} --ckpt {weights}");
+        assert_eq!(params_json(&EvalParams::default()).unwrap()["model"], "sgm");
+    }
+
+    #[test]
+    fn params_reject_bad_models_and_values() {
+        let err = |text: &str| format!("{:#}", parse(text).unwrap_err());
+        assert!(err("model = \"raft\"").contains("`model` is \"sgm\" or a table"));
+        assert!(err("modle = \"sgm\"").contains("unknown field"));
+        let ext = |cmd: &str, extra: &str| {
+            err(&format!(
+                "model = {{ command = \"{cmd}\", version = \"1\" }}\n{extra}"
+            ))
+        };
+        assert!(ext("net {manifest}", "sgm = { scale = 0.5 }").contains("model = \"sgm\" only"));
+        assert!(ext("net", "").contains("{manifest}"));
+        assert!(ext("net {manifest} {gpu}", "").contains("unknown placeholder {gpu}"));
+        assert!(ext("net {manifest} {weights}", "").contains("weights is not set"));
+        assert!(err("min_coverage = 1.5").contains("min_coverage"));
+        assert!(err("sgm = { scale = 0.0 }").contains("sgm.scale"));
+    }
+
+    #[test]
+    fn relative_to_walks_out_of_the_base() {
+        let base = Path::new("/tmp/x/dataset");
+        assert_eq!(
+            relative_to(base, Path::new("/tmp/x/dataset/a/b.exr")),
+            "a/b.exr"
+        );
+        assert_eq!(
+            relative_to(base, Path::new("/tmp/x/ground_truth/d.exr")),
+            "../ground_truth/d.exr"
+        );
+        assert_eq!(
+            relative_to(base, Path::new("/tmp/x/dataset/../w/./m.pth")),
+            "../w/m.pth"
+        );
+        // Joined onto the base it names the same file.
+        assert_eq!(
+            normalise(&base.join(relative_to(base, Path::new("/opt/w.pth")))),
+            Path::new("/opt/w.pth")
+        );
+    }
+
+    #[test]
+    fn spread_includes_first_and_last() {
+        let frames: Vec<FrameIndex> = (10..20).map(FrameIndex).collect();
+        let pick = |n| {
+            spread(&frames, n)
+                .into_iter()
+                .map(|f| f.0)
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(pick(3), [10, 14, 19]);
+        assert_eq!(pick(1), [15]);
+        assert_eq!(pick(0), Vec::<u32>::new());
+        assert_eq!(pick(50).len(), 10);
+        assert!(spread(&[], 3).is_empty());
+    }
+
+    #[test]
+    fn error_panel_marks_errors_missing_truth_and_missing_prediction() {
+        let left = Grid::filled(4, 1, [100u8, 100, 100]);
+        let pred = Grid::from_vec(4, 1, vec![10.0, 15.0, 0.0, 10.0]);
+        let gt = Grid::from_vec(4, 1, vec![10.0, 10.0, 10.0, 0.0]);
+        let p = error_panel(&left, &pred, &gt, 5.0);
+        assert_eq!(p.data[0], turbo(0.0));
+        assert_eq!(p.data[1], turbo(1.0));
+        assert_eq!(p.data[2], [0, 0, 0]);
+        assert_eq!(p.data[3], [40, 40, 40]);
+    }
+
+    /// A tiny sequence on disk: a rectified rig (identity rectification)
+    /// looking at a textured plane at 50 mm (10 px of disparity), with the
+    /// outputs of the frames and reproject stages for frames 0 and 1: the
+    /// corrected scene points on the plane, the original ones 10 % too far.
+    struct Fixture {
+        dir: tempfile::TempDir,
+        seq: SequenceId,
+        frames_task: TaskId,
+        reproject_task: TaskId,
+        upstream: BTreeMap<TaskId, OutputManifest>,
+    }
+
+    const W: u32 = 96;
+    const H: u32 = 64;
+    const Z_MM: f32 = 50.0;
+
+    impl Fixture {
+        fn new() -> Fixture {
+            let dir = tempfile::tempdir().unwrap();
+            let seq = SequenceId::new(1, 1);
+            let k = PinholeIntrinsics {
+                width: W,
+                height: H,
+                fx: 100.0,
+                fy: 100.0,
+                cx: (W as f64 - 1.0) / 2.0,
+                cy: (H as f64 - 1.0) / 2.0,
+            };
+            let calib = StereoCalibration {
+                left: k,
+                left_distortion: Distortion::default(),
+                right: k,
+                right_distortion: Distortion::default(),
+                right_from_left: Rigid3::from_rotation_translation(
+                    nalgebra::UnitQuaternion::identity(),
+                    Vector3::new(-5.0, 0.0, 0.0),
+                ),
+            };
+            // d = f B / Z = 100 * 5 / 50.
+            let (l, r, _) = plane_pair(W, H, 0.0, 0.0, 10.0);
+            let rgb = |g: &Grid<f32>| -> RgbImage {
+                Grid::from_vec(W, H, g.data.iter().map(|&v| [v.round() as u8; 3]).collect())
+            };
+            let (l, r) = (rgb(&l), rgb(&r));
+            let plane = |z: f32| -> XyzImage {
+                let pts = (0..H)
+                    .flat_map(|v| (0..W).map(move |u| (u, v)))
+                    .map(|(u, v)| {
+                        let p = k.unproject(u as f64, v as f64, z as f64);
+                        [p.x as f32, p.y as f32, p.z as f32]
+                    })
+                    .collect();
+                Grid::from_vec(W, H, pts)
+            };
+            let data = dir.path().join("data").join(seq.rel_dir());
+            std::fs::create_dir_all(&data).unwrap();
+            write_calibration(&data.join("endoscope_calibration.yaml"), &calib).unwrap();
+            write_rgb_png(&data.join("Left_Image.png"), &l).unwrap();
+            write_rgb_png(&data.join("Right_Image.png"), &r).unwrap();
+            write_xyz_tiff(&data.join("left_depth_map.tiff"), &plane(Z_MM)).unwrap();
+
+            let out = dir.path().join("out");
+            let frames = [FrameIndex(0), FrameIndex(1)];
+            let mut frame_files = vec![frames_json(&seq)];
+            let mut reproject_files = vec![frame_log_path(&seq)];
+            let mut log = FrameLog::new();
+            let gt_depth = dir.path().join("gt").join(seq.rel_dir()).join("depth");
+            std::fs::create_dir_all(&gt_depth).unwrap();
+            for f in frames {
+                frame_files.extend([left_frame(&seq, f), right_frame(&seq, f)]);
+                reproject_files.extend([
+                    scene_points_path(&seq, f),
+                    original_scene_points_path(&seq, f),
+                ]);
+                log.register(f).unwrap();
+                let write = |rel: &str, img: &RgbImage| {
+                    let p = out.join(rel);
+                    std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+                    write_rgb_png(&p, img).unwrap();
+                };
+                write(&left_frame(&seq, f), &l);
+                write(&right_frame(&seq, f), &r);
+                for (rel, z) in [
+                    (scene_points_path(&seq, f), Z_MM),
+                    (original_scene_points_path(&seq, f), Z_MM * 1.1),
+                ] {
+                    let p = out.join(rel);
+                    std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+                    write_xyz_tiff(&p, &plane(z)).unwrap();
+                }
+                write_depth_exr(
+                    &true_depth_path(&dir.path().join("gt"), seq, f),
+                    &Grid::filled(W, H, Z_MM),
+                )
+                .unwrap();
+            }
+            let list = FrameList {
+                width: W,
+                height: H,
+                frames: frames.to_vec(),
+            };
+            std::fs::write(
+                out.join(frames_json(&seq)),
+                serde_json::to_string(&list).unwrap(),
+            )
+            .unwrap();
+            log.write(&out.join(frame_log_path(&seq))).unwrap();
+            let manifest = |files: &[String]| -> OutputManifest {
+                files
+                    .iter()
+                    .map(|f| {
+                        let file = OutputFile {
+                            hash: String::new(),
+                            size: 0,
+                        };
+                        (f.clone(), file)
+                    })
+                    .collect()
+            };
+            let frames_task = TaskId::new("frames", Some(&seq.rel_dir()));
+            let reproject_task = TaskId::new("reproject", Some(&seq.rel_dir()));
+            let upstream = BTreeMap::from([
+                (frames_task.clone(), manifest(&frame_files)),
+                (reproject_task.clone(), manifest(&reproject_files)),
+            ]);
+            Fixture {
+                dir,
+                seq,
+                frames_task,
+                reproject_task,
+                upstream,
+            }
+        }
+
+        /// Plans the eval task as the stage would (with `params` as TOML)
+        /// and runs it; returns its staging dir and metrics.
+        fn run(&self, params: &str, staging: &str) -> (PathBuf, SequenceMetrics) {
+            let params = parse(params).unwrap();
+            let root = self.dir.path().join("data");
+            let model = resolve_model(&params, &root, self.dir.path()).unwrap();
+            let (action, inputs) = plan_sequence(
+                "eval",
+                &root,
+                self.dir.path(),
+                self.seq,
+                &params,
+                model,
+                self.frames_task.clone(),
+                Some(self.reproject_task.clone()),
+            )
+            .unwrap();
+            assert!(inputs.contains(&"dataset_1/keyframe_1/left_depth_map.tiff".to_string()));
+            let staging = self.dir.path().join(staging);
+            std::fs::create_dir_all(&staging).unwrap();
+            let mut ctx = TaskContext::new(
+                TaskId::new("eval", Some(&self.seq.rel_dir())),
+                root,
+                self.dir.path().join("out"),
+                staging.clone(),
+                1,
+                params_json(&params).unwrap(),
+                self.upstream.clone(),
+            );
+            action.run(&mut ctx).unwrap();
+            let metrics = read_json(&staging.join(metrics_json("eval", &self.seq))).unwrap();
+            (staging, metrics)
+        }
+    }
+
+    fn epe(m: &SequenceMetrics, v: Variant) -> f64 {
+        m.variants[&v].disparity.pooled.unwrap().epe
+    }
+
+    #[test]
+    fn sgm_scores_the_corrected_depth_above_the_original() {
+        let fx = Fixture::new();
+        let (staging, m) = fx.run("sgm = { max_disp = 32 }\nground_truth = \"gt\"", "s1");
+        assert_eq!(m.frames, [FrameIndex(0), FrameIndex(1)]);
+        assert!((m.rectification.focal_px - 100.0).abs() < 1e-9);
+        assert!((m.rectification.baseline_mm - 5.0).abs() < 1e-9);
+        let (kf, corrected, original, truth) = (
+            epe(&m, Variant::Keyframes),
+            epe(&m, Variant::Corrected),
+            epe(&m, Variant::Original),
+            epe(&m, Variant::True),
+        );
+        println!("epe keyframes {kf} corrected {corrected} original {original} true {truth}");
+        // The original is 10 % too far: 10 px of disparity read as 9.09.
+        assert!(kf < 0.3 && corrected < 0.3 && truth < 0.3, "{m:#?}");
+        assert!(original > 0.6, "{original}");
+        assert!((corrected - truth).abs() < 1e-6);
+        let v = &m.variants[&Variant::Corrected];
+        assert_eq!((v.disparity.frames_used, v.depth.frames_used), (2, 2));
+        assert_eq!(v.pixels, pooled_pixels(&v.disparity));
+        assert!(v.pixels > 2 * 80 * 60, "{}", v.pixels);
+        assert_eq!(
+            m.variants[&Variant::Keyframes].disparity.frames[0].frame,
+            "keyframe"
+        );
+        let abs_rel = |v: Variant| m.depth_vs_true[&v].depth.pooled.unwrap().abs_rel;
+        assert!(abs_rel(Variant::Corrected) < 1e-5);
+        assert!((abs_rel(Variant::Original) - 0.1).abs() < 1e-4);
+        // Depth from the predicted disparity: AbsRel of a 10 % scale error.
+        let depth = |v: Variant| m.variants[&v].depth.pooled.unwrap().abs_rel;
+        assert!(depth(Variant::Corrected) < 0.03 && depth(Variant::Original) > 0.07);
+        for f in [0, 1] {
+            let p = staging.join(error_map_png("eval", &fx.seq, FrameIndex(f)));
+            let img = read_rgb_png(&p).unwrap();
+            assert_eq!((img.width, img.height), (2 * W + 2, H));
+        }
+    }
+
+    #[test]
+    fn frames_below_the_coverage_threshold_are_listed_and_excluded() {
+        let fx = Fixture::new();
+        // A tenth of the columns has no match in the right image: coverage 0.9.
+        let (_, m) = fx.run(
+            "sgm = { max_disp = 32 }\nmin_coverage = 0.95\nerror_maps = 0",
+            "s2",
+        );
+        let s = &m.variants[&Variant::Corrected].disparity;
+        assert_eq!(s.excluded, ["000000", "000001"]);
+        assert_eq!((s.pooled, s.frames_used, s.frames.len()), (None, 0, 2));
+        assert_eq!(m.variants[&Variant::Corrected].pixels, 0);
+        assert!(m.depth_vs_true.is_empty());
+        assert!(!m.variants.contains_key(&Variant::True));
+    }
+
+    #[test]
+    fn external_model_runs_once_over_a_manifest_and_is_read_back() {
+        let fx = Fixture::new();
+        let script = fx.dir.path().join("fake_stereo.py");
+        std::fs::write(
+            &script,
+            r#"import json, struct, sys
+with open("calls.txt", "a") as c:
+    c.write(sys.argv[2] + "\n")
+for line in open(sys.argv[1]):
+    e = json.loads(line)
+    n = e["width"] * e["height"]
+    with open(e["output"] + ".tmp", "wb") as f:
+        f.write(b"Pf\n%d %d\n-1.0\n" % (e["width"], e["height"]))
+        f.write(struct.pack("<%df" % n, *([10.0] * n)))
+    __import__("os").rename(e["output"] + ".tmp", e["output"])
+"#,
+        )
+        .unwrap();
+        std::fs::write(fx.dir.path().join("w.bin"), b"weights").unwrap();
+        let (staging, m) = fx.run(
+            "model = { command = \"python3 fake_stereo.py {manifest} {weights}\", version = \"fake-1\", weights = \"w.bin\" }",
+            "s3",
+        );
+        let calls = std::fs::read_to_string(fx.dir.path().join("calls.txt")).unwrap();
+        assert_eq!(calls.lines().count(), 1, "{calls}");
+        assert!(calls.trim().ends_with("w.bin"), "{calls}");
+        assert!(staging.join("logs/eval/dataset_1/keyframe_1.log").is_file());
+        assert_eq!(m.sgm, None);
+        // The fake predicts the plane's disparity exactly.
+        assert!(epe(&m, Variant::Keyframes) < 1e-5);
+        assert!(epe(&m, Variant::Corrected) < 1e-5);
+        assert!((epe(&m, Variant::Original) - (10.0 - 10.0 / 1.1)).abs() < 1e-3);
+    }
+}
