@@ -13,6 +13,7 @@ pub mod colmap;
 pub mod scale;
 pub mod reproject;
 pub mod eval;
+pub mod report;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -55,6 +56,7 @@ pub fn registry() -> Vec<Box<dyn StageKind>> {
         Box::new(colmap::ColmapStage),
         Box::new(scale::ScaleStage),
         Box::new(eval::EvalStage),
+        Box::new(report::ReportStage),
     ]
 }
 
