@@ -84,6 +84,16 @@ pub enum Command {
     Clean,
     /// Generate the synthetic SCARED-format dataset (with ground truth).
     Synth(SynthArgs),
+    /// Disparity of one rectified PNG pair by the built-in matcher (SGM).
+    Stereo(StereoArgs),
+    /// Disparity metrics of a prediction against a ground-truth disparity
+    /// (float TIFF, PFM or EXR; 0 or non-finite = invalid).
+    EvalDisparity {
+        pred: PathBuf,
+        gt: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
     /// Internal: run one task and commit it to the cache (used by cluster jobs).
     #[command(hide = true)]
     ExecTask {
@@ -157,4 +167,21 @@ pub struct SynthArgs {
     /// Write data/frame_data/ and data/scene_points/ folders instead of .tar.gz.
     #[arg(long)]
     pub unpacked: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct StereoArgs {
+    /// Rectified left image (PNG).
+    pub left: PathBuf,
+    /// Rectified right image (PNG).
+    pub right: PathBuf,
+    /// Disparity file to write; `.pfm`, `.tif`/`.tiff` or `.exr` decides the format.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Disparities searched (full-resolution px). Default: a fifth of the width.
+    #[arg(long)]
+    pub max_disp: Option<u32>,
+    /// Matching resolution in (0, 1]. Default: at most 640 px wide.
+    #[arg(long)]
+    pub scale: Option<f64>,
 }

@@ -7,6 +7,7 @@
 
 mod args;
 mod commands;
+mod stereo;
 mod synth;
 
 use std::process::ExitCode;
@@ -41,6 +42,8 @@ fn dispatch(cli: &Cli) -> anyhow::Result<ExitCode> {
         Command::Verify => commands::verify(g),
         Command::Clean => commands::clean(g),
         Command::Synth(a) => synth::synth(a),
+        Command::Stereo(a) => stereo::stereo(a),
+        Command::EvalDisparity { pred, gt, json } => stereo::eval_disparity(pred, gt, *json),
         Command::ExecTask { task, key } => commands::exec_task(g, task, key),
     }
 }

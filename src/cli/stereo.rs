@@ -1,0 +1,80 @@
+//! `scaredc stereo` and `scaredc eval-disparity`: the built-in matcher on one
+//! rectified pair, and the disparity metrics of one prediction, for checking
+//! a stereo model by hand (the `eval` stage does both per sequence).
+
+use std::path::Path;
+use std::process::ExitCode;
+
+use anyhow::Context;
+
+use super::args::StereoArgs;
+use crate::domain::disparity::{DisparityFormat, write_disparity};
+use crate::domain::metrics::evaluate_disparity_files;
+use crate::domain::stereo::sgm::sgm_disparity;
+use crate::domain::stereo::{grey_from_rgb, read_png_rgb};
+use crate::stages::eval::SgmOptions;
+
+pub fn stereo(a: &StereoArgs) -> anyhow::Result<ExitCode> {
+    // Refuse a bad output name before the matching work.
+    DisparityFormat::of(&a.out)?;
+    let left = read_png_rgb(&a.left)?;
+    let right = read_png_rgb(&a.right)?;
+    let options = SgmOptions {
+        max_disp: a.max_disp,
+        scale: a.scale,
+        ..SgmOptions::default()
+    };
+    let params = options.resolve(left.width);
+    let disparity = sgm_disparity(&grey_from_rgb(&left), &grey_from_rgb(&right), &params)
+        .with_context(|| {
+            format!(
+                "cannot match {} with {}",
+                a.left.display(),
+                a.right.display()
+            )
+        })?;
+    write_disparity(&a.out, &disparity)?;
+    let matched = disparity.data.iter().filter(|&&d| d > 0.0).count();
+    eprintln!(
+        "wrote {} ({}x{}, max_disp {}, scale {}): {} of {} pixels matched",
+        a.out.display(),
+        disparity.width,
+        disparity.height,
+        params.max_disp,
+        params.scale,
+        matched,
+        disparity.data.len()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Prints the metrics; exit status 1 when no pixel could be evaluated.
+pub fn eval_disparity(pred: &Path, gt: &Path, json: bool) -> anyhow::Result<ExitCode> {
+    let r = evaluate_disparity_files(pred, gt)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        println!(
+            "{} vs {}: {} of {} ground-truth pixels evaluated (coverage {:.1} %, density {:.1} %)",
+            pred.display(),
+            gt.display(),
+            r.evaluated_pixels,
+            r.gt_pixels,
+            100.0 * r.gt_coverage,
+            100.0 * r.prediction_density
+        );
+        if let Some(m) = &r.metrics {
+            println!("EPE        {:.4} px", m.epe);
+            println!("RMSE       {:.4} px", m.rmse);
+            println!("Bad-1      {:.2} %", 100.0 * m.bad1);
+            println!("Bad-2      {:.2} %", 100.0 * m.bad2);
+            println!("Bad-3      {:.2} %", 100.0 * m.bad3);
+            println!("D1 (KITTI) {:.2} %", 100.0 * m.d1_kitti);
+        }
+    }
+    if r.metrics.is_none() {
+        eprintln!("no pixel has both a valid prediction and valid ground truth");
+        return Ok(ExitCode::from(1));
+    }
+    Ok(ExitCode::SUCCESS)
+}
