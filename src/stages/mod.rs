@@ -11,7 +11,6 @@ pub mod command;
 pub mod frames;
 pub mod colmap;
 pub mod scale;
-pub mod reproject;
 pub mod eval;
 pub mod report;
 
