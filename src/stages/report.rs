@@ -290,7 +290,7 @@ impl Action for ReportAction {
         write_text(
             ctx,
             &format!("{dir}/per_keyframe.md"),
-            &per_keyframe_md(&with_means, &models),
+            &per_keyframe_md(&with_means, &models, &excluded_frames(&metrics)),
         )?;
         if self.summary {
             let summary = self.release_summary(&inputs, headline);
@@ -565,7 +565,7 @@ pub fn headline_rows(metrics: &[&SequenceMetrics], combine: Combine) -> Vec<Tabl
 /// One row per sequence and variant it has, pooled within the sequence.
 pub fn per_keyframe_rows(metrics: &[&SequenceMetrics]) -> Vec<TableRow> {
     let mut sorted: Vec<&&SequenceMetrics> = metrics.iter().collect();
-    sorted.sort_by(|a, b| sequence_order(&a.sequence).cmp(&sequence_order(&b.sequence)));
+    sorted.sort_by_key(|m| sequence_order(&m.sequence));
     let mut rows = Vec::new();
     for m in sorted {
         for v in Variant::ALL {
@@ -742,8 +742,30 @@ pub fn headline_md(pooled: &[TableRow], mean_of_frames: &[TableRow], models: &[S
     )
 }
 
-/// `per_keyframe.md`: the paper's Table 4, one table per variant.
-pub fn per_keyframe_md(rows: &[TableRow], models: &[String]) -> String {
+/// Per variant, the sequences with frames excluded for low ground-truth
+/// coverage, and those frames.
+pub type Excluded = BTreeMap<Variant, Vec<(String, Vec<String>)>>;
+
+pub fn excluded_frames(metrics: &[&SequenceMetrics]) -> Excluded {
+    let mut out = Excluded::new();
+    for m in metrics {
+        for (v, vm) in &m.variants {
+            if !vm.disparity.excluded.is_empty() {
+                out.entry(*v)
+                    .or_default()
+                    .push((m.sequence.clone(), vm.disparity.excluded.clone()));
+            }
+        }
+    }
+    for list in out.values_mut() {
+        list.sort_by_key(|(seq, _)| sequence_order(seq));
+    }
+    out
+}
+
+/// `per_keyframe.md`: the paper's Table 4, one table per variant, each
+/// followed by the frames it excludes.
+pub fn per_keyframe_md(rows: &[TableRow], models: &[String], excluded: &Excluded) -> String {
     let mut out = format!(
         "# Per-keyframe stereo evaluation\n\n{}\n\n\
          Pooled within each sequence; the mean row is the mean of the rows. \
@@ -782,6 +804,12 @@ pub fn per_keyframe_md(rows: &[TableRow], models: &[String]) -> String {
                 cell(num(r.mae_mm, 2)),
                 cell(pct(r.delta1, 2))
             );
+        }
+        if let Some(list) = excluded.get(&v) {
+            out.push_str("\nExcluded for low ground-truth coverage:\n\n");
+            for (seq, frames) in list {
+                let _ = writeln!(out, "- {seq}: {}", frames.join(", "));
+            }
         }
     }
     out
@@ -961,6 +989,11 @@ mod tests {
         assert!(close(mean.rmse_mm, mz.rmse_mm) && close(mean.delta1, mz.delta_1_25));
         // Pooled and mean of frames differ here (frames of 3, 2 and 4 pixels).
         assert!((pooled.epe.unwrap() - mean.epe.unwrap()).abs() > 0.01);
+        let excluded = excluded_frames(&refs);
+        assert_eq!(
+            excluded[&Variant::Corrected],
+            [("dataset_1/keyframe_2".to_string(), vec!["f1".to_string()])]
+        );
     }
 
     #[test]
@@ -1091,7 +1124,18 @@ mod tests {
             lines[5]
         );
 
-        let md = per_keyframe_md(&with_means, &["built-in SGM".to_string()]);
+        let excluded = Excluded::from([(
+            Variant::Corrected,
+            vec![(
+                "dataset_1/keyframe_2".to_string(),
+                vec!["000007".to_string()],
+            )],
+        )]);
+        let md = per_keyframe_md(&with_means, &["built-in SGM".to_string()], &excluded);
+        assert!(
+            md.contains("coverage:\n\n- dataset_1/keyframe_2: 000007\n"),
+            "{md}"
+        );
         assert!(
             md.contains("## Original") && md.contains("## Corrected"),
             "{md}"

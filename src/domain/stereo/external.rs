@@ -16,9 +16,9 @@
 //!    path) writes, for every line, the disparity of the *left* image to
 //!    `output`: `width` x `height` float32, in pixels, `x_left - x_right`
 //!    (positive), 0 or non-finite where it has no estimate. The format
-//!    follows the extension: PFM (`Pf`, either byte order) now; float TIFF /
-//!    EXR once scaredc's raster io supports them. Never an 8/16-bit PNG with
-//!    a scale factor. It should write each file under a temporary name and
+//!    follows the extension: PFM (`Pf`, either byte order), single-channel
+//!    float32 TIFF, or EXR (channel `Z`). Never an 8/16-bit PNG with a scale
+//!    factor. It should write each file under a temporary name and
 //!    rename it, so that a crash never leaves a truncated output.
 //! 3. [`read_outputs`] reads every output back in manifest order and fails,
 //!    naming the file, if one is missing, unreadable or of the wrong size.
