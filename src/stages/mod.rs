@@ -8,7 +8,9 @@
 
 pub mod colmap;
 pub mod command;
+pub mod eval;
 pub mod frames;
+pub mod report;
 pub mod reproject;
 pub mod scale;
 pub mod sequence;
@@ -58,6 +60,8 @@ pub fn registry() -> Vec<Box<dyn StageKind>> {
         Box::new(scale::ScaleStage),
         Box::new(reproject::ReprojectStage),
         Box::new(split::SplitStage),
+        Box::new(eval::EvalStage),
+        Box::new(report::ReportStage),
     ]
 }
 
