@@ -101,8 +101,12 @@ pub struct RunArgs {
     #[arg(long)]
     pub json: bool,
     /// Cores for tasks (a task uses its declared `threads`). Default: all.
+    /// Local executor only; on SLURM, `[executor] max_jobs` caps the jobs in flight.
     #[arg(short = 'j', long = "jobs", visible_alias = "cores")]
     pub jobs: Option<u32>,
+    /// Where tasks run (replaces `[executor] kind`).
+    #[arg(long, value_enum)]
+    pub executor: Option<ExecutorArg>,
     /// A failure stops only its dependents (the default).
     #[arg(long, conflicts_with = "fail_fast")]
     pub keep_going: bool,
@@ -118,6 +122,14 @@ pub struct RunArgs {
 pub struct JsonArg {
     #[arg(long)]
     pub json: bool,
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ExecutorArg {
+    /// In this process, on this machine's cores.
+    Local,
+    /// One `sbatch` job per task (cache and out tree on a shared filesystem).
+    Slurm,
 }
 
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]

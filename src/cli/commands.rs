@@ -8,7 +8,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use serde_json::json;
 
-use super::args::{DagFormat, Global, ProvFormat, RunArgs};
+use super::args::{DagFormat, ExecutorArg, Global, ProvFormat, RunArgs};
 use super::{load_config, open_session};
 use crate::engine::cache::Cache;
 use crate::engine::config::ExecutorKind;
@@ -19,6 +19,7 @@ use crate::engine::maintenance;
 use crate::engine::provenance;
 use crate::engine::scheduler::{self, RunOptions, Status};
 use crate::engine::session::{EvalState, Session, Upstream};
+use crate::engine::slurm::{SlurmExecutor, TaskLock};
 use crate::engine::task::TaskId;
 
 fn failure_code(failed: bool) -> ExitCode {
@@ -43,24 +44,34 @@ pub fn run(g: &Global, a: &RunArgs) -> anyhow::Result<ExitCode> {
         return dry_run(&session, a.json);
     }
     let _locks = lock(&session)?;
-    let cores = a
-        .jobs
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get() as u32));
-    let executor = match session.config.executor.kind {
-        ExecutorKind::Local => LocalExecutor {
-            session: &session,
-            cores,
-        },
-        ExecutorKind::Slurm => anyhow::bail!(
-            "the slurm executor is not available yet; set [executor] kind = \"local\""
-        ),
-    };
     // Keep-going is the default: other sequences should not wait on one bad one.
     let opts = RunOptions {
         fail_fast: a.fail_fast && !a.keep_going,
         progress: !a.json && std::io::stderr().is_terminal(),
     };
-    let (summary, keys) = scheduler::run(&session, &executor, opts)?;
+    let kind = match a.executor {
+        Some(ExecutorArg::Local) => ExecutorKind::Local,
+        Some(ExecutorArg::Slurm) => ExecutorKind::Slurm,
+        None => session.config.executor.kind,
+    };
+    let (summary, keys) = match kind {
+        ExecutorKind::Local => {
+            let cores = a.jobs.unwrap_or_else(|| {
+                std::thread::available_parallelism().map_or(1, |n| n.get() as u32)
+            });
+            let executor = LocalExecutor {
+                session: &session,
+                cores,
+            };
+            scheduler::run(&session, &executor, opts)?
+        }
+        ExecutorKind::Slurm => {
+            let executor = SlurmExecutor::new(&session)?;
+            let r = scheduler::run(&session, &executor, opts)?;
+            eprintln!("{}", executor.stats().summary());
+            r
+        }
+    };
     if a.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
@@ -441,15 +452,15 @@ pub fn clean(g: &Global) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Runs without the lock: the driver that submitted this job holds it.
+/// Runs without the run lock (the driver that submitted this job holds it),
+/// under the task's lock. Leaves the stat cache alone: the driver saved it
+/// before submitting, and is its only writer.
 pub fn exec_task(g: &Global, task: &str, key: &str) -> anyhow::Result<ExitCode> {
     let session = open_session(g)?;
     let key = ContentHash::from_hex(key)
         .ok_or_else(|| anyhow::anyhow!("--key {key} is not a blake3 hex digest"))?;
-    let r = session.exec_task(&TaskId(task.to_string()), key);
-    if let Err(e) = session.stat.save() {
-        tracing::warn!("cannot save the stat cache: {e}");
-    }
+    let id = TaskId(task.to_string());
+    let r = TaskLock::acquire(&session.cache, &id).and_then(|_lock| session.exec_task(&id, key));
     match r {
         Ok(()) => Ok(ExitCode::SUCCESS),
         Err(e) => {

@@ -3,16 +3,16 @@
 //!
 //! Reading order: shared types and geometry, file formats, then the science.
 
-pub mod types;
-pub mod geometry;
-pub mod format_error;
-pub mod opencv_yaml;
-pub mod raster_io;
-pub mod scared;
-pub mod video;
-pub mod release;
-pub mod layout;
 pub mod colmap;
-pub mod scale;
+pub mod format_error;
+pub mod geometry;
+pub mod layout;
+pub mod opencv_yaml;
 pub mod pose_eval;
+pub mod raster_io;
+pub mod release;
+pub mod scale;
+pub mod scared;
 pub mod synth;
+pub mod types;
+pub mod video;

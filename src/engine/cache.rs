@@ -4,8 +4,10 @@
 //! cache/
 //!   objects/ab/cdef…        output files by blake3 (read-only, hardlinked into out/)
 //!   actions/ab/cdef….json   one ActionRecord per task key hash (written last)
-//!   tmp/                    staging dirs of running tasks (wiped by each run)
+//!   tmp/<task>/             staging dir of a running task (wiped by each run unless its task is locked)
 //!   failed/<task>/          staging dir of the last failed attempt, for inspection
+//!   locks/<task>.lock       per-task lock of a running execution (see `slurm::TaskLock`)
+//!   slurm/                  the SLURM executor's journal and job logs
 //!   pins/<name>.json        key hashes of a pinned run (kept by gc)
 //!   roots/<hash>            out trees that use this cache (their state is kept by gc)
 //!   statcache               (path, size, mtime, inode) -> blake3
@@ -48,7 +50,9 @@ pub struct Cache {
 impl Cache {
     /// Opens (creating if needed) the store at `root`.
     pub fn open(root: &Path) -> anyhow::Result<Self> {
-        for sub in ["objects", "actions", "tmp", "failed", "pins", "roots"] {
+        for sub in [
+            "objects", "actions", "tmp", "failed", "pins", "roots", "locks",
+        ] {
             let d = root.join(sub);
             std::fs::create_dir_all(&d)
                 .with_context(|| format!("cannot create cache dir {}", d.display()))?;
@@ -83,12 +87,19 @@ impl Cache {
             .join(format!("{}.json", &hex[2..]))
     }
 
-    /// A fresh, empty staging dir for one execution of `task`.
+    /// The lock file an execution of `task` holds while it runs.
+    pub fn task_lock_path(&self, task: &TaskId) -> PathBuf {
+        self.root
+            .join("locks")
+            .join(format!("{}.lock", escape_id(task)))
+    }
+
+    /// A fresh, empty staging dir for one execution of `task`. One per task,
+    /// not per process: executions of a task never overlap (the caller holds
+    /// the cache lock or the task lock), and pids are not unique across the
+    /// nodes of a cluster.
     pub fn staging_dir(&self, task: &TaskId) -> anyhow::Result<PathBuf> {
-        let d = self
-            .root
-            .join("tmp")
-            .join(format!("{}.{}", escape_id(task), std::process::id()));
+        let d = self.root.join("tmp").join(escape_id(task));
         if d.exists() {
             std::fs::remove_dir_all(&d).with_context(|| format!("cannot clear {}", d.display()))?;
         }
@@ -107,12 +118,20 @@ impl Cache {
     }
 
     /// Removes leftovers of killed runs. Only call while holding the lock.
+    /// The staging dir of a task whose lock exists is kept: a cluster job
+    /// started by an earlier (killed) driver may still be using it; taking
+    /// the lock later breaks it if stale, and the new staging dir replaces it.
     pub fn clear_tmp(&self) -> anyhow::Result<()> {
         let tmp = self.root.join("tmp");
         for e in
             std::fs::read_dir(&tmp).with_context(|| format!("cannot list {}", tmp.display()))?
         {
-            let p = e?.path();
+            let e = e?;
+            let task = unescape_id(&e.file_name().to_string_lossy());
+            if self.task_lock_path(&task).exists() {
+                continue;
+            }
+            let p = e.path();
             std::fs::remove_dir_all(&p)
                 .with_context(|| format!("cannot remove {}", p.display()))?;
         }
@@ -285,15 +304,18 @@ pub fn unescape_id(s: &str) -> TaskId {
 }
 
 /// Writes `bytes` to a temp file beside `path` and renames it into place, so
-/// a reader never sees a half-written file.
+/// a reader never sees a half-written file. The temp name carries the host
+/// as well as the pid: on a shared cache, processes on two nodes may have the
+/// same pid.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     if let Some(parent) = path.parent() {
         std::fs::create_dir_all(parent)
             .with_context(|| format!("cannot create {}", parent.display()))?;
     }
     let tmp = path.with_file_name(format!(
-        ".{}.tmp.{}",
+        ".{}.tmp.{}.{}",
         path.file_name().expect("file path").to_string_lossy(),
+        super::lock::hostname(),
         std::process::id()
     ));
     std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;

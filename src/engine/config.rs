@@ -53,8 +53,10 @@ pub struct StageDecl {
     pub line: usize,
 }
 
-/// `[executor]`: where tasks run. Only `local` exists so far; the SLURM
-/// fields are parsed and kept for the SLURM executor.
+/// `[executor]`: where tasks run (`local`, or `slurm`: see `engine::slurm`).
+/// `time_min` and `mem_mb` are the defaults for stages that declare none
+/// (applied to [`StageDecl::resources`] at load time); the other fields are
+/// the SLURM executor's (`sbatch` options, jobs in flight).
 #[derive(Clone, Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ExecutorConfig {
@@ -193,8 +195,8 @@ impl PipelineConfig {
                 after: st.after.iter().map(|s| s.get_ref().clone()).collect(),
                 resources: Resources {
                     threads: st.threads.unwrap_or(d.threads).max(1),
-                    mem_mb: st.mem_mb.unwrap_or(d.mem_mb),
-                    time_min: st.time_min.unwrap_or(d.time_min),
+                    mem_mb: st.mem_mb.or(raw.executor.mem_mb).unwrap_or(d.mem_mb),
+                    time_min: st.time_min.or(raw.executor.time_min).unwrap_or(d.time_min),
                     gpus: st.gpus.unwrap_or(d.gpus),
                 },
                 params: st.params.clone(),
@@ -459,6 +461,20 @@ params = { depth = 250 }
                 .collect::<Vec<_>>(),
             ["a", "b"]
         );
+    }
+
+    #[test]
+    fn executor_time_and_memory_are_defaults_for_stages_that_declare_none() {
+        let text = BASE.replace(
+            "[stages.a]\nkind = \"command\"\nthreads = 2",
+            "[executor]\nkind = \"slurm\"\nmem_mb = 4000\ntime_min = 30\n\n[stages.a]\nkind = \"command\"\nthreads = 2\nmem_mb = 500",
+        );
+        let c = parse(&text).unwrap();
+        assert_eq!(c.executor.kind, ExecutorKind::Slurm);
+        let a = c.stage("a").unwrap().resources;
+        assert_eq!((a.mem_mb, a.time_min), (500, 30));
+        let b = c.stage("b").unwrap().resources;
+        assert_eq!((b.mem_mb, b.time_min, b.threads), (4000, 30, 1));
     }
 
     #[test]

@@ -1,6 +1,6 @@
 //! Executing one task and committing it to the cache: the standalone unit
 //! both the local executor (in-process) and `scaredc exec-task` (a SLURM job)
-//! run.
+//! run, holding the task's lock.
 //!
 //! Order of effects, for crash safety: the action writes into a private
 //! staging dir; its files are hashed and moved into `cache/objects`; the
@@ -31,6 +31,22 @@ pub fn execute_and_commit(
     upstream: &Upstream,
 ) -> anyhow::Result<()> {
     let cache = &session.cache;
+    // Another execution of this key (a cluster job the driver never
+    // journaled, say) may have committed it while this one waited for the
+    // task lock. (A record whose objects were removed as damaged is redone.)
+    if let Some(rec) = cache.read_action(&key.hash())?
+        && rec
+            .manifest
+            .values()
+            .all(|f| ContentHash::from_hex(&f.hash).is_some_and(|h| cache.object_path(&h).exists()))
+    {
+        tracing::info!(
+            "task {}: key {} is already committed",
+            spec.id,
+            rec.key_hash.short()
+        );
+        return Ok(());
+    }
     let staging = cache.staging_dir(&spec.id)?;
     let manifests: BTreeMap<_, _> = upstream
         .iter()

@@ -2,11 +2,14 @@
 //! decides what runs when; an executor only runs a task to completion and
 //! commits it (through [`super::exec::execute_and_commit`], directly or in a
 //! `scaredc exec-task` process). Executors never compute hashes or decide
-//! hits: the driver reads the committed result back from the cache.
+//! hits: the driver reads the committed result back from the cache. Every
+//! execution holds its task's lock (`slurm::TaskLock`). The SLURM executor
+//! is in [`super::slurm`].
 
 use super::hash::ContentHash;
 use super::key::TaskKey;
 use super::session::{Session, Upstream};
+use super::slurm::TaskLock;
 use super::task::{Resources, TaskSpec};
 
 /// One task to run, with the key the driver computed for it.
@@ -44,6 +47,8 @@ impl Executor for LocalExecutor<'_> {
     }
 
     fn execute(&self, job: &Job<'_>) -> anyhow::Result<()> {
+        // A SLURM job of an earlier, killed driver may still run this task.
+        let _lock = TaskLock::acquire(&self.session.cache, &job.spec.id)?;
         super::exec::execute_and_commit(self.session, job.spec, job.key, job.upstream)
     }
 }

@@ -80,7 +80,8 @@ impl Drop for DirLock {
     }
 }
 
-fn pid_alive(pid: i32) -> bool {
+/// Whether a process with this pid exists on this host.
+pub(crate) fn pid_alive(pid: i32) -> bool {
     // SAFETY: kill with signal 0 only checks whether the process exists.
     let r = unsafe { libc::kill(pid, 0) };
     r == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)

@@ -4,7 +4,8 @@
 //! (`pipeline.toml`), [`graph`], [`hash`] and [`key`] (what a result depends
 //! on), [`cache`] and [`outtree`] (where results live), [`session`] (hit or
 //! miss, and why), [`exec`], [`executor`] and [`scheduler`] (running misses),
-//! [`provenance`], [`lock`], [`tools`], [`maintenance`] (gc, verify, clean).
+//! [`slurm`] (the cluster executor), [`provenance`], [`lock`], [`tools`],
+//! [`maintenance`] (gc, verify, clean).
 pub mod cache;
 pub mod config;
 pub mod exec;
@@ -18,5 +19,6 @@ pub mod outtree;
 pub mod provenance;
 pub mod scheduler;
 pub mod session;
+pub mod slurm;
 pub mod task;
 pub mod tools;

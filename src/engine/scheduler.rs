@@ -91,6 +91,11 @@ pub fn run(
     session.cache.clear_tmp()?;
     session.cache.add_root(session.out.root())?;
     session.prehash_inputs();
+    // Saved now, not only at the end: `exec-task` processes (cluster jobs)
+    // load it and so need not re-read every input to recompute their keys.
+    if let Err(e) = session.stat.save() {
+        tracing::warn!("cannot save the stat cache: {e}");
+    }
     let tasks = session.graph.tasks();
     let n = tasks.len();
     let bars = Progress::new(session, opts.progress);

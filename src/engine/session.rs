@@ -294,6 +294,7 @@ impl Session {
     /// `exec-task`: recompute the key of one task from its dependencies'
     /// materialised results, check it is the one the driver computed, run
     /// the task and commit it to the cache (the driver materialises it).
+    /// The caller holds the task's lock.
     pub fn exec_task(&self, id: &TaskId, expected: ContentHash) -> anyhow::Result<()> {
         let i = self
             .graph

@@ -89,9 +89,18 @@ impl StageKind for ColmapStage {
                 }),
                 Err(e) => PlanFailure::action(anyhow::anyhow!("{e:#}")),
             };
-            let mut t = ctx.task(decl, self.version(), Some(seq), params_json(&params)?, action);
+            let mut t = ctx.task(
+                decl,
+                self.version(),
+                Some(seq),
+                params_json(&params)?,
+                action,
+            );
             if let Ok(l) = &located {
-                t.inputs = vec![rel(root, &l.files.left_image), rel(root, &l.files.calibration)];
+                t.inputs = vec![
+                    rel(root, &l.files.left_image),
+                    rel(root, &l.files.calibration),
+                ];
                 t.inputs.sort();
             }
             t.deps = vec![frames_task];
@@ -118,7 +127,12 @@ impl Action for ColmapAction {
         let frames: Vec<(FrameIndex, PathBuf)> = list
             .frames
             .iter()
-            .map(|f| Ok((*f, ctx.upstream_file(&self.frames_task, &left_frame(&self.seq, *f))?)))
+            .map(|f| {
+                Ok((
+                    *f,
+                    ctx.upstream_file(&self.frames_task, &left_frame(&self.seq, *f))?,
+                ))
+            })
             .collect::<anyhow::Result<_>>()?;
         let program = Path::new("colmap");
         let version = ColmapVersion::probe(program)?;
@@ -141,7 +155,12 @@ impl Action for ColmapAction {
             }
         }
         let counts = feature_counts_from_log(&extractor_log);
-        let chosen = select_model(&ws.sparse_dir(), &linked, &counts, self.params.min_registered)?;
+        let chosen = select_model(
+            &ws.sparse_dir(),
+            &linked,
+            &counts,
+            self.params.min_registered,
+        )?;
         let out_model = ctx.out_dir().join(model_dir(&self.seq));
         std::fs::create_dir_all(&out_model)?;
         for f in MODEL_FILES {

@@ -62,7 +62,13 @@ impl StageKind for FramesStage {
         for seq in ctx.sequences() {
             let params: FramesParams = ctx.params(decl, Some(seq))?;
             let task = |action: Arc<dyn Action>| -> anyhow::Result<TaskSpec> {
-                let mut t = ctx.task(decl, self.version(), Some(seq), params_json(&params)?, action);
+                let mut t = ctx.task(
+                    decl,
+                    self.version(),
+                    Some(seq),
+                    params_json(&params)?,
+                    action,
+                );
                 t.tools = vec!["ffmpeg".to_string()];
                 Ok(t)
             };
@@ -115,11 +121,19 @@ impl Action for FramesAction {
     fn run(&self, ctx: &mut TaskContext) -> anyhow::Result<()> {
         let (width, height) = image::image_dimensions(ctx.input_path(&self.left_image))
             .with_context(|| format!("reading the size of {}", self.left_image))?;
-        let mut list = FrameList { width, height, frames: Vec::new() };
+        let mut list = FrameList {
+            width,
+            height,
+            frames: Vec::new(),
+        };
         if let Some(video_rel) = &self.video {
             let video = ctx.input_path(video_rel);
             let info = probe_video(&video)?;
-            let source = match self.frame_data.as_ref().context("a video needs frame_data")? {
+            let source = match self
+                .frame_data
+                .as_ref()
+                .context("a video needs frame_data")?
+            {
                 Source::Dir(d) => FrameDataSource::Dir(ctx.input_path(d)),
                 Source::Tar(t) => FrameDataSource::Tar(ctx.input_path(t)),
             };
@@ -146,7 +160,12 @@ impl Action for FramesAction {
                 for dir in [&left, &right] {
                     let p = frame_png_path(dir, *f);
                     if !p.is_file() {
-                        anyhow::bail!("{}: ffmpeg wrote no frame {} ({})", video.display(), f, p.display());
+                        anyhow::bail!(
+                            "{}: ffmpeg wrote no frame {} ({})",
+                            video.display(),
+                            f,
+                            p.display()
+                        );
                     }
                 }
             }

@@ -6,11 +6,11 @@
 //! stages it comes after through [`PlanContext`]. To add a kind, implement
 //! [`StageKind`] and add one line to [`registry`].
 
-pub mod sequence;
+pub mod colmap;
 pub mod command;
 pub mod frames;
-pub mod colmap;
 pub mod scale;
+pub mod sequence;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -49,7 +49,9 @@ pub trait StageKind: Send + Sync {
 
 /// Every stage kind scaredc knows. Adding a kind is one line here.
 pub fn registry() -> Vec<Box<dyn StageKind>> {
-    vec![Box::new(command::CommandStage), Box::new(frames::FramesStage),
+    vec![
+        Box::new(command::CommandStage),
+        Box::new(frames::FramesStage),
         Box::new(colmap::ColmapStage),
         Box::new(scale::ScaleStage),
     ]

@@ -71,7 +71,13 @@ impl StageKind for ScaleStage {
                 }),
                 Err(e) => PlanFailure::action(anyhow::anyhow!("{e:#}")),
             };
-            let mut t = ctx.task(decl, self.version(), Some(seq), params_json(&params)?, action);
+            let mut t = ctx.task(
+                decl,
+                self.version(),
+                Some(seq),
+                params_json(&params)?,
+                action,
+            );
             if let Ok(l) = &located {
                 t.inputs = vec![rel(root, &l.files.left_depth)];
             }
@@ -93,7 +99,10 @@ impl Action for ScaleAction {
     fn run(&self, ctx: &mut TaskContext) -> anyhow::Result<()> {
         let registration: Registration =
             read_json(&ctx.upstream_file(&self.colmap_task, &registration_json(&self.seq))?)?;
-        let cameras = ctx.upstream_file(&self.colmap_task, &format!("{}/cameras.bin", model_dir(&self.seq)))?;
+        let cameras = ctx.upstream_file(
+            &self.colmap_task,
+            &format!("{}/cameras.bin", model_dir(&self.seq)),
+        )?;
         let dir = cameras.parent().context("model directory")?;
         let model = Model::read_binary(dir)?;
         let depth_path = ctx.input_path(&self.depth);
@@ -110,10 +119,14 @@ impl Action for ScaleAction {
                 None => anyhow::bail!("{}: unexpected image {:?}", dir.display(), image.name),
             }
         }
-        let keyframe = keyframe.with_context(|| format!("{}: the keyframe is not in the model", dir.display()))?;
+        let keyframe = keyframe
+            .with_context(|| format!("{}: the keyframe is not in the model", dir.display()))?;
         let registered: Vec<FrameIndex> = frames.keys().copied().collect();
         if registered != registration.registered {
-            anyhow::bail!("{}: the model's frames disagree with registration.json", dir.display());
+            anyhow::bail!(
+                "{}: the model's frames disagree with registration.json",
+                dir.display()
+            );
         }
         let recovery = match recover_scale(&model, keyframe, &depth, &self.params) {
             Ok(r) => r,
@@ -123,13 +136,27 @@ impl Action for ScaleAction {
                 if let Some(d) = e.diagnostics() {
                     tracing::warn!("{}: scale refused: {}", self.seq, serde_json::to_string(d)?);
                 }
-                return Err(e).with_context(|| format!("scale recovery for {} ({})", self.seq, depth_path.display()));
+                return Err(e).with_context(|| {
+                    format!("scale recovery for {} ({})", self.seq, depth_path.display())
+                });
             }
         };
-        let poses = MetricPoses::from_unscaled(&keyframe.cam_from_world(), &frames, recovery.scale, recovery.intrinsics);
+        let poses = MetricPoses::from_unscaled(
+            &keyframe.cam_from_world(),
+            &frames,
+            recovery.scale,
+            recovery.intrinsics,
+        );
         let poses_path = ctx.out_dir().join(poses_json(&self.seq));
         std::fs::create_dir_all(poses_path.parent().context("poses dir")?)?;
         poses.write_json(&poses_path)?;
-        write_json(ctx, &scale_json(&self.seq), &ScaleRecord { scale: recovery.scale, diagnostics: recovery.diagnostics })
+        write_json(
+            ctx,
+            &scale_json(&self.seq),
+            &ScaleRecord {
+                scale: recovery.scale,
+                diagnostics: recovery.diagnostics,
+            },
+        )
     }
 }

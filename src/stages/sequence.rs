@@ -87,7 +87,11 @@ pub fn params_json<T: Serialize>(p: &T) -> anyhow::Result<serde_json::Value> {
 }
 
 /// Writes JSON with sorted keys and a trailing newline into the staging dir.
-pub fn write_json<T: Serialize>(ctx: &TaskContext, rel_path: &str, value: &T) -> anyhow::Result<()> {
+pub fn write_json<T: Serialize>(
+    ctx: &TaskContext,
+    rel_path: &str,
+    value: &T,
+) -> anyhow::Result<()> {
     use anyhow::Context;
     let path = ctx.out_dir().join(rel_path);
     if let Some(parent) = path.parent() {
@@ -103,6 +107,7 @@ pub fn write_json<T: Serialize>(ctx: &TaskContext, rel_path: &str, value: &T) ->
 /// Reads JSON written by an upstream task.
 pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<T> {
     use anyhow::Context;
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
 }

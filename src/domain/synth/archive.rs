@@ -18,12 +18,17 @@ pub fn write_tar_gz(dir: &Path, out: &Path) -> anyhow::Result<()> {
         .collect::<Result<_, _>>()
         .with_context(|| format!("cannot list {}", dir.display()))?;
     names.sort();
-    let file = std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let gz = flate2::write::GzEncoder::new(std::io::BufWriter::new(file), flate2::Compression::default());
+    let file =
+        std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let gz = flate2::write::GzEncoder::new(
+        std::io::BufWriter::new(file),
+        flate2::Compression::default(),
+    );
     let mut tar = tar::Builder::new(gz);
     for name in names {
         let path = dir.join(&name);
-        let data = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
+        let data =
+            std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
         let mut header = tar::Header::new_gnu();
         header.set_size(data.len() as u64);
         header.set_mode(0o644);
@@ -34,8 +39,12 @@ pub fn write_tar_gz(dir: &Path, out: &Path) -> anyhow::Result<()> {
         tar.append_data(&mut header, &name, data.as_slice())
             .with_context(|| format!("cannot add {} to {}", path.display(), out.display()))?;
     }
-    let gz = tar.into_inner().with_context(|| format!("cannot finish {}", out.display()))?;
-    let mut w = gz.finish().with_context(|| format!("cannot finish {}", out.display()))?;
+    let gz = tar
+        .into_inner()
+        .with_context(|| format!("cannot finish {}", out.display()))?;
+    let mut w = gz
+        .finish()
+        .with_context(|| format!("cannot finish {}", out.display()))?;
     std::io::Write::flush(&mut w).with_context(|| format!("cannot write {}", out.display()))?;
     Ok(())
 }
@@ -52,18 +61,29 @@ mod tests {
         let files = dir.path().join("frame_data");
         std::fs::create_dir(&files).unwrap();
         for i in [2u32, 0, 1] {
-            std::fs::write(files.join(PerFrameKind::FrameData.file_name(FrameIndex(i))), format!("{{\"i\": {i}}}")).unwrap();
+            std::fs::write(
+                files.join(PerFrameKind::FrameData.file_name(FrameIndex(i))),
+                format!("{{\"i\": {i}}}"),
+            )
+            .unwrap();
         }
         let (a, b) = (dir.path().join("a.tar.gz"), dir.path().join("b.tar.gz"));
         write_tar_gz(&files, &a).unwrap();
         // File times must not leak into the archive.
         let old = std::time::SystemTime::UNIX_EPOCH + std::time::Duration::from_secs(1_000_000);
         for e in std::fs::read_dir(&files).unwrap() {
-            std::fs::File::options().write(true).open(e.unwrap().path()).unwrap().set_modified(old).unwrap();
+            std::fs::File::options()
+                .write(true)
+                .open(e.unwrap().path())
+                .unwrap()
+                .set_modified(old)
+                .unwrap();
         }
         write_tar_gz(&files, &b).unwrap();
         assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
-        let idx = FrameDataSource::Tar(a).indices(PerFrameKind::FrameData).unwrap();
+        let idx = FrameDataSource::Tar(a)
+            .indices(PerFrameKind::FrameData)
+            .unwrap();
         assert_eq!(idx, vec![FrameIndex(0), FrameIndex(1), FrameIndex(2)]);
     }
 }

@@ -61,7 +61,9 @@ pub mod trajectory;
 use crate::domain::geometry::{Rigid3, StereoCalibration, camera_centre};
 use crate::domain::opencv_yaml::write_calibration;
 use crate::domain::raster_io::{write_depth_exr, write_rgb_png, write_xyz_tiff};
-use crate::domain::scared::{FrameData, PerFrameKind, write_frame_data, write_scene_points_stacked};
+use crate::domain::scared::{
+    FrameData, PerFrameKind, write_frame_data, write_scene_points_stacked,
+};
 use crate::domain::types::{DepthMap, FrameIndex, Grid, RgbImage, SequenceId, XyzImage};
 use crate::domain::video::{encode_stacked_video, frame_png_path};
 use anyhow::{Context, bail, ensure};
@@ -122,15 +124,33 @@ impl SynthConfig {
         let mut sorted = self.datasets.clone();
         sorted.sort();
         sorted.dedup();
-        ensure!(sorted.len() == self.datasets.len(), "synth config lists a dataset twice: {:?}", self.datasets);
+        ensure!(
+            sorted.len() == self.datasets.len(),
+            "synth config lists a dataset twice: {:?}",
+            self.datasets
+        );
         for &d in &self.datasets {
             calibrations::scared_calibration(d)?;
         }
-        ensure!(self.keyframes >= 1, "synth config needs at least one keyframe per dataset");
-        ensure!(self.frames >= 2, "synth config needs at least 2 frames per sequence, not {}", self.frames);
-        ensure!(self.scale > 0.0 && self.scale <= 1.0, "synth scale must be in (0, 1], not {}", self.scale);
+        ensure!(
+            self.keyframes >= 1,
+            "synth config needs at least one keyframe per dataset"
+        );
+        ensure!(
+            self.frames >= 2,
+            "synth config needs at least 2 frames per sequence, not {}",
+            self.frames
+        );
+        ensure!(
+            self.scale > 0.0 && self.scale <= 1.0,
+            "synth scale must be in (0, 1], not {}",
+            self.scale
+        );
         ensure!(self.fps > 0, "synth fps must be positive");
-        ensure!(self.noise_sigma >= 0.0, "synth noise_sigma must not be negative");
+        ensure!(
+            self.noise_sigma >= 0.0,
+            "synth noise_sigma must not be negative"
+        );
         Ok(())
     }
 
@@ -138,7 +158,10 @@ impl SynthConfig {
     pub fn sequences(&self) -> Vec<SequenceId> {
         let mut datasets = self.datasets.clone();
         datasets.sort();
-        datasets.iter().flat_map(|&d| (1..=self.keyframes).map(move |k| SequenceId::new(d, k))).collect()
+        datasets
+            .iter()
+            .flat_map(|&d| (1..=self.keyframes).map(move |k| SequenceId::new(d, k)))
+            .collect()
     }
 
     /// The rendered stereo calibration of `dataset`.
@@ -175,27 +198,40 @@ pub struct SequenceSummary {
 
 /// Path of the true depth of `frame` of `seq` under `ground_truth_root`.
 pub fn true_depth_path(ground_truth_root: &Path, seq: SequenceId, frame: FrameIndex) -> PathBuf {
-    ground_truth_root.join(seq.rel_dir()).join(DEPTH_DIR).join(format!("depth{}.exr", frame.padded()))
+    ground_truth_root
+        .join(seq.rel_dir())
+        .join(DEPTH_DIR)
+        .join(format!("depth{}.exr", frame.padded()))
 }
 
 /// Path of the true (hole-free) depth of the keyframe's left camera.
 pub fn true_keyframe_depth_path(ground_truth_root: &Path, seq: SequenceId) -> PathBuf {
-    ground_truth_root.join(seq.rel_dir()).join(DEPTH_DIR).join("keyframe.exr")
+    ground_truth_root
+        .join(seq.rel_dir())
+        .join(DEPTH_DIR)
+        .join("keyframe.exr")
 }
 
 /// True frame_from_kf (left cameras, mm) of every frame of `seq`: what a
 /// perfect pose correction recovers.
-pub fn read_ground_truth_poses(ground_truth_root: &Path, seq: SequenceId) -> anyhow::Result<BTreeMap<FrameIndex, Rigid3>> {
+pub fn read_ground_truth_poses(
+    ground_truth_root: &Path,
+    seq: SequenceId,
+) -> anyhow::Result<BTreeMap<FrameIndex, Rigid3>> {
     let path = ground_truth_root.join(seq.rel_dir()).join(POSES_FILE);
-    let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
-    let poses: PosesFile = serde_json::from_str(&text).with_context(|| format!("invalid ground truth {}", path.display()))?;
-    let kf = rigid_from_rows(&poses.keyframe).with_context(|| format!("{}: keyframe pose", path.display()))?;
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    let poses: PosesFile = serde_json::from_str(&text)
+        .with_context(|| format!("invalid ground truth {}", path.display()))?;
+    let kf = rigid_from_rows(&poses.keyframe)
+        .with_context(|| format!("{}: keyframe pose", path.display()))?;
     let kf_from_world_inv = kf.inverse();
     poses
         .frames
         .iter()
         .map(|f| {
-            let c = rigid_from_rows(&f.cam_from_world).with_context(|| format!("{}: frame {}", path.display(), f.frame))?;
+            let c = rigid_from_rows(&f.cam_from_world)
+                .with_context(|| format!("{}: frame {}", path.display(), f.frame))?;
             Ok((f.frame, c * kf_from_world_inv))
         })
         .collect()
@@ -259,30 +295,50 @@ fn create_dir(path: &Path) -> anyhow::Result<()> {
 fn staging_dir(target: &Path) -> anyhow::Result<tempfile::TempDir> {
     if target.exists() {
         let empty = target.is_dir()
-            && std::fs::read_dir(target).with_context(|| format!("cannot list {}", target.display()))?.next().is_none();
-        ensure!(empty, "{} already exists and is not an empty directory", target.display());
+            && std::fs::read_dir(target)
+                .with_context(|| format!("cannot list {}", target.display()))?
+                .next()
+                .is_none();
+        ensure!(
+            empty,
+            "{} already exists and is not an empty directory",
+            target.display()
+        );
     }
     let parent = match target.parent() {
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),
     };
     create_dir(parent)?;
-    let name = target.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = target
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     tempfile::Builder::new()
         .prefix(&format!(".{name}.partial-"))
         .tempdir_in(parent)
-        .with_context(|| format!("cannot create a temporary directory in {}", parent.display()))
+        .with_context(|| {
+            format!(
+                "cannot create a temporary directory in {}",
+                parent.display()
+            )
+        })
 }
 
 fn publish(staged: tempfile::TempDir, target: &Path) -> anyhow::Result<()> {
     let path = staged.keep();
     // rename(2) replaces an empty directory.
-    std::fs::rename(&path, target).with_context(|| format!("cannot move {} to {}", path.display(), target.display()))
+    std::fs::rename(&path, target)
+        .with_context(|| format!("cannot move {} to {}", path.display(), target.display()))
 }
 
 /// Writes a synthetic SCARED dataset to `dataset_root` and its ground truth to
 /// `ground_truth_root` (each must not exist, or be empty).
-pub fn generate(cfg: &SynthConfig, dataset_root: &Path, ground_truth_root: &Path) -> anyhow::Result<SynthSummary> {
+pub fn generate(
+    cfg: &SynthConfig,
+    dataset_root: &Path,
+    ground_truth_root: &Path,
+) -> anyhow::Result<SynthSummary> {
     cfg.validate()?;
     let data_stage = staging_dir(dataset_root)?;
     let gt_stage = staging_dir(ground_truth_root)?;
@@ -333,10 +389,20 @@ impl Rig {
 
     /// Renders both eyes with the left camera at `cam_from_world`, lit from
     /// the endoscope tip (midway between the two camera centres).
-    fn render(&self, scene: &Scene, cam_from_world: &Rigid3, noise_key: u64, noise_sigma: f64) -> [View; 2] {
+    fn render(
+        &self,
+        scene: &Scene,
+        cam_from_world: &Rigid3,
+        noise_key: u64,
+        noise_sigma: f64,
+    ) -> [View; 2] {
         let right_from_world = self.calibration.right_from_left * *cam_from_world;
         let light = 0.5 * (camera_centre(cam_from_world) + camera_centre(&right_from_world));
-        let shading = |eye: u64| Shading { light, noise_key: derive(noise_key, &[eye]), noise_sigma };
+        let shading = |eye: u64| Shading {
+            light,
+            noise_key: derive(noise_key, &[eye]),
+            noise_sigma,
+        };
         let (l, r) = rayon::join(
             || render::render(scene, &self.left, cam_from_world, &shading(0)),
             || render::render(scene, &self.right, &right_from_world, &shading(1)),
@@ -351,7 +417,10 @@ fn stacked(left: &RgbImage, right: &RgbImage) -> RgbImage {
 }
 
 fn depth_range(d: &DepthMap) -> (f32, f32) {
-    d.data.iter().filter(|&&z| z > 0.0).fold((f32::MAX, f32::MIN), |(lo, hi), &z| (lo.min(z), hi.max(z)))
+    d.data
+        .iter()
+        .filter(|&&z| z > 0.0)
+        .fold((f32::MAX, f32::MIN), |(lo, hi), &z| (lo.min(z), hi.max(z)))
 }
 
 /// What one frame contributes to the summary.
@@ -360,17 +429,37 @@ struct FrameResult {
     drift: FrameDrift,
 }
 
-fn generate_sequence(cfg: &SynthConfig, seq: SequenceId, data_root: &Path, gt_root: &Path) -> anyhow::Result<SequenceSummary> {
+fn generate_sequence(
+    cfg: &SynthConfig,
+    seq: SequenceId,
+    data_root: &Path,
+    gt_root: &Path,
+) -> anyhow::Result<SequenceSummary> {
     let (seq_dir, gt_dir) = (data_root.join(seq.rel_dir()), gt_root.join(seq.rel_dir()));
     let rig = Rig::new(cfg.calibration(seq.dataset)?);
-    let stream = |purpose: u64| SplitMix64::new(derive(cfg.seed, &[seq.dataset as u64, seq.keyframe as u64, purpose]));
-    let noise_key = |slot: u64| derive(cfg.seed, &[seq.dataset as u64, seq.keyframe as u64, STREAM_NOISE, slot]);
+    let stream = |purpose: u64| {
+        SplitMix64::new(derive(
+            cfg.seed,
+            &[seq.dataset as u64, seq.keyframe as u64, purpose],
+        ))
+    };
+    let noise_key = |slot: u64| {
+        derive(
+            cfg.seed,
+            &[seq.dataset as u64, seq.keyframe as u64, STREAM_NOISE, slot],
+        )
+    };
     let scene = Scene::random(&mut stream(STREAM_SCENE));
-    let traj = trajectory::random_trajectory(&mut stream(STREAM_TRAJECTORY), cfg.frames, &cfg.motion);
+    let traj =
+        trajectory::random_trajectory(&mut stream(STREAM_TRAJECTORY), cfg.frames, &cfg.motion);
     let errors = trajectory::kinematic_errors(&mut stream(STREAM_DRIFT), cfg.frames, &cfg.drift);
     let data_dir = seq_dir.join("data");
-    let (fd_dir, sp_dir, frames_dir, depth_dir) =
-        (data_dir.join("frame_data"), data_dir.join("scene_points"), data_dir.join(".frames"), gt_dir.join(DEPTH_DIR));
+    let (fd_dir, sp_dir, frames_dir, depth_dir) = (
+        data_dir.join("frame_data"),
+        data_dir.join("scene_points"),
+        data_dir.join(".frames"),
+        gt_dir.join(DEPTH_DIR),
+    );
     for d in [&fd_dir, &sp_dir, &frames_dir, &depth_dir] {
         create_dir(d)?;
     }
@@ -386,7 +475,10 @@ fn generate_sequence(cfg: &SynthConfig, seq: SequenceId, data_root: &Path, gt_ro
         &rig.calibration.right_from_left,
         &mut stream(STREAM_HOLES),
     );
-    write_calibration(&seq_dir.join("endoscope_calibration.yaml"), &rig.calibration)?;
+    write_calibration(
+        &seq_dir.join("endoscope_calibration.yaml"),
+        &rig.calibration,
+    )?;
     write_rgb_png(&seq_dir.join("Left_Image.png"), &kf_views[0].rgb)?;
     write_rgb_png(&seq_dir.join("Right_Image.png"), &kf_views[1].rgb)?;
     write_xyz_tiff(&seq_dir.join("left_depth_map.tiff"), &kf_left)?;
@@ -404,7 +496,10 @@ fn generate_sequence(cfg: &SynthConfig, seq: SequenceId, data_root: &Path, gt_ro
             let index = FrameIndex(i);
             let truth = traj.frames_cam_from_world[i as usize];
             let views = rig.render(&scene, &truth, noise_key(i as u64), cfg.noise_sigma);
-            write_rgb_png(&frame_png_path(&frames_dir, index), &stacked(&views[0].rgb, &views[1].rgb))?;
+            write_rgb_png(
+                &frame_png_path(&frames_dir, index),
+                &stacked(&views[0].rgb, &views[1].rgb),
+            )?;
             write_depth_exr(&true_depth_path(gt_root, seq, index), &views[0].depth)?;
             let error = errors[i as usize];
             let kinematic_frame_from_kf = error * truth * kf.inverse();
@@ -415,8 +510,16 @@ fn generate_sequence(cfg: &SynthConfig, seq: SequenceId, data_root: &Path, gt_ro
             };
             write_frame_data(&fd_dir.join(PerFrameKind::FrameData.file_name(index)), &fd)?;
             let left_points: XyzImage = splat::splat(&kf_left, &kinematic_frame_from_kf, &rig.left);
-            let right_points = splat::splat(&kf_right, &(right_from_left * kinematic_frame_from_kf * left_from_right), &rig.right);
-            write_scene_points_stacked(&sp_dir.join(PerFrameKind::ScenePoints.file_name(index)), &left_points, &right_points)?;
+            let right_points = splat::splat(
+                &kf_right,
+                &(right_from_left * kinematic_frame_from_kf * left_from_right),
+                &rig.right,
+            );
+            write_scene_points_stacked(
+                &sp_dir.join(PerFrameKind::ScenePoints.file_name(index)),
+                &left_points,
+                &right_points,
+            )?;
             Ok(FrameResult {
                 depth: depth_range(&views[0].depth),
                 drift: FrameDrift {
@@ -431,15 +534,22 @@ fn generate_sequence(cfg: &SynthConfig, seq: SequenceId, data_root: &Path, gt_ro
 
     let video = data_dir.join("rgb.mp4");
     let mut encode = encode_stacked_video(&frames_dir, &video, cfg.fps);
-    let out = encode.output().with_context(|| format!("cannot run {encode:?}"))?;
+    let out = encode
+        .output()
+        .with_context(|| format!("cannot run {encode:?}"))?;
     if !out.status.success() {
-        bail!("{encode:?} failed: {}", String::from_utf8_lossy(&out.stderr).trim());
+        bail!(
+            "{encode:?} failed: {}",
+            String::from_utf8_lossy(&out.stderr).trim()
+        );
     }
-    std::fs::remove_dir_all(&frames_dir).with_context(|| format!("cannot remove {}", frames_dir.display()))?;
+    std::fs::remove_dir_all(&frames_dir)
+        .with_context(|| format!("cannot remove {}", frames_dir.display()))?;
     if !cfg.unpacked {
         for dir in [&fd_dir, &sp_dir] {
             archive::write_tar_gz(dir, &dir.with_extension("tar.gz"))?;
-            std::fs::remove_dir_all(dir).with_context(|| format!("cannot remove {}", dir.display()))?;
+            std::fs::remove_dir_all(dir)
+                .with_context(|| format!("cannot remove {}", dir.display()))?;
         }
     }
 
@@ -449,7 +559,10 @@ fn generate_sequence(cfg: &SynthConfig, seq: SequenceId, data_root: &Path, gt_ro
             .frames_cam_from_world
             .iter()
             .enumerate()
-            .map(|(i, c)| FramePose { frame: FrameIndex(i as u32), cam_from_world: rows(c) })
+            .map(|(i, c)| FramePose {
+                frame: FrameIndex(i as u32),
+                cam_from_world: rows(c),
+            })
             .collect(),
     };
     write_json(&gt_dir.join(POSES_FILE), &poses)?;
@@ -457,10 +570,24 @@ fn generate_sequence(cfg: &SynthConfig, seq: SequenceId, data_root: &Path, gt_ro
     for f in &frames {
         (lo, hi) = (lo.min(f.depth.0), hi.max(f.depth.1));
     }
-    let max_drift_mm = frames.iter().map(|f| f.drift.translation_mm).fold(0.0, f64::max);
-    let max_drift_deg = frames.iter().map(|f| f.drift.rotation_deg).fold(0.0, f64::max);
-    write_json(&gt_dir.join(DRIFT_FILE), &DriftFile { frames: frames.into_iter().map(|f| f.drift).collect() })?;
-    let (first, last) = (traj.frames_cam_from_world[0], traj.frames_cam_from_world[cfg.frames as usize - 1]);
+    let max_drift_mm = frames
+        .iter()
+        .map(|f| f.drift.translation_mm)
+        .fold(0.0, f64::max);
+    let max_drift_deg = frames
+        .iter()
+        .map(|f| f.drift.rotation_deg)
+        .fold(0.0, f64::max);
+    write_json(
+        &gt_dir.join(DRIFT_FILE),
+        &DriftFile {
+            frames: frames.into_iter().map(|f| f.drift).collect(),
+        },
+    )?;
+    let (first, last) = (
+        traj.frames_cam_from_world[0],
+        traj.frames_cam_from_world[cfg.frames as usize - 1],
+    );
     Ok(SequenceSummary {
         sequence: seq,
         frames: cfg.frames,
@@ -488,7 +615,14 @@ mod tests {
     use std::sync::OnceLock;
 
     fn tiny_config(seed: u64) -> SynthConfig {
-        SynthConfig { seed, datasets: vec![8], keyframes: 1, frames: 5, scale: 0.125, ..SynthConfig::default() }
+        SynthConfig {
+            seed,
+            datasets: vec![8],
+            keyframes: 1,
+            frames: 5,
+            scale: 0.125,
+            ..SynthConfig::default()
+        }
     }
 
     struct Generated {
@@ -502,7 +636,12 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let (data, truth) = (dir.path().join("scared"), dir.path().join("truth"));
         let summary = generate(cfg, &data, &truth).unwrap();
-        Generated { _dir: dir, data, truth, summary }
+        Generated {
+            _dir: dir,
+            data,
+            truth,
+            summary,
+        }
     }
 
     /// One tiny dataset shared by the read-back tests.
@@ -511,11 +650,18 @@ mod tests {
         G.get_or_init(|| generate_tiny(&tiny_config(7)))
     }
 
-    const SEQ: SequenceId = SequenceId { dataset: 8, keyframe: 1 };
+    const SEQ: SequenceId = SequenceId {
+        dataset: 8,
+        keyframe: 1,
+    };
 
     fn run(mut c: std::process::Command) {
         let out = c.output().unwrap();
-        assert!(out.status.success(), "{c:?}: {}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{c:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
     }
 
     /// The decoded left video frames of `SEQ`.
@@ -528,7 +674,9 @@ mod tests {
         create_dir(&r).unwrap();
         run(extract_stereo_frames(video, &info, &l, &r));
         let n = g.summary.sequences[0].frames;
-        (0..n).map(|i| read_rgb_png(&frame_png_path(&l, FrameIndex(i))).unwrap()).collect()
+        (0..n)
+            .map(|i| read_rgb_png(&frame_png_path(&l, FrameIndex(i))).unwrap())
+            .collect()
     }
 
     fn grey(p: [u8; 3]) -> f64 {
@@ -543,16 +691,34 @@ mod tests {
         let (fx, fy) = (u - x, v - y);
         let (x, y) = (x as u32, y as u32);
         let g = |a, b| grey(*img.get(a, b));
-        Some((g(x, y) * (1.0 - fx) + g(x + 1, y) * fx) * (1.0 - fy) + (g(x, y + 1) * (1.0 - fx) + g(x + 1, y + 1) * fx) * fy)
+        Some(
+            (g(x, y) * (1.0 - fx) + g(x + 1, y) * fx) * (1.0 - fy)
+                + (g(x, y + 1) * (1.0 - fx) + g(x + 1, y + 1) * fx) * fy,
+        )
     }
 
     /// Mean absolute grey difference between the keyframe image at its valid
     /// depth pixels and `frame` where those points land under `frame_from_kf`.
-    fn photometric_error(kf: &RgbImage, kf_xyz: &XyzImage, frame: &RgbImage, frame_from_kf: &Rigid3, cam: &CameraModel) -> f64 {
+    fn photometric_error(
+        kf: &RgbImage,
+        kf_xyz: &XyzImage,
+        frame: &RgbImage,
+        frame_from_kf: &Rigid3,
+        cam: &CameraModel,
+    ) -> f64 {
         let (mut sum, mut n) = (0.0, 0usize);
-        for (i, p) in kf_xyz.data.iter().enumerate().filter(|(_, p)| xyz_is_valid(p)) {
-            let x = frame_from_kf.transform_point(&Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64));
-            if let Some(g) = cam.project(&x).and_then(|uv| bilinear_grey(frame, uv.x, uv.y)) {
+        for (i, p) in kf_xyz
+            .data
+            .iter()
+            .enumerate()
+            .filter(|(_, p)| xyz_is_valid(p))
+        {
+            let x =
+                frame_from_kf.transform_point(&Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+            if let Some(g) = cam
+                .project(&x)
+                .and_then(|uv| bilinear_grey(frame, uv.x, uv.y))
+            {
                 sum += (g - grey(kf.data[i])).abs();
                 n += 1;
             }
@@ -571,22 +737,41 @@ mod tests {
         let calib = read_calibration(&files.calibration, w, h).unwrap();
         let expected = cfg.calibration(8).unwrap();
         assert_eq!(calib.left, expected.left);
-        assert!((calib.right_from_left.to_matrix4() - expected.right_from_left.to_matrix4()).abs().max() < 1e-12);
+        assert!(
+            (calib.right_from_left.to_matrix4() - expected.right_from_left.to_matrix4())
+                .abs()
+                .max()
+                < 1e-12
+        );
         let kf_xyz = read_keyframe_depth(&files.left_depth).unwrap();
         let kf_img = read_rgb_png(&files.left_image).unwrap();
-        let kinematic = files.frame_data.as_ref().unwrap().read_all_frame_data(w, h).unwrap();
+        let kinematic = files
+            .frame_data
+            .as_ref()
+            .unwrap()
+            .read_all_frame_data(w, h)
+            .unwrap();
         let truth = read_ground_truth_poses(&g.truth, SEQ).unwrap();
         assert_eq!(kinematic.len(), 5);
-        assert_eq!(truth.keys().copied().collect::<Vec<_>>(), kinematic.iter().map(|(i, _)| *i).collect::<Vec<_>>());
+        assert_eq!(
+            truth.keys().copied().collect::<Vec<_>>(),
+            kinematic.iter().map(|(i, _)| *i).collect::<Vec<_>>()
+        );
         let frames = video_frames(g, &files);
         let cam = CameraModel::new(calib.left, calib.left_distortion);
         let sp = files.scene_points.as_ref().unwrap();
         let sp_dir = tempfile::tempdir().unwrap();
-        let scene_points = sp.materialize(PerFrameKind::ScenePoints, sp_dir.path()).unwrap();
-        let drift: DriftFile =
-            serde_json::from_str(&std::fs::read_to_string(g.truth.join(SEQ.rel_dir()).join(DRIFT_FILE)).unwrap()).unwrap();
+        let scene_points = sp
+            .materialize(PerFrameKind::ScenePoints, sp_dir.path())
+            .unwrap();
+        let drift: DriftFile = serde_json::from_str(
+            &std::fs::read_to_string(g.truth.join(SEQ.rel_dir()).join(DRIFT_FILE)).unwrap(),
+        )
+        .unwrap();
         let (mut true_photo, mut kin_photo, mut true_geo, mut kin_geo) = (0.0, 0.0, 0.0, 0.0);
-        for (((index, fd), (_, sp_path)), d) in kinematic.iter().zip(&scene_points).zip(&drift.frames) {
+        for (((index, fd), (_, sp_path)), d) in
+            kinematic.iter().zip(&scene_points).zip(&drift.frames)
+        {
             assert_eq!(fd.calibration.left, calib.left);
             let frame = &frames[index.0 as usize];
             let t = photometric_error(&kf_img, &kf_xyz, frame, &truth[index], &cam);
@@ -605,16 +790,28 @@ mod tests {
             let moved_true = splat::splat(&kf_xyz, &truth[index], &cam);
             let (original_left, _) = read_scene_points(sp_path).unwrap();
             let (tg, kg) = (depth_error(&moved_true), depth_error(&original_left));
-            println!("frame {index}: photometric error true {t:.2} kinematic {k:.2} (grey levels); depth error true {tg:.3} kinematic {kg:.3} mm");
+            println!(
+                "frame {index}: photometric error true {t:.2} kinematic {k:.2} (grey levels); depth error true {tg:.3} kinematic {kg:.3} mm"
+            );
             // Where the drift moves points by a few pixels (at 1/8 scale, 1 mm
             // at 85 mm is 1.5 px), it must show; early frames have little drift.
             if d.translation_mm > 1.0 {
-                assert!(t < 0.5 * k, "frame {index}: true pose error {t} not well below kinematic {k}");
-                assert!(tg < 0.3 * kg, "frame {index}: depth error true {tg} vs kinematic {kg}");
+                assert!(
+                    t < 0.5 * k,
+                    "frame {index}: true pose error {t} not well below kinematic {k}"
+                );
+                assert!(
+                    tg < 0.3 * kg,
+                    "frame {index}: depth error true {tg} vs kinematic {kg}"
+                );
             }
-            assert!(t < 12.0, "frame {index}: photometric error {t} with the true pose");
+            assert!(
+                t < 12.0,
+                "frame {index}: photometric error {t} with the true pose"
+            );
             assert!(tg < 0.5, "frame {index}: true-pose depth error {tg} mm");
-            (true_photo, kin_photo, true_geo, kin_geo) = (true_photo + t, kin_photo + k, true_geo + tg, kin_geo + kg);
+            (true_photo, kin_photo, true_geo, kin_geo) =
+                (true_photo + t, kin_photo + k, true_geo + tg, kin_geo + kg);
         }
         println!(
             "mean over frames: photometric true {:.2} kinematic {:.2}; depth true {:.3} kinematic {:.3} mm",
@@ -629,7 +826,12 @@ mod tests {
     fn kinematic_poses_are_true_poses_with_the_recorded_drift() {
         let g = shared();
         let files = SequenceFiles::locate(&g.data.join(SEQ.rel_dir())).unwrap();
-        let kinematic = files.frame_data.as_ref().unwrap().read_all_frame_data(160, 128).unwrap();
+        let kinematic = files
+            .frame_data
+            .as_ref()
+            .unwrap()
+            .read_all_frame_data(160, 128)
+            .unwrap();
         let truth = read_ground_truth_poses(&g.truth, SEQ).unwrap();
         let text = std::fs::read_to_string(g.truth.join(SEQ.rel_dir()).join(DRIFT_FILE)).unwrap();
         let drift: DriftFile = serde_json::from_str(&text).unwrap();
@@ -637,11 +839,19 @@ mod tests {
             assert_eq!(*index, d.frame);
             let e = rigid_from_rows(&d.kinematic_cam_from_true_cam).unwrap();
             let expected = e * truth[index];
-            assert!((fd.frame_from_kf.to_matrix4() - expected.to_matrix4()).abs().max() < 1e-9);
+            assert!(
+                (fd.frame_from_kf.to_matrix4() - expected.to_matrix4())
+                    .abs()
+                    .max()
+                    < 1e-9
+            );
             assert!((d.translation_mm - e.translation().norm()).abs() < 1e-12);
         }
         // Timestamps advance at the frame rate (microseconds).
-        assert_eq!(kinematic[1].1.timestamp_us - kinematic[0].1.timestamp_us, 40_000);
+        assert_eq!(
+            kinematic[1].1.timestamp_us - kinematic[0].1.timestamp_us,
+            40_000
+        );
     }
 
     #[test]
@@ -649,27 +859,60 @@ mod tests {
         let g = shared();
         let s = &g.summary.sequences[0];
         let cfg = tiny_config(7);
-        assert!((s.travel_mm - cfg.motion.travel_mm).abs() < 1e-6, "travel {}", s.travel_mm);
-        assert!((s.rotation_deg - cfg.motion.rotation_deg).abs() < 1e-6, "rotation {}", s.rotation_deg);
-        assert!(s.max_drift_mm > 0.7 * cfg.drift.drift_mm && s.max_drift_mm < 1.3 * cfg.drift.drift_mm, "{s:?}");
-        assert!(s.max_drift_deg > 0.7 * cfg.drift.drift_deg && s.max_drift_deg < 1.3 * cfg.drift.drift_deg, "{s:?}");
+        assert!(
+            (s.travel_mm - cfg.motion.travel_mm).abs() < 1e-6,
+            "travel {}",
+            s.travel_mm
+        );
+        assert!(
+            (s.rotation_deg - cfg.motion.rotation_deg).abs() < 1e-6,
+            "rotation {}",
+            s.rotation_deg
+        );
+        assert!(
+            s.max_drift_mm > 0.7 * cfg.drift.drift_mm && s.max_drift_mm < 1.3 * cfg.drift.drift_mm,
+            "{s:?}"
+        );
+        assert!(
+            s.max_drift_deg > 0.7 * cfg.drift.drift_deg
+                && s.max_drift_deg < 1.3 * cfg.drift.drift_deg,
+            "{s:?}"
+        );
         assert!(s.depth_min_mm >= 40.0 && s.depth_max_mm <= 150.0, "{s:?}");
         assert!(s.depth_max_mm - s.depth_min_mm > 15.0, "{s:?}");
-        assert!(s.keyframe_valid_fraction > 0.5 && s.keyframe_valid_fraction < 0.97, "{s:?}");
+        assert!(
+            s.keyframe_valid_fraction > 0.5 && s.keyframe_valid_fraction < 0.97,
+            "{s:?}"
+        );
         let files = SequenceFiles::locate(&g.data.join(SEQ.rel_dir())).unwrap();
         let kf = read_rgb_png(&files.left_image).unwrap();
         for (i, f) in video_frames(g, &files).iter().enumerate() {
-            let mad = kf.data.iter().zip(&f.data).map(|(a, b)| (grey(*a) - grey(*b)).abs()).sum::<f64>() / kf.data.len() as f64;
-            assert!(mad > 2.0, "keyframe image is (nearly) video frame {i}: {mad}");
+            let mad = kf
+                .data
+                .iter()
+                .zip(&f.data)
+                .map(|(a, b)| (grey(*a) - grey(*b)).abs())
+                .sum::<f64>()
+                / kf.data.len() as f64;
+            assert!(
+                mad > 2.0,
+                "keyframe image is (nearly) video frame {i}: {mad}"
+            );
         }
         let kf_depth = read_depth_exr(&true_keyframe_depth_path(&g.truth, SEQ)).unwrap();
         assert!(kf_depth.data.iter().all(|&z| (40.0..=150.0).contains(&z)));
         // Keyframe depth has holes (NaN) but mostly valid points.
         let xyz = read_keyframe_depth(&files.left_depth).unwrap();
         let right = read_keyframe_depth(files.right_depth.as_ref().unwrap()).unwrap();
-        let valid = |m: &XyzImage| m.data.iter().filter(|p| xyz_is_valid(p)).count() as f64 / m.data.len() as f64;
+        let valid = |m: &XyzImage| {
+            m.data.iter().filter(|p| xyz_is_valid(p)).count() as f64 / m.data.len() as f64
+        };
         assert!((valid(&xyz) - s.keyframe_valid_fraction).abs() < 1e-9);
-        assert!(valid(&right) > 0.4, "right keyframe depth valid {}", valid(&right));
+        assert!(
+            valid(&right) > 0.4,
+            "right keyframe depth valid {}",
+            valid(&right)
+        );
     }
 
     fn file_hashes(root: &Path) -> BTreeMap<String, blake3::Hash> {
@@ -711,7 +954,13 @@ mod tests {
 
     #[test]
     fn unpacked_layout_has_directories_and_two_calibrations() {
-        let cfg = SynthConfig { datasets: vec![6, 1], frames: 2, scale: 0.0625, unpacked: true, ..tiny_config(3) };
+        let cfg = SynthConfig {
+            datasets: vec![6, 1],
+            frames: 2,
+            scale: 0.0625,
+            unpacked: true,
+            ..tiny_config(3)
+        };
         let g = generate_tiny(&cfg);
         let seqs: Vec<SequenceId> = g.summary.sequences.iter().map(|s| s.sequence).collect();
         assert_eq!(seqs, vec![SequenceId::new(1, 1), SequenceId::new(6, 1)]);
@@ -719,12 +968,27 @@ mod tests {
         assert!(data.join("frame_data/frame_data000001.json").is_file());
         assert!(data.join("scene_points/scene_points000001.tiff").is_file());
         assert!(!data.join("frame_data.tar.gz").exists() && !data.join(".frames").exists());
-        let k1 = read_calibration(&g.data.join("dataset_1/keyframe_1/endoscope_calibration.yaml"), 80, 64).unwrap();
-        let k6 = read_calibration(&g.data.join("dataset_6/keyframe_1/endoscope_calibration.yaml"), 80, 64).unwrap();
+        let k1 = read_calibration(
+            &g.data
+                .join("dataset_1/keyframe_1/endoscope_calibration.yaml"),
+            80,
+            64,
+        )
+        .unwrap();
+        let k6 = read_calibration(
+            &g.data
+                .join("dataset_6/keyframe_1/endoscope_calibration.yaml"),
+            80,
+            64,
+        )
+        .unwrap();
         assert_ne!(k1.left.fx, k6.left.fx);
         assert!((k1.left.fx - 1035.30811 * 0.0625).abs() < 1e-9);
         // Nothing is left behind beside the two roots.
-        let names: Vec<_> = std::fs::read_dir(g.data.parent().unwrap()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        let names: Vec<_> = std::fs::read_dir(g.data.parent().unwrap())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
         assert_eq!(names.len(), 2, "{names:?}");
     }
 
@@ -733,10 +997,34 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let (d, t) = (dir.path().join("d"), dir.path().join("t"));
         let err = |cfg: SynthConfig| generate(&cfg, &d, &t).unwrap_err().to_string();
-        assert!(err(SynthConfig { datasets: vec![12], ..tiny_config(1) }).contains("not 12"));
-        assert!(err(SynthConfig { datasets: vec![1, 1], ..tiny_config(1) }).contains("twice"));
-        assert!(err(SynthConfig { frames: 1, ..tiny_config(1) }).contains("at least 2 frames"));
-        assert!(err(SynthConfig { scale: 0.0, ..tiny_config(1) }).contains("scale"));
+        assert!(
+            err(SynthConfig {
+                datasets: vec![12],
+                ..tiny_config(1)
+            })
+            .contains("not 12")
+        );
+        assert!(
+            err(SynthConfig {
+                datasets: vec![1, 1],
+                ..tiny_config(1)
+            })
+            .contains("twice")
+        );
+        assert!(
+            err(SynthConfig {
+                frames: 1,
+                ..tiny_config(1)
+            })
+            .contains("at least 2 frames")
+        );
+        assert!(
+            err(SynthConfig {
+                scale: 0.0,
+                ..tiny_config(1)
+            })
+            .contains("scale")
+        );
         create_dir(&d).unwrap();
         std::fs::write(d.join("x"), "").unwrap();
         assert!(err(tiny_config(1)).contains("not an empty directory"));

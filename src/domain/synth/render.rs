@@ -72,7 +72,11 @@ impl CameraModel {
                 *r = Self::ray_at(&intrinsics, &distortion, u as f64, v as f64);
             }
         });
-        CameraModel { intrinsics, distortion, rays }
+        CameraModel {
+            intrinsics,
+            distortion,
+            rays,
+        }
     }
 
     fn ray_at(k: &PinholeIntrinsics, d: &Distortion, u: f64, v: f64) -> [f64; 2] {
@@ -99,7 +103,9 @@ impl CameraModel {
         if x_in_cam.z <= 0.0 {
             return None;
         }
-        let (xd, yd) = self.distortion.distort(x_in_cam.x / x_in_cam.z, x_in_cam.y / x_in_cam.z);
+        let (xd, yd) = self
+            .distortion
+            .distort(x_in_cam.x / x_in_cam.z, x_in_cam.y / x_in_cam.z);
         let k = &self.intrinsics;
         Some(Vector2::new(k.fx * xd + k.cx, k.fy * yd + k.cy))
     }
@@ -150,18 +156,31 @@ pub fn cast(scene: &Scene, origin: &Vector3<f64>, dir: &Vector3<f64>) -> Option<
         // Origin under the surface: the camera is inside the tissue.
         return None;
     }
-    let max_xy_step = if dxy_norm > 0.0 { Surface::SAFE_RADIUS_MM / dxy_norm } else { f64::INFINITY };
+    let max_xy_step = if dxy_norm > 0.0 {
+        Surface::SAFE_RADIUS_MM / dxy_norm
+    } else {
+        f64::INFINITY
+    };
     for _ in 0..MAX_STEPS {
         if g > -HIT_EPS_MM {
             return Some(finish(scene, origin, dir, t));
         }
         let bound = dir.z + s.slope_bound(Vector2::new(p.x, p.y)) * dxy_norm;
         let safe = (-g / bound).min(max_xy_step).max(MIN_STEP_MM);
-        let step = if -g < NEWTON_ZONE_MM && dg > 0.0 { (-g / dg).max(safe) } else { safe };
+        let step = if -g < NEWTON_ZONE_MM && dg > 0.0 {
+            (-g / dg).max(safe)
+        } else {
+            safe
+        };
         let t_next = t + step;
         let (g_next, dg_next, p_next) = gap(t_next);
         if g_next >= 0.0 {
-            return Some(finish(scene, origin, dir, illinois(&gap, t, g, t_next, g_next)));
+            return Some(finish(
+                scene,
+                origin,
+                dir,
+                illinois(&gap, t, g, t_next, g_next),
+            ));
         }
         (t, g, dg, p) = (t_next, g_next, dg_next, p_next);
     }
@@ -169,7 +188,13 @@ pub fn cast(scene: &Scene, origin: &Vector3<f64>, dir: &Vector3<f64>) -> Option<
 }
 
 /// Root of the gap in [a, b] with g(a) < 0 <= g(b) (Illinois regula falsi).
-fn illinois(gap: &impl Fn(f64) -> (f64, f64, Vector3<f64>), mut a: f64, mut ga: f64, mut b: f64, mut gb: f64) -> f64 {
+fn illinois(
+    gap: &impl Fn(f64) -> (f64, f64, Vector3<f64>),
+    mut a: f64,
+    mut ga: f64,
+    mut b: f64,
+    mut gb: f64,
+) -> f64 {
     let mut side = 0;
     for _ in 0..60 {
         let c = (a * gb - b * ga) / (gb - ga);
@@ -199,7 +224,11 @@ fn finish(scene: &Scene, origin: &Vector3<f64>, dir: &Vector3<f64>, t: f64) -> H
     let h = scene.surface.sample(Vector2::new(p.x, p.y));
     // The surface z = f(x, y) seen from below: the camera-side normal.
     let normal = Vector3::new(h.grad.x, h.grad.y, -1.0).normalize();
-    Hit { t, point: Vector3::new(p.x, p.y, h.z), normal }
+    Hit {
+        t,
+        point: Vector3::new(p.x, p.y, h.z),
+        normal,
+    }
 }
 
 /// Lighting and sensor model.
@@ -241,13 +270,22 @@ struct Sample {
     cos_incidence: f64,
 }
 
-const MISS: Sample = Sample { rgb: [0.0; 3], depth: 0.0, cos_incidence: 0.0 };
+const MISS: Sample = Sample {
+    rgb: [0.0; 3],
+    depth: 0.0,
+    cos_incidence: 0.0,
+};
 
 /// Relative depth jump to a 4-neighbour that marks a pixel for supersampling.
 const EDGE_JUMP: f64 = 0.02;
 
 /// Renders `camera` at pose `cam_from_world`.
-pub fn render(scene: &Scene, camera: &CameraModel, cam_from_world: &Rigid3, shading: &Shading) -> View {
+pub fn render(
+    scene: &Scene,
+    camera: &CameraModel,
+    cam_from_world: &Rigid3,
+    shading: &Shading,
+) -> View {
     let k = camera.intrinsics;
     let (w, h) = (k.width as usize, k.height as usize);
     let world_from_cam = cam_from_world.inverse();
@@ -260,7 +298,16 @@ pub fn render(scene: &Scene, camera: &CameraModel, cam_from_world: &Rigid3, shad
         let dir = rot * ray_cam;
         match cast(scene, &origin, &dir) {
             None => MISS,
-            Some(hit) => shade_hit(scene, &origin, &dir, &hit, &du, &dv, footprint_scale, shading),
+            Some(hit) => shade_hit(
+                scene,
+                &origin,
+                &dir,
+                &hit,
+                &du,
+                &dv,
+                footprint_scale,
+                shading,
+            ),
         }
     };
     let mut samples = vec![MISS; w * h];
@@ -273,8 +320,15 @@ pub fn render(scene: &Scene, camera: &CameraModel, cam_from_world: &Rigid3, shad
     // neighbour's depth jumps (the centre sample keeps defining the depth).
     let is_edge = |u: usize, v: usize| {
         let z = samples[v * w + u].depth;
-        let nb = [(u.wrapping_sub(1), v), (u + 1, v), (u, v.wrapping_sub(1)), (u, v + 1)];
-        nb.iter().any(|&(a, b)| a < w && b < h && (samples[b * w + a].depth - z).abs() > EDGE_JUMP * z.max(1.0))
+        let nb = [
+            (u.wrapping_sub(1), v),
+            (u + 1, v),
+            (u, v.wrapping_sub(1)),
+            (u, v + 1),
+        ];
+        nb.iter().any(|&(a, b)| {
+            a < w && b < h && (samples[b * w + a].depth - z).abs() > EDGE_JUMP * z.max(1.0)
+        })
     };
     let colours: Vec<[f64; 3]> = (0..h)
         .into_par_iter()
@@ -305,8 +359,16 @@ pub fn render(scene: &Scene, camera: &CameraModel, cam_from_world: &Rigid3, shad
         .collect();
     View {
         rgb: Grid::from_vec(k.width, k.height, rgb),
-        depth: Grid::from_vec(k.width, k.height, samples.iter().map(|s| s.depth as f32).collect()),
-        cos_incidence: Grid::from_vec(k.width, k.height, samples.iter().map(|s| s.cos_incidence as f32).collect()),
+        depth: Grid::from_vec(
+            k.width,
+            k.height,
+            samples.iter().map(|s| s.depth as f32).collect(),
+        ),
+        cos_incidence: Grid::from_vec(
+            k.width,
+            k.height,
+            samples.iter().map(|s| s.cos_incidence as f32).collect(),
+        ),
     }
 }
 
@@ -339,10 +401,16 @@ fn shade_hit(
     let view = (origin - hit.point).normalize();
     let half = (l + view).normalize();
     let diffuse = n.dot(&l).max(0.0);
-    let spec = SPECULAR * scene.wetness(Vector2::new(hit.point.x, hit.point.y)) * n.dot(&half).max(0.0).powi(SHININESS);
+    let spec = SPECULAR
+        * scene.wetness(Vector2::new(hit.point.x, hit.point.y))
+        * n.dot(&half).max(0.0).powi(SHININESS);
     let falloff = (FALLOFF_REF_MM / dist).powf(FALLOFF_EXP);
     let gain = (AMBIENT + DIFFUSE * diffuse) * falloff;
     let rgb = std::array::from_fn(|c| albedo[c] as f64 * gain + spec * falloff);
     // The camera-frame ray is (x, y, 1), so the ray parameter is the depth Z.
-    Sample { rgb, depth: hit.t, cos_incidence: -n_dot_d / dir.norm() }
+    Sample {
+        rgb,
+        depth: hit.t,
+        cos_incidence: -n_dot_d / dir.norm(),
+    }
 }

@@ -20,7 +20,9 @@ pub fn mix64(mut z: u64) -> u64 {
 
 /// A seed for the sub-stream named by `tags` (e.g. `[dataset, keyframe, PURPOSE]`).
 pub fn derive(seed: u64, tags: &[u64]) -> u64 {
-    tags.iter().fold(mix64(seed), |h, &t| mix64(h ^ mix64(t.wrapping_add(0x9e37_79b9_7f4a_7c15))))
+    tags.iter().fold(mix64(seed), |h, &t| {
+        mix64(h ^ mix64(t.wrapping_add(0x9e37_79b9_7f4a_7c15)))
+    })
 }
 
 /// SplitMix64 generator.
@@ -49,7 +51,11 @@ impl SplitMix64 {
 
     /// -1 or +1 with equal probability.
     pub fn sign(&mut self) -> f64 {
-        if self.next_u64() >> 63 == 0 { -1.0 } else { 1.0 }
+        if self.next_u64() >> 63 == 0 {
+            -1.0
+        } else {
+            1.0
+        }
     }
 
     /// Standard normal (Box-Muller; one of the pair is discarded to keep the
@@ -87,9 +93,15 @@ mod tests {
 
     #[test]
     fn same_seed_same_stream_different_seed_different_stream() {
-        let a: Vec<u64> = (0..8).scan(SplitMix64::new(7), |r, _| Some(r.next_u64())).collect();
-        let b: Vec<u64> = (0..8).scan(SplitMix64::new(7), |r, _| Some(r.next_u64())).collect();
-        let c: Vec<u64> = (0..8).scan(SplitMix64::new(8), |r, _| Some(r.next_u64())).collect();
+        let a: Vec<u64> = (0..8)
+            .scan(SplitMix64::new(7), |r, _| Some(r.next_u64()))
+            .collect();
+        let b: Vec<u64> = (0..8)
+            .scan(SplitMix64::new(7), |r, _| Some(r.next_u64()))
+            .collect();
+        let c: Vec<u64> = (0..8)
+            .scan(SplitMix64::new(8), |r, _| Some(r.next_u64()))
+            .collect();
         assert_eq!(a, b);
         assert_ne!(a, c);
         // Reference value of SplitMix64 seeded with 0 (first output, as in the
@@ -111,11 +123,17 @@ mod tests {
         let xs: Vec<f64> = (0..n).map(|_| r.normal()).collect();
         let mean = xs.iter().sum::<f64>() / n as f64;
         let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
-        assert!(mean.abs() < 0.03 && (var - 1.0).abs() < 0.05, "normal: {mean} {var}");
+        assert!(
+            mean.abs() < 0.03 && (var - 1.0).abs() < 0.05,
+            "normal: {mean} {var}"
+        );
         let hs: Vec<f64> = (0..n as u64).map(|i| hash_gaussian(9, i)).collect();
         let mean = hs.iter().sum::<f64>() / n as f64;
         let var = hs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
-        assert!(mean.abs() < 0.03 && (var - 1.0).abs() < 0.05, "hash: {mean} {var}");
+        assert!(
+            mean.abs() < 0.03 && (var - 1.0).abs() < 0.05,
+            "hash: {mean} {var}"
+        );
         let u: Vec<f64> = (0..n).map(|_| r.uniform()).collect();
         assert!(u.iter().all(|&x| (0.0..1.0).contains(&x)));
         assert!((r.unit_vector().norm() - 1.0).abs() < 1e-12);

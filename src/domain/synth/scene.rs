@@ -88,14 +88,23 @@ impl Shape {
             .map(|_| {
                 let dir = rng.range(0.0, std::f64::consts::TAU);
                 let k = std::f64::consts::TAU / rng.range(35.0, 90.0);
-                Wave { amplitude: rng.range(1.5, 4.0), wavevector: Vector2::new(dir.cos(), dir.sin()) * k, phase: rng.range(0.0, 6.3) }
+                Wave {
+                    amplitude: rng.range(1.5, 4.0),
+                    wavevector: Vector2::new(dir.cos(), dir.sin()) * k,
+                    phase: rng.range(0.0, 6.3),
+                }
             })
             .collect();
         let bumps = (0..12)
             .map(|_| {
-                let (sa, sb, rot) = (rng.range(5.0, 16.0), rng.range(5.0, 16.0), rng.range(0.0, 3.2));
+                let (sa, sb, rot) = (
+                    rng.range(5.0, 16.0),
+                    rng.range(5.0, 16.0),
+                    rng.range(0.0, 3.2),
+                );
                 let r = nalgebra::Rotation2::new(rot).into_inner();
-                let inv_cov = r * Matrix2::new(1.0 / (sa * sa), 0.0, 0.0, 1.0 / (sb * sb)) * r.transpose();
+                let inv_cov =
+                    r * Matrix2::new(1.0 / (sa * sa), 0.0, 0.0, 1.0 / (sb * sb)) * r.transpose();
                 Bump {
                     centre: Vector2::new(rng.range(-80.0, 80.0), rng.range(-65.0, 65.0)),
                     amplitude: rng.sign() * rng.range(2.5, 8.0),
@@ -121,7 +130,13 @@ impl Shape {
                 }
             })
             .collect();
-        Shape { base, tilt, waves, bumps, folds }
+        Shape {
+            base,
+            tilt,
+            waves,
+            bumps,
+            folds,
+        }
     }
 
     fn height(&self, p: Vector2<f64>) -> f64 {
@@ -169,8 +184,18 @@ pub struct HeightSample {
 #[inline]
 fn bspline_weights(t: f64) -> ([f64; 4], [f64; 4]) {
     let (t2, t3, s) = (t * t, t * t * t, 1.0 - t);
-    let w = [s * s * s / 6.0, (3.0 * t3 - 6.0 * t2 + 4.0) / 6.0, (-3.0 * t3 + 3.0 * t2 + 3.0 * t + 1.0) / 6.0, t3 / 6.0];
-    let dw = [-s * s / 2.0, (3.0 * t2 - 4.0 * t) / 2.0, (-3.0 * t2 + 2.0 * t + 1.0) / 2.0, t2 / 2.0];
+    let w = [
+        s * s * s / 6.0,
+        (3.0 * t3 - 6.0 * t2 + 4.0) / 6.0,
+        (-3.0 * t3 + 3.0 * t2 + 3.0 * t + 1.0) / 6.0,
+        t3 / 6.0,
+    ];
+    let dw = [
+        -s * s / 2.0,
+        (3.0 * t2 - 4.0 * t) / 2.0,
+        (-3.0 * t2 + 2.0 * t + 1.0) / 2.0,
+        t2 / 2.0,
+    ];
     (w, dw)
 }
 
@@ -191,7 +216,9 @@ impl Surface {
                 *c = shape.height(p) as f32;
             }
         });
-        let (z_min, z_max) = control.iter().fold((f64::MAX, f64::MIN), |(lo, hi), &c| (lo.min(c as f64), hi.max(c as f64)));
+        let (z_min, z_max) = control.iter().fold((f64::MAX, f64::MIN), |(lo, hi), &c| {
+            (lo.min(c as f64), hi.max(c as f64))
+        });
         let tiles_x = nx.div_ceil(TILE_CELLS);
         let tiles_y = ny.div_ceil(TILE_CELLS);
         // Largest control difference per tile, over the control points that
@@ -199,8 +226,14 @@ impl Surface {
         let mut own = vec![0f32; tiles_x * tiles_y];
         for ty in 0..tiles_y {
             for tx in 0..tiles_x {
-                let (i0, i1) = ((tx * TILE_CELLS).saturating_sub(1), ((tx + 1) * TILE_CELLS + 2).min(nx - 1));
-                let (j0, j1) = ((ty * TILE_CELLS).saturating_sub(1), ((ty + 1) * TILE_CELLS + 2).min(ny - 1));
+                let (i0, i1) = (
+                    (tx * TILE_CELLS).saturating_sub(1),
+                    ((tx + 1) * TILE_CELLS + 2).min(nx - 1),
+                );
+                let (j0, j1) = (
+                    (ty * TILE_CELLS).saturating_sub(1),
+                    ((ty + 1) * TILE_CELLS + 2).min(ny - 1),
+                );
                 let (mut dx, mut dy) = (0f32, 0f32);
                 for j in j0..=j1 {
                     for i in i0..=i1 {
@@ -228,7 +261,17 @@ impl Surface {
                 tile_slope[ty * tiles_x + tx] = m;
             }
         }
-        Surface { origin, nx, ny, control, tiles_x, tiles_y, tile_slope, z_min, z_max }
+        Surface {
+            origin,
+            nx,
+            ny,
+            control,
+            tiles_x,
+            tiles_y,
+            tile_slope,
+            z_min,
+            z_max,
+        }
     }
 
     /// Grid coordinates of `p`, clamped so the 4x4 support is inside the grid
@@ -260,7 +303,10 @@ impl Surface {
             gx += wyb * dr;
             gy += dwyb * r;
         }
-        HeightSample { z, grad: Vector2::new(gx, gy) / SPACING_MM }
+        HeightSample {
+            z,
+            grad: Vector2::new(gx, gy) / SPACING_MM,
+        }
     }
 
     /// An upper bound of |grad f| over a disc of radius [`Self::SAFE_RADIUS_MM`]
@@ -306,8 +352,15 @@ impl Level {
         let (i, j) = (s.floor(), t.floor());
         let (fs, ft) = ((s - i) as f32, (t - j) as f32);
         let (i, j) = (i as i64, j as i64);
-        let (a, b, c, d) = (self.fetch(i, j), self.fetch(i + 1, j), self.fetch(i, j + 1), self.fetch(i + 1, j + 1));
-        std::array::from_fn(|k| (a[k] * (1.0 - fs) + b[k] * fs) * (1.0 - ft) + (c[k] * (1.0 - fs) + d[k] * fs) * ft)
+        let (a, b, c, d) = (
+            self.fetch(i, j),
+            self.fetch(i + 1, j),
+            self.fetch(i, j + 1),
+            self.fetch(i + 1, j + 1),
+        );
+        std::array::from_fn(|k| {
+            (a[k] * (1.0 - fs) + b[k] * fs) * (1.0 - ft) + (c[k] * (1.0 - fs) + d[k] * fs) * ft
+        })
     }
 
     fn halved(&self) -> Level {
@@ -315,11 +368,20 @@ impl Level {
         let texels = (0..w * h)
             .map(|k| {
                 let (i, j) = ((k % w) as i64 * 2, (k / w) as i64 * 2);
-                let q = [self.fetch(i, j), self.fetch(i + 1, j), self.fetch(i, j + 1), self.fetch(i + 1, j + 1)];
+                let q = [
+                    self.fetch(i, j),
+                    self.fetch(i + 1, j),
+                    self.fetch(i, j + 1),
+                    self.fetch(i + 1, j + 1),
+                ];
                 std::array::from_fn(|c| 0.25 * (q[0][c] + q[1][c] + q[2][c] + q[3][c]))
             })
             .collect();
-        Level { width: w, height: h, texels }
+        Level {
+            width: w,
+            height: h,
+            texels,
+        }
     }
 }
 
@@ -344,7 +406,10 @@ impl Texture {
     /// Trilinear sample at level-0 texel coordinates (s, t) for a pixel
     /// footprint `footprint` texels wide.
     pub fn sample(&self, s: f64, t: f64, footprint: f64) -> [f32; 3] {
-        let lod = footprint.max(1.0).log2().min((self.levels.len() - 1) as f64);
+        let lod = footprint
+            .max(1.0)
+            .log2()
+            .min((self.levels.len() - 1) as f64);
         let l0 = lod.floor() as usize;
         let frac = (lod - l0 as f64) as f32;
         let at = |l: usize| {
@@ -361,7 +426,9 @@ impl Texture {
 }
 
 fn decode_png(bytes: &[u8]) -> image::RgbImage {
-    image::load_from_memory_with_format(bytes, ImageFormat::Png).expect("embedded fixture png decodes").to_rgb8()
+    image::load_from_memory_with_format(bytes, ImageFormat::Png)
+        .expect("embedded fixture png decodes")
+        .to_rgb8()
 }
 
 /// Width of the cross-fade between mosaic tiles (texels): hides the seams.
@@ -373,14 +440,29 @@ const SEAM_BLEND_TEXELS: f64 = 96.0;
 pub fn tissue_texture() -> &'static Texture {
     static TEXTURE: OnceLock<Texture> = OnceLock::new();
     TEXTURE.get_or_init(|| {
-        let a = decode_png(include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/scared/Left_Image.png")));
+        let a = decode_png(include_bytes!(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/tests/fixtures/scared/Left_Image.png"
+        )));
         let b = decode_png(include_bytes!(concat!(
             env!("CARGO_MANIFEST_DIR"),
             "/tests/fixtures/scared/frame_data000000_left.png"
         )));
-        assert_eq!(a.dimensions(), b.dimensions(), "fixture images differ in size");
+        assert_eq!(
+            a.dimensions(),
+            b.dimensions(),
+            "fixture images differ in size"
+        );
         let (w, h) = (a.width() as i64, a.height() as i64);
-        let mirror = |i: i64, n: i64| if i < 0 { -1 - i } else if i >= n { 2 * n - 1 - i } else { i };
+        let mirror = |i: i64, n: i64| {
+            if i < 0 {
+                -1 - i
+            } else if i >= n {
+                2 * n - 1 - i
+            } else {
+                i
+            }
+        };
         // Tile (col, row): its image, and whether it is flipped upside down.
         let tile = |col: i64, row: i64, x: i64, y: i64| -> [f32; 3] {
             let (img, flip) = match (col, row) {
@@ -393,25 +475,39 @@ pub fn tissue_texture() -> &'static Texture {
             let ly = if flip { h - 1 - ly } else { ly };
             img.get_pixel(lx as u32, ly as u32).0.map(|c| c as f32)
         };
-        let weight = |t: i64, seam: i64| smoothstep(((t as f64 + 0.5 - seam as f64) / SEAM_BLEND_TEXELS + 0.5).clamp(0.0, 1.0));
+        let weight = |t: i64, seam: i64| {
+            smoothstep(((t as f64 + 0.5 - seam as f64) / SEAM_BLEND_TEXELS + 0.5).clamp(0.0, 1.0))
+        };
         let mut texels = vec![[0f32; 3]; 4 * (w * h) as usize];
-        texels.par_chunks_mut(2 * w as usize).enumerate().for_each(|(y, row)| {
-            let y = y as i64;
-            let wy = weight(y, h) as f32;
-            for (x, t) in row.iter_mut().enumerate() {
-                let x = x as i64;
-                let wx = weight(x, w) as f32;
-                let mut acc = [0f32; 3];
-                for (col, row_, wt) in [(0, 0, (1.0 - wx) * (1.0 - wy)), (1, 0, wx * (1.0 - wy)), (0, 1, (1.0 - wx) * wy), (1, 1, wx * wy)] {
-                    if wt > 0.0 {
-                        let p = tile(col, row_, x, y);
-                        (0..3).for_each(|c| acc[c] += wt * p[c]);
+        texels
+            .par_chunks_mut(2 * w as usize)
+            .enumerate()
+            .for_each(|(y, row)| {
+                let y = y as i64;
+                let wy = weight(y, h) as f32;
+                for (x, t) in row.iter_mut().enumerate() {
+                    let x = x as i64;
+                    let wx = weight(x, w) as f32;
+                    let mut acc = [0f32; 3];
+                    for (col, row_, wt) in [
+                        (0, 0, (1.0 - wx) * (1.0 - wy)),
+                        (1, 0, wx * (1.0 - wy)),
+                        (0, 1, (1.0 - wx) * wy),
+                        (1, 1, wx * wy),
+                    ] {
+                        if wt > 0.0 {
+                            let p = tile(col, row_, x, y);
+                            (0..3).for_each(|c| acc[c] += wt * p[c]);
+                        }
                     }
+                    *t = acc;
                 }
-                *t = acc;
-            }
-        });
-        Texture::from_level0(Level { width: 2 * w as usize, height: 2 * h as usize, texels })
+            });
+        Texture::from_level0(Level {
+            width: 2 * w as usize,
+            height: 2 * h as usize,
+            texels,
+        })
     })
 }
 
@@ -430,7 +526,10 @@ impl TextureMapping {
         let r = nalgebra::Rotation2::new(rng.range(0.0, std::f64::consts::TAU)).into_inner();
         let centre = Vector2::new(texture.width() as f64, texture.height() as f64) * 0.5;
         let jitter = Vector2::new(rng.range(-150.0, 150.0), rng.range(-120.0, 120.0));
-        TextureMapping { tex_from_world: r / TEXEL_MM, offset: centre + jitter }
+        TextureMapping {
+            tex_from_world: r / TEXEL_MM,
+            offset: centre + jitter,
+        }
     }
 
     #[inline]
@@ -451,7 +550,12 @@ pub struct Scene {
 /// Size of the wet patches that make specular glints (mm).
 const WET_CELL_MM: f64 = 1.5;
 /// A 37 degree rotation (cos, sin) for the second noise octave.
-const ROTATE_37: Matrix2<f64> = Matrix2::new(0.798_635_510_047_292_8, -0.601_815_023_152_048_3, 0.601_815_023_152_048_3, 0.798_635_510_047_292_8);
+const ROTATE_37: Matrix2<f64> = Matrix2::new(
+    0.798_635_510_047_292_8,
+    -0.601_815_023_152_048_3,
+    0.601_815_023_152_048_3,
+    0.798_635_510_047_292_8,
+);
 
 #[inline]
 fn smoothstep(t: f64) -> f64 {
@@ -463,7 +567,12 @@ impl Scene {
         let texture = tissue_texture();
         let surface = Surface::random(rng);
         let mapping = TextureMapping::random(rng, texture);
-        Scene { surface, texture, mapping, wet_key: rng.next_u64() }
+        Scene {
+            surface,
+            texture,
+            mapping,
+            wet_key: rng.next_u64(),
+        }
     }
 
     /// How wet (glossy) the tissue is at world `p`, in [0, 1]: smooth value
@@ -472,7 +581,8 @@ impl Scene {
     /// rather than as one broad Phong highlight.
     pub fn wetness(&self, p: Vector2<f64>) -> f64 {
         // Two octaves on rotated lattices, so the lattice's squares do not show.
-        let n = 0.6 * self.value_noise(p / WET_CELL_MM, 0) + 0.4 * self.value_noise(ROTATE_37 * p / (0.55 * WET_CELL_MM), 1);
+        let n = 0.6 * self.value_noise(p / WET_CELL_MM, 0)
+            + 0.4 * self.value_noise(ROTATE_37 * p / (0.55 * WET_CELL_MM), 1);
         smoothstep(((n - 0.55) / 0.2).clamp(0.0, 1.0))
     }
 
@@ -482,7 +592,8 @@ impl Scene {
         let (fu, fv) = (smoothstep(q.x - i), smoothstep(q.y - j));
         let key = mix64(self.wet_key ^ octave);
         let lattice = |a: f64, b: f64| {
-            let h = mix64(key ^ mix64((a as i64) as u64) ^ mix64((b as i64) as u64).rotate_left(32));
+            let h =
+                mix64(key ^ mix64((a as i64) as u64) ^ mix64((b as i64) as u64).rotate_left(32));
             (h >> 11) as f64 / (1u64 << 53) as f64
         };
         (lattice(i, j) * (1.0 - fu) + lattice(i + 1.0, j) * fu) * (1.0 - fv)
@@ -506,9 +617,14 @@ mod tests {
             let p = Vector2::new(rng.range(-100.0, 100.0), rng.range(-90.0, 90.0));
             let h = 1e-5;
             let g = s.sample(p).grad;
-            let fx = (s.sample(p + Vector2::new(h, 0.0)).z - s.sample(p - Vector2::new(h, 0.0)).z) / (2.0 * h);
-            let fy = (s.sample(p + Vector2::new(0.0, h)).z - s.sample(p - Vector2::new(0.0, h)).z) / (2.0 * h);
-            assert!((g.x - fx).abs() < 1e-4 && (g.y - fy).abs() < 1e-4, "{g:?} vs ({fx}, {fy})");
+            let fx = (s.sample(p + Vector2::new(h, 0.0)).z - s.sample(p - Vector2::new(h, 0.0)).z)
+                / (2.0 * h);
+            let fy = (s.sample(p + Vector2::new(0.0, h)).z - s.sample(p - Vector2::new(0.0, h)).z)
+                / (2.0 * h);
+            assert!(
+                (g.x - fx).abs() < 1e-4 && (g.y - fy).abs() < 1e-4,
+                "{g:?} vs ({fx}, {fy})"
+            );
         }
     }
 
@@ -522,17 +638,31 @@ mod tests {
             let g = s.sample(p).grad.norm();
             steepest = steepest.max(g);
             // Anywhere within the safe radius the bound must hold.
-            let q = p + Vector2::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)) * Surface::SAFE_RADIUS_MM * 0.7;
-            assert!(g <= s.slope_bound(q) + 1e-6, "slope {g} > bound {}", s.slope_bound(q));
+            let q = p + Vector2::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0))
+                * Surface::SAFE_RADIUS_MM
+                * 0.7;
+            assert!(
+                g <= s.slope_bound(q) + 1e-6,
+                "slope {g} > bound {}",
+                s.slope_bound(q)
+            );
         }
-        assert!(steepest > 3.0, "no occluding folds (steepest slope {steepest})");
+        assert!(
+            steepest > 3.0,
+            "no occluding folds (steepest slope {steepest})"
+        );
     }
 
     #[test]
     fn heights_stay_in_the_squashed_range() {
         let s = surface();
         assert!(s.z_min > Z_CENTRE_MM - Z_HALF_RANGE_MM && s.z_max < Z_CENTRE_MM + Z_HALF_RANGE_MM);
-        assert!(s.z_max - s.z_min > 15.0, "surface too flat: {} .. {}", s.z_min, s.z_max);
+        assert!(
+            s.z_max - s.z_min > 15.0,
+            "surface too flat: {} .. {}",
+            s.z_min,
+            s.z_max
+        );
     }
 
     #[test]
@@ -544,8 +674,18 @@ mod tests {
         assert_eq!(l0.fetch(-1, 5), l0.fetch(0, 5));
         // Away from the seams: the bottom row mirrors the top row's other image.
         assert_eq!(l0.fetch(2000, 2047), l0.fetch(720, 0));
-        assert_eq!(l0.fetch(5, 5), decode_png(include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/scared/Left_Image.png"))).get_pixel(5, 5).0.map(|c| c as f32));
-        let mean = |l: &Level| l.texels.iter().map(|p| p[1] as f64).sum::<f64>() / l.texels.len() as f64;
+        assert_eq!(
+            l0.fetch(5, 5),
+            decode_png(include_bytes!(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/tests/fixtures/scared/Left_Image.png"
+            )))
+            .get_pixel(5, 5)
+            .0
+            .map(|c| c as f32)
+        );
+        let mean =
+            |l: &Level| l.texels.iter().map(|p| p[1] as f64).sum::<f64>() / l.texels.len() as f64;
         assert!((mean(&t.levels[0]) - mean(&t.levels[3])).abs() < 0.5);
         // A point sample at an integer texel returns that texel.
         assert_eq!(t.sample(10.0, 20.0, 1.0), l0.fetch(10, 20));

@@ -39,8 +39,21 @@ mod tests {
     use nalgebra::UnitQuaternion;
 
     fn camera() -> CameraModel {
-        let k = PinholeIntrinsics { width: 40, height: 30, fx: 50.0, fy: 50.0, cx: 19.5, cy: 14.5 };
-        CameraModel::new(k, Distortion { k1: -0.01, ..Default::default() })
+        let k = PinholeIntrinsics {
+            width: 40,
+            height: 30,
+            fx: 50.0,
+            fy: 50.0,
+            cx: 19.5,
+            cy: 14.5,
+        };
+        CameraModel::new(
+            k,
+            Distortion {
+                k1: -0.01,
+                ..Default::default()
+            },
+        )
     }
 
     #[test]
@@ -67,9 +80,17 @@ mod tests {
         let cam = camera();
         let mut pts: XyzImage = Grid::filled(40, 30, [0.0; 3]);
         *pts.get_mut(20, 15) = [0.0, 0.0, 50.0];
-        let dst_from_src = Rigid3::from_rotation_translation(UnitQuaternion::identity(), Vector3::new(-1.0, 0.0, 5.0));
+        let dst_from_src = Rigid3::from_rotation_translation(
+            UnitQuaternion::identity(),
+            Vector3::new(-1.0, 0.0, 5.0),
+        );
         let out = splat(&pts, &dst_from_src, &cam);
-        let hit: Vec<_> = out.data.iter().enumerate().filter(|(_, p)| p[2] > 0.0).collect();
+        let hit: Vec<_> = out
+            .data
+            .iter()
+            .enumerate()
+            .filter(|(_, p)| p[2] > 0.0)
+            .collect();
         assert_eq!(hit.len(), 1);
         assert_eq!(*hit[0].1, [-1.0, 0.0, 55.0]);
         // -1 mm at 55 mm is -0.909 px left of the centre column 19.5 (distortion is tiny there).

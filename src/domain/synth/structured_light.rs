@@ -45,7 +45,10 @@ fn decodable_mask(width: u32, height: u32, rng: &mut SplitMix64) -> Grid<bool> {
     let blobs: Vec<(Vector2<f64>, f64, f64, f64)> = (0..rng.range(3.0, 7.0) as usize)
         .map(|_| {
             let c = Vector2::new(rng.range(0.0, width as f64), rng.range(0.0, height as f64));
-            let (a, b) = (rng.range(0.015, 0.05) * width as f64, rng.range(0.015, 0.05) * width as f64);
+            let (a, b) = (
+                rng.range(0.015, 0.05) * width as f64,
+                rng.range(0.015, 0.05) * width as f64,
+            );
             (c, a, b, rng.range(0.0, std::f64::consts::PI))
         })
         .collect();
@@ -53,7 +56,10 @@ fn decodable_mask(width: u32, height: u32, rng: &mut SplitMix64) -> Grid<bool> {
         .flat_map(|v| (0..width).map(move |u| (u, v)))
         .map(|(u, v)| {
             let (x, y) = (u as f64, v as f64);
-            let inside = x >= margin && y >= margin && x < width as f64 - margin && y < height as f64 - margin;
+            let inside = x >= margin
+                && y >= margin
+                && x < width as f64 - margin
+                && y < height as f64 - margin;
             inside
                 && blobs.iter().all(|(c, a, b, rot)| {
                     let d = nalgebra::Rotation2::new(-rot) * (Vector2::new(x, y) - c);
@@ -112,10 +118,13 @@ pub fn keyframe_depth(
             }
             let x_in_right = point(right_cam, u, v, z);
             let x_in_left = left_from_right.transform_point(&x_in_right);
-            let seen = left_cam.project(&x_in_left).and_then(|uv| left_cam.intrinsics.pixel_of(&uv));
+            let seen = left_cam
+                .project(&x_in_left)
+                .and_then(|uv| left_cam.intrinsics.pixel_of(&uv));
             let valid = seen.is_some_and(|(lu, lv)| {
                 let p = left.get(lu, lv);
-                p[2].is_finite() && ((p[2] as f64) - x_in_left.z).abs() < SAME_POINT_MM + 0.02 * x_in_left.z
+                p[2].is_finite()
+                    && ((p[2] as f64) - x_in_left.z).abs() < SAME_POINT_MM + 0.02 * x_in_left.z
             });
             if valid { to_f32(&x_in_right) } else { NAN3 }
         })

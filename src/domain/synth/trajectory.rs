@@ -29,7 +29,10 @@ pub struct MotionConfig {
 
 impl Default for MotionConfig {
     fn default() -> Self {
-        MotionConfig { travel_mm: 24.0, rotation_deg: 4.0 }
+        MotionConfig {
+            travel_mm: 24.0,
+            rotation_deg: 4.0,
+        }
     }
 }
 
@@ -49,7 +52,12 @@ pub struct DriftConfig {
 
 impl Default for DriftConfig {
     fn default() -> Self {
-        DriftConfig { drift_mm: 3.0, drift_deg: 1.0, jitter_mm: 0.08, jitter_deg: 0.04 }
+        DriftConfig {
+            drift_mm: 3.0,
+            drift_deg: 1.0,
+            jitter_mm: 0.08,
+            jitter_deg: 0.04,
+        }
     }
 }
 
@@ -80,21 +88,36 @@ pub fn random_trajectory(rng: &mut SplitMix64, frames: u32, motion: &MotionConfi
     let along = Vector3::new(angle.cos(), angle.sin(), rng.range(-0.25, 0.25)).normalize();
     let across = Vector3::new(-angle.sin(), angle.cos(), 0.0);
     let bend = motion.travel_mm * rng.range(0.08, 0.2) * rng.sign();
-    let middle = Vector3::new(rng.range(-5.0, 5.0), rng.range(-5.0, 5.0), rng.range(0.0, 5.0));
+    let middle = Vector3::new(
+        rng.range(-5.0, 5.0),
+        rng.range(-5.0, 5.0),
+        rng.range(0.0, 5.0),
+    );
     let tilt_axis = Vector3::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), 0.0);
-    let base = rotation(tilt_axis, rng.range(1.0, 6.0)) * rotation(Vector3::z(), rng.range(-180.0, 180.0));
+    let base =
+        rotation(tilt_axis, rng.range(1.0, 6.0)) * rotation(Vector3::z(), rng.range(-180.0, 180.0));
     let turn_axis = rng.unit_vector();
     let at = |s: f64| {
-        let centre = middle + along * (motion.travel_mm * (s - 0.5)) + across * (bend * (std::f64::consts::PI * s).sin());
-        pose(base * rotation(turn_axis, motion.rotation_deg * (s - 0.5)), centre)
+        let centre = middle
+            + along * (motion.travel_mm * (s - 0.5))
+            + across * (bend * (std::f64::consts::PI * s).sin());
+        pose(
+            base * rotation(turn_axis, motion.rotation_deg * (s - 0.5)),
+            centre,
+        )
     };
-    let frames_cam_from_world = (0..frames).map(|i| at(i as f64 / (frames - 1) as f64)).collect();
+    let frames_cam_from_world = (0..frames)
+        .map(|i| at(i as f64 / (frames - 1) as f64))
+        .collect();
     // The keyframe: parked near the first frame, 0.4-1 mm and 0.2-0.5 degrees off it.
     let offset = Rigid3::from_rotation_translation(
         rotation(rng.unit_vector(), rng.range(0.2, 0.5)),
         rng.unit_vector() * rng.range(0.4, 1.0),
     );
-    Trajectory { keyframe_cam_from_world: offset * at(0.0), frames_cam_from_world }
+    Trajectory {
+        keyframe_cam_from_world: offset * at(0.0),
+        frames_cam_from_world,
+    }
 }
 
 /// The kinematic error `kinematic_cam_from_true_cam` of each of `frames` frames.
@@ -103,15 +126,25 @@ pub fn kinematic_errors(rng: &mut SplitMix64, frames: u32, drift: &DriftConfig) 
     let drift_dir = rng.unit_vector();
     (0..frames)
         .map(|i| {
-            let s = if frames > 1 { i as f64 / (frames - 1) as f64 } else { 0.0 };
+            let s = if frames > 1 {
+                i as f64 / (frames - 1) as f64
+            } else {
+                0.0
+            };
             let grow = s.powf(1.5);
             let slow = Rigid3::from_rotation_translation(
-                UnitQuaternion::from_scaled_axis(drift_axis * (drift.drift_deg * grow).to_radians()),
+                UnitQuaternion::from_scaled_axis(
+                    drift_axis * (drift.drift_deg * grow).to_radians(),
+                ),
                 drift_dir * (drift.drift_mm * grow),
             );
-            let jitter_rot = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * drift.jitter_deg.to_radians();
+            let jitter_rot = Vector3::new(rng.normal(), rng.normal(), rng.normal())
+                * drift.jitter_deg.to_radians();
             let jitter_t = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * drift.jitter_mm;
-            slow * Rigid3::from_rotation_translation(UnitQuaternion::from_scaled_axis(jitter_rot), jitter_t)
+            slow * Rigid3::from_rotation_translation(
+                UnitQuaternion::from_scaled_axis(jitter_rot),
+                jitter_t,
+            )
         })
         .collect()
 }
@@ -133,8 +166,13 @@ mod tests {
             let turn = (f[19] * f[0].inverse()).angle_deg();
             assert!((turn - motion.rotation_deg).abs() < 1e-9, "turn {turn}");
             // Smooth: consecutive steps are similar, none is a jump.
-            let steps: Vec<f64> = f.windows(2).map(|w| (camera_centre(&w[1]) - camera_centre(&w[0])).norm()).collect();
-            let (lo, hi) = steps.iter().fold((f64::MAX, 0f64), |(a, b), &s| (a.min(s), b.max(s)));
+            let steps: Vec<f64> = f
+                .windows(2)
+                .map(|w| (camera_centre(&w[1]) - camera_centre(&w[0])).norm())
+                .collect();
+            let (lo, hi) = steps
+                .iter()
+                .fold((f64::MAX, 0f64), |(a, b), &s| (a.min(s), b.max(s)));
             assert!(hi < 1.6 * lo && hi < 3.0, "steps {lo}..{hi}");
             // Looking into the tissue (+z), tilted by less than 12 degrees.
             let axis = f[0].inverse().rotation_matrix() * Vector3::z();
@@ -159,12 +197,29 @@ mod tests {
         let cfg = DriftConfig::default();
         let e = kinematic_errors(&mut SplitMix64::new(5), 30, &cfg);
         let last = e[29];
-        assert!((last.translation().norm() - cfg.drift_mm).abs() < 0.5, "{}", last.translation().norm());
-        assert!((last.angle_deg() - cfg.drift_deg).abs() < 0.2, "{}", last.angle_deg());
+        assert!(
+            (last.translation().norm() - cfg.drift_mm).abs() < 0.5,
+            "{}",
+            last.translation().norm()
+        );
+        assert!(
+            (last.angle_deg() - cfg.drift_deg).abs() < 0.2,
+            "{}",
+            last.angle_deg()
+        );
         // The first frame has jitter only; drift grows on the whole.
         assert!(e[0].translation().norm() < 0.5);
         assert!(e[15].translation().norm() < e[29].translation().norm());
-        let none = DriftConfig { drift_mm: 0.0, drift_deg: 0.0, jitter_mm: 0.0, jitter_deg: 0.0 };
-        assert!(kinematic_errors(&mut SplitMix64::new(5), 4, &none).iter().all(|e| e.translation().norm() == 0.0));
+        let none = DriftConfig {
+            drift_mm: 0.0,
+            drift_deg: 0.0,
+            jitter_mm: 0.0,
+            jitter_deg: 0.0,
+        };
+        assert!(
+            kinematic_errors(&mut SplitMix64::new(5), 4, &none)
+                .iter()
+                .all(|e| e.translation().norm() == 0.0)
+        );
     }
 }
