@@ -1,0 +1,298 @@
+//! The SLURM executor against a real SLURM (the single-node cluster of
+//! `scripts/start-slurm.sh`, which `scripts/test` starts before `cargo
+//! test`): same outputs as the local executor, a no-op rerun submits
+//! nothing, a failed job is reported with its log and stops only its
+//! dependents, and a killed driver restarted re-attaches to its jobs.
+//!
+//! Jobs are counted from `squeue` itself (each job's comment names its
+//! cache), not from what the driver says it did.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::os::unix::process::CommandExt;
+use std::path::Path;
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+use common::{CHAIN, Project, Run, hash_of};
+use serde_json::Value;
+
+/// `run --json --executor slurm`, asserting the exit status; (summary, stderr).
+fn slurm_run(p: &Project, expect_ok: bool) -> (Run, String) {
+    let out = p.output(&["run", "--json", "--executor", "slurm"]);
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert_eq!(
+        out.status.success(),
+        expect_ok,
+        "scaredc run --executor slurm ({}):\nstdout:\n{}\nstderr:\n{stderr}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+    );
+    let run = serde_json::from_slice(&out.stdout).expect("run --json prints JSON");
+    (Run(run), stderr)
+}
+
+/// The ids and states of every job submitted for this project's cache.
+fn jobs_of(p: &Project) -> Vec<(u64, String)> {
+    let out: Output = Command::new("squeue")
+        .args(["-h", "-t", "all", "-o", "%i|%T|%k"])
+        .output()
+        .expect("squeue runs (is SLURM up? scripts/start-slurm.sh)");
+    assert!(
+        out.status.success(),
+        "squeue failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let comment = format!("scaredc {}", p.path("cache").display());
+    let mut jobs: Vec<(u64, String)> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| {
+            let mut f = l.splitn(3, '|');
+            let id = f.next()?.parse().ok()?;
+            let state = f.next()?.to_string();
+            (f.next()? == comment).then_some((id, state))
+        })
+        .collect();
+    jobs.sort();
+    jobs
+}
+
+/// blake3 of every file of an out tree except logs (which name absolute
+/// paths) and the engine's state, by out-tree path.
+fn tree_hashes(root: &Path) -> BTreeMap<String, String> {
+    let mut out = BTreeMap::new();
+    let mut dirs = vec![root.to_path_buf()];
+    while let Some(d) = dirs.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let e = e.unwrap();
+            let rel = e
+                .path()
+                .strip_prefix(root)
+                .unwrap()
+                .to_string_lossy()
+                .into_owned();
+            if rel == "logs" || rel == ".scaredc" {
+                continue;
+            }
+            if e.file_type().unwrap().is_dir() {
+                dirs.push(e.path());
+            } else {
+                out.insert(rel, hash_of(&e.path()));
+            }
+        }
+    }
+    out
+}
+
+/// The task -> key files of an out tree.
+fn task_keys(root: &Path) -> BTreeMap<String, String> {
+    std::fs::read_dir(root.join(".scaredc/tasks"))
+        .unwrap()
+        .map(|e| {
+            let p = e.unwrap().path();
+            let v: Value = serde_json::from_slice(&std::fs::read(&p).unwrap()).unwrap();
+            (
+                v["task"].as_str().unwrap().to_string(),
+                v["key"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect()
+}
+
+/// CHAIN plus a stage whose output is the same bytes for every sequence,
+/// so that jobs store the same cache object at the same time.
+fn chain_with_same_object() -> String {
+    format!(
+        "{CHAIN}\n[stages.same]\nkind = \"command\"\n[stages.same.params]\n\
+         command = \"echo identical > {{out}}/same.txt\"\n"
+    )
+}
+
+const SEQS: &[(u32, u32)] = &[(1, 1), (1, 2), (2, 1)];
+
+#[test]
+fn command_pipeline_on_slurm_matches_local_and_a_noop_rerun_submits_nothing() {
+    let p = Project::new(&chain_with_same_object(), SEQS);
+    p.ok(&["run", "--out", "out-local", "--cache", "cache-local"]);
+    let (r, stderr) = slurm_run(&p, true);
+    let tasks = 3 * SEQS.len() + 1;
+    assert_eq!(r.count("executed") as usize, tasks, "{:?}", r.0);
+    assert!(
+        stderr.contains(&format!("slurm: {tasks} jobs submitted")),
+        "{stderr}"
+    );
+    let jobs = jobs_of(&p);
+    assert_eq!(jobs.len(), tasks, "one job per task: {jobs:?}");
+    assert!(jobs.iter().all(|(_, s)| s == "COMPLETED"), "{jobs:?}");
+
+    let local = p.path("out-local");
+    let slurm = p.path("out");
+    assert_eq!(tree_hashes(&slurm), tree_hashes(&local));
+    assert_eq!(task_keys(&slurm), task_keys(&local));
+    assert!(tree_hashes(&slurm).contains_key("same/dataset_2/keyframe_1/same.txt"));
+    p.ok(&["verify"]);
+    assert!(
+        std::fs::read_dir(p.path("cache/slurm/logs"))
+            .unwrap()
+            .next()
+            .is_none(),
+        "logs of successful jobs are removed"
+    );
+
+    let (r, stderr) = slurm_run(&p, true);
+    assert_eq!(r.count("executed"), 0);
+    assert_eq!(r.count("cached") as usize, tasks);
+    assert!(stderr.contains("slurm: 0 jobs submitted"), "{stderr}");
+    assert_eq!(jobs_of(&p).len(), tasks, "the no-op rerun submitted a job");
+}
+
+#[test]
+fn a_failed_slurm_job_is_reported_with_its_log_and_stops_only_its_dependents() {
+    let pipeline = CHAIN.replace(
+        "command = \"cat {input.src} > {out}/a.txt;",
+        "command = \"if [ {sequence} = dataset_1/keyframe_1 ]; then echo boom-in-a >&2; exit 3; fi; cat {input.src} > {out}/a.txt;",
+    );
+    let p = Project::new(&pipeline, &[(1, 1), (1, 2)]);
+    let (r, _) = slurm_run(&p, false);
+    assert_eq!(r.ids("failed"), common::strs(&["a/dataset_1/keyframe_1"]));
+    assert_eq!(
+        r.ids("skipped"),
+        common::strs(&["b/dataset_1/keyframe_1", "c"])
+    );
+    assert_eq!(
+        r.executed(),
+        common::strs(&["a/dataset_1/keyframe_2", "b/dataset_1/keyframe_2"])
+    );
+    let reason = r.reason("a/dataset_1/keyframe_1");
+    assert!(
+        reason.contains("FAILED") && reason.contains("job log") && reason.contains("boom-in-a"),
+        "the failure names the job state and shows its log: {reason}"
+    );
+    assert_eq!(
+        r.reason("b/dataset_1/keyframe_1"),
+        "upstream task a/dataset_1/keyframe_1 failed"
+    );
+    // The failed job's log stays for inspection.
+    let logs: Vec<_> = std::fs::read_dir(p.path("cache/slurm/logs"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(logs.len(), 1, "{logs:?}");
+    assert!(logs[0].starts_with("a+sdataset_1+skeyframe_1."), "{logs:?}");
+    assert_eq!(
+        jobs_of(&p).len(),
+        3,
+        "nothing was submitted for skipped tasks"
+    );
+}
+
+/// Each task appends a line to `runs.txt` (outside the cache: it counts
+/// executions), then sleeps, so that a kill lands while jobs run.
+const SLOW: &str = r#"
+[pipeline]
+dataset = "data"
+[executor]
+max_jobs = 3
+[stages.slow]
+kind = "command"
+[stages.slow.params]
+inputs = { src = "src.txt" }
+command = "echo {sequence} >> {dataset}/../runs.txt; sleep 3; cat {input.src} > {out}/x.txt"
+"#;
+
+const SLOW_SEQS: &[(u32, u32)] = &[(1, 1), (1, 2), (1, 3), (1, 4)];
+
+fn wait_for(what: &str, mut cond: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !cond() {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "timed out waiting for {what}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn action_records(p: &Project) -> usize {
+    std::fs::read_dir(p.path("cache/actions")).map_or(0, |d| {
+        d.map(|s| std::fs::read_dir(s.unwrap().path()).unwrap().count())
+            .sum()
+    })
+}
+
+#[test]
+fn a_killed_driver_restarted_reattaches_to_its_jobs_and_runs_each_task_once() {
+    let p = Project::new(SLOW, SLOW_SEQS);
+    let mut driver = p
+        .cmd(&["run", "--executor", "slurm"])
+        .process_group(0)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_for("a finished task", || action_records(&p) >= 1);
+    // SAFETY: signalling the driver's own process group; its jobs run
+    // under slurmd and live on.
+    unsafe { libc::kill(-(driver.id() as i32), libc::SIGKILL) };
+    driver.wait().unwrap();
+
+    let before = jobs_of(&p);
+    let active = before
+        .iter()
+        .filter(|(_, s)| s == "RUNNING" || s == "PENDING")
+        .count();
+    assert!(active >= 1, "the kill landed while jobs ran: {before:?}");
+    let finished = action_records(&p);
+    assert!(finished < SLOW_SEQS.len(), "the kill landed mid-run");
+
+    let (r, stderr) = slurm_run(&p, true);
+    let after = jobs_of(&p);
+    assert_eq!(
+        after.len(),
+        SLOW_SEQS.len(),
+        "one job per task over both drivers: before {before:?}, after {after:?}"
+    );
+    assert!(
+        stderr.contains(&format!(
+            "slurm: {} jobs submitted",
+            SLOW_SEQS.len() - before.len()
+        )),
+        "{stderr}"
+    );
+    assert!(
+        !stderr.contains(" 0 re-attached"),
+        "running jobs are re-attached: {stderr}"
+    );
+    assert_eq!(
+        (r.count("executed") + r.count("cached")) as usize,
+        SLOW_SEQS.len()
+    );
+    assert!(r.count("cached") as usize >= finished);
+    let runs = p.read("runs.txt");
+    let mut runs: Vec<&str> = runs.lines().collect();
+    runs.sort();
+    assert_eq!(
+        runs,
+        [
+            "dataset_1/keyframe_1",
+            "dataset_1/keyframe_2",
+            "dataset_1/keyframe_3",
+            "dataset_1/keyframe_4"
+        ],
+        "each task ran exactly once"
+    );
+    for &(d, k) in SLOW_SEQS {
+        assert_eq!(
+            p.read(&format!("out/slow/dataset_{d}/keyframe_{k}/x.txt")),
+            format!("seq {d} {k}\n")
+        );
+    }
+    assert!(
+        std::fs::read_dir(p.path("cache/slurm/jobs"))
+            .unwrap()
+            .next()
+            .is_none(),
+        "the journal is empty after a complete run"
+    );
+}
