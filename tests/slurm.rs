@@ -214,6 +214,10 @@ fn wait_for(what: &str, mut cond: impl FnMut() -> bool) {
     }
 }
 
+fn count_entries(dir: &Path) -> usize {
+    std::fs::read_dir(dir).map_or(0, |d| d.count())
+}
+
 fn action_records(p: &Project) -> usize {
     std::fs::read_dir(p.path("cache/actions")).map_or(0, |d| {
         d.map(|s| std::fs::read_dir(s.unwrap().path()).unwrap().count())
@@ -231,7 +235,12 @@ fn a_killed_driver_restarted_reattaches_to_its_jobs_and_runs_each_task_once() {
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
-    wait_for("a finished task", || action_records(&p) >= 1);
+    // Kill once one task has finished and another is mid-action (its
+    // staging dir exists): the new driver must neither rerun the first nor
+    // wipe the second's staging dir.
+    wait_for("a finished task and a running one", || {
+        action_records(&p) >= 1 && count_entries(&p.path("cache/tmp")) >= 1
+    });
     // SAFETY: signalling the driver's own process group; its jobs run
     // under slurmd and live on.
     unsafe { libc::kill(-(driver.id() as i32), libc::SIGKILL) };
@@ -295,4 +304,118 @@ fn a_killed_driver_restarted_reattaches_to_its_jobs_and_runs_each_task_once() {
             .is_none(),
         "the journal is empty after a complete run"
     );
+}
+
+/// frames, colmap and scale on one tiny synthetic sequence.
+const SYNTH_PIPELINE: &str = r#"
+[pipeline]
+dataset = "gen/dataset"
+
+[stages.frames]
+kind = "frames"
+
+[stages.colmap]
+kind = "colmap"
+after = ["frames"]
+threads = 1
+[stages.colmap.params]
+min_registered = 4
+
+[stages.scale]
+kind = "scale"
+after = ["colmap"]
+"#;
+
+fn read_json(root: &Path, rel: &str) -> Value {
+    serde_json::from_slice(&std::fs::read(root.join(rel)).unwrap()).unwrap()
+}
+
+/// Frame number -> translation of `frame_from_kf` (mm).
+fn translations(poses: &Value) -> BTreeMap<u64, [f64; 3]> {
+    poses["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| {
+            let m = &f["frame_from_kf"];
+            let t = |r: usize| m[r][3].as_f64().unwrap();
+            (f["frame"].as_u64().unwrap(), [t(0), t(1), t(2)])
+        })
+        .collect()
+}
+
+/// Deterministic stages must give byte-identical outputs on SLURM and
+/// locally. COLMAP does not, whatever its settings: with one thread and a
+/// fixed `--random_seed`, COLMAP 3.8's CPU matcher still gives different
+/// raw matches from run to run (checked by hashing the `matches` table of
+/// two runs on identical features), and two local runs of this very
+/// pipeline differ by up to 5% in scale and 2.2 mm in frame translations.
+/// So COLMAP-derived outputs are compared within tolerances: the same
+/// frames registered, scale within 15%, translations within 15% of the
+/// longest one.
+#[test]
+fn synthetic_pipeline_on_slurm_matches_local_exactly_where_deterministic() {
+    let p = Project::new(SYNTH_PIPELINE, &[]);
+    p.ok(&[
+        "synth",
+        "--out",
+        "gen",
+        "--datasets",
+        "1",
+        "--keyframes",
+        "1",
+        "--frames",
+        "10",
+        "--scale",
+        "0.25",
+    ]);
+    p.ok(&["run", "--out", "out-local", "--cache", "cache-local"]);
+    let (r, _) = slurm_run(&p, true);
+    assert_eq!(r.count("executed"), 3, "{:?}", r.0);
+    let (local, slurm) = (p.path("out-local"), p.path("out"));
+    let (lh, sh) = (tree_hashes(&local), tree_hashes(&slurm));
+    assert_eq!(
+        lh.keys().collect::<Vec<_>>(),
+        sh.keys().collect::<Vec<_>>(),
+        "the same files"
+    );
+
+    let frames: Vec<&String> = lh.keys().filter(|k| k.contains("/frames/")).collect();
+    assert!(frames.len() > 20, "left, right and frames.json: {frames:?}");
+    for k in frames {
+        assert_eq!(sh[k], lh[k], "frames output {k} differs");
+    }
+    let frames_key = |root: &Path| task_keys(root)["frames/dataset_1/keyframe_1"].clone();
+    assert_eq!(frames_key(&slurm), frames_key(&local));
+
+    let seq = "dataset_1/keyframe_1";
+    let reg = format!("{seq}/colmap/registration.json");
+    assert_eq!(read_json(&slurm, &reg), read_json(&local, &reg));
+    let scale = |root: &Path| {
+        read_json(root, &format!("{seq}/scale/scale.json"))["scale"]
+            .as_f64()
+            .unwrap()
+    };
+    let (ls, ss) = (scale(&local), scale(&slurm));
+    assert!(
+        ls > 0.0 && (ss - ls).abs() <= 0.15 * ls,
+        "scale local {ls}, slurm {ss}"
+    );
+    let poses = format!("{seq}/scale/poses.json");
+    let (lt, st) = (
+        translations(&read_json(&local, &poses)),
+        translations(&read_json(&slurm, &poses)),
+    );
+    assert_eq!(lt.keys().collect::<Vec<_>>(), st.keys().collect::<Vec<_>>());
+    let norm = |v: [f64; 3]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+    let longest = lt.values().map(|&v| norm(v)).fold(0.0, f64::max);
+    assert!(longest > 1.0, "the camera moves: {lt:?}");
+    for (f, l) in &lt {
+        let s = st[f];
+        let d = norm([s[0] - l[0], s[1] - l[1], s[2] - l[2]]);
+        assert!(
+            d <= 0.15 * longest,
+            "frame {f}: local {l:?}, slurm {s:?} ({d} mm apart)"
+        );
+    }
 }

@@ -68,7 +68,7 @@ pub fn run(g: &Global, a: &RunArgs) -> anyhow::Result<ExitCode> {
         ExecutorKind::Slurm => {
             let executor = SlurmExecutor::new(&session)?;
             let r = scheduler::run(&session, &executor, opts)?;
-            eprintln!("{}", executor.stats().summary());
+            eprintln!("{}", executor.finish()?.summary());
             r
         }
     };

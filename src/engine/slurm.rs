@@ -111,28 +111,40 @@ impl<'a> SlurmExecutor<'a> {
         let logs = session.cache.root().join("slurm").join("logs");
         std::fs::create_dir_all(&logs)
             .with_context(|| format!("cannot create {}", logs.display()))?;
-        let journal = Journal::open(&session.cache)?;
-        let entries = journal.all()?;
-        let ids: Vec<JobId> = entries.iter().map(|s| s.job).collect();
-        let states = queue::squeue(&ids)?;
-        for s in &entries {
-            if !queue::is_active(states.get(&s.job)) {
-                journal.forget(&s.task)?;
-            }
-        }
-        Ok(SlurmExecutor {
+        let executor = SlurmExecutor {
             session,
             settings: config.executor.clone(),
             invocation,
-            journal,
+            journal: Journal::open(&session.cache)?,
             logs,
             watcher: Watcher::new(Box::new(queue::squeue)),
             stats: Mutex::new(SlurmStats::default()),
-        })
+        };
+        executor.sweep_journal()?;
+        Ok(executor)
     }
 
-    pub fn stats(&self) -> SlurmStats {
-        self.stats.lock().expect("stats poisoned").clone()
+    /// After the run: forgets what is settled, returns what was done.
+    pub fn finish(&self) -> anyhow::Result<SlurmStats> {
+        self.sweep_journal()?;
+        Ok(self.stats.lock().expect("stats poisoned").clone())
+    }
+
+    /// Forgets the journal entries nothing can be attached to: jobs that
+    /// have ended, and jobs whose result is committed (they may still be
+    /// exiting; their task is a cache hit and never reaches `execute`).
+    fn sweep_journal(&self) -> anyhow::Result<()> {
+        let entries = self.journal.all()?;
+        let ids: Vec<JobId> = entries.iter().map(|s| s.job).collect();
+        let states = queue::squeue(&ids)?;
+        for s in &entries {
+            if !queue::is_active(states.get(&s.job))
+                || self.session.cache.read_action(&s.key)?.is_some()
+            {
+                self.journal.forget(&s.task)?;
+            }
+        }
+        Ok(())
     }
 
     /// The job of an earlier driver that is running this very key, if any.
