@@ -153,9 +153,23 @@ fn a_failed_slurm_job_is_reported_with_its_log_and_stops_only_its_dependents() {
         "command = \"cat {input.src} > {out}/a.txt;",
         "command = \"if [ {sequence} = dataset_1/keyframe_1 ]; then echo boom-in-a >&2; exit 3; fi; cat {input.src} > {out}/a.txt;",
     );
+    // And a task asking for more cores than any node has: SLURM accepts it
+    // and would keep it pending forever.
+    let pipeline = format!(
+        "{pipeline}\n[stages.huge]\nkind = \"command\"\nthreads = 64\n\
+         [stages.huge.params]\nper = \"once\"\ncommand = \"true\"\n"
+    );
     let p = Project::new(&pipeline, &[(1, 1), (1, 2)]);
     let (r, _) = slurm_run(&p, false);
-    assert_eq!(r.ids("failed"), common::strs(&["a/dataset_1/keyframe_1"]));
+    assert_eq!(
+        r.ids("failed"),
+        common::strs(&["a/dataset_1/keyframe_1", "huge"])
+    );
+    let huge = r.reason("huge");
+    assert!(
+        huge.contains("can never start") && huge.contains("64 cpus"),
+        "{huge}"
+    );
     assert_eq!(
         r.ids("skipped"),
         common::strs(&["b/dataset_1/keyframe_1", "c"])
@@ -178,12 +192,22 @@ fn a_failed_slurm_job_is_reported_with_its_log_and_stops_only_its_dependents() {
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
-    assert_eq!(logs.len(), 1, "{logs:?}");
-    assert!(logs[0].starts_with("a+sdataset_1+skeyframe_1."), "{logs:?}");
-    assert_eq!(
-        jobs_of(&p).len(),
-        3,
-        "nothing was submitted for skipped tasks"
+    assert!(
+        logs.iter()
+            .any(|l| l.starts_with("a+sdataset_1+skeyframe_1.")),
+        "{logs:?}"
+    );
+    assert!(
+        !logs
+            .iter()
+            .any(|l| l.starts_with("a+sdataset_1+skeyframe_2.")),
+        "{logs:?}"
+    );
+    let jobs = jobs_of(&p);
+    assert_eq!(jobs.len(), 4, "nothing was submitted for skipped tasks");
+    assert!(
+        jobs.iter().all(|(_, s)| s != "PENDING"),
+        "the stuck job was cancelled: {jobs:?}"
     );
 }
 

@@ -261,6 +261,21 @@ impl Executor for SlurmExecutor<'_> {
             None => self.submit(job)?,
         };
         let end = self.watcher.wait(job_id)?;
+        if let Some(s) = end.as_ref().filter(|s| s.never_starts()) {
+            queue::scancel(job_id)?;
+            self.journal.forget(id)?;
+            let r = job.spec.resources;
+            anyhow::bail!(
+                "slurm job {job_id} can never start ({s}), so it was cancelled; the task asks \
+                 for {} cpus, {} MB, {} min, {} gpus (the stage's threads, mem_mb, time_min, \
+                 gpus) in partition {}",
+                r.threads,
+                r.mem_mb,
+                r.time_min,
+                r.gpus,
+                self.settings.partition.as_deref().unwrap_or("(default)")
+            );
+        }
         let ok = self.committed(job.key_hash, end.as_ref())?;
         self.journal.forget(id)?;
         if ok {

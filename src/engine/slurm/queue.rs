@@ -66,6 +66,26 @@ impl JobStatus {
     }
 }
 
+impl JobStatus {
+    /// Whether the job is pending for a reason waiting cannot cure: the
+    /// request exceeds what its partition, account or QOS allows (SLURM
+    /// accepts such jobs unless `EnforcePartLimits` is set, and keeps them
+    /// pending forever). A reason that may clear (down nodes, priority,
+    /// holds) does not count.
+    pub fn never_starts(&self) -> bool {
+        self.state == "PENDING"
+            && (matches!(
+                self.reason.as_str(),
+                "BadConstraints"
+                    | "PartitionConfig"
+                    | "PartitionTimeLimit"
+                    | "InvalidAccount"
+                    | "InvalidQOS"
+                    | "DependencyNeverSatisfied"
+            ) || self.reason.contains("PerJob"))
+    }
+}
+
 impl fmt::Display for JobStatus {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         if self.reason.is_empty() || self.reason == "None" {
@@ -231,15 +251,15 @@ impl Watcher {
         }
     }
 
-    /// Blocks until the job has finished; its final status, or `None` if it
-    /// left `squeue` unseen in a final state.
+    /// Blocks until the job has finished or [never starts](JobStatus::never_starts);
+    /// its last status, or `None` if it left `squeue` unseen in a final state.
     pub fn wait(&self, id: JobId) -> anyhow::Result<Option<JobStatus>> {
         let mut st = self.state.lock().expect("watcher poisoned");
         st.jobs.insert(id, Seen::NotYet);
         st.interval = POLL_MIN;
         loop {
             match &st.jobs[&id] {
-                Seen::Status(s) if s.finished() => {
+                Seen::Status(s) if s.finished() || s.never_starts() => {
                     let s = s.clone();
                     st.jobs.remove(&id);
                     return Ok(Some(s));
@@ -347,6 +367,14 @@ mod tests {
         assert!(status("OUT_OF_MEMORY").finished());
         assert!(!status("COMPLETING").finished());
         assert!(!status("SOMETHING_NEW").finished());
+        let pending = |reason: &str| JobStatus {
+            state: "PENDING".into(),
+            reason: reason.into(),
+        };
+        assert!(pending("PartitionConfig").never_starts());
+        assert!(pending("QOSMaxCpuPerJobLimit").never_starts());
+        assert!(!pending("Resources").never_starts());
+        assert!(!pending("ReqNodeNotAvail").never_starts());
     }
 
     #[test]
