@@ -2,7 +2,8 @@
 //! `scripts/start-slurm.sh`, which `scripts/test` starts before `cargo
 //! test`): same outputs as the local executor, a no-op rerun submits
 //! nothing, a failed job is reported with its log and stops only its
-//! dependents, and a killed driver restarted re-attaches to its jobs.
+//! dependents, a killed driver restarted re-attaches to its jobs, and a
+//! task lock held by a live job is waited for.
 //!
 //! Jobs are counted from `squeue` itself (each job's comment names its
 //! cache), not from what the driver says it did.
@@ -442,4 +443,38 @@ fn synthetic_pipeline_on_slurm_matches_local_exactly_where_deterministic() {
             "frame {f}: local {l:?}, slurm {s:?} ({d} mm apart)"
         );
     }
+}
+
+/// A task whose lock is held by a SLURM job (on whatever node) waits for
+/// that job to end, then breaks the lock and runs: here a local run, as
+/// after a killed SLURM driver whose job still runs the task.
+#[test]
+fn a_task_lock_held_by_a_live_job_is_waited_for_then_broken() {
+    let p = Project::new(CHAIN, &[(1, 1)]);
+    let out = Command::new("sbatch")
+        .args(["--parsable", "--output=/dev/null", "--wrap", "sleep 2"])
+        .output()
+        .expect("sbatch runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let job: u64 = String::from_utf8_lossy(&out.stdout).trim().parse().unwrap();
+    p.write(
+        "cache/locks/a+sdataset_1+skeyframe_1.lock",
+        &format!(r#"{{"job":{job},"host":"some-other-node","pid":1}}"#),
+    );
+    let r = p.run();
+    assert_eq!(r.count("executed"), 3);
+    let state = Command::new("squeue")
+        .args(["-h", "-t", "all", "-o", "%T", "-j", &job.to_string()])
+        .output()
+        .unwrap();
+    assert_eq!(
+        String::from_utf8_lossy(&state.stdout).trim(),
+        "COMPLETED",
+        "the task ran only after the lock's job had ended"
+    );
+    assert!(!p.path("cache/locks/a+sdataset_1+skeyframe_1.lock").exists());
 }

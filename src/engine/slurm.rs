@@ -173,10 +173,9 @@ impl<'a> SlurmExecutor<'a> {
 
     fn submit(&self, job: &Job<'_>) -> anyhow::Result<(JobId, PathBuf)> {
         let id = &job.spec.id;
-        // `%j` is the job id; a literal `%` (from escaped ids) is `%%`.
-        let log_pattern = self
-            .logs
-            .join(format!("{}.%j.log", escape_id(id).replace('%', "%%")));
+        let base = self.logs.join(escape_id(id)).to_string_lossy().into_owned();
+        // In `--output`, `%j` is the job id and a literal `%` is `%%`.
+        let log_pattern = format!("{}.%j.log", base.replace('%', "%%"));
         let args = sbatch_args(
             &self.settings,
             &job.spec.resources,
@@ -189,7 +188,7 @@ impl<'a> SlurmExecutor<'a> {
         let job_id =
             queue::sbatch(&args, &script).with_context(|| format!("cannot submit task {id}"))?;
         let took = start.elapsed();
-        let log = self.logs.join(format!("{}.{job_id}.log", escape_id(id)));
+        let log = PathBuf::from(format!("{base}.{job_id}.log"));
         self.journal.record(&Submission {
             task: id.clone(),
             key: job.key_hash,
@@ -300,14 +299,14 @@ fn sbatch_args(
     settings: &ExecutorConfig,
     r: &Resources,
     task: &TaskId,
-    log: &Path,
+    log_pattern: &str,
     cache: &Path,
 ) -> Vec<String> {
     let mut a = vec![
         format!("--job-name=scaredc:{task}"),
         // Which project a job belongs to, for `squeue -o %k`.
         format!("--comment=scaredc {}", cache.display()),
-        format!("--output={}", log.display()),
+        format!("--output={log_pattern}"),
         // The cache is on the shared filesystem; the driver's cwd may not be.
         format!("--chdir={}", cache.display()),
         format!("--cpus-per-task={}", r.threads),
@@ -378,7 +377,7 @@ mod tests {
             &settings,
             &r,
             &TaskId("colmap/dataset_1/keyframe_1".into()),
-            Path::new("/c/slurm/logs/x.%j.log"),
+            "/c/slurm/logs/x.%j.log",
             Path::new("/c"),
         );
         for want in [
@@ -400,7 +399,7 @@ mod tests {
             &settings,
             &Resources::default(),
             &TaskId("a".into()),
-            Path::new("/l"),
+            "/l",
             Path::new("/c"),
         );
         assert!(!no_gpu.iter().any(|x| x.starts_with("--gres")));

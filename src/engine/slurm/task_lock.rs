@@ -148,11 +148,18 @@ impl Drop for TaskLock {
 }
 
 fn liveness(holder: &Holder, me: &Holder) -> anyhow::Result<Liveness> {
+    let pid_alive_here =
+        || holder.host == me.host && i32::try_from(holder.pid).is_ok_and(pid_alive);
     if let Some(job) = holder.job {
-        // A requeued job runs again under the same id: the holder is an
-        // earlier, dead run of this very job.
+        // Our own job: another process of it on this host (a local run
+        // inside an allocation), or an earlier run of this very job before
+        // SLURM requeued it (elsewhere, or with its processes gone).
         if me.job == Some(job) {
-            return Ok(Liveness::Dead);
+            return Ok(if pid_alive_here() {
+                Liveness::Alive
+            } else {
+                Liveness::Dead
+            });
         }
         let states = queue::squeue(&[job])?;
         return Ok(if queue::is_active(states.get(&job)) {
@@ -164,8 +171,7 @@ fn liveness(holder: &Holder, me: &Holder) -> anyhow::Result<Liveness> {
     if holder.host != me.host {
         return Ok(Liveness::Unknown);
     }
-    let alive = i32::try_from(holder.pid).is_ok_and(pid_alive);
-    Ok(if alive {
+    Ok(if pid_alive_here() {
         Liveness::Alive
     } else {
         Liveness::Dead
