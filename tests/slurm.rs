@@ -331,7 +331,8 @@ fn a_killed_driver_restarted_reattaches_to_its_jobs_and_runs_each_task_once() {
     );
 }
 
-/// frames, colmap and scale on one tiny synthetic sequence.
+/// frames, colmap, scale and reproject on one tiny synthetic sequence, with
+/// the COLMAP settings of the repo's `pipeline.toml` (intrinsics fixed).
 const SYNTH_PIPELINE: &str = r#"
 [pipeline]
 dataset = "gen/dataset"
@@ -345,11 +346,42 @@ after = ["frames"]
 threads = 1
 [stages.colmap.params]
 min_registered = 4
+refine_focal = false
+refine_principal_point = false
 
 [stages.scale]
 kind = "scale"
 after = ["colmap"]
+
+[stages.reproject]
+kind = "reproject"
+after = ["scale"]
+[stages.reproject.params]
+fill = 0
 "#;
+
+const SEQ: &str = "dataset_1/keyframe_1";
+
+/// Outputs made from COLMAP's model: the model itself, the scale and poses,
+/// and everything reprojected through the corrected poses. The rest
+/// (frames, the release's rgb frames, intrinsics and frame log, the
+/// `original/` variant through the kinematic poses, the registration list)
+/// must be byte-identical.
+fn colmap_derived(rel: &str) -> bool {
+    let Some(rest) = rel.strip_prefix(&format!("{SEQ}/")) else {
+        return false;
+    };
+    [
+        "colmap/sparse/",
+        "scale/",
+        "depth/",
+        "scene_points/",
+        "frame_data/",
+        "overlays/",
+    ]
+    .iter()
+    .any(|d| rest.starts_with(d))
+}
 
 fn read_json(root: &Path, rel: &str) -> Value {
     serde_json::from_slice(&std::fs::read(root.join(rel)).unwrap()).unwrap()
@@ -369,15 +401,39 @@ fn translations(poses: &Value) -> BTreeMap<u64, [f64; 3]> {
         .collect()
 }
 
+/// (pixels valid in both, median |difference| in mm over them, pixels valid in either).
+fn depth_difference(a: &Path, b: &Path) -> (usize, f32, usize) {
+    let read = |p: &Path| scaredc::domain::raster_io::read_depth_exr(p).unwrap();
+    let (a, b) = (read(a), read(b));
+    assert_eq!((a.width, a.height), (b.width, b.height));
+    let valid = |z: f32| z.is_finite() && z > 0.0;
+    let mut diffs: Vec<f32> = a
+        .data
+        .iter()
+        .zip(&b.data)
+        .filter(|(x, y)| valid(**x) && valid(**y))
+        .map(|(x, y)| (x - y).abs())
+        .collect();
+    let either = a
+        .data
+        .iter()
+        .zip(&b.data)
+        .filter(|(x, y)| valid(**x) || valid(**y))
+        .count();
+    diffs.sort_by(f32::total_cmp);
+    let median = diffs.get(diffs.len() / 2).copied().unwrap_or(f32::INFINITY);
+    (diffs.len(), median, either)
+}
+
 /// Deterministic stages must give byte-identical outputs on SLURM and
 /// locally. COLMAP does not, whatever its settings: with one thread and a
 /// fixed `--random_seed`, COLMAP 3.8's CPU matcher still gives different
 /// raw matches from run to run (checked by hashing the `matches` table of
-/// two runs on identical features), and two local runs of this very
-/// pipeline differ by up to 5% in scale and 2.2 mm in frame translations.
-/// So COLMAP-derived outputs are compared within tolerances: the same
-/// frames registered, scale within 15%, translations within 15% of the
-/// longest one.
+/// two runs on identical features), and three local runs of this very
+/// pipeline differ by 0.3% in scale and 0.07 mm in frame translations.
+/// So what COLMAP's model feeds is compared within tolerances: scale within
+/// 2%, translations within 0.5 mm, corrected depth maps with a median
+/// difference under 0.5 mm on at least 90% of their valid pixels.
 #[test]
 fn synthetic_pipeline_on_slurm_matches_local_exactly_where_deterministic() {
     let p = Project::new(SYNTH_PIPELINE, &[]);
@@ -396,7 +452,7 @@ fn synthetic_pipeline_on_slurm_matches_local_exactly_where_deterministic() {
     ]);
     p.ok(&["run", "--out", "out-local", "--cache", "cache-local"]);
     let (r, _) = slurm_run(&p, true);
-    assert_eq!(r.count("executed"), 3, "{:?}", r.0);
+    assert_eq!(r.count("executed"), 4, "{:?}", r.0);
     let (local, slurm) = (p.path("out-local"), p.path("out"));
     let (lh, sh) = (tree_hashes(&local), tree_hashes(&slurm));
     assert_eq!(
@@ -405,42 +461,63 @@ fn synthetic_pipeline_on_slurm_matches_local_exactly_where_deterministic() {
         "the same files"
     );
 
-    let frames: Vec<&String> = lh.keys().filter(|k| k.contains("/frames/")).collect();
-    assert!(frames.len() > 20, "left, right and frames.json: {frames:?}");
-    for k in frames {
-        assert_eq!(sh[k], lh[k], "frames output {k} differs");
+    let exact: Vec<&String> = lh.keys().filter(|k| !colmap_derived(k)).collect();
+    for dir in [
+        "frames/left/",
+        "rgb_frames/",
+        "original/depth/",
+        "original/scene_points/",
+    ] {
+        assert!(
+            exact.iter().filter(|k| k.contains(dir)).count() >= 10,
+            "{dir} is compared exactly: {exact:?}"
+        );
     }
-    let frames_key = |root: &Path| task_keys(root)["frames/dataset_1/keyframe_1"].clone();
-    assert_eq!(frames_key(&slurm), frames_key(&local));
+    for k in exact {
+        assert_eq!(sh[k], lh[k], "{k} differs between local and SLURM");
+    }
+    let key = |root: &Path, t: &str| task_keys(root)[&format!("{t}/{SEQ}")].clone();
+    assert_eq!(key(&slurm, "frames"), key(&local, "frames"));
 
-    let seq = "dataset_1/keyframe_1";
-    let reg = format!("{seq}/colmap/registration.json");
-    assert_eq!(read_json(&slurm, &reg), read_json(&local, &reg));
     let scale = |root: &Path| {
-        read_json(root, &format!("{seq}/scale/scale.json"))["scale"]
+        read_json(root, &format!("{SEQ}/scale/scale.json"))["scale"]
             .as_f64()
             .unwrap()
     };
     let (ls, ss) = (scale(&local), scale(&slurm));
     assert!(
-        ls > 0.0 && (ss - ls).abs() <= 0.15 * ls,
+        ls > 0.0 && (ss - ls).abs() <= 0.02 * ls,
         "scale local {ls}, slurm {ss}"
     );
-    let poses = format!("{seq}/scale/poses.json");
+    let poses = format!("{SEQ}/scale/poses.json");
     let (lt, st) = (
         translations(&read_json(&local, &poses)),
         translations(&read_json(&slurm, &poses)),
     );
     assert_eq!(lt.keys().collect::<Vec<_>>(), st.keys().collect::<Vec<_>>());
     let norm = |v: [f64; 3]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
-    let longest = lt.values().map(|&v| norm(v)).fold(0.0, f64::max);
-    assert!(longest > 1.0, "the camera moves: {lt:?}");
+    assert!(
+        lt.values().any(|&v| norm(v) > 5.0),
+        "the camera moves: {lt:?}"
+    );
     for (f, l) in &lt {
         let s = st[f];
         let d = norm([s[0] - l[0], s[1] - l[1], s[2] - l[2]]);
         assert!(
-            d <= 0.15 * longest,
+            d <= 0.5,
             "frame {f}: local {l:?}, slurm {s:?} ({d} mm apart)"
+        );
+    }
+    let depths: Vec<&String> = lh
+        .keys()
+        .filter(|k| k.contains(&format!("{SEQ}/depth/")))
+        .collect();
+    assert_eq!(depths.len(), 10, "{depths:?}");
+    for k in depths {
+        let (both, median, either) = depth_difference(&local.join(k), &slurm.join(k));
+        assert!(
+            both as f64 >= 0.9 * either as f64 && median <= 0.5,
+            "{k}: {both} of {either} pixels valid in both, median difference {median} mm"
         );
     }
 }
