@@ -213,12 +213,14 @@ fn a_failed_slurm_job_is_reported_with_its_log_and_stops_only_its_dependents() {
 }
 
 /// Each task appends a line to `runs.txt` (outside the cache: it counts
-/// executions), then sleeps, so that a kill lands while jobs run.
+/// executions), then sleeps, so that a kill lands while jobs run. All four
+/// are submitted at once, so the kill cannot land inside an `sbatch` call
+/// (a job submitted but not yet journaled would be submitted again; its
+/// second job would wait on the task lock and find the result committed,
+/// but this test counts jobs).
 const SLOW: &str = r#"
 [pipeline]
 dataset = "data"
-[executor]
-max_jobs = 3
 [stages.slow]
 kind = "command"
 [stages.slow.params]
