@@ -781,6 +781,11 @@ mod tests {
     #[test]
     fn exact_scale_on_consistent_depth() {
         let scene = Scene::new(&grid(40), 87.5);
+        // Asking for more parallax than any track has rejects every point.
+        let strict = ScaleParams { min_triangulation_angle_deg: 179.0, ..ScaleParams::default() };
+        let err = scene.recover(&strict).unwrap_err();
+        let d = err.diagnostics().expect("diagnostics of a refusal");
+        assert_eq!(d.rejected.low_triangulation_angle, d.points_observed);
         let rec = scene.recover(&ScaleParams::default()).unwrap();
         assert!((rec.scale - 87.5).abs() < 1e-4, "{}", rec.scale);
         let d = &rec.diagnostics;
@@ -814,6 +819,7 @@ mod tests {
         let d = &rec.diagnostics;
         let expected = Rejections {
             short_track: 1,
+            low_triangulation_angle: 0,
             high_reprojection_error: 1,
             not_in_front: 1,
             outside_image: 1,
