@@ -205,22 +205,41 @@ impl StageKind for ReportStage {
             .cloned()
             .collect();
         let action = ReportAction {
-            eval,
+            eval: eval.clone(),
             scale_stage: scale.is_some(),
             reproject_stage: reproject.is_some(),
             summary: params.summary,
             sequences,
         };
+        // Which stages the tables and summary draw on shapes the output even
+        // when a stage has no task (then no dependency shows it).
+        let key_params = KeyParams {
+            params,
+            eval,
+            scale,
+            reproject,
+        };
         let mut t = ctx.task(
             decl,
             self.version(),
             None,
-            params_json(&params)?,
+            params_json(&key_params)?,
             Arc::new(action),
         );
         t.deps = deps;
         Ok(vec![t])
     }
+}
+
+/// The report task's params in its key: the stage's params and the
+/// stages it reports on.
+#[derive(Serialize)]
+struct KeyParams {
+    #[serde(flatten)]
+    params: ReportParams,
+    eval: String,
+    scale: Option<String>,
+    reproject: Option<String>,
 }
 
 struct SequenceTasks {
