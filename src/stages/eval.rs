@@ -1436,6 +1436,25 @@ mod tests {
         }
     }
 
+    /// Pairs are evaluated in parallel but added in order: equal keys, equal bytes.
+    #[test]
+    fn outputs_do_not_depend_on_thread_timing() {
+        let fx = Fixture::new();
+        let params = "sgm = { max_disp = 32 }\nground_truth = \"gt\"";
+        let (a, _) = fx.run(params, "a");
+        let (b, _) = fx.run(params, "b");
+        for rel in [
+            metrics_json("eval", &fx.seq),
+            error_map_png("eval", &fx.seq, FrameIndex(1)),
+        ] {
+            assert_eq!(
+                std::fs::read(a.join(&rel)).unwrap(),
+                std::fs::read(b.join(&rel)).unwrap(),
+                "{rel}"
+            );
+        }
+    }
+
     #[test]
     fn frames_below_the_coverage_threshold_are_listed_and_excluded() {
         let fx = Fixture::new();
