@@ -7,7 +7,8 @@
 //! 0.5 mm and rotations within 0.2 degree after aligning only by the
 //! keyframe, and corrected depth AbsRel <= 0.01 and delta<1.25 >= 99.5 %
 //! against the true depth, with the original (kinematic) depth measured the
-//! same way and clearly worse.
+//! same way and clearly worse; and the stereo check of the paper: a stereo
+//! model agrees better with the corrected depth than with the original.
 
 mod common;
 
@@ -46,6 +47,16 @@ after = ["colmap"]
 [stages.reproject]
 kind = "reproject"
 after = ["scale"]
+
+[stages.eval]
+kind = "eval"
+after = ["frames", "reproject"]
+[stages.eval.params]
+ground_truth = "synthetic/ground_truth"
+
+[stages.report]
+kind = "report"
+after = ["eval", "scale", "reproject"]
 "#;
 
 struct Fixture {
@@ -233,4 +244,47 @@ fn corrected_depth_matches_true_depth_and_original_is_worse() {
             o.abs_rel
         );
     }
+}
+
+#[test]
+fn stereo_check_ranks_corrected_above_original_and_close_to_true() {
+    let f = fixture();
+    let text = f.project.read("out/eval/headline.json");
+    let headline: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let row = |variant: &str| {
+        headline["rows"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["variant"] == variant)
+            .unwrap_or_else(|| panic!("no {variant} row in {text}"))
+            .clone()
+    };
+    let num =
+        |r: &serde_json::Value, k: &str| r[k].as_f64().unwrap_or_else(|| panic!("{k} in {r}"));
+    let (o, c, k, t) = (
+        row("original"),
+        row("corrected"),
+        row("keyframes"),
+        row("true"),
+    );
+    println!(
+        "EPE original {:.3} corrected {:.3} keyframes {:.3} true {:.3} px (original/corrected {:.2}x); AbsRel {:.4} {:.4} {:.4} {:.4}",
+        num(&o, "epe"),
+        num(&c, "epe"),
+        num(&k, "epe"),
+        num(&t, "epe"),
+        num(&o, "epe") / num(&c, "epe"),
+        num(&o, "abs_rel"),
+        num(&c, "abs_rel"),
+        num(&k, "abs_rel"),
+        num(&t, "abs_rel"),
+    );
+    assert!(
+        num(&c, "epe") < num(&o, "epe"),
+        "corrected must beat original"
+    );
+    assert!(num(&c, "abs_rel") < num(&o, "abs_rel"));
+    // Corrected labels are as good as the truth to within 10 % of the EPE.
+    assert!((num(&c, "epe") - num(&t, "epe")).abs() < 0.1 * num(&t, "epe"));
 }
