@@ -26,7 +26,9 @@
 //! Invalid = 0 in files we write; readers accept 0 or non-finite as invalid.
 
 use crate::domain::format_error::FormatError;
-use crate::domain::raster_io::{read_depth_exr, read_float_tiff, write_depth_exr, write_float_tiff};
+use crate::domain::raster_io::{
+    read_depth_exr, read_float_tiff, write_depth_exr, write_float_tiff,
+};
 use crate::domain::rectify::Rectification;
 use crate::domain::types::{DepthMap, Grid, XyzImage, xyz_is_valid};
 use nalgebra::{Vector2, Vector3, Vector4};
@@ -436,7 +438,10 @@ mod tests {
             assert_eq!(read_disparity(&p).unwrap(), img, "{name}");
         }
         let e = write_disparity(&dir.path().join("d.png"), &img).unwrap_err();
-        assert!(e.to_string().contains("d.png") && e.to_string().contains(".exr"), "{e}");
+        assert!(
+            e.to_string().contains("d.png") && e.to_string().contains(".exr"),
+            "{e}"
+        );
         // A 3-channel TIFF is not a disparity; the error names the file.
         let xyz = dir.path().join("xyz.tiff");
         crate::domain::raster_io::write_xyz_tiff(&xyz, &Grid::filled(2, 2, [1.0f32; 3])).unwrap();

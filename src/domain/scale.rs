@@ -782,7 +782,10 @@ mod tests {
     fn exact_scale_on_consistent_depth() {
         let scene = Scene::new(&grid(40), 87.5);
         // Asking for more parallax than any track has rejects every point.
-        let strict = ScaleParams { min_triangulation_angle_deg: 179.0, ..ScaleParams::default() };
+        let strict = ScaleParams {
+            min_triangulation_angle_deg: 179.0,
+            ..ScaleParams::default()
+        };
         let err = scene.recover(&strict).unwrap_err();
         let d = err.diagnostics().expect("diagnostics of a refusal");
         assert_eq!(d.rejected.low_triangulation_angle, d.points_observed);
