@@ -39,6 +39,8 @@ threads = 2
 [stages.colmap.params]
 refine_focal = false
 refine_principal_point = false
+# As pipeline.toml: at 320x256 octave 0 biases the scale by ~+0.65 %.
+first_octave = -1
 
 [stages.scale]
 kind = "scale"
