@@ -7,38 +7,8 @@ mod common;
 
 use serde_json::Value;
 
-const PIPELINE: &str = r#"
-[pipeline]
-dataset = "synthetic/dataset"
-
-[stages.frames]
-kind = "frames"
-
-[stages.colmap]
-kind = "colmap"
-after = ["frames"]
-
-[stages.scale]
-kind = "scale"
-after = ["colmap"]
-
-[stages.reproject]
-kind = "reproject"
-after = ["scale"]
-
-[stages.eval]
-kind = "eval"
-after = ["frames", "reproject"]
-[stages.eval.params]
-ground_truth = "synthetic/ground_truth"
-
-[stages.report]
-kind = "report"
-after = ["eval", "scale", "reproject"]
-"#;
-
 fn keyframe_only_project() -> common::Project {
-    let p = common::Project::new(PIPELINE, &[]);
+    let p = common::Project::new(&common::scared_pipeline("", common::EVAL_STAGES), &[]);
     p.ok(&[
         "synth",
         "--out",

@@ -6,31 +6,6 @@ mod common;
 
 use std::path::Path;
 
-const PIPELINE: &str = r#"
-[pipeline]
-dataset = "synthetic/dataset"
-
-[stages.frames]
-kind = "frames"
-
-[stages.colmap]
-kind = "colmap"
-after = ["frames"]
-threads = 2
-[stages.colmap.params]
-refine_focal = false
-refine_principal_point = false
-min_registered = 4
-
-[stages.scale]
-kind = "scale"
-after = ["colmap"]
-
-[stages.reproject]
-kind = "reproject"
-after = ["scale"]
-"#;
-
 fn write_png(path: &Path, w: u32, h: u32, f: impl Fn(u32, u32) -> [u8; 3]) {
     let _ = std::fs::remove_file(path);
     let img = image::RgbImage::from_fn(w, h, |x, y| image::Rgb(f(x, y)));
@@ -39,7 +14,7 @@ fn write_png(path: &Path, w: u32, h: u32, f: impl Fn(u32, u32) -> [u8; 3]) {
 
 #[test]
 fn each_bad_input_fails_only_its_sequence_with_a_clear_error() {
-    let p = common::Project::new(PIPELINE, &[]);
+    let p = common::Project::new(&common::scared_pipeline("min_registered = 4", ""), &[]);
     p.ok(&[
         "synth",
         "--out",

@@ -4,29 +4,7 @@
 
 mod common;
 
-const PIPELINE: &str = r#"
-[pipeline]
-dataset = "synthetic/dataset"
-
-[stages.frames]
-kind = "frames"
-
-[stages.colmap]
-kind = "colmap"
-after = ["frames"]
-threads = 2
-[stages.colmap.params]
-refine_focal = false
-refine_principal_point = false
-min_registered = 4
-
-[stages.scale]
-kind = "scale"
-after = ["colmap"]
-
-[stages.reproject]
-kind = "reproject"
-after = ["scale"]
+const SPLIT: &str = r#"
 [stages.reproject.params]
 fill = 0
 
@@ -37,7 +15,7 @@ after = ["reproject"]
 
 #[test]
 fn changing_reproject_fill_reruns_only_reprojection_and_what_follows() {
-    let p = common::Project::new(PIPELINE, &[]);
+    let p = common::Project::new(&common::scared_pipeline("min_registered = 4", SPLIT), &[]);
     p.ok(&[
         "synth",
         "--out",
@@ -89,7 +67,7 @@ fn changing_reproject_fill_reruns_only_reprojection_and_what_follows() {
 
 #[test]
 fn depth_map_provenance_names_its_inputs() {
-    let p = common::Project::new(PIPELINE, &[]);
+    let p = common::Project::new(&common::scared_pipeline("min_registered = 4", SPLIT), &[]);
     p.ok(&[
         "synth",
         "--out",

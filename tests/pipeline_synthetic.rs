@@ -12,6 +12,9 @@
 
 mod common;
 
+/// As pipeline.toml: at 320x256, SIFT octave 0 biases the scale by ~+0.65 %.
+const OCTAVE: &str = "first_octave = -1";
+
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::OnceLock;
@@ -25,42 +28,6 @@ use scaredc::domain::scale::MetricPoses;
 use scaredc::domain::synth::{read_ground_truth_poses, true_depth_path};
 use scaredc::domain::types::{FrameIndex, SequenceId};
 
-const PIPELINE: &str = r#"
-[pipeline]
-dataset = "synthetic/dataset"
-
-[stages.frames]
-kind = "frames"
-
-[stages.colmap]
-kind = "colmap"
-after = ["frames"]
-threads = 2
-[stages.colmap.params]
-refine_focal = false
-refine_principal_point = false
-# As pipeline.toml: at 320x256 octave 0 biases the scale by ~+0.65 %.
-first_octave = -1
-
-[stages.scale]
-kind = "scale"
-after = ["colmap"]
-
-[stages.reproject]
-kind = "reproject"
-after = ["scale"]
-
-[stages.eval]
-kind = "eval"
-after = ["frames", "reproject"]
-[stages.eval.params]
-ground_truth = "synthetic/ground_truth"
-
-[stages.report]
-kind = "report"
-after = ["eval", "scale", "reproject"]
-"#;
-
 struct Fixture {
     project: common::Project,
     run: common::Run,
@@ -69,7 +36,8 @@ struct Fixture {
 fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
-        let project = common::Project::new(PIPELINE, &[]);
+        let project =
+            common::Project::new(&common::scared_pipeline(OCTAVE, common::EVAL_STAGES), &[]);
         project.ok(&[
             "synth",
             "--out",

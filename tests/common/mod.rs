@@ -165,3 +165,50 @@ pub fn hash_of(path: &Path) -> String {
 pub fn strs(v: &[&str]) -> Vec<String> {
     v.iter().map(|s| s.to_string()).collect()
 }
+
+/// The SCARED stages on `synthetic/dataset` (frames, colmap with the
+/// calibration held fixed, scale, reproject), with `colmap_params` added to
+/// `[stages.colmap.params]` and `tail` (more stages) appended.
+pub fn scared_pipeline(colmap_params: &str, tail: &str) -> String {
+    format!(
+        r#"
+[pipeline]
+dataset = "synthetic/dataset"
+
+[stages.frames]
+kind = "frames"
+
+[stages.colmap]
+kind = "colmap"
+after = ["frames"]
+threads = 2
+[stages.colmap.params]
+refine_focal = false
+refine_principal_point = false
+{colmap_params}
+
+[stages.scale]
+kind = "scale"
+after = ["colmap"]
+
+[stages.reproject]
+kind = "reproject"
+after = ["scale"]
+{tail}
+"#
+    )
+}
+
+/// The stereo evaluation and report stages, scoring against the synthetic
+/// ground truth.
+pub const EVAL_STAGES: &str = r#"
+[stages.eval]
+kind = "eval"
+after = ["frames", "reproject"]
+[stages.eval.params]
+ground_truth = "synthetic/ground_truth"
+
+[stages.report]
+kind = "report"
+after = ["eval", "scale", "reproject"]
+"#;
