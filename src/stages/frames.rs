@@ -12,9 +12,11 @@ use std::sync::Arc;
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
-use super::sequence::{Located, PlanFailure, log_path, params_json, rel, stage_dir, write_json};
+use super::sequence::{
+    Located, PlanFailure, RelSource, log_path, params_json, rel, stage_dir, write_json,
+};
 use super::{PlanContext, StageKind};
-use crate::domain::scared::{FrameDataSource, PerFrameKind};
+use crate::domain::scared::PerFrameKind;
 use crate::domain::types::{FrameIndex, SequenceId};
 use crate::domain::video::{check_frame_count, extract_stereo_frames, frame_png_path, probe_video};
 use crate::engine::config::StageDecl;
@@ -83,10 +85,7 @@ impl StageKind for FramesStage {
             let action = FramesAction {
                 seq: *seq,
                 video: files.video.as_ref().map(|v| rel(root, v)),
-                frame_data: files.frame_data.as_ref().map(|s| match s {
-                    FrameDataSource::Dir(p) => Source::Dir(rel(root, p)),
-                    FrameDataSource::Tar(p) => Source::Tar(rel(root, p)),
-                }),
+                frame_data: files.frame_data.as_ref().map(|s| RelSource::new(root, s)),
                 left_image: rel(root, &files.left_image),
             };
             let mut t = task(Arc::new(action))?;
@@ -102,18 +101,10 @@ impl StageKind for FramesStage {
     }
 }
 
-/// A frame_data source by dataset-relative path (resolved at run time, so
-/// the task runs the same on any node that sees the dataset).
-#[derive(Clone, Debug)]
-enum Source {
-    Dir(String),
-    Tar(String),
-}
-
 struct FramesAction {
     seq: SequenceId,
     video: Option<String>,
-    frame_data: Option<Source>,
+    frame_data: Option<RelSource>,
     left_image: String,
 }
 
@@ -129,14 +120,11 @@ impl Action for FramesAction {
         if let Some(video_rel) = &self.video {
             let video = ctx.input_path(video_rel);
             let info = probe_video(&video)?;
-            let source = match self
+            let source = self
                 .frame_data
                 .as_ref()
                 .context("a video needs frame_data")?
-            {
-                Source::Dir(d) => FrameDataSource::Dir(ctx.input_path(d)),
-                Source::Tar(t) => FrameDataSource::Tar(ctx.input_path(t)),
-            };
+                .resolve(ctx);
             let indices = source.indices(PerFrameKind::FrameData)?;
             check_frame_count(&video, info.frames(), &indices)?;
             if info.eye_size() != (width, height) {

@@ -26,7 +26,7 @@ use serde::{Deserialize, Serialize};
 use super::colmap::{Registration, model_dir, registration_json};
 use super::frames::{FrameList, frames_json, left_frame};
 use super::scale::{poses_json, scale_json};
-use super::sequence::{Located, PlanFailure, params_json, read_json, rel, stage_dir};
+use super::sequence::{Located, PlanFailure, RelSource, params_json, read_json, rel, stage_dir};
 use super::{PlanContext, StageKind};
 use crate::domain::geometry::PinholeIntrinsics;
 use crate::domain::opencv_yaml::read_calibration;
@@ -39,7 +39,7 @@ use crate::domain::reproject::{
     EdgeThreshold, FrameJob, ReprojectParams, Reprojection, Reprojector,
 };
 use crate::domain::scale::MetricPoses;
-use crate::domain::scared::{FrameData, FrameDataSource, read_keyframe_depth, write_frame_data};
+use crate::domain::scared::{FrameData, read_keyframe_depth, write_frame_data};
 use crate::domain::types::{DepthMap, FrameIndex, SequenceId};
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec, UsedRef};
@@ -190,10 +190,7 @@ impl StageKind for ReprojectStage {
                         deps: deps.clone(),
                         depth: rel(root, &l.files.left_depth),
                         calibration: rel(root, &l.files.calibration),
-                        frame_data: match &frame_data {
-                            FrameDataSource::Dir(p) => (false, rel(root, p)),
-                            FrameDataSource::Tar(p) => (true, rel(root, p)),
-                        },
+                        frame_data: RelSource::new(root, &frame_data),
                         frame_data_inputs: Located::source_inputs(root, &frame_data),
                         params: params.clone(),
                     };
@@ -228,22 +225,12 @@ struct ReprojectAction {
     deps: Deps,
     depth: String,
     calibration: String,
-    /// (is_tar, dataset-relative path)
-    frame_data: (bool, String),
+    frame_data: RelSource,
     frame_data_inputs: Vec<String>,
     params: ReprojectStageParams,
 }
 
 impl ReprojectAction {
-    fn frame_data_source(&self, ctx: &TaskContext) -> FrameDataSource {
-        let p = ctx.input_path(&self.frame_data.1);
-        if self.frame_data.0 {
-            FrameDataSource::Tar(p)
-        } else {
-            FrameDataSource::Dir(p)
-        }
-    }
-
     /// What frame `f`'s kinematic pose was read from.
     fn frame_data_input(&self, f: FrameIndex) -> String {
         let name = format!("frame_data{}.json", f.padded());
@@ -266,7 +253,8 @@ impl Action for ReprojectAction {
             MetricPoses::read_json(&ctx.upstream_file(&self.deps.scale, &poses_json(seq))?)?;
         let calib = read_calibration(&ctx.input_path(&self.calibration), list.width, list.height)?;
         let kinematic: BTreeMap<FrameIndex, FrameData> = self
-            .frame_data_source(ctx)
+            .frame_data
+            .resolve(ctx)
             .read_all_frame_data(list.width, list.height)?
             .into_iter()
             .collect();

@@ -53,6 +53,31 @@ impl Located {
     }
 }
 
+/// A frame_data (or scene points) source by dataset-relative path, resolved
+/// at run time so that the task runs the same on any node that sees the
+/// dataset.
+#[derive(Clone, Debug)]
+pub enum RelSource {
+    Dir(String),
+    Tar(String),
+}
+
+impl RelSource {
+    pub fn new(root: &Path, source: &FrameDataSource) -> Self {
+        match source {
+            FrameDataSource::Dir(p) => RelSource::Dir(rel(root, p)),
+            FrameDataSource::Tar(p) => RelSource::Tar(rel(root, p)),
+        }
+    }
+
+    pub fn resolve(&self, ctx: &TaskContext) -> FrameDataSource {
+        match self {
+            RelSource::Dir(d) => FrameDataSource::Dir(ctx.input_path(d)),
+            RelSource::Tar(t) => FrameDataSource::Tar(ctx.input_path(t)),
+        }
+    }
+}
+
 /// Where a stage's per-sequence artefacts live in the out tree:
 /// `SEQUENCE/STAGE_DIR/...` (release files sit directly in `SEQUENCE/`).
 pub fn stage_dir(seq: &SequenceId, dir: &str) -> String {
