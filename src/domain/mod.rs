@@ -1,25 +1,28 @@
 //! SCARED-specific science and formats. Nothing here knows about the cache,
 //! task keys or the scheduler.
 //!
-//! Reading order: shared types and geometry, file formats, then the science.
+//! Reading order: shared types and geometry; file formats; the synthetic
+//! dataset; then the science in pipeline order (COLMAP and scale, pose
+//! evaluation, reprojection, split, overlays, rectification, disparity,
+//! stereo, metrics).
 
-pub mod colmap;
-pub mod disparity;
-pub mod format_error;
-pub mod geometry;
-pub mod layout;
-pub mod metrics;
-pub mod opencv_yaml;
-pub mod overlay;
-pub mod pose_eval;
-pub mod raster_io;
-pub mod rectify;
-pub mod release;
-pub mod reproject;
-pub mod scale;
-pub mod scared;
-pub mod split;
-pub mod stereo;
-pub mod synth;
 pub mod types;
+pub mod geometry;
+pub mod format_error;
+pub mod opencv_yaml;
+pub mod raster_io;
+pub mod scared;
 pub mod video;
+pub mod release;
+pub mod layout;
+pub mod synth;
+pub mod colmap;
+pub mod scale;
+pub mod pose_eval;
+pub mod reproject;
+pub mod split;
+pub mod overlay;
+pub mod rectify;
+pub mod disparity;
+pub mod stereo;
+pub mod metrics;

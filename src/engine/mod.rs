@@ -6,19 +6,20 @@
 //! miss, and why), [`exec`], [`executor`] and [`scheduler`] (running misses),
 //! [`slurm`] (the cluster executor), [`provenance`], [`lock`], [`tools`],
 //! [`maintenance`] (gc, verify, clean).
-pub mod cache;
+
+pub mod task;
 pub mod config;
-pub mod exec;
-pub mod executor;
 pub mod graph;
 pub mod hash;
 pub mod key;
-pub mod lock;
-pub mod maintenance;
+pub mod cache;
 pub mod outtree;
-pub mod provenance;
-pub mod scheduler;
 pub mod session;
+pub mod exec;
+pub mod executor;
+pub mod scheduler;
 pub mod slurm;
-pub mod task;
+pub mod provenance;
+pub mod lock;
 pub mod tools;
+pub mod maintenance;

@@ -6,15 +6,15 @@
 //! stages it comes after through [`PlanContext`]. To add a kind, implement
 //! [`StageKind`] and add one line to [`registry`].
 
-pub mod colmap;
-pub mod command;
-pub mod eval;
-pub mod frames;
-pub mod report;
-pub mod reproject;
-pub mod scale;
 pub mod sequence;
+pub mod command;
+pub mod frames;
+pub mod colmap;
+pub mod scale;
+pub mod reproject;
 pub mod split;
+pub mod eval;
+pub mod report;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
