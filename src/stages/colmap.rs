@@ -12,13 +12,12 @@
 //! Sequences without a video (keyframe only) get no COLMAP task.
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
 use super::frames::{FrameList, frames_json, left_frame};
-use super::sequence::{Located, PlanFailure, params_json, read_json, rel, stage_dir, write_json};
+use super::sequence::{Located, action_for, params_json, read_json, rel, stage_dir, write_json};
 use super::{PlanContext, StageKind};
 use crate::domain::colmap::{
     ColmapParams, ColmapVersion, ColmapWorkspace, FrameExclusion, feature_counts_from_log,
@@ -79,16 +78,20 @@ impl StageKind for ColmapStage {
                 continue;
             }
             let frames_task = ctx.upstream_task(&frames_stage, Some(seq))?;
-            let action: Arc<dyn Action> = match &located {
-                Ok(l) => Arc::new(ColmapAction {
+            let (action, inputs) = action_for(&located, |l| {
+                let action = ColmapAction {
                     seq: *seq,
                     frames_task: frames_task.clone(),
                     keyframe_image: rel(root, &l.files.left_image),
                     calibration: rel(root, &l.files.calibration),
                     params: params.clone(),
-                }),
-                Err(e) => PlanFailure::action(anyhow::anyhow!("{e:#}")),
-            };
+                };
+                let inputs = vec![
+                    rel(root, &l.files.left_image),
+                    rel(root, &l.files.calibration),
+                ];
+                Ok((action, inputs))
+            });
             let mut t = ctx.task(
                 decl,
                 self.version(),
@@ -96,13 +99,7 @@ impl StageKind for ColmapStage {
                 params_json(&params)?,
                 action,
             );
-            if let Ok(l) = &located {
-                t.inputs = vec![
-                    rel(root, &l.files.left_image),
-                    rel(root, &l.files.calibration),
-                ];
-                t.inputs.sort();
-            }
+            t.inputs = inputs;
             t.deps = vec![frames_task];
             t.tools = vec!["colmap".to_string()];
             tasks.push(t);

@@ -18,7 +18,6 @@
 //! kinematic pose archive).
 
 use std::collections::BTreeMap;
-use std::sync::Arc;
 
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
@@ -26,7 +25,7 @@ use serde::{Deserialize, Serialize};
 use super::colmap::{Registration, model_dir, registration_json};
 use super::frames::{FrameList, frames_json, left_frame};
 use super::scale::{poses_json, scale_json};
-use super::sequence::{Located, PlanFailure, RelSource, params_json, read_json, rel, stage_dir};
+use super::sequence::{Located, RelSource, action_for, params_json, read_json, rel, stage_dir};
 use super::{PlanContext, StageKind};
 use crate::domain::geometry::PinholeIntrinsics;
 use crate::domain::opencv_yaml::read_calibration;
@@ -172,32 +171,29 @@ impl StageKind for ReprojectStage {
                 frames: ctx.upstream_task(&frames_stage, Some(seq))?,
             };
             let located = Located::find(root, *seq);
-            let (action, inputs): (Arc<dyn Action>, Vec<String>) = match &located {
-                Ok(l) => {
-                    let frame_data = l
-                        .files
-                        .frame_data
-                        .clone()
-                        .context("a sequence with video has frame_data")?;
-                    let mut inputs = vec![
-                        rel(root, &l.files.left_depth),
-                        rel(root, &l.files.calibration),
-                    ];
-                    inputs.extend(Located::source_inputs(root, &frame_data));
-                    inputs.sort();
-                    let action = ReprojectAction {
-                        seq: *seq,
-                        deps: deps.clone(),
-                        depth: rel(root, &l.files.left_depth),
-                        calibration: rel(root, &l.files.calibration),
-                        frame_data: RelSource::new(root, &frame_data),
-                        frame_data_inputs: Located::source_inputs(root, &frame_data),
-                        params: params.clone(),
-                    };
-                    (Arc::new(action), inputs)
-                }
-                Err(e) => (PlanFailure::action(anyhow::anyhow!("{e:#}")), Vec::new()),
-            };
+            let (action, inputs) = action_for(&located, |l| {
+                let frame_data = l
+                    .files
+                    .frame_data
+                    .clone()
+                    .context("a sequence with video has frame_data")?;
+                let frame_data_inputs = Located::source_inputs(root, &frame_data);
+                let mut inputs = vec![
+                    rel(root, &l.files.left_depth),
+                    rel(root, &l.files.calibration),
+                ];
+                inputs.extend(frame_data_inputs.iter().cloned());
+                let action = ReprojectAction {
+                    seq: *seq,
+                    deps: deps.clone(),
+                    depth: rel(root, &l.files.left_depth),
+                    calibration: rel(root, &l.files.calibration),
+                    frame_data: RelSource::new(root, &frame_data),
+                    frame_data_inputs,
+                    params: params.clone(),
+                };
+                Ok((action, inputs))
+            });
             let mut t = ctx.task(
                 decl,
                 self.version(),

@@ -8,13 +8,12 @@
 //! `SEQ/scale/poses.json` (per frame `cam_from_world` and `frame_from_kf`, mm).
 
 use std::collections::BTreeMap;
-use std::sync::Arc;
 
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
 use super::colmap::{Registration, model_dir, registration_json};
-use super::sequence::{Located, PlanFailure, params_json, read_json, rel, stage_dir, write_json};
+use super::sequence::{Located, action_for, params_json, read_json, rel, stage_dir, write_json};
 use super::{PlanContext, StageKind};
 use crate::domain::colmap::{ImageRole, Model, parse_image_name};
 use crate::domain::geometry::Rigid3;
@@ -62,15 +61,15 @@ impl StageKind for ScaleStage {
             }
             let params: ScaleParams = ctx.params(decl, Some(seq))?;
             let located = Located::find(root, *seq);
-            let action: Arc<dyn Action> = match &located {
-                Ok(l) => Arc::new(ScaleAction {
+            let (action, inputs) = action_for(&located, |l| {
+                let action = ScaleAction {
                     seq: *seq,
                     colmap_task: colmap_task.clone(),
                     depth: rel(root, &l.files.left_depth),
                     params: params.clone(),
-                }),
-                Err(e) => PlanFailure::action(anyhow::anyhow!("{e:#}")),
-            };
+                };
+                Ok((action, vec![rel(root, &l.files.left_depth)]))
+            });
             let mut t = ctx.task(
                 decl,
                 self.version(),
@@ -78,9 +77,7 @@ impl StageKind for ScaleStage {
                 params_json(&params)?,
                 action,
             );
-            if let Ok(l) = &located {
-                t.inputs = vec![rel(root, &l.files.left_depth)];
-            }
+            t.inputs = inputs;
             t.deps = vec![colmap_task];
             tasks.push(t);
         }

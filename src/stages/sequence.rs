@@ -106,6 +106,26 @@ impl PlanFailure {
     }
 }
 
+/// A sequence's action and its (sorted) inputs, built from its located files;
+/// if locating or building failed, an action failing with that error and no
+/// inputs, so the other sequences go on.
+pub fn action_for<A: Action>(
+    located: &anyhow::Result<Located>,
+    build: impl FnOnce(&Located) -> anyhow::Result<(A, Vec<String>)>,
+) -> (Arc<dyn Action>, Vec<String>) {
+    let built = match located {
+        Ok(l) => build(l),
+        Err(e) => Err(anyhow::anyhow!("{e:#}")),
+    };
+    match built {
+        Ok((action, mut inputs)) => {
+            inputs.sort();
+            (Arc::new(action), inputs)
+        }
+        Err(e) => (PlanFailure::action(e), Vec::new()),
+    }
+}
+
 /// Params as the JSON object the task key holds.
 pub fn params_json<T: Serialize>(p: &T) -> anyhow::Result<serde_json::Value> {
     Ok(serde_json::to_value(p)?)
