@@ -15,8 +15,9 @@ use std::time::Instant;
 
 use nalgebra::Vector3;
 use scaredc::domain::colmap::{
-    Camera, CameraModel, ColmapParams, ColmapVersion, ColmapWorkspace, Image, KEYFRAME_IMAGE_NAME,
-    Model, Point2D, Point3D, TrackElement, frame_image_name, plan_colmap, select_model,
+    Camera, CameraModel, ColmapParams, ColmapVersion, ColmapWorkspace, FirstOctave, Image,
+    KEYFRAME_IMAGE_NAME, Model, Point2D, Point3D, TrackElement, frame_image_name, plan_colmap,
+    select_model,
 };
 use scaredc::domain::geometry::PinholeIntrinsics;
 use scaredc::domain::scale::{ScaleParams, recover_scale};
@@ -226,7 +227,10 @@ fn main() {
         plan_colmap(
             Path::new("colmap"),
             ColmapVersion::new(3, 8, 0),
-            &ColmapParams::default(),
+            &ColmapParams {
+                first_octave: FirstOctave::Value(0),
+                ..Default::default()
+            },
             &ws,
             &k,
             &frames,

@@ -20,7 +20,9 @@ fn keyframe_only_project() -> common::Project {
         "--frames",
         "2",
     ]);
+    // No video, and so no truth either: its binding names the video.
     std::fs::remove_dir_all(p.path("synthetic/dataset/dataset_1/keyframe_1/data")).unwrap();
+    std::fs::remove_dir_all(p.path("synthetic/dataset/dataset_1/keyframe_1/ground_truth")).unwrap();
     p
 }
 
@@ -80,7 +82,7 @@ fn keyframe_only_sequence_is_evaluated_and_reported_as_incomplete() {
 fn missing_weights_of_an_external_model_stop_the_plan() {
     let p = keyframe_only_project();
     p.edit_pipeline(
-        "ground_truth = \"synthetic/ground_truth\"",
+        "truth = \"auto\"",
         "model = { command = \"net {manifest} {weights}\", version = \"1\", weights = \"w.pth\" }",
     );
     let out = p.output(&["run"]);

@@ -59,7 +59,7 @@ fn sequences() -> Vec<SequenceId> {
 }
 
 fn gt_root(p: &common::Project) -> PathBuf {
-    p.path("synthetic/ground_truth")
+    p.path("synthetic/dataset")
 }
 
 fn poses(p: &common::Project, seq: SequenceId) -> MetricPoses {

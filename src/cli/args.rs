@@ -159,7 +159,8 @@ pub enum ProvFormat {
 
 #[derive(Args, Debug)]
 pub struct SynthArgs {
-    /// Folder for `dataset/` (SCARED layout) and `ground_truth/` (true poses and depth).
+    /// Folder for `dataset/`: the SCARED layout, each sequence with its ground truth (true
+    /// poses and depth) in `ground_truth/`.
     #[arg(long, default_value = "data/synthetic")]
     pub out: PathBuf,
     #[arg(long, default_value_t = 1)]

@@ -18,7 +18,7 @@ use crate::engine::lock::DirLock;
 use crate::engine::maintenance;
 use crate::engine::provenance;
 use crate::engine::scheduler::{self, RunOptions, Status};
-use crate::engine::session::{EvalState, Session, Upstream};
+use crate::engine::session::{EvalState, Session};
 use crate::engine::slurm::{SlurmExecutor, TaskLock};
 use crate::engine::task::TaskId;
 
@@ -79,13 +79,14 @@ pub fn run(g: &Global, a: &RunArgs) -> anyhow::Result<ExitCode> {
             match t.status {
                 Status::Cached => {}
                 Status::Executed => println!("executed {}: {}", t.id, t.reason),
+                Status::Refused => println!("REFUSED  {}: {}", t.id, t.reason),
                 Status::Failed => println!("FAILED   {}: {}", t.id, t.reason),
                 Status::Skipped => println!("skipped  {}: {}", t.id, t.reason),
             }
         }
         println!(
-            "{} executed, {} cached, {} failed, {} skipped",
-            summary.executed, summary.cached, summary.failed, summary.skipped
+            "{} executed, {} cached, {} refused, {} failed, {} skipped",
+            summary.executed, summary.cached, summary.refused, summary.failed, summary.skipped
         );
     }
     if let Some(name) = &a.pin {
@@ -101,7 +102,8 @@ pub fn run(g: &Global, a: &RunArgs) -> anyhow::Result<ExitCode> {
             .collect();
         session.cache.pin(name, &pinned)?;
     }
-    Ok(failure_code(summary.failed > 0 || summary.skipped > 0))
+    // Refused, failed or skipped: the release is incomplete, and scripts must see it.
+    Ok(failure_code(!summary.ok()))
 }
 
 fn dry_run(session: &Session, as_json: bool) -> anyhow::Result<ExitCode> {
@@ -116,6 +118,7 @@ fn dry_run(session: &Session, as_json: bool) -> anyhow::Result<ExitCode> {
                 EvalState::Restore(n) => (true, t, format!("{n} outputs to restore from cache")),
                 EvalState::Stale(r) => (false, t, r.join("; ")),
                 EvalState::Blocked(d) => (false, t, format!("upstream task {d} will run first")),
+                EvalState::Refused(r) => (true, t, format!("refused (cached): {r}")),
             }
         })
         .collect();
@@ -153,10 +156,35 @@ pub fn status(g: &Global, as_json: bool) -> anyhow::Result<ExitCode> {
             ),
             EvalState::Stale(r) => ("stale", r.clone()),
             EvalState::Blocked(d) => ("stale", vec![format!("upstream task {d} will run first")]),
+            EvalState::Refused(r) => ("refused", vec![r.clone()]),
+        };
+        // The last attempt's failure explains a stale task better than its key.
+        let failure = session.out.failure(&t.id).filter(|_| state == "stale");
+        let (state, reasons) = match failure {
+            Some(f) => {
+                let kind = f.kind.name();
+                let mut r = vec![if f.cause == t.id {
+                    f.reason.clone()
+                } else {
+                    let first = f.reason.lines().next().unwrap_or("");
+                    format!("upstream task {} {}: {first}", f.cause, f.cause_kind.name())
+                }];
+                let kept = session.cache.failed_dir(&t.id);
+                if kept.is_dir() {
+                    r.push(format!("files of the failed attempt: {}", kept.display()));
+                }
+                r.extend(reasons);
+                (kind, r)
+            }
+            None => (state, reasons),
         };
         rows.push((t, state, reasons));
     }
-    let stale = rows.iter().filter(|r| r.1 != "fresh").count();
+    // A refusal is a cached, up-to-date result.
+    let stale = rows
+        .iter()
+        .filter(|r| r.1 != "fresh" && r.1 != "refused")
+        .count();
     if as_json {
         let tasks: Vec<_> = rows
             .iter()
@@ -188,25 +216,10 @@ pub fn explain(g: &Global, task: &str, as_json: bool) -> anyhow::Result<ExitCode
     })?;
     let spec = &session.graph.tasks()[i];
     // The key as it would be computed now, from the upstream results in the out tree.
-    let mut upstream = Upstream::new();
-    let mut missing = Vec::new();
-    for &d in session.graph.deps(i) {
-        let dep = &session.graph.tasks()[d].id;
-        match session.current(dep)? {
-            Some(rec) => {
-                upstream.insert(dep.clone(), (rec.key_hash, rec.manifest));
-            }
-            None => missing.push(dep.clone()),
-        }
-    }
-    if !missing.is_empty() {
-        let names: Vec<String> = missing.iter().map(ToString::to_string).collect();
-        anyhow::bail!(
-            "task {id} cannot be keyed yet: upstream tasks without a result: {}",
-            names.join(", ")
-        );
-    }
-    let key = session.key_for(spec, &upstream)?;
+    let (upstream, incomplete) = session
+        .materialised_upstream(i)
+        .with_context(|| format!("task {id} cannot be keyed yet"))?;
+    let key = session.key_for(spec, &upstream, &incomplete)?;
     let kh = key.hash();
     let verdict = match session.check(spec, &key, kh)? {
         crate::engine::session::Verdict::Hit { .. } => vec!["cached".to_string()],
@@ -233,6 +246,16 @@ pub fn explain(g: &Global, task: &str, as_json: bool) -> anyhow::Result<ExitCode
     );
     if !overrides.is_empty() {
         println!("overrides {}", overrides.join(", "));
+    }
+    for (name, r) in &key.resolved {
+        println!("auto      {name}: auto -> {} ({})", r.value, r.because);
+    }
+    if !key.incomplete.is_empty() {
+        println!("incomplete {} upstream tasks", key.incomplete.len());
+        for (t, why) in &key.incomplete {
+            let first = why.lines().next().unwrap_or("");
+            println!("          {t}: {first}");
+        }
     }
     println!("inputs    {} files", key.inputs.len());
     for (p, h) in &key.inputs {

@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 
 use super::args::SynthArgs;
-use crate::domain::synth::{SynthConfig, generate};
+use crate::domain::synth::{CONFIG_FILE, SynthConfig, TRUTH_DIR, generate};
 
 pub fn synth(a: &SynthArgs) -> anyhow::Result<ExitCode> {
     let cfg = SynthConfig {
@@ -20,8 +20,7 @@ pub fn synth(a: &SynthArgs) -> anyhow::Result<ExitCode> {
         ..SynthConfig::default()
     };
     let dataset = a.out.join("dataset");
-    let ground_truth = a.out.join("ground_truth");
-    let recorded = ground_truth.join("synth_config.json");
+    let recorded = dataset.join(CONFIG_FILE);
     if dataset.is_dir() && recorded.is_file() {
         let text = std::fs::read_to_string(&recorded)
             .with_context(|| format!("reading {}", recorded.display()))?;
@@ -38,12 +37,12 @@ pub fn synth(a: &SynthArgs) -> anyhow::Result<ExitCode> {
             a.out.display()
         );
     }
-    let summary = generate(&cfg, &dataset, &ground_truth)?;
+    let summary = generate(&cfg, &dataset)?;
     eprintln!(
-        "generated {} synthetic sequences in {} (ground truth in {})",
+        "generated {} synthetic sequences in {} (ground truth inside each sequence, in {}/)",
         summary.sequences.len(),
         dataset.display(),
-        ground_truth.display()
+        TRUTH_DIR
     );
     Ok(ExitCode::SUCCESS)
 }

@@ -15,6 +15,7 @@ pub mod scared;
 pub mod video;
 pub mod release;
 pub mod layout;
+pub mod truth;
 pub mod synth;
 pub mod colmap;
 pub mod scale;

@@ -41,6 +41,9 @@ pub struct ActionRecord {
     /// input and every upstream output.
     pub uses: BTreeMap<String, Vec<UsedRef>>,
     pub run: RunInfo,
+    /// Set when the action completed with a refusal (`TaskContext::refuse`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refused: Option<String>,
 }
 
 pub struct Cache {
@@ -107,9 +110,14 @@ impl Cache {
         Ok(d)
     }
 
+    /// Where the staging dir of the last failed execution of `task` is kept.
+    pub fn failed_dir(&self, task: &TaskId) -> PathBuf {
+        self.root.join("failed").join(escape_id(task))
+    }
+
     /// Keeps the staging dir of a failed execution for inspection.
     pub fn keep_failed(&self, task: &TaskId, staging: &Path) -> PathBuf {
-        let d = self.root.join("failed").join(escape_id(task));
+        let d = self.failed_dir(task);
         let _ = std::fs::remove_dir_all(&d);
         if std::fs::rename(staging, &d).is_err() {
             let _ = std::fs::remove_dir_all(staging);

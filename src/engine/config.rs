@@ -87,6 +87,8 @@ struct Override {
     stage: String,
     /// Index in the `[[override]]` array, to find its spanned table again.
     index: usize,
+    /// Line of its `match` in the pipeline file.
+    line: usize,
 }
 
 #[derive(Deserialize)]
@@ -226,6 +228,7 @@ impl PipelineConfig {
                 matcher: glob.compile_matcher(),
                 stage: ov.stage.get_ref().clone(),
                 index,
+                line: line_of(&source, ov.pattern.span().start),
             });
         }
 
@@ -372,6 +375,32 @@ impl PipelineConfig {
             };
             self.located(e.span(), &format!("{ctx}: {}", e.message()))
         })
+    }
+
+    /// Every `[[override]]` must match at least one of `groups` (the
+    /// sequences found): a pattern that matches nothing is a typo or the
+    /// wrong dataset, and silently ignoring it would run the wrong params.
+    pub fn check_overrides_match(&self, groups: &[String]) -> anyhow::Result<()> {
+        for o in &self.overrides {
+            if !groups.iter().any(|g| o.matcher.is_match(g)) {
+                let mut shown: Vec<&str> = groups.iter().take(4).map(String::as_str).collect();
+                if groups.len() > 4 {
+                    shown.push("...");
+                }
+                anyhow::bail!(
+                    "{}:{}: override.match `{}` (stage `{}`) matches no sequence of the dataset {} \
+                     (it has {}: {})",
+                    self.path.display(),
+                    o.line,
+                    o.pattern,
+                    o.stage,
+                    self.dataset.display(),
+                    groups.len(),
+                    shown.join(", ")
+                );
+            }
+        }
+        Ok(())
     }
 
     /// The override patterns in the file (for `explain`).

@@ -22,13 +22,14 @@ use super::lock::hostname;
 use super::outtree::STATE_DIR;
 use super::provenance::{RunInfo, rfc3339, scaredc_build};
 use super::session::{Session, Upstream};
-use super::task::{OutputFile, OutputManifest, TaskContext, TaskSpec, UsedRef};
+use super::task::{Incompletes, OutputFile, OutputManifest, TaskContext, TaskSpec, UsedRef};
 
 pub fn execute_and_commit(
     session: &Session,
     spec: &TaskSpec,
     key: &TaskKey,
     upstream: &Upstream,
+    incomplete: &Incompletes,
 ) -> anyhow::Result<()> {
     let cache = &session.cache;
     // Another execution of this key (a cluster job the driver never
@@ -60,7 +61,8 @@ pub fn execute_and_commit(
         spec.resources.threads as usize,
         spec.params.clone(),
         manifests,
-    );
+    )
+    .with_incomplete(incomplete.clone());
     let started = SystemTime::now();
     let result = spec
         .action
@@ -72,11 +74,21 @@ pub fn execute_and_commit(
             Ok(files) => files,
             Err(e) => {
                 let kept = cache.keep_failed(&spec.id, &staging);
-                return Err(e.context(format!(
-                    "task {} failed (its files are kept in {})",
+                // Logs named in the message moved with the staging dir:
+                // name them where they now are.
+                let mut message = format!("{e:#}");
+                for c in ctx.commands() {
+                    let here = kept.join(&c.log);
+                    message = message.replace(
+                        &format!("(log {})", c.log),
+                        &format!("(log {})", here.display()),
+                    );
+                }
+                anyhow::bail!(
+                    "{message} (task {} failed; its files are kept in {})",
                     spec.id,
                     kept.display()
-                )));
+                );
             }
         };
 
@@ -117,6 +129,7 @@ pub fn execute_and_commit(
             ended: rfc3339(ended),
             exit_status: 0,
         },
+        refused: ctx.refused.clone(),
     };
     cache.write_action(&record)?;
     std::fs::remove_dir_all(&staging)

@@ -18,6 +18,8 @@ pub struct Job<'a> {
     pub key: &'a TaskKey,
     pub key_hash: ContentHash,
     pub upstream: &'a Upstream,
+    /// Aggregate tasks: the dependencies that did not complete.
+    pub incomplete: &'a super::task::Incompletes,
 }
 
 pub trait Executor: Sync {
@@ -49,6 +51,12 @@ impl Executor for LocalExecutor<'_> {
     fn execute(&self, job: &Job<'_>) -> anyhow::Result<()> {
         // A SLURM job of an earlier, killed driver may still run this task.
         let _lock = TaskLock::acquire(&self.session.cache, &job.spec.id)?;
-        super::exec::execute_and_commit(self.session, job.spec, job.key, job.upstream)
+        super::exec::execute_and_commit(
+            self.session,
+            job.spec,
+            job.key,
+            job.upstream,
+            job.incomplete,
+        )
     }
 }

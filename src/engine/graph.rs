@@ -217,9 +217,11 @@ mod tests {
             group: None,
             version: 1,
             params: serde_json::json!({}),
+            resolved: Default::default(),
             inputs: vec![],
             deps: deps.iter().map(|d| TaskId(d.to_string())).collect(),
             tools: vec![],
+            aggregate: false,
             resources: Resources::default(),
             action: Arc::new(Nothing),
         }

@@ -12,7 +12,7 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 
 use super::hash::ContentHash;
-use super::task::{OutputManifest, TaskId};
+use super::task::{OutputManifest, ResolvedParam, TaskId};
 
 /// Bumped when the key's meaning or the cache layout changes; it invalidates
 /// every cached result.
@@ -34,6 +34,16 @@ pub struct TaskKey {
     pub upstream: BTreeMap<TaskId, ContentHash>,
     /// Tool name -> probed version string.
     pub tools: BTreeMap<String, String>,
+    /// Aggregate tasks only: upstream tasks that did not complete, with how
+    /// (`failed: ...`, `skipped: ...`, `refused: ...`). Which upstreams
+    /// succeeded is part of the result, so a later fix of a failed one
+    /// reruns the aggregate. Left out of the JSON when empty, so keys of
+    /// other tasks are unchanged by its existence.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub incomplete: BTreeMap<TaskId, String>,
+    /// Params given as `"auto"`, as the stage resolved them from the data.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub resolved: BTreeMap<String, ResolvedParam>,
 }
 
 impl TaskKey {
@@ -57,6 +67,19 @@ impl TaskKey {
         let mut params = Vec::new();
         diff_json(&self.stage, &old.params, &self.params, &mut params);
         out.extend(params);
+        for (name, change) in diff_maps(&old.resolved, &self.resolved) {
+            out.push(match change {
+                Change::Added => format!(
+                    "param {}.{name} resolved to {} ({})",
+                    self.stage, self.resolved[name].value, self.resolved[name].because
+                ),
+                Change::Removed => format!("param {}.{name} no longer auto", self.stage),
+                Change::Changed(a, b) => format!(
+                    "param {}.{name}: auto -> {} ({}), was {} ({})",
+                    self.stage, b.value, b.because, a.value, a.because
+                ),
+            });
+        }
         for (path, change) in diff_maps(&old.inputs, &self.inputs) {
             out.push(match change {
                 Change::Added => format!("input {path} added"),
@@ -69,6 +92,19 @@ impl TaskKey {
                 Change::Added => format!("tool {tool} added ({})", self.tools[tool]),
                 Change::Removed => format!("tool {tool} removed"),
                 Change::Changed(a, b) => format!("tool {tool} {a} -> {b}"),
+            });
+        }
+        for (task, change) in diff_maps(&old.incomplete, &self.incomplete) {
+            out.push(match change {
+                Change::Added => format!(
+                    "upstream task {task} did not complete ({})",
+                    self.incomplete[task]
+                ),
+                Change::Removed => format!(
+                    "upstream task {task} completed (was {})",
+                    old.incomplete[task]
+                ),
+                Change::Changed(a, b) => format!("upstream task {task}: {a} -> {b}"),
             });
         }
         for (task, change) in diff_maps(&old.upstream, &self.upstream) {
@@ -202,6 +238,8 @@ mod tests {
             params,
             inputs: BTreeMap::from([("a.tiff".to_string(), ContentHash::of_bytes(b"a"))]),
             upstream: BTreeMap::new(),
+            incomplete: BTreeMap::new(),
+            resolved: BTreeMap::new(),
             tools: BTreeMap::from([("colmap".to_string(), "3.8".to_string())]),
         }
     }

@@ -5,8 +5,15 @@
 //! out/
 //!   <out-tree-relative output paths, hardlinked from cache/objects>
 //!   .scaredc/tasks/<escaped task id>.json   {"task", "key"}: the result materialised here
+//!   .scaredc/failed/<escaped task id>.json  {"task", "kind", "reason"}: its last attempt
+//!                                           failed or was skipped (removed on success)
 //!   .scaredc/lock
 //! ```
+//!
+//! A failure marker does not remove the task's previously materialised
+//! files (a user may still want them), but it is what `status` reports and
+//! what aggregate tasks (and the cluster jobs running them) see instead of
+//! that older result.
 //!
 //! The state file of a task is written after its files are in place, so it
 //! never claims a result that is not fully materialised.
@@ -19,7 +26,7 @@ use serde::{Deserialize, Serialize};
 
 use super::cache::{Cache, escape_id, unescape_id, write_atomic};
 use super::hash::{ContentHash, StatCache};
-use super::task::{OutputManifest, TaskId};
+use super::task::{IncompleteKind, OutputManifest, TaskId};
 
 /// The engine's own directory inside the out tree; no task may write there.
 pub const STATE_DIR: &str = ".scaredc";
@@ -32,6 +39,19 @@ pub struct OutTree {
 struct TaskState {
     task: TaskId,
     key: ContentHash,
+}
+
+/// The last attempt of a task in this tree did not complete.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FailureState {
+    pub task: TaskId,
+    /// `failed` or `skipped` (a refusal is a committed result, not a marker).
+    pub kind: IncompleteKind,
+    /// The task that failed or refused (this one, or what its skip goes back to).
+    pub cause: TaskId,
+    pub cause_kind: IncompleteKind,
+    /// The cause's error or refusal.
+    pub reason: String,
 }
 
 impl OutTree {
@@ -77,6 +97,36 @@ impl OutTree {
 
     pub fn remove_state(&self, task: &TaskId) -> anyhow::Result<()> {
         let p = self.state_path(task);
+        match std::fs::remove_file(&p) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                Err(e).with_context(|| format!("cannot remove {}", p.display()))
+            }
+            _ => Ok(()),
+        }
+    }
+
+    fn failure_path(&self, task: &TaskId) -> PathBuf {
+        self.root
+            .join(STATE_DIR)
+            .join("failed")
+            .join(format!("{}.json", escape_id(task)))
+    }
+
+    /// How the last attempt of `task` failed, if it did.
+    pub fn failure(&self, task: &TaskId) -> Option<FailureState> {
+        let bytes = std::fs::read(self.failure_path(task)).ok()?;
+        serde_json::from_slice(&bytes).ok()
+    }
+
+    pub fn set_failure(&self, f: &FailureState) -> anyhow::Result<()> {
+        write_atomic(
+            &self.failure_path(&f.task),
+            &serde_json::to_vec_pretty(f).expect("failure serialises"),
+        )
+    }
+
+    pub fn clear_failure(&self, task: &TaskId) -> anyhow::Result<()> {
+        let p = self.failure_path(task);
         match std::fs::remove_file(&p) {
             Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
                 Err(e).with_context(|| format!("cannot remove {}", p.display()))

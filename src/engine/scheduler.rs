@@ -3,9 +3,15 @@
 //! to the [`Executor`] on a rayon pool while the sum of running task costs
 //! (declared `threads`) fits the executor's capacity.
 //!
-//! Failure model: a failed task stops only its dependents (they are
-//! `skipped`); independent tasks, such as other sequences, go on. With
-//! `fail_fast`, no new task starts after the first failure. Tasks are
+//! Failure model: a failed task stops only its plain dependents (they are
+//! `skipped`, at once and transitively); independent tasks, such as other
+//! sequences, go on. An aggregate task waits until every dependency has
+//! settled and runs with those that succeeded, told which did not. A task
+//! that completes with a refusal is cached like a success but counts as
+//! `refused`: plain dependents are skipped, aggregates list it. Failed and
+//! skipped tasks leave a marker in the out tree (`OutTree::set_failure`),
+//! cleared when they next succeed. With `fail_fast`, no new task starts
+//! after the first failure. Tasks are
 //! started in topological order without backfilling, so a big task at the
 //! head of the queue is never starved by small ones.
 
@@ -20,8 +26,9 @@ use super::cache::ActionRecord;
 use super::executor::{Executor, Job};
 use super::hash::ContentHash;
 use super::key::TaskKey;
+use super::outtree::FailureState;
 use super::session::{Session, Upstream, Verdict};
-use super::task::{OutputManifest, TaskId, TaskSpec};
+use super::task::{Incomplete, IncompleteKind, Incompletes, OutputManifest, TaskId, TaskSpec};
 
 #[derive(Clone, Copy, Debug, Default)]
 pub struct RunOptions {
@@ -34,6 +41,8 @@ pub struct RunOptions {
 pub enum Status {
     Executed,
     Cached,
+    /// Completed (executed or cached) with a refusal.
+    Refused,
     Failed,
     Skipped,
 }
@@ -52,6 +61,7 @@ pub struct TaskOutcome {
 pub struct RunSummary {
     pub executed: usize,
     pub cached: usize,
+    pub refused: usize,
     pub failed: usize,
     pub skipped: usize,
     pub tasks: Vec<TaskOutcome>,
@@ -63,15 +73,16 @@ impl RunSummary {
         RunSummary {
             executed: count(Status::Executed),
             cached: count(Status::Cached),
+            refused: count(Status::Refused),
             failed: count(Status::Failed),
             skipped: count(Status::Skipped),
             tasks,
         }
     }
 
-    /// Whether every task ended executed or cached.
+    /// Whether every task ended executed or cached, without a refusal.
     pub fn ok(&self) -> bool {
-        self.failed == 0 && self.skipped == 0
+        self.failed == 0 && self.skipped == 0 && self.refused == 0
     }
 }
 
@@ -80,6 +91,7 @@ struct Pending {
     key: TaskKey,
     key_hash: ContentHash,
     upstream: Upstream,
+    incomplete: Incompletes,
     reasons: Vec<String>,
 }
 
@@ -104,6 +116,7 @@ pub fn run(
         session,
         fail_fast: opts.fail_fast,
         results: vec![None; n],
+        causes: vec![None; n],
         outcomes: vec![None; n],
         waiting: (0..n).map(|i| session.graph.deps(i).len()).collect(),
         ready: VecDeque::new(),
@@ -131,11 +144,14 @@ pub fn run(
                 let spec = &tasks[i];
                 if let std::collections::hash_map::Entry::Vacant(slot) = pending.entry(i) {
                     let upstream = session.upstream_of(i, &board.results);
-                    let decided = session.key_for(spec, &upstream).and_then(|key| {
-                        let kh = key.hash();
-                        let v = session.check(spec, &key, kh)?;
-                        Ok((key, kh, v))
-                    });
+                    let incomplete = board.incomplete_of(i);
+                    let decided = session
+                        .key_for(spec, &upstream, &incomplete)
+                        .and_then(|key| {
+                            let kh = key.hash();
+                            let v = session.check(spec, &key, kh)?;
+                            Ok((key, kh, v))
+                        });
                     match decided {
                         Err(e) => {
                             board.ready.pop_front();
@@ -177,6 +193,7 @@ pub fn run(
                                 key,
                                 key_hash,
                                 upstream,
+                                incomplete,
                                 reasons,
                             }));
                         }
@@ -198,6 +215,7 @@ pub fn run(
                         key: &p.key,
                         key_hash: p.key_hash,
                         upstream: &p.upstream,
+                        incomplete: &p.incomplete,
                     };
                     let r = executor.execute(&job);
                     let _ = tx.send((i, r));
@@ -235,7 +253,8 @@ pub fn run(
         tracing::warn!("cannot save the stat cache: {e}");
     }
 
-    // Whatever did not run was blocked by a failure (or a fail-fast stop).
+    // Whatever did not settle was stopped by --fail-fast (failures skip
+    // their dependents as they happen).
     let Board {
         results,
         mut outcomes,
@@ -243,17 +262,7 @@ pub fn run(
     } = board;
     for i in 0..n {
         if outcomes[i].is_none() {
-            let cause = session.graph.deps(i).iter().find_map(|&d| {
-                outcomes[d]
-                    .as_ref()
-                    .filter(|o| matches!(o.status, Status::Failed | Status::Skipped))
-                    .map(|o| (o.id.clone(), o.status))
-            });
-            let reason = match cause {
-                Some((d, Status::Failed)) => format!("upstream task {d} failed"),
-                Some((d, _)) => format!("upstream task {d} was skipped"),
-                None => "run stopped after a failure (--fail-fast)".to_string(),
-            };
+            let reason = "run stopped after a failure (--fail-fast)".to_string();
             outcomes[i] = Some(outcome(&tasks[i], Status::Skipped, reason));
         }
     }
@@ -288,6 +297,9 @@ struct Board<'a> {
     session: &'a Session,
     fail_fast: bool,
     results: Vec<Option<(ContentHash, OutputManifest)>>,
+    /// Each task that did not complete: what it goes back to (the task that
+    /// failed or refused, what it did, and its error or refusal).
+    causes: Vec<Option<(TaskId, IncompleteKind, String)>>,
     outcomes: Vec<Option<TaskOutcome>>,
     /// Unfinished dependencies per task.
     waiting: Vec<usize>,
@@ -300,12 +312,98 @@ struct Board<'a> {
 impl Board<'_> {
     fn fail(&mut self, i: usize, e: &anyhow::Error) {
         tracing::debug!("{e:#}");
-        self.outcomes[i] = Some(outcome(
-            &self.session.graph.tasks()[i],
-            Status::Failed,
-            format!("{e:#}"),
-        ));
+        let reason = format!("{e:#}");
+        let id = self.session.graph.tasks()[i].id.clone();
+        self.causes[i] = Some((id, IncompleteKind::Failed, reason.clone()));
+        self.mark(i, Status::Failed, reason);
         self.stopped |= self.fail_fast;
+        self.release(i, false);
+    }
+
+    /// Records a failed or skipped outcome (its cause already set), in the
+    /// run and in the out tree.
+    fn mark(&mut self, i: usize, status: Status, reason: String) {
+        let spec = &self.session.graph.tasks()[i];
+        let kind = match status {
+            Status::Failed => IncompleteKind::Failed,
+            _ => IncompleteKind::Skipped,
+        };
+        let (cause, cause_kind, detail) = self.causes[i].clone().expect("cause set before marking");
+        let marker = FailureState {
+            task: spec.id.clone(),
+            kind,
+            cause,
+            cause_kind,
+            reason: detail,
+        };
+        if let Err(e) = self.session.out.set_failure(&marker) {
+            tracing::warn!("cannot record the failure of {}: {e:#}", spec.id);
+        }
+        self.outcomes[i] = Some(outcome(spec, status, reason));
+    }
+
+    /// Task `i` settled: its dependents may become ready. If it did not
+    /// complete (`ok` false), its plain dependents are skipped, transitively.
+    fn release(&mut self, i: usize, ok: bool) {
+        let tasks = self.session.graph.tasks();
+        for &d in self.session.graph.dependents(i) {
+            if self.outcomes[d].is_some() {
+                continue;
+            }
+            if ok || tasks[d].aggregate {
+                self.waiting[d] -= 1;
+                if self.waiting[d] == 0 {
+                    self.ready.push_back(d);
+                }
+            } else {
+                let cause = self.causes[i]
+                    .clone()
+                    .expect("a task that did not complete has a cause");
+                let how = match cause.1 {
+                    IncompleteKind::Refused => "refused its result",
+                    _ => "failed",
+                };
+                let first = cause.2.lines().next().unwrap_or("").trim();
+                let reason = if cause.0 == tasks[i].id {
+                    format!("upstream task {} {how}: {first}", cause.0)
+                } else {
+                    format!(
+                        "upstream task {} was skipped (task {} {how}: {first})",
+                        tasks[i].id, cause.0
+                    )
+                };
+                self.causes[d] = Some(cause);
+                self.mark(d, Status::Skipped, reason);
+                self.release(d, false);
+            }
+        }
+    }
+
+    /// The dependencies of (aggregate) task `i` that did not complete.
+    fn incomplete_of(&self, i: usize) -> Incompletes {
+        let mut out = Incompletes::new();
+        for &d in self.session.graph.deps(i) {
+            let Some(o) = &self.outcomes[d] else { continue };
+            let kind = match o.status {
+                Status::Failed => IncompleteKind::Failed,
+                Status::Skipped => IncompleteKind::Skipped,
+                Status::Refused => IncompleteKind::Refused,
+                _ => continue,
+            };
+            let Some((cause, cause_kind, reason)) = self.causes[d].clone() else {
+                continue;
+            };
+            out.insert(
+                o.id.clone(),
+                Incomplete {
+                    kind,
+                    cause,
+                    cause_kind,
+                    reason,
+                },
+            );
+        }
+        out
     }
 
     /// Materialises a task's result (`link`: the files to link, `None` if the
@@ -325,14 +423,20 @@ impl Board<'_> {
         if let Err(e) = done {
             return self.fail(i, &e);
         }
-        self.results[i] = Some((record.key_hash, record.manifest.clone()));
-        self.outcomes[i] = Some(outcome(&self.session.graph.tasks()[i], status, reason));
-        for &d in self.session.graph.dependents(i) {
-            self.waiting[d] -= 1;
-            if self.waiting[d] == 0 {
-                self.ready.push_back(d);
-            }
+        let spec = &self.session.graph.tasks()[i];
+        if let Err(e) = self.session.out.clear_failure(&spec.id) {
+            tracing::warn!("cannot clear the failure marker of {}: {e:#}", spec.id);
         }
+        self.results[i] = Some((record.key_hash, record.manifest.clone()));
+        let (status, reason) = match &record.refused {
+            Some(r) => (Status::Refused, format!("refused: {r}")),
+            None => (status, reason),
+        };
+        if let Some(r) = &record.refused {
+            self.causes[i] = Some((spec.id.clone(), IncompleteKind::Refused, r.clone()));
+        }
+        self.outcomes[i] = Some(outcome(spec, status, reason));
+        self.release(i, record.refused.is_none());
     }
 }
 

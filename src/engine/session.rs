@@ -15,7 +15,7 @@ use super::graph::{SealedGraph, TaskGraph};
 use super::hash::{ContentHash, StatCache};
 use super::key::{SCHEMA_SALT, TaskKey, manifest_hash};
 use super::outtree::OutTree;
-use super::task::{OutputManifest, TaskId, TaskSpec};
+use super::task::{Incomplete, IncompleteKind, Incompletes, OutputManifest, TaskId, TaskSpec};
 use super::tools::ToolVersions;
 
 pub struct Session {
@@ -57,6 +57,8 @@ pub enum EvalState {
     Restore(usize),
     Stale(Vec<String>),
     Blocked(TaskId),
+    /// Cached, and a refusal.
+    Refused(String),
 }
 
 impl Session {
@@ -92,8 +94,14 @@ impl Session {
         });
     }
 
-    /// The key of `spec`, given its dependencies' manifests.
-    pub fn key_for(&self, spec: &TaskSpec, upstream: &Upstream) -> anyhow::Result<TaskKey> {
+    /// The key of `spec`, given its dependencies' manifests (and, for an
+    /// aggregate task, the dependencies that did not complete).
+    pub fn key_for(
+        &self,
+        spec: &TaskSpec,
+        upstream: &Upstream,
+        incomplete: &Incompletes,
+    ) -> anyhow::Result<TaskKey> {
         let inputs = spec
             .inputs
             .iter()
@@ -111,16 +119,21 @@ impl Session {
             .iter()
             .map(|t| Ok((t.clone(), self.tools.version(t)?)))
             .collect::<anyhow::Result<BTreeMap<_, _>>>()?;
-        let upstream = spec
-            .deps
-            .iter()
-            .map(|d| {
-                let (_, m) = upstream
-                    .get(d)
-                    .ok_or_else(|| anyhow::anyhow!("no result for upstream task {d}"))?;
-                Ok((d.clone(), manifest_hash(m)))
-            })
-            .collect::<anyhow::Result<BTreeMap<_, _>>>()?;
+        let mut upstream_hashes = BTreeMap::new();
+        let mut incomplete_texts = BTreeMap::new();
+        for d in &spec.deps {
+            let missing = spec.aggregate.then(|| incomplete.get(d)).flatten();
+            if let Some(m) = missing {
+                incomplete_texts.insert(d.clone(), m.key_text());
+            }
+            match upstream.get(d) {
+                Some((_, m)) => {
+                    upstream_hashes.insert(d.clone(), manifest_hash(m));
+                }
+                None if missing.is_some() => {}
+                None => anyhow::bail!("no result for upstream task {d}"),
+            }
+        }
         Ok(TaskKey {
             schema: SCHEMA_SALT.to_string(),
             task: spec.id.clone(),
@@ -128,8 +141,10 @@ impl Session {
             version: spec.version,
             params: spec.params.clone(),
             inputs,
-            upstream,
+            upstream: upstream_hashes,
             tools,
+            incomplete: incomplete_texts,
+            resolved: spec.resolved.clone(),
         })
     }
 
@@ -226,9 +241,16 @@ impl Session {
         self.prehash_inputs();
         let tasks = self.graph.tasks();
         let mut results: Vec<Option<(ContentHash, OutputManifest)>> = vec![None; tasks.len()];
+        let mut refusals: Vec<Option<String>> = vec![None; tasks.len()];
         let mut out = Vec::with_capacity(tasks.len());
         for (i, spec) in tasks.iter().enumerate() {
-            let blocked = self.graph.deps(i).iter().find(|&&d| results[d].is_none());
+            // A plain task behind a refusal is blocked by it; an aggregate
+            // reads the refused result and lists it.
+            let blocked = self
+                .graph
+                .deps(i)
+                .iter()
+                .find(|&&d| results[d].is_none() || (!spec.aggregate && refusals[d].is_some()));
             if let Some(&d) = blocked {
                 out.push(Evaluation {
                     index: i,
@@ -238,7 +260,24 @@ impl Session {
                 continue;
             }
             let upstream = self.upstream_of(i, &results);
-            let key = match self.key_for(spec, &upstream) {
+            let incomplete: Incompletes = self
+                .graph
+                .deps(i)
+                .iter()
+                .filter_map(|&d| {
+                    let reason = refusals[d].clone()?;
+                    let kind = IncompleteKind::Refused;
+                    let cause = tasks[d].id.clone();
+                    let inc = Incomplete {
+                        kind,
+                        cause: cause.clone(),
+                        cause_kind: kind,
+                        reason,
+                    };
+                    Some((cause, inc))
+                })
+                .collect();
+            let key = match self.key_for(spec, &upstream, &incomplete) {
                 Ok(k) => k,
                 Err(e) => {
                     out.push(Evaluation {
@@ -257,7 +296,10 @@ impl Session {
                     materialised,
                 } => {
                     results[i] = Some((kh, record.manifest.clone()));
-                    if restore.is_empty() && materialised {
+                    refusals[i] = record.refused.clone();
+                    if let Some(r) = &record.refused {
+                        EvalState::Refused(r.clone())
+                    } else if restore.is_empty() && materialised {
                         EvalState::Fresh
                     } else {
                         EvalState::Restore(restore.len())
@@ -301,15 +343,8 @@ impl Session {
             .position(id)
             .ok_or_else(|| anyhow::anyhow!("no task {id} in this pipeline"))?;
         let spec = &self.graph.tasks()[i];
-        let mut upstream = Upstream::new();
-        for &d in self.graph.deps(i) {
-            let dep = &self.graph.tasks()[d].id;
-            let rec = self
-                .current(dep)?
-                .ok_or_else(|| anyhow::anyhow!("upstream task {dep} has no materialised result"))?;
-            upstream.insert(dep.clone(), (rec.key_hash, rec.manifest));
-        }
-        let key = self.key_for(spec, &upstream)?;
+        let (upstream, incomplete) = self.materialised_upstream(i)?;
+        let key = self.key_for(spec, &upstream, &incomplete)?;
         let kh = key.hash();
         if kh != expected {
             anyhow::bail!(
@@ -318,6 +353,52 @@ impl Session {
                 expected.short()
             );
         }
-        super::exec::execute_and_commit(self, spec, &key, &upstream)
+        super::exec::execute_and_commit(self, spec, &key, &upstream, &incomplete)
+    }
+
+    /// The upstream results of task `i` as materialised in the out tree (what
+    /// a cluster job sees), and for an aggregate task the dependencies whose
+    /// last attempt failed, was skipped or refused.
+    pub fn materialised_upstream(&self, i: usize) -> anyhow::Result<(Upstream, Incompletes)> {
+        let spec = &self.graph.tasks()[i];
+        let mut upstream = Upstream::new();
+        let mut incomplete = Incompletes::new();
+        for &d in self.graph.deps(i) {
+            let dep = &self.graph.tasks()[d].id;
+            if spec.aggregate
+                && let Some(f) = self.out.failure(dep)
+            {
+                incomplete.insert(
+                    dep.clone(),
+                    Incomplete {
+                        kind: f.kind,
+                        cause: f.cause,
+                        cause_kind: f.cause_kind,
+                        reason: f.reason,
+                    },
+                );
+                continue;
+            }
+            let rec = self
+                .current(dep)?
+                .ok_or_else(|| anyhow::anyhow!("upstream task {dep} has no materialised result"))?;
+            if let Some(reason) = &rec.refused {
+                anyhow::ensure!(
+                    spec.aggregate,
+                    "upstream task {dep} refused its result: {reason}"
+                );
+                incomplete.insert(
+                    dep.clone(),
+                    Incomplete {
+                        kind: IncompleteKind::Refused,
+                        cause: dep.clone(),
+                        cause_kind: IncompleteKind::Refused,
+                        reason: reason.clone(),
+                    },
+                );
+            }
+            upstream.insert(dep.clone(), (rec.key_hash, rec.manifest));
+        }
+        Ok((upstream, incomplete))
     }
 }

@@ -81,6 +81,10 @@ pub struct TaskSpec {
     /// Resolved params (after per-group overrides). Must be a JSON object; the
     /// engine serialises it canonically (sorted keys).
     pub params: serde_json::Value,
+    /// Params given as `"auto"` and what the stage resolved them to from
+    /// the data at plan time (param path -> value and why). In the key, and
+    /// shown by `explain` as `first_octave: auto -> 0 (image 1280x1024)`.
+    pub resolved: BTreeMap<String, ResolvedParam>,
     /// Input files, relative to the dataset root, `/`-separated.
     pub inputs: Vec<String>,
     /// Upstream tasks whose outputs this task reads.
@@ -88,6 +92,11 @@ pub struct TaskSpec {
     /// Names of external tools the task runs (`colmap`, `ffmpeg`); the engine
     /// probes each tool's version once per run.
     pub tools: Vec<String>,
+    /// An aggregate task (a release-wide table, a split) runs once every
+    /// dependency has settled, whether or not it succeeded: it reads the
+    /// ones that did and is told which did not ([`TaskContext::incomplete`]).
+    /// A plain task is skipped when a dependency fails.
+    pub aggregate: bool,
     pub resources: Resources,
     pub action: Arc<dyn Action>,
 }
@@ -100,12 +109,22 @@ impl fmt::Debug for TaskSpec {
             .field("group", &self.group)
             .field("version", &self.version)
             .field("params", &self.params)
+            .field("resolved", &self.resolved)
             .field("inputs", &self.inputs.len())
             .field("deps", &self.deps)
             .field("tools", &self.tools)
+            .field("aggregate", &self.aggregate)
             .field("resources", &self.resources)
             .finish()
     }
+}
+
+/// An `auto` param resolved from the data.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ResolvedParam {
+    pub value: serde_json::Value,
+    /// What in the data chose it (`image 1280x1024`).
+    pub because: String,
 }
 
 /// The work of a task. Must be a pure function of what the task key covers:
@@ -113,6 +132,64 @@ impl fmt::Debug for TaskSpec {
 pub trait Action: Send + Sync + 'static {
     fn run(&self, ctx: &mut TaskContext) -> anyhow::Result<()>;
 }
+
+/// How an upstream task of an aggregate did not complete.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum IncompleteKind {
+    /// Its action failed.
+    Failed,
+    /// One of its own dependencies failed or refused.
+    Skipped,
+    /// It completed with a refusal: its outputs (diagnostics) exist, but its
+    /// dependents must not use them as a result.
+    Refused,
+}
+
+impl IncompleteKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            IncompleteKind::Failed => "failed",
+            IncompleteKind::Skipped => "skipped",
+            IncompleteKind::Refused => "refused",
+        }
+    }
+}
+
+/// An upstream task of an aggregate that did not complete, and why.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Incomplete {
+    pub kind: IncompleteKind,
+    /// The task that failed or refused: the upstream itself, or for a
+    /// skipped one the task its skip goes back to.
+    pub cause: TaskId,
+    /// `failed` or `refused`: what the cause did.
+    pub cause_kind: IncompleteKind,
+    /// The cause's error or refusal.
+    pub reason: String,
+}
+
+impl Incomplete {
+    /// As the task key holds it: `skipped (colmap/dataset_1/keyframe_1 failed): <reason>`.
+    pub fn key_text(&self) -> String {
+        format!(
+            "{} ({} {}): {}",
+            self.kind.name(),
+            self.cause,
+            self.cause_kind.name(),
+            self.reason
+        )
+    }
+
+    /// One line for people: `colmap/dataset_1/keyframe_1 failed: <first line of the reason>`.
+    pub fn summary(&self) -> String {
+        let first = self.reason.lines().next().unwrap_or("").trim();
+        format!("{} {}: {first}", self.cause, self.cause_kind.name())
+    }
+}
+
+/// Upstream tasks of an aggregate that did not complete.
+pub type Incompletes = BTreeMap<TaskId, Incomplete>;
 
 /// One file in an output manifest.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -157,6 +234,8 @@ pub struct TaskContext {
     pub(crate) upstream: BTreeMap<TaskId, OutputManifest>,
     pub(crate) commands: Vec<CommandRecord>,
     pub(crate) uses: BTreeMap<String, Vec<UsedRef>>,
+    pub(crate) incomplete: Incompletes,
+    pub(crate) refused: Option<String>,
 }
 
 impl TaskContext {
@@ -182,7 +261,35 @@ impl TaskContext {
             upstream,
             commands: Vec::new(),
             uses: BTreeMap::new(),
+            incomplete: Incompletes::new(),
+            refused: None,
         }
+    }
+
+    /// The same context for an aggregate task, told which upstream tasks did
+    /// not complete (a refused one is also in the upstream manifests).
+    pub fn with_incomplete(mut self, incomplete: Incompletes) -> Self {
+        self.incomplete = incomplete;
+        self
+    }
+
+    /// Upstream tasks that did not complete (aggregate tasks only; empty
+    /// otherwise, since a plain task runs only when all of them did).
+    pub fn incomplete(&self) -> &Incompletes {
+        &self.incomplete
+    }
+
+    /// Completes the task with a refusal: its outputs are committed (they
+    /// are the evidence) and cached like any result, but the run reports it
+    /// as refused, plain dependents are skipped and aggregates list it as
+    /// incomplete. For results the task's own evidence contradicts.
+    pub fn refuse(&mut self, reason: impl Into<String>) {
+        self.refused = Some(reason.into());
+    }
+
+    /// The refusal, if [`TaskContext::refuse`] was called.
+    pub fn refusal(&self) -> Option<&str> {
+        self.refused.as_deref()
     }
 
     pub fn id(&self) -> &TaskId {

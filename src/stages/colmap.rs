@@ -11,6 +11,7 @@
 //!
 //! Sequences without a video (keyframe only) get no COLMAP task.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
@@ -20,13 +21,13 @@ use super::frames::{FrameList, frames_json, left_frame};
 use super::sequence::{Located, action_for, params_json, read_json, rel, stage_dir, write_json};
 use super::{PlanContext, StageKind};
 use crate::domain::colmap::{
-    ColmapParams, ColmapVersion, ColmapWorkspace, FrameExclusion, feature_counts_from_log,
-    plan_colmap, select_model,
+    ColmapParams, ColmapVersion, ColmapWorkspace, FirstOctave, FrameExclusion,
+    feature_counts_from_log, plan_colmap, select_model,
 };
 use crate::domain::opencv_yaml::read_calibration;
 use crate::domain::types::{FrameIndex, SequenceId};
 use crate::engine::config::StageDecl;
-use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec};
+use crate::engine::task::{Action, ResolvedParam, TaskContext, TaskId, TaskSpec};
 
 pub struct ColmapStage;
 
@@ -78,13 +79,30 @@ impl StageKind for ColmapStage {
                 continue;
             }
             let frames_task = ctx.upstream_task(&frames_stage, Some(seq))?;
+            let key_params = params_json(&params)?;
+            let mut resolved = BTreeMap::new();
             let (action, inputs) = action_for(&located, |l| {
+                let mut params = params.clone();
+                // `auto` params are resolved from the images at plan time,
+                // so the resolved value is in the key and `explain` shows it.
+                let (w, h) = l.files.image_size()?;
+                if params.first_octave == FirstOctave::Auto {
+                    let v = FirstOctave::Auto.resolve(w);
+                    params.first_octave = FirstOctave::Value(v);
+                    resolved.insert(
+                        "first_octave".to_string(),
+                        ResolvedParam {
+                            value: v.into(),
+                            because: format!("image {w}x{h}"),
+                        },
+                    );
+                }
                 let action = ColmapAction {
                     seq: *seq,
                     frames_task: frames_task.clone(),
                     keyframe_image: rel(root, &l.files.left_image),
                     calibration: rel(root, &l.files.calibration),
-                    params: params.clone(),
+                    params,
                 };
                 let inputs = vec![
                     rel(root, &l.files.left_image),
@@ -92,13 +110,8 @@ impl StageKind for ColmapStage {
                 ];
                 Ok((action, inputs))
             });
-            let mut t = ctx.task(
-                decl,
-                self.version(),
-                Some(seq),
-                params_json(&params)?,
-                action,
-            );
+            let mut t = ctx.task(decl, self.version(), Some(seq), key_params, action);
+            t.resolved = resolved;
             t.inputs = inputs;
             t.deps = vec![frames_task];
             t.tools = vec!["colmap".to_string()];

@@ -11,8 +11,8 @@
 //! - `corrected`: SCARED-C's depth (`SEQ/scene_points/`);
 //! - `keyframes`: the keyframe's `Left_Image.png`/`Right_Image.png` against
 //!   its structured-light `left_depth_map.tiff` (the reference row);
-//! - `true` (synthetic data, only with the `ground_truth` param): the true
-//!   depth of the frame.
+//! - `true` (only where the dataset carries bound ground truth, synthetic
+//!   data, with `truth = "auto"`): the true depth of the frame.
 //!
 //! Both images are rectified with the sequence's `endoscope_calibration.yaml`
 //! (Bouguet, as OpenCV, see `domain::rectify`). Ground-truth disparity comes
@@ -81,7 +81,7 @@ use crate::domain::types::{
     DepthMap, FrameIndex, Grid, RgbImage, SequenceId, XyzImage, xyz_is_valid,
 };
 use crate::engine::config::StageDecl;
-use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec};
+use crate::engine::task::{Action, ResolvedParam, TaskContext, TaskId, TaskSpec};
 
 pub struct EvalStage;
 
@@ -176,9 +176,23 @@ pub struct EvalParams {
     pub error_maps: u32,
     /// |disparity error| shown at the red end of the error maps.
     pub error_map_max_px: f32,
-    /// Root of a synthetic dataset's ground truth (relative to the pipeline
-    /// file's directory, or absolute): adds the `true` variant.
+    /// `"auto"`: score against the sequence's own ground truth when the
+    /// dataset carries one (synthetic data; `domain::truth`), adding the
+    /// `true` variant; `"off"`: never.
+    pub truth: TruthParam,
+    /// Removed: truth is a property of the dataset, not of the pipeline.
+    /// Kept only to refuse old pipeline files with a clear message.
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub ground_truth: Option<String>,
+}
+
+/// Whether eval uses a dataset's own ground truth.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TruthParam {
+    #[default]
+    Auto,
+    Off,
 }
 
 impl Default for EvalParams {
@@ -189,6 +203,7 @@ impl Default for EvalParams {
             min_coverage: DEFAULT_MIN_COVERAGE,
             error_maps: 3,
             error_map_max_px: 5.0,
+            truth: TruthParam::Auto,
             ground_truth: None,
         }
     }
@@ -199,6 +214,12 @@ const PLACEHOLDERS: [&str; 3] = ["manifest", "weights", "threads"];
 
 impl EvalParams {
     fn validate(&self) -> anyhow::Result<()> {
+        ensure!(
+            self.ground_truth.is_none(),
+            "ground_truth is no longer a param: a synthetic dataset carries its own truth \
+             (dataset_N/keyframe_M/ground_truth/), used by `truth = \"auto\"` (the default); \
+             remove the line"
+        );
         ensure!(
             (0.0..=1.0).contains(&self.min_coverage),
             "min_coverage must be in [0, 1], got {}",
@@ -358,16 +379,15 @@ impl StageKind for EvalStage {
             let planned = plan_sequence(
                 &decl.name,
                 ctx.dataset_root(),
-                &pipeline_dir,
                 *seq,
                 &params,
                 model,
                 frames_task.clone(),
                 reproject_task.clone(),
             );
-            let (action, inputs): (Arc<dyn Action>, Vec<String>) = match planned {
-                Ok((action, inputs)) => (Arc::new(action), inputs),
-                Err(e) => (PlanFailure::action(e), Vec::new()),
+            let (action, inputs, resolved): (Arc<dyn Action>, Vec<String>, _) = match planned {
+                Ok((action, inputs, resolved)) => (Arc::new(action), inputs, resolved),
+                Err(e) => (PlanFailure::action(e), Vec::new(), BTreeMap::new()),
             };
             let mut t = ctx.task(
                 decl,
@@ -377,6 +397,7 @@ impl StageKind for EvalStage {
                 action,
             );
             t.inputs = inputs;
+            t.resolved = resolved;
             t.deps = std::iter::once(frames_task).chain(reproject_task).collect();
             tasks.push(t);
         }
@@ -438,17 +459,44 @@ fn resolve_model(
 fn plan_sequence(
     stage: &str,
     root: &Path,
-    pipeline_dir: &Path,
     seq: SequenceId,
     params: &EvalParams,
     model: Model,
     frames_task: TaskId,
     reproject_task: Option<TaskId>,
-) -> anyhow::Result<(EvalAction, Vec<String>)> {
+) -> anyhow::Result<(EvalAction, Vec<String>, BTreeMap<String, ResolvedParam>)> {
     let files = Located::find(root, seq)?.files;
-    let true_depth = match &params.ground_truth {
-        Some(gt) => Some(true_depth_inputs(root, &pipeline_dir.join(gt), seq)?),
-        None => None,
+    // The matcher's unset params are `auto`: resolved from the image width
+    // here, so that the key and `explain` show them.
+    let mut resolved = BTreeMap::new();
+    let model = match model {
+        Model::Sgm(o) => {
+            let (w, h) = files.image_size()?;
+            let r = o.resolve(w);
+            let because = format!("image {w}x{h}");
+            if o.max_disp.is_none() {
+                let value = r.max_disp.into();
+                let because = because.clone();
+                resolved.insert("sgm.max_disp".to_string(), ResolvedParam { value, because });
+            }
+            if o.scale.is_none() {
+                let value = r.scale.into();
+                resolved.insert("sgm.scale".to_string(), ResolvedParam { value, because });
+            }
+            Model::Sgm(SgmOptions {
+                max_disp: Some(r.max_disp),
+                scale: Some(r.scale),
+                ..o
+            })
+        }
+        m => m,
+    };
+    let true_depth = match params.truth {
+        TruthParam::Off => None,
+        TruthParam::Auto => match crate::domain::truth::locate(root, seq)? {
+            Some(_) => Some(true_depth_inputs(root, seq)?),
+            None => None,
+        },
     };
     let action = EvalAction {
         stage: stage.to_string(),
@@ -481,16 +529,14 @@ fn plan_sequence(
     inputs.extend(action.true_depth.iter().flat_map(|m| m.values().cloned()));
     inputs.sort();
     inputs.dedup();
-    Ok((action, inputs))
+    Ok((action, inputs, resolved))
 }
 
-/// The true depth files of `seq` under a ground-truth root, by frame, as
-/// dataset-relative inputs.
-fn true_depth_inputs(
-    root: &Path,
-    gt_root: &Path,
-    seq: SequenceId,
-) -> anyhow::Result<BTreeMap<FrameIndex, String>> {
+/// The true depth files of `seq` (its ground truth bound, see
+/// `domain::truth`), by frame, as dataset-relative inputs: their contents,
+/// not the spelling of a path, go into the key.
+fn true_depth_inputs(root: &Path, seq: SequenceId) -> anyhow::Result<BTreeMap<FrameIndex, String>> {
+    let gt_root = root;
     let probe = true_depth_path(gt_root, seq, FrameIndex(0));
     let dir = probe.parent().context("true depth path has a directory")?;
     let entries = std::fs::read_dir(dir)
@@ -1290,7 +1336,11 @@ mod tests {
             let mut frame_files = vec![frames_json(&seq)];
             let mut reproject_files = vec![frame_log_path(&seq)];
             let mut log = FrameLog::new();
-            let gt_depth = dir.path().join("gt").join(seq.rel_dir()).join("depth");
+            let gt_depth = dir
+                .path()
+                .join("data")
+                .join(seq.rel_dir())
+                .join("ground_truth/depth");
             std::fs::create_dir_all(&gt_depth).unwrap();
             for f in frames {
                 frame_files.extend([left_frame(&seq, f), right_frame(&seq, f)]);
@@ -1315,11 +1365,12 @@ mod tests {
                     write_xyz_tiff(&p, &plane(z)).unwrap();
                 }
                 write_depth_exr(
-                    &true_depth_path(&dir.path().join("gt"), seq, f),
+                    &true_depth_path(&dir.path().join("data"), seq, f),
                     &Grid::filled(W, H, Z_MM),
                 )
                 .unwrap();
             }
+            crate::domain::truth::write_binding(&data, seq).unwrap();
             let list = FrameList {
                 width: W,
                 height: H,
@@ -1364,10 +1415,9 @@ mod tests {
             let params = parse(params).unwrap();
             let root = self.dir.path().join("data");
             let model = resolve_model(&params, &root, self.dir.path()).unwrap();
-            let (action, inputs) = plan_sequence(
+            let (action, inputs, _) = plan_sequence(
                 "eval",
                 &root,
-                self.dir.path(),
                 self.seq,
                 &params,
                 model,
@@ -1400,7 +1450,7 @@ mod tests {
     #[test]
     fn sgm_scores_the_corrected_depth_above_the_original() {
         let fx = Fixture::new();
-        let (staging, m) = fx.run("sgm = { max_disp = 32 }\nground_truth = \"gt\"", "s1");
+        let (staging, m) = fx.run("sgm = { max_disp = 32 }", "s1");
         assert_eq!(m.frames, [FrameIndex(0), FrameIndex(1)]);
         assert!((m.rectification.focal_px - 100.0).abs() < 1e-9);
         assert!((m.rectification.baseline_mm - 5.0).abs() < 1e-9);
@@ -1440,7 +1490,7 @@ mod tests {
     #[test]
     fn outputs_do_not_depend_on_thread_timing() {
         let fx = Fixture::new();
-        let params = "sgm = { max_disp = 32 }\nground_truth = \"gt\"";
+        let params = "sgm = { max_disp = 32 }";
         let (a, _) = fx.run(params, "a");
         let (b, _) = fx.run(params, "b");
         for rel in [
@@ -1460,15 +1510,57 @@ mod tests {
         let fx = Fixture::new();
         // A tenth of the columns has no match in the right image: coverage 0.9.
         let (_, m) = fx.run(
-            "sgm = { max_disp = 32 }\nmin_coverage = 0.95\nerror_maps = 0",
+            "sgm = { max_disp = 32 }\nmin_coverage = 0.95\nerror_maps = 0\ntruth = \"off\"",
             "s2",
         );
         let s = &m.variants[&Variant::Corrected].disparity;
         assert_eq!(s.excluded, ["000000", "000001"]);
         assert_eq!((s.pooled, s.frames_used, s.frames.len()), (None, 0, 2));
         assert_eq!(m.variants[&Variant::Corrected].pixels, 0);
+        // `truth = "off"`: the dataset's own truth is not used.
         assert!(m.depth_vs_true.is_empty());
         assert!(!m.variants.contains_key(&Variant::True));
+    }
+
+    #[test]
+    fn truth_bound_to_other_files_fails_the_task_naming_the_binding() {
+        let fx = Fixture::new();
+        let calib = fx
+            .dir
+            .path()
+            .join("data")
+            .join(fx.seq.rel_dir())
+            .join("endoscope_calibration.yaml");
+        let text = std::fs::read_to_string(&calib).unwrap();
+        std::fs::write(&calib, text + "\n").unwrap();
+        let params = parse("sgm = { max_disp = 32 }").unwrap();
+        let root = fx.dir.path().join("data");
+        let model = resolve_model(&params, &root, fx.dir.path()).unwrap();
+        let err = plan_sequence(
+            "eval",
+            &root,
+            fx.seq,
+            &params,
+            model,
+            fx.frames_task.clone(),
+            Some(fx.reproject_task.clone()),
+        )
+        .err()
+        .expect("a mismatched truth is refused");
+        let msg = format!("{err:#}");
+        assert!(msg.contains("ground_truth/truth.json"), "{msg}");
+        assert!(
+            msg.contains("endoscope_calibration.yaml has different content"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn old_ground_truth_param_is_refused_with_the_way_out() {
+        let err = parse("ground_truth = \"data/synthetic/ground_truth\"")
+            .and_then(|p| p.validate().map(|()| p))
+            .unwrap_err();
+        assert!(format!("{err:#}").contains("truth = \"auto\""), "{err:#}");
     }
 
     #[test]

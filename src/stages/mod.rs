@@ -201,9 +201,11 @@ impl<'a> PlanContext<'a> {
             group,
             version,
             params,
+            resolved: BTreeMap::new(),
             inputs: Vec::new(),
             deps: Vec::new(),
             tools: Vec::new(),
+            aggregate: false,
             resources: decl.resources,
             action,
         }
@@ -213,6 +215,11 @@ impl<'a> PlanContext<'a> {
 /// Plans the whole pipeline over the sequences in the dataset root.
 pub fn plan(config: &PipelineConfig) -> anyhow::Result<Plan> {
     let sequences = discover_sequences(&config.dataset)?;
+    if sequences.is_empty() {
+        anyhow::bail!("{}", no_sequences_message(&config.dataset));
+    }
+    let groups: Vec<String> = sequences.iter().map(SequenceId::rel_dir).collect();
+    config.check_overrides_match(&groups)?;
     let kinds = registry();
     let mut planned: BTreeMap<String, Vec<TaskSpec>> = BTreeMap::new();
     let mut tool_probes = builtin_tool_probes();
@@ -254,6 +261,34 @@ pub fn plan(config: &PipelineConfig) -> anyhow::Result<Plan> {
         .flat_map(|s| planned.remove(&s).unwrap_or_default())
         .collect();
     Ok(Plan { tasks, tool_probes })
+}
+
+/// Why `root` holds no sequence, and what one looks like; names the
+/// directories one level down that do hold sequences (`--dataset` one level
+/// too high is the usual mistake).
+fn no_sequences_message(root: &Path) -> String {
+    let mut below: Vec<String> = std::fs::read_dir(root)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter(|e| e.path().is_dir())
+        .filter(|e| discover_sequences(&e.path()).is_ok_and(|s| !s.is_empty()))
+        .map(|e| e.path().display().to_string())
+        .collect();
+    below.sort();
+    let mut msg = format!(
+        "no sequence found under the dataset root {}: a sequence is a directory \
+         dataset_N/keyframe_M/ holding endoscope_calibration.yaml, Left_Image.png, \
+         left_depth_map.tiff and data/ (as SCARED unpacks)",
+        root.display()
+    );
+    if !below.is_empty() {
+        msg.push_str(&format!(
+            "; sequences exist one level down, in {}: pass that directory as --dataset",
+            below.join(", ")
+        ));
+    }
+    msg
 }
 
 fn upstream_closure(config: &PipelineConfig, decl: &StageDecl) -> BTreeSet<String> {

@@ -133,6 +133,40 @@ pub struct DepthAccuracy {
 pub struct Incomplete {
     pub sequence: String,
     pub missing: Vec<String>,
+    /// Why: the tasks that failed or refused, with their reasons (empty when
+    /// a result is missing because the pipeline has no such task).
+    #[serde(default)]
+    pub causes: Vec<Cause>,
+}
+
+/// A task that failed or refused, as the release summary lists it.
+#[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+pub struct Cause {
+    pub task: String,
+    /// The stage of `task` (`colmap`, ...).
+    pub stage: String,
+    /// `failed` or `refused`.
+    pub status: String,
+    /// The error or refusal, in full.
+    pub reason: String,
+}
+
+impl Cause {
+    pub fn of(i: &crate::engine::task::Incomplete) -> Self {
+        let task = i.cause.to_string();
+        Cause {
+            stage: task.split('/').next().unwrap_or(&task).to_string(),
+            task,
+            status: i.cause_kind.name().to_string(),
+            reason: i.reason.clone(),
+        }
+    }
+
+    /// `colmap failed: <first line>`.
+    pub fn line(&self) -> String {
+        let first = self.reason.lines().next().unwrap_or("").trim();
+        format!("{} {}: {first}", self.stage, self.status)
+    }
 }
 
 /// Out-tree paths of the tables about eval stage `eval`.
@@ -153,7 +187,7 @@ impl StageKind for ReportStage {
     }
 
     fn version(&self) -> u32 {
-        1
+        2
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
@@ -227,6 +261,9 @@ impl StageKind for ReportStage {
             Arc::new(action),
         );
         t.deps = deps;
+        // The release's tables cover the sequences that made it and list
+        // the others: one bad sequence must not take them away.
+        t.aggregate = true;
         Ok(vec![t])
     }
 }
@@ -263,6 +300,11 @@ struct SequenceInputs {
     metrics: Option<SequenceMetrics>,
     scale: Option<ScaleRecord>,
     frame_log: Option<FrameLog>,
+    /// Upstream tasks of this sequence that failed, were skipped or refused.
+    causes: Vec<Cause>,
+    /// Whether the pipeline has a scale / reproject task for it.
+    has_scale_task: bool,
+    has_reproject_task: bool,
 }
 
 impl Action for ReportAction {
@@ -326,27 +368,45 @@ impl ReportAction {
         ctx: &TaskContext,
         s: &SequenceTasks,
     ) -> anyhow::Result<SequenceInputs> {
-        let metrics = match &s.eval {
+        let mut causes = Vec::new();
+        // A task that completed reads as usual; one that did not is listed
+        // with its cause (a refused one's evidence is not a result).
+        let done = |t: &Option<TaskId>, causes: &mut Vec<Cause>| -> Option<TaskId> {
+            let t = t.as_ref()?;
+            match ctx.incomplete().get(t) {
+                Some(i) => {
+                    causes.push(Cause::of(i));
+                    None
+                }
+                None => Some(t.clone()),
+            }
+        };
+        let metrics = match done(&s.eval, &mut causes) {
             Some(t) => Some(read_json(
-                &ctx.upstream_file(t, &metrics_json(&self.eval, &s.seq))?,
+                &ctx.upstream_file(&t, &metrics_json(&self.eval, &s.seq))?,
             )?),
             None => None,
         };
-        let scale = match &s.scale {
-            Some(t) => Some(read_json(&ctx.upstream_file(t, &scale_json(&s.seq))?)?),
+        let scale = match done(&s.scale, &mut causes) {
+            Some(t) => Some(read_json(&ctx.upstream_file(&t, &scale_json(&s.seq))?)?),
             None => None,
         };
-        let frame_log = match &s.reproject {
+        let frame_log = match done(&s.reproject, &mut causes) {
             Some(t) => Some(FrameLog::read(
-                &ctx.upstream_file(t, &frame_log_path(&s.seq))?,
+                &ctx.upstream_file(&t, &frame_log_path(&s.seq))?,
             )?),
             None => None,
         };
+        causes.sort();
+        causes.dedup();
         Ok(SequenceInputs {
             seq: s.seq,
             metrics,
             scale,
             frame_log,
+            causes,
+            has_scale_task: s.scale.is_some(),
+            has_reproject_task: s.reproject.is_some(),
         })
     }
 
@@ -359,19 +419,28 @@ impl ReportAction {
                 missing.push(format!("no `{}` result", self.eval));
             }
             if self.scale_stage && i.scale.is_none() {
-                missing.push("no scale (no `scale` task)".to_string());
+                missing.push(if i.has_scale_task {
+                    "no scale".to_string()
+                } else {
+                    "no scale (no `scale` task)".to_string()
+                });
             }
             if self.reproject_stage && i.frame_log.is_none() {
-                missing.push("no reprojection (no `reproject` task)".to_string());
+                missing.push(if i.has_reproject_task {
+                    "no reprojection".to_string()
+                } else {
+                    "no reprojection (no `reproject` task)".to_string()
+                });
             }
             let registered = i.frame_log.as_ref().map(|l| l.registered().len());
             if registered == Some(0) {
                 missing.push("no registered frames".to_string());
             }
-            if !missing.is_empty() {
+            if !missing.is_empty() || !i.causes.is_empty() {
                 incomplete.push(Incomplete {
                     sequence: i.seq.rel_dir(),
                     missing,
+                    causes: i.causes.clone(),
                 });
             }
             sequences.push(SequenceSummary {
@@ -896,7 +965,13 @@ pub fn summary_md(s: &ReleaseSummary, models: &[String]) -> String {
         out.push_str("None.\n");
     } else {
         for i in &s.incomplete {
-            let _ = writeln!(out, "- {}: {}", i.sequence, i.missing.join("; "));
+            let causes: Vec<String> = i.causes.iter().map(Cause::line).collect();
+            let what = if causes.is_empty() {
+                i.missing.join("; ")
+            } else {
+                format!("{} (so {})", causes.join("; "), i.missing.join("; "))
+            };
+            let _ = writeln!(out, "- {}: {what}", i.sequence);
         }
     }
     let _ = write!(
@@ -1221,12 +1296,18 @@ mod tests {
                 metrics: Some(full),
                 scale: None,
                 frame_log: Some(log),
+                causes: Vec::new(),
+                has_scale_task: false,
+                has_reproject_task: true,
             },
             SequenceInputs {
                 seq: SequenceId::new(1, 5),
                 metrics: None,
                 scale: None,
                 frame_log: Some(FrameLog::new()),
+                causes: Vec::new(),
+                has_scale_task: false,
+                has_reproject_task: true,
             },
         ];
         let s = action.release_summary(&inputs, Vec::new());

@@ -26,6 +26,9 @@ pub struct SplitStage;
 
 #[derive(Serialize)]
 struct SplitReport {
+    /// Sequences of the dataset that are not in the split because a task
+    /// of theirs failed or refused, with the cause.
+    incomplete: Vec<IncompleteSequence>,
     missing: Vec<String>,
     unassigned: Vec<String>,
     train_pairs: usize,
@@ -38,7 +41,7 @@ impl StageKind for SplitStage {
     }
 
     fn version(&self) -> u32 {
-        1
+        2
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
@@ -67,8 +70,18 @@ impl StageKind for SplitStage {
             Arc::new(action),
         );
         t.deps = sources.into_iter().map(|(_, id)| id).collect();
+        // The split covers the sequences that made it and lists the others.
+        t.aggregate = true;
         Ok(vec![t])
     }
+}
+
+#[derive(Serialize)]
+struct IncompleteSequence {
+    sequence: String,
+    /// `colmap failed: <first line of the reason>`.
+    line: String,
+    cause: super::report::Cause,
 }
 
 struct SplitAction {
@@ -79,7 +92,17 @@ struct SplitAction {
 impl Action for SplitAction {
     fn run(&self, ctx: &mut TaskContext) -> anyhow::Result<()> {
         let mut pairs = Vec::new();
+        let mut incomplete = Vec::new();
         for (seq, task) in &self.sources {
+            if let Some(i) = ctx.incomplete().get(task) {
+                let cause = super::report::Cause::of(i);
+                incomplete.push(IncompleteSequence {
+                    sequence: seq.rel_dir(),
+                    line: cause.line(),
+                    cause,
+                });
+                continue;
+            }
             let log = FrameLog::read(&ctx.upstream_file(task, &frame_log_path(seq))?)?;
             pairs.extend(log.registered().into_iter().map(|f| RgbdPair {
                 sequence: *seq,
@@ -105,6 +128,7 @@ impl Action for SplitAction {
         std::fs::write(dir.join("counts.md"), outcome.counts_markdown())?;
         use crate::domain::split::Subset;
         let report = SplitReport {
+            incomplete,
             missing: outcome.missing.iter().map(SequenceId::rel_dir).collect(),
             unassigned: outcome.unassigned.iter().map(SequenceId::rel_dir).collect(),
             train_pairs: outcome.total(Some(Subset::Train)),

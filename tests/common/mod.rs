@@ -206,7 +206,7 @@ pub const EVAL_STAGES: &str = r#"
 kind = "eval"
 after = ["frames", "reproject"]
 [stages.eval.params]
-ground_truth = "synthetic/ground_truth"
+truth = "auto"
 
 [stages.report]
 kind = "report"

@@ -119,6 +119,68 @@ impl fmt::Display for ColmapVersion {
     }
 }
 
+/// `SiftExtraction.first_octave`, or `auto`: chosen from the image width
+/// ([`FirstOctave::for_width`]) by the stage at plan time.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum FirstOctave {
+    #[default]
+    Auto,
+    Value(i32),
+}
+
+/// Images narrower than this get SIFT on the upsampled image (octave -1).
+/// At 320x256 octave 0 biased the scale by +0.4..1.2 % and put camera
+/// centres 0.14-0.24 mm off, octave -1 within 0.15 % and 0.04-0.05 mm
+/// (docs/GUIDE.md); at SCARED's 1280x1024, octave 0 keeps thousands of
+/// features per image at about a third of the cost of -1.
+pub const OCTAVE_UPSAMPLE_BELOW_WIDTH: u32 = 960;
+
+impl FirstOctave {
+    /// The octave `auto` means for images `width` px wide.
+    pub fn for_width(width: u32) -> i32 {
+        if width < OCTAVE_UPSAMPLE_BELOW_WIDTH {
+            -1
+        } else {
+            0
+        }
+    }
+
+    /// This octave for images `width` px wide.
+    pub fn resolve(self, width: u32) -> i32 {
+        match self {
+            FirstOctave::Auto => Self::for_width(width),
+            FirstOctave::Value(v) => v,
+        }
+    }
+}
+
+impl Serialize for FirstOctave {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            FirstOctave::Auto => s.serialize_str("auto"),
+            FirstOctave::Value(v) => s.serialize_i32(*v),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for FirstOctave {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Raw {
+            Int(i64),
+            Str(String),
+        }
+        match Raw::deserialize(d)? {
+            Raw::Str(s) if s == "auto" => Ok(FirstOctave::Auto),
+            Raw::Int(v) if (-1..=8).contains(&v) => Ok(FirstOctave::Value(v as i32)),
+            _ => Err(serde::de::Error::custom(
+                "first_octave must be \"auto\" or an integer from -1 to 8",
+            )),
+        }
+    }
+}
+
 /// How image pairs are chosen for feature matching.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -168,8 +230,9 @@ pub struct ColmapParams {
     pub keyframe_pairs: KeyframePairs,
     /// `SiftExtraction.first_octave`: -1 (COLMAP's default) upsamples the
     /// image first, 0 does not; at 1280x1024, 0 leaves plenty of features
-    /// at a third of the cost.
-    pub first_octave: i32,
+    /// at a third of the cost. `auto` ([`FirstOctave::for_width`]) must be
+    /// resolved before planning COLMAP's commands.
+    pub first_octave: FirstOctave,
     /// `SiftExtraction.max_num_features`.
     pub max_num_features: u32,
     /// `Mapper.ba_refine_focal_length`. The paper refines the calibration
@@ -194,7 +257,7 @@ impl Default for ColmapParams {
             loop_detection: false,
             vocab_tree_path: None,
             keyframe_pairs: KeyframePairs::All,
-            first_octave: 0,
+            first_octave: FirstOctave::Auto,
             max_num_features: 4096,
             refine_focal: true,
             refine_principal_point: true,
@@ -446,7 +509,15 @@ pub fn plan_colmap(
         .arg(format!("--{pe}.num_threads"))
         .arg(&threads)
         .arg("--SiftExtraction.first_octave")
-        .arg(params.first_octave.to_string())
+        .arg(match params.first_octave {
+            FirstOctave::Value(v) => v.to_string(),
+            FirstOctave::Auto => {
+                return Err(ColmapError::Params(
+                    "first_octave = \"auto\" must be resolved from the image size before planning"
+                        .into(),
+                ));
+            }
+        })
         .arg("--SiftExtraction.max_num_features")
         .arg(params.max_num_features.to_string());
     steps.push(ColmapStep {
@@ -706,7 +777,10 @@ mod tests {
         let plan = plan_colmap(
             Path::new("colmap"),
             ColmapVersion::new(3, 8, 0),
-            &ColmapParams::default(),
+            &ColmapParams {
+                first_octave: FirstOctave::Value(0),
+                ..Default::default()
+            },
             &ws,
             &seed(),
             &frames(4),
@@ -771,6 +845,7 @@ mod tests {
         let params = ColmapParams {
             matcher: Matcher::Exhaustive,
             threads: 8,
+            first_octave: FirstOctave::Value(0),
             ..Default::default()
         };
         let plan = plan_colmap(
@@ -844,6 +919,16 @@ mod tests {
         let json = serde_json::to_value(ColmapParams::default()).unwrap();
         assert_eq!(json["keyframe_pairs"], "all");
         assert_eq!(json["matcher"], "sequential");
+        assert_eq!(json["first_octave"], "auto");
+        let p: ColmapParams = toml::from_str("first_octave = -1\n").unwrap();
+        assert_eq!(p.first_octave, FirstOctave::Value(-1));
+        let p: ColmapParams = toml::from_str("first_octave = \"auto\"\n").unwrap();
+        assert_eq!(p.first_octave, FirstOctave::Auto);
+        assert!(toml::from_str::<ColmapParams>("first_octave = \"big\"\n").is_err());
+        assert!(toml::from_str::<ColmapParams>("first_octave = -2\n").is_err());
+        assert_eq!(FirstOctave::Auto.resolve(320), -1);
+        assert_eq!(FirstOctave::Auto.resolve(1280), 0);
+        assert_eq!(FirstOctave::Value(-1).resolve(1280), -1);
     }
 
     #[test]

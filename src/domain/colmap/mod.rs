@@ -29,9 +29,9 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 pub use cli::{
-    ColmapParams, ColmapPlan, ColmapStep, ColmapVersion, ColmapWorkspace, KeyframePairs, Matcher,
-    OptionPrefix, StepTiming, feature_counts_from_log, keyframe_pairs, log_tail, plan_colmap,
-    run_plan,
+    ColmapParams, ColmapPlan, ColmapStep, ColmapVersion, ColmapWorkspace, FirstOctave,
+    KeyframePairs, Matcher, OptionPrefix, StepTiming, feature_counts_from_log, keyframe_pairs,
+    log_tail, plan_colmap, run_plan,
 };
 pub use model::{Camera, CameraModel, Image, Model, ModelError, Point2D, Point3D, TrackElement};
 
@@ -469,6 +469,7 @@ mod tests {
             threads: 2,
             min_registered: 8,
             max_num_features: 1024,
+            first_octave: FirstOctave::Value(0),
             ..Default::default()
         }
     }

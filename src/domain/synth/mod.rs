@@ -27,11 +27,17 @@
 //! With `unpacked`, `data/frame_data/` and `data/scene_points/` directories
 //! replace the two archives.
 //!
-//! # Ground-truth layout (never read by the pipeline)
+//! # Ground-truth layout (read only by `eval`, never by the correction stages)
+//! The truth travels with the dataset, inside each sequence directory, so it
+//! can never be attached to another dataset's sequences: `truth.json` binds it
+//! by content (blake3) to the sequence's files, checked before use
+//! ([`crate::domain::truth`]).
 //! ```text
-//! <ground_truth_root>/synth_config.json      the SynthConfig used
-//! <ground_truth_root>/summary.json           the SynthSummary returned
-//! <ground_truth_root>/dataset_N/keyframe_M/
+//! <dataset_root>/synth_config.json           the SynthConfig used
+//! <dataset_root>/synth_summary.json          the SynthSummary returned
+//! <dataset_root>/dataset_N/keyframe_M/ground_truth/
+//!     truth.json            the binding: sequence id and blake3 of its calibration,
+//!                           keyframe image and depth, and rgb.mp4
 //!     cam_from_world.json   true LEFT-camera poses, 4x4 row-major, mm: {"keyframe": M,
 //!                           "frames": [{"frame": k, "cam_from_world": M}, ...]}; the world is
 //!                           the tissue frame (surface z = f(x, y)); true frame_from_kf =
@@ -45,9 +51,9 @@
 //!
 //! Everything is a function of the config: the same seed gives the same
 //! bytes (own RNG, sorted writes, per-pixel-pure parallel rendering, and a
-//! lossless video codec). Both roots are written to temporary directories
-//! beside them and renamed into place at the end (ground truth first), so a
-//! half-written dataset never looks complete.
+//! lossless video codec). The dataset is written to a temporary directory
+//! beside its root and renamed into place at the end, so a half-written
+//! dataset never looks complete.
 
 pub mod archive;
 pub mod calibrations;
@@ -196,18 +202,21 @@ pub struct SequenceSummary {
     pub max_drift_deg: f64,
 }
 
-/// Path of the true depth of `frame` of `seq` under `ground_truth_root`.
-pub fn true_depth_path(ground_truth_root: &Path, seq: SequenceId, frame: FrameIndex) -> PathBuf {
-    ground_truth_root
-        .join(seq.rel_dir())
+/// The ground-truth directory of `seq` in a synthetic dataset.
+pub fn truth_dir(dataset_root: &Path, seq: SequenceId) -> PathBuf {
+    dataset_root.join(seq.rel_dir()).join(TRUTH_DIR)
+}
+
+/// Path of the true depth of `frame` of `seq` in the synthetic dataset at `dataset_root`.
+pub fn true_depth_path(dataset_root: &Path, seq: SequenceId, frame: FrameIndex) -> PathBuf {
+    truth_dir(dataset_root, seq)
         .join(DEPTH_DIR)
         .join(format!("depth{}.exr", frame.padded()))
 }
 
 /// Path of the true (hole-free) depth of the keyframe's left camera.
-pub fn true_keyframe_depth_path(ground_truth_root: &Path, seq: SequenceId) -> PathBuf {
-    ground_truth_root
-        .join(seq.rel_dir())
+pub fn true_keyframe_depth_path(dataset_root: &Path, seq: SequenceId) -> PathBuf {
+    truth_dir(dataset_root, seq)
         .join(DEPTH_DIR)
         .join("keyframe.exr")
 }
@@ -215,10 +224,10 @@ pub fn true_keyframe_depth_path(ground_truth_root: &Path, seq: SequenceId) -> Pa
 /// True frame_from_kf (left cameras, mm) of every frame of `seq`: what a
 /// perfect pose correction recovers.
 pub fn read_ground_truth_poses(
-    ground_truth_root: &Path,
+    dataset_root: &Path,
     seq: SequenceId,
 ) -> anyhow::Result<BTreeMap<FrameIndex, Rigid3>> {
-    let path = ground_truth_root.join(seq.rel_dir()).join(POSES_FILE);
+    let path = truth_dir(dataset_root, seq).join(POSES_FILE);
     let text = std::fs::read_to_string(&path)
         .with_context(|| format!("cannot read {}", path.display()))?;
     let poses: PosesFile = serde_json::from_str(&text)
@@ -237,9 +246,13 @@ pub fn read_ground_truth_poses(
         .collect()
 }
 
-const POSES_FILE: &str = "cam_from_world.json";
-const DEPTH_DIR: &str = "depth";
-const DRIFT_FILE: &str = "drift.json";
+pub use crate::domain::truth::TRUTH_DIR;
+pub const POSES_FILE: &str = "cam_from_world.json";
+pub const DEPTH_DIR: &str = "depth";
+pub const DRIFT_FILE: &str = "drift.json";
+/// The generator's config and summary, at the dataset root.
+pub const CONFIG_FILE: &str = "synth_config.json";
+pub const SUMMARY_FILE: &str = "synth_summary.json";
 
 type Rows = [[f64; 4]; 4];
 
@@ -332,27 +345,21 @@ fn publish(staged: tempfile::TempDir, target: &Path) -> anyhow::Result<()> {
         .with_context(|| format!("cannot move {} to {}", path.display(), target.display()))
 }
 
-/// Writes a synthetic SCARED dataset to `dataset_root` and its ground truth to
-/// `ground_truth_root` (each must not exist, or be empty).
-pub fn generate(
-    cfg: &SynthConfig,
-    dataset_root: &Path,
-    ground_truth_root: &Path,
-) -> anyhow::Result<SynthSummary> {
+/// Writes a synthetic SCARED dataset, with each sequence's ground truth
+/// inside it, to `dataset_root` (which must not exist, or be empty).
+pub fn generate(cfg: &SynthConfig, dataset_root: &Path) -> anyhow::Result<SynthSummary> {
     cfg.validate()?;
     let data_stage = staging_dir(dataset_root)?;
-    let gt_stage = staging_dir(ground_truth_root)?;
     let mut sequences = Vec::new();
     for seq in cfg.sequences() {
         tracing::info!(sequence = %seq, frames = cfg.frames, "rendering synthetic sequence");
-        let summary = generate_sequence(cfg, seq, data_stage.path(), gt_stage.path())
+        let summary = generate_sequence(cfg, seq, data_stage.path())
             .with_context(|| format!("cannot generate synthetic {seq}"))?;
         sequences.push(summary);
     }
     let summary = SynthSummary { sequences };
-    write_json(&gt_stage.path().join("synth_config.json"), cfg)?;
-    write_json(&gt_stage.path().join("summary.json"), &summary)?;
-    publish(gt_stage, ground_truth_root)?;
+    write_json(&data_stage.path().join(CONFIG_FILE), cfg)?;
+    write_json(&data_stage.path().join(SUMMARY_FILE), &summary)?;
     publish(data_stage, dataset_root)?;
     Ok(summary)
 }
@@ -433,9 +440,9 @@ fn generate_sequence(
     cfg: &SynthConfig,
     seq: SequenceId,
     data_root: &Path,
-    gt_root: &Path,
 ) -> anyhow::Result<SequenceSummary> {
-    let (seq_dir, gt_dir) = (data_root.join(seq.rel_dir()), gt_root.join(seq.rel_dir()));
+    let gt_root = data_root;
+    let (seq_dir, gt_dir) = (data_root.join(seq.rel_dir()), truth_dir(data_root, seq));
     let rig = Rig::new(cfg.calibration(seq.dataset)?);
     let stream = |purpose: u64| {
         SplitMix64::new(derive(
@@ -584,6 +591,7 @@ fn generate_sequence(
             frames: frames.into_iter().map(|f| f.drift).collect(),
         },
     )?;
+    crate::domain::truth::write_binding(&seq_dir, seq)?;
     let (first, last) = (
         traj.frames_cam_from_world[0],
         traj.frames_cam_from_world[cfg.frames as usize - 1],
@@ -634,8 +642,9 @@ mod tests {
 
     fn generate_tiny(cfg: &SynthConfig) -> Generated {
         let dir = tempfile::tempdir().unwrap();
-        let (data, truth) = (dir.path().join("scared"), dir.path().join("truth"));
-        let summary = generate(cfg, &data, &truth).unwrap();
+        let data = dir.path().join("scared");
+        let truth = data.clone();
+        let summary = generate(cfg, &data).unwrap();
         Generated {
             _dir: dir,
             data,
@@ -765,7 +774,7 @@ mod tests {
             .materialize(PerFrameKind::ScenePoints, sp_dir.path())
             .unwrap();
         let drift: DriftFile = serde_json::from_str(
-            &std::fs::read_to_string(g.truth.join(SEQ.rel_dir()).join(DRIFT_FILE)).unwrap(),
+            &std::fs::read_to_string(truth_dir(&g.truth, SEQ).join(DRIFT_FILE)).unwrap(),
         )
         .unwrap();
         let (mut true_photo, mut kin_photo, mut true_geo, mut kin_geo) = (0.0, 0.0, 0.0, 0.0);
@@ -833,7 +842,7 @@ mod tests {
             .read_all_frame_data(160, 128)
             .unwrap();
         let truth = read_ground_truth_poses(&g.truth, SEQ).unwrap();
-        let text = std::fs::read_to_string(g.truth.join(SEQ.rel_dir()).join(DRIFT_FILE)).unwrap();
+        let text = std::fs::read_to_string(truth_dir(&g.truth, SEQ).join(DRIFT_FILE)).unwrap();
         let drift: DriftFile = serde_json::from_str(&text).unwrap();
         for ((index, fd), d) in kinematic.iter().zip(&drift.frames) {
             assert_eq!(*index, d.frame);
@@ -984,19 +993,19 @@ mod tests {
         .unwrap();
         assert_ne!(k1.left.fx, k6.left.fx);
         assert!((k1.left.fx - 1035.30811 * 0.0625).abs() < 1e-9);
-        // Nothing is left behind beside the two roots.
+        // Nothing is left behind beside the root.
         let names: Vec<_> = std::fs::read_dir(g.data.parent().unwrap())
             .unwrap()
             .map(|e| e.unwrap().file_name())
             .collect();
-        assert_eq!(names.len(), 2, "{names:?}");
+        assert_eq!(names.len(), 1, "{names:?}");
     }
 
     #[test]
     fn bad_configs_and_occupied_roots_are_refused() {
         let dir = tempfile::tempdir().unwrap();
-        let (d, t) = (dir.path().join("d"), dir.path().join("t"));
-        let err = |cfg: SynthConfig| generate(&cfg, &d, &t).unwrap_err().to_string();
+        let d = dir.path().join("d");
+        let err = |cfg: SynthConfig| generate(&cfg, &d).unwrap_err().to_string();
         assert!(
             err(SynthConfig {
                 datasets: vec![12],
@@ -1028,7 +1037,6 @@ mod tests {
         create_dir(&d).unwrap();
         std::fs::write(d.join("x"), "").unwrap();
         assert!(err(tiny_config(1)).contains("not an empty directory"));
-        assert!(!t.exists());
     }
 
     #[test]
