@@ -506,3 +506,230 @@ impl Progress {
         let _ = self.multi.clear();
     }
 }
+
+#[cfg(test)]
+mod tests {
+    //! The walk alone: hand-made tasks with test actions, a real session
+    //! (cache and out tree in a temp dir) and the local executor.
+    use super::*;
+    use crate::engine::config::{DirOverrides, PipelineConfig};
+    use crate::engine::executor::LocalExecutor;
+    use crate::engine::task::{Action, Resources, TaskContext};
+    use std::collections::BTreeMap;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
+    /// What a test task does: write its id, fail, or refuse.
+    #[derive(Clone, Copy)]
+    enum Does {
+        Write,
+        Fail,
+        Refuse,
+    }
+
+    struct TestAction {
+        does: Does,
+        runs: Arc<AtomicUsize>,
+    }
+
+    impl Action for TestAction {
+        fn run(&self, ctx: &mut TaskContext) -> anyhow::Result<()> {
+            self.runs.fetch_add(1, Ordering::SeqCst);
+            let id = ctx.id().to_string();
+            let file = ctx.out_dir().join(id.replace('/', "_") + ".txt");
+            // What an aggregate saw: the upstreams it read and the ones it was told of.
+            let read: Vec<String> = ctx.upstream.keys().map(|t| t.to_string()).collect();
+            let told: Vec<String> = ctx
+                .incomplete()
+                .iter()
+                .map(|(t, i)| format!("{t}={}:{}", i.kind.name(), i.cause))
+                .collect();
+            std::fs::write(&file, format!("read {read:?} told {told:?}\n"))?;
+            match self.does {
+                Does::Write => Ok(()),
+                Does::Fail => anyhow::bail!("{id} broke"),
+                Does::Refuse => {
+                    ctx.refuse("the evidence contradicts it: spread 0.498 > 0.05");
+                    Ok(())
+                }
+            }
+        }
+    }
+
+    struct Fixture {
+        dir: tempfile::TempDir,
+        runs: Arc<AtomicUsize>,
+    }
+
+    impl Fixture {
+        fn new() -> Self {
+            let dir = tempfile::tempdir().unwrap();
+            std::fs::create_dir_all(dir.path().join("data")).unwrap();
+            Fixture {
+                dir,
+                runs: Arc::new(AtomicUsize::new(0)),
+            }
+        }
+
+        fn task(&self, id: &str, deps: &[&str], does: Does, aggregate: bool) -> TaskSpec {
+            TaskSpec {
+                id: TaskId(id.to_string()),
+                stage: id.split('/').next().unwrap().to_string(),
+                group: id.split_once('/').map(|(_, g)| g.to_string()),
+                version: 1,
+                params: serde_json::json!({}),
+                resolved: BTreeMap::new(),
+                inputs: vec![],
+                deps: deps.iter().map(|d| TaskId(d.to_string())).collect(),
+                tools: vec![],
+                aggregate,
+                resources: Resources::default(),
+                action: Arc::new(TestAction {
+                    does,
+                    runs: Arc::clone(&self.runs),
+                }),
+            }
+        }
+
+        /// a/1 -> b/1, a/2 -> b/2 (a/2 does `a2`), report after both b's.
+        fn graph(&self, a2: Does, report_aggregates: bool) -> Vec<TaskSpec> {
+            vec![
+                self.task("a/1", &[], Does::Write, false),
+                self.task("a/2", &[], a2, false),
+                self.task("b/1", &["a/1"], Does::Write, false),
+                self.task("b/2", &["a/2"], Does::Write, false),
+                self.task("report", &["b/1", "b/2"], Does::Write, report_aggregates),
+            ]
+        }
+
+        fn run(&self, tasks: Vec<TaskSpec>, fail_fast: bool) -> RunSummary {
+            let path = self.dir.path().join("pipeline.toml");
+            let text = "[pipeline]\ndataset = \"data\"\n".to_string();
+            let config = PipelineConfig::parse(&path, text, &DirOverrides::default()).unwrap();
+            let session = Session::open(config, tasks, BTreeMap::new()).unwrap();
+            let executor = LocalExecutor {
+                session: &session,
+                cores: 2,
+            };
+            let opts = RunOptions {
+                fail_fast,
+                progress: false,
+            };
+            run(&session, &executor, opts).unwrap().0
+        }
+
+        fn out(&self, rel: &str) -> String {
+            std::fs::read_to_string(self.dir.path().join("out").join(rel)).unwrap_or_default()
+        }
+    }
+
+    fn status_of(s: &RunSummary, id: &str) -> (Status, String) {
+        let t = s.tasks.iter().find(|t| t.id.as_str() == id).unwrap();
+        (t.status, t.reason.clone())
+    }
+
+    #[test]
+    fn a_failure_skips_plain_dependents_transitively() {
+        let f = Fixture::new();
+        let s = f.run(f.graph(Does::Fail, false), false);
+        assert_eq!(status_of(&s, "a/2").0, Status::Failed);
+        let (st, why) = status_of(&s, "b/2");
+        assert_eq!(st, Status::Skipped);
+        assert!(why.starts_with("upstream task a/2 failed: a/2 broke"), "{why}");
+        let (st, why) = status_of(&s, "report");
+        assert_eq!(st, Status::Skipped);
+        assert!(why.contains("upstream task b/2 was skipped (task a/2 failed"), "{why}");
+        // The other sequence went on.
+        assert_eq!(status_of(&s, "b/1").0, Status::Executed);
+        assert!(!s.ok());
+    }
+
+    #[test]
+    fn an_aggregate_runs_with_what_succeeded_and_is_told_what_did_not() {
+        let f = Fixture::new();
+        let s = f.run(f.graph(Does::Fail, true), false);
+        assert_eq!(status_of(&s, "report").0, Status::Executed);
+        assert_eq!(
+            f.out("report.txt"),
+            "read [\"b/1\"] told [\"b/2=skipped:a/2\"]\n"
+        );
+        assert_eq!((s.failed, s.skipped, s.executed), (1, 1, 3));
+        // The failure is recorded in the out tree, with its cause.
+        let m = crate::engine::outtree::OutTree::new(&f.dir.path().join("out"));
+        let marker = m.failure(&TaskId("b/2".into())).unwrap();
+        assert_eq!(marker.cause, TaskId("a/2".into()));
+        assert!(marker.reason.contains("a/2 broke"));
+    }
+
+    #[test]
+    fn fixing_the_failed_upstream_reruns_the_aggregate_and_clears_the_markers() {
+        let f = Fixture::new();
+        f.run(f.graph(Does::Fail, true), false);
+        let s = f.run(f.graph(Does::Write, true), false);
+        assert!(s.ok(), "{:?}", s.tasks);
+        assert_eq!(status_of(&s, "report").0, Status::Executed);
+        assert_eq!(f.out("report.txt"), "read [\"b/1\", \"b/2\"] told []\n");
+        let m = crate::engine::outtree::OutTree::new(&f.dir.path().join("out"));
+        assert!(m.failure(&TaskId("b/2".into())).is_none());
+        assert!(m.failure(&TaskId("a/2".into())).is_none());
+        // And now nothing changes: all cached.
+        let s = f.run(f.graph(Does::Write, true), false);
+        assert_eq!(s.cached, 5);
+    }
+
+    #[test]
+    fn a_refusal_is_cached_skips_plain_dependents_and_is_listed_by_aggregates() {
+        let f = Fixture::new();
+        let s = f.run(f.graph(Does::Refuse, true), false);
+        let (st, why) = status_of(&s, "a/2");
+        assert_eq!(st, Status::Refused);
+        assert!(why.contains("spread 0.498"), "{why}");
+        let (st, why) = status_of(&s, "b/2");
+        assert_eq!(st, Status::Skipped);
+        assert!(why.contains("a/2 refused its result"), "{why}");
+        assert_eq!(
+            f.out("report.txt"),
+            "read [\"b/1\"] told [\"b/2=skipped:a/2\"]\n"
+        );
+        // The refused task's evidence is in the out tree.
+        assert!(f.out("a_2.txt").starts_with("read"));
+        assert!(!s.ok());
+        let runs = f.runs.load(Ordering::SeqCst);
+        // A second run recomputes nothing: the refusal is a cached result.
+        let s = f.run(f.graph(Does::Refuse, true), false);
+        assert_eq!(status_of(&s, "a/2").0, Status::Refused);
+        assert_eq!(status_of(&s, "b/2").0, Status::Skipped);
+        assert_eq!(status_of(&s, "report").0, Status::Cached);
+        // Nothing ran: the refusal was served from the cache, b/2 skipped.
+        assert_eq!(f.runs.load(Ordering::SeqCst), runs);
+    }
+
+    #[test]
+    fn fail_fast_starts_nothing_after_the_first_failure() {
+        let f = Fixture::new();
+        let tasks = vec![
+            f.task("a/1", &[], Does::Fail, false),
+            f.task("z/1", &["a/1"], Does::Write, false),
+            f.task("y/2", &[], Does::Write, false),
+            f.task("y/3", &["y/2"], Does::Write, false),
+        ];
+        // One core: a/1 runs first (sorted), fails, and stops the run.
+        let path = f.dir.path().join("pipeline.toml");
+        let text = "[pipeline]\ndataset = \"data\"\n".to_string();
+        let config = PipelineConfig::parse(&path, text, &DirOverrides::default()).unwrap();
+        let session = Session::open(config, tasks, BTreeMap::new()).unwrap();
+        let executor = LocalExecutor {
+            session: &session,
+            cores: 1,
+        };
+        let opts = RunOptions {
+            fail_fast: true,
+            progress: false,
+        };
+        let s = run(&session, &executor, opts).unwrap().0;
+        assert_eq!(status_of(&s, "a/1").0, Status::Failed);
+        let (st, why) = status_of(&s, "y/3");
+        assert_eq!(st, Status::Skipped);
+        assert!(why.contains("--fail-fast"), "{why}");
+        assert_eq!(f.runs.load(Ordering::SeqCst), 1);
+    }
+}

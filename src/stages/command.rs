@@ -8,6 +8,7 @@
 //! after = ["frames"]            # upstream stages; their outputs are {upstream.frames}
 //! [stages.copy.params]
 //! per = "sequence"              # or "once"
+//! aggregate = false             # "once" only: run even if some upstream tasks failed
 //! inputs = { left = "data/*.png" }   # globs, relative to the sequence dir ("once": the dataset root)
 //! outputs = ["done.txt"]        # files the command must create in {out}
 //! tools = { python = "python3 --version" }
@@ -19,7 +20,9 @@
 //! `{out}` (the task's output dir, `STAGE/SEQUENCE` or `STAGE`, relative),
 //! `{input.NAME}` and `{upstream.STAGE}` (shell-quoted absolute paths,
 //! space-separated, sorted; upstream logs left out), `{args.NAME}`, `{sequence}`, `{seqdir}`,
-//! `{dataset}`, `{out_root}`, `{threads}`; `{{` and `}}` are literal braces.
+//! `{dataset}`, `{out_root}`, `{threads}`, `{incomplete}` (aggregate tasks:
+//! the ids of upstream tasks that failed, were skipped or refused, which
+//! `{upstream.STAGE}` leaves out); `{{` and `}}` are literal braces.
 //! Its output is logged to `logs/STAGE/SEQUENCE.log` in the out tree.
 
 use std::collections::BTreeMap;
@@ -43,6 +46,9 @@ pub struct CommandParams {
     pub command: String,
     #[serde(default)]
     pub per: Per,
+    /// With `per = "once"`: an aggregate task (see `TaskSpec::aggregate`).
+    #[serde(default)]
+    pub aggregate: bool,
     #[serde(default)]
     pub inputs: BTreeMap<String, String>,
     #[serde(default)]
@@ -79,6 +85,12 @@ impl StageKind for CommandStage {
         let mut tasks = Vec::new();
         for seq in groups {
             let params: CommandParams = ctx.params(decl, seq)?;
+            if params.aggregate && params.per != Per::Once {
+                anyhow::bail!(
+                    "stages.{}.params.aggregate: only a `per = \"once\"` task can aggregate",
+                    decl.name
+                );
+            }
             let group = seq.map(SequenceId::rel_dir);
             let base_dir = group.clone().unwrap_or_default();
             let mut inputs = BTreeMap::new();
@@ -137,6 +149,7 @@ impl StageKind for CommandStage {
             task.inputs.dedup();
             task.deps = deps;
             task.tools = params.tools.keys().cloned().collect();
+            task.aggregate = params.aggregate;
             tasks.push(task);
         }
         Ok(tasks)
@@ -214,7 +227,7 @@ impl CommandAction {
             Some(("args", a)) => self.params.args.contains_key(a),
             Some(_) => false,
             None => [
-                "out", "sequence", "seqdir", "dataset", "out_root", "threads",
+                "out", "sequence", "seqdir", "dataset", "out_root", "threads", "incomplete",
             ]
             .contains(&name),
         };
@@ -238,7 +251,10 @@ impl CommandAction {
             }
             Some(("upstream", s)) => {
                 let mut files = Vec::new();
-                for t in &self.upstream[s] {
+                for t in self.upstream[s]
+                    .iter()
+                    .filter(|t| !ctx.incomplete().contains_key(*t))
+                {
                     for rel in ctx.upstream(t)?.keys().filter(|r| !is_log(r)) {
                         files.push(ctx.upstream_file(t, rel)?);
                     }
@@ -260,6 +276,12 @@ impl CommandAction {
                 "dataset" => shell_quote(&ctx.dataset_root().to_string_lossy()),
                 "out_root" => shell_quote(&ctx.out_root().to_string_lossy()),
                 "threads" => ctx.threads().to_string(),
+                "incomplete" => ctx
+                    .incomplete()
+                    .keys()
+                    .map(|t| shell_quote(t.as_str()))
+                    .collect::<Vec<_>>()
+                    .join(" "),
                 _ => anyhow::bail!("unknown placeholder {{{name}}}"),
             },
         })

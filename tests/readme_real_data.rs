@@ -1,0 +1,185 @@
+//! The README's real-data command, replayed as a new user would run it: the
+//! repo's own `pipeline.toml`, unchanged, on a SCARED-layout dataset in
+//! another directory, without ground truth, from another working directory.
+//! Real ffmpeg and COLMAP.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use serde_json::Value;
+
+/// The real-data line of README.md, as words.
+fn readme_command() -> Vec<String> {
+    let readme = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md"))
+        .expect("README.md");
+    let line = readme
+        .lines()
+        .find(|l| l.starts_with("scaredc ") && l.contains("--dataset /data/SCARED "))
+        .expect("README.md has a `scaredc ... --dataset /data/SCARED ...` line");
+    line.split_whitespace().map(str::to_string).collect()
+}
+
+struct Replay {
+    _tmp: tempfile::TempDir,
+    dataset: PathBuf,
+    out: PathBuf,
+    cache: PathBuf,
+    elsewhere: PathBuf,
+}
+
+impl Replay {
+    /// A synthetic dataset of `keyframes` sequences of dataset 1, its truth removed.
+    fn new(extra_synth_args: &[&str], keyframes: u32) -> Self {
+        let tmp = tempfile::tempdir().unwrap();
+        let gen_dir = tmp.path().join("gen");
+        let kf = keyframes.to_string();
+        let mut args = vec![
+            "synth",
+            "--out",
+            gen_dir.to_str().unwrap(),
+            "--datasets",
+            "1",
+            "--keyframes",
+            &kf,
+            "--frames",
+            "16",
+        ];
+        args.extend_from_slice(extra_synth_args);
+        let out = Command::new(env!("CARGO_BIN_EXE_scaredc"))
+            .args(&args)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let dataset = gen_dir.join("dataset");
+        // A real dataset has no truth.
+        for k in 1..=keyframes {
+            let truth = dataset.join(format!("dataset_1/keyframe_{k}/ground_truth"));
+            std::fs::remove_dir_all(&truth).unwrap();
+        }
+        let elsewhere = tmp.path().join("elsewhere");
+        std::fs::create_dir_all(&elsewhere).unwrap();
+        Replay {
+            dataset,
+            out: tmp.path().join("release"),
+            cache: tmp.path().join("scaredc-cache"),
+            elsewhere,
+            _tmp: tmp,
+        }
+    }
+
+    /// The README's words with its placeholder paths replaced by ours.
+    fn args(&self) -> Vec<String> {
+        let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let words = readme_command();
+        assert_eq!(words[0], "scaredc");
+        words[1..]
+            .iter()
+            .map(|w| match w.as_str() {
+                "scaredc/pipeline.toml" => repo.join("pipeline.toml").display().to_string(),
+                "/data/SCARED" => self.dataset.display().to_string(),
+                "/data/SCARED-C" => self.out.display().to_string(),
+                "/data/scaredc-cache" => self.cache.display().to_string(),
+                other => {
+                    assert!(!other.starts_with('/'), "README path {other} not replayed");
+                    other.to_string()
+                }
+            })
+            .collect()
+    }
+
+    fn scaredc(&self, args: &[String]) -> std::process::Output {
+        Command::new(env!("CARGO_BIN_EXE_scaredc"))
+            .args(args)
+            .current_dir(&self.elsewhere)
+            .env_remove("RUST_LOG")
+            .output()
+            .unwrap()
+    }
+
+    /// `scaredc -p PIPELINE <cmd...> --dataset D --out O --cache C`.
+    fn tool(&self, cmd: &[&str]) -> std::process::Output {
+        let run = self.args();
+        let pos = run.iter().position(|w| w == "run").unwrap();
+        let mut args: Vec<String> = run[..pos].to_vec();
+        args.extend(cmd.iter().map(|s| s.to_string()));
+        for flag in ["--dataset", "--out", "--cache"] {
+            let i = run.iter().position(|w| w == flag).unwrap();
+            args.extend([run[i].clone(), run[i + 1].clone()]);
+        }
+        self.scaredc(&args)
+    }
+
+    fn json(&self, rel: &str) -> Value {
+        let p = self.out.join(rel);
+        let text = std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        serde_json::from_str(&text).unwrap()
+    }
+}
+
+fn text(o: &std::process::Output) -> String {
+    format!(
+        "status {}\nstdout:\n{}\nstderr:\n{}",
+        o.status,
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+#[test]
+fn readme_real_data_command_builds_a_complete_release_without_truth() {
+    let r = Replay::new(&[], 2);
+    let out = r.scaredc(&r.args());
+    assert!(out.status.success(), "{}", text(&out));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains(" 0 refused, 0 failed, 0 skipped"),
+        "{}",
+        text(&out)
+    );
+    // Nothing was written beside the repo's pipeline file or in the cwd.
+    assert_eq!(std::fs::read_dir(&r.elsewhere).unwrap().count(), 0);
+
+    let summary = r.json("summary.json");
+    assert_eq!(summary["incomplete"], serde_json::json!([]), "{summary:#}");
+    let seqs = summary["sequences"].as_array().unwrap();
+    assert_eq!(seqs.len(), 2);
+    for s in seqs {
+        assert_eq!(s["frames_registered"], 16, "{s}");
+        assert_eq!(s["depth_vs_true"], serde_json::json!({}), "{s}");
+    }
+    let headline = r.json("eval/headline.json");
+    let variants: Vec<&str> = headline["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|row| row["variant"].as_str().unwrap())
+        .collect();
+    assert_eq!(variants, ["original", "corrected", "keyframes"]);
+    let split = r.json("splits/report.json");
+    assert_eq!(split["incomplete"], serde_json::json!([]));
+    let pairs = split["train_pairs"].as_u64().unwrap() + split["val_pairs"].as_u64().unwrap();
+    assert_eq!(pairs, 32, "{split}");
+
+    // The data chose the SIFT octave, and explain says so.
+    let ex = r.tool(&["explain", "colmap/dataset_1/keyframe_1"]);
+    assert!(ex.status.success(), "{}", text(&ex));
+    let ex = String::from_utf8_lossy(&ex.stdout);
+    assert!(
+        ex.contains("first_octave: auto -> -1 (image 320x256)"),
+        "{ex}"
+    );
+    let ex = r.tool(&["explain", "eval/dataset_1/keyframe_1"]);
+    let ex = String::from_utf8_lossy(&ex.stdout);
+    assert!(ex.contains("sgm.max_disp: auto -> 64 (image 320x256)"), "{ex}");
+
+    // Run again: everything is cached.
+    let again = r.scaredc(&r.args());
+    assert!(again.status.success(), "{}", text(&again));
+    assert!(
+        String::from_utf8_lossy(&again.stdout).contains("0 executed"),
+        "{}",
+        text(&again)
+    );
+}
