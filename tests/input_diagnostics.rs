@@ -38,7 +38,10 @@ fn empty_dataset_is_an_error_not_an_empty_release() {
     let out = p.output(&["run"]);
     assert_eq!(out.status.code(), Some(2));
     let err = stderr(&out);
-    assert!(err.contains("no sequence found under the dataset root"), "{err}");
+    assert!(
+        err.contains("no sequence found under the dataset root"),
+        "{err}"
+    );
     assert!(!err.contains("one level down"), "{err}");
 }
 
@@ -57,7 +60,9 @@ fn override_matching_no_sequence_is_an_error_with_its_line() {
         .unwrap()
         + 1;
     assert!(
-        err.contains(&format!("pipeline.toml:{line}: override.match `dataset_9/*`")),
+        err.contains(&format!(
+            "pipeline.toml:{line}: override.match `dataset_9/*`"
+        )),
         "{err}"
     );
     assert!(err.contains("matches no sequence"), "{err}");
@@ -131,10 +136,7 @@ fn a_failed_task_names_a_log_that_exists_and_status_says_failed() {
 
     // The aggregate ran with the good sequence and was told of the bad one.
     assert_eq!(p.read("out/all/all.txt"), "seq 1 1\n");
-    assert_eq!(
-        p.read("out/all/incomplete.txt"),
-        "b/dataset_1/keyframe_2\n"
-    );
+    assert_eq!(p.read("out/all/incomplete.txt"), "b/dataset_1/keyframe_2\n");
 
     let st = status_json(&p);
     let a = task(&st, "a/dataset_1/keyframe_2");
@@ -159,11 +161,7 @@ fn a_failed_task_names_a_log_that_exists_and_status_says_failed() {
     let run = p.run();
     assert_eq!(
         run.executed(),
-        [
-            "a/dataset_1/keyframe_2",
-            "all",
-            "b/dataset_1/keyframe_2"
-        ]
+        ["a/dataset_1/keyframe_2", "all", "b/dataset_1/keyframe_2"]
     );
     assert_eq!(p.read("out/all/all.txt"), "seq 1 1\nseq 1 2\n");
     assert_eq!(p.read("out/all/incomplete.txt"), "\n");

@@ -51,7 +51,11 @@ impl Replay {
             .args(&args)
             .output()
             .unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         let dataset = gen_dir.join("dataset");
         // A real dataset has no truth.
         for k in 1..=keyframes {
@@ -172,7 +176,10 @@ fn readme_real_data_command_builds_a_complete_release_without_truth() {
     );
     let ex = r.tool(&["explain", "eval/dataset_1/keyframe_1"]);
     let ex = String::from_utf8_lossy(&ex.stdout);
-    assert!(ex.contains("sgm.max_disp: auto -> 64 (image 320x256)"), "{ex}");
+    assert!(
+        ex.contains("sgm.max_disp: auto -> 64 (image 320x256)"),
+        "{ex}"
+    );
 
     // Run again: everything is cached.
     let again = r.scaredc(&r.args());

@@ -634,10 +634,16 @@ mod tests {
         assert_eq!(status_of(&s, "a/2").0, Status::Failed);
         let (st, why) = status_of(&s, "b/2");
         assert_eq!(st, Status::Skipped);
-        assert!(why.starts_with("upstream task a/2 failed: a/2 broke"), "{why}");
+        assert!(
+            why.starts_with("upstream task a/2 failed: a/2 broke"),
+            "{why}"
+        );
         let (st, why) = status_of(&s, "report");
         assert_eq!(st, Status::Skipped);
-        assert!(why.contains("upstream task b/2 was skipped (task a/2 failed"), "{why}");
+        assert!(
+            why.contains("upstream task b/2 was skipped (task a/2 failed"),
+            "{why}"
+        );
         // The other sequence went on.
         assert_eq!(status_of(&s, "b/1").0, Status::Executed);
         assert!(!s.ok());

@@ -3,10 +3,20 @@
 //! that dataset's own calibration (M1 of its `endoscope_calibration.yaml`),
 //! refined in bundle adjustment by default.
 //!
+//! Registration is a ladder (`domain::colmap::ladder`): the configured
+//! params first, then wider matching, refined intrinsics and a relaxed
+//! initialisation, until an attempt passes the quality gate, judged on the
+//! keyframe's structured-light depth (declared as an input). A sequence no
+//! attempt gets through is *refused* (`TaskContext::refuse`): its
+//! `registration.json` is published as evidence, its model is not, and the
+//! stages after it skip it.
+//!
 //! Outputs `SEQ/colmap/sparse/0/{cameras,images,points3D}.bin` (the largest
-//! model that holds the keyframe, as COLMAP wrote it) and
-//! `SEQ/colmap/registration.json` (registered frames and the excluded ones
-//! with the reason). COLMAP's logs go to `logs/colmap/SEQ/STEP.log`. The
+//! model that holds the keyframe, of the winning attempt, as COLMAP wrote
+//! it) and `SEQ/colmap/registration.json` (registered frames and the
+//! excluded ones with the reason, every attempt with its params, outcome and
+//! gate figures, and the winner). Wall times per attempt go to
+//! `logs/colmap/SEQ/ladder_timings.json`. COLMAP's logs go to `logs/colmap/SEQ/STEP.log`. The
 //! database and image links live in a scratch directory, not in the outputs.
 //!
 //! Sequences without a video (keyframe only) get no COLMAP task.
@@ -20,13 +30,19 @@ use serde::{Deserialize, Serialize};
 use super::frames::{FrameList, frames_json, left_frame};
 use super::sequence::{Located, action_for, params_json, read_json, rel, stage_dir, write_json};
 use super::{PlanContext, StageKind};
+use crate::domain::colmap::ladder::{AttemptFigures, AttemptOutcome, attempts, choose, passed};
 use crate::domain::colmap::{
-    ColmapParams, ColmapVersion, ColmapWorkspace, FirstOctave, FrameExclusion,
+    ColmapParams, ColmapVersion, ColmapWorkspace, FirstOctave, FrameExclusion, RegisteredSequence,
     feature_counts_from_log, plan_colmap, select_model,
 };
+use crate::domain::geometry::StereoCalibration;
 use crate::domain::opencv_yaml::read_calibration;
+use crate::domain::scale::{ScaleParams, recover_scale};
+use crate::domain::scared::read_keyframe_depth;
+use crate::domain::types::XyzImage;
 use crate::domain::types::{FrameIndex, SequenceId};
 use crate::engine::config::StageDecl;
+use crate::engine::key::LOG_DIR;
 use crate::engine::task::{Action, ResolvedParam, TaskContext, TaskId, TaskSpec};
 
 pub struct ColmapStage;
@@ -34,10 +50,23 @@ pub struct ColmapStage;
 /// `SEQ/colmap/registration.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Registration {
-    /// How many models the mapper made.
+    /// How many models the winning attempt's mapper made.
     pub models_found: usize,
     pub registered: Vec<FrameIndex>,
     pub excluded: Vec<FrameExclusion>,
+    /// Index of the published attempt; `None` when refused.
+    pub winner: Option<usize>,
+    /// Every attempt of the ladder, in the order tried.
+    pub attempts: Vec<AttemptRecord>,
+}
+
+/// One attempt of the registration ladder.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AttemptRecord {
+    pub name: String,
+    /// The COLMAP params it ran with.
+    pub params: ColmapParams,
+    pub outcome: AttemptOutcome,
 }
 
 pub fn model_dir(seq: &SequenceId) -> String {
@@ -56,7 +85,8 @@ impl StageKind for ColmapStage {
     }
 
     fn version(&self) -> u32 {
-        1
+        // 2: the registration ladder and its gate; registration.json lists the attempts.
+        2
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
@@ -101,11 +131,13 @@ impl StageKind for ColmapStage {
                     seq: *seq,
                     frames_task: frames_task.clone(),
                     keyframe_image: rel(root, &l.files.left_image),
+                    keyframe_depth: rel(root, &l.files.left_depth),
                     calibration: rel(root, &l.files.calibration),
                     params,
                 };
                 let inputs = vec![
                     rel(root, &l.files.left_image),
+                    rel(root, &l.files.left_depth),
                     rel(root, &l.files.calibration),
                 ];
                 Ok((action, inputs))
@@ -125,6 +157,8 @@ struct ColmapAction {
     seq: SequenceId,
     frames_task: TaskId,
     keyframe_image: String,
+    /// The keyframe's structured-light depth: the gate's evidence.
+    keyframe_depth: String,
     calibration: String,
     params: ColmapParams,
 }
@@ -144,6 +178,7 @@ impl Action for ColmapAction {
                 ))
             })
             .collect::<anyhow::Result<_>>()?;
+        let depth = read_keyframe_depth(&ctx.input_path(&self.keyframe_depth))?;
         let program = Path::new("colmap");
         let version = ColmapVersion::probe(program)?;
         let scratch = tempfile::Builder::new()
@@ -153,42 +188,198 @@ impl Action for ColmapAction {
         let ws = ColmapWorkspace::new(scratch.path());
         let keyframe = ctx.input_path(&self.keyframe_image);
         let linked = ws.link_images(&frames, &keyframe, &calib.left)?;
-        let mut plan = plan_colmap(program, version, &self.params, &ws, &calib.left, &linked)?;
-        plan.prepare()?;
-        let log_dir = format!("logs/colmap/{}", self.seq.rel_dir());
+        let log_dir = format!("{LOG_DIR}/colmap/{}", self.seq.rel_dir());
+
+        // The ladder: every attempt shares the images and the database
+        // (features extracted once, matches accumulated), each maps into its
+        // own folder and is judged by the gate.
+        let configs = attempts(&self.params, linked.len());
+        let mut records: Vec<AttemptRecord> = Vec::new();
+        let mut timings = Vec::new();
+        let mut models: Vec<Option<RegisteredSequence>> = Vec::new();
         let mut extractor_log = String::new();
-        for step in &mut plan.steps {
-            let log = format!("{log_dir}/{}.log", step.name);
-            ctx.run_command(&mut step.command, &log)?;
-            if step.name == "feature_extractor" {
-                extractor_log = std::fs::read_to_string(ctx.out_dir().join(&log))?;
+        for (k, (name, params)) in configs.iter().enumerate() {
+            let started = std::time::Instant::now();
+            let attempt_ws = ws.with_sparse(&k.to_string());
+            let result = self.attempt(
+                ctx,
+                &AttemptInput {
+                    program,
+                    version,
+                    params,
+                    ws: &attempt_ws,
+                    calib: &calib,
+                    linked: &linked,
+                    keyframe: &keyframe,
+                    depth: &depth,
+                    log_dir: &format!("{log_dir}/attempt_{k}"),
+                },
+                &mut extractor_log,
+                k == 0,
+            );
+            let (outcome, model) = match result {
+                Ok((figures, model)) => (
+                    AttemptOutcome::Judged {
+                        verdict: self.params.gate.judge(&figures),
+                        figures,
+                    },
+                    Some(model),
+                ),
+                Err(e) => (
+                    AttemptOutcome::Failed {
+                        reason: format!("{e:#}"),
+                    },
+                    None,
+                ),
+            };
+            tracing::info!("{}: attempt {k} ({name}): {outcome:?}", self.seq);
+            let done = passed(&outcome);
+            timings.push(serde_json::json!({
+                "attempt": name,
+                "seconds": (started.elapsed().as_secs_f64() * 10.0).round() / 10.0,
+            }));
+            records.push(AttemptRecord {
+                name: name.clone(),
+                params: params.clone(),
+                outcome,
+            });
+            models.push(model);
+            if done {
+                break;
             }
         }
-        let counts = feature_counts_from_log(&extractor_log);
-        let chosen = select_model(
-            &ws.sparse_dir(),
-            &linked,
-            &counts,
-            self.params.min_registered,
-        )
-        .with_context(|| {
-            format!(
-                "registering {} with {} frames",
-                keyframe.display(),
-                linked.len()
-            )
-        })?;
+        let outcomes: Vec<AttemptOutcome> = records.iter().map(|r| r.outcome.clone()).collect();
+        let winner = choose(&outcomes);
+        let mut registration = Registration {
+            models_found: 0,
+            registered: Vec::new(),
+            excluded: Vec::new(),
+            winner,
+            attempts: records,
+        };
+        // Wall time goes to the logs, not into registration.json: outputs
+        // must be a function of the key, logs are exempt (invariant 2).
+        write_json(ctx, &format!("{log_dir}/ladder_timings.json"), &timings)?;
+        let Some(w) = winner else {
+            write_json(ctx, &registration_json(&self.seq), &registration)?;
+            ctx.refuse(refusal_reason(&registration.attempts));
+            return Ok(());
+        };
+        let chosen = models[w].take().expect("a judged attempt has a model");
         let out_model = ctx.out_dir().join(model_dir(&self.seq));
         std::fs::create_dir_all(&out_model)?;
         for f in MODEL_FILES {
             std::fs::copy(chosen.model_dir.join(f), out_model.join(f))
                 .with_context(|| format!("copying {} of {}", f, chosen.model_dir.display()))?;
         }
-        let registration = Registration {
-            models_found: chosen.models_found,
-            registered: chosen.frame_image_ids.keys().copied().collect(),
-            excluded: chosen.exclusions.clone(),
-        };
+        registration.models_found = chosen.models_found;
+        registration.registered = chosen.frame_image_ids.keys().copied().collect();
+        registration.excluded = chosen.exclusions.clone();
         write_json(ctx, &registration_json(&self.seq), &registration)
     }
+}
+
+/// What one attempt runs on.
+struct AttemptInput<'a> {
+    program: &'a Path,
+    version: ColmapVersion,
+    params: &'a ColmapParams,
+    ws: &'a ColmapWorkspace,
+    calib: &'a StereoCalibration,
+    linked: &'a [FrameIndex],
+    keyframe: &'a Path,
+    depth: &'a XyzImage,
+    log_dir: &'a str,
+}
+
+impl ColmapAction {
+    /// Runs one configuration (feature extraction only on the first) and
+    /// measures its model for the gate.
+    fn attempt(
+        &self,
+        ctx: &mut TaskContext,
+        a: &AttemptInput,
+        extractor_log: &mut String,
+        first: bool,
+    ) -> anyhow::Result<(AttemptFigures, RegisteredSequence)> {
+        let mut plan = plan_colmap(
+            a.program,
+            a.version,
+            a.params,
+            a.ws,
+            &a.calib.left,
+            a.linked,
+        )?;
+        plan.prepare()?;
+        for step in &mut plan.steps {
+            if step.name == "feature_extractor" && !first {
+                continue;
+            }
+            let log = format!("{}/{}.log", a.log_dir, step.name);
+            ctx.run_command(&mut step.command, &log)?;
+            if step.name == "feature_extractor" {
+                *extractor_log = std::fs::read_to_string(ctx.out_dir().join(&log))?;
+            }
+        }
+        let counts = feature_counts_from_log(extractor_log);
+        let chosen = select_model(
+            &a.ws.sparse_dir(),
+            a.linked,
+            &counts,
+            a.params.min_registered,
+        )
+        .with_context(|| {
+            format!(
+                "registering {} with {} frames",
+                a.keyframe.display(),
+                a.linked.len()
+            )
+        })?;
+        // The scale recovery's own diagnostics, without its refusal limits:
+        // the gate judges them.
+        let scale_params = ScaleParams {
+            max_spread: f64::MAX,
+            min_points: 1,
+            ..ScaleParams::default()
+        };
+        let diagnostics =
+            match recover_scale(&chosen.model, chosen.keyframe(), a.depth, &scale_params) {
+                Ok(r) => Some(r.diagnostics),
+                Err(e) => e.diagnostics().cloned(),
+            };
+        let points = chosen.model.points3d.values();
+        let n = chosen.model.points3d.len().max(1) as f64;
+        let mean_reprojection_px = points.map(|p| p.error).sum::<f64>() / n;
+        let ratios = diagnostics.as_ref().and_then(|d| d.ratios.as_ref());
+        let figures = AttemptFigures {
+            registered: chosen.frame_image_ids.len(),
+            frames: a.linked.len(),
+            scale_points: diagnostics.as_ref().map_or(0, |d| d.points_used),
+            scale_spread: ratios.map(|r| r.relative_spread),
+            scale: ratios.map(|r| r.scale),
+            mean_reprojection_px,
+        };
+        Ok((figures, chosen))
+    }
+}
+
+/// Why no attempt was published, with every attempt's figures.
+fn refusal_reason(attempts: &[AttemptRecord]) -> String {
+    let each: Vec<String> = attempts
+        .iter()
+        .map(|a| match &a.outcome {
+            AttemptOutcome::Failed { reason } => {
+                let first = reason.lines().next().unwrap_or("");
+                format!("{}: failed ({first})", a.name)
+            }
+            AttemptOutcome::Judged { verdict, .. } => {
+                format!("{}: {}", a.name, verdict.reasons.join(", "))
+            }
+        })
+        .collect();
+    format!(
+        "no registration passed the quality gate ({} attempts): {}",
+        attempts.len(),
+        each.join("; ")
+    )
 }

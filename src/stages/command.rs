@@ -227,7 +227,13 @@ impl CommandAction {
             Some(("args", a)) => self.params.args.contains_key(a),
             Some(_) => false,
             None => [
-                "out", "sequence", "seqdir", "dataset", "out_root", "threads", "incomplete",
+                "out",
+                "sequence",
+                "seqdir",
+                "dataset",
+                "out_root",
+                "threads",
+                "incomplete",
             ]
             .contains(&name),
         };

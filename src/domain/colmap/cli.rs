@@ -246,6 +246,22 @@ pub struct ColmapParams {
     pub threads: u32,
     /// Fewer frames registered with the keyframe than this fails the sequence.
     pub min_registered: usize,
+    /// `Mapper.init_min_tri_angle` (degrees; COLMAP 3.8's default 16 when
+    /// unset). Lower values let the mapper start on short sweeps.
+    pub init_min_tri_angle: Option<f64>,
+    /// `Mapper.init_min_num_inliers` (COLMAP's default 100 when unset).
+    pub init_min_num_inliers: Option<u32>,
+    /// The registration ladder ([`super::ladder`]): configurations tried
+    /// after this one, in order, until one passes the quality gate. Each
+    /// entry changes only what it names.
+    pub ladder: Vec<super::ladder::Attempt>,
+    /// At most this many configurations are tried (this one included).
+    pub max_attempts: usize,
+    /// The quality gate every attempt must pass to be published.
+    pub gate: super::ladder::GateParams,
+    /// `matcher = "wide"` in a ladder step: exhaustive up to this many
+    /// frames, sequential with 3x the overlap and quadratic overlap beyond.
+    pub exhaustive_max_frames: usize,
 }
 
 impl Default for ColmapParams {
@@ -263,6 +279,12 @@ impl Default for ColmapParams {
             refine_principal_point: true,
             threads: 2,
             min_registered: 10,
+            init_min_tri_angle: None,
+            init_min_num_inliers: None,
+            ladder: super::ladder::default_ladder(),
+            max_attempts: 5,
+            gate: super::ladder::GateParams::default(),
+            exhaustive_max_frames: 150,
         }
     }
 }
@@ -288,6 +310,15 @@ impl ColmapParams {
         if self.min_registered == 0 {
             return bad("min_registered must be at least 1");
         }
+        if self.max_attempts == 0 {
+            return bad("max_attempts must be at least 1");
+        }
+        if let Some(a) = self.init_min_tri_angle
+            && !(a > 0.0 && a < 90.0)
+        {
+            return bad("init_min_tri_angle must be in (0, 90) degrees");
+        }
+        self.gate.validate().map_err(ColmapError::Params)?;
         Ok(())
     }
 }
@@ -297,11 +328,24 @@ impl ColmapParams {
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct ColmapWorkspace {
     pub root: PathBuf,
+    /// The mapper's output folder below `root` (one per ladder attempt).
+    sparse: String,
 }
 
 impl ColmapWorkspace {
     pub fn new(root: impl Into<PathBuf>) -> Self {
-        ColmapWorkspace { root: root.into() }
+        ColmapWorkspace {
+            root: root.into(),
+            sparse: "sparse".to_string(),
+        }
+    }
+
+    /// The same images and database, with the mapper writing to `sparse_NAME`.
+    pub fn with_sparse(&self, name: &str) -> Self {
+        ColmapWorkspace {
+            root: self.root.clone(),
+            sparse: format!("sparse_{name}"),
+        }
     }
 
     pub fn images_dir(&self) -> PathBuf {
@@ -318,7 +362,7 @@ impl ColmapWorkspace {
 
     /// Where the mapper writes `0/`, `1/`, ...
     pub fn sparse_dir(&self) -> PathBuf {
-        self.root.join("sparse")
+        self.root.join(&self.sparse)
     }
 
     /// Links the frames and the keyframe into `images/` under the names
@@ -586,6 +630,14 @@ pub fn plan_colmap(
             flag(params.refine_principal_point),
         ])
         .args(["--Mapper.ba_refine_extra_params", "0"]);
+    if let Some(a) = params.init_min_tri_angle {
+        mapper.arg("--Mapper.init_min_tri_angle").arg(a.to_string());
+    }
+    if let Some(n) = params.init_min_num_inliers {
+        mapper
+            .arg("--Mapper.init_min_num_inliers")
+            .arg(n.to_string());
+    }
     steps.push(ColmapStep {
         name: "mapper",
         command: mapper,

@@ -1,0 +1,420 @@
+//! The registration ladder and its quality gate: how scaredc decides, per
+//! sequence and from the data alone, which COLMAP configuration to trust,
+//! and when to trust none.
+//!
+//! # Why a ladder
+//! No single configuration is right for every sequence. On SCARED-format
+//! synthetic data with exact calibration, a short sweep (about 10 mm of
+//! travel at about 100 mm) found no initial pair with sequential matching;
+//! exhaustive matching with the intrinsics fixed registered every frame but
+//! distorted the model (scale-ratio spread 0.498, camera centres 4.05 mm
+//! off, worse than the kinematic 1.12 mm); exhaustive matching with focal
+//! refinement gave 0.022 mm. On the default sequences refinement does the
+//! opposite (2.18 mm). The paper co-registered only 11 of 88 frames of
+//! dataset 2 keyframe 1. So the stage tries configurations in order of cost
+//! ([`default_ladder`]) until one passes the gate, and records every attempt.
+//!
+//! Matching is cumulative: every attempt uses the same COLMAP database, and
+//! COLMAP's matchers skip image pairs already matched, so a wider attempt
+//! only adds pairs and feature extraction runs once.
+//!
+//! # The gate (no ground truth)
+//! What real data has: the keyframe's structured-light depth at the model's
+//! sparse points. With the right model the ratios metric / unscaled depth
+//! agree (SCARED-C eq. 1); a distorted model spreads them. [`GateParams`]:
+//! - **quality (hard)**: relative spread (p95 - p5) / median of the ratios
+//!   at most `max_spread` (healthy synthetic sequences 0.006-0.013, the
+//!   distorted short sweep 0.498: the default 0.1 sits between with a 7x
+//!   margin on the healthy side), at least `min_points` usable points, and
+//!   a mean reprojection error of the model's points at most
+//!   `max_mean_reprojection_px`;
+//! - **coverage (soft)**: at least `min_registered_fraction` of the frames.
+//!
+//! The first attempt passing both wins. If none does, the attempt that
+//! passes quality with the most registered frames wins (the paper's 11 of
+//! 88). If no attempt passes quality, the sequence is refused with every
+//! attempt's figures: it is never published.
+
+use serde::{Deserialize, Serialize};
+
+use super::cli::{ColmapParams, Matcher};
+
+/// The matcher of a ladder step.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MatcherChoice {
+    Sequential,
+    Exhaustive,
+    /// Exhaustive while the sequence has at most `exhaustive_max_frames`
+    /// frames, else sequential with 3x the overlap and quadratic overlap.
+    Wide,
+}
+
+/// One step of the ladder: what it changes from the configured params.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Attempt {
+    pub name: String,
+    pub matcher: Option<MatcherChoice>,
+    pub overlap: Option<u32>,
+    pub quadratic_overlap: Option<bool>,
+    pub refine_focal: Option<bool>,
+    pub refine_principal_point: Option<bool>,
+    pub init_min_tri_angle: Option<f64>,
+    pub init_min_num_inliers: Option<u32>,
+}
+
+/// After the configured params: wider matching, then refined intrinsics,
+/// then a relaxed initialisation (COLMAP issues #1072 and #2770 lower
+/// `init_min_tri_angle` to 2-8 degrees for "no good initial image pair"),
+/// then both. Ordered by cost and by how much each departs from the
+/// calibration.
+pub fn default_ladder() -> Vec<Attempt> {
+    let wide = Some(MatcherChoice::Wide);
+    vec![
+        Attempt {
+            name: "wide matching".into(),
+            matcher: wide,
+            ..Attempt::default()
+        },
+        Attempt {
+            name: "wide matching, refined intrinsics".into(),
+            matcher: wide,
+            refine_focal: Some(true),
+            refine_principal_point: Some(true),
+            ..Attempt::default()
+        },
+        Attempt {
+            name: "wide matching, relaxed initialisation".into(),
+            matcher: wide,
+            init_min_tri_angle: Some(4.0),
+            init_min_num_inliers: Some(50),
+            ..Attempt::default()
+        },
+        Attempt {
+            name: "wide matching, relaxed initialisation, refined intrinsics".into(),
+            matcher: wide,
+            refine_focal: Some(true),
+            refine_principal_point: Some(true),
+            init_min_tri_angle: Some(4.0),
+            init_min_num_inliers: Some(50),
+            ..Attempt::default()
+        },
+    ]
+}
+
+/// The configurations to try, in order: the configured params, then the
+/// ladder, at most `max_attempts` in all. `frames` is the sequence's frame
+/// count (for `wide`). Each returned param set has an empty ladder.
+pub fn attempts(base: &ColmapParams, frames: usize) -> Vec<(String, ColmapParams)> {
+    let mut plain = base.clone();
+    plain.ladder.clear();
+    let mut out = vec![("as configured".to_string(), plain.clone())];
+    for a in &base.ladder {
+        let mut p = plain.clone();
+        match a.matcher {
+            Some(MatcherChoice::Sequential) => p.matcher = Matcher::Sequential,
+            Some(MatcherChoice::Exhaustive) => p.matcher = Matcher::Exhaustive,
+            Some(MatcherChoice::Wide) if frames <= base.exhaustive_max_frames => {
+                p.matcher = Matcher::Exhaustive
+            }
+            Some(MatcherChoice::Wide) => {
+                p.matcher = Matcher::Sequential;
+                p.overlap = base.overlap * 3;
+                p.quadratic_overlap = true;
+            }
+            None => {}
+        }
+        if let Some(v) = a.overlap {
+            p.overlap = v;
+        }
+        if let Some(v) = a.quadratic_overlap {
+            p.quadratic_overlap = v;
+        }
+        if let Some(v) = a.refine_focal {
+            p.refine_focal = v;
+        }
+        if let Some(v) = a.refine_principal_point {
+            p.refine_principal_point = v;
+        }
+        if a.init_min_tri_angle.is_some() {
+            p.init_min_tri_angle = a.init_min_tri_angle;
+        }
+        if a.init_min_num_inliers.is_some() {
+            p.init_min_num_inliers = a.init_min_num_inliers;
+        }
+        // A step that changes nothing would only repeat a failure.
+        if out.iter().any(|(_, q)| *q == p) {
+            continue;
+        }
+        let name = if a.name.is_empty() {
+            format!("attempt {}", out.len() + 1)
+        } else {
+            a.name.clone()
+        };
+        out.push((name, p));
+    }
+    out.truncate(base.max_attempts);
+    out
+}
+
+/// The quality gate (see the module docs for the figures behind the defaults).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GateParams {
+    pub max_spread: f64,
+    pub min_points: usize,
+    pub max_mean_reprojection_px: f64,
+    pub min_registered_fraction: f64,
+}
+
+impl Default for GateParams {
+    fn default() -> Self {
+        GateParams {
+            max_spread: 0.1,
+            min_points: 20,
+            max_mean_reprojection_px: 2.0,
+            min_registered_fraction: 0.8,
+        }
+    }
+}
+
+impl GateParams {
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.max_spread > 0.0) {
+            return Err("gate.max_spread must be positive".into());
+        }
+        if !(self.max_mean_reprojection_px > 0.0) {
+            return Err("gate.max_mean_reprojection_px must be positive".into());
+        }
+        if !(0.0..=1.0).contains(&self.min_registered_fraction) {
+            return Err("gate.min_registered_fraction must be in [0, 1]".into());
+        }
+        Ok(())
+    }
+}
+
+/// What the gate looks at, for one attempt that produced a model.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AttemptFigures {
+    pub registered: usize,
+    pub frames: usize,
+    /// Usable keyframe points of the scale recovery.
+    pub scale_points: usize,
+    /// (p95 - p5) / median of the ratios; `None` without usable points.
+    pub scale_spread: Option<f64>,
+    pub scale: Option<f64>,
+    pub mean_reprojection_px: f64,
+}
+
+/// The gate's verdict on one attempt.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GateVerdict {
+    pub quality: bool,
+    pub coverage: bool,
+    /// Each failed criterion with its figures.
+    pub reasons: Vec<String>,
+}
+
+impl GateParams {
+    pub fn judge(&self, f: &AttemptFigures) -> GateVerdict {
+        let mut reasons = Vec::new();
+        let mut quality = true;
+        match f.scale_spread {
+            Some(s) if s <= self.max_spread => {}
+            Some(s) => {
+                quality = false;
+                reasons.push(format!(
+                    "scale-ratio spread {s:.4} > {} (the model disagrees with the keyframe depth)",
+                    self.max_spread
+                ));
+            }
+            None => {
+                quality = false;
+                reasons.push("no usable keyframe point for the scale".into());
+            }
+        }
+        if f.scale_points < self.min_points {
+            quality = false;
+            reasons.push(format!(
+                "{} usable keyframe points < {}",
+                f.scale_points, self.min_points
+            ));
+        }
+        if !(f.mean_reprojection_px <= self.max_mean_reprojection_px) {
+            quality = false;
+            reasons.push(format!(
+                "mean reprojection error {:.3} px > {}",
+                f.mean_reprojection_px, self.max_mean_reprojection_px
+            ));
+        }
+        let fraction = f.registered as f64 / f.frames.max(1) as f64;
+        let coverage = fraction >= self.min_registered_fraction;
+        if !coverage {
+            reasons.push(format!(
+                "registered {} of {} frames ({:.0} % < {:.0} %)",
+                f.registered,
+                f.frames,
+                100.0 * fraction,
+                100.0 * self.min_registered_fraction
+            ));
+        }
+        GateVerdict {
+            quality,
+            coverage,
+            reasons,
+        }
+    }
+}
+
+/// What happened to one attempt.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "outcome", rename_all = "snake_case")]
+pub enum AttemptOutcome {
+    /// COLMAP produced no usable model (its error).
+    Failed { reason: String },
+    /// A model, measured and judged.
+    Judged {
+        figures: AttemptFigures,
+        verdict: GateVerdict,
+    },
+}
+
+/// Index of the winning attempt, or `None`: the first passing quality and
+/// coverage; else the quality-passing one with the most registered frames
+/// (the earliest on ties).
+pub fn choose(outcomes: &[AttemptOutcome]) -> Option<usize> {
+    let judged = outcomes.iter().enumerate().filter_map(|(i, o)| match o {
+        AttemptOutcome::Judged { figures, verdict } if verdict.quality => {
+            Some((i, figures, verdict))
+        }
+        _ => None,
+    });
+    let mut best: Option<(usize, usize)> = None;
+    for (i, f, v) in judged {
+        if v.coverage {
+            return Some(i);
+        }
+        if best.is_none_or(|(_, n)| f.registered > n) {
+            best = Some((i, f.registered));
+        }
+    }
+    best.map(|(i, _)| i)
+}
+
+/// Whether to go on after `outcome`: only a full pass stops the ladder.
+pub fn passed(outcome: &AttemptOutcome) -> bool {
+    matches!(outcome, AttemptOutcome::Judged { verdict, .. } if verdict.quality && verdict.coverage)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn figures(registered: usize, spread: f64) -> AttemptFigures {
+        AttemptFigures {
+            registered,
+            frames: 30,
+            scale_points: 500,
+            scale_spread: Some(spread),
+            scale: Some(1.0),
+            mean_reprojection_px: 0.5,
+        }
+    }
+
+    fn judged(g: &GateParams, registered: usize, spread: f64) -> AttemptOutcome {
+        let f = figures(registered, spread);
+        AttemptOutcome::Judged {
+            verdict: g.judge(&f),
+            figures: f,
+        }
+    }
+
+    #[test]
+    fn the_distorted_short_sweep_is_refused_and_healthy_ones_pass() {
+        let g = GateParams::default();
+        // Figures of the issue: healthy 0.006-0.013, distorted 0.498.
+        for healthy in [0.006, 0.013] {
+            assert!(g.judge(&figures(30, healthy)).quality);
+        }
+        let v = g.judge(&figures(30, 0.498));
+        assert!(!v.quality);
+        assert!(
+            v.reasons[0].contains("spread 0.4980 > 0.1"),
+            "{:?}",
+            v.reasons
+        );
+    }
+
+    #[test]
+    fn the_first_full_pass_wins_else_the_best_covered_quality_pass() {
+        let g = GateParams::default();
+        let failed = AttemptOutcome::Failed {
+            reason: "no good initial image pair".into(),
+        };
+        let distorted = judged(&g, 30, 0.5);
+        let good = judged(&g, 30, 0.01);
+        assert_eq!(
+            choose(&[failed.clone(), distorted.clone(), good.clone()]),
+            Some(2)
+        );
+        assert!(!passed(&distorted) && passed(&good));
+        // 11 of 30 and 20 of 30 frames, both accurate: the one with more frames.
+        let few = judged(&g, 11, 0.01);
+        let more = judged(&g, 20, 0.01);
+        assert_eq!(choose(&[few.clone(), more.clone(), few]), Some(1));
+        assert!(!passed(&more));
+        // Nothing accurate: refused.
+        assert_eq!(choose(&[failed, distorted]), None);
+    }
+
+    #[test]
+    fn ladder_steps_change_only_what_they_name_and_wide_depends_on_length() {
+        let base = ColmapParams {
+            refine_focal: false,
+            refine_principal_point: false,
+            ..ColmapParams::default()
+        };
+        let short = attempts(&base, 30);
+        assert_eq!(short.len(), 5);
+        assert_eq!(short[0].1.matcher, Matcher::Sequential);
+        assert_eq!(short[1].1.matcher, Matcher::Exhaustive);
+        assert!(!short[1].1.refine_focal);
+        assert!(short[2].1.refine_focal && short[2].1.refine_principal_point);
+        assert_eq!(short[3].1.init_min_tri_angle, Some(4.0));
+        assert!(!short[3].1.refine_focal);
+        assert!(short.iter().all(|(_, p)| p.ladder.is_empty()));
+        let long = attempts(&base, 1000);
+        assert_eq!(long[1].1.matcher, Matcher::Sequential);
+        assert_eq!(long[1].1.overlap, 30);
+        assert!(long[1].1.quadratic_overlap);
+        let capped = attempts(
+            &ColmapParams {
+                max_attempts: 2,
+                ..base.clone()
+            },
+            30,
+        );
+        assert_eq!(capped.len(), 2);
+        // With refinement already configured, the refine step repeats the
+        // wide one and is dropped.
+        let refined = attempts(&ColmapParams::default(), 30);
+        assert_eq!(
+            refined.len(),
+            3,
+            "{:?}",
+            refined.iter().map(|a| &a.0).collect::<Vec<_>>()
+        );
+    }
+
+    #[test]
+    fn ladder_parses_from_toml_and_rejects_unknown_keys() {
+        let p: ColmapParams = toml::from_str(
+            "max_attempts = 2\nladder = [{ name = \"x\", matcher = \"exhaustive\", init_min_tri_angle = 2.0 }]\ngate = { max_spread = 0.05 }\n",
+        )
+        .unwrap();
+        assert_eq!(p.ladder.len(), 1);
+        assert_eq!(p.gate.max_spread, 0.05);
+        assert!(toml::from_str::<ColmapParams>("ladder = [{ matchr = \"wide\" }]\n").is_err());
+    }
+}
