@@ -180,6 +180,10 @@ pub struct SynthArgs {
     /// Write data/frame_data/ and data/scene_points/ folders instead of .tar.gz.
     #[arg(long)]
     pub unpacked: bool,
+    /// Make one sequence a hard case, as SEQUENCE=CASE (repeatable), e.g.
+    /// `--case dataset_6/keyframe_1=textureless`. Cases: textureless.
+    #[arg(long = "case", value_name = "SEQUENCE=CASE")]
+    pub cases: Vec<String>,
 }
 
 #[derive(Args, Debug)]

@@ -57,6 +57,7 @@
 
 pub mod archive;
 pub mod calibrations;
+pub mod cases;
 pub mod render;
 pub mod rng;
 pub mod scene;
@@ -73,6 +74,7 @@ use crate::domain::scared::{
 use crate::domain::types::{DepthMap, FrameIndex, Grid, RgbImage, SequenceId, XyzImage};
 use crate::domain::video::{encode_stacked_video, frame_png_path};
 use anyhow::{Context, bail, ensure};
+pub use cases::HardCase;
 use nalgebra::Matrix4;
 use rayon::prelude::*;
 use render::{CameraModel, Shading, View};
@@ -104,6 +106,11 @@ pub struct SynthConfig {
     pub noise_sigma: f64,
     /// Video frame rate (frame_data timestamps follow it).
     pub fps: u32,
+    /// Hard cases by sequence (`dataset_N/keyframe_M`), see [`cases`].
+    /// Left out of the JSON when empty, so configs without cases keep their
+    /// bytes (the recorded `synth_config.json` is compared by `synth`).
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub cases: BTreeMap<String, HardCase>,
 }
 
 impl Default for SynthConfig {
@@ -120,6 +127,7 @@ impl Default for SynthConfig {
             drift: DriftConfig::default(),
             noise_sigma: 1.5,
             fps: 25,
+            cases: BTreeMap::new(),
         }
     }
 }
@@ -157,7 +165,25 @@ impl SynthConfig {
             self.noise_sigma >= 0.0,
             "synth noise_sigma must not be negative"
         );
+        let sequences = self.sequences();
+        for name in self.cases.keys() {
+            let seq = SequenceId::parse(name).filter(|s| s.rel_dir() == *name);
+            ensure!(
+                seq.is_some_and(|s| sequences.contains(&s)),
+                "synth hard case for '{name}', which is not a generated sequence (generated: {})",
+                sequences
+                    .iter()
+                    .map(|s| s.rel_dir())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
         Ok(())
+    }
+
+    /// The hard case `seq` is given, if any.
+    pub fn case_of(&self, seq: SequenceId) -> Option<HardCase> {
+        self.cases.get(&seq.rel_dir()).copied()
     }
 
     /// The sequences to generate, sorted.
@@ -200,6 +226,9 @@ pub struct SequenceSummary {
     /// Largest kinematic error over the frames.
     pub max_drift_mm: f64,
     pub max_drift_deg: f64,
+    /// The hard case this sequence was given (absent for a normal sequence).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub case: Option<HardCase>,
 }
 
 /// The ground-truth directory of `seq` in a synthetic dataset.
@@ -456,7 +485,11 @@ fn generate_sequence(
             &[seq.dataset as u64, seq.keyframe as u64, STREAM_NOISE, slot],
         )
     };
-    let scene = Scene::random(&mut stream(STREAM_SCENE));
+    let case = cfg.case_of(seq);
+    let mut scene = Scene::random(&mut stream(STREAM_SCENE));
+    if let Some(c) = case {
+        scene.appearance = c.appearance();
+    }
     let traj =
         trajectory::random_trajectory(&mut stream(STREAM_TRAJECTORY), cfg.frames, &cfg.motion);
     let errors = trajectory::kinematic_errors(&mut stream(STREAM_DRIFT), cfg.frames, &cfg.drift);
@@ -608,6 +641,7 @@ fn generate_sequence(
         rotation_deg: (last * first.inverse()).angle_deg(),
         max_drift_mm,
         max_drift_deg,
+        case,
     })
 }
 
@@ -1037,6 +1071,41 @@ mod tests {
         create_dir(&d).unwrap();
         std::fs::write(d.join("x"), "").unwrap();
         assert!(err(tiny_config(1)).contains("not an empty directory"));
+    }
+
+    #[test]
+    fn cases_must_name_generated_sequences_and_are_left_out_of_json_when_empty() {
+        let dir = tempfile::tempdir().unwrap();
+        for key in [
+            "dataset_8/keyframe_2",
+            "dataset_9/keyframe_1",
+            "8_1",
+            "keyframe_1",
+        ] {
+            let cfg = SynthConfig {
+                cases: [(key.to_string(), HardCase::Textureless)].into(),
+                ..tiny_config(1)
+            };
+            let err = generate(&cfg, &dir.path().join("d"))
+                .unwrap_err()
+                .to_string();
+            assert!(
+                err.contains(&format!("'{key}'")) && err.contains("dataset_8/keyframe_1"),
+                "{err}"
+            );
+        }
+        // The default config's JSON is what it was before cases existed.
+        let json = serde_json::to_string(&SynthConfig::default()).unwrap();
+        assert!(!json.contains("cases"), "{json}");
+        let with: SynthConfig =
+            toml::from_str("[cases]\n\"dataset_1/keyframe_2\" = \"textureless\"\n").unwrap();
+        assert_eq!(
+            with.case_of(SequenceId::new(1, 2)),
+            Some(HardCase::Textureless)
+        );
+        assert_eq!(with.case_of(SequenceId::new(1, 1)), None);
+        let bad = toml::from_str::<SynthConfig>("[cases]\n\"dataset_1/keyframe_2\" = \"glossy\"\n");
+        assert!(bad.is_err());
     }
 
     #[test]

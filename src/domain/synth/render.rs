@@ -21,7 +21,7 @@
 //! scheduling.
 
 use super::rng::hash_gaussian;
-use super::scene::{Scene, Surface};
+use super::scene::{Albedo, Gloss, Scene, Surface};
 use crate::domain::geometry::{Distortion, PinholeIntrinsics, Rigid3};
 use crate::domain::types::{DepthMap, Grid, RgbImage};
 use nalgebra::{Vector2, Vector3};
@@ -394,7 +394,18 @@ fn shade_hit(
     let tv = m * Vector2::new(dp_dv.x, dp_dv.y);
     let footprint = tu.norm().max(tv.norm()) * footprint_scale;
     let st = scene.mapping.apply(Vector2::new(hit.point.x, hit.point.y));
-    let albedo = scene.texture.sample(st.x, st.y, footprint);
+    let albedo = match scene.appearance.albedo {
+        Albedo::Texture => scene.texture.sample(st.x, st.y, footprint),
+        // Not sampled at all: a uniform colour must not carry mipmap detail.
+        Albedo::Contrast(0.0) => scene.texture.mean(),
+        Albedo::Contrast(c) => {
+            let (a, m) = (
+                scene.texture.sample(st.x, st.y, footprint),
+                scene.texture.mean(),
+            );
+            std::array::from_fn(|k| m[k] + c * (a[k] - m[k]))
+        }
+    };
     let to_light = shading.light - hit.point;
     let dist = to_light.norm();
     let l = to_light / dist;
@@ -402,11 +413,12 @@ fn shade_hit(
     let half = (l + view).normalize();
     let diffuse = n.dot(&l).max(0.0);
     let phong = n.dot(&half).max(0.0).powi(SHININESS);
-    // Wetness only matters where a glint could be visible (saves the noise).
-    let spec = if phong > 1e-4 {
-        SPECULAR * phong * scene.wetness(Vector2::new(hit.point.x, hit.point.y))
-    } else {
-        0.0
+    let spec = match scene.appearance.gloss {
+        // Wetness only matters where a glint could be visible (saves the noise).
+        Gloss::WetPatches if phong > 1e-4 => {
+            SPECULAR * phong * scene.wetness(Vector2::new(hit.point.x, hit.point.y))
+        }
+        Gloss::WetPatches | Gloss::Matte => 0.0,
     };
     let falloff = (FALLOFF_REF_MM / dist).powf(FALLOFF_EXP);
     let gain = (AMBIENT + DIFFUSE * diffuse) * falloff;

@@ -442,6 +442,11 @@ impl Texture {
         self.levels[0].height
     }
 
+    /// The mean colour: the coarsest (1x1) mipmap level.
+    pub fn mean(&self) -> [f32; 3] {
+        self.levels.last().expect("a texture has levels").texels[0]
+    }
+
     /// Trilinear sample at level-0 texel coordinates (s, t) for a pixel
     /// footprint `footprint` texels wide.
     pub fn sample(&self, s: f64, t: f64, footprint: f64) -> [f32; 3] {
@@ -597,6 +602,37 @@ pub struct Scene {
     pub mapping: TextureMapping,
     /// Seed of the wet-patch pattern.
     wet_key: u64,
+    /// How the tissue looks; the default is the textured, wet tissue (the
+    /// hard cases of [`super::cases`] change it).
+    pub appearance: Appearance,
+}
+
+/// What a hard case may change in how the tissue reflects light.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Appearance {
+    pub albedo: Albedo,
+    pub gloss: Gloss,
+}
+
+/// Where the tissue's colour comes from.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum Albedo {
+    /// The SCARED texture mosaic as it is.
+    #[default]
+    Texture,
+    /// The texture's deviation from its mean colour scaled by this factor
+    /// (0 = uniform tissue colour, 1 = the texture).
+    Contrast(f32),
+}
+
+/// The specular part of the tissue's reflection.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum Gloss {
+    /// Small glints on wet patches (see [`Scene::wetness`]).
+    #[default]
+    WetPatches,
+    /// None at all: a perfectly matte surface.
+    Matte,
 }
 
 /// Size of the wet patches that make specular glints (mm).
@@ -637,6 +673,7 @@ impl Scene {
             texture,
             mapping,
             wet_key: rng.next_u64(),
+            appearance: Appearance::default(),
         }
     }
 
