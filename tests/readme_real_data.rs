@@ -190,3 +190,68 @@ fn readme_real_data_command_builds_a_complete_release_without_truth() {
         text(&again)
     );
 }
+
+#[test]
+fn a_textureless_sequence_among_good_ones_is_refused_alone_and_listed() {
+    let r = Replay::new(&["--case", "dataset_1/keyframe_3=textureless"], 3);
+    let out = r.scaredc(&r.args());
+    // The release is incomplete, and the exit status says so.
+    assert_eq!(out.status.code(), Some(1), "{}", text(&out));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let bad = "colmap/dataset_1/keyframe_3";
+    let refused_line = stdout
+        .lines()
+        .find(|l| l.starts_with(&format!("REFUSED  {bad}:")))
+        .unwrap_or_else(|| panic!("{bad} not refused:\n{}", text(&out)));
+    assert!(
+        refused_line.contains("no registration passed the quality gate"),
+        "{refused_line}"
+    );
+    assert!(stdout.contains(" 1 refused, 0 failed, "), "{}", text(&out));
+    // Only the bad sequence's tasks were skipped; the rest of the release is there.
+    for line in stdout.lines().filter(|l| l.starts_with("skipped")) {
+        assert!(line.contains("dataset_1/keyframe_3"), "{line}");
+    }
+    let summary = r.json("summary.json");
+    let incomplete = summary["incomplete"].as_array().unwrap();
+    assert_eq!(incomplete.len(), 1, "{summary:#}");
+    assert_eq!(incomplete[0]["sequence"], "dataset_1/keyframe_3");
+    let cause = &incomplete[0]["causes"][0];
+    assert_eq!(cause["stage"], "colmap", "{cause}");
+    assert_eq!(cause["status"], "refused", "{cause}");
+    let md = std::fs::read_to_string(r.out.join("summary.md")).unwrap();
+    assert!(
+        md.contains("- dataset_1/keyframe_3: colmap refused: no registration passed"),
+        "{md}"
+    );
+    let good: Vec<&Value> = summary["sequences"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|s| s["frames_registered"] == 16)
+        .collect();
+    assert_eq!(good.len(), 2, "{summary:#}");
+    assert!(r.out.join("eval/headline.json").is_file());
+    let split = r.json("splits/report.json");
+    assert_eq!(split["incomplete"][0]["sequence"], "dataset_1/keyframe_3");
+    assert_eq!(split["incomplete"][0]["cause"]["stage"], "colmap");
+    assert_eq!(
+        split["train_pairs"].as_u64().unwrap() + split["val_pairs"].as_u64().unwrap(),
+        32
+    );
+    // The evidence of the refusal is published; no model, no labels.
+    let reg = r.json("dataset_1/keyframe_3/colmap/registration.json");
+    assert_eq!(reg["winner"], Value::Null);
+    assert!(reg["attempts"].as_array().unwrap().len() >= 2, "{reg:#}");
+    assert!(!r.out.join("dataset_1/keyframe_3/colmap/sparse/0").exists());
+    assert!(!r.out.join("dataset_1/keyframe_3/depth").exists());
+
+    // A rerun recomputes nothing (the refusal is cached) and still says 1.
+    let again = r.scaredc(&r.args());
+    assert_eq!(again.status.code(), Some(1), "{}", text(&again));
+    assert!(
+        String::from_utf8_lossy(&again.stdout).contains("0 executed"),
+        "{}",
+        text(&again)
+    );
+}
