@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # setup.sh - install the real external components scaredc drives: COLMAP and ffmpeg (Debian),
-# and for the test suite OpenCV's Python bindings (the rectification reference). Idempotent and
-# quick when everything is present. SLURM is installed and started by start-slurm.sh.
+# and for the test suite OpenCV's Python bindings with OpenEXR (the rectification reference and a
+# release reader), OpenEXR, imageio and tifffile (release readers). Idempotent and quick when
+# everything is present. SLURM is installed and started by start-slurm.sh.
 set -euo pipefail
 log() { echo "[setup] $*" >&2; }
 
@@ -16,9 +17,18 @@ if [[ ${#need[@]} -gt 0 ]]; then
   apt-get -o DPkg::Lock::Timeout=600 install -y -qq --no-install-recommends "${need[@]}" >/dev/null
 fi
 
-if [[ ${SCAREDC_SETUP_PYTHON:-1} == 1 ]] && ! python3 -c 'import cv2, numpy' >/dev/null 2>&1; then
-  log "installing opencv-python-headless and numpy (pip)"
-  python3 -m pip install -q opencv-python-headless numpy
+if [[ ${SCAREDC_SETUP_PYTHON:-1} == 1 ]]; then
+  # OpenCV with its OpenEXR codec (the release's depth is EXR): the
+  # opencv-python 5 wheels are built without it, the 4.x ones with it.
+  if ! python3 -c 'import re, sys, cv2, numpy; sys.exit(bool(re.search(r"OpenEXR:\s+NO", cv2.getBuildInformation())))' >/dev/null 2>&1; then
+    log "installing opencv-python-headless<5 (with OpenEXR) and numpy (pip)"
+    python3 -m pip install -q 'opencv-python-headless<5' numpy
+  fi
+  # The other readers the release is tested with (tests/release_readers.rs).
+  if ! python3 -c 'import OpenEXR, imageio, tifffile' >/dev/null 2>&1; then
+    log "installing OpenEXR, imageio and tifffile (pip)"
+    python3 -m pip install -q OpenEXR imageio tifffile
+  fi
 fi
 log "colmap: $(colmap -h 2>&1 | head -1)"
 log "ffmpeg: $(ffmpeg -version 2>&1 | head -1)"

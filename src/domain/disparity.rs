@@ -20,7 +20,7 @@
 //! PFM ("Portable Float Map", as written by Middlebury and most stereo
 //! networks): `Pf\n<w> <h>\n<scale>\n` then little-endian (scale < 0) or
 //! big-endian (scale > 0) f32 rows from the *bottom* row up. Single-channel
-//! float32 TIFF and EXR (channel `Z`, as scaredc's depth maps) are read and
+//! float32 TIFF and EXR (channel `Y`, as scaredc's depth maps; `Z` is read too) are read and
 //! written through [`crate::domain::raster_io`]; the extension decides.
 //! Disparities are never stored as 8/16-bit PNG with a guessed scale.
 //! Invalid = 0 in files we write; readers accept 0 or non-finite as invalid.
@@ -246,7 +246,7 @@ pub enum DisparityFormat {
     Pfm,
     /// Single-channel float32 TIFF (`.tif`, `.tiff`).
     Tiff,
-    /// Single-channel float32 OpenEXR, channel `Z`.
+    /// Single-channel float32 OpenEXR, channel `Y` (read: `Y` or `Z`).
     Exr,
 }
 

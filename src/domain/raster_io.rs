@@ -1,15 +1,16 @@
 //! Raster file io: float32 TIFF (3-channel XYZ and single-channel, e.g.
 //! SCARED's `left_depth_map.tiff` / `scene_points%06d.tiff` and disparity),
-//! single-channel float32 OpenEXR depth (`depth%06d.exr`, channel `Z`), and
+//! single-channel float32 OpenEXR depth (`depth%06d.exr`, channel `Y`), and
 //! 8-bit PNG.
 //!
 //! Readers are strict about what they accept (sample type, channel count,
 //! size) and name the file and the problem otherwise; they never convert
 //! invalid-pixel conventions (that is the caller's job, see `scared.rs`).
-//! Writers are atomic (temp file + rename). TIFFs are written uncompressed,
-//! contiguous (chunky) RGB/grey float32, as OpenCV and tifffile write them,
-//! so every common reader opens them; EXR uses ZIP compression (lossless,
-//! compact for depth maps with large invalid areas).
+//! Writers are atomic (temp file + rename). TIFFs are written contiguous
+//! (chunky) RGB/grey float32, as OpenCV and tifffile write them, so every
+//! common reader opens them: uncompressed, or Deflate without a predictor
+//! ([`write_xyz_tiff_deflate`], the release's scene points). EXR uses ZIP
+//! compression (lossless, compact for depth maps with large invalid areas).
 
 use std::io::{BufReader, Write};
 use std::path::Path;
@@ -18,7 +19,7 @@ use exr::prelude as exrs;
 use exr::prelude::traits::{ReadChannels as _, ReadLayers as _, WritableImage as _};
 use tiff::ColorType;
 use tiff::decoder::{Decoder, DecodingResult};
-use tiff::encoder::{TiffEncoder, colortype};
+use tiff::encoder::{Compression, DeflateLevel, TiffEncoder, colortype};
 
 use super::format_error::{FormatError, FormatErrorKind, write_atomically};
 use super::types::{DepthMap, Grid, RgbImage, XyzImage};
@@ -107,11 +108,33 @@ pub fn read_xyz_tiff(path: &Path) -> Result<XyzImage, FormatError> {
     Ok(Grid::from_vec(w, h, data))
 }
 
-/// Writes a float32 H x W x 3 TIFF (photometric RGB, as OpenCV writes CV_32FC3).
+/// Writes a float32 H x W x 3 TIFF (photometric RGB, as OpenCV writes CV_32FC3),
+/// uncompressed, as SCARED's own files are.
 pub fn write_xyz_tiff(path: &Path, img: &XyzImage) -> Result<(), FormatError> {
+    write_xyz_tiff_with(path, img, Compression::Uncompressed)
+}
+
+/// Writes a float32 H x W x 3 TIFF like [`write_xyz_tiff`], Deflate-compressed
+/// (lossless, TIFF compression 8, no predictor). About 29 % smaller for a
+/// 1280x1024 frame of scene points (15.7 MB to 11.2 MB). The floating-point
+/// predictor would halve it again, but the `tiff` crate cannot write it and
+/// tifffile (so imageio) cannot read it without the optional `imagecodecs`.
+/// libtiff (OpenCV), tifffile and imageio read plain Deflate out of the box.
+pub fn write_xyz_tiff_deflate(path: &Path, img: &XyzImage) -> Result<(), FormatError> {
+    // Level "fast": within 0.3 % of level 6 on scene points, at 2/3 the time.
+    write_xyz_tiff_with(path, img, Compression::Deflate(DeflateLevel::Fast))
+}
+
+fn write_xyz_tiff_with(
+    path: &Path,
+    img: &XyzImage,
+    compression: Compression,
+) -> Result<(), FormatError> {
     let flat: Vec<f32> = img.data.iter().flatten().copied().collect();
     write_atomically(path, |w| {
-        let mut enc = TiffEncoder::new(w).map_err(|e| tiff_error(path, e))?;
+        let mut enc = TiffEncoder::new(w)
+            .map_err(|e| tiff_error(path, e))?
+            .with_compression(compression);
         enc.write_image::<colortype::RGB32Float>(img.width, img.height, &flat)
             .map_err(|e| tiff_error(path, e))
     })
@@ -138,11 +161,17 @@ fn exr_error(path: &Path, e: exr::error::Error) -> FormatError {
     }
 }
 
-/// The name of the depth channel in SCARED-C's EXR files (the OpenEXR
-/// standard name for depth).
-pub const EXR_DEPTH_CHANNEL: &str = "Z";
+/// The name of the depth channel in SCARED-C's EXR files. `Y` (luminance)
+/// is the one single-channel name every common reader maps to a grey image:
+/// OpenCV (`cv2.imread(.., IMREAD_ANYDEPTH)`) and imageio return all zeros,
+/// without an error, for a lone `Z` (the OpenEXR name for depth).
+pub const EXR_DEPTH_CHANNEL: &str = "Y";
 
-/// A depth map from the float32 channel `Z` of the first layer of an EXR.
+/// The channel name of depth EXRs written before the switch to `Y`; still read.
+pub const EXR_LEGACY_DEPTH_CHANNEL: &str = "Z";
+
+/// A depth map from the float32 channel `Y` (or, in older files, `Z`) of the
+/// first layer of an EXR.
 pub fn read_depth_exr(path: &Path) -> Result<DepthMap, FormatError> {
     let image = exrs::read()
         .no_deep_data()
@@ -155,15 +184,15 @@ pub fn read_depth_exr(path: &Path) -> Result<DepthMap, FormatError> {
     let layer = &image.layer_data;
     let (w, h) = (layer.size.width(), layer.size.height());
     let channels = &layer.channel_data.list;
-    let channel = channels
-        .iter()
-        .find(|c| c.name.to_string() == EXR_DEPTH_CHANNEL)
+    let named = |name: &str| channels.iter().find(|c| c.name.to_string() == name);
+    let channel = named(EXR_DEPTH_CHANNEL)
+        .or_else(|| named(EXR_LEGACY_DEPTH_CHANNEL))
         .ok_or_else(|| {
             let names: Vec<String> = channels.iter().map(|c| c.name.to_string()).collect();
             FormatError::new(
                 path,
                 FormatErrorKind::MissingKey(format!(
-                    "channel {EXR_DEPTH_CHANNEL} (found {names:?})"
+                    "channel {EXR_DEPTH_CHANNEL} or {EXR_LEGACY_DEPTH_CHANNEL} (found {names:?})"
                 )),
             )
         })?;
@@ -185,7 +214,8 @@ fn wrong_exr_type(path: &Path, found: &str) -> FormatError {
     )
 }
 
-/// Writes a single-channel float32 EXR with channel `Z`.
+/// Writes a single-channel float32 EXR with channel `Y`, ZIP-compressed
+/// (lossless).
 pub fn write_depth_exr(path: &Path, d: &DepthMap) -> Result<(), FormatError> {
     let channel = exrs::AnyChannel::new(EXR_DEPTH_CHANNEL, exrs::FlatSamples::F32(d.data.clone()));
     let layer = exrs::Layer::new(
@@ -295,6 +325,41 @@ mod tests {
     }
 
     #[test]
+    fn deflate_xyz_tiff_round_trips_exactly_and_is_smaller() {
+        let dir = tempfile::tempdir().unwrap();
+        let (plain, packed) = (
+            dir.path().join("plain.tiff"),
+            dir.path().join("packed.tiff"),
+        );
+        // A smooth surface with an invalid (zero) border, as scene points are.
+        let mut img = xyz(64, 48);
+        for (i, p) in img.data.iter_mut().enumerate() {
+            if i % 64 < 8 {
+                *p = [0.0; 3];
+            }
+        }
+        write_xyz_tiff(&plain, &img).unwrap();
+        write_xyz_tiff_deflate(&packed, &img).unwrap();
+        let back = read_xyz_tiff(&packed).unwrap();
+        let flat = |g: &XyzImage| g.data.iter().flatten().copied().collect::<Vec<f32>>();
+        assert!(same_bits(&flat(&back), &flat(&img)));
+        let size = |p: &Path| std::fs::metadata(p).unwrap().len();
+        assert!(
+            size(&packed) < size(&plain),
+            "{} vs {}",
+            size(&packed),
+            size(&plain)
+        );
+        let mut dec = Decoder::new(std::fs::File::open(&packed).unwrap()).unwrap();
+        assert_eq!(
+            dec.find_tag_unsigned::<u16>(tiff::tags::Tag::Compression)
+                .unwrap(),
+            Some(8),
+            "adobe deflate"
+        );
+    }
+
+    #[test]
     fn float_tiff_round_trips_exactly() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("disp.tiff");
@@ -394,19 +459,60 @@ mod tests {
         assert!(same_bits(&back.data, &d.data));
     }
 
+    fn single_channel_names(p: &Path) -> Vec<String> {
+        let meta = exr::meta::MetaData::read_from_file(p, false).unwrap();
+        meta.headers[0]
+            .channels
+            .list
+            .iter()
+            .map(|c| c.name.to_string())
+            .collect()
+    }
+
     #[test]
-    fn exr_without_z_or_with_half_floats_is_an_error() {
+    fn depth_exr_is_written_as_one_zip_compressed_y_channel() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("depth000001.exr");
+        write_depth_exr(&p, &Grid::filled(4, 3, 12.5)).unwrap();
+        assert_eq!(single_channel_names(&p), vec!["Y".to_string()]);
+        let meta = exr::meta::MetaData::read_from_file(&p, false).unwrap();
+        assert_eq!(
+            meta.headers[0].compression,
+            exr::compression::Compression::ZIP16
+        );
+    }
+
+    #[test]
+    fn legacy_z_channel_depth_exr_is_still_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("old.exr");
+        let values = vec![0.0f32, 31.25, 0.0, 40.5];
+        let ch = exrs::AnyChannel::new("Z", exrs::FlatSamples::F32(values.clone()));
+        let layer = exrs::Layer::new(
+            (2, 2),
+            exrs::LayerAttributes::default(),
+            exrs::Encoding::SMALL_LOSSLESS,
+            exrs::AnyChannels::sort(exrs::SmallVec::from_vec(vec![ch])),
+        );
+        exrs::Image::from_layer(layer).write().to_file(&p).unwrap();
+        assert_eq!(single_channel_names(&p), vec!["Z".to_string()]);
+        let back = read_depth_exr(&p).unwrap();
+        assert!(same_bits(&back.data, &values));
+    }
+
+    #[test]
+    fn exr_without_y_or_z_or_with_half_floats_is_an_error() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("rgb.exr");
         exrs::write_rgb_file(&p, 2, 2, |_, _| (0.5f32, 0.5f32, 0.5f32)).unwrap();
         let e = read_depth_exr(&p).unwrap_err();
         assert!(
-            e.to_string().contains("channel Z") && e.to_string().contains("rgb.exr"),
+            e.to_string().contains("channel Y or Z") && e.to_string().contains("rgb.exr"),
             "{e}"
         );
         let p = dir.path().join("half.exr");
         let ch = exrs::AnyChannel::new(
-            "Z",
+            "Y",
             exrs::FlatSamples::F16(vec![exrs::f16::from_f32(1.0); 4]),
         );
         let layer = exrs::Layer::new(

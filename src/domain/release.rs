@@ -20,7 +20,7 @@ use serde::{Deserialize, Serialize};
 use super::format_error::{FormatError, FormatErrorKind, write_atomically};
 use super::geometry::{Distortion, PinholeIntrinsics};
 use super::opencv_yaml::{FileStorage, distortion_from, pinhole_from_row_major, row_major3};
-use super::raster_io::{write_depth_exr, write_xyz_tiff};
+use super::raster_io::{write_depth_exr, write_xyz_tiff_deflate};
 use super::types::{DepthMap, FrameIndex, Grid, XyzImage, xyz_is_valid};
 
 /// The paths of one sequence's release files.
@@ -82,18 +82,19 @@ impl ReleasePaths {
     }
 }
 
-/// Writes release scene points: XYZ float32 TIFF with every invalid point
-/// (NaN, zero, behind the camera) stored as 0, SCARED's convention.
+/// Writes release scene points: XYZ float32 TIFF (Deflate, lossless) with
+/// every invalid point (NaN, zero, behind the camera) stored as 0, SCARED's
+/// convention.
 pub fn write_release_scene_points(path: &Path, xyz: &XyzImage) -> Result<(), FormatError> {
     let data = xyz
         .data
         .iter()
         .map(|p| if xyz_is_valid(p) { *p } else { [0.0; 3] })
         .collect();
-    write_xyz_tiff(path, &Grid::from_vec(xyz.width, xyz.height, data))
+    write_xyz_tiff_deflate(path, &Grid::from_vec(xyz.width, xyz.height, data))
 }
 
-/// Writes a release depth map: EXR channel `Z`, every invalid depth (NaN,
+/// Writes a release depth map: EXR channel `Y`, every invalid depth (NaN,
 /// infinite, not positive) stored as 0.
 pub fn write_release_depth(path: &Path, depth: &DepthMap) -> Result<(), FormatError> {
     let data = depth

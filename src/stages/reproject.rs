@@ -137,7 +137,9 @@ impl StageKind for ReprojectStage {
     }
 
     fn version(&self) -> u32 {
-        1
+        // 2: depth EXR channel `Y` (was `Z`), Deflate scene-point TIFFs,
+        // exact per-file provenance.
+        2
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {

@@ -17,7 +17,7 @@
 //!    `output`: `width` x `height` float32, in pixels, `x_left - x_right`
 //!    (positive), 0 or non-finite where it has no estimate. The format
 //!    follows the extension: PFM (`Pf`, either byte order), single-channel
-//!    float32 TIFF, or EXR (channel `Z`). Never an 8/16-bit PNG with a scale
+//!    float32 TIFF, or EXR (channel `Y`; `Z` is accepted). Never an 8/16-bit PNG with a scale
 //!    factor. It should write each file under a temporary name and
 //!    rename it, so that a crash never leaves a truncated output.
 //! 3. [`read_outputs`] reads every output back in manifest order and fails,
