@@ -52,11 +52,13 @@ pub enum Command {
     Explain {
         /// A task id, such as `colmap/dataset_1/keyframe_2`.
         task: String,
+        /// Print the key, its hash, overrides, resources and state as JSON.
         #[arg(long)]
         json: bool,
     },
     /// Print the stage graph (or the task graph with --tasks).
     Dag {
+        /// Graphviz dot or a Mermaid flowchart.
         #[arg(long, value_enum, default_value_t = DagFormat::Dot)]
         format: DagFormat,
         /// Task level instead of stage level.
@@ -70,18 +72,23 @@ pub enum Command {
         /// The records as JSON (same as --format json).
         #[arg(long)]
         json: bool,
+        /// A tree for the terminal, the records as JSON, or W3C PROV-JSON.
         #[arg(long, value_enum, default_value_t = ProvFormat::Tree)]
         format: ProvFormat,
     },
     /// Remove cache entries no out tree or pinned run refers to.
     Gc {
+        /// Report what would be removed; remove nothing.
         #[arg(long)]
         dry_run: bool,
+        /// Print the report as one JSON object (see docs/GUIDE.md).
+        #[arg(long)]
+        json: bool,
     },
-    /// Re-hash every cache object; report corrupt or missing ones.
-    Verify,
+    /// Re-hash every cache object; report corrupt or missing ones (exit 1).
+    Verify(JsonArg),
     /// Remove the materialised outputs (the cache keeps them).
-    Clean,
+    Clean(JsonArg),
     /// Generate the synthetic SCARED-format dataset (with ground truth).
     Synth(SynthArgs),
     /// Disparity of one rectified PNG pair by the built-in matcher (SGM).
@@ -89,14 +96,18 @@ pub enum Command {
     /// Disparity metrics of a prediction against a ground-truth disparity
     /// (float TIFF, PFM or EXR; 0 or non-finite = invalid).
     EvalDisparity {
+        /// The predicted disparity (left image, pixels, positive).
         pred: PathBuf,
+        /// The ground-truth disparity, same size.
         gt: PathBuf,
+        /// Print the metrics as JSON.
         #[arg(long)]
         json: bool,
     },
     /// Internal: run one task and commit it to the cache (used by cluster jobs).
     #[command(hide = true)]
     ExecTask {
+        /// The task id.
         task: String,
         /// The key hash the driver computed.
         #[arg(long)]
@@ -132,6 +143,7 @@ pub struct RunArgs {
 
 #[derive(Args, Debug)]
 pub struct JsonArg {
+    /// Print the result as one JSON object (see docs/GUIDE.md).
     #[arg(long)]
     pub json: bool,
 }
@@ -162,6 +174,7 @@ pub struct SynthArgs {
     /// Folder for `dataset/` (SCARED layout) and `ground_truth/` (true poses and depth).
     #[arg(long, default_value = "data/synthetic")]
     pub out: PathBuf,
+    /// Seed of the random surface, texture and trajectories.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// SCARED dataset numbers; each gets that dataset's calibration.
@@ -196,4 +209,81 @@ pub struct StereoArgs {
     /// Matching resolution in (0, 1]. Default: at most 640 px wide.
     #[arg(long)]
     pub scale: Option<f64>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    /// Every argument (except clap's own help and version) of `cmd` and its
+    /// subcommands without help text, as `scaredc sub: arg`; and how many
+    /// arguments were looked at.
+    fn undocumented(cmd: &clap::Command, path: &str, missing: &mut Vec<String>) -> usize {
+        let path = format!("{path} {}", cmd.get_name()).trim().to_string();
+        if cmd.get_about().is_none() && cmd.get_long_about().is_none() {
+            missing.push(format!("{path} (the command itself)"));
+        }
+        let mut seen = 0;
+        for a in cmd.get_arguments() {
+            let id = a.get_id().as_str();
+            if id == "help" || id == "version" {
+                continue;
+            }
+            seen += 1;
+            let has_help = a
+                .get_help()
+                .or(a.get_long_help())
+                .is_some_and(|h| !h.to_string().trim().is_empty());
+            if !has_help {
+                missing.push(format!("{path}: {id}"));
+            }
+        }
+        // clap's generated `help` subcommand is not ours to document.
+        for sub in cmd.get_subcommands().filter(|s| s.get_name() != "help") {
+            seen += undocumented(sub, &path, missing);
+        }
+        seen
+    }
+
+    #[test]
+    fn every_argument_of_every_subcommand_has_help() {
+        let mut cmd = Cli::command();
+        cmd.build();
+        let mut missing = Vec::new();
+        let seen = undocumented(&cmd, "", &mut missing);
+        assert!(missing.is_empty(), "no help text: {missing:#?}");
+        // Not vacuous: the walk reached the subcommands' own arguments.
+        assert!(seen > 40, "only {seen} arguments walked");
+        let gc = cmd.find_subcommand("gc").unwrap();
+        assert!(gc.get_arguments().any(|a| a.get_id() == "json"));
+    }
+
+    #[test]
+    fn the_walk_finds_an_argument_without_help() {
+        let cmd = clap::Command::new("x")
+            .about("a command")
+            .arg(clap::Arg::new("quiet").long("quiet").help("say less"))
+            .arg(clap::Arg::new("loud").long("loud"));
+        let mut missing = Vec::new();
+        assert_eq!(undocumented(&cmd, "", &mut missing), 2);
+        assert_eq!(missing, vec!["x: loud".to_string()]);
+    }
+
+    #[test]
+    fn json_flags_parse() {
+        for args in [
+            ["scaredc", "verify", "--json"],
+            ["scaredc", "gc", "--json"],
+            ["scaredc", "clean", "--json"],
+        ] {
+            let cli = Cli::try_parse_from(args).unwrap();
+            let json = match cli.command {
+                Command::Verify(a) | Command::Clean(a) => a.json,
+                Command::Gc { json, dry_run } => json && !dry_run,
+                other => panic!("parsed as {other:?}"),
+            };
+            assert!(json, "{args:?}");
+        }
+    }
 }

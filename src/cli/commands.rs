@@ -9,6 +9,7 @@ use anyhow::Context;
 use serde_json::json;
 
 use super::args::{DagFormat, ExecutorArg, Global, ProvFormat, RunArgs};
+use super::output::{emit, json_line};
 use super::{load_config, open_session};
 use crate::engine::cache::Cache;
 use crate::engine::config::ExecutorKind;
@@ -72,22 +73,26 @@ pub fn run(g: &Global, a: &RunArgs) -> anyhow::Result<ExitCode> {
             r
         }
     };
-    if a.json {
-        println!("{}", serde_json::to_string_pretty(&summary)?);
-    } else {
+    let code = failure_code(summary.failed > 0 || summary.skipped > 0);
+    let code = emit(code, |out| {
+        if a.json {
+            return json_line(out, &summary);
+        }
         for t in &summary.tasks {
             match t.status {
                 Status::Cached => {}
-                Status::Executed => println!("executed {}: {}", t.id, t.reason),
-                Status::Failed => println!("FAILED   {}: {}", t.id, t.reason),
-                Status::Skipped => println!("skipped  {}: {}", t.id, t.reason),
+                Status::Executed => writeln!(out, "executed {}: {}", t.id, t.reason)?,
+                Status::Failed => writeln!(out, "FAILED   {}: {}", t.id, t.reason)?,
+                Status::Skipped => writeln!(out, "skipped  {}: {}", t.id, t.reason)?,
             }
         }
-        println!(
+        writeln!(
+            out,
             "{} executed, {} cached, {} failed, {} skipped",
             summary.executed, summary.cached, summary.failed, summary.skipped
-        );
-    }
+        )?;
+        Ok(())
+    })?;
     if let Some(name) = &a.pin {
         if !summary.ok() {
             anyhow::bail!("not pinning `{name}`: the run did not complete");
@@ -101,7 +106,7 @@ pub fn run(g: &Global, a: &RunArgs) -> anyhow::Result<ExitCode> {
             .collect();
         session.cache.pin(name, &pinned)?;
     }
-    Ok(failure_code(summary.failed > 0 || summary.skipped > 0))
+    Ok(code)
 }
 
 fn dry_run(session: &Session, as_json: bool) -> anyhow::Result<ExitCode> {
@@ -119,24 +124,23 @@ fn dry_run(session: &Session, as_json: bool) -> anyhow::Result<ExitCode> {
             }
         })
         .collect();
-    if as_json {
-        let tasks: Vec<_> = rows
-            .iter()
-            .map(|(hit, t, r)| json!({"id": t.id, "stage": t.stage, "sequence": t.group, "status": if *hit {"hit"} else {"miss"}, "reason": r}))
-            .collect();
-        let hits = rows.iter().filter(|r| r.0).count();
-        println!(
-            "{}",
-            serde_json::to_string_pretty(
-                &json!({"hit": hits, "miss": rows.len() - hits, "tasks": tasks})
-            )?
-        );
-    } else {
-        for (hit, t, r) in &rows {
-            println!("{} {}: {r}", if *hit { "hit " } else { "miss" }, t.id);
+    emit(ExitCode::SUCCESS, |out| {
+        if as_json {
+            let tasks: Vec<_> = rows
+                .iter()
+                .map(|(hit, t, r)| json!({"id": t.id, "stage": t.stage, "sequence": t.group, "status": if *hit {"hit"} else {"miss"}, "reason": r}))
+                .collect();
+            let hits = rows.iter().filter(|r| r.0).count();
+            return json_line(
+                out,
+                &json!({"hit": hits, "miss": rows.len() - hits, "tasks": tasks}),
+            );
         }
-    }
-    Ok(ExitCode::SUCCESS)
+        for (hit, t, r) in &rows {
+            writeln!(out, "{} {}: {r}", if *hit { "hit " } else { "miss" }, t.id)?;
+        }
+        Ok(())
+    })
 }
 
 pub fn status(g: &Global, as_json: bool) -> anyhow::Result<ExitCode> {
@@ -215,50 +219,56 @@ pub fn explain(g: &Global, task: &str, as_json: bool) -> anyhow::Result<ExitCode
     let overrides = session
         .config
         .override_patterns(&spec.stage, spec.group.as_deref());
-    if as_json {
-        let v = json!({"key_hash": kh, "key": key, "overrides": overrides, "resources": spec.resources, "state": verdict});
-        println!("{}", serde_json::to_string_pretty(&v)?);
-        return Ok(ExitCode::SUCCESS);
-    }
-    println!("task      {}", key.task);
-    println!("key       {kh}");
-    println!("schema    {}", key.schema);
-    println!(
-        "stage     {} (implementation version {})",
-        key.stage, key.version
-    );
-    println!(
-        "params    {}",
-        serde_json::to_string_pretty(&key.params)?.replace('\n', "\n          ")
-    );
-    if !overrides.is_empty() {
-        println!("overrides {}", overrides.join(", "));
-    }
-    println!("inputs    {} files", key.inputs.len());
-    for (p, h) in &key.inputs {
-        println!("          {h}  {p}");
-    }
-    println!(
-        "upstream  {} tasks (hash of their output manifest)",
-        key.upstream.len()
-    );
-    for (t, h) in &key.upstream {
-        println!("          {h}  {t}");
-    }
-    println!(
-        "tools     {}",
-        if key.tools.is_empty() { "none" } else { "" }
-    );
-    for (t, v) in &key.tools {
-        println!("          {t}: {v}");
-    }
-    let r = spec.resources;
-    println!(
-        "resources threads {}, mem {} MB, time {} min, gpus {} (not in the key)",
-        r.threads, r.mem_mb, r.time_min, r.gpus
-    );
-    println!("state     {}", verdict.join("; "));
-    Ok(ExitCode::SUCCESS)
+    emit(ExitCode::SUCCESS, |out| {
+        if as_json {
+            let v = json!({"key_hash": kh, "key": key, "overrides": overrides, "resources": spec.resources, "state": verdict});
+            return json_line(out, &v);
+        }
+        writeln!(out, "task      {}", key.task)?;
+        writeln!(out, "key       {kh}")?;
+        writeln!(out, "schema    {}", key.schema)?;
+        writeln!(
+            out,
+            "stage     {} (implementation version {})",
+            key.stage, key.version
+        )?;
+        writeln!(
+            out,
+            "params    {}",
+            serde_json::to_string_pretty(&key.params)?.replace('\n', "\n          ")
+        )?;
+        if !overrides.is_empty() {
+            writeln!(out, "overrides {}", overrides.join(", "))?;
+        }
+        writeln!(out, "inputs    {} files", key.inputs.len())?;
+        for (p, h) in &key.inputs {
+            writeln!(out, "          {h}  {p}")?;
+        }
+        writeln!(
+            out,
+            "upstream  {} tasks (hash of their output manifest)",
+            key.upstream.len()
+        )?;
+        for (t, h) in &key.upstream {
+            writeln!(out, "          {h}  {t}")?;
+        }
+        writeln!(
+            out,
+            "tools     {}",
+            if key.tools.is_empty() { "none" } else { "" }
+        )?;
+        for (t, v) in &key.tools {
+            writeln!(out, "          {t}: {v}")?;
+        }
+        let r = spec.resources;
+        writeln!(
+            out,
+            "resources threads {}, mem {} MB, time {} min, gpus {} (not in the key)",
+            r.threads, r.mem_mb, r.time_min, r.gpus
+        )?;
+        writeln!(out, "state     {}", verdict.join("; "))?;
+        Ok(())
+    })
 }
 
 pub fn dag(g: &Global, format: DagFormat, tasks: bool) -> anyhow::Result<ExitCode> {
@@ -291,32 +301,35 @@ pub fn dag(g: &Global, format: DagFormat, tasks: bool) -> anyhow::Result<ExitCod
         }
         (stages, edges.into_iter().collect())
     };
-    match format {
-        DagFormat::Dot => {
-            println!("digraph scaredc {{\n  rankdir=LR;");
-            for n in &nodes {
-                println!("  {};", serde_json::to_string(n)?);
+    emit(ExitCode::SUCCESS, |out| {
+        match format {
+            DagFormat::Dot => {
+                writeln!(out, "digraph scaredc {{\n  rankdir=LR;")?;
+                for n in &nodes {
+                    writeln!(out, "  {};", serde_json::to_string(n)?)?;
+                }
+                for (a, b) in &edges {
+                    writeln!(
+                        out,
+                        "  {} -> {};",
+                        serde_json::to_string(&nodes[*a])?,
+                        serde_json::to_string(&nodes[*b])?
+                    )?;
+                }
+                writeln!(out, "}}")?;
             }
-            for (a, b) in &edges {
-                println!(
-                    "  {} -> {};",
-                    serde_json::to_string(&nodes[*a])?,
-                    serde_json::to_string(&nodes[*b])?
-                );
+            DagFormat::Mermaid => {
+                writeln!(out, "graph LR")?;
+                for (i, n) in nodes.iter().enumerate() {
+                    writeln!(out, "  n{i}[\"{}\"]", n.replace('"', "#quot;"))?;
+                }
+                for (a, b) in &edges {
+                    writeln!(out, "  n{a} --> n{b}")?;
+                }
             }
-            println!("}}");
         }
-        DagFormat::Mermaid => {
-            println!("graph LR");
-            for (i, n) in nodes.iter().enumerate() {
-                println!("  n{i}[\"{}\"]", n.replace('"', "#quot;"));
-            }
-            for (a, b) in &edges {
-                println!("  n{a} --> n{b}");
-            }
-        }
-    }
-    Ok(ExitCode::SUCCESS)
+        Ok(())
+    })
 }
 
 pub fn provenance(
@@ -352,15 +365,11 @@ pub fn provenance(
     }
     let trace = provenance::trace(&cache, &rec, &rel)?;
     let format = if as_json { ProvFormat::Json } else { format };
-    match format {
-        ProvFormat::Tree => print!("{}", provenance::render_tree(&trace)),
-        ProvFormat::Json => println!("{}", serde_json::to_string_pretty(&trace)?),
-        ProvFormat::ProvJson => println!(
-            "{}",
-            serde_json::to_string_pretty(&provenance::prov_json(&trace))?
-        ),
-    }
-    Ok(ExitCode::SUCCESS)
+    emit(ExitCode::SUCCESS, |out| match format {
+        ProvFormat::Tree => Ok(out.write_all(provenance::render_tree(&trace).as_bytes())?),
+        ProvFormat::Json => json_line(out, &trace),
+        ProvFormat::ProvJson => json_line(out, &provenance::prov_json(&trace)),
+    })
 }
 
 /// An output path given on the command line, as an out-tree-relative path.
@@ -386,23 +395,39 @@ fn out_relative(out_root: &Path, path: &Path) -> anyhow::Result<String> {
     )
 }
 
-pub fn gc(g: &Global, dry_run: bool) -> anyhow::Result<ExitCode> {
+pub fn gc(g: &Global, dry_run: bool, as_json: bool) -> anyhow::Result<ExitCode> {
     let config = load_config(g)?;
     let cache = Cache::open(&config.cache)?;
     let _lock = DirLock::acquire(&cache.lock_path())?;
     let mut stat = StatCache::load(&cache.statcache_path());
     let r = maintenance::gc(&cache, &mut stat, dry_run)?;
-    let verb = if dry_run { "would remove" } else { "removed" };
-    println!(
-        "{verb} {} action records and {} objects ({}); kept {} action records and {} objects ({})",
-        r.removed_actions,
-        r.removed_objects,
-        human_bytes(r.removed_bytes),
-        r.kept_actions,
-        r.kept_objects,
-        human_bytes(r.kept_bytes)
-    );
-    Ok(ExitCode::SUCCESS)
+    emit(ExitCode::SUCCESS, |out| {
+        if as_json {
+            return json_line(out, &gc_json(&r, dry_run));
+        }
+        let verb = if dry_run { "would remove" } else { "removed" };
+        writeln!(
+            out,
+            "{verb} {} action records and {} objects ({}); kept {} action records and {} objects ({})",
+            r.removed_actions,
+            r.removed_objects,
+            human_bytes(r.removed_bytes),
+            r.kept_actions,
+            r.kept_objects,
+            human_bytes(r.kept_bytes)
+        )?;
+        Ok(())
+    })
+}
+
+/// `gc --json`: the report as counts and bytes (with `--dry-run`, what
+/// would be removed).
+fn gc_json(r: &maintenance::GcReport, dry_run: bool) -> serde_json::Value {
+    json!({
+        "dry_run": dry_run,
+        "removed": {"actions": r.removed_actions, "objects": r.removed_objects, "bytes": r.removed_bytes},
+        "kept": {"actions": r.kept_actions, "objects": r.kept_objects, "bytes": r.kept_bytes},
+    })
 }
 
 fn human_bytes(b: u64) -> String {
@@ -420,26 +445,48 @@ fn human_bytes(b: u64) -> String {
     }
 }
 
-pub fn verify(g: &Global) -> anyhow::Result<ExitCode> {
+pub fn verify(g: &Global, as_json: bool) -> anyhow::Result<ExitCode> {
     let config = load_config(g)?;
     let cache = Cache::open(&config.cache)?;
     let r = maintenance::verify(&cache)?;
-    for p in &r.corrupt {
-        println!("corrupt {}", p.display());
-    }
-    for (k, p) in &r.missing {
-        println!("missing object of {p} (action {})", k.short());
-    }
-    println!(
-        "{} objects checked, {} corrupt, {} missing",
-        r.objects_checked,
-        r.corrupt.len(),
-        r.missing.len()
-    );
-    Ok(failure_code(!r.ok()))
+    emit(failure_code(!r.ok()), |out| {
+        if as_json {
+            return json_line(out, &verify_json(&r));
+        }
+        for p in &r.corrupt {
+            writeln!(out, "corrupt {}", p.display())?;
+        }
+        for (k, p) in &r.missing {
+            writeln!(out, "missing object of {p} (action {})", k.short())?;
+        }
+        writeln!(
+            out,
+            "{} objects checked, {} corrupt, {} missing",
+            r.objects_checked,
+            r.corrupt.len(),
+            r.missing.len()
+        )?;
+        Ok(())
+    })
 }
 
-pub fn clean(g: &Global) -> anyhow::Result<ExitCode> {
+/// `verify --json`: `ok`, the count checked, corrupt object paths and
+/// missing objects by action record and output path (both sorted).
+fn verify_json(r: &maintenance::VerifyReport) -> serde_json::Value {
+    let missing: Vec<_> = r
+        .missing
+        .iter()
+        .map(|(k, p)| json!({"action": k, "path": p}))
+        .collect();
+    json!({
+        "ok": r.ok(),
+        "objects_checked": r.objects_checked,
+        "corrupt": r.corrupt,
+        "missing": missing,
+    })
+}
+
+pub fn clean(g: &Global, as_json: bool) -> anyhow::Result<ExitCode> {
     let config = load_config(g)?;
     let cache = Cache::open(&config.cache)?;
     let out = crate::engine::outtree::OutTree::new(&config.out);
@@ -448,8 +495,13 @@ pub fn clean(g: &Global) -> anyhow::Result<ExitCode> {
         DirLock::acquire(&out.lock_path())?,
     );
     let n = maintenance::clean(&cache, &out)?;
-    println!("removed {n} files from {}", config.out.display());
-    Ok(ExitCode::SUCCESS)
+    emit(ExitCode::SUCCESS, |w| {
+        if as_json {
+            return json_line(w, &json!({"removed_files": n, "out": config.out}));
+        }
+        writeln!(w, "removed {n} files from {}", config.out.display())?;
+        Ok(())
+    })
 }
 
 /// Runs without the run lock (the driver that submitted this job holds it),

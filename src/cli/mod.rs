@@ -4,9 +4,12 @@
 //!
 //! Exit status: 0 success, 1 the command ran but something failed (a task,
 //! a corrupt object), 2 the command could not run (bad pipeline, lock held).
+//! A reader closing stdout early (`| head`) changes none of these
+//! ([`output::emit`]).
 
 mod args;
 mod commands;
+mod output;
 mod stereo;
 mod synth;
 
@@ -38,9 +41,9 @@ fn dispatch(cli: &Cli) -> anyhow::Result<ExitCode> {
         Command::Explain { task, json } => commands::explain(g, task, *json),
         Command::Dag { format, tasks } => commands::dag(g, *format, *tasks),
         Command::Provenance { path, json, format } => commands::provenance(g, path, *json, *format),
-        Command::Gc { dry_run } => commands::gc(g, *dry_run),
-        Command::Verify => commands::verify(g),
-        Command::Clean => commands::clean(g),
+        Command::Gc { dry_run, json } => commands::gc(g, *dry_run, *json),
+        Command::Verify(a) => commands::verify(g, a.json),
+        Command::Clean(a) => commands::clean(g, a.json),
         Command::Synth(a) => synth::synth(a),
         Command::Stereo(a) => stereo::stereo(a),
         Command::EvalDisparity { pred, gt, json } => stereo::eval_disparity(pred, gt, *json),

@@ -8,6 +8,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 
 use super::args::StereoArgs;
+use super::output::{emit, json_line};
 use crate::domain::disparity::{DisparityFormat, write_disparity};
 use crate::domain::metrics::evaluate_disparity_files;
 use crate::domain::stereo::sgm::sgm_disparity;
@@ -51,10 +52,20 @@ pub fn stereo(a: &StereoArgs) -> anyhow::Result<ExitCode> {
 /// Prints the metrics; exit status 1 when no pixel could be evaluated.
 pub fn eval_disparity(pred: &Path, gt: &Path, json: bool) -> anyhow::Result<ExitCode> {
     let r = evaluate_disparity_files(pred, gt)?;
-    if json {
-        println!("{}", serde_json::to_string_pretty(&r)?);
+    if r.metrics.is_none() {
+        eprintln!("no pixel has both a valid prediction and valid ground truth");
+    }
+    let code = if r.metrics.is_none() {
+        ExitCode::from(1)
     } else {
-        println!(
+        ExitCode::SUCCESS
+    };
+    emit(code, |out| {
+        if json {
+            return json_line(out, &r);
+        }
+        writeln!(
+            out,
             "{} vs {}: {} of {} ground-truth pixels evaluated (coverage {:.1} %, density {:.1} %)",
             pred.display(),
             gt.display(),
@@ -62,19 +73,15 @@ pub fn eval_disparity(pred: &Path, gt: &Path, json: bool) -> anyhow::Result<Exit
             r.gt_pixels,
             100.0 * r.gt_coverage,
             100.0 * r.prediction_density
-        );
+        )?;
         if let Some(m) = &r.metrics {
-            println!("EPE        {:.4} px", m.epe);
-            println!("RMSE       {:.4} px", m.rmse);
-            println!("Bad-1      {:.2} %", 100.0 * m.bad1);
-            println!("Bad-2      {:.2} %", 100.0 * m.bad2);
-            println!("Bad-3      {:.2} %", 100.0 * m.bad3);
-            println!("D1 (KITTI) {:.2} %", 100.0 * m.d1_kitti);
+            writeln!(out, "EPE        {:.4} px", m.epe)?;
+            writeln!(out, "RMSE       {:.4} px", m.rmse)?;
+            writeln!(out, "Bad-1      {:.2} %", 100.0 * m.bad1)?;
+            writeln!(out, "Bad-2      {:.2} %", 100.0 * m.bad2)?;
+            writeln!(out, "Bad-3      {:.2} %", 100.0 * m.bad3)?;
+            writeln!(out, "D1 (KITTI) {:.2} %", 100.0 * m.d1_kitti)?;
         }
-    }
-    if r.metrics.is_none() {
-        eprintln!("no pixel has both a valid prediction and valid ground truth");
-        return Ok(ExitCode::from(1));
-    }
-    Ok(ExitCode::SUCCESS)
+        Ok(())
+    })
 }
