@@ -60,7 +60,8 @@ pub fn execute_and_commit(
         spec.resources.threads as usize,
         spec.params.clone(),
         manifests,
-    );
+    )
+    .with_inputs(spec.inputs.iter().cloned());
     let started = SystemTime::now();
     let result = spec
         .action
@@ -193,4 +194,89 @@ fn check_uses(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Arc;
+
+    use super::*;
+    use crate::engine::config::{DirOverrides, PipelineConfig};
+    use crate::engine::task::{Action, Resources, TaskId};
+
+    /// Copies `read` (dataset-relative) to `copy.txt`.
+    struct Copy {
+        read: &'static str,
+    }
+
+    impl Action for Copy {
+        fn run(&self, ctx: &mut TaskContext) -> anyhow::Result<()> {
+            let text = std::fs::read_to_string(ctx.input_path(self.read)?)?;
+            std::fs::write(ctx.out_dir().join("copy.txt"), text)?;
+            Ok(())
+        }
+    }
+
+    fn session(dir: &Path, read: &'static str) -> Session {
+        for f in ["declared.txt", "other.txt"] {
+            std::fs::create_dir_all(dir.join("data")).unwrap();
+            std::fs::write(dir.join("data").join(f), f).unwrap();
+        }
+        let text = "[pipeline]\ndataset = \"data\"\n[stages.copy]\nkind = \"command\"\n";
+        let config = PipelineConfig::parse(
+            &dir.join("pipeline.toml"),
+            text.into(),
+            &DirOverrides::default(),
+        )
+        .unwrap();
+        let spec = TaskSpec {
+            id: TaskId("copy".to_string()),
+            stage: "copy".to_string(),
+            group: None,
+            version: 1,
+            params: serde_json::json!({}),
+            inputs: vec!["declared.txt".to_string()],
+            deps: vec![],
+            tools: vec![],
+            resources: Resources::default(),
+            action: Arc::new(Copy { read }),
+        };
+        Session::open(config, vec![spec], BTreeMap::new()).unwrap()
+    }
+
+    fn execute(session: &Session) -> (anyhow::Result<()>, TaskKey) {
+        let spec = &session.graph.tasks()[0];
+        let key = session.key_for(spec, &Upstream::new()).unwrap();
+        (
+            execute_and_commit(session, spec, &key, &Upstream::new()),
+            key,
+        )
+    }
+
+    #[test]
+    fn a_declared_read_commits_the_result() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = session(dir.path(), "declared.txt");
+        let (r, key) = execute(&s);
+        r.unwrap();
+        let rec = s.cache.read_action(&key.hash()).unwrap().unwrap();
+        assert_eq!(rec.manifest.keys().collect::<Vec<_>>(), ["copy.txt"]);
+    }
+
+    #[test]
+    fn an_undeclared_read_fails_the_task_and_commits_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = session(dir.path(), "other.txt");
+        let (r, key) = execute(&s);
+        let e = format!("{:#}", r.unwrap_err());
+        assert!(
+            e.contains("task copy failed")
+                && e.contains("copy read other.txt, which is not one of its declared inputs"),
+            "{e}"
+        );
+        assert!(
+            s.cache.read_action(&key.hash()).unwrap().is_none(),
+            "no result under a key that does not cover other.txt"
+        );
+    }
 }

@@ -7,8 +7,12 @@
 //! through it, writes outputs into [`TaskContext::out_dir`] at their final
 //! out-tree-relative paths, and runs external programs through
 //! [`TaskContext::run_command`] so that they are logged and recorded.
+//!
+//! The context enforces invariant 1 (a key covers every input): it hands
+//! out the path of a declared input or of a declared upstream task's output
+//! only, and refuses any other with an error naming it.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::fmt;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -154,6 +158,8 @@ pub struct TaskContext {
     pub(crate) staging: PathBuf,
     pub(crate) threads: usize,
     pub(crate) params: serde_json::Value,
+    /// The task's declared dataset inputs (dataset-relative).
+    pub(crate) inputs: BTreeSet<String>,
     pub(crate) upstream: BTreeMap<TaskId, OutputManifest>,
     pub(crate) commands: Vec<CommandRecord>,
     pub(crate) uses: BTreeMap<String, Vec<UsedRef>>,
@@ -162,7 +168,8 @@ pub struct TaskContext {
 impl TaskContext {
     /// A context for running an action outside the engine (unit tests of
     /// stage actions). `upstream` manifests must describe files that exist
-    /// under `out_root`.
+    /// under `out_root`. It declares no dataset inputs: add the task's with
+    /// [`TaskContext::with_inputs`].
     pub fn new(
         id: TaskId,
         dataset_root: PathBuf,
@@ -179,28 +186,78 @@ impl TaskContext {
             staging,
             threads,
             params,
+            inputs: BTreeSet::new(),
             upstream,
             commands: Vec::new(),
             uses: BTreeMap::new(),
         }
     }
 
+    /// Declares the dataset inputs the action may open (the task's `inputs`).
+    pub fn with_inputs(mut self, inputs: impl IntoIterator<Item = String>) -> Self {
+        self.inputs.extend(inputs);
+        self
+    }
+
     pub fn id(&self) -> &TaskId {
         &self.id
     }
 
+    /// The dataset root, for naming it to a command (`{dataset}`); an action
+    /// reads files through [`TaskContext::input_path`], never below this.
     pub fn dataset_root(&self) -> &Path {
         &self.dataset_root
     }
 
-    /// The out tree, where upstream outputs are materialised (read-only for actions).
+    /// The out tree, where upstream outputs are materialised (read-only for
+    /// actions, which read them through [`TaskContext::upstream_file`]).
     pub fn out_root(&self) -> &Path {
         &self.out_root
     }
 
-    /// Absolute path of a declared dataset input.
-    pub fn input_path(&self, rel: &str) -> PathBuf {
-        self.dataset_root.join(rel)
+    /// Absolute path of a declared dataset input; an undeclared one is refused.
+    pub fn input_path(&self, rel: &str) -> anyhow::Result<PathBuf> {
+        if !self.inputs.contains(rel) {
+            anyhow::bail!(
+                "task {} read {rel}, which is not one of its declared inputs",
+                self.id
+            );
+        }
+        Ok(self.dataset_root.join(rel))
+    }
+
+    /// Absolute path of a dataset directory whose every file is a declared
+    /// input (a sequence's unpacked `frame_data/`): a file in it that is not
+    /// declared, or a directory without any declared file, is refused.
+    pub fn input_dir(&self, rel: &str) -> anyhow::Result<PathBuf> {
+        use anyhow::Context;
+        let dir = self.dataset_root.join(rel);
+        let prefix = format!("{}/", rel.trim_end_matches('/'));
+        let mut declared = 0;
+        for e in
+            std::fs::read_dir(&dir).with_context(|| format!("cannot list {}", dir.display()))?
+        {
+            let e = e?;
+            if !e.file_type()?.is_file() {
+                continue;
+            }
+            let name = e.file_name();
+            let file = format!("{prefix}{}", name.to_string_lossy());
+            if !self.inputs.contains(&file) {
+                anyhow::bail!(
+                    "task {} read {file}, which is not one of its declared inputs",
+                    self.id
+                );
+            }
+            declared += 1;
+        }
+        if declared == 0 {
+            anyhow::bail!(
+                "task {} read {rel}, a directory holding none of its declared inputs",
+                self.id
+            );
+        }
+        Ok(dir)
     }
 
     /// The manifest of a declared upstream task.
@@ -210,11 +267,20 @@ impl TaskContext {
         })
     }
 
-    /// Absolute path of one upstream output (materialised in the out tree).
+    /// Absolute path of one output of a declared upstream task (materialised
+    /// in the out tree); anything else is refused.
     pub fn upstream_file(&self, dep: &TaskId, rel: &str) -> anyhow::Result<PathBuf> {
-        let manifest = self.upstream(dep)?;
+        let Some(manifest) = self.upstream.get(dep) else {
+            anyhow::bail!(
+                "task {} read {rel} of {dep}, which is not one of its declared dependencies",
+                self.id
+            );
+        };
         if !manifest.contains_key(rel) {
-            anyhow::bail!("upstream task {dep} has no output {rel}");
+            anyhow::bail!(
+                "task {} read {rel}, which upstream task {dep} did not produce",
+                self.id
+            );
         }
         Ok(self.out_root.join(rel))
     }
@@ -311,5 +377,140 @@ impl TaskContext {
     /// Commands run so far (for the engine's provenance record).
     pub fn commands(&self) -> &[CommandRecord] {
         &self.commands
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ctx(dir: &Path) -> TaskContext {
+        let up = TaskId("frames/dataset_1/keyframe_1".to_string());
+        let mut manifest = OutputManifest::new();
+        manifest.insert(
+            "dataset_1/keyframe_1/frames.json".to_string(),
+            OutputFile {
+                hash: "00".repeat(32),
+                size: 2,
+            },
+        );
+        TaskContext::new(
+            TaskId("scale/dataset_1/keyframe_1".to_string()),
+            dir.join("data"),
+            dir.join("out"),
+            dir.join("staging"),
+            1,
+            serde_json::json!({}),
+            BTreeMap::from([(up, manifest)]),
+        )
+        .with_inputs(["dataset_1/keyframe_1/left_depth_map.tiff".to_string()])
+    }
+
+    #[test]
+    fn only_declared_inputs_are_handed_out() {
+        let dir = tempfile::tempdir().unwrap();
+        let c = ctx(dir.path());
+        assert_eq!(
+            c.input_path("dataset_1/keyframe_1/left_depth_map.tiff")
+                .unwrap(),
+            dir.path()
+                .join("data/dataset_1/keyframe_1/left_depth_map.tiff")
+        );
+        let e = c
+            .input_path("dataset_1/keyframe_1/endoscope_calibration.yaml")
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            e,
+            "task scale/dataset_1/keyframe_1 read dataset_1/keyframe_1/endoscope_calibration.yaml, which is not one of its declared inputs"
+        );
+        // Not by a detour either.
+        assert!(
+            c.input_path("dataset_1/keyframe_1/../keyframe_1/left_depth_map.tiff")
+                .is_err()
+        );
+    }
+
+    #[test]
+    fn only_outputs_of_declared_upstream_tasks_are_handed_out() {
+        let dir = tempfile::tempdir().unwrap();
+        let c = ctx(dir.path());
+        let frames = TaskId("frames/dataset_1/keyframe_1".to_string());
+        assert_eq!(
+            c.upstream_file(&frames, "dataset_1/keyframe_1/frames.json")
+                .unwrap(),
+            dir.path().join("out/dataset_1/keyframe_1/frames.json")
+        );
+        let e = c
+            .upstream_file(&frames, "dataset_1/keyframe_1/frames/right/000000.png")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("dataset_1/keyframe_1/frames/right/000000.png")
+                && e.contains("did not produce"),
+            "{e}"
+        );
+        let colmap = TaskId("colmap/dataset_1/keyframe_1".to_string());
+        let e = c
+            .upstream_file(&colmap, "dataset_1/keyframe_1/colmap/registration.json")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("dataset_1/keyframe_1/colmap/registration.json")
+                && e.contains("not one of its declared dependencies"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn an_input_dir_must_hold_only_declared_files() {
+        let dir = tempfile::tempdir().unwrap();
+        let fd = dir.path().join("data/dataset_1/keyframe_1/data/frame_data");
+        std::fs::create_dir_all(&fd).unwrap();
+        for f in ["frame_data000000.json", "frame_data000001.json"] {
+            std::fs::write(fd.join(f), "{}").unwrap();
+        }
+        let rel = "dataset_1/keyframe_1/data/frame_data";
+        let declared = |files: &[&str]| {
+            ctx(dir.path()).with_inputs(files.iter().map(|f| format!("{rel}/{f}")))
+        };
+        let both = declared(&["frame_data000000.json", "frame_data000001.json"]);
+        assert_eq!(both.input_dir(rel).unwrap(), fd);
+        let e = declared(&["frame_data000000.json"])
+            .input_dir(rel)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(&format!("{rel}/frame_data000001.json")), "{e}");
+        let e = ctx(dir.path()).input_dir(rel).unwrap_err().to_string();
+        assert!(e.contains(rel), "{e}");
+    }
+
+    /// Reads its keyframe depth and, when asked to, a calibration it did not declare.
+    struct Reader {
+        undeclared: bool,
+    }
+
+    impl Action for Reader {
+        fn run(&self, ctx: &mut TaskContext) -> anyhow::Result<()> {
+            let _ = ctx.input_path("dataset_1/keyframe_1/left_depth_map.tiff")?;
+            if self.undeclared {
+                let p = ctx.input_path("dataset_1/keyframe_1/endoscope_calibration.yaml")?;
+                std::fs::read(p)?;
+            }
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn an_undeclared_read_fails_the_action() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut c = ctx(dir.path());
+        Reader { undeclared: false }.run(&mut c).unwrap();
+        let e = Reader { undeclared: true }.run(&mut c).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("dataset_1/keyframe_1/endoscope_calibration.yaml"),
+            "{e}"
+        );
     }
 }

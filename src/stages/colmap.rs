@@ -26,7 +26,7 @@ use crate::domain::colmap::{
 use crate::domain::opencv_yaml::read_calibration;
 use crate::domain::types::{FrameIndex, SequenceId};
 use crate::engine::config::StageDecl;
-use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec};
+use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec, UsedRef};
 
 pub struct ColmapStage;
 
@@ -120,7 +120,7 @@ impl Action for ColmapAction {
     fn run(&self, ctx: &mut TaskContext) -> anyhow::Result<()> {
         let list: FrameList =
             read_json(&ctx.upstream_file(&self.frames_task, &frames_json(&self.seq))?)?;
-        let calib = read_calibration(&ctx.input_path(&self.calibration), list.width, list.height)?;
+        let calib = read_calibration(&ctx.input_path(&self.calibration)?, list.width, list.height)?;
         let frames: Vec<(FrameIndex, PathBuf)> = list
             .frames
             .iter()
@@ -138,14 +138,16 @@ impl Action for ColmapAction {
             .tempdir()
             .context("creating a scratch directory for colmap")?;
         let ws = ColmapWorkspace::new(scratch.path());
-        let keyframe = ctx.input_path(&self.keyframe_image);
+        let keyframe = ctx.input_path(&self.keyframe_image)?;
         let linked = ws.link_images(&frames, &keyframe, &calib.left)?;
         let mut plan = plan_colmap(program, version, &self.params, &ws, &calib.left, &linked)?;
         plan.prepare()?;
         let log_dir = format!("logs/colmap/{}", self.seq.rel_dir());
         let mut extractor_log = String::new();
+        let mut logs = Vec::new();
         for step in &mut plan.steps {
             let log = format!("{log_dir}/{}.log", step.name);
+            logs.push(log.clone());
             ctx.run_command(&mut step.command, &log)?;
             if step.name == "feature_extractor" {
                 extractor_log = std::fs::read_to_string(ctx.out_dir().join(&log))?;
@@ -176,6 +178,29 @@ impl Action for ColmapAction {
             registered: chosen.frame_image_ids.keys().copied().collect(),
             excluded: chosen.exclusions.clone(),
         };
-        write_json(ctx, &registration_json(&self.seq), &registration)
+        write_json(ctx, &registration_json(&self.seq), &registration)?;
+
+        // What COLMAP saw: the left frames listed in frames.json, the
+        // keyframe image, and the calibration its camera is seeded from
+        // (never the right frames).
+        let mut used = vec![
+            UsedRef::Input(self.keyframe_image.clone()),
+            UsedRef::Input(self.calibration.clone()),
+            UsedRef::Upstream(self.frames_task.clone(), frames_json(&self.seq)),
+        ];
+        used.extend(
+            list.frames
+                .iter()
+                .map(|f| UsedRef::Upstream(self.frames_task.clone(), left_frame(&self.seq, *f))),
+        );
+        let outputs = MODEL_FILES
+            .iter()
+            .map(|f| format!("{}/{f}", model_dir(&self.seq)))
+            .chain([registration_json(&self.seq)])
+            .chain(logs);
+        for out in outputs {
+            ctx.note_uses(&out, used.clone());
+        }
+        Ok(())
     }
 }

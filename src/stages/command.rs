@@ -233,9 +233,12 @@ impl CommandAction {
                 .join(" ")
         };
         Ok(match name.split_once('.') {
-            Some(("input", n)) => {
-                quoted(self.inputs[n].iter().map(|r| ctx.input_path(r)).collect())
-            }
+            Some(("input", n)) => quoted(
+                self.inputs[n]
+                    .iter()
+                    .map(|r| ctx.input_path(r))
+                    .collect::<anyhow::Result<_>>()?,
+            ),
             Some(("upstream", s)) => {
                 let mut files = Vec::new();
                 for t in &self.upstream[s] {

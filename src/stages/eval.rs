@@ -627,7 +627,7 @@ impl Action for EvalAction {
         let list: FrameList =
             read_json(&ctx.upstream_file(&self.frames_task, &frames_json(&self.seq))?)?;
         let size = (list.width, list.height);
-        let calib_path = ctx.input_path(&self.calibration);
+        let calib_path = ctx.input_path(&self.calibration)?;
         let calib = read_calibration(&calib_path, list.width, list.height)?;
         let rectifier = StereoRectifier::new(&calib, &RectifyOptions::default())
             .with_context(|| format!("cannot rectify with {}", calib_path.display()))?;
@@ -745,7 +745,7 @@ impl EvalAction {
             let true_depth = match &self.true_depth {
                 Some(map) => Some(ctx.input_path(map.get(&f).with_context(|| {
                     format!("ground truth has no true depth for {} frame {f}", self.seq)
-                })?)),
+                })?)?),
                 None => None,
             };
             pairs.push(PairFiles {
@@ -762,9 +762,9 @@ impl EvalAction {
         }
         pairs.push(PairFiles {
             id: PairId::Keyframe,
-            left: ctx.input_path(&self.left_image),
-            right: ctx.input_path(&self.right_image),
-            truth: TruthFiles::Keyframe(ctx.input_path(&self.left_depth)),
+            left: ctx.input_path(&self.left_image)?,
+            right: ctx.input_path(&self.right_image)?,
+            truth: TruthFiles::Keyframe(ctx.input_path(&self.left_depth)?),
         });
         Ok(pairs)
     }
@@ -813,7 +813,7 @@ impl EvalAction {
         std::fs::write(&manifest, all)
             .with_context(|| format!("writing {}", manifest.display()))?;
         let threads = ctx.threads().to_string();
-        let weights = weights.map(|w| ctx.input_path(w));
+        let weights = weights.map(|w| ctx.input_path(w)).transpose()?;
         let text = expand(command, |name| {
             let path = match name {
                 "manifest" => manifest.as_path(),
@@ -1386,7 +1386,8 @@ mod tests {
                 1,
                 params_json(&params).unwrap(),
                 self.upstream.clone(),
-            );
+            )
+            .with_inputs(inputs.clone());
             action.run(&mut ctx).unwrap();
             let metrics = read_json(&staging.join(metrics_json("eval", &self.seq))).unwrap();
             (staging, metrics)

@@ -110,7 +110,7 @@ struct FramesAction {
 
 impl Action for FramesAction {
     fn run(&self, ctx: &mut TaskContext) -> anyhow::Result<()> {
-        let (width, height) = image::image_dimensions(ctx.input_path(&self.left_image))
+        let (width, height) = image::image_dimensions(ctx.input_path(&self.left_image)?)
             .with_context(|| format!("reading the size of {}", self.left_image))?;
         let mut list = FrameList {
             width,
@@ -118,13 +118,13 @@ impl Action for FramesAction {
             frames: Vec::new(),
         };
         if let Some(video_rel) = &self.video {
-            let video = ctx.input_path(video_rel);
+            let video = ctx.input_path(video_rel)?;
             let info = probe_video(&video)?;
             let source = self
                 .frame_data
                 .as_ref()
                 .context("a video needs frame_data")?
-                .resolve(ctx);
+                .resolve(ctx)?;
             let indices = source.indices(PerFrameKind::FrameData)?;
             check_frame_count(&video, info.frames(), &indices)?;
             if info.eye_size() != (width, height) {

@@ -12,19 +12,21 @@
 //! Plus `SEQ/overlays/overlay%06d.png` for a few frames: the image with the
 //! kinematic (left) and corrected (right) depth blended on top.
 //!
-//! Every depth map's provenance names exactly what it was made from: the
-//! keyframe depth, the COLMAP model, the scale record and poses, and the
-//! frame image it belongs to (original: the keyframe depth and that frame's
-//! kinematic pose archive).
+//! Every output's provenance names exactly what it was made from. A depth
+//! map (or scene-point file): the keyframe depth, the metric poses
+//! (`poses.json`; original: that frame's kinematic `frame_data`) and the
+//! pinhole (M1 of `endoscope_calibration.yaml` at the size in `frames.json`,
+//! or COLMAP's camera in `poses.json`). The COLMAP model, the frames and the
+//! video follow from the upstream records.
 
 use std::collections::BTreeMap;
 
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
-use super::colmap::{Registration, model_dir, registration_json};
+use super::colmap::{Registration, registration_json};
 use super::frames::{FrameList, frames_json, left_frame};
-use super::scale::{poses_json, scale_json};
+use super::scale::poses_json;
 use super::sequence::{Located, RelSource, action_for, params_json, read_json, rel, stage_dir};
 use super::{PlanContext, StageKind};
 use crate::domain::geometry::PinholeIntrinsics;
@@ -249,14 +251,14 @@ impl Action for ReprojectAction {
             read_json(&ctx.upstream_file(&self.deps.colmap, &registration_json(seq))?)?;
         let poses =
             MetricPoses::read_json(&ctx.upstream_file(&self.deps.scale, &poses_json(seq))?)?;
-        let calib = read_calibration(&ctx.input_path(&self.calibration), list.width, list.height)?;
+        let calib = read_calibration(&ctx.input_path(&self.calibration)?, list.width, list.height)?;
         let kinematic: BTreeMap<FrameIndex, FrameData> = self
             .frame_data
-            .resolve(ctx)
+            .resolve(ctx)?
             .read_all_frame_data(list.width, list.height)?
             .into_iter()
             .collect();
-        let depth_path = ctx.input_path(&self.depth);
+        let depth_path = ctx.input_path(&self.depth)?;
         let kf_xyz = read_keyframe_depth(&depth_path)?;
         let reprojector = Reprojector::new(&kf_xyz, self.params.domain())
             .with_context(|| format!("reprojecting {}", depth_path.display()))?;
@@ -328,8 +330,8 @@ impl Action for ReprojectAction {
         }
         write_intrinsics_yaml(&corrected.intrinsics(), &intrinsics, &calib.left_distortion)?;
         log.write(&corrected.frame_log())?;
-        self.write_overlays(ctx, &poses, &out)?;
-        self.note_provenance(ctx, &poses, &kinematic);
+        let overlays = self.write_overlays(ctx, &poses, &out)?;
+        self.note_provenance(ctx, &poses, &kinematic, &overlays);
         Ok(())
     }
 }
@@ -340,11 +342,12 @@ impl ReprojectAction {
         ctx: &TaskContext,
         poses: &MetricPoses,
         out: &std::path::Path,
-    ) -> anyhow::Result<()> {
+    ) -> anyhow::Result<Vec<FrameIndex>> {
         let frames: Vec<FrameIndex> = poses.frames.keys().copied().collect();
         let n = (self.params.overlays as usize).min(frames.len());
+        let mut written = Vec::new();
         if n == 0 {
-            return Ok(());
+            return Ok(written);
         }
         let picks: Vec<FrameIndex> = (0..n)
             .map(|i| {
@@ -368,50 +371,85 @@ impl ReprojectAction {
             };
             if let Some(img) = kinematic_vs_corrected(&rgb, &kin, &cor, &OverlayParams::default())?
             {
-                let p = out.join(stage_dir(
-                    &self.seq,
-                    &format!("overlays/overlay{}.png", f.padded()),
-                ));
+                let p = out.join(overlay_path(&self.seq, f));
                 std::fs::create_dir_all(p.parent().context("dir")?)?;
                 write_rgb_png(&p, &img)?;
+                written.push(f);
             }
         }
-        Ok(())
+        Ok(written)
     }
 
-    /// Narrows each depth map's and scene-point file's provenance to exactly
-    /// what it was made from.
+    /// Narrows every output's provenance to exactly the inputs it was made
+    /// from (its record then leads on to theirs: the poses to the COLMAP
+    /// model, the frames to the video).
     fn note_provenance(
         &self,
         ctx: &mut TaskContext,
         poses: &MetricPoses,
         kinematic: &BTreeMap<FrameIndex, FrameData>,
+        overlays: &[FrameIndex],
     ) {
         let seq = &self.seq;
-        let model: Vec<UsedRef> = ["cameras.bin", "images.bin", "points3D.bin"]
-            .iter()
-            .map(|f| UsedRef::Upstream(self.deps.colmap.clone(), format!("{}/{f}", model_dir(seq))))
-            .collect();
-        for f in poses.frames.keys() {
-            let mut used = vec![
-                UsedRef::Input(self.depth.clone()),
-                UsedRef::Upstream(self.deps.scale.clone(), scale_json(seq)),
-                UsedRef::Upstream(self.deps.scale.clone(), poses_json(seq)),
-                UsedRef::Upstream(self.deps.frames.clone(), left_frame(seq, *f)),
-            ];
-            used.extend(model.iter().cloned());
-            ctx.note_uses(&depth_path(seq, *f), used.clone());
-            ctx.note_uses(&scene_points_path(seq, *f), used);
+        let frames_list = UsedRef::Upstream(self.deps.frames.clone(), frames_json(seq));
+        let poses_ref = UsedRef::Upstream(self.deps.scale.clone(), poses_json(seq));
+        let keyframe_depth = UsedRef::Input(self.depth.clone());
+        let calibration = UsedRef::Input(self.calibration.clone());
+        let frame_image =
+            |f: FrameIndex| UsedRef::Upstream(self.deps.frames.clone(), left_frame(seq, f));
+        let kinematic_pose = |f: FrameIndex| UsedRef::Input(self.frame_data_input(f));
+        // The pinhole the depth is projected with: M1 of the calibration at
+        // the frames' size, or COLMAP's camera (kept in poses.json).
+        let pinhole = match self.params.intrinsics {
+            IntrinsicsSource::Calibration => vec![calibration.clone(), frames_list.clone()],
+            IntrinsicsSource::Colmap => vec![poses_ref.clone()],
+        };
+        let mut corrected = vec![keyframe_depth.clone(), poses_ref.clone()];
+        corrected.extend(pinhole.iter().cloned());
+        let original = |f: FrameIndex| -> Vec<UsedRef> {
+            let mut used = vec![keyframe_depth.clone(), kinematic_pose(f)];
+            used.extend(pinhole.iter().cloned());
+            used
+        };
+        let mut notes: Vec<(String, Vec<UsedRef>)> = Vec::new();
+        for &f in poses.frames.keys() {
+            notes.push((depth_path(seq, f), corrected.clone()));
+            notes.push((scene_points_path(seq, f), corrected.clone()));
+            notes.push((rgb_frame_path(seq, f), vec![frame_image(f)]));
+            notes.push((
+                path_str(release(seq).frame_data(f)),
+                vec![poses_ref.clone(), kinematic_pose(f)],
+            ));
         }
-        for f in kinematic.keys() {
-            let used = vec![
-                UsedRef::Input(self.depth.clone()),
-                UsedRef::Input(self.frame_data_input(*f)),
-            ];
-            ctx.note_uses(&original_depth_path(seq, *f), used.clone());
-            ctx.note_uses(&original_scene_points_path(seq, *f), used);
+        for &f in kinematic.keys() {
+            notes.push((original_depth_path(seq, f), original(f)));
+            notes.push((original_scene_points_path(seq, f), original(f)));
+        }
+        for &f in overlays {
+            let mut used = vec![frame_image(f)];
+            used.extend(corrected.iter().cloned());
+            used.extend(original(f));
+            notes.push((overlay_path(seq, f), used));
+        }
+        let mut intrinsics = pinhole.clone();
+        intrinsics.push(calibration.clone()); // D1
+        notes.push((path_str(release(seq).intrinsics()), intrinsics));
+        notes.push((
+            frame_log_path(seq),
+            vec![
+                frames_list.clone(),
+                UsedRef::Upstream(self.deps.colmap.clone(), registration_json(seq)),
+                poses_ref.clone(),
+            ],
+        ));
+        for (out, used) in notes {
+            ctx.note_uses(&out, used);
         }
     }
+}
+
+pub fn overlay_path(seq: &SequenceId, f: FrameIndex) -> String {
+    stage_dir(seq, &format!("overlays/overlay{}.png", f.padded()))
 }
 
 fn write_frame(paths: &ReleasePaths, f: FrameIndex, r: &Reprojection) -> anyhow::Result<()> {

@@ -96,13 +96,17 @@ impl Action for ScaleAction {
     fn run(&self, ctx: &mut TaskContext) -> anyhow::Result<()> {
         let registration: Registration =
             read_json(&ctx.upstream_file(&self.colmap_task, &registration_json(&self.seq))?)?;
-        let cameras = ctx.upstream_file(
-            &self.colmap_task,
-            &format!("{}/cameras.bin", model_dir(&self.seq)),
-        )?;
-        let dir = cameras.parent().context("model directory")?;
+        // The model is read as a directory: every file of it must be a
+        // declared upstream output.
+        let mut model_files = Vec::new();
+        for f in ["cameras.bin", "images.bin", "points3D.bin"] {
+            model_files.push(
+                ctx.upstream_file(&self.colmap_task, &format!("{}/{f}", model_dir(&self.seq)))?,
+            );
+        }
+        let dir = model_files[0].parent().context("model directory")?;
         let model = Model::read_binary(dir)?;
-        let depth_path = ctx.input_path(&self.depth);
+        let depth_path = ctx.input_path(&self.depth)?;
         let depth = read_keyframe_depth(&depth_path)?;
 
         let mut keyframe = None;

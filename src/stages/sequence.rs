@@ -70,11 +70,12 @@ impl RelSource {
         }
     }
 
-    pub fn resolve(&self, ctx: &TaskContext) -> FrameDataSource {
-        match self {
-            RelSource::Dir(d) => FrameDataSource::Dir(ctx.input_path(d)),
-            RelSource::Tar(t) => FrameDataSource::Tar(ctx.input_path(t)),
-        }
+    /// The source's path, if the task declared it (every file, for a directory).
+    pub fn resolve(&self, ctx: &TaskContext) -> anyhow::Result<FrameDataSource> {
+        Ok(match self {
+            RelSource::Dir(d) => FrameDataSource::Dir(ctx.input_dir(d)?),
+            RelSource::Tar(t) => FrameDataSource::Tar(ctx.input_path(t)?),
+        })
     }
 }
 
