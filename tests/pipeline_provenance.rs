@@ -1,0 +1,157 @@
+//! Provenance over a whole SCARED pipeline run (synthetic dataset with
+//! unpacked `frame_data/`, real ffmpeg and COLMAP): for every task, each
+//! declared input and each declared upstream task appears in the record of
+//! at least one of its outputs, and each file a record names was declared;
+//! and the records answer the audit question exactly (a depth map names the
+//! calibration it was projected with, COLMAP's model never the right frames).
+
+mod common;
+
+use std::collections::BTreeSet;
+
+use scaredc::engine::cache::Cache;
+use scaredc::engine::outtree::OutTree;
+use scaredc::engine::provenance::file_provenance;
+
+const SPLIT: &str = r#"
+[stages.split]
+kind = "split"
+after = ["reproject"]
+"#;
+
+#[test]
+fn every_record_names_exactly_declared_files_and_every_declaration_is_used() {
+    let p = common::Project::new(&common::scared_pipeline("min_registered = 4", SPLIT), &[]);
+    p.ok(&[
+        "synth",
+        "--out",
+        "synthetic",
+        "--datasets",
+        "1",
+        "--keyframes",
+        "1",
+        "--frames",
+        "8",
+        "--unpacked",
+    ]);
+    let run = p.run();
+    assert_eq!(run.count("failed"), 0, "{}", run.0);
+
+    let cache = Cache::open(&p.path("cache")).unwrap();
+    let states = OutTree::new(&p.path("out")).states().unwrap();
+    let stages: BTreeSet<String> = states
+        .iter()
+        .map(|(t, _)| t.as_str().split('/').next().unwrap().to_string())
+        .collect();
+    assert_eq!(
+        stages,
+        ["colmap", "frames", "reproject", "scale", "split"]
+            .map(String::from)
+            .into(),
+    );
+    for (task, key) in &states {
+        let rec = cache.read_action(key).unwrap().unwrap();
+        let mut inputs_used = BTreeSet::new();
+        let mut deps_used = BTreeSet::new();
+        for path in rec.manifest.keys() {
+            // Errors if a record names an input the task did not declare or
+            // a file its declared upstream tasks did not produce.
+            let fp = file_provenance(&cache, &rec, path)
+                .unwrap_or_else(|e| panic!("{task}: record of {path}: {e:#}"));
+            for i in fp.inputs.keys() {
+                assert!(
+                    rec.key.inputs.contains_key(i),
+                    "{task}: {path} names undeclared input {i}"
+                );
+                inputs_used.insert(i.clone());
+            }
+            for u in &fp.upstream {
+                assert!(
+                    rec.key.upstream.contains_key(&u.task),
+                    "{task}: {path} names {} of undeclared task {}",
+                    u.path,
+                    u.task
+                );
+                assert!(!u.path.starts_with("logs/"), "{task}: {path} names a log");
+                deps_used.insert(u.task.clone());
+            }
+        }
+        let declared: BTreeSet<String> = rec.key.inputs.keys().cloned().collect();
+        let unused: Vec<_> = declared.difference(&inputs_used).collect();
+        assert!(
+            unused.is_empty(),
+            "{task}: declared inputs no output record names: {unused:?}"
+        );
+        let deps: BTreeSet<_> = rec.key.upstream.keys().cloned().collect();
+        let unused: Vec<_> = deps.difference(&deps_used).collect();
+        assert!(
+            unused.is_empty(),
+            "{task}: declared upstream tasks no output record names: {unused:?}"
+        );
+    }
+
+    // The audit question, through the CLI.
+    let seq = "dataset_1/keyframe_1";
+    let frame_log: serde_json::Value =
+        serde_json::from_str(&p.read(&format!("out/{seq}/frame_log.json"))).unwrap();
+    let f = frame_log["registered"][0].as_u64().unwrap();
+    for depth in [
+        format!("out/{seq}/depth/depth{f:06}.exr"),
+        format!("out/{seq}/original/depth/depth{f:06}.exr"),
+    ] {
+        let v: serde_json::Value =
+            serde_json::from_str(&p.ok(&["provenance", &depth, "--json"])).unwrap();
+        let own = &v["records"][0];
+        let inputs: Vec<&str> = own["inputs"]
+            .as_object()
+            .unwrap()
+            .keys()
+            .map(String::as_str)
+            .collect();
+        assert!(
+            inputs.contains(&"dataset_1/keyframe_1/endoscope_calibration.yaml")
+                && inputs.contains(&"dataset_1/keyframe_1/left_depth_map.tiff"),
+            "{depth}: {inputs:?}"
+        );
+        // The frame image is not what a depth map is made from.
+        let upstream: Vec<&str> = own["upstream"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|u| u["path"].as_str().unwrap())
+            .collect();
+        assert!(
+            upstream
+                .iter()
+                .all(|u| !u.contains("/frames/left/") && !u.contains("/frames/right/")),
+            "{depth}: {upstream:?}"
+        );
+    }
+    let v: serde_json::Value = serde_json::from_str(&p.ok(&[
+        "provenance",
+        &format!("out/{seq}/colmap/sparse/0/cameras.bin"),
+        "--json",
+    ]))
+    .unwrap();
+    let own = &v["records"][0];
+    let upstream: Vec<&str> = own["upstream"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|u| u["path"].as_str().unwrap())
+        .collect();
+    assert!(
+        upstream.iter().any(|u| u.contains("/frames/left/")),
+        "{upstream:?}"
+    );
+    assert!(
+        !upstream.iter().any(|u| u.contains("/frames/right/")),
+        "COLMAP never reads the right frames: {upstream:?}"
+    );
+    assert!(
+        own["inputs"]
+            .get("dataset_1/keyframe_1/endoscope_calibration.yaml")
+            .is_some(),
+        "{own}"
+    );
+}
