@@ -86,7 +86,8 @@ fn depth_map_provenance_names_its_inputs() {
         "--json",
     ]);
     let trace: serde_json::Value = serde_json::from_str(&prov).unwrap();
-    // The depth map's own record: exactly what it was made from.
+    // The depth map's own record: exactly what it was made from (the
+    // keyframe depth, the metric poses, and M1 at the frames' size).
     let own = &trace["records"][0];
     assert_eq!(own["path"], "dataset_6/keyframe_1/depth/depth000003.exr");
     let mut used: Vec<String> = own["inputs"].as_object().unwrap().keys().cloned().collect();
@@ -101,13 +102,10 @@ fn depth_map_provenance_names_its_inputs() {
     assert_eq!(
         used,
         vec![
-            "dataset_6/keyframe_1/colmap/sparse/0/cameras.bin",
-            "dataset_6/keyframe_1/colmap/sparse/0/images.bin",
-            "dataset_6/keyframe_1/colmap/sparse/0/points3D.bin",
-            "dataset_6/keyframe_1/frames/left/000003.png",
+            "dataset_6/keyframe_1/endoscope_calibration.yaml",
+            "dataset_6/keyframe_1/frames/frames.json",
             "dataset_6/keyframe_1/left_depth_map.tiff",
             "dataset_6/keyframe_1/scale/poses.json",
-            "dataset_6/keyframe_1/scale/scale.json",
         ]
     );
     let hash =
@@ -116,6 +114,17 @@ fn depth_map_provenance_names_its_inputs() {
         own["inputs"]["dataset_6/keyframe_1/left_depth_map.tiff"],
         hash.as_str()
     );
-    // The walk reaches the raw video the frame came from.
+    // The walk goes on through the poses to the COLMAP model, and reaches
+    // the raw video the frames came from.
+    let walked: Vec<&str> = trace["records"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["path"].as_str().unwrap())
+        .collect();
+    assert!(
+        walked.contains(&"dataset_6/keyframe_1/colmap/sparse/0/cameras.bin"),
+        "{walked:?}"
+    );
     assert!(prov.contains("dataset_6/keyframe_1/data/rgb.mp4"), "{prov}");
 }
