@@ -39,8 +39,8 @@ fn main() -> anyhow::Result<()> {
         ..SynthConfig::default()
     };
     let tmp = tempfile::tempdir()?;
-    let (data, truth) = (tmp.path().join("scared"), tmp.path().join("truth"));
-    generate(&cfg, &data, &truth)?;
+    let data = tmp.path().join("scared");
+    generate(&cfg, &data)?;
     let seq = SequenceId::new(1, 1);
     let files = SequenceFiles::locate(&data.join(seq.rel_dir()))?;
     let last = FrameIndex(cfg.frames - 1);
@@ -78,7 +78,7 @@ fn main() -> anyhow::Result<()> {
     let sp = files.scene_points.as_ref().context("no scene points")?;
     let points = sp.materialize(PerFrameKind::ScenePoints, &tmp.path().join("sp"))?;
     let (original, _) = read_scene_points(&points.last().context("no frames")?.1)?;
-    let true_depth = read_depth_exr(&true_depth_path(&truth, seq, last))?;
+    let true_depth = read_depth_exr(&true_depth_path(&data, seq, last))?;
     let err_panel: Vec<[u8; 3]> = original
         .data
         .iter()

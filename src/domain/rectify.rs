@@ -1320,7 +1320,7 @@ mod tests {
             (&rr, "right.png", rectifier.rect.valid_roi_right),
         ] {
             let cv = load_rgb(&dir.path().join(cv));
-            let (mut max_diff, mut differing) = (0u8, 0usize);
+            let (mut max_diff, mut differing, mut sum, mut n) = (0u8, 0usize, 0u64, 0u64);
             for y in 0..h {
                 for x in 0..w {
                     if !roi.contains_with_margin(x as i32, y as i32, 2) {
@@ -1330,14 +1330,25 @@ mod tests {
                     let d = (0..3).map(|c| a[c].abs_diff(b[c])).max().unwrap();
                     max_diff = max_diff.max(d);
                     differing += (d > 0) as usize;
+                    sum += d as u64;
+                    n += 1;
                 }
             }
+            let mean = sum as f64 / n.max(1) as f64;
             println!(
-                "rectified image vs opencv inside the valid roi: max {max_diff} grey levels, {differing} pixels differ"
+                "rectified image vs opencv inside the valid roi: max {max_diff} grey levels, {differing} pixels differ, mean {mean:.3}"
             );
+            // OpenCV 4's remap interpolates bilinearly in fixed point (1/32 px
+            // weights, INTER_BITS = 5), ours in floating point: up to 2 grey
+            // levels apart on strong gradients, well under one on average. A
+            // geometric error (a map off by a fraction of a pixel) shows as
+            // tens of levels at edges and a mean far above these bounds.
+            let four = answer["opencv"].as_str().is_some_and(|v| v.starts_with("4."));
+            let (max_allowed, mean_allowed) = if four { (2, 0.5) } else { (1, 0.01) };
             assert!(
-                max_diff <= 1,
-                "rectified image differs from opencv by {max_diff} grey levels"
+                max_diff <= max_allowed && mean <= mean_allowed,
+                "rectified image differs from opencv {}: max {max_diff} grey levels, mean {mean:.3}",
+                answer["opencv"]
             );
         }
 

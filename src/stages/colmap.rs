@@ -43,7 +43,7 @@ use crate::domain::types::XyzImage;
 use crate::domain::types::{FrameIndex, SequenceId};
 use crate::engine::config::StageDecl;
 use crate::engine::key::LOG_DIR;
-use crate::engine::task::{Action, ResolvedParam, TaskContext, TaskId, TaskSpec};
+use crate::engine::task::{Action, ResolvedParam, TaskContext, TaskId, TaskSpec, UsedRef};
 
 pub struct ColmapStage;
 
@@ -167,7 +167,7 @@ impl Action for ColmapAction {
     fn run(&self, ctx: &mut TaskContext) -> anyhow::Result<()> {
         let list: FrameList =
             read_json(&ctx.upstream_file(&self.frames_task, &frames_json(&self.seq))?)?;
-        let calib = read_calibration(&ctx.input_path(&self.calibration), list.width, list.height)?;
+        let calib = read_calibration(&ctx.input_path(&self.calibration)?, list.width, list.height)?;
         let frames: Vec<(FrameIndex, PathBuf)> = list
             .frames
             .iter()
@@ -178,7 +178,7 @@ impl Action for ColmapAction {
                 ))
             })
             .collect::<anyhow::Result<_>>()?;
-        let depth = read_keyframe_depth(&ctx.input_path(&self.keyframe_depth))?;
+        let depth = read_keyframe_depth(&ctx.input_path(&self.keyframe_depth)?)?;
         let program = Path::new("colmap");
         let version = ColmapVersion::probe(program)?;
         let scratch = tempfile::Builder::new()
@@ -186,7 +186,7 @@ impl Action for ColmapAction {
             .tempdir()
             .context("creating a scratch directory for colmap")?;
         let ws = ColmapWorkspace::new(scratch.path());
-        let keyframe = ctx.input_path(&self.keyframe_image);
+        let keyframe = ctx.input_path(&self.keyframe_image)?;
         let linked = ws.link_images(&frames, &keyframe, &calib.left)?;
         let log_dir = format!("{LOG_DIR}/colmap/{}", self.seq.rel_dir());
 
@@ -198,6 +198,7 @@ impl Action for ColmapAction {
         let mut timings = Vec::new();
         let mut models: Vec<Option<RegisteredSequence>> = Vec::new();
         let mut extractor_log = String::new();
+        let mut logs: Vec<String> = Vec::new();
         for (k, (name, params)) in configs.iter().enumerate() {
             let started = std::time::Instant::now();
             let attempt_ws = ws.with_sparse(&k.to_string());
@@ -215,6 +216,7 @@ impl Action for ColmapAction {
                     log_dir: &format!("{log_dir}/attempt_{k}"),
                 },
                 &mut extractor_log,
+                &mut logs,
                 k == 0,
             );
             let (outcome, model) = match result {
@@ -259,9 +261,12 @@ impl Action for ColmapAction {
         };
         // Wall time goes to the logs, not into registration.json: outputs
         // must be a function of the key, logs are exempt (invariant 2).
-        write_json(ctx, &format!("{log_dir}/ladder_timings.json"), &timings)?;
+        let timings_log = format!("{log_dir}/ladder_timings.json");
+        write_json(ctx, &timings_log, &timings)?;
+        logs.push(timings_log);
         let Some(w) = winner else {
             write_json(ctx, &registration_json(&self.seq), &registration)?;
+            self.note_uses(ctx, &list, logs);
             ctx.refuse(refusal_reason(&registration.attempts));
             return Ok(());
         };
@@ -275,7 +280,10 @@ impl Action for ColmapAction {
         registration.models_found = chosen.models_found;
         registration.registered = chosen.frame_image_ids.keys().copied().collect();
         registration.excluded = chosen.exclusions.clone();
-        write_json(ctx, &registration_json(&self.seq), &registration)
+        write_json(ctx, &registration_json(&self.seq), &registration)?;
+        let model_files = MODEL_FILES.iter().map(|f| format!("{}/{f}", model_dir(&self.seq)));
+        self.note_uses(ctx, &list, model_files.chain(logs).collect());
+        Ok(())
     }
 }
 
@@ -300,6 +308,7 @@ impl ColmapAction {
         ctx: &mut TaskContext,
         a: &AttemptInput,
         extractor_log: &mut String,
+        logs: &mut Vec<String>,
         first: bool,
     ) -> anyhow::Result<(AttemptFigures, RegisteredSequence)> {
         let mut plan = plan_colmap(
@@ -316,6 +325,7 @@ impl ColmapAction {
                 continue;
             }
             let log = format!("{}/{}.log", a.log_dir, step.name);
+            logs.push(log.clone());
             ctx.run_command(&mut step.command, &log)?;
             if step.name == "feature_extractor" {
                 *extractor_log = std::fs::read_to_string(ctx.out_dir().join(&log))?;
@@ -360,6 +370,28 @@ impl ColmapAction {
             mean_reprojection_px,
         };
         Ok((figures, chosen))
+    }
+}
+
+impl ColmapAction {
+    /// What COLMAP saw: the left frames listed in frames.json, the keyframe
+    /// image, and the calibration its camera is seeded from (never the right
+    /// frames); and the keyframe depth the gate judged the attempts on.
+    fn note_uses(&self, ctx: &mut TaskContext, list: &FrameList, outputs: Vec<String>) {
+        let mut used = vec![
+            UsedRef::Input(self.keyframe_image.clone()),
+            UsedRef::Input(self.keyframe_depth.clone()),
+            UsedRef::Input(self.calibration.clone()),
+            UsedRef::Upstream(self.frames_task.clone(), frames_json(&self.seq)),
+        ];
+        used.extend(
+            list.frames
+                .iter()
+                .map(|f| UsedRef::Upstream(self.frames_task.clone(), left_frame(&self.seq, *f))),
+        );
+        for out in outputs.into_iter().chain([registration_json(&self.seq)]) {
+            ctx.note_uses(&out, used.clone());
+        }
     }
 }
 
