@@ -21,6 +21,7 @@ pub mod colmap;
 pub mod scale;
 pub mod pose_eval;
 pub mod reproject;
+pub mod label_quality;
 pub mod split;
 pub mod overlay;
 pub mod rectify;
