@@ -35,7 +35,9 @@ fn scene(k: &PinholeIntrinsics) -> (RgbImage, XyzImage) {
     for v in 0..k.height {
         for u in 0..k.width {
             let (x, y) = (u as f64, v as f64);
-            let g = 128.0 + 40.0 * (0.3 * x).sin() * (0.35 * y).cos() + 25.0 * (0.5 * x + 0.3 * y).sin();
+            let g = 128.0
+                + 40.0 * (0.3 * x).sin() * (0.35 * y).cos()
+                + 25.0 * (0.5 * x + 0.3 * y).sin();
             let g = g.round().clamp(0.0, 255.0) as u8;
             *img.get_mut(u, v) = [g, g, g];
             let p = k.unproject(x, y, 80.0);
@@ -64,8 +66,11 @@ fn main() {
         Vector3::new(0.3, -0.2, 1.0),
     );
     for threads in [1, 2] {
-        let pool = ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-        for stride in [1, 2, 4, 8] {
+        let pool = ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        for stride in [1, 2, 4, 7, 8] {
             let params = ScoreParams {
                 stride,
                 ..ScoreParams::default()

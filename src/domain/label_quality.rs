@@ -8,7 +8,7 @@
 //! frame pixel the point projects to saw the *same* tissue. So every valid
 //! keyframe pixel's point (left keyframe camera, mm, [`xyz_is_valid`]) is
 //! moved by `frame_from_kf`, projected with the frame's pinhole intrinsics
-//! ([`PinholeIntrinsics::project`], OpenCV pixel centres) and the frame's grey
+//! ([`PinholeIntrinsics::project`]'s formula, OpenCV pixel centres) and the frame's grey
 //! value is sampled there bilinearly. The result is the frame "seen from the
 //! keyframe", pixel-aligned with the keyframe image; where the label is wrong
 //! (bad pose, bad depth) the two images are locally shifted against each other.
@@ -60,8 +60,13 @@
 //! The warp is per-pixel pure; windows are reduced per row in order and the
 //! rows summed in order, so the result does not depend on the thread count.
 //! The keyframe side (grey image, points) is prepared once per sequence in a
-//! [`LabelScorer`]; a frame costs one grey conversion, one warp of the pixels
-//! the windows use, and the windows.
+//! [`LabelScorer`]; a frame costs one grey conversion, one warp of every
+//! keyframe point (f32, vectorised as in [`crate::domain::reproject`]) and the
+//! windows. Measured at 1280x1024 with `cargo bench --bench label_quality`
+//! (release, one thread, on a loaded shared machine): about 13 ms CPU per
+//! frame for the grey conversion and warp, plus the windows: 20 ms in all at
+//! the default stride 4, 16 ms at stride 7, 45 ms at stride 2, 125 ms at
+//! stride 1.
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -126,7 +131,7 @@ impl ScoreParams {
     /// Checks the ranges documented on the fields (call it where params are
     /// read; [`photometric_score`] returns `None` for invalid ones).
     pub fn validate(&self) -> Result<(), ScoreParamsError> {
-        if self.window < 3 || self.window % 2 == 0 {
+        if self.window < 3 || self.window.is_multiple_of(2) {
             return Err(ScoreParamsError::Window(self.window));
         }
         if self.stride == 0 {
@@ -162,8 +167,11 @@ pub struct FrameScore {
 #[derive(Clone, Debug)]
 pub struct LabelScorer {
     grey: GreyImage,
-    /// Keyframe points, NaN where invalid.
-    points: Vec<[f32; 3]>,
+    /// Keyframe points as structure of arrays (so the warp vectorises), NaN
+    /// where invalid.
+    x: Vec<f32>,
+    y: Vec<f32>,
+    z: Vec<f32>,
     valid_points: usize,
     params: ScoreParams,
 }
@@ -177,15 +185,21 @@ impl LabelScorer {
         {
             return None;
         }
-        let points: Vec<[f32; 3]> = kf_points
-            .data
-            .iter()
-            .map(|p| if xyz_is_valid(p) { *p } else { [f32::NAN; 3] })
-            .collect();
-        let valid_points = points.iter().filter(|p| !p[2].is_nan()).count();
+        let valid = |p: &[f32; 3], c: usize| if xyz_is_valid(p) { p[c] } else { f32::NAN };
+        let channel = |c| {
+            kf_points
+                .data
+                .iter()
+                .map(|p| valid(p, c))
+                .collect::<Vec<f32>>()
+        };
+        let z = channel(2);
+        let valid_points = z.iter().filter(|z| !z.is_nan()).count();
         Some(LabelScorer {
             grey: grey_from_rgb(kf_image),
-            points,
+            x: channel(0),
+            y: channel(1),
+            z,
             valid_points,
             params: *params,
         })
@@ -200,8 +214,7 @@ impl LabelScorer {
         frame_from_kf: &Rigid3,
         k: &PinholeIntrinsics,
     ) -> Option<FrameScore> {
-        if (frame_image.width, frame_image.height) != (k.width, k.height)
-            || self.valid_points == 0
+        if (frame_image.width, frame_image.height) != (k.width, k.height) || self.valid_points == 0
         {
             return None;
         }
@@ -233,34 +246,53 @@ impl LabelScorer {
         if w == 0 || h == 0 || fw == 0 || fh == 0 {
             return (warped, 0);
         }
-        // PinholeIntrinsics::project in f32 with the rotation as a matrix
-        // (points of ~100 mm keep ~1e-5 mm, pixels ~1e-4 px): a quaternion
-        // rotation in f64 per point was most of the time of a frame.
+        // PinholeIntrinsics::project, in f32 with the rotation as a matrix
+        // (points of ~100 mm keep ~1e-5 mm, pixels ~1e-4 px), as reproject.
         let r = frame_from_kf.rotation_matrix().cast::<f32>();
         let t = frame_from_kf.translation().cast::<f32>();
         let (fx, fy, cx, cy) = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
         let (umax, vmax) = ((fw - 1) as f32, (fh - 1) as f32);
+        // Per row, in chunks: first every point's position, branch-free so
+        // that it vectorises (a point that misses gets u = -1), then the
+        // samples of those that land.
+        const CHUNK: usize = 256;
         let landed: usize = warped
             .par_chunks_mut(w)
-            .zip(self.points.par_chunks(w))
-            .map(|(out, pts)| {
+            .zip(self.x.par_chunks(w))
+            .zip(self.y.par_chunks(w))
+            .zip(self.z.par_chunks(w))
+            .map(|(((out, xs), ys), zs)| {
+                let (mut us, mut vs) = ([0f32; CHUNK], [0f32; CHUNK]);
                 let mut n = 0;
-                for (o, &[px, py, pz]) in out.iter_mut().zip(pts) {
-                    let z = r[(2, 0)] * px + r[(2, 1)] * py + r[(2, 2)] * pz + t[2];
-                    // In front of the camera (NaN, an invalid point, fails).
-                    if !(z > 0.0) {
-                        continue;
+                let chunks = out
+                    .chunks_mut(CHUNK)
+                    .zip(xs.chunks(CHUNK))
+                    .zip(ys.chunks(CHUNK))
+                    .zip(zs.chunks(CHUNK));
+                for (((out, xs), ys), zs) in chunks {
+                    let m = out.len();
+                    let pos = us[..m].iter_mut().zip(&mut vs[..m]);
+                    for (((&px, &py), &pz), (u, v)) in xs.iter().zip(ys).zip(zs).zip(pos) {
+                        let x = r[(0, 0)] * px + r[(0, 1)] * py + r[(0, 2)] * pz + t[0];
+                        let y = r[(1, 0)] * px + r[(1, 1)] * py + r[(1, 2)] * pz + t[1];
+                        let z = r[(2, 0)] * px + r[(2, 1)] * py + r[(2, 2)] * pz + t[2];
+                        let inv = 1.0 / z;
+                        let (pu, pv) = (fx * x * inv + cx, fy * y * inv + cy);
+                        // In front of the camera and, pixel centres being at
+                        // integers, inside the bilinear footprint [0, w-1] x
+                        // [0, h-1]. NaN (an invalid point) fails every test;
+                        // `&` rather than `&&` keeps the loop branch-free.
+                        let keep =
+                            (z > 0.0) & (pu >= 0.0) & (pu <= umax) & (pv >= 0.0) & (pv <= vmax);
+                        *u = if keep { pu } else { -1.0 };
+                        *v = pv;
                     }
-                    let x = r[(0, 0)] * px + r[(0, 1)] * py + r[(0, 2)] * pz + t[0];
-                    let y = r[(1, 0)] * px + r[(1, 1)] * py + r[(1, 2)] * pz + t[1];
-                    let (u, v) = (fx * x / z + cx, fy * y / z + cy);
-                    // Pixel centres at integers: the bilinear footprint
-                    // covers [0, w-1] x [0, h-1].
-                    if !(u >= 0.0 && u <= umax && v >= 0.0 && v <= vmax) {
-                        continue;
+                    for ((o, &u), &v) in out.iter_mut().zip(&us[..m]).zip(&vs[..m]) {
+                        if u >= 0.0 {
+                            *o = bilinear(frame, u, v);
+                            n += 1;
+                        }
                     }
-                    *o = bilinear(frame, u, v);
-                    n += 1;
                 }
                 n
             })
@@ -306,12 +338,12 @@ impl LabelScorer {
         let (mut n, mut sa, mut sb, mut saa, mut sbb, mut sab) = (0usize, 0.0, 0.0, 0.0, 0.0, 0.0);
         for y in cy - r..=cy + r {
             let row = y * w;
-            for i in row + cx - r..=row + cx + r {
-                let b = warped[i];
+            let span = row + cx - r..=row + cx + r;
+            for (&a, &b) in self.grey.data[span.clone()].iter().zip(&warped[span]) {
                 if b.is_nan() {
                     continue;
                 }
-                let (a, b) = (self.grey.data[i] as f64, b as f64);
+                let (a, b) = (a as f64, b as f64);
                 n += 1;
                 sa += a;
                 sb += b;
@@ -470,23 +502,50 @@ mod tests {
     #[test]
     fn params_round_trip_and_are_validated() {
         let p: ScoreParams = toml::from_str("stride = 2\n").unwrap();
-        assert_eq!(p, ScoreParams { stride: 2, ..ScoreParams::default() });
+        assert_eq!(
+            p,
+            ScoreParams {
+                stride: 2,
+                ..ScoreParams::default()
+            }
+        );
         assert!(toml::from_str::<ScoreParams>("strid = 2").is_err());
         assert_eq!(ScoreParams::default().validate(), Ok(()));
         let bad = |p: ScoreParams| p.validate().unwrap_err();
         let d = ScoreParams::default();
-        assert_eq!(bad(ScoreParams { window: 6, ..d }), ScoreParamsError::Window(6));
-        assert_eq!(bad(ScoreParams { window: 1, ..d }), ScoreParamsError::Window(1));
-        assert_eq!(bad(ScoreParams { stride: 0, ..d }), ScoreParamsError::Stride);
+        assert_eq!(
+            bad(ScoreParams { window: 6, ..d }),
+            ScoreParamsError::Window(6)
+        );
+        assert_eq!(
+            bad(ScoreParams { window: 1, ..d }),
+            ScoreParamsError::Window(1)
+        );
+        assert_eq!(
+            bad(ScoreParams { stride: 0, ..d }),
+            ScoreParamsError::Stride
+        );
         assert!(matches!(
-            bad(ScoreParams { min_valid_fraction: f64::NAN, ..d }),
+            bad(ScoreParams {
+                min_valid_fraction: f64::NAN,
+                ..d
+            }),
             ScoreParamsError::ValidFraction(_)
         ));
         assert!(matches!(
-            bad(ScoreParams { min_variance: -1.0, ..d }),
+            bad(ScoreParams {
+                min_variance: -1.0,
+                ..d
+            }),
             ScoreParamsError::Variance(_)
         ));
-        assert_eq!(bad(ScoreParams { min_windows: 0, ..d }), ScoreParamsError::MinWindows);
+        assert_eq!(
+            bad(ScoreParams {
+                min_windows: 0,
+                ..d
+            }),
+            ScoreParamsError::MinWindows
+        );
     }
 
     // ---- a procedural scene: a textured plane ------------------------------
@@ -556,10 +615,14 @@ mod tests {
         let frame = plane_view(&k, &pose);
         let p = ScoreParams::default();
         let exact = photometric_score(&kf, &pts, &frame, &pose, &k, &p).unwrap();
-        let off = photometric_score(&kf, &pts, &frame, &(shift([1.0, 0.0, 0.0]) * pose), &k, &p)
-            .unwrap();
+        let off =
+            photometric_score(&kf, &pts, &frame, &(shift([1.0, 0.0, 0.0]) * pose), &k, &p).unwrap();
         // COLMAP's pixel convention by mistake: half a pixel off in u and v.
-        let colmap = PinholeIntrinsics { cx: k.cx + 0.5, cy: k.cy + 0.5, ..k };
+        let colmap = PinholeIntrinsics {
+            cx: k.cx + 0.5,
+            cy: k.cy + 0.5,
+            ..k
+        };
         let half = photometric_score(&kf, &pts, &frame, &pose, &colmap, &p).unwrap();
         println!("plane: exact {exact:?}, 1 mm off {off:?}, half a pixel off {half:?}");
         // Rounding to 8 bits is the only difference.
@@ -575,22 +638,48 @@ mod tests {
         let (kf, pts) = (plane_view(&k, &Rigid3::identity()), plane_points(&k));
         let p = ScoreParams::default();
         let none = Grid::filled(k.width, k.height, [f32::NAN; 3]);
-        assert_eq!(photometric_score(&kf, &none, &kf, &Rigid3::identity(), &k, &p), None);
+        assert_eq!(
+            photometric_score(&kf, &none, &kf, &Rigid3::identity(), &k, &p),
+            None
+        );
         let zeros = Grid::filled(k.width, k.height, [0.0f32; 3]);
-        assert_eq!(photometric_score(&kf, &zeros, &kf, &Rigid3::identity(), &k, &p), None);
+        assert_eq!(
+            photometric_score(&kf, &zeros, &kf, &Rigid3::identity(), &k, &p),
+            None
+        );
         // The frame looks somewhere else entirely, or the points are behind it.
         for far in [[500.0, 0.0, 0.0], [0.0, -500.0, 0.0], [0.0, 0.0, -200.0]] {
-            assert_eq!(photometric_score(&kf, &pts, &kf, &shift(far), &k, &p), None, "{far:?}");
+            assert_eq!(
+                photometric_score(&kf, &pts, &kf, &shift(far), &k, &p),
+                None,
+                "{far:?}"
+            );
         }
         // Sizes that disagree, and invalid params.
         let small = intrinsics(80, 64);
-        assert_eq!(photometric_score(&kf, &pts, &kf, &Rigid3::identity(), &small, &p), None);
+        assert_eq!(
+            photometric_score(&kf, &pts, &kf, &Rigid3::identity(), &small, &p),
+            None
+        );
         let bad = ScoreParams { window: 4, ..p };
-        assert_eq!(photometric_score(&kf, &pts, &kf, &Rigid3::identity(), &k, &bad), None);
+        assert_eq!(
+            photometric_score(&kf, &pts, &kf, &Rigid3::identity(), &k, &bad),
+            None
+        );
         // A sliver of overlap (the last 8 columns land on the frame's first
         // ones) gives one column of windows, fewer than min_windows.
         let sliver = shift([-152.0 * 80.0 / k.fx, 0.0, 0.0]);
-        let s = photometric_score(&kf, &pts, &kf, &sliver, &k, &ScoreParams { min_windows: 1, ..p });
+        let s = photometric_score(
+            &kf,
+            &pts,
+            &kf,
+            &sliver,
+            &k,
+            &ScoreParams {
+                min_windows: 1,
+                ..p
+            },
+        );
         assert!(s.is_some_and(|s| s.windows < p.min_windows), "{s:?}");
         assert_eq!(photometric_score(&kf, &pts, &kf, &sliver, &k, &p), None);
     }
@@ -601,7 +690,10 @@ mod tests {
         let (kf, pts) = (plane_view(&k, &Rigid3::identity()), plane_points(&k));
         let pose = shift([1.0, 0.5, 2.0]);
         let frame = plane_view(&k, &shift([1.1, 0.4, 2.0]));
-        let p = ScoreParams { stride: 1, ..ScoreParams::default() };
+        let p = ScoreParams {
+            stride: 1,
+            ..ScoreParams::default()
+        };
         let on = |threads| {
             rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
@@ -622,7 +714,10 @@ mod tests {
         let pose = shift([1.0, 0.5, 2.0]);
         let frame = plane_view(&k, &pose);
         for stride in [1, 2, 4, 8] {
-            let p = ScoreParams { stride, ..ScoreParams::default() };
+            let p = ScoreParams {
+                stride,
+                ..ScoreParams::default()
+            };
             let scorer = LabelScorer::new(&kf, &pts, &p).unwrap();
             let t = std::time::Instant::now();
             let reps = 3;
@@ -711,7 +806,12 @@ mod tests {
     }
 
     impl Fixture {
-        fn score(&self, frame: FrameIndex, frame_from_kf: &Rigid3, img: Option<&RgbImage>) -> FrameScore {
+        fn score(
+            &self,
+            frame: FrameIndex,
+            frame_from_kf: &Rigid3,
+            img: Option<&RgbImage>,
+        ) -> FrameScore {
             let img = img.unwrap_or(&self.frames[frame.0 as usize]);
             photometric_score(
                 &self.kf_image,
@@ -728,7 +828,11 @@ mod tests {
     fn median(mut x: Vec<f64>) -> f64 {
         x.sort_by(f64::total_cmp);
         let n = x.len();
-        if n % 2 == 1 { x[n / 2] } else { 0.5 * (x[n / 2 - 1] + x[n / 2]) }
+        if n % 2 == 1 {
+            x[n / 2]
+        } else {
+            0.5 * (x[n / 2 - 1] + x[n / 2])
+        }
     }
 
     #[test]
@@ -748,7 +852,10 @@ mod tests {
         }
         let (mt, mk) = (median(t), median(kin));
         println!("median zncc: true {mt:.4}, kinematic {mk:.4}; true higher on {wins} of 8");
-        assert!(wins >= 7, "true poses score higher on only {wins} of 8 frames");
+        assert!(
+            wins >= 7,
+            "true poses score higher on only {wins} of 8 frames"
+        );
         assert!(mt > mk + 0.05, "median true {mt} vs kinematic {mk}");
     }
 
@@ -786,13 +893,19 @@ mod tests {
                 }
                 assert!(n > 1000, "frame {frame}, {mm} mm: {n} pixels");
                 let err = sum / n as f64;
-                println!("frame {frame}, {mm:4} mm: zncc {:.4} depth AbsRel {err:.5}", s.zncc);
+                println!(
+                    "frame {frame}, {mm:4} mm: zncc {:.4} depth AbsRel {err:.5}",
+                    s.zncc
+                );
                 scores.push(-s.zncc);
                 errors.push(err);
             }
         }
         let rho = spearman(&scores, &errors);
-        println!("Spearman(-zncc, AbsRel) = {rho:.3} over {} labels", errors.len());
+        println!(
+            "Spearman(-zncc, AbsRel) = {rho:.3} over {} labels",
+            errors.len()
+        );
         assert!(rho >= 0.7, "Spearman {rho}");
     }
 
@@ -828,8 +941,13 @@ mod tests {
             assert!((base - g).abs() < 0.02, "global gain: {base} -> {g}");
             assert!((base - r).abs() < 0.02, "ramp gain: {base} -> {r}");
             // A 0.5 mm pose error costs more than either gain change.
-            let off = f.score(i, &(perturbation(0.5, frame) * f.truth[&i]), None).zncc;
-            assert!(base - off > 2.0 * (base - r).abs().max((base - g).abs()), "{off}");
+            let off = f
+                .score(i, &(perturbation(0.5, frame) * f.truth[&i]), None)
+                .zncc;
+            assert!(
+                base - off > 2.0 * (base - r).abs().max((base - g).abs()),
+                "{off}"
+            );
         }
     }
 }

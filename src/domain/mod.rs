@@ -3,8 +3,8 @@
 //!
 //! Reading order: shared types and geometry; file formats; the synthetic
 //! dataset; then the science in pipeline order (COLMAP and scale, pose
-//! evaluation, reprojection, split, overlays, rectification, disparity,
-//! stereo, metrics).
+//! evaluation, reprojection, label quality, split, overlays, rectification,
+//! disparity, stereo, metrics).
 
 pub mod types;
 pub mod geometry;
