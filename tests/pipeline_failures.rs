@@ -88,17 +88,45 @@ fn each_bad_input_fails_only_its_sequence_with_a_clear_error() {
         r.contains("endoscope_calibration.yaml") && r.contains("M1"),
         "{r}"
     );
-    let r = reason("scale/dataset_3/keyframe_1");
-    assert!(r.contains("left_depth_map.tiff"), "{r}");
-    let r = reason("frames/dataset_6/keyframe_1");
+    // The keyframe depth is the registration gate's evidence, so colmap
+    // is the first to read it.
+    let r = reason("colmap/dataset_3/keyframe_1");
     assert!(
-        r.contains("rgb.mp4") && r.contains('8') && r.contains('7'),
+        r.contains("dataset_3/keyframe_1/left_depth_map.tiff: truncated"),
         "{r}"
     );
+    let r = reason("scale/dataset_3/keyframe_1");
+    assert!(
+        r.starts_with("upstream task colmap/dataset_3/keyframe_1 failed: "),
+        "{r}"
+    );
+    let r = reason("frames/dataset_6/keyframe_1");
+    assert!(
+        r.contains("rgb.mp4: video has 8 frames but there are 7 frame_data files"),
+        "{r}"
+    );
+    // Sequences COLMAP cannot register are refused after the whole ladder,
+    // each attempt with its reason.
+    let refused = run.ids("refused");
+    assert_eq!(
+        refused,
+        ["colmap/dataset_7/keyframe_1", "colmap/dataset_8/keyframe_1"]
+    );
     let r = reason("colmap/dataset_7/keyframe_1");
-    assert!(r.contains("keyframe"), "{r}");
+    assert!(
+        r.starts_with(
+            "refused: no registration passed the quality gate (5 attempts): as configured: failed ("
+        ),
+        "{r}"
+    );
+    assert!(r.contains("the keyframe is not registered"), "{r}");
     let r = reason("colmap/dataset_8/keyframe_1");
-    assert!(r.contains("colmap") || r.contains("model"), "{r}");
+    assert!(
+        r.starts_with(
+            "refused: no registration passed the quality gate (5 attempts): as configured: failed ("
+        ),
+        "{r}"
+    );
 
     // Dependents of failures are skipped, and no failed sequence has
     // anything in the out tree that looks like a finished release.
@@ -112,8 +140,8 @@ fn each_bad_input_fails_only_its_sequence_with_a_clear_error() {
         assert!(run.ids("skipped").contains(&id), "{id} should be skipped");
     }
     assert_eq!(
-        run.count("failed"),
-        5,
+        (run.count("failed"), run.count("refused")),
+        (3, 2),
         "{}",
         serde_json::to_string_pretty(&run.0).unwrap()
     );

@@ -91,11 +91,7 @@ pub fn run(g: &Global, a: &RunArgs) -> anyhow::Result<ExitCode> {
         writeln!(
             out,
             "{} executed, {} cached, {} refused, {} failed, {} skipped",
-            summary.executed,
-            summary.cached,
-            summary.refused,
-            summary.failed,
-            summary.skipped
+            summary.executed, summary.cached, summary.refused, summary.failed, summary.skipped
         )?;
         Ok(())
     })?;

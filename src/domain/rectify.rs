@@ -1343,7 +1343,9 @@ mod tests {
             // levels apart on strong gradients, well under one on average. A
             // geometric error (a map off by a fraction of a pixel) shows as
             // tens of levels at edges and a mean far above these bounds.
-            let four = answer["opencv"].as_str().is_some_and(|v| v.starts_with("4."));
+            let four = answer["opencv"]
+                .as_str()
+                .is_some_and(|v| v.starts_with("4."));
             let (max_allowed, mean_allowed) = if four { (2, 0.5) } else { (1, 0.01) };
             assert!(
                 max_diff <= max_allowed && mean <= mean_allowed,

@@ -121,17 +121,38 @@ pub struct FrameLogConflict(pub FrameIndex);
 
 /// `frame_log.json`: every frame of a sequence, registered or excluded with
 /// a reason. Kept sorted by frame, so the file is deterministic.
-#[derive(Clone, Debug, PartialEq, Eq, Default)]
+#[derive(Clone, Debug, PartialEq, Default)]
 pub struct FrameLog {
     frames: BTreeMap<FrameIndex, FrameStatus>,
+    quality: BTreeMap<FrameIndex, LabelQuality>,
 }
 
-/// The file form: `{"registered": [..], "excluded": [{"frame", "reason"}]}`.
+/// A frame's label quality without ground truth: the photometric score
+/// (`domain::label_quality`, local ZNCC, 1 = perfect) of its corrected and
+/// of its original (kinematic) depth label; `None` where it cannot be scored.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LabelQuality {
+    pub corrected: Option<f64>,
+    pub original: Option<f64>,
+}
+
+/// The file form: `{"registered": [..], "excluded": [{"frame", "reason"}],
+/// "label_quality": [{"frame", "corrected", "original"}]}`.
 #[derive(Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct FrameLogFile {
     registered: Vec<FrameIndex>,
     excluded: Vec<ExcludedFrame>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    label_quality: Vec<FrameQuality>,
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FrameQuality {
+    frame: FrameIndex,
+    corrected: Option<f64>,
+    original: Option<f64>,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -160,6 +181,16 @@ impl FrameLog {
         }
         self.frames.insert(frame, status);
         Ok(())
+    }
+
+    /// Records the label quality of a frame.
+    pub fn set_quality(&mut self, frame: FrameIndex, q: LabelQuality) {
+        self.quality.insert(frame, q);
+    }
+
+    /// Label quality by frame, ascending.
+    pub fn quality(&self) -> &BTreeMap<FrameIndex, LabelQuality> {
+        &self.quality
     }
 
     pub fn status(&self, frame: FrameIndex) -> Option<&FrameStatus> {
@@ -197,6 +228,15 @@ impl FrameLog {
                     reason: reason.to_string(),
                 })
                 .collect(),
+            label_quality: self
+                .quality
+                .iter()
+                .map(|(f, q)| FrameQuality {
+                    frame: *f,
+                    corrected: q.corrected,
+                    original: q.original,
+                })
+                .collect(),
         };
         serde_json::to_string_pretty(&file).expect("frame log serialises")
     }
@@ -221,6 +261,13 @@ impl FrameLog {
         }
         for e in file.excluded {
             log.exclude(e.frame, &e.reason).map_err(conflict)?;
+        }
+        for q in file.label_quality {
+            let quality = LabelQuality {
+                corrected: q.corrected,
+                original: q.original,
+            };
+            log.set_quality(q.frame, quality);
         }
         Ok(log)
     }

@@ -281,7 +281,9 @@ impl Action for ColmapAction {
         registration.registered = chosen.frame_image_ids.keys().copied().collect();
         registration.excluded = chosen.exclusions.clone();
         write_json(ctx, &registration_json(&self.seq), &registration)?;
-        let model_files = MODEL_FILES.iter().map(|f| format!("{}/{f}", model_dir(&self.seq)));
+        let model_files = MODEL_FILES
+            .iter()
+            .map(|f| format!("{}/{f}", model_dir(&self.seq)));
         self.note_uses(ctx, &list, model_files.chain(logs).collect());
         Ok(())
     }

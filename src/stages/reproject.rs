@@ -29,19 +29,21 @@ use super::frames::{FrameList, frames_json, left_frame};
 use super::scale::poses_json;
 use super::sequence::{Located, RelSource, action_for, params_json, read_json, rel, stage_dir};
 use super::{PlanContext, StageKind};
-use crate::domain::geometry::PinholeIntrinsics;
+use crate::domain::geometry::{PinholeIntrinsics, Rigid3};
+use crate::domain::label_quality::{LabelScorer, ScoreParams};
 use crate::domain::opencv_yaml::read_calibration;
 use crate::domain::overlay::{OverlayParams, kinematic_vs_corrected};
 use crate::domain::raster_io::{read_rgb_png, write_rgb_png};
 use crate::domain::release::{
-    FrameLog, ReleasePaths, write_intrinsics_yaml, write_release_depth, write_release_scene_points,
+    FrameLog, LabelQuality, ReleasePaths, write_intrinsics_yaml, write_release_depth,
+    write_release_scene_points,
 };
 use crate::domain::reproject::{
     EdgeThreshold, FrameJob, ReprojectParams, Reprojection, Reprojector,
 };
 use crate::domain::scale::MetricPoses;
 use crate::domain::scared::{FrameData, read_keyframe_depth, write_frame_data};
-use crate::domain::types::{DepthMap, FrameIndex, SequenceId};
+use crate::domain::types::{DepthMap, FrameIndex, SequenceId, XyzImage};
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec, UsedRef};
 
@@ -70,6 +72,17 @@ pub struct ReprojectStageParams {
     pub intrinsics: IntrinsicsSource,
     /// Overlay PNGs for this many frames (first, evenly spaced, last).
     pub overlays: u32,
+    /// The per-frame photometric label score (`domain::label_quality`).
+    pub score: ScoreParams,
+    /// Frames whose corrected label scores below this are excluded (reason
+    /// `label_quality`); `None` keeps every registered frame. The score
+    /// falls with the distance from the keyframe even for true poses, so a
+    /// fixed threshold is a blunt tool: off by default.
+    pub min_label_score: Option<f64>,
+    /// Refuse the sequence when its corrected labels score worse than its
+    /// kinematic ones (median over the registered frames): the correction
+    /// would make the labels worse, and the tool never publishes that.
+    pub refuse_worse_than_kinematic: bool,
 }
 
 impl Default for ReprojectStageParams {
@@ -82,6 +95,9 @@ impl Default for ReprojectStageParams {
             max_depth_mm: r.max_depth_mm,
             intrinsics: IntrinsicsSource::default(),
             overlays: 3,
+            score: ScoreParams::default(),
+            min_label_score: None,
+            refuse_worse_than_kinematic: true,
         }
     }
 }
@@ -140,8 +156,9 @@ impl StageKind for ReprojectStage {
 
     fn version(&self) -> u32 {
         // 2: depth EXR channel `Y` (was `Z`), Deflate scene-point TIFFs,
-        // exact per-file provenance.
-        2
+        // exact per-file provenance. 3: per-frame label scores in
+        // frame_log.json, refusal of labels worse than the kinematic ones.
+        3
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
@@ -184,6 +201,7 @@ impl StageKind for ReprojectStage {
                 let frame_data_inputs = Located::source_inputs(root, &frame_data);
                 let mut inputs = vec![
                     rel(root, &l.files.left_depth),
+                    rel(root, &l.files.left_image),
                     rel(root, &l.files.calibration),
                 ];
                 inputs.extend(frame_data_inputs.iter().cloned());
@@ -191,6 +209,7 @@ impl StageKind for ReprojectStage {
                     seq: *seq,
                     deps: deps.clone(),
                     depth: rel(root, &l.files.left_depth),
+                    keyframe_image: rel(root, &l.files.left_image),
                     calibration: rel(root, &l.files.calibration),
                     frame_data: RelSource::new(root, &frame_data),
                     frame_data_inputs,
@@ -224,6 +243,8 @@ struct ReprojectAction {
     seq: SequenceId,
     deps: Deps,
     depth: String,
+    /// The keyframe image, warped through the labels for their score.
+    keyframe_image: String,
     calibration: String,
     frame_data: RelSource,
     frame_data_inputs: Vec<String>,
@@ -267,6 +288,31 @@ impl Action for ReprojectAction {
             IntrinsicsSource::Colmap => poses.intrinsics,
         };
 
+        // Label quality first: it may exclude frames, or refuse the sequence
+        // before anything that looks like a release is written.
+        let quality = self.score_labels(ctx, &list, &kf_xyz, &poses, &kinematic, &intrinsics)?;
+        if let Some(reason) = self.worse_than_kinematic(&quality) {
+            let mut log = FrameLog::new();
+            for (f, q) in &quality {
+                log.set_quality(*f, *q);
+            }
+            let path = ctx.out_dir().join(label_quality_path(seq));
+            std::fs::create_dir_all(path.parent().context("dir")?)?;
+            log.write(&path)?;
+            ctx.refuse(reason);
+            return Ok(());
+        }
+        let mut poses = poses;
+        let mut low_score = Vec::new();
+        if let Some(min) = self.params.min_label_score {
+            for (f, q) in &quality {
+                if q.corrected.is_none_or(|s| s < min) {
+                    poses.frames.remove(f);
+                    low_score.push(*f);
+                }
+            }
+        }
+
         let out = ctx.out_dir().to_path_buf();
         let corrected = ReleasePaths::new(&out.join(seq.rel_dir()));
         corrected.create_dirs()?;
@@ -301,6 +347,13 @@ impl Action for ReprojectAction {
                 log.register(*f)
                     .map_err(|c| anyhow::anyhow!("frame {} logged twice", c.0))?;
             }
+        }
+        for f in &low_score {
+            log.exclude(*f, "label_quality")
+                .map_err(|c| anyhow::anyhow!("frame {} logged twice", c.0))?;
+        }
+        for (f, q) in &quality {
+            log.set_quality(*f, *q);
         }
         for ex in &registration.excluded {
             let reason = serde_json::to_value(&ex.reason)?;
@@ -337,6 +390,81 @@ impl Action for ReprojectAction {
 }
 
 impl ReprojectAction {
+    /// The photometric score of every registered frame's corrected and
+    /// original label (the keyframe image warped through the label's depth
+    /// and pose into the frame, compared by local ZNCC).
+    fn score_labels(
+        &self,
+        ctx: &TaskContext,
+        list: &FrameList,
+        kf_xyz: &XyzImage,
+        poses: &MetricPoses,
+        kinematic: &BTreeMap<FrameIndex, FrameData>,
+        k: &PinholeIntrinsics,
+    ) -> anyhow::Result<BTreeMap<FrameIndex, LabelQuality>> {
+        let kf_image = read_rgb_png(&ctx.input_path(&self.keyframe_image)?)?;
+        let Some(scorer) = LabelScorer::new(&kf_image, kf_xyz, &self.params.score) else {
+            return Ok(BTreeMap::new());
+        };
+        let frames: Vec<(FrameIndex, std::path::PathBuf)> = poses
+            .frames
+            .keys()
+            .filter(|f| list.frames.contains(f))
+            .map(|f| {
+                Ok((
+                    *f,
+                    ctx.upstream_file(&self.deps.frames, &left_frame(&self.seq, *f))?,
+                ))
+            })
+            .collect::<anyhow::Result<_>>()?;
+        use rayon::prelude::*;
+        let scored: Vec<(FrameIndex, LabelQuality)> = frames
+            .par_iter()
+            .map(|(f, path)| {
+                let img = read_rgb_png(path)?;
+                let score = |pose: Option<&Rigid3>| {
+                    pose.and_then(|p| scorer.score(&img, p, k))
+                        .map(|s| (s.zncc * 1e4).round() / 1e4)
+                };
+                let q = LabelQuality {
+                    corrected: score(poses.frames.get(f).map(|p| &p.frame_from_kf)),
+                    original: score(kinematic.get(f).map(|d| &d.frame_from_kf)),
+                };
+                Ok((*f, q))
+            })
+            .collect::<anyhow::Result<_>>()?;
+        Ok(scored.into_iter().collect())
+    }
+
+    /// The refusal when the corrected labels score worse than the kinematic
+    /// ones, with the figures.
+    fn worse_than_kinematic(&self, q: &BTreeMap<FrameIndex, LabelQuality>) -> Option<String> {
+        if !self.params.refuse_worse_than_kinematic {
+            return None;
+        }
+        let pairs: Vec<(f64, f64)> = q
+            .values()
+            .filter_map(|q| Some((q.corrected?, q.original?)))
+            .collect();
+        if pairs.is_empty() {
+            return None;
+        }
+        let median = |mut v: Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        let c = median(pairs.iter().map(|p| p.0).collect());
+        let o = median(pairs.iter().map(|p| p.1).collect());
+        let worse = pairs.iter().filter(|p| p.0 < p.1).count();
+        (c < o).then(|| {
+            format!(
+                "corrected labels are photometrically worse than the kinematic ones: median label score {c:.4} vs {o:.4} (local ZNCC, 1 = perfect), worse on {worse} of {} frames; see {}",
+                pairs.len(),
+                label_quality_path(&self.seq)
+            )
+        })
+    }
+
     fn write_overlays(
         &self,
         ctx: &TaskContext,
@@ -434,18 +562,30 @@ impl ReprojectAction {
         let mut intrinsics = pinhole.clone();
         intrinsics.push(calibration.clone()); // D1
         notes.push((path_str(release(seq).intrinsics()), intrinsics));
-        notes.push((
-            frame_log_path(seq),
-            vec![
-                frames_list.clone(),
-                UsedRef::Upstream(self.deps.colmap.clone(), registration_json(seq)),
-                poses_ref.clone(),
-            ],
-        ));
+        // The frame log also holds the label scores: the keyframe image
+        // warped through both labels into every registered frame.
+        let mut log_uses = vec![
+            frames_list.clone(),
+            UsedRef::Upstream(self.deps.colmap.clone(), registration_json(seq)),
+            poses_ref.clone(),
+            keyframe_depth.clone(),
+            UsedRef::Input(self.keyframe_image.clone()),
+        ];
+        log_uses.extend(pinhole.iter().cloned());
+        for &f in poses.frames.keys() {
+            log_uses.push(frame_image(f));
+            log_uses.push(kinematic_pose(f));
+        }
+        notes.push((frame_log_path(seq), log_uses));
         for (out, used) in notes {
             ctx.note_uses(&out, used);
         }
     }
+}
+
+/// Where a refused sequence's label scores are published (the evidence).
+pub fn label_quality_path(seq: &SequenceId) -> String {
+    stage_dir(seq, "label_quality.json")
 }
 
 pub fn overlay_path(seq: &SequenceId, f: FrameIndex) -> String {
