@@ -399,6 +399,8 @@ const STREAM_TRAJECTORY: u64 = 2;
 const STREAM_DRIFT: u64 = 3;
 const STREAM_HOLES: u64 = 4;
 const STREAM_NOISE: u64 = 5;
+/// A hard case's own randomness (see [`cases`]).
+const STREAM_CASE: u64 = 6;
 /// The keyframe's slot in the noise stream (frames use their index).
 const KEYFRAME_SLOT: u64 = u64::MAX;
 
@@ -445,6 +447,60 @@ impl Rig {
         );
         [l, r]
     }
+
+    /// Both eyes exposed over the left-camera poses `poses` (a moving
+    /// camera during one exposure), the light moving with the tip: the mean
+    /// of the sub-frame radiances, then the sensor's noise once. Depth and
+    /// incidence are those of the middle pose, the frame's own.
+    fn render_exposure(
+        &self,
+        scene: &Scene,
+        poses: &[Rigid3],
+        noise_key: u64,
+        noise_sigma: f64,
+    ) -> [View; 2] {
+        let eye = |e: usize, cam_from_world: &Rigid3| {
+            let right_from_world = self.calibration.right_from_left * *cam_from_world;
+            let light = 0.5 * (camera_centre(cam_from_world) + camera_centre(&right_from_world));
+            let shading = Shading {
+                light,
+                noise_key: derive(noise_key, &[e as u64]),
+                noise_sigma,
+            };
+            let (camera, pose) = match e {
+                0 => (&self.left, *cam_from_world),
+                _ => (&self.right, right_from_world),
+            };
+            (
+                render::render_radiance(scene, camera, &pose, &shading),
+                shading,
+            )
+        };
+        let mid = poses.len() / 2;
+        let view = |e: usize| {
+            let (mut centre, shading) = eye(e, &poses[mid]);
+            let mut sum = centre.rgb.clone();
+            for (_, p) in poses.iter().enumerate().filter(|(j, _)| *j != mid) {
+                for (acc, c) in sum.iter_mut().zip(&eye(e, p).0.rgb) {
+                    (0..3).for_each(|k| acc[k] += c[k]);
+                }
+            }
+            let n = poses.len() as f64;
+            centre.rgb = sum.iter().map(|c| c.map(|x| x / n)).collect();
+            View {
+                rgb: render::expose(
+                    &centre.rgb,
+                    centre.depth.width,
+                    centre.depth.height,
+                    &shading,
+                ),
+                depth: centre.depth,
+                cos_incidence: centre.cos_incidence,
+            }
+        };
+        let (l, r) = rayon::join(|| view(0), || view(1));
+        [l, r]
+    }
 }
 
 fn stacked(left: &RgbImage, right: &RgbImage) -> RgbImage {
@@ -465,6 +521,55 @@ struct FrameResult {
     drift: FrameDrift,
 }
 
+/// What a sequence is rendered from: its rig, tissue and camera path, with
+/// its hard case applied.
+struct SequenceSetup {
+    rig: Rig,
+    case: Option<HardCase>,
+    /// The camera motion after the case (`cfg.motion` without one).
+    motion: MotionConfig,
+    scene: Scene,
+    traj: trajectory::Trajectory,
+}
+
+/// The RNG stream of `purpose` for `seq`.
+fn stream(cfg: &SynthConfig, seq: SequenceId, purpose: u64) -> SplitMix64 {
+    SplitMix64::new(derive(
+        cfg.seed,
+        &[seq.dataset as u64, seq.keyframe as u64, purpose],
+    ))
+}
+
+/// The sensor-noise key of image `slot` (a frame index or [`KEYFRAME_SLOT`]) of `seq`.
+fn noise_key(cfg: &SynthConfig, seq: SequenceId, slot: u64) -> u64 {
+    derive(
+        cfg.seed,
+        &[seq.dataset as u64, seq.keyframe as u64, STREAM_NOISE, slot],
+    )
+}
+
+fn sequence_setup(cfg: &SynthConfig, seq: SequenceId) -> anyhow::Result<SequenceSetup> {
+    let rig = Rig::new(cfg.calibration(seq.dataset)?);
+    let case = cfg.case_of(seq);
+    let motion = case.map_or_else(|| cfg.motion.clone(), |c| c.motion(&cfg.motion));
+    let mut scene = Scene::random(&mut stream(cfg, seq, STREAM_SCENE));
+    let mut traj = trajectory::random_trajectory(
+        &mut stream(cfg, seq, STREAM_TRAJECTORY),
+        cfg.frames,
+        &motion,
+    );
+    if let Some(c) = case {
+        c.prepare(&mut scene, &mut traj, &mut stream(cfg, seq, STREAM_CASE));
+    }
+    Ok(SequenceSetup {
+        rig,
+        case,
+        motion,
+        scene,
+        traj,
+    })
+}
+
 fn generate_sequence(
     cfg: &SynthConfig,
     seq: SequenceId,
@@ -472,26 +577,15 @@ fn generate_sequence(
 ) -> anyhow::Result<SequenceSummary> {
     let gt_root = data_root;
     let (seq_dir, gt_dir) = (data_root.join(seq.rel_dir()), truth_dir(data_root, seq));
-    let rig = Rig::new(cfg.calibration(seq.dataset)?);
-    let stream = |purpose: u64| {
-        SplitMix64::new(derive(
-            cfg.seed,
-            &[seq.dataset as u64, seq.keyframe as u64, purpose],
-        ))
-    };
-    let noise_key = |slot: u64| {
-        derive(
-            cfg.seed,
-            &[seq.dataset as u64, seq.keyframe as u64, STREAM_NOISE, slot],
-        )
-    };
-    let case = cfg.case_of(seq);
-    let mut scene = Scene::random(&mut stream(STREAM_SCENE));
-    if let Some(c) = case {
-        scene.appearance = c.appearance();
-    }
-    let traj =
-        trajectory::random_trajectory(&mut stream(STREAM_TRAJECTORY), cfg.frames, &cfg.motion);
+    let SequenceSetup {
+        rig,
+        case,
+        motion,
+        scene,
+        traj,
+    } = sequence_setup(cfg, seq)?;
+    let stream = |purpose: u64| stream(cfg, seq, purpose);
+    let noise_key = |slot: u64| noise_key(cfg, seq, slot);
     let errors = trajectory::kinematic_errors(&mut stream(STREAM_DRIFT), cfg.frames, &cfg.drift);
     let data_dir = seq_dir.join("data");
     let (fd_dir, sp_dir, frames_dir, depth_dir) = (
@@ -535,7 +629,18 @@ fn generate_sequence(
         .map(|i| -> anyhow::Result<FrameResult> {
             let index = FrameIndex(i);
             let truth = traj.frames_cam_from_world[i as usize];
-            let views = rig.render(&scene, &truth, noise_key(i as u64), cfg.noise_sigma);
+            let views = match case {
+                Some(c @ HardCase::Blur) => {
+                    let times = c.exposure_times(i, cfg.frames, &motion, seq.dataset, cfg.scale)?;
+                    // The middle sub-frame is the frame itself, exactly.
+                    let mid = times.len() / 2;
+                    let poses: Vec<Rigid3> = (times.iter().enumerate())
+                        .map(|(j, &t)| if j == mid { truth } else { traj.sweep.at(t) })
+                        .collect();
+                    rig.render_exposure(&scene, &poses, noise_key(i as u64), cfg.noise_sigma)
+                }
+                _ => rig.render(&scene, &truth, noise_key(i as u64), cfg.noise_sigma),
+            };
             write_rgb_png(
                 &frame_png_path(&frames_dir, index),
                 &stacked(&views[0].rgb, &views[1].rgb),

@@ -119,6 +119,8 @@ pub struct Hit {
     pub point: Vector3<f64>,
     /// Unit normal on the side the ray came from.
     pub normal: Vector3<f64>,
+    /// The hit is on the instrument shaft, not on the tissue.
+    pub on_instrument: bool,
 }
 
 const MAX_STEPS: usize = 400;
@@ -131,10 +133,31 @@ const MIN_STEP_MM: f64 = 2e-3;
 /// Below this gap (mm) Newton steps take over from conservative ones.
 const NEWTON_ZONE_MM: f64 = 0.3;
 
-/// First intersection of the ray `origin + t dir` (t > 0) with the surface.
-/// `dir` must point forward into the scene (`dir.z > 0`); the scene is a
+/// First intersection of the ray `origin + t dir` (t > 0) with the scene:
+/// the tissue, or the instrument shaft in front of it when there is one.
+/// `dir` must point forward into the scene (`dir.z > 0`); the tissue is a
 /// height field seen from below.
 pub fn cast(scene: &Scene, origin: &Vector3<f64>, dir: &Vector3<f64>) -> Option<Hit> {
+    let tissue = cast_tissue(scene, origin, dir);
+    let Some(instrument) = &scene.instrument else {
+        return tissue;
+    };
+    match (instrument.intersect(origin, dir), tissue) {
+        (Some(t), tissue) if tissue.is_none_or(|h| t < h.t) => {
+            let point = origin + dir * t;
+            Some(Hit {
+                t,
+                point,
+                normal: instrument.normal_at(&point),
+                on_instrument: true,
+            })
+        }
+        (_, tissue) => tissue,
+    }
+}
+
+/// First intersection of the ray with the tissue surface alone.
+fn cast_tissue(scene: &Scene, origin: &Vector3<f64>, dir: &Vector3<f64>) -> Option<Hit> {
     let s = &scene.surface;
     if dir.z <= 0.0 {
         return None;
@@ -228,6 +251,7 @@ fn finish(scene: &Scene, origin: &Vector3<f64>, dir: &Vector3<f64>, t: f64) -> H
         t,
         point: Vector3::new(p.x, p.y, h.z),
         normal,
+        on_instrument: false,
     }
 }
 
@@ -252,6 +276,15 @@ const SPECULAR: f64 = 90.0;
 const SHININESS: i32 = 120;
 const FALLOFF_REF_MM: f64 = 85.0;
 const FALLOFF_EXP: f64 = 0.5;
+// The `specular` hard case: wet tissue everywhere the broad wetness says,
+// with a highlight strong and broad enough to saturate the sensor in blobs
+// (as glare on real mucosa under an endoscope light does).
+const GLARE_SPECULAR: f64 = 4000.0;
+const GLARE_SHININESS: i32 = 300;
+// The instrument shaft: dark grey plastic/metal with a broad sheen.
+const INSTRUMENT_ALBEDO: [f64; 3] = [58.0, 60.0, 64.0];
+const INSTRUMENT_SPECULAR: f64 = 70.0;
+const INSTRUMENT_SHININESS: i32 = 30;
 
 /// One rendered camera view.
 pub struct View {
@@ -286,6 +319,45 @@ pub fn render(
     cam_from_world: &Rigid3,
     shading: &Shading,
 ) -> View {
+    let r = render_radiance(scene, camera, cam_from_world, shading);
+    View {
+        rgb: expose(&r.rgb, r.depth.width, r.depth.height, shading),
+        depth: r.depth,
+        cos_incidence: r.cos_incidence,
+    }
+}
+
+/// A view before the sensor: colours as 0-255 floats, neither noisy nor
+/// clipped (a sensor integrates light over the exposure, then clips).
+pub struct Radiance {
+    pub rgb: Vec<[f64; 3]>,
+    pub depth: DepthMap,
+    pub cos_incidence: Grid<f32>,
+}
+
+/// The sensor: adds `shading`'s noise to `colours`, rounds and clips to 8 bits.
+pub fn expose(colours: &[[f64; 3]], width: u32, height: u32, shading: &Shading) -> RgbImage {
+    let rgb = colours
+        .par_iter()
+        .enumerate()
+        .map(|(i, c)| {
+            std::array::from_fn(|ch| {
+                let n = shading.noise_sigma * hash_gaussian(shading.noise_key, (i * 3 + ch) as u64);
+                (c[ch] + n).round().clamp(0.0, 255.0) as u8
+            })
+        })
+        .collect();
+    Grid::from_vec(width, height, rgb)
+}
+
+/// Renders `camera` at pose `cam_from_world` up to the sensor (`shading`'s
+/// light only; its noise is [`expose`]'s).
+pub fn render_radiance(
+    scene: &Scene,
+    camera: &CameraModel,
+    cam_from_world: &Rigid3,
+    shading: &Shading,
+) -> Radiance {
     let k = camera.intrinsics;
     let (w, h) = (k.width as usize, k.height as usize);
     let world_from_cam = cam_from_world.inverse();
@@ -347,18 +419,8 @@ pub fn render(
             })
         })
         .collect();
-    let rgb = colours
-        .par_iter()
-        .enumerate()
-        .map(|(i, c)| {
-            std::array::from_fn(|ch| {
-                let n = shading.noise_sigma * hash_gaussian(shading.noise_key, (i * 3 + ch) as u64);
-                (c[ch] + n).round().clamp(0.0, 255.0) as u8
-            })
-        })
-        .collect();
-    View {
-        rgb: Grid::from_vec(k.width, k.height, rgb),
+    Radiance {
+        rgb: colours,
         depth: Grid::from_vec(
             k.width,
             k.height,
@@ -383,6 +445,9 @@ fn shade_hit(
     footprint_scale: f64,
     shading: &Shading,
 ) -> Sample {
+    if hit.on_instrument {
+        return shade_instrument(origin, dir, hit, shading);
+    }
     let n = hit.normal;
     let n_dot_d = n.dot(dir);
     // Ray differentials: where the neighbouring pixels' rays meet the
@@ -419,6 +484,11 @@ fn shade_hit(
             SPECULAR * phong * scene.wetness(Vector2::new(hit.point.x, hit.point.y))
         }
         Gloss::WetPatches | Gloss::Matte => 0.0,
+        Gloss::Glare => {
+            GLARE_SPECULAR
+                * n.dot(&half).max(0.0).powi(GLARE_SHININESS)
+                * scene.broad_wetness(Vector2::new(hit.point.x, hit.point.y))
+        }
     };
     let falloff = (FALLOFF_REF_MM / dist).powf(FALLOFF_EXP);
     let gain = (AMBIENT + DIFFUSE * diffuse) * falloff;
@@ -428,6 +498,31 @@ fn shade_hit(
         rgb,
         depth: hit.t,
         cos_incidence: -n_dot_d / dir.norm(),
+    }
+}
+
+/// The instrument shaft: uniform dark grey, lit like the tissue, with its
+/// own broad sheen.
+fn shade_instrument(
+    origin: &Vector3<f64>,
+    dir: &Vector3<f64>,
+    hit: &Hit,
+    shading: &Shading,
+) -> Sample {
+    let n = hit.normal;
+    let to_light = shading.light - hit.point;
+    let dist = to_light.norm();
+    let l = to_light / dist;
+    let half = (l + (origin - hit.point).normalize()).normalize();
+    let diffuse = n.dot(&l).max(0.0);
+    let spec = INSTRUMENT_SPECULAR * n.dot(&half).max(0.0).powi(INSTRUMENT_SHININESS);
+    let falloff = (FALLOFF_REF_MM / dist).powf(FALLOFF_EXP);
+    let gain = (AMBIENT + DIFFUSE * diffuse) * falloff;
+    Sample {
+        rgb: INSTRUMENT_ALBEDO.map(|a| a * gain + spec * falloff),
+        // The camera-frame ray is (x, y, 1), so the ray parameter is the depth Z.
+        depth: hit.t,
+        cos_incidence: -n.dot(dir) / dir.norm(),
     }
 }
 

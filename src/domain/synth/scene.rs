@@ -19,7 +19,7 @@
 
 use super::rng::{SplitMix64, mix64};
 use image::ImageFormat;
-use nalgebra::{Matrix2, Vector2};
+use nalgebra::{Matrix2, Vector2, Vector3};
 use rayon::prelude::*;
 use std::sync::OnceLock;
 
@@ -605,6 +605,9 @@ pub struct Scene {
     /// How the tissue looks; the default is the textured, wet tissue (the
     /// hard cases of [`super::cases`] change it).
     pub appearance: Appearance,
+    /// An instrument shaft between the camera and the tissue (the
+    /// `occluder` hard case).
+    pub instrument: Option<Instrument>,
 }
 
 /// What a hard case may change in how the tissue reflects light.
@@ -633,6 +636,66 @@ pub enum Gloss {
     WetPatches,
     /// None at all: a perfectly matte surface.
     Matte,
+    /// Glare: broad wet areas ([`Scene::broad_wetness`]) under a strong,
+    /// broad highlight that saturates the sensor.
+    Glare,
+}
+
+/// An instrument shaft in front of the tissue: a capsule (a cylinder with
+/// a rounded tip) from `tip` along `axis` for `length` mm.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Instrument {
+    pub tip: Vector3<f64>,
+    /// Unit, from the tip towards the far end of the shaft.
+    pub axis: Vector3<f64>,
+    pub length: f64,
+    pub radius: f64,
+}
+
+impl Instrument {
+    /// Ray parameter of the first hit of `origin + t dir` (t > 0), if any
+    /// (ray-capsule intersection, after Quilez's "Intersectors" notes).
+    pub fn intersect(&self, origin: &Vector3<f64>, dir: &Vector3<f64>) -> Option<f64> {
+        let len = dir.norm();
+        let rd = dir / len;
+        let ba = self.axis * self.length;
+        let oa = origin - self.tip;
+        let (baba, bard, baoa) = (ba.dot(&ba), ba.dot(&rd), ba.dot(&oa));
+        let (rdoa, oaoa) = (rd.dot(&oa), oa.dot(&oa));
+        let r2 = self.radius * self.radius;
+        let a = baba - bard * bard;
+        let b = baba * rdoa - baoa * bard;
+        let c = baba * oaoa - baoa * baoa - r2 * baba;
+        let h = b * b - a * c;
+        if h < 0.0 {
+            return None;
+        }
+        // The cylinder's side first, then the end spheres.
+        let t = (-b - h.sqrt()) / a;
+        let y = baoa + t * bard;
+        let t = if y > 0.0 && y < baba {
+            t
+        } else {
+            let oc = if y <= 0.0 {
+                oa
+            } else {
+                origin - (self.tip + ba)
+            };
+            let b = rd.dot(&oc);
+            let h = b * b - (oc.dot(&oc) - r2);
+            if h <= 0.0 {
+                return None;
+            }
+            -b - h.sqrt()
+        };
+        (t > 0.0).then_some(t / len)
+    }
+
+    /// Outward unit normal at a point of the surface.
+    pub fn normal_at(&self, p: &Vector3<f64>) -> Vector3<f64> {
+        let along = (p - self.tip).dot(&self.axis).clamp(0.0, self.length);
+        (p - (self.tip + self.axis * along)).normalize()
+    }
 }
 
 /// Size of the wet patches that make specular glints (mm).
@@ -674,6 +737,7 @@ impl Scene {
             mapping,
             wet_key: rng.next_u64(),
             appearance: Appearance::default(),
+            instrument: None,
         }
     }
 
@@ -686,6 +750,15 @@ impl Scene {
         let n = 0.6 * value_noise(self.wet_key, p / WET_CELL_MM)
             + 0.4 * value_noise(mix64(self.wet_key), ROTATE_37 * p / (0.55 * WET_CELL_MM));
         smoothstep(((n - 0.55) / 0.2).clamp(0.0, 1.0))
+    }
+
+    /// Wetness of the `specular` hard case: the same noise with a lower
+    /// threshold, so that most of the tissue is wet and glare forms blobs
+    /// several millimetres across.
+    pub fn broad_wetness(&self, p: Vector2<f64>) -> f64 {
+        let n = 0.6 * value_noise(self.wet_key, p / WET_CELL_MM)
+            + 0.4 * value_noise(mix64(self.wet_key), ROTATE_37 * p / (0.55 * WET_CELL_MM));
+        smoothstep(((n - 0.35) / 0.2).clamp(0.0, 1.0))
     }
 }
 

@@ -67,6 +67,58 @@ pub struct Trajectory {
     pub keyframe_cam_from_world: Rigid3,
     /// Indexed by frame number.
     pub frames_cam_from_world: Vec<Rigid3>,
+    /// The continuous motion the frames sample (frame i is at
+    /// `s = i / (frames - 1)`), for poses between frames (motion blur).
+    pub sweep: Sweep,
+}
+
+/// The camera path as a function of sequence time `s` (0 at the first
+/// frame, 1 at the last; it extends smoothly beyond).
+#[derive(Clone, Debug)]
+pub struct Sweep {
+    middle: Vector3<f64>,
+    along: Vector3<f64>,
+    across: Vector3<f64>,
+    bend: f64,
+    base: UnitQuaternion<f64>,
+    turn_axis: Vector3<f64>,
+    motion: MotionConfig,
+    /// World-frame displacement of every camera centre (a hard case's
+    /// stand-off), `None` for the path as drawn.
+    shift: Option<Vector3<f64>>,
+}
+
+impl Sweep {
+    /// True `cam_from_world` at sequence time `s`.
+    pub fn at(&self, s: f64) -> Rigid3 {
+        let centre = self.middle
+            + self.along * (self.motion.travel_mm * (s - 0.5))
+            + self.across * (self.bend * (std::f64::consts::PI * s).sin());
+        let p = pose(
+            self.base * rotation(self.turn_axis, self.motion.rotation_deg * (s - 0.5)),
+            centre,
+        );
+        match self.shift {
+            None => p,
+            Some(d) => shifted(&p, &d),
+        }
+    }
+}
+
+/// `cam_from_world` of the same camera with its centre moved by `d` (world).
+fn shifted(cam_from_world: &Rigid3, d: &Vector3<f64>) -> Rigid3 {
+    *cam_from_world * Rigid3::from_rotation_translation(UnitQuaternion::identity(), -d)
+}
+
+impl Trajectory {
+    /// Moves every camera (keyframe, frames, sweep) by `d` in the world frame.
+    pub fn shift(&mut self, d: Vector3<f64>) {
+        self.keyframe_cam_from_world = shifted(&self.keyframe_cam_from_world, &d);
+        for f in &mut self.frames_cam_from_world {
+            *f = shifted(f, &d);
+        }
+        self.sweep.shift = Some(self.sweep.shift.unwrap_or_default() + d);
+    }
 }
 
 fn rotation(axis: Vector3<f64>, deg: f64) -> UnitQuaternion<f64> {
@@ -97,15 +149,17 @@ pub fn random_trajectory(rng: &mut SplitMix64, frames: u32, motion: &MotionConfi
     let base =
         rotation(tilt_axis, rng.range(1.0, 6.0)) * rotation(Vector3::z(), rng.range(-180.0, 180.0));
     let turn_axis = rng.unit_vector();
-    let at = |s: f64| {
-        let centre = middle
-            + along * (motion.travel_mm * (s - 0.5))
-            + across * (bend * (std::f64::consts::PI * s).sin());
-        pose(
-            base * rotation(turn_axis, motion.rotation_deg * (s - 0.5)),
-            centre,
-        )
+    let sweep = Sweep {
+        middle,
+        along,
+        across,
+        bend,
+        base,
+        turn_axis,
+        motion: motion.clone(),
+        shift: None,
     };
+    let at = |s: f64| sweep.at(s);
     let frames_cam_from_world = (0..frames)
         .map(|i| at(i as f64 / (frames - 1) as f64))
         .collect();
@@ -114,9 +168,11 @@ pub fn random_trajectory(rng: &mut SplitMix64, frames: u32, motion: &MotionConfi
         rotation(rng.unit_vector(), rng.range(0.2, 0.5)),
         rng.unit_vector() * rng.range(0.4, 1.0),
     );
+    let keyframe_cam_from_world = offset * at(0.0);
     Trajectory {
-        keyframe_cam_from_world: offset * at(0.0),
+        keyframe_cam_from_world,
         frames_cam_from_world,
+        sweep,
     }
 }
 
