@@ -181,7 +181,8 @@ pub struct SynthArgs {
     #[arg(long)]
     pub unpacked: bool,
     /// Make one sequence a hard case, as SEQUENCE=CASE (repeatable), e.g.
-    /// `--case dataset_6/keyframe_1=textureless`. Cases: textureless.
+    /// `--case dataset_6/keyframe_1=textureless`. Cases: textureless,
+    /// short_sweep, low_texture, specular, blur, occluder (docs/GUIDE.md).
     #[arg(long = "case", value_name = "SEQUENCE=CASE")]
     pub cases: Vec<String>,
 }

@@ -526,10 +526,7 @@ mod tests {
     }
 
     fn saturated(img: &RgbImage) -> Vec<bool> {
-        img.data
-            .iter()
-            .map(|p| p.contains(&255))
-            .collect()
+        img.data.iter().map(|p| p.contains(&255)).collect()
     }
 
     fn fraction(mask: &[bool]) -> f64 {

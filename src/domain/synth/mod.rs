@@ -13,6 +13,11 @@
 //! propagated with those poses by a point splat ([`splat`]): the misaligned
 //! "original" depth that SCARED-C corrects.
 //!
+//! A sequence can be given a hard case ([`cases`]: textureless, short sweep,
+//! low texture, specular glare, motion blur, an occluding instrument) that
+//! makes it fail the way real endoscopic structure-from-motion fails; its
+//! files and ground truth keep the layout below.
+//!
 //! # Dataset layout (as SCARED)
 //! ```text
 //! <dataset_root>/dataset_N/keyframe_M/
