@@ -8,7 +8,7 @@
 mod common;
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
 use scaredc::domain::geometry::Rigid3;
@@ -70,13 +70,20 @@ fn every_hard_case_is_accurate_or_refused_and_never_worse_than_kinematic() {
     .map(|s| s.to_string())
     .collect();
     for (k, case) in CASES {
-        args.extend(["--case".to_string(), format!("dataset_1/keyframe_{k}={case}")]);
+        args.extend([
+            "--case".to_string(),
+            format!("dataset_1/keyframe_{k}={case}"),
+        ]);
     }
     let out = Command::new(env!("CARGO_BIN_EXE_scaredc"))
         .args(&args)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let dataset = gen_dir.join("dataset");
     let release = tmp.path().join("release");
     let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
@@ -121,15 +128,19 @@ fn every_hard_case_is_accurate_or_refused_and_never_worse_than_kinematic() {
         .map(|i| i["sequence"].as_str().unwrap().to_string())
         .collect();
 
-    println!("| case | attempts | winner | centres (mm) | kinematic (mm) | spread | label score corrected / original | ladder s |");
+    println!(
+        "| case | attempts | winner | centres (mm) | kinematic (mm) | spread | label score corrected / original | ladder s |"
+    );
     println!("|---|---|---|---|---|---|---|---|");
     let mut refused = Vec::new();
+    let mut problems: Vec<String> = Vec::new();
     for (k, case) in CASES {
         let seq = SequenceId::new(1, k);
         let dir = release.join(seq.rel_dir());
         let reg = json(&dir.join("colmap/registration.json"));
         let attempts = reg["attempts"].as_array().unwrap();
-        let timings = json(&release.join(format!("logs/colmap/{}/ladder_timings.json", seq.rel_dir())));
+        let timings =
+            json(&release.join(format!("logs/colmap/{}/ladder_timings.json", seq.rel_dir())));
         let ladder_s: f64 = timings
             .as_array()
             .unwrap()
@@ -145,7 +156,10 @@ fn every_hard_case_is_accurate_or_refused_and_never_worse_than_kinematic() {
             } else {
                 reproject_reason
             };
-            println!("| {case} | {} | refused | - | - | - | - | {ladder_s:.1} |", attempts.len());
+            println!(
+                "| {case} | {} | refused | - | - | - | - | {ladder_s:.1} |",
+                attempts.len()
+            );
             println!("    refused: {why}");
             assert!(why.starts_with("refused: "), "{why}");
             assert!(
@@ -181,18 +195,23 @@ fn every_hard_case_is_accurate_or_refused_and_never_worse_than_kinematic() {
             e.centre_rmse_mm,
             kin.centre_rmse_mm,
         );
-        assert!(
-            e.centre_rmse_mm < 0.5,
-            "{case}: published with centres {:.3} mm from the truth",
-            e.centre_rmse_mm
-        );
-        assert!(
-            e.centre_rmse_mm < kin.centre_rmse_mm,
-            "{case}: corrected poses {:.3} mm worse than kinematic {:.3} mm",
-            e.centre_rmse_mm,
-            kin.centre_rmse_mm
-        );
-        assert!(sc >= so, "{case}: corrected labels score {sc} < original {so}");
+        if e.centre_rmse_mm >= 0.5 {
+            problems.push(format!(
+                "{case}: published with centres {:.3} mm from the truth",
+                e.centre_rmse_mm
+            ));
+        }
+        if e.centre_rmse_mm >= kin.centre_rmse_mm {
+            problems.push(format!(
+                "{case}: corrected poses {:.3} mm worse than kinematic {:.3} mm",
+                e.centre_rmse_mm, kin.centre_rmse_mm
+            ));
+        }
+        if sc < so {
+            problems.push(format!(
+                "{case}: corrected labels score {sc} < original {so}"
+            ));
+        }
         let acc_of = |v: &str| {
             release_summary["sequences"]
                 .as_array()
@@ -202,13 +221,17 @@ fn every_hard_case_is_accurate_or_refused_and_never_worse_than_kinematic() {
                 .and_then(|s| s["depth_vs_true"][v]["abs_rel"].as_f64())
                 .unwrap_or_else(|| panic!("{case}: no {v} depth accuracy"))
         };
-        assert!(
-            acc_of("corrected") < acc_of("original"),
-            "{case}: corrected depth AbsRel {} not below original {}",
-            acc_of("corrected"),
-            acc_of("original")
-        );
+        if acc_of("corrected") >= acc_of("original") {
+            problems.push(format!(
+                "{case}: corrected depth AbsRel {} not below original {}",
+                acc_of("corrected"),
+                acc_of("original")
+            ));
+        }
     }
-    assert!(refused.contains(&"textureless"), "the textureless sequence must be refused");
-    let _: Vec<PathBuf> = Vec::new();
+    assert!(problems.is_empty(), "{}", problems.join("\n"));
+    assert!(
+        refused.contains(&"textureless"),
+        "the textureless sequence must be refused"
+    );
 }

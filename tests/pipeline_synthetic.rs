@@ -102,8 +102,9 @@ fn poses_match_ground_truth_within_half_a_millimetre() {
             acc.registration_rate, 1.0,
             "{seq}: every synthetic frame registers"
         );
+        // README quotes 0.04-0.06 mm: twice that catches a 2x regression.
         assert!(
-            e.centre_rmse_mm < 0.5,
+            e.centre_rmse_mm < 0.12,
             "{seq}: centre RMSE {} mm",
             e.centre_rmse_mm
         );
@@ -165,8 +166,9 @@ fn scale_is_within_one_percent() {
             est.scale,
             100.0 * error
         );
+        // README quotes "within 0.25 %": twice that catches a 2x regression.
         assert!(
-            error.abs() < 0.01,
+            error.abs() < 0.005,
             "{seq}: scale off by {:.2} %",
             100.0 * error
         );
@@ -202,7 +204,8 @@ fn corrected_depth_matches_true_depth_and_original_is_worse() {
             "{seq}: corrected AbsRel {:.4} delta1 {:.4} MAE {:.3} mm | original AbsRel {:.4} delta1 {:.4} MAE {:.3} mm",
             c.abs_rel, c.delta_1_25, c.mae_mm, o.abs_rel, o.delta_1_25, o.mae_mm
         );
-        assert!(c.abs_rel <= 0.01, "{seq}: corrected AbsRel {}", c.abs_rel);
+        // README quotes AbsRel 0.0005 corrected, 0.006-0.007 original.
+        assert!(c.abs_rel <= 0.001, "{seq}: corrected AbsRel {}", c.abs_rel);
         assert!(
             c.delta_1_25 >= 0.995,
             "{seq}: corrected delta1 {}",
@@ -257,4 +260,29 @@ fn stereo_check_ranks_corrected_above_original_and_close_to_true() {
     assert!(num(&c, "abs_rel") < num(&o, "abs_rel"));
     // Corrected labels are as good as the truth to within 10 % of the EPE.
     assert!((num(&c, "epe") - num(&t, "epe")).abs() < 0.1 * num(&t, "epe"));
+}
+
+#[test]
+fn original_labels_score_worse_than_corrected_without_ground_truth() {
+    let f = fixture();
+    for seq in sequences() {
+        let text = f
+            .project
+            .read(&format!("out/{}/frame_log.json", seq.rel_dir()));
+        let log: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let q = log["label_quality"].as_array().expect("label scores");
+        let median = |key: &str| {
+            let mut v: Vec<f64> = q.iter().filter_map(|f| f[key].as_f64()).collect();
+            assert_eq!(v.len(), 20, "{seq}: every frame scored ({key})");
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        let (c, o) = (median("corrected"), median("original"));
+        println!("{seq}: median label score corrected {c:.4}, original {o:.4}");
+        assert!(
+            c > o + 0.1,
+            "{seq}: corrected {c} not clearly above original {o}"
+        );
+        assert!(c > 0.9, "{seq}: corrected labels score only {c}");
+    }
 }

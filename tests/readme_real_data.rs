@@ -174,10 +174,20 @@ fn readme_real_data_command_builds_a_complete_release_without_truth() {
         ex.contains("first_octave: auto -> -1 (image 320x256)"),
         "{ex}"
     );
+    // Which attempt of the ladder won, and why.
+    assert!(
+        ex.contains("result    attempt 0 (as configured): registered 16 of 16, scale-ratio spread"),
+        "{ex}"
+    );
+    assert!(ex.contains(": passed <- published"), "{ex}");
     let ex = r.tool(&["explain", "eval/dataset_1/keyframe_1"]);
     let ex = String::from_utf8_lossy(&ex.stdout);
     assert!(
         ex.contains("sgm.max_disp: auto -> 64 (image 320x256)"),
+        "{ex}"
+    );
+    assert!(
+        ex.contains("sgm.scale: auto -> 1.0 (image 320x256)"),
         "{ex}"
     );
 
@@ -245,6 +255,21 @@ fn a_textureless_sequence_among_good_ones_is_refused_alone_and_listed() {
     assert!(reg["attempts"].as_array().unwrap().len() >= 2, "{reg:#}");
     assert!(!r.out.join("dataset_1/keyframe_3/colmap/sparse/0").exists());
     assert!(!r.out.join("dataset_1/keyframe_3/depth").exists());
+
+    let ex = r.tool(&["explain", bad]);
+    let ex = String::from_utf8_lossy(&ex.stdout);
+    assert!(
+        ex.contains("result    refused: no registration passed"),
+        "{ex}"
+    );
+    assert!(
+        ex.contains("result    attempt 0 (as configured): failed: "),
+        "{ex}"
+    );
+    assert!(
+        ex.contains("result    no attempt published: the sequence is refused"),
+        "{ex}"
+    );
 
     // A rerun recomputes nothing (the refusal is cached) and still says 1.
     let again = r.scaredc(&r.args());

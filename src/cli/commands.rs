@@ -11,6 +11,7 @@ use serde_json::json;
 use super::args::{DagFormat, ExecutorArg, Global, ProvFormat, RunArgs};
 use super::output::{emit, json_line};
 use super::{load_config, open_session};
+use crate::domain::types::SequenceId;
 use crate::engine::cache::Cache;
 use crate::engine::config::ExecutorKind;
 use crate::engine::executor::LocalExecutor;
@@ -225,10 +226,33 @@ pub fn explain(g: &Global, task: &str, as_json: bool) -> anyhow::Result<ExitCode
         .with_context(|| format!("task {id} cannot be keyed yet"))?;
     let key = session.key_for(spec, &upstream, &incomplete)?;
     let kh = key.hash();
-    let verdict = match session.check(spec, &key, kh)? {
-        crate::engine::session::Verdict::Hit { .. } => vec!["cached".to_string()],
-        crate::engine::session::Verdict::Run(r) => r,
+    let (verdict, result) = match session.check(spec, &key, kh)? {
+        crate::engine::session::Verdict::Hit { record, .. } => {
+            (vec!["cached".to_string()], Some(record))
+        }
+        crate::engine::session::Verdict::Run(r) => (r, None),
     };
+    // What the result says about itself: a refusal, and for a registration
+    // the ladder's attempts and which won.
+    let mut outcome: Vec<String> = Vec::new();
+    if let Some(rec) = &result {
+        if let Some(r) = &rec.refused {
+            outcome.push(format!("refused: {r}"));
+        }
+        let kind = session.config.stage(&spec.stage).map(|s| s.kind.as_str());
+        if let (Some("colmap"), Some(seq)) =
+            (kind, spec.group.as_deref().and_then(SequenceId::parse))
+        {
+            let path = session
+                .out
+                .path_of(&crate::stages::colmap::registration_json(&seq));
+            if let Ok(reg) =
+                crate::stages::sequence::read_json::<crate::stages::colmap::Registration>(&path)
+            {
+                outcome.extend(crate::stages::colmap::describe_attempts(&reg));
+            }
+        }
+    }
     let overrides = session
         .config
         .override_patterns(&spec.stage, spec.group.as_deref());
@@ -290,6 +314,9 @@ pub fn explain(g: &Global, task: &str, as_json: bool) -> anyhow::Result<ExitCode
             r.threads, r.mem_mb, r.time_min, r.gpus
         )?;
         writeln!(out, "state     {}", verdict.join("; "))?;
+        for line in &outcome {
+            writeln!(out, "result    {line}")?;
+        }
         Ok(())
     })
 }

@@ -397,14 +397,63 @@ impl ColmapAction {
     }
 }
 
+/// One line per attempt of the ladder, for `explain`: its name, what
+/// happened, the gate's figures, and which attempt won.
+pub fn describe_attempts(reg: &Registration) -> Vec<String> {
+    let mut lines: Vec<String> = reg
+        .attempts
+        .iter()
+        .enumerate()
+        .map(|(k, a)| {
+            let what = match &a.outcome {
+                AttemptOutcome::Failed { reason } => format!("failed: {}", failure_line(reason)),
+                AttemptOutcome::Judged { figures, verdict } => {
+                    let spread = figures
+                        .scale_spread
+                        .map_or("-".to_string(), |s| format!("{s:.4}"));
+                    let judged = if verdict.quality && verdict.coverage {
+                        "passed".to_string()
+                    } else {
+                        format!("not passed: {}", verdict.reasons.join(", "))
+                    };
+                    format!(
+                        "registered {} of {}, scale-ratio spread {spread}, {} points, mean reprojection {:.3} px: {judged}",
+                        figures.registered,
+                        figures.frames,
+                        figures.scale_points,
+                        figures.mean_reprojection_px
+                    )
+                }
+            };
+            let won = if reg.winner == Some(k) { " <- published" } else { "" };
+            format!("attempt {k} ({}): {what}{won}", a.name)
+        })
+        .collect();
+    if reg.winner.is_none() {
+        lines.push("no attempt published: the sequence is refused".to_string());
+    }
+    lines
+}
+
+/// A failed attempt in one line: the error's first line, and for a
+/// command the last line of its log tail (COLMAP's own complaint, such as
+/// "No images with matches found in the database").
+fn failure_line(reason: &str) -> String {
+    let mut lines = reason.lines().map(str::trim).filter(|l| !l.is_empty());
+    let first = lines.next().unwrap_or("").trim_end_matches(':');
+    match lines.filter(|l| !l.starts_with("(task ")).last() {
+        Some(last) => format!("{first}: {last}"),
+        None => first.to_string(),
+    }
+}
+
 /// Why no attempt was published, with every attempt's figures.
 fn refusal_reason(attempts: &[AttemptRecord]) -> String {
     let each: Vec<String> = attempts
         .iter()
         .map(|a| match &a.outcome {
             AttemptOutcome::Failed { reason } => {
-                let first = reason.lines().next().unwrap_or("");
-                format!("{}: failed ({first})", a.name)
+                format!("{}: failed ({})", a.name, failure_line(reason))
             }
             AttemptOutcome::Judged { verdict, .. } => {
                 format!("{}: {}", a.name, verdict.reasons.join(", "))

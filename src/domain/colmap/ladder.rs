@@ -23,11 +23,17 @@
 //! sparse points. With the right model the ratios metric / unscaled depth
 //! agree (SCARED-C eq. 1); a distorted model spreads them. [`GateParams`]:
 //! - **quality (hard)**: relative spread (p95 - p5) / median of the ratios
-//!   at most `max_spread` (healthy synthetic sequences 0.006-0.013, the
-//!   distorted short sweep 0.498: the default 0.1 sits between with a 7x
-//!   margin on the healthy side), at least `min_points` usable points, and
-//!   a mean reprojection error of the model's points at most
-//!   `max_mean_reprojection_px`;
+//!   at most `max_spread`, at least `min_points` usable points, and a mean
+//!   reprojection error of the model's points at most
+//!   `max_mean_reprojection_px`. Measured on synthetic sequences at 320x256
+//!   with real COLMAP (`tests/hard_cases.rs`, `tests/pipeline_synthetic.rs`):
+//!   healthy 0.006-0.013 (980-1180 points, centres 0.04-0.06 mm), short
+//!   sweeps 0.015-0.021 (0.03-0.05 mm), specular 0.010-0.011 (0.11-0.12 mm),
+//!   low texture 0.028 (0.40-0.84 mm, 213 points), motion blur 0.046-0.105
+//!   (0.69-2.19 mm, 54 points), a distorted short-sweep model 0.498
+//!   (4.05 mm). The defaults 0.025 and 100 points keep every model measured
+//!   within 0.4 mm and none measured beyond; the margin on the healthy side
+//!   is 2x, so check `registration.json` on real data;
 //! - **coverage (soft)**: at least `min_registered_fraction` of the frames.
 //!
 //! The first attempt passing both wins. If none does, the attempt that
@@ -171,8 +177,8 @@ pub struct GateParams {
 impl Default for GateParams {
     fn default() -> Self {
         GateParams {
-            max_spread: 0.1,
-            min_points: 20,
+            max_spread: 0.025,
+            min_points: 100,
             max_mean_reprojection_px: 2.0,
             min_registered_fraction: 0.8,
         }
@@ -333,14 +339,16 @@ mod tests {
     #[test]
     fn the_distorted_short_sweep_is_refused_and_healthy_ones_pass() {
         let g = GateParams::default();
-        // Figures of the issue: healthy 0.006-0.013, distorted 0.498.
-        for healthy in [0.006, 0.013] {
+        // Figures of the issue: healthy 0.006-0.013, distorted 0.498; motion
+        // blur 0.046 (0.69 mm off) is not let through either.
+        assert!(!g.judge(&figures(30, 0.046)).quality);
+        for healthy in [0.006, 0.013, 0.021] {
             assert!(g.judge(&figures(30, healthy)).quality);
         }
         let v = g.judge(&figures(30, 0.498));
         assert!(!v.quality);
         assert!(
-            v.reasons[0].contains("spread 0.4980 > 0.1"),
+            v.reasons[0].contains("spread 0.4980 > 0.025"),
             "{:?}",
             v.reasons
         );
