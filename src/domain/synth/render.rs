@@ -277,8 +277,11 @@ const SHININESS: i32 = 120;
 const FALLOFF_REF_MM: f64 = 85.0;
 const FALLOFF_EXP: f64 = 0.5;
 // The `specular` hard case: wet tissue everywhere the broad wetness says,
-// with a highlight strong and broad enough to saturate the sensor in blobs
-// (as glare on real mucosa under an endoscope light does).
+// with a highlight strong enough to saturate the sensor in blobs (as glare
+// on real mucosa under an endoscope light does). Sharp (exponent 300, about
+// 8 degrees of saturation around the mirror direction), so that a few
+// degrees of view change move the blobs to other tissue: with exponent 40
+// half of the saturated tissue stayed saturated across a 24 mm sweep.
 const GLARE_SPECULAR: f64 = 4000.0;
 const GLARE_SHININESS: i32 = 300;
 // The instrument shaft: dark grey plastic/metal with a broad sheen.

@@ -637,7 +637,7 @@ pub enum Gloss {
     /// None at all: a perfectly matte surface.
     Matte,
     /// Glare: broad wet areas ([`Scene::broad_wetness`]) under a strong,
-    /// broad highlight that saturates the sensor.
+    /// sharp highlight that saturates the sensor.
     Glare,
 }
 
