@@ -184,9 +184,11 @@ fn a_failed_slurm_job_is_reported_with_its_log_and_stops_only_its_dependents() {
         reason.contains("FAILED") && reason.contains("job log") && reason.contains("boom-in-a"),
         "the failure names the job state and shows its log: {reason}"
     );
-    assert_eq!(
-        r.reason("b/dataset_1/keyframe_1"),
-        "upstream task a/dataset_1/keyframe_1 failed"
+    let b = r.reason("b/dataset_1/keyframe_1");
+    assert!(
+        b.starts_with("upstream task a/dataset_1/keyframe_1 failed: slurm job ")
+            && b.contains("ended FAILED"),
+        "{b}"
     );
     // The failed job's log stays for inspection.
     let logs: Vec<_> = std::fs::read_dir(p.path("cache/slurm/logs"))
@@ -373,8 +375,12 @@ fn colmap_derived(rel: &str) -> bool {
     let Some(rest) = rel.strip_prefix(&format!("{SEQ}/")) else {
         return false;
     };
+    // registration.json holds the gate's figures of COLMAP's model, and
+    // frame_log.json the label scores under its poses.
     [
         "colmap/sparse/",
+        "colmap/registration.json",
+        "frame_log.json",
         "scale/",
         "depth/",
         "scene_points/",
