@@ -291,7 +291,12 @@ impl Action for ReprojectAction {
         // Label quality first: it may exclude frames, or refuse the sequence
         // before anything that looks like a release is written.
         let quality = self.score_labels(ctx, &list, &kf_xyz, &poses, &kinematic, &intrinsics)?;
-        if let Some(reason) = self.worse_than_kinematic(&quality) {
+        let refusal = self
+            .params
+            .refuse_worse_than_kinematic
+            .then(|| worse_than_kinematic(seq, &quality))
+            .flatten();
+        if let Some(reason) = refusal {
             let mut log = FrameLog::new();
             for (f, q) in &quality {
                 log.set_quality(*f, *q);
@@ -436,35 +441,6 @@ impl ReprojectAction {
         Ok(scored.into_iter().collect())
     }
 
-    /// The refusal when the corrected labels score worse than the kinematic
-    /// ones, with the figures.
-    fn worse_than_kinematic(&self, q: &BTreeMap<FrameIndex, LabelQuality>) -> Option<String> {
-        if !self.params.refuse_worse_than_kinematic {
-            return None;
-        }
-        let pairs: Vec<(f64, f64)> = q
-            .values()
-            .filter_map(|q| Some((q.corrected?, q.original?)))
-            .collect();
-        if pairs.is_empty() {
-            return None;
-        }
-        let median = |mut v: Vec<f64>| {
-            v.sort_by(f64::total_cmp);
-            v[v.len() / 2]
-        };
-        let c = median(pairs.iter().map(|p| p.0).collect());
-        let o = median(pairs.iter().map(|p| p.1).collect());
-        let worse = pairs.iter().filter(|p| p.0 < p.1).count();
-        (c < o).then(|| {
-            format!(
-                "corrected labels are photometrically worse than the kinematic ones: median label score {c:.4} vs {o:.4} (local ZNCC, 1 = perfect), worse on {worse} of {} frames; see {}",
-                pairs.len(),
-                label_quality_path(&self.seq)
-            )
-        })
-    }
-
     fn write_overlays(
         &self,
         ctx: &TaskContext,
@@ -583,6 +559,35 @@ impl ReprojectAction {
     }
 }
 
+/// The refusal when the corrected labels score worse than the kinematic
+/// ones (median over the frames scored both ways), with the figures.
+fn worse_than_kinematic(
+    seq: &SequenceId,
+    q: &BTreeMap<FrameIndex, LabelQuality>,
+) -> Option<String> {
+    let pairs: Vec<(f64, f64)> = q
+        .values()
+        .filter_map(|q| Some((q.corrected?, q.original?)))
+        .collect();
+    if pairs.is_empty() {
+        return None;
+    }
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let c = median(pairs.iter().map(|p| p.0).collect());
+    let o = median(pairs.iter().map(|p| p.1).collect());
+    let worse = pairs.iter().filter(|p| p.0 < p.1).count();
+    (c < o).then(|| {
+            format!(
+                "corrected labels are photometrically worse than the kinematic ones: median label score {c:.4} vs {o:.4} (local ZNCC, 1 = perfect), worse on {worse} of {} frames; see {}",
+                pairs.len(),
+                label_quality_path(seq)
+            )
+        })
+}
+
 /// Where a refused sequence's label scores are published (the evidence).
 pub fn label_quality_path(seq: &SequenceId) -> String {
     stage_dir(seq, "label_quality.json")
@@ -596,4 +601,45 @@ fn write_frame(paths: &ReleasePaths, f: FrameIndex, r: &Reprojection) -> anyhow:
     write_release_depth(&paths.depth(f), &r.depth)?;
     write_release_scene_points(&paths.scene_points(f), &r.xyz)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod label_gate_tests {
+    use super::*;
+
+    fn q(pairs: &[(f64, f64)]) -> BTreeMap<FrameIndex, LabelQuality> {
+        pairs
+            .iter()
+            .enumerate()
+            .map(|(i, &(c, o))| {
+                let q = LabelQuality {
+                    corrected: Some(c),
+                    original: Some(o),
+                };
+                (FrameIndex(i as u32), q)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn corrected_labels_worse_than_kinematic_are_refused_with_the_medians() {
+        let seq = SequenceId::new(2, 1);
+        let r = worse_than_kinematic(&seq, &q(&[(0.5, 0.9), (0.6, 0.8), (0.95, 0.7)]))
+            .expect("refused");
+        assert!(r.contains("median label score 0.6000 vs 0.8000"), "{r}");
+        assert!(r.contains("worse on 2 of 3 frames"), "{r}");
+        assert!(r.contains("dataset_2/keyframe_1/label_quality.json"), "{r}");
+        // Better, or equal: published.
+        assert!(worse_than_kinematic(&seq, &q(&[(0.97, 0.3), (0.96, 0.2)])).is_none());
+        assert!(worse_than_kinematic(&seq, &q(&[(0.8, 0.8)])).is_none());
+        // Nothing scored both ways: no evidence either way.
+        let none = BTreeMap::from([(
+            FrameIndex(0),
+            LabelQuality {
+                corrected: Some(0.1),
+                original: None,
+            },
+        )]);
+        assert!(worse_than_kinematic(&seq, &none).is_none());
+    }
 }
