@@ -7,7 +7,6 @@
 
 mod common;
 
-use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::Command;
 
@@ -15,7 +14,7 @@ use scaredc::domain::geometry::Rigid3;
 use scaredc::domain::pose_eval::evaluate_poses;
 use scaredc::domain::scale::MetricPoses;
 use scaredc::domain::synth::read_ground_truth_poses;
-use scaredc::domain::types::{FrameIndex, SequenceId};
+use scaredc::domain::types::SequenceId;
 use serde_json::Value;
 
 const CASES: [(u32, &str); 6] = [
@@ -30,20 +29,6 @@ const CASES: [(u32, &str); 6] = [
 fn json(p: &Path) -> Value {
     let text = std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
     serde_json::from_str(&text).unwrap()
-}
-
-fn kinematic(dataset: &Path, seq: SequenceId) -> BTreeMap<FrameIndex, Rigid3> {
-    let files =
-        scaredc::domain::scared::SequenceFiles::locate(&dataset.join(seq.rel_dir())).unwrap();
-    let (w, h) = files.image_size().unwrap();
-    files
-        .frame_data
-        .unwrap()
-        .read_all_frame_data(w, h)
-        .unwrap()
-        .into_iter()
-        .map(|(f, fd)| (f, fd.frame_from_kf))
-        .collect()
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -176,10 +161,14 @@ fn every_hard_case_is_accurate_or_refused_and_never_worse_than_kinematic() {
         let truth = read_ground_truth_poses(&dataset, seq).unwrap();
         let acc = evaluate_poses(&est, &truth, &Rigid3::identity()).unwrap();
         let e = acc.errors.expect("registered frames");
-        let kin = evaluate_poses(&kinematic(&dataset, seq), &truth, &Rigid3::identity())
-            .unwrap()
-            .errors
-            .unwrap();
+        let kin = evaluate_poses(
+            &common::kinematic_poses(&dataset, seq),
+            &truth,
+            &Rigid3::identity(),
+        )
+        .unwrap()
+        .errors
+        .unwrap();
         let winner = reg["winner"].as_u64().unwrap() as usize;
         let spread = attempts[winner]["outcome"]["figures"]["scale_spread"]
             .as_f64()

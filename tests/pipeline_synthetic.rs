@@ -126,17 +126,7 @@ fn kinematic_accuracy(
     seq: SequenceId,
     truth: &BTreeMap<FrameIndex, Rigid3>,
 ) -> (f64, f64) {
-    let dir = p.path(&format!("synthetic/dataset/{}", seq.rel_dir()));
-    let files = scaredc::domain::scared::SequenceFiles::locate(&dir).unwrap();
-    let (w, h) = files.image_size().unwrap();
-    let kin: BTreeMap<FrameIndex, Rigid3> = files
-        .frame_data
-        .unwrap()
-        .read_all_frame_data(w, h)
-        .unwrap()
-        .into_iter()
-        .map(|(f, fd)| (f, fd.frame_from_kf))
-        .collect();
+    let kin = common::kinematic_poses(&p.path("synthetic/dataset"), seq);
     let e = evaluate_poses(&kin, truth, &Rigid3::identity())
         .unwrap()
         .errors

@@ -212,3 +212,22 @@ truth = "auto"
 kind = "report"
 after = ["eval", "scale", "reproject"]
 "#;
+
+/// SCARED's kinematic `frame_from_kf` of every frame of `seq` in a dataset.
+pub fn kinematic_poses(
+    dataset: &Path,
+    seq: scaredc::domain::types::SequenceId,
+) -> std::collections::BTreeMap<scaredc::domain::types::FrameIndex, scaredc::domain::geometry::Rigid3>
+{
+    let files =
+        scaredc::domain::scared::SequenceFiles::locate(&dataset.join(seq.rel_dir())).unwrap();
+    let (w, h) = files.image_size().unwrap();
+    files
+        .frame_data
+        .expect("frame_data")
+        .read_all_frame_data(w, h)
+        .unwrap()
+        .into_iter()
+        .map(|(f, fd)| (f, fd.frame_from_kf))
+        .collect()
+}
