@@ -22,7 +22,7 @@ use crate::engine::provenance;
 use crate::engine::scheduler::{self, RunOptions, Status};
 use crate::engine::session::{EvalState, Session};
 use crate::engine::slurm::{SlurmExecutor, TaskLock};
-use crate::engine::task::TaskId;
+use crate::engine::task::{TaskId, first_line};
 
 fn failure_code(failed: bool) -> ExitCode {
     if failed {
@@ -171,7 +171,7 @@ pub fn status(g: &Global, as_json: bool) -> anyhow::Result<ExitCode> {
                 let mut r = vec![if f.cause == t.id {
                     f.reason.clone()
                 } else {
-                    let first = f.reason.lines().next().unwrap_or("");
+                    let first = first_line(&f.reason);
                     format!("upstream task {} {}: {first}", f.cause, f.cause_kind.name())
                 }];
                 let kept = session.cache.failed_dir(&t.id);
@@ -283,7 +283,7 @@ pub fn explain(g: &Global, task: &str, as_json: bool) -> anyhow::Result<ExitCode
         if !key.incomplete.is_empty() {
             writeln!(out, "incomplete {} upstream tasks", key.incomplete.len())?;
             for (t, why) in &key.incomplete {
-                let first = why.lines().next().unwrap_or("");
+                let first = first_line(why);
                 writeln!(out, "          {t}: {first}")?;
             }
         }

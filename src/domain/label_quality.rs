@@ -400,6 +400,41 @@ pub fn photometric_score(
     LabelScorer::new(kf_image, kf_points, params)?.score(frame_image, frame_from_kf, k)
 }
 
+/// Corrected against kinematic labels of one sequence, over the frames
+/// scored both ways.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct KinematicComparison {
+    pub corrected_median: f64,
+    pub original_median: f64,
+    /// Frames whose corrected label scores below its kinematic one.
+    pub worse_frames: usize,
+    pub frames: usize,
+}
+
+impl KinematicComparison {
+    /// Compares (corrected, original) scores; `None` without any pair.
+    pub fn of(pairs: &[(f64, f64)]) -> Option<Self> {
+        if pairs.is_empty() {
+            return None;
+        }
+        let median = |mut v: Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        Some(KinematicComparison {
+            corrected_median: median(pairs.iter().map(|p| p.0).collect()),
+            original_median: median(pairs.iter().map(|p| p.1).collect()),
+            worse_frames: pairs.iter().filter(|p| p.0 < p.1).count(),
+            frames: pairs.len(),
+        })
+    }
+
+    /// Whether the correction made the labels worse (median against median).
+    pub fn corrected_is_worse(&self) -> bool {
+        self.corrected_median < self.original_median
+    }
+}
+
 /// Spearman's rank correlation of `a` and `b` (Pearson correlation of their
 /// ranks, tied values sharing the mean of their ranks). NaN when there are
 /// fewer than two pairs or either side is constant. Panics if the lengths

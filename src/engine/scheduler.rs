@@ -28,7 +28,9 @@ use super::hash::ContentHash;
 use super::key::TaskKey;
 use super::outtree::FailureState;
 use super::session::{Session, Upstream, Verdict};
-use super::task::{Incomplete, IncompleteKind, Incompletes, OutputManifest, TaskId, TaskSpec};
+use super::task::{
+    Incomplete, IncompleteKind, Incompletes, OutputManifest, TaskId, TaskSpec, first_line,
+};
 
 #[derive(Clone, Copy, Debug, Default)]
 pub struct RunOptions {
@@ -363,7 +365,7 @@ impl Board<'_> {
                     IncompleteKind::Refused => "refused its result",
                     _ => "failed",
                 };
-                let first = cause.2.lines().next().unwrap_or("").trim();
+                let first = first_line(&cause.2);
                 let reason = if cause.0 == tasks[i].id {
                     format!("upstream task {} {how}: {first}", cause.0)
                 } else {

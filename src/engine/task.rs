@@ -184,12 +184,12 @@ impl Incomplete {
             self.reason
         )
     }
+}
 
-    /// One line for people: `colmap/dataset_1/keyframe_1 failed: <first line of the reason>`.
-    pub fn summary(&self) -> String {
-        let first = self.reason.lines().next().unwrap_or("").trim();
-        format!("{} {}: {first}", self.cause, self.cause_kind.name())
-    }
+/// The first line of an error or refusal, trimmed: what one-line summaries
+/// (skip reasons, `status`, the release summary) show of it.
+pub fn first_line(text: &str) -> &str {
+    text.lines().next().unwrap_or("").trim()
 }
 
 /// Upstream tasks of an aggregate that did not complete.
@@ -293,11 +293,6 @@ impl TaskContext {
     /// incomplete. For results the task's own evidence contradicts.
     pub fn refuse(&mut self, reason: impl Into<String>) {
         self.refused = Some(reason.into());
-    }
-
-    /// The refusal, if [`TaskContext::refuse`] was called.
-    pub fn refusal(&self) -> Option<&str> {
-        self.refused.as_deref()
     }
 
     /// Declares the dataset inputs the action may open (the task's `inputs`).

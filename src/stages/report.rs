@@ -164,7 +164,7 @@ impl Cause {
 
     /// `colmap failed: <first line>`.
     pub fn line(&self) -> String {
-        let first = self.reason.lines().next().unwrap_or("").trim();
+        let first = crate::engine::task::first_line(&self.reason);
         format!("{} {}: {first}", self.stage, self.status)
     }
 }

@@ -30,7 +30,7 @@ use super::scale::poses_json;
 use super::sequence::{Located, RelSource, action_for, params_json, read_json, rel, stage_dir};
 use super::{PlanContext, StageKind};
 use crate::domain::geometry::{PinholeIntrinsics, Rigid3};
-use crate::domain::label_quality::{LabelScorer, ScoreParams};
+use crate::domain::label_quality::{KinematicComparison, LabelScorer, ScoreParams};
 use crate::domain::opencv_yaml::read_calibration;
 use crate::domain::overlay::{OverlayParams, kinematic_vs_corrected};
 use crate::domain::raster_io::{read_rgb_png, write_rgb_png};
@@ -569,23 +569,17 @@ fn worse_than_kinematic(
         .values()
         .filter_map(|q| Some((q.corrected?, q.original?)))
         .collect();
-    if pairs.is_empty() {
-        return None;
-    }
-    let median = |mut v: Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
-    let c = median(pairs.iter().map(|p| p.0).collect());
-    let o = median(pairs.iter().map(|p| p.1).collect());
-    let worse = pairs.iter().filter(|p| p.0 < p.1).count();
-    (c < o).then(|| {
-            format!(
-                "corrected labels are photometrically worse than the kinematic ones: median label score {c:.4} vs {o:.4} (local ZNCC, 1 = perfect), worse on {worse} of {} frames; see {}",
-                pairs.len(),
-                label_quality_path(seq)
-            )
-        })
+    let cmp = KinematicComparison::of(&pairs)?;
+    cmp.corrected_is_worse().then(|| {
+        format!(
+            "corrected labels are photometrically worse than the kinematic ones: median label score {:.4} vs {:.4} (local ZNCC, 1 = perfect), worse on {} of {} frames; see {}",
+            cmp.corrected_median,
+            cmp.original_median,
+            cmp.worse_frames,
+            cmp.frames,
+            label_quality_path(seq)
+        )
+    })
 }
 
 /// Where a refused sequence's label scores are published (the evidence).
