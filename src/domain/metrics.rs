@@ -27,7 +27,7 @@
 //! frames; prediction density (evaluated / valid ground truth) is reported
 //! per frame.
 
-use crate::domain::disparity::read_disparity;
+use crate::domain::disparity_io::read_disparity;
 use crate::domain::types::Grid;
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
@@ -391,7 +391,7 @@ pub fn evaluate_disparity_files(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::domain::disparity::write_pfm;
+    use crate::domain::disparity_io::write_pfm;
 
     fn close(a: f64, b: f64) -> bool {
         (a - b).abs() < 1e-12

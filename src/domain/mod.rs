@@ -4,7 +4,7 @@
 //! Reading order: shared types and geometry; file formats; the synthetic
 //! dataset; then the science in pipeline order (COLMAP and scale, pose
 //! evaluation, reprojection, label quality, split, overlays, rectification,
-//! disparity, stereo, metrics).
+//! disparity, stereo, metrics, stereo evaluation and its tables).
 
 pub mod types;
 pub mod geometry;
@@ -24,7 +24,14 @@ pub mod reproject;
 pub mod label_quality;
 pub mod split;
 pub mod overlay;
+pub mod numeric;
+pub mod remap;
 pub mod rectify;
+#[cfg(test)]
+pub mod alignment;
+pub mod disparity_io;
 pub mod disparity;
 pub mod stereo;
 pub mod metrics;
+pub mod eval;
+pub mod report;

@@ -1,5 +1,6 @@
-//! Bouguet stereo rectification, as OpenCV's `stereoRectify`,
-//! `initUndistortRectifyMap` and bilinear `remap`.
+//! Bouguet stereo rectification, as OpenCV's `stereoRectify` and
+//! `initUndistortRectifyMap`; [`StereoRectifier`] applies the maps with the
+//! bilinear `remap` of [`crate::domain::remap`] (re-exported here).
 //!
 //! Algorithm: J.-Y. Bouguet's Camera Calibration Toolbox for Matlab
 //! (`rectify_stereo_pair.m`), as ported to OpenCV (`cvStereoRectify` in
@@ -25,7 +26,7 @@
 //! `P2[0,3] = f * Tx`, `Tx < 0` for a right camera to the right).
 
 use crate::domain::geometry::{Distortion, PinholeIntrinsics, StereoCalibration};
-use crate::domain::stereo::parabola_vertex;
+pub use crate::domain::remap::{RemapPixel, RemapTable, remap_bilinear};
 use crate::domain::types::{GreyImage, Grid};
 use nalgebra::{Matrix3, Matrix3x4, Matrix4, Vector2, Vector3};
 use rayon::prelude::*;
@@ -542,10 +543,6 @@ pub fn stereo_rectify(
     })
 }
 
-/// Per rectified pixel, the source pixel position (OpenCV convention) to
-/// sample: OpenCV's `initUndistortRectifyMap` with `CV_32FC1` maps.
-pub type RemapTable = Grid<[f32; 2]>;
-
 /// OpenCV's `initUndistortRectifyMap`: for each pixel of the new image, undo
 /// P and R to a normalised ray, apply the distortion, project with K.
 pub fn undistort_rectify_map(
@@ -571,83 +568,6 @@ pub fn undistort_rectify_map(
             }
         });
     Grid::from_vec(w, h, data)
-}
-
-/// A pixel type that [`remap_bilinear`] can interpolate.
-pub trait RemapPixel: Copy + Send + Sync {
-    /// The border value (OpenCV's BORDER_CONSTANT with 0).
-    const ZERO: Self;
-    /// Bilinear blend of `[p00, p10, p01, p11]` (x then y neighbours) at
-    /// fractional offsets `ax`, `ay` in [0, 1).
-    fn blend(p: [Self; 4], ax: f32, ay: f32) -> Self;
-}
-
-/// Two lerps along x, one along y, in f32 (as OpenCV's 4.11+/5.x remap).
-#[inline]
-fn lerp2(p: [f32; 4], ax: f32, ay: f32) -> f32 {
-    let top = p[0] + ax * (p[1] - p[0]);
-    let bottom = p[2] + ax * (p[3] - p[2]);
-    top + ay * (bottom - top)
-}
-
-impl RemapPixel for f32 {
-    const ZERO: Self = 0.0;
-    fn blend(p: [f32; 4], ax: f32, ay: f32) -> f32 {
-        lerp2(p, ax, ay)
-    }
-}
-
-impl RemapPixel for u8 {
-    const ZERO: Self = 0;
-    fn blend(p: [u8; 4], ax: f32, ay: f32) -> u8 {
-        // cvRound: round half to even.
-        lerp2(p.map(f32::from), ax, ay)
-            .round_ties_even()
-            .clamp(0.0, 255.0) as u8
-    }
-}
-
-impl RemapPixel for [u8; 3] {
-    const ZERO: Self = [0; 3];
-    fn blend(p: [[u8; 3]; 4], ax: f32, ay: f32) -> [u8; 3] {
-        std::array::from_fn(|c| u8::blend([p[0][c], p[1][c], p[2][c], p[3][c]], ax, ay))
-    }
-}
-
-/// Bilinear remap with a zero border, as OpenCV's `remap(INTER_LINEAR,
-/// BORDER_CONSTANT)` with float maps. Sample positions are used exactly, as
-/// OpenCV 4.11+/5.x does (older OpenCV snapped them to 1/32 pixel, which
-/// changes 8-bit results by a grey level or two at sharp edges).
-pub fn remap_bilinear<T: RemapPixel>(src: &Grid<T>, map: &RemapTable) -> Grid<T> {
-    let (sw, sh) = (src.width as i64, src.height as i64);
-    let fetch = |x: i64, y: i64| {
-        if x < 0 || y < 0 || x >= sw || y >= sh {
-            T::ZERO
-        } else {
-            *src.get(x as u32, y as u32)
-        }
-    };
-    let mut data = vec![T::ZERO; map.data.len()];
-    data.par_chunks_mut(map.width as usize)
-        .zip(map.data.par_chunks(map.width as usize))
-        .for_each(|(out, m)| {
-            for (o, &[mx, my]) in out.iter_mut().zip(m) {
-                // Far outside (or NaN): border value; also keeps the casts exact.
-                if !(mx.abs() < 1e9 && my.abs() < 1e9) {
-                    continue;
-                }
-                let (fx, fy) = (mx.floor(), my.floor());
-                let (x, y) = (fx as i64, fy as i64);
-                let p = [
-                    fetch(x, y),
-                    fetch(x + 1, y),
-                    fetch(x, y + 1),
-                    fetch(x + 1, y + 1),
-                ];
-                *o = T::blend(p, mx - fx, my - fy);
-            }
-        });
-    Grid::from_vec(map.width, map.height, data)
 }
 
 /// Rectification plus the two remap tables, ready to rectify image pairs.
@@ -695,203 +615,10 @@ impl StereoRectifier {
     }
 }
 
-/// Vertical misalignment of a rectified pair, from matched corners.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct VerticalOffset {
-    /// Corners matched with NCC above the acceptance threshold.
-    pub matches: usize,
-    /// Median |y_right - y_left| in pixels (subpixel).
-    pub median_abs_dy: f64,
-    /// Median signed y_right - y_left in pixels.
-    pub median_dy: f64,
-}
-
-/// Measures how well a rectified pair is aligned: strongest Harris corners
-/// (C. Harris and M. Stephens, "A combined corner and edge detector", 1988)
-/// in the left image, each matched in the right image by normalised
-/// cross-correlation of a 15x15 patch over disparities 0..=max_disp and
-/// vertical offsets -4..=4, refined to subpixel by a parabola through the NCC
-/// peak's vertical neighbours. Corners whose best NCC is below 0.9 or whose
-/// peak sits at the edge of the search window are dropped.
-pub fn measure_vertical_offset(
-    left: &GreyImage,
-    right: &GreyImage,
-    max_disp: u32,
-) -> VerticalOffset {
-    const HALF: i32 = 7;
-    const DY: i32 = 4;
-    const MAX_CORNERS: usize = 600;
-    let corners = harris_corners(left, (HALF + DY + 2) as u32, MAX_CORNERS);
-    let (w, h) = (right.width as i32, right.height as i32);
-    let mut dys: Vec<f64> = corners
-        .par_iter()
-        .filter_map(|&(x, y)| {
-            let (x, y) = (x as i32, y as i32);
-            let tpl = Template::new(left, x, y, HALF);
-            let d_hi = (max_disp as i32).min(x - HALF);
-            let mut scores =
-                vec![[f64::NEG_INFINITY; (2 * DY + 1) as usize]; (d_hi + 1).max(0) as usize];
-            let mut best = (f64::NEG_INFINITY, 0, 0);
-            for d in 0..=d_hi {
-                for dy in -DY..=DY {
-                    if y + dy - HALF < 0 || y + dy + HALF >= h || x - d + HALF >= w {
-                        continue;
-                    }
-                    let s = tpl.ncc(right, x - d, y + dy);
-                    scores[d as usize][(dy + DY) as usize] = s;
-                    if s > best.0 {
-                        best = (s, d, dy);
-                    }
-                }
-            }
-            let (score, d, dy) = best;
-            if score < 0.9 || dy.abs() == DY || d == 0 || d == max_disp as i32 {
-                return None;
-            }
-            let row = &scores[d as usize];
-            let (a, b, c) = (
-                row[(dy + DY - 1) as usize],
-                row[(dy + DY) as usize],
-                row[(dy + DY + 1) as usize],
-            );
-            Some(dy as f64 + parabola_vertex(a, b, c))
-        })
-        .collect();
-    let matches = dys.len();
-    let median_dy = median(&mut dys);
-    let mut abs: Vec<f64> = dys.iter().map(|v| v.abs()).collect();
-    VerticalOffset {
-        matches,
-        median_abs_dy: median(&mut abs),
-        median_dy,
-    }
-}
-
-fn median(v: &mut [f64]) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
-}
-
-/// A mean-subtracted square patch, correlated against image positions
-/// without copying them: with a zero-mean template, NCC = sum(a b) /
-/// (|a| sqrt(sum b^2 - (sum b)^2 / n)).
-struct Template {
-    values: Vec<f64>,
-    norm: f64,
-    half: i32,
-}
-
-impl Template {
-    /// The caller keeps the patch inside the image.
-    fn new(img: &GreyImage, cx: i32, cy: i32, half: i32) -> Template {
-        let mut values = Vec::with_capacity(((2 * half + 1) * (2 * half + 1)) as usize);
-        for y in cy - half..=cy + half {
-            let row = img.row(y as u32);
-            values.extend(
-                row[(cx - half) as usize..=(cx + half) as usize]
-                    .iter()
-                    .map(|&v| v as f64),
-            );
-        }
-        let mean = values.iter().sum::<f64>() / values.len() as f64;
-        values.iter_mut().for_each(|v| *v -= mean);
-        let norm = values.iter().map(|v| v * v).sum::<f64>().sqrt();
-        Template { values, norm, half }
-    }
-
-    /// NCC with the patch of `img` centred at (cx, cy), inside the image.
-    fn ncc(&self, img: &GreyImage, cx: i32, cy: i32) -> f64 {
-        let side = (2 * self.half + 1) as usize;
-        let (mut sab, mut sb, mut sbb) = (0.0, 0.0, 0.0);
-        for (i, y) in (cy - self.half..=cy + self.half).enumerate() {
-            let row = &img.row(y as u32)[(cx - self.half) as usize..][..side];
-            for (&a, &b) in self.values[i * side..(i + 1) * side].iter().zip(row) {
-                let b = b as f64;
-                sab += a * b;
-                sb += b;
-                sbb += b * b;
-            }
-        }
-        let var = sbb - sb * sb / self.values.len() as f64;
-        let den = self.norm * var.max(0.0).sqrt();
-        if den == 0.0 {
-            f64::NEG_INFINITY
-        } else {
-            sab / den
-        }
-    }
-}
-
-/// Strongest Harris corners (k = 0.04, 5x5 box-summed structure tensor of
-/// central-difference gradients), non-maximum suppressed in 11x11
-/// neighbourhoods, at least `margin` pixels from the border, best first.
-fn harris_corners(img: &GreyImage, margin: u32, max_corners: usize) -> Vec<(u32, u32)> {
-    let (w, h) = (img.width as usize, img.height as usize);
-    let at = |x: usize, y: usize| *img.get(x as u32, y as u32) as f64;
-    let mut tensor = vec![[0f64; 3]; w * h];
-    for y in 1..h - 1 {
-        for x in 1..w - 1 {
-            let gx = 0.5 * (at(x + 1, y) - at(x - 1, y));
-            let gy = 0.5 * (at(x, y + 1) - at(x, y - 1));
-            tensor[y * w + x] = [gx * gx, gx * gy, gy * gy];
-        }
-    }
-    let mut response = vec![f64::NEG_INFINITY; w * h];
-    response
-        .par_chunks_mut(w)
-        .enumerate()
-        .skip(3)
-        .take(h.saturating_sub(6))
-        .for_each(|(y, row)| {
-            for (x, r) in row.iter_mut().enumerate().skip(3).take(w - 6) {
-                let mut s = [0f64; 3];
-                for yy in y - 2..=y + 2 {
-                    for t in &tensor[yy * w + x - 2..=yy * w + x + 2] {
-                        s[0] += t[0];
-                        s[1] += t[1];
-                        s[2] += t[2];
-                    }
-                }
-                let tr = s[0] + s[2];
-                *r = s[0] * s[2] - s[1] * s[1] - 0.04 * tr * tr;
-            }
-        });
-    const NMS: usize = 5;
-    let m = (margin as usize).max(NMS);
-    let mut corners: Vec<(f64, u32, u32)> = Vec::new();
-    for y in m..h.saturating_sub(m) {
-        for x in m..w.saturating_sub(m) {
-            let r = response[y * w + x];
-            if r <= 0.0 {
-                continue;
-            }
-            let is_max = (y - NMS..=y + NMS).all(|yy| {
-                (x - NMS..=x + NMS).all(|xx| (xx, yy) == (x, y) || response[yy * w + xx] < r)
-            });
-            if is_max {
-                corners.push((r, x as u32, y as u32));
-            }
-        }
-    }
-    corners.sort_by(|a, b| b.0.total_cmp(&a.0).then((a.1, a.2).cmp(&(b.1, b.2))));
-    corners
-        .into_iter()
-        .take(max_corners)
-        .map(|(_, x, y)| (x, y))
-        .collect()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::domain::alignment::measure_vertical_offset;
     use crate::domain::geometry::Rigid3;
     use nalgebra::{Rotation3, UnitQuaternion};
 
@@ -969,22 +696,6 @@ mod tests {
         let map = undistort_rectify_map(&k, &Distortion::default(), &rect.r1, &rect.p1, rect.size);
         let [mx, my] = *map.get(10, 20);
         assert!((mx - 10.0).abs() < 1e-3 && (my - 20.0).abs() < 1e-3);
-    }
-
-    #[test]
-    fn remap_is_float_bilinear_with_zero_border() {
-        let src = Grid::from_vec(2, 2, vec![0u8, 255, 0, 100]);
-        let at = |x: f32, y: f32| remap_bilinear(&src, &Grid::from_vec(1, 1, vec![[x, y]])).data[0];
-        // 127.5 rounds half to even.
-        assert_eq!(at(0.5, 0.0), 128);
-        // No 1/32 snapping: 255 / 64 = 3.98 rounds to 4.
-        assert_eq!(at(1.0 / 64.0, 0.0), 4);
-        // x = 0.5, y = 0.5: (0 + 255 + 0 + 100) / 4 = 88.75.
-        assert_eq!(at(0.5, 0.5), 89);
-        // Half outside: the border contributes zeros.
-        assert_eq!(at(1.5, 0.0), 128);
-        assert_eq!(at(f32::NAN, 0.0), 0);
-        assert_eq!(at(-3.0, 0.0), 0);
     }
 
     /// The real dataset-8 calibration of tests/fixtures/scared (SCARED's
@@ -1465,30 +1176,5 @@ mod tests {
             "rectified |dy| {}",
             rect.median_abs_dy
         );
-    }
-
-    /// The measurement itself: a known subpixel vertical shift is recovered.
-    #[test]
-    fn vertical_offset_measures_a_known_shift() {
-        let tex = crate::domain::stereo::sgm::tests::Texture::new(5);
-        let (w, h) = (200, 160);
-        let left = Grid::from_vec(
-            w,
-            h,
-            (0..w * h)
-                .map(|i| tex.at((i % w) as f64, (i / w) as f64))
-                .collect(),
-        );
-        // Right: shifted 12 px left and 0.3 px down (y_right = y_left + 0.3).
-        let right = Grid::from_vec(
-            w,
-            h,
-            (0..w * h)
-                .map(|i| tex.at((i % w) as f64 + 12.0, (i / w) as f64 - 0.3))
-                .collect(),
-        );
-        let off = measure_vertical_offset(&left, &right, 32);
-        assert!(off.matches >= 50, "{off:?}");
-        assert!((off.median_dy - 0.3).abs() < 0.05, "{off:?}");
     }
 }

@@ -42,14 +42,16 @@
 //! `{threads}`, shell-quoted; output in `logs/STAGE/SEQ.log`), and the float
 //! disparities it wrote are read back. The command and its `version` are
 //! params and the weights file an input, so all three are in the key.
+//!
+//! The science (pairs, accumulators, error maps, the `metrics.json` schema)
+//! is `domain::eval`; this file holds the params, the planning and the
+//! task's files.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Component, Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{Context, bail, ensure};
-use nalgebra::Vector3;
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::command::{expand, shell_quote};
@@ -59,65 +61,30 @@ use super::sequence::{
     Located, PlanFailure, log_path, params_json, read_json, rel, stage_dir, write_json,
 };
 use super::{PlanContext, StageKind};
-use crate::domain::disparity::{
-    GroundTruth, depth_from_disparity, ground_truth_from_points, ground_truth_from_xyz,
+use crate::domain::eval::error_map::spread;
+use crate::domain::eval::pair::write_external_job;
+use crate::domain::eval::{
+    PairEvaluator, PairFiles, PairId, Predictor, RectificationInfo, SequenceAccumulators,
+    TruthFiles, evaluate_pairs,
 };
-use crate::domain::metrics::{
-    DEFAULT_MIN_COVERAGE, DepthAccumulator, DepthMetrics, DisparityAccumulator, DisparityMetrics,
-    Summary, is_valid_pair,
+// The model and metrics types are the domain's; re-exported where the
+// stage's params and outputs have always been named.
+pub use crate::domain::eval::{
+    BuiltinModel, DepthVsTrue, ExternalModel, ModelParam, SequenceMetrics, Variant, VariantMetrics,
+    pooled_pixels,
 };
+use crate::domain::metrics::DEFAULT_MIN_COVERAGE;
 use crate::domain::opencv_yaml::read_calibration;
-use crate::domain::overlay::{side_by_side, turbo};
-use crate::domain::raster_io::{read_depth_exr, read_rgb_png, read_xyz_tiff, write_rgb_png};
+use crate::domain::raster_io::write_rgb_png;
 use crate::domain::rectify::{RectifyOptions, StereoRectifier};
 use crate::domain::release::FrameLog;
-use crate::domain::scared::read_keyframe_depth;
-use crate::domain::stereo::external::{ExternalPair, MANIFEST, read_outputs, write_job};
-use crate::domain::stereo::grey_from_rgb;
-use crate::domain::stereo::sgm::{SgmParams, sgm_disparity};
-use crate::domain::synth::render::CameraModel;
+use crate::domain::stereo::sgm::SgmParams;
 use crate::domain::synth::true_depth_path;
-use crate::domain::types::{
-    DepthMap, FrameIndex, Grid, RgbImage, SequenceId, XyzImage, xyz_is_valid,
-};
+use crate::domain::types::{FrameIndex, SequenceId};
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, ResolvedParam, TaskContext, TaskId, TaskSpec};
 
 pub struct EvalStage;
-
-/// The stereo model.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(
-    untagged,
-    expecting = "`model` is \"sgm\" or a table { command = \"...\", version = \"...\", weights = \"...\" }"
-)]
-pub enum ModelParam {
-    Builtin(BuiltinModel),
-    External(ExternalModel),
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum BuiltinModel {
-    /// [`crate::domain::stereo::sgm`].
-    Sgm,
-}
-
-/// An external stereo model (a network behind a wrapper script).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ExternalModel {
-    /// Shell command run once per sequence in the pipeline file's directory;
-    /// must use `{manifest}`, may use `{weights}` and `{threads}`.
-    pub command: String,
-    /// Version of the model and its wrapper, for the key: change it when
-    /// either changes (scaredc cannot see inside the command).
-    pub version: String,
-    /// Weights file (relative to the pipeline file's directory, or
-    /// absolute); hashed into the key.
-    #[serde(default)]
-    pub weights: Option<String>,
-}
 
 /// Overrides of the built-in matcher's params; an unset one follows the
 /// image width (see [`SgmOptions::resolve`]) or [`SgmParams::default`].
@@ -258,88 +225,6 @@ impl EvalParams {
         }
         Ok(())
     }
-}
-
-/// One version of the ground truth.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Variant {
-    Original,
-    Corrected,
-    Keyframes,
-    True,
-}
-
-impl Variant {
-    pub const ALL: [Variant; 4] = [
-        Variant::Original,
-        Variant::Corrected,
-        Variant::Keyframes,
-        Variant::True,
-    ];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Variant::Original => "original",
-            Variant::Corrected => "corrected",
-            Variant::Keyframes => "keyframes",
-            Variant::True => "true",
-        }
-    }
-}
-
-/// `SEQ/STAGE/metrics.json`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct SequenceMetrics {
-    /// `dataset_N/keyframe_M`.
-    pub sequence: String,
-    pub model: ModelParam,
-    /// The built-in matcher's params as resolved for the image size (`None`
-    /// for an external model).
-    pub sgm: Option<SgmParams>,
-    pub rectification: RectificationInfo,
-    pub min_coverage: f64,
-    /// The registered frames evaluated (the keyframe pair comes on top).
-    pub frames: Vec<FrameIndex>,
-    /// Stereo prediction against each ground truth. Per-frame entries are
-    /// labelled by the padded frame index, the keyframe pair `keyframe`.
-    pub variants: BTreeMap<Variant, VariantMetrics>,
-    /// `original` and `corrected` reprojected depth against the true depth
-    /// (empty without ground truth).
-    pub depth_vs_true: BTreeMap<Variant, DepthVsTrue>,
-}
-
-/// The rectified geometry depth was computed with.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct RectificationInfo {
-    pub width: u32,
-    pub height: u32,
-    pub focal_px: f64,
-    pub baseline_mm: f64,
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct VariantMetrics {
-    /// Pixels in the pooled disparity metrics.
-    pub pixels: u64,
-    pub disparity: Summary<DisparityMetrics>,
-    pub depth: Summary<DepthMetrics>,
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct DepthVsTrue {
-    /// Pixels in the pooled metrics.
-    pub pixels: u64,
-    pub depth: Summary<DepthMetrics>,
-}
-
-/// Evaluated pixels of the frames a summary's pooled metrics include.
-pub fn pooled_pixels<M>(s: &Summary<M>) -> u64 {
-    s.frames
-        .iter()
-        .filter(|f| !s.excluded.contains(&f.frame))
-        .map(|f| f.evaluated_pixels)
-        .sum()
 }
 
 /// Out-tree path of a sequence's metrics written by eval stage `stage`.
@@ -536,8 +421,7 @@ fn plan_sequence(
 /// `domain::truth`), by frame, as dataset-relative inputs: their contents,
 /// not the spelling of a path, go into the key.
 fn true_depth_inputs(root: &Path, seq: SequenceId) -> anyhow::Result<BTreeMap<FrameIndex, String>> {
-    let gt_root = root;
-    let probe = true_depth_path(gt_root, seq, FrameIndex(0));
+    let probe = true_depth_path(root, seq, FrameIndex(0));
     let dir = probe.parent().context("true depth path has a directory")?;
     let entries = std::fs::read_dir(dir)
         .with_context(|| format!("ground truth: cannot list {}", dir.display()))?;
@@ -554,7 +438,7 @@ fn true_depth_inputs(root: &Path, seq: SequenceId) -> anyhow::Result<BTreeMap<Fr
         else {
             continue;
         };
-        found.insert(f, relative_to(root, &true_depth_path(gt_root, seq, f)));
+        found.insert(f, rel(root, &true_depth_path(root, seq, f)));
     }
     Ok(found)
 }
@@ -575,8 +459,10 @@ fn normalise(p: &Path) -> PathBuf {
 }
 
 /// `path` relative to `base` (both absolute), `/`-separated, with `..` where
-/// it lies outside: how a file beside the dataset (ground truth, weights)
-/// becomes a task input whose name moves with the project.
+/// it lies outside: how a weights file beside the dataset becomes a task
+/// input whose name moves with the project. (Files inside the dataset use
+/// `sequence::rel`, which gives the same name for them but keeps a path
+/// outside the root absolute.)
 fn relative_to(base: &Path, path: &Path) -> String {
     let (base, path) = (normalise(base), normalise(path));
     let common = base
@@ -613,61 +499,6 @@ struct EvalAction {
     true_depth: Option<BTreeMap<FrameIndex, String>>,
 }
 
-/// A stereo pair: the keyframe's or a video frame's.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum PairId {
-    Keyframe,
-    Frame(FrameIndex),
-}
-
-impl PairId {
-    /// Label in the metrics and id in an external job.
-    fn label(self) -> String {
-        match self {
-            PairId::Keyframe => "keyframe".to_string(),
-            PairId::Frame(f) => f.padded(),
-        }
-    }
-}
-
-/// The files of one pair and of its ground truths.
-struct PairFiles {
-    id: PairId,
-    left: PathBuf,
-    right: PathBuf,
-    truth: TruthFiles,
-}
-
-enum TruthFiles {
-    /// Structured-light XYZ (NaN holes).
-    Keyframe(PathBuf),
-    Frame {
-        original: PathBuf,
-        corrected: PathBuf,
-        true_depth: Option<PathBuf>,
-    },
-}
-
-/// What predicts the disparities.
-enum Predictor {
-    Sgm(SgmParams),
-    /// The job directory the external command wrote its outputs into.
-    External(tempfile::TempDir),
-}
-
-/// What one pair contributes, before it is added (in pair order, so sums
-/// are deterministic) to the accumulators.
-struct PairOutcome {
-    label: String,
-    frame: Option<FrameIndex>,
-    disparity: Grid<f32>,
-    depth: DepthMap,
-    truths: Vec<(Variant, GroundTruth)>,
-    /// (variant, its reprojected depth, the true depth).
-    vs_true: Vec<(Variant, DepthMap, DepthMap)>,
-    error_map: Option<RgbImage>,
-}
-
 impl Action for EvalAction {
     fn run(&self, ctx: &mut TaskContext) -> anyhow::Result<()> {
         let list: FrameList =
@@ -684,53 +515,45 @@ impl Action for EvalAction {
         );
         let frames = self.registered_frames(ctx, &list)?;
         let pairs = self.pair_files(ctx, &frames)?;
-        let predictor = match &self.model {
-            Model::Sgm(options) => Predictor::Sgm(options.resolve(list.width)),
+        // The external model's job directory lives until every pair is read back.
+        let (predictor, _job) = match &self.model {
+            Model::Sgm(options) => (Predictor::Sgm(options.resolve(list.width)), None),
             Model::External {
                 command,
                 weights,
                 cwd,
-            } => Predictor::External(self.run_external(
-                ctx,
-                &rectifier,
-                size,
-                &pairs,
-                command,
-                weights.as_deref(),
-                cwd,
-            )?),
+            } => {
+                let job = self.run_external(
+                    ctx,
+                    &rectifier,
+                    size,
+                    &pairs,
+                    command,
+                    weights.as_deref(),
+                    cwd,
+                )?;
+                (Predictor::External(job.path().to_path_buf()), Some(job))
+            }
         };
-        let camera = self
-            .true_depth
-            .as_ref()
-            .map(|_| CameraModel::new(calib.left, calib.left_distortion));
-        let mapped = spread(&frames, self.error_maps);
-        let mut acc = Accumulators::new(
+        let evaluator = PairEvaluator::new(
+            &rectifier,
+            &calib,
+            size,
+            &predictor,
+            self.true_depth.is_some(),
+            self.error_map_max_px,
+        );
+        let mut acc = SequenceAccumulators::new(
             self.min_coverage,
             self.reproject_task.is_some(),
             self.true_depth.is_some(),
         );
-        // Bounded batches: each pair holds a dozen full-size grids.
-        let batch = 2 * rayon::current_num_threads().max(1);
-        for chunk in pairs.chunks(batch) {
-            let outcomes: Vec<PairOutcome> = chunk
-                .par_iter()
-                .map(|p| {
-                    let with_map = matches!(p.id, PairId::Frame(f) if mapped.contains(&f));
-                    self.evaluate_pair(p, &rectifier, size, &predictor, camera.as_ref(), with_map)
-                        .with_context(|| format!("{} pair {}", self.seq, p.id.label()))
-                })
-                .collect::<anyhow::Result<_>>()?;
-            for o in &outcomes {
-                acc.add(o)?;
-                if let (Some(img), Some(f)) = (&o.error_map, o.frame) {
-                    let path = ctx.out_dir().join(error_map_png(&self.stage, &self.seq, f));
-                    std::fs::create_dir_all(path.parent().context("error map dir")?)?;
-                    write_rgb_png(&path, img)?;
-                }
-            }
-        }
-        let rect = &rectifier.rect;
+        let mapped = spread(&frames, self.error_maps);
+        evaluate_pairs(self.seq, &evaluator, &pairs, &mapped, &mut acc, |f, img| {
+            let path = ctx.out_dir().join(error_map_png(&self.stage, &self.seq, f));
+            std::fs::create_dir_all(path.parent().context("error map dir")?)?;
+            Ok(write_rgb_png(&path, img)?)
+        })?;
         let (variants, depth_vs_true) = acc.finish();
         let metrics = SequenceMetrics {
             sequence: self.seq.rel_dir(),
@@ -739,12 +562,7 @@ impl Action for EvalAction {
                 Predictor::Sgm(p) => Some(*p),
                 Predictor::External(_) => None,
             },
-            rectification: RectificationInfo {
-                width: rect.size.0,
-                height: rect.size.1,
-                focal_px: rect.focal_px(),
-                baseline_mm: rect.baseline_mm(),
-            },
+            rectification: RectificationInfo::of(&rectifier.rect),
             min_coverage: self.min_coverage,
             frames,
             variants,
@@ -815,10 +633,9 @@ impl EvalAction {
         Ok(pairs)
     }
 
-    /// Writes every rectified pair into a job directory, runs the external
-    /// command once over all of them, and returns the job directory. Each
-    /// pair gets its own subdirectory and manifest, so its output can later
-    /// be read back alone; the command gets one manifest listing them all.
+    /// Writes every rectified pair into a scratch job directory
+    /// (`domain::eval::pair::write_external_job`), runs the external command
+    /// once over all of them, and returns the job directory.
     #[allow(clippy::too_many_arguments)]
     fn run_external(
         &self,
@@ -834,30 +651,7 @@ impl EvalAction {
             .prefix("scaredc-eval-")
             .tempdir()
             .context("creating a scratch directory for the stereo model")?;
-        let manifests: Vec<PathBuf> = pairs
-            .par_iter()
-            .map(|p| {
-                let (l, r) = load_rectified(p, rectifier, size)?;
-                let id = p.id.label();
-                write_job(
-                    &job.path().join(&id),
-                    &[ExternalPair {
-                        id: &id,
-                        left: &l,
-                        right: &r,
-                    }],
-                )
-            })
-            .collect::<anyhow::Result<_>>()?;
-        let mut all = String::new();
-        for m in &manifests {
-            all.push_str(
-                &std::fs::read_to_string(m).with_context(|| format!("reading {}", m.display()))?,
-            );
-        }
-        let manifest = job.path().join(MANIFEST);
-        std::fs::write(&manifest, all)
-            .with_context(|| format!("writing {}", manifest.display()))?;
+        let manifest = write_external_job(job.path(), pairs, rectifier, size)?;
         let threads = ctx.threads().to_string();
         let weights = weights.map(|w| ctx.input_path(w)).transpose()?;
         let text = expand(command, |name| {
@@ -874,278 +668,6 @@ impl EvalAction {
         ctx.run_command(&mut cmd, &log_path(&self.stage, &self.seq))?;
         Ok(job)
     }
-
-    fn evaluate_pair(
-        &self,
-        p: &PairFiles,
-        rectifier: &StereoRectifier,
-        size: (u32, u32),
-        predictor: &Predictor,
-        camera: Option<&CameraModel>,
-        with_error_map: bool,
-    ) -> anyhow::Result<PairOutcome> {
-        let rect = &rectifier.rect;
-        let needs_images = matches!(predictor, Predictor::Sgm(_)) || with_error_map;
-        let rectified = if needs_images {
-            Some(load_rectified(p, rectifier, size)?)
-        } else {
-            None
-        };
-        let label = p.id.label();
-        let disparity = match (predictor, &rectified) {
-            (Predictor::Sgm(params), Some((l, r))) => {
-                sgm_disparity(&grey_from_rgb(l), &grey_from_rgb(r), params)?
-            }
-            (Predictor::External(job), _) => {
-                let mut out = read_outputs(&job.path().join(&label).join(MANIFEST))?;
-                out.pop().context("external job lists no pair")?.1
-            }
-            (Predictor::Sgm(_), None) => unreachable!("sgm pairs are always loaded"),
-        };
-        let depth = depth_from_disparity(&disparity, rect);
-        let mut truths = Vec::new();
-        let mut vs_true = Vec::new();
-        match &p.truth {
-            TruthFiles::Keyframe(path) => {
-                let xyz = read_keyframe_depth(path)?;
-                truths.push((Variant::Keyframes, ground_truth_from_xyz(&xyz, rect)));
-            }
-            TruthFiles::Frame {
-                original,
-                corrected,
-                true_depth,
-            } => {
-                let original = read_xyz_tiff(original)?;
-                let corrected = read_xyz_tiff(corrected)?;
-                truths.push((Variant::Original, ground_truth_from_xyz(&original, rect)));
-                truths.push((Variant::Corrected, ground_truth_from_xyz(&corrected, rect)));
-                if let Some(path) = true_depth {
-                    let z = read_depth_exr(path)?;
-                    ensure!(
-                        (z.width, z.height) == size,
-                        "{}: true depth is {}x{}, the frames are {}x{}",
-                        path.display(),
-                        z.width,
-                        z.height,
-                        size.0,
-                        size.1
-                    );
-                    let camera = camera.context("true depth needs the camera model")?;
-                    truths.push((
-                        Variant::True,
-                        ground_truth_from_points(points_of_depth(&z, camera), rect),
-                    ));
-                    vs_true.push((Variant::Original, depth_of_points(&original), z.clone()));
-                    vs_true.push((Variant::Corrected, depth_of_points(&corrected), z));
-                }
-            }
-        }
-        let error_map = match (&rectified, with_error_map) {
-            (Some((left, _)), true) => {
-                let gt = |v: Variant| {
-                    truths
-                        .iter()
-                        .find(|(t, _)| *t == v)
-                        .map(|(_, g)| &g.disparity)
-                        .context("error maps need original and corrected ground truth")
-                };
-                let max = self.error_map_max_px;
-                let a = error_panel(left, &disparity, gt(Variant::Original)?, max);
-                let b = error_panel(left, &disparity, gt(Variant::Corrected)?, max);
-                Some(side_by_side(&a, &b, 2)?)
-            }
-            _ => None,
-        };
-        Ok(PairOutcome {
-            label,
-            frame: match p.id {
-                PairId::Frame(f) => Some(f),
-                PairId::Keyframe => None,
-            },
-            disparity,
-            depth,
-            truths,
-            vs_true,
-            error_map,
-        })
-    }
-}
-
-/// Reads an unrectified pair (checking its size against the calibration's)
-/// and rectifies it.
-fn load_rectified(
-    p: &PairFiles,
-    rectifier: &StereoRectifier,
-    size: (u32, u32),
-) -> anyhow::Result<(RgbImage, RgbImage)> {
-    let load = |path: &Path| -> anyhow::Result<RgbImage> {
-        let img = read_rgb_png(path)?;
-        ensure!(
-            (img.width, img.height) == size,
-            "{}: image is {}x{}, the calibration is for {}x{}",
-            path.display(),
-            img.width,
-            img.height,
-            size.0,
-            size.1
-        );
-        Ok(img)
-    };
-    Ok(rectifier.rectify_pair(&load(&p.left)?, &load(&p.right)?))
-}
-
-/// The camera-frame points of a depth map from a distorted camera (each
-/// pixel centre's exact undistorted ray, scaled to its depth).
-fn points_of_depth<'a>(
-    z: &'a DepthMap,
-    camera: &'a CameraModel,
-) -> impl Iterator<Item = Vector3<f64>> + 'a {
-    (0..z.height).flat_map(move |v| {
-        (0..z.width).filter_map(move |u| {
-            let d = *z.get(u, v);
-            (d.is_finite() && d > 0.0).then(|| camera.ray(u, v) * d as f64)
-        })
-    })
-}
-
-/// The Z channel of valid points (a release scene-point image is its depth
-/// map: each point lies on its pixel's ray at the pixel's depth).
-fn depth_of_points(xyz: &XyzImage) -> DepthMap {
-    Grid::from_vec(
-        xyz.width,
-        xyz.height,
-        xyz.data
-            .iter()
-            .map(|p| if xyz_is_valid(p) { p[2] } else { 0.0 })
-            .collect(),
-    )
-}
-
-/// `n` of `frames` spread evenly, first and last included (the middle one
-/// for `n = 1`).
-fn spread(frames: &[FrameIndex], n: u32) -> BTreeSet<FrameIndex> {
-    let len = frames.len();
-    match (n as usize).min(len) {
-        0 => BTreeSet::new(),
-        1 => BTreeSet::from([frames[len / 2]]),
-        k => (0..k).map(|i| frames[i * (len - 1) / (k - 1)]).collect(),
-    }
-}
-
-/// |pred - gt| in Turbo over `left`: dimmed image without ground truth,
-/// black with ground truth but without a prediction.
-fn error_panel(left: &RgbImage, pred: &Grid<f32>, gt: &Grid<f32>, max_px: f32) -> RgbImage {
-    let data = left
-        .data
-        .iter()
-        .zip(pred.data.iter().zip(&gt.data))
-        .map(|(px, (&p, &g))| {
-            if !(g.is_finite() && g > 0.0) {
-                let luma = 0.299 * px[0] as f32 + 0.587 * px[1] as f32 + 0.114 * px[2] as f32;
-                [(0.4 * luma).round() as u8; 3]
-            } else if is_valid_pair(p, g) {
-                turbo((p - g).abs() / max_px)
-            } else {
-                [0, 0, 0]
-            }
-        })
-        .collect();
-    Grid::from_vec(left.width, left.height, data)
-}
-
-/// The accumulators of one sequence, one pair per expected variant.
-struct Accumulators {
-    min_coverage: f64,
-    variants: BTreeMap<Variant, (DisparityAccumulator, DepthAccumulator)>,
-    vs_true: BTreeMap<Variant, DepthAccumulator>,
-}
-
-impl Accumulators {
-    /// Every variant the sequence can have is present, even without frames,
-    /// so a missing result shows as zero frames rather than a missing key.
-    fn new(min_coverage: f64, frames: bool, truth: bool) -> Self {
-        let mut variants = BTreeMap::new();
-        let mut vs_true = BTreeMap::new();
-        let pair = || {
-            (
-                DisparityAccumulator::new(min_coverage),
-                DepthAccumulator::new(min_coverage),
-            )
-        };
-        variants.insert(Variant::Keyframes, pair());
-        if frames {
-            variants.insert(Variant::Original, pair());
-            variants.insert(Variant::Corrected, pair());
-            if truth {
-                variants.insert(Variant::True, pair());
-                vs_true.insert(Variant::Original, DepthAccumulator::new(min_coverage));
-                vs_true.insert(Variant::Corrected, DepthAccumulator::new(min_coverage));
-            }
-        }
-        Accumulators {
-            min_coverage,
-            variants,
-            vs_true,
-        }
-    }
-
-    fn add(&mut self, o: &PairOutcome) -> anyhow::Result<()> {
-        let min = self.min_coverage;
-        for (v, gt) in &o.truths {
-            let (d, z) = self
-                .variants
-                .entry(*v)
-                .or_insert_with(|| (DisparityAccumulator::new(min), DepthAccumulator::new(min)));
-            d.add_frame(&o.label, &o.disparity, &gt.disparity)?;
-            z.add_frame(&o.label, &o.depth, &gt.depth)?;
-        }
-        for (v, reprojected, truth) in &o.vs_true {
-            self.vs_true
-                .entry(*v)
-                .or_insert_with(|| DepthAccumulator::new(min))
-                .add_frame(&o.label, reprojected, truth)
-                .with_context(|| format!("frame {}: {} depth vs true depth", o.label, v.name()))?;
-        }
-        Ok(())
-    }
-
-    fn finish(
-        self,
-    ) -> (
-        BTreeMap<Variant, VariantMetrics>,
-        BTreeMap<Variant, DepthVsTrue>,
-    ) {
-        let variants = self
-            .variants
-            .into_iter()
-            .map(|(v, (d, z))| {
-                let disparity = d.summary();
-                (
-                    v,
-                    VariantMetrics {
-                        pixels: pooled_pixels(&disparity),
-                        disparity,
-                        depth: z.summary(),
-                    },
-                )
-            })
-            .collect();
-        let vs_true = self
-            .vs_true
-            .into_iter()
-            .map(|(v, z)| {
-                let depth = z.summary();
-                (
-                    v,
-                    DepthVsTrue {
-                        pixels: pooled_pixels(&depth),
-                        depth,
-                    },
-                )
-            })
-            .collect();
-        (variants, vs_true)
-    }
 }
 
 #[cfg(test)]
@@ -1153,9 +675,11 @@ mod tests {
     use super::*;
     use crate::domain::geometry::{Distortion, PinholeIntrinsics, Rigid3, StereoCalibration};
     use crate::domain::opencv_yaml::write_calibration;
-    use crate::domain::raster_io::{write_depth_exr, write_xyz_tiff};
+    use crate::domain::raster_io::{read_rgb_png, write_depth_exr, write_xyz_tiff};
     use crate::domain::stereo::sgm::tests::plane_pair;
+    use crate::domain::types::{Grid, RgbImage, XyzImage};
     use crate::engine::task::{OutputFile, OutputManifest};
+    use nalgebra::Vector3;
 
     #[test]
     fn sgm_options_follow_the_image_width() {
@@ -1240,34 +764,6 @@ mod tests {
             normalise(&base.join(relative_to(base, Path::new("/opt/w.pth")))),
             Path::new("/opt/w.pth")
         );
-    }
-
-    #[test]
-    fn spread_includes_first_and_last() {
-        let frames: Vec<FrameIndex> = (10..20).map(FrameIndex).collect();
-        let pick = |n| {
-            spread(&frames, n)
-                .into_iter()
-                .map(|f| f.0)
-                .collect::<Vec<_>>()
-        };
-        assert_eq!(pick(3), [10, 14, 19]);
-        assert_eq!(pick(1), [15]);
-        assert_eq!(pick(0), Vec::<u32>::new());
-        assert_eq!(pick(50).len(), 10);
-        assert!(spread(&[], 3).is_empty());
-    }
-
-    #[test]
-    fn error_panel_marks_errors_missing_truth_and_missing_prediction() {
-        let left = Grid::filled(4, 1, [100u8, 100, 100]);
-        let pred = Grid::from_vec(4, 1, vec![10.0, 15.0, 0.0, 10.0]);
-        let gt = Grid::from_vec(4, 1, vec![10.0, 10.0, 10.0, 0.0]);
-        let p = error_panel(&left, &pred, &gt, 5.0);
-        assert_eq!(p.data[0], turbo(0.0));
-        assert_eq!(p.data[1], turbo(1.0));
-        assert_eq!(p.data[2], [0, 0, 0]);
-        assert_eq!(p.data[3], [40, 40, 40]);
     }
 
     /// A tiny sequence on disk: a rectified rig (identity rectification)

@@ -26,7 +26,7 @@
 //! All files scaredc writes here are written to temporary names and renamed
 //! into place.
 
-use crate::domain::disparity::read_disparity;
+use crate::domain::disparity_io::read_disparity;
 use crate::domain::types::{Grid, RgbImage};
 use anyhow::{Context, bail, ensure};
 use serde::{Deserialize, Serialize};
@@ -182,7 +182,7 @@ pub fn read_outputs(manifest: &Path) -> anyhow::Result<Vec<(String, Grid<f32>)>>
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::domain::disparity::write_pfm;
+    use crate::domain::disparity_io::write_pfm;
 
     fn img(w: u32, h: u32, v: u8) -> RgbImage {
         Grid::filled(w, h, [v, v / 2, 255 - v])

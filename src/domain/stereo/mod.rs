@@ -7,39 +7,27 @@
 //! pixels (`x_left - x_right`), 0 or non-finite where invalid.
 //!
 //! Also here: the domain side of the "match one pair" utility command
-//! ([`match_png_pair`]), and small helpers shared with rectification checks.
+//! ([`match_png_pair`]), and the one luma formula ([`luma`]) every image
+//! turned grey goes through.
 
 pub mod external;
 pub mod sgm;
 
-use crate::domain::disparity::write_pfm;
+use crate::domain::disparity_io::write_pfm;
 use crate::domain::types::{GreyImage, Grid, RgbImage};
 use anyhow::Context;
 use std::path::Path;
 
-/// Offset in [-0.5, 0.5] of the vertex of the parabola through (-1, a),
-/// (0, b), (1, c) (the standard subpixel refinement of a discrete extremum);
-/// 0 when the three values are collinear.
-pub(crate) fn parabola_vertex(a: f64, b: f64, c: f64) -> f64 {
-    let den = a - 2.0 * b + c;
-    if den == 0.0 {
-        0.0
-    } else {
-        (0.5 * (a - c) / den).clamp(-0.5, 0.5)
-    }
+/// Luma of an RGB pixel, with OpenCV's `cvtColor(RGB2GRAY)` weights (ITU-R
+/// BT.601: 0.299 R + 0.587 G + 0.114 B), as f32 in [0, 255].
+#[inline]
+pub fn luma(p: &[u8; 3]) -> f32 {
+    0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32
 }
 
-/// Luma of an RGB image, with OpenCV's `cvtColor(RGB2GRAY)` weights (ITU-R
-/// BT.601: 0.299 R + 0.587 G + 0.114 B), as f32 in [0, 255].
+/// [`luma`] of every pixel of an RGB image.
 pub fn grey_from_rgb(img: &RgbImage) -> GreyImage {
-    Grid::from_vec(
-        img.width,
-        img.height,
-        img.data
-            .iter()
-            .map(|p| 0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32)
-            .collect(),
-    )
+    Grid::from_vec(img.width, img.height, img.data.iter().map(luma).collect())
 }
 
 /// Reads an 8- or 16-bit PNG (grey, grey+alpha, RGB or RGBA) as RGB.
@@ -74,15 +62,6 @@ pub fn match_png_pair(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn parabola_vertex_finds_vertex() {
-        // y = (x - 0.25)^2 sampled at -1, 0, 1.
-        let f = |x: f64| (x - 0.25) * (x - 0.25);
-        assert!((parabola_vertex(f(-1.0), f(0.0), f(1.0)) - 0.25).abs() < 1e-12);
-        assert_eq!(parabola_vertex(1.0, 1.0, 1.0), 0.0);
-        assert_eq!(parabola_vertex(0.0, 1.0, 100.0), -0.5);
-    }
 
     #[test]
     fn grey_uses_bt601_weights() {
@@ -187,7 +166,7 @@ mod tests {
             },
         )
         .unwrap();
-        let d = crate::domain::disparity::read_pfm(&out).unwrap();
+        let d = crate::domain::disparity_io::read_pfm(&out).unwrap();
         assert_eq!((d.width, d.height), (96, 64));
         let v = *d.get(50, 30);
         assert!((v - truth.get(50, 30)).abs() < 0.5, "disparity {v}");

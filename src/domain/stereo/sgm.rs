@@ -27,7 +27,7 @@
 //! upsamples the disparity back to full resolution, multiplied by the
 //! resolution ratio.
 
-use crate::domain::stereo::parabola_vertex;
+use crate::domain::numeric::parabola_vertex;
 use crate::domain::types::{GreyImage, Grid};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};

@@ -1,0 +1,161 @@
+//! The release summary (`summary.{md,json}`): per sequence the registered /
+//! total frames, the scale and its diagnostics and, with ground truth, the
+//! reprojected depth's accuracy against the true depth; the sequences
+//! lacking a result with what they lack and why; the headline stereo rows.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+
+use serde::{Deserialize, Serialize};
+
+use super::tables::{TableRow, capitalised, headline_table, models_line};
+use crate::domain::eval::Variant;
+
+/// `summary.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ReleaseSummary {
+    pub sequences: Vec<SequenceSummary>,
+    /// Sequences lacking a result, with what they lack.
+    pub incomplete: Vec<Incomplete>,
+    /// The headline rows (pooled).
+    pub stereo: Vec<TableRow>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SequenceSummary {
+    pub sequence: String,
+    pub frames_registered: Option<usize>,
+    /// Registered plus excluded frames.
+    pub frames_total: Option<usize>,
+    pub scale: Option<ScaleSummary>,
+    /// `original` and `corrected` depth maps against the true depth.
+    pub depth_vs_true: BTreeMap<Variant, DepthAccuracy>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ScaleSummary {
+    pub scale: f64,
+    pub points_used: usize,
+    pub relative_spread: Option<f64>,
+    pub bootstrap_std_error: Option<f64>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DepthAccuracy {
+    pub abs_rel: Option<f64>,
+    pub delta1: Option<f64>,
+    pub pixels: u64,
+    pub frames: usize,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Incomplete {
+    pub sequence: String,
+    pub missing: Vec<String>,
+    /// Why: the tasks that failed or refused, with their reasons (empty when
+    /// a result is missing because the pipeline has no such task).
+    #[serde(default)]
+    pub causes: Vec<Cause>,
+}
+
+/// A task that failed or refused, as the release summary lists it.
+#[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+pub struct Cause {
+    pub task: String,
+    /// The stage of `task` (`colmap`, ...).
+    pub stage: String,
+    /// `failed` or `refused`.
+    pub status: String,
+    /// The error or refusal, in full.
+    pub reason: String,
+}
+
+impl Cause {
+    /// `colmap failed: <first line>` (the first line trimmed, as the run's
+    /// own messages word a reason: `engine::task::first_line`, which the
+    /// domain cannot import).
+    pub fn line(&self) -> String {
+        let first = self.reason.lines().next().unwrap_or("").trim();
+        format!("{} {}: {first}", self.stage, self.status)
+    }
+}
+
+fn opt_num(v: Option<f64>, decimals: usize) -> String {
+    v.map(|x| format!("{x:.decimals$}"))
+        .unwrap_or_else(|| "–".to_string())
+}
+
+/// `summary.md`: the release summary.
+pub fn summary_md(s: &ReleaseSummary, models: &[String]) -> String {
+    let truth: Vec<Variant> = [Variant::Original, Variant::Corrected]
+        .into_iter()
+        .filter(|v| s.sequences.iter().any(|q| q.depth_vs_true.contains_key(v)))
+        .collect();
+    let mut out = String::from("# SCARED-C release summary\n\n## Sequences\n\n");
+    out.push_str("| Sequence | Frames (registered / total) | Scale | Points used | Relative spread | Bootstrap s.e. |");
+    for v in &truth {
+        let _ = write!(
+            out,
+            " {} Abs. Rel. vs true | {} δ<1.25 (%) vs true |",
+            capitalised(*v),
+            capitalised(*v)
+        );
+    }
+    out.push_str("\n|---|---:|---:|---:|---:|---:|");
+    out.push_str(&"---:|---:|".repeat(truth.len()));
+    out.push('\n');
+    for q in &s.sequences {
+        let frames = match (q.frames_registered, q.frames_total) {
+            (Some(r), Some(t)) => format!("{r} / {t}"),
+            _ => "–".to_string(),
+        };
+        let scale = q.scale.as_ref();
+        let _ = write!(
+            out,
+            "| {} | {} | {} | {} | {} | {} |",
+            q.sequence,
+            frames,
+            opt_num(scale.map(|s| s.scale), 5),
+            scale.map_or("–".to_string(), |s| s.points_used.to_string()),
+            opt_num(scale.and_then(|s| s.relative_spread), 3),
+            opt_num(scale.and_then(|s| s.bootstrap_std_error), 5),
+        );
+        for v in &truth {
+            let d = q.depth_vs_true.get(v);
+            let _ = write!(
+                out,
+                " {} | {} |",
+                opt_num(d.and_then(|d| d.abs_rel), 4),
+                opt_num(d.and_then(|d| d.delta1).map(|x| 100.0 * x), 2)
+            );
+        }
+        out.push('\n');
+    }
+    if !truth.is_empty() {
+        out.push_str(
+            "\nDepth accuracy vs true: each published depth map against the true depth \
+             of its frame, pooled over the sequence's frames (no stereo model involved).\n",
+        );
+    }
+    out.push_str("\n## Incomplete sequences\n\n");
+    if s.incomplete.is_empty() {
+        out.push_str("None.\n");
+    } else {
+        for i in &s.incomplete {
+            let causes: Vec<String> = i.causes.iter().map(Cause::line).collect();
+            let what = if causes.is_empty() {
+                i.missing.join("; ")
+            } else {
+                format!("{} (so {})", causes.join("; "), i.missing.join("; "))
+            };
+            let _ = writeln!(out, "- {}: {what}", i.sequence);
+        }
+    }
+    let _ = write!(
+        out,
+        "\n## Stereo check\n\n{}\n\nPooled over every evaluated pixel of every sequence.\n\n{}",
+        models_line(models),
+        headline_table(&s.stereo)
+    );
+    out
+}
