@@ -24,6 +24,7 @@ pub mod reproject;
 pub mod label_quality;
 pub mod split;
 pub mod overlay;
+pub mod luma;
 pub mod numeric;
 pub mod remap;
 pub mod rectify;

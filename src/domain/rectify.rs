@@ -392,23 +392,16 @@ fn centring_principal_point(
     Vector2::new((nx - 1.0) / 2.0 - avg.x, (ny - 1.0) / 2.0 - avg.y)
 }
 
-/// Bouguet rectification of a calibrated rig, as OpenCV's `stereoRectify`.
-pub fn stereo_rectify(
-    calib: &StereoCalibration,
-    opts: &RectifyOptions,
-) -> Result<Rectification, RectifyError> {
-    let (kl, kr) = (&calib.left, &calib.right);
-    if (kl.width, kl.height) != (kr.width, kr.height) {
-        return Err(RectifyError::SizeMismatch(
-            kl.width, kl.height, kr.width, kr.height,
-        ));
-    }
-    let (nx, ny) = (kl.width as f64, kl.height as f64);
-    let r = calib.right_from_left.rotation_matrix();
-    let t_in = calib.right_from_left.translation();
-
+/// Bouguet's rectifying rotations from the right camera's `r` and `t`
+/// (`right_from_left`): half of the inverse rotation for each camera, then
+/// both rotated so that the baseline is the x axis (horizontal rig, axis 0)
+/// or the y axis (vertical, 1). Returns R1, R2 and that axis.
+fn rectifying_rotations(
+    r: &Matrix3<f64>,
+    t_in: Vector3<f64>,
+) -> Result<(Matrix3<f64>, Matrix3<f64>, usize), RectifyError> {
     // Half of the inverse rotation for each camera (Bouguet's averaging).
-    let r_r = rotation_matrix(&(rotation_vector(&r) * -0.5));
+    let r_r = rotation_matrix(&(rotation_vector(r) * -0.5));
     let t = r_r * t_in;
     let idx = if t.x.abs() > t.y.abs() { 0 } else { 1 };
     let c = t[idx];
@@ -425,8 +418,56 @@ pub fn stereo_rectify(
         ww *= (c.abs() / nt).acos() / nw;
     }
     let w_r = rotation_matrix(&ww);
-    let r1 = w_r * r_r.transpose();
-    let r2 = w_r * r_r;
+    Ok((w_r * r_r.transpose(), w_r * r_r, idx))
+}
+
+/// The focal-length zoom of OpenCV's `alpha` (clamped to 1) for a rectified
+/// image of `new_size`: between the largest zoom that keeps each camera's
+/// `inner` rectangle's edges outside the viewport (s0, `alpha = 0`) and the
+/// smallest that keeps its `outer` one inside (s1, `alpha = 1`). `centres`
+/// are each camera's (scaled, unscaled) principal points.
+fn alpha_zoom(
+    alpha: f64,
+    new_size: (f64, f64),
+    centres: [(&Vector2<f64>, &Vector2<f64>); 2],
+    inner: [&RectF; 2],
+    outer: [&RectF; 2],
+) -> f64 {
+    let alpha = alpha.min(1.0);
+    let (new_wf, new_hf) = new_size;
+    let ratios = |(c, c0): (&Vector2<f64>, &Vector2<f64>), r: &RectF| {
+        [
+            c.x / (c0.x - r.x),
+            c.y / (c0.y - r.y),
+            (new_wf - 1.0 - c.x) / (r.x + r.width - c0.x),
+            (new_hf - 1.0 - c.y) / (r.y + r.height - c0.y),
+        ]
+    };
+    let s0 = ratios(centres[0], inner[0])
+        .into_iter()
+        .chain(ratios(centres[1], inner[1]))
+        .fold(f64::NEG_INFINITY, f64::max);
+    let s1 = ratios(centres[0], outer[0])
+        .into_iter()
+        .chain(ratios(centres[1], outer[1]))
+        .fold(f64::INFINITY, f64::min);
+    s0 * (1.0 - alpha) + s1 * alpha
+}
+
+/// Bouguet rectification of a calibrated rig, as OpenCV's `stereoRectify`.
+pub fn stereo_rectify(
+    calib: &StereoCalibration,
+    opts: &RectifyOptions,
+) -> Result<Rectification, RectifyError> {
+    let (kl, kr) = (&calib.left, &calib.right);
+    if (kl.width, kl.height) != (kr.width, kr.height) {
+        return Err(RectifyError::SizeMismatch(
+            kl.width, kl.height, kr.width, kr.height,
+        ));
+    }
+    let (nx, ny) = (kl.width as f64, kl.height as f64);
+    let t_in = calib.right_from_left.translation();
+    let (r1, r2, idx) = rectifying_rotations(&calib.right_from_left.rotation_matrix(), t_in)?;
     let t = r2 * t_in;
 
     let (new_w, new_h) = opts.new_size.unwrap_or((kl.width, kl.height));
@@ -482,28 +523,13 @@ pub fn stereo_rectify(
     let c2 = Vector2::new(new_wf * c2_0.x / nx, new_hf * c2_0.y / ny);
     let s = match opts.scaling {
         RectifyScaling::NoScaling => 1.0,
-        RectifyScaling::Alpha(alpha) => {
-            let alpha = alpha.min(1.0);
-            // Largest zoom that keeps each rectangle's edges outside the
-            // viewport (s0) and smallest that keeps them inside (s1).
-            let ratios = |c: &Vector2<f64>, c0: &Vector2<f64>, r: &RectF| {
-                [
-                    c.x / (c0.x - r.x),
-                    c.y / (c0.y - r.y),
-                    (new_wf - 1.0 - c.x) / (r.x + r.width - c0.x),
-                    (new_hf - 1.0 - c.y) / (r.y + r.height - c0.y),
-                ]
-            };
-            let s0 = ratios(&c1, &c1_0, &inner1)
-                .into_iter()
-                .chain(ratios(&c2, &c2_0, &inner2))
-                .fold(f64::NEG_INFINITY, f64::max);
-            let s1 = ratios(&c1, &c1_0, &outer1)
-                .into_iter()
-                .chain(ratios(&c2, &c2_0, &outer2))
-                .fold(f64::INFINITY, f64::min);
-            s0 * (1.0 - alpha) + s1 * alpha
-        }
+        RectifyScaling::Alpha(alpha) => alpha_zoom(
+            alpha,
+            (new_wf, new_hf),
+            [(&c1, &c1_0), (&c2, &c2_0)],
+            [&inner1, &inner2],
+            [&outer1, &outer2],
+        ),
     };
     fc_new *= s;
     let p1 = projection(fc_new, &c1, 0.0);
@@ -1069,7 +1095,7 @@ mod tests {
         // stored calibration leaves ~0.9 px (rectified disparities ~150 px
         // make dy = d * dTy / B sensitive to 0.01 mm of T_y); the figure is
         // printed, and ours must equal OpenCV's.
-        use crate::domain::stereo::grey_from_rgb;
+        use crate::domain::luma::grey_from_rgb;
         let max_disp = 256;
         let ours = measure_vertical_offset(&grey_from_rgb(&rl), &grey_from_rgb(&rr), max_disp);
         let cv = measure_vertical_offset(

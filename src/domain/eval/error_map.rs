@@ -6,9 +6,9 @@
 
 use std::collections::BTreeSet;
 
+use crate::domain::luma::luma;
 use crate::domain::metrics::is_valid_pair;
 use crate::domain::overlay::{OverlayError, side_by_side, turbo};
-use crate::domain::stereo::luma;
 use crate::domain::types::{FrameIndex, Grid, RgbImage};
 
 /// `n` of `frames` spread evenly, first and last included (the middle one

@@ -22,11 +22,11 @@ use crate::domain::disparity::{
     GroundTruth, depth_from_disparity, ground_truth_from_points, ground_truth_from_xyz,
 };
 use crate::domain::geometry::StereoCalibration;
+use crate::domain::luma::grey_from_rgb;
 use crate::domain::raster_io::{read_depth_exr, read_rgb_png, read_xyz_tiff};
 use crate::domain::rectify::StereoRectifier;
 use crate::domain::scared::read_keyframe_depth;
 use crate::domain::stereo::external::{ExternalPair, MANIFEST, read_outputs, write_job};
-use crate::domain::stereo::grey_from_rgb;
 use crate::domain::stereo::sgm::{SgmParams, sgm_disparity};
 use crate::domain::synth::render::CameraModel;
 use crate::domain::types::{DepthMap, FrameIndex, Grid, RgbImage, XyzImage, xyz_is_valid};

@@ -7,28 +7,17 @@
 //! pixels (`x_left - x_right`), 0 or non-finite where invalid.
 //!
 //! Also here: the domain side of the "match one pair" utility command
-//! ([`match_png_pair`]), and the one luma formula ([`luma`]) every image
-//! turned grey goes through.
+//! ([`match_png_pair`]). The matchers see grey images made with
+//! [`crate::domain::luma`] (re-exported here).
 
 pub mod external;
 pub mod sgm;
 
 use crate::domain::disparity_io::write_pfm;
+pub use crate::domain::luma::grey_from_rgb;
 use crate::domain::types::{GreyImage, Grid, RgbImage};
 use anyhow::Context;
 use std::path::Path;
-
-/// Luma of an RGB pixel, with OpenCV's `cvtColor(RGB2GRAY)` weights (ITU-R
-/// BT.601: 0.299 R + 0.587 G + 0.114 B), as f32 in [0, 255].
-#[inline]
-pub fn luma(p: &[u8; 3]) -> f32 {
-    0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32
-}
-
-/// [`luma`] of every pixel of an RGB image.
-pub fn grey_from_rgb(img: &RgbImage) -> GreyImage {
-    Grid::from_vec(img.width, img.height, img.data.iter().map(luma).collect())
-}
 
 /// Reads an 8- or 16-bit PNG (grey, grey+alpha, RGB or RGBA) as RGB.
 pub fn read_png_rgb(path: &Path) -> anyhow::Result<RgbImage> {
@@ -62,14 +51,6 @@ pub fn match_png_pair(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn grey_uses_bt601_weights() {
-        let img = Grid::from_vec(3, 1, vec![[255, 0, 0], [0, 255, 0], [0, 0, 255]]);
-        let g = grey_from_rgb(&img);
-        assert!((g.data[0] - 76.245).abs() < 1e-3 && (g.data[1] - 149.685).abs() < 1e-3);
-        assert!((g.data[2] - 29.07).abs() < 1e-3);
-    }
 
     /// The point of the matcher in scaredc: on synthetic data, its depth
     /// must tell correct ground truth from one with a 5 % scale error (the
