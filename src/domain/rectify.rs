@@ -27,7 +27,7 @@
 
 use crate::domain::geometry::{Distortion, PinholeIntrinsics, StereoCalibration};
 pub use crate::domain::remap::{RemapPixel, RemapTable, remap_bilinear};
-use crate::domain::types::{GreyImage, Grid};
+use crate::domain::types::Grid;
 use nalgebra::{Matrix3, Matrix3x4, Matrix4, Vector2, Vector3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -646,6 +646,7 @@ mod tests {
     use super::*;
     use crate::domain::alignment::measure_vertical_offset;
     use crate::domain::geometry::Rigid3;
+    use crate::domain::types::GreyImage;
     use nalgebra::{Rotation3, UnitQuaternion};
 
     #[test]

@@ -108,3 +108,33 @@ impl SequenceAccumulators {
         (variants, vs_true)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_expected_variant_is_present_even_without_frames() {
+        let (variants, vs_true) = SequenceAccumulators::new(0.5, true, true).finish();
+        assert_eq!(
+            variants.keys().copied().collect::<Vec<_>>(),
+            Variant::ALL.to_vec()
+        );
+        assert!(
+            variants
+                .values()
+                .all(|v| v.pixels == 0 && v.disparity.frames_used == 0)
+        );
+        assert_eq!(
+            vs_true.keys().copied().collect::<Vec<_>>(),
+            [Variant::Original, Variant::Corrected]
+        );
+        // No registered frames: only the keyframe pair is expected.
+        let (variants, vs_true) = SequenceAccumulators::new(0.5, false, true).finish();
+        assert_eq!(
+            variants.keys().copied().collect::<Vec<_>>(),
+            [Variant::Keyframes]
+        );
+        assert!(vs_true.is_empty());
+    }
+}

@@ -15,7 +15,7 @@ pub mod sgm;
 
 use crate::domain::disparity_io::write_pfm;
 pub use crate::domain::luma::grey_from_rgb;
-use crate::domain::types::{GreyImage, Grid, RgbImage};
+use crate::domain::types::{Grid, RgbImage};
 use anyhow::Context;
 use std::path::Path;
 
@@ -51,6 +51,7 @@ pub fn match_png_pair(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::domain::types::GreyImage;
 
     /// The point of the matcher in scaredc: on synthetic data, its depth
     /// must tell correct ground truth from one with a 5 % scale error (the
