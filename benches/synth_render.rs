@@ -5,7 +5,7 @@
 //! milliseconds per view (CPU time is the honest figure on a shared machine).
 
 use scaredc::domain::synth::calibrations::scared_calibration;
-use scaredc::domain::synth::render::{CameraModel, Shading, render};
+use scaredc::domain::synth::render::{RayCamera, Shading, render};
 use scaredc::domain::synth::rng::SplitMix64;
 use scaredc::domain::synth::scene::Scene;
 use scaredc::domain::synth::trajectory::{MotionConfig, random_trajectory};
@@ -29,8 +29,8 @@ fn main() {
         t0.elapsed().as_secs_f64() * 1e3
     );
     let traj = random_trajectory(&mut rng, 20, &MotionConfig::default());
-    let left = CameraModel::new(calib.left, calib.left_distortion);
-    let right = CameraModel::new(calib.right, calib.right_distortion);
+    let left = RayCamera::new(calib.left, calib.left_distortion);
+    let right = RayCamera::new(calib.right, calib.right_distortion);
     let threads = rayon::current_num_threads();
     let mut checksum = 0u64;
     let poses = &traj.frames_cam_from_world;

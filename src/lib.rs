@@ -9,8 +9,10 @@
 //! - [`stages`]: the only bridge; turns `pipeline.toml` stages into engine tasks
 //!   whose actions call into `domain`.
 //! - [`cli`]: the command line on top.
+//! - [`util`]: below them all: the one atomic file write and the host name.
 
 pub mod cli;
 pub mod domain;
 pub mod engine;
 pub mod stages;
+pub mod util;

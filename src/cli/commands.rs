@@ -1,6 +1,5 @@
 //! The commands, each from resolved arguments to printed output and an exit code.
 
-use std::collections::BTreeMap;
 use std::io::IsTerminal;
 use std::path::Path;
 use std::process::ExitCode;
@@ -20,8 +19,8 @@ use crate::engine::lock::DirLock;
 use crate::engine::maintenance;
 use crate::engine::provenance;
 use crate::engine::scheduler::{self, RunOptions, Status};
-use crate::engine::session::{EvalState, Session};
-use crate::engine::slurm::{SlurmExecutor, TaskLock};
+use crate::engine::session::{Session, Wording};
+use crate::engine::slurm::SlurmExecutor;
 use crate::engine::task::{TaskId, first_line};
 
 fn failure_code(failed: bool) -> ExitCode {
@@ -32,20 +31,12 @@ fn failure_code(failed: bool) -> ExitCode {
     }
 }
 
-/// Locks the cache and the out tree for a mutating command.
-fn lock(session: &Session) -> anyhow::Result<(DirLock, DirLock)> {
-    Ok((
-        DirLock::acquire(&session.cache.lock_path())?,
-        DirLock::acquire(&session.out.lock_path())?,
-    ))
-}
-
 pub fn run(g: &Global, a: &RunArgs) -> anyhow::Result<ExitCode> {
     let session = open_session(g)?;
     if a.dry_run {
         return dry_run(&session, a.json);
     }
-    let _locks = lock(&session)?;
+    let _locks = session.lock()?;
     // Keep-going is the default: other sequences should not wait on one bad one.
     let opts = RunOptions {
         fail_fast: a.fail_fast && !a.keep_going,
@@ -54,7 +45,7 @@ pub fn run(g: &Global, a: &RunArgs) -> anyhow::Result<ExitCode> {
     let kind = match a.executor {
         Some(ExecutorArg::Local) => ExecutorKind::Local,
         Some(ExecutorArg::Slurm) => ExecutorKind::Slurm,
-        None => session.config.executor.kind,
+        None => session.config().executor.kind,
     };
     let (summary, keys) = match kind {
         ExecutorKind::Local => {
@@ -100,14 +91,7 @@ pub fn run(g: &Global, a: &RunArgs) -> anyhow::Result<ExitCode> {
         if !summary.ok() {
             anyhow::bail!("not pinning `{name}`: the run did not complete");
         }
-        let pinned: BTreeMap<TaskId, ContentHash> = session
-            .graph
-            .tasks()
-            .iter()
-            .zip(keys)
-            .filter_map(|(t, k)| k.map(|k| (t.id.clone(), k)))
-            .collect();
-        session.cache.pin(name, &pinned)?;
+        session.pin_run(name, &keys)?;
     }
     Ok(code)
 }
@@ -117,15 +101,9 @@ fn dry_run(session: &Session, as_json: bool) -> anyhow::Result<ExitCode> {
     let rows: Vec<(bool, &crate::engine::task::TaskSpec, String)> = evals
         .iter()
         .map(|e| {
-            let t = &session.graph.tasks()[e.index];
-            match &e.state {
-                EvalState::Fresh => (true, t, "up to date".to_string()),
-                EvalState::Restore(0) => (true, t, "result found in cache".to_string()),
-                EvalState::Restore(n) => (true, t, format!("{n} outputs to restore from cache")),
-                EvalState::Stale(r) => (false, t, r.join("; ")),
-                EvalState::Blocked(d) => (false, t, format!("upstream task {d} will run first")),
-                EvalState::Refused(r) => (true, t, format!("refused (cached): {r}")),
-            }
+            let t = &session.tasks()[e.index];
+            let reason = e.state.reasons(Wording::DryRun).join("; ");
+            (e.state.is_hit(), t, reason)
         })
         .collect();
     emit(ExitCode::SUCCESS, |out| {
@@ -152,19 +130,10 @@ pub fn status(g: &Global, as_json: bool) -> anyhow::Result<ExitCode> {
     let evals = session.evaluate()?;
     let mut rows = Vec::new();
     for e in &evals {
-        let t = &session.graph.tasks()[e.index];
-        let (state, reasons) = match &e.state {
-            EvalState::Fresh => ("fresh", vec![]),
-            EvalState::Restore(n) => (
-                "restore",
-                vec![format!("{n} outputs missing or modified in the out tree")],
-            ),
-            EvalState::Stale(r) => ("stale", r.clone()),
-            EvalState::Blocked(d) => ("stale", vec![format!("upstream task {d} will run first")]),
-            EvalState::Refused(r) => ("refused", vec![r.clone()]),
-        };
+        let t = &session.tasks()[e.index];
+        let (state, reasons) = (e.state.name(), e.state.reasons(Wording::Status));
         // The last attempt's failure explains a stale task better than its key.
-        let failure = session.out.failure(&t.id).filter(|_| state == "stale");
+        let failure = session.failure(&t.id).filter(|_| state == "stale");
         let (state, reasons) = match failure {
             Some(f) => {
                 let kind = f.kind.name();
@@ -174,7 +143,7 @@ pub fn status(g: &Global, as_json: bool) -> anyhow::Result<ExitCode> {
                     let first = first_line(&f.reason);
                     format!("upstream task {} {}: {first}", f.cause, f.cause_kind.name())
                 }];
-                let kept = session.cache.failed_dir(&t.id);
+                let kept = session.failed_dir(&t.id);
                 if kept.is_dir() {
                     r.push(format!("files of the failed attempt: {}", kept.display()));
                 }
@@ -216,21 +185,21 @@ pub fn status(g: &Global, as_json: bool) -> anyhow::Result<ExitCode> {
 pub fn explain(g: &Global, task: &str, as_json: bool) -> anyhow::Result<ExitCode> {
     let session = open_session(g)?;
     let id = TaskId(task.trim_end_matches('/').to_string());
-    let i = session.graph.position(&id).ok_or_else(|| {
+    let i = session.graph().position(&id).ok_or_else(|| {
         anyhow::anyhow!("no task {id} in this pipeline (see `scaredc dag --tasks`)")
     })?;
-    let spec = &session.graph.tasks()[i];
+    let spec = &session.tasks()[i];
     // The key as it would be computed now, from the upstream results in the out tree.
     let (upstream, incomplete) = session
         .materialised_upstream(i)
         .with_context(|| format!("task {id} cannot be keyed yet"))?;
     let key = session.key_for(spec, &upstream, &incomplete)?;
     let kh = key.hash();
-    let (verdict, result) = match session.check(spec, &key, kh)? {
-        crate::engine::session::Verdict::Hit { record, .. } => {
-            (vec!["cached".to_string()], Some(record))
-        }
-        crate::engine::session::Verdict::Run(r) => (r, None),
+    let checked = session.check(spec, &key, kh)?;
+    let verdict = checked.state().reasons(Wording::Explain);
+    let result = match checked {
+        crate::engine::session::Verdict::Hit { record, .. } => Some(record),
+        crate::engine::session::Verdict::Run(_) => None,
     };
     // What the result says about itself: a refusal, and for a registration
     // the ladder's attempts and which won.
@@ -239,13 +208,11 @@ pub fn explain(g: &Global, task: &str, as_json: bool) -> anyhow::Result<ExitCode
         if let Some(r) = &rec.refused {
             outcome.push(format!("refused: {r}"));
         }
-        let kind = session.config.stage(&spec.stage).map(|s| s.kind.as_str());
-        if let (Some("colmap"), Some(seq)) =
+        let kind = session.config().stage(&spec.stage).map(|s| s.kind.as_str());
+        if let (Some(crate::stages::kinds::COLMAP), Some(seq)) =
             (kind, spec.group.as_deref().and_then(SequenceId::parse))
         {
-            let path = session
-                .out
-                .path_of(&crate::stages::colmap::registration_json(&seq));
+            let path = session.out_path(&crate::stages::colmap::registration_json(&seq));
             if let Ok(reg) =
                 crate::stages::sequence::read_json::<crate::stages::colmap::Registration>(&path)
             {
@@ -254,7 +221,7 @@ pub fn explain(g: &Global, task: &str, as_json: bool) -> anyhow::Result<ExitCode
         }
     }
     let overrides = session
-        .config
+        .config()
         .override_patterns(&spec.stage, spec.group.as_deref());
     emit(ExitCode::SUCCESS, |out| {
         if as_json {
@@ -323,29 +290,29 @@ pub fn explain(g: &Global, task: &str, as_json: bool) -> anyhow::Result<ExitCode
 
 pub fn dag(g: &Global, format: DagFormat, tasks: bool) -> anyhow::Result<ExitCode> {
     let session = open_session(g)?;
-    let specs = session.graph.tasks();
+    let specs = session.tasks();
     let (nodes, edges): (Vec<String>, Vec<(usize, usize)>) = if tasks {
         let nodes = specs.iter().map(|t| t.id.to_string()).collect();
         let edges = (0..specs.len())
-            .flat_map(|i| session.graph.deps(i).iter().map(move |&d| (d, i)))
+            .flat_map(|i| session.graph().deps(i).iter().map(move |&d| (d, i)))
             .collect();
         (nodes, edges)
     } else {
         let stages: Vec<String> = session
-            .config
+            .config()
             .stages_in_order()
             .iter()
             .map(|s| s.name.clone())
             .collect();
         let pos = |s: &str| stages.iter().position(|n| n == s).expect("planned stage");
         let mut edges = std::collections::BTreeSet::new();
-        for decl in session.config.stages_in_order() {
+        for decl in session.config().stages_in_order() {
             for a in &decl.after {
                 edges.insert((pos(a), pos(&decl.name)));
             }
         }
         for (i, t) in specs.iter().enumerate() {
-            for &d in session.graph.deps(i) {
+            for &d in session.graph().deps(i) {
                 edges.insert((pos(&specs[d].stage), pos(&t.stage)));
             }
         }
@@ -408,7 +375,7 @@ pub fn provenance(
         )
     })?;
     let on_disk = crate::engine::hash::hash_file(&out.path_of(&rel)).ok();
-    if on_disk.map(|h| h.to_hex()) != Some(rec.manifest[&rel].hash.clone()) {
+    if on_disk != Some(rec.manifest[&rel].hash) {
         eprintln!(
             "warning: {rel} in the out tree differs from what its task produced; this is the produced file's provenance"
         );
@@ -562,8 +529,7 @@ pub fn exec_task(g: &Global, task: &str, key: &str) -> anyhow::Result<ExitCode> 
     let key = ContentHash::from_hex(key)
         .ok_or_else(|| anyhow::anyhow!("--key {key} is not a blake3 hex digest"))?;
     let id = TaskId(task.to_string());
-    let r = TaskLock::acquire(&session.cache, &id).and_then(|_lock| session.exec_task(&id, key));
-    match r {
+    match session.exec_task(&id, key) {
         Ok(()) => Ok(ExitCode::SUCCESS),
         Err(e) => {
             eprintln!("error: {e:#}");

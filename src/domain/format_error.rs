@@ -5,7 +5,7 @@
 //! exactly is wrong so that a user with a bad download can fix it without
 //! reading our code.
 
-use std::io::{BufWriter, Write};
+use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 /// A file that could not be read or written, and why.
@@ -96,34 +96,21 @@ impl FormatError {
     }
 }
 
-/// Writes `path` through a temporary file in the same directory that is
-/// renamed into place only after `write` succeeded and the data is flushed,
-/// so a crash never leaves a half-written file that looks complete.
+/// Writes `path` atomically through [`crate::util::write_atomic_with`] (the
+/// one atomic write, temp name `.NAME.tmp.HOST.PID`), with its I/O errors
+/// as [`FormatError`]s naming `path`: a crash never leaves a half-written
+/// file that looks complete.
 pub fn write_atomically<F>(path: &Path, write: F) -> Result<(), FormatError>
 where
-    F: FnOnce(&mut BufWriter<&mut std::fs::File>) -> Result<(), FormatError>,
+    F: FnOnce(&mut BufWriter<std::fs::File>) -> Result<(), FormatError>,
 {
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    let mut tmp = tempfile::Builder::new()
-        .prefix(".tmp-")
-        .tempfile_in(dir)
-        .map_err(|e| FormatError::io(path, e))?;
-    {
-        let mut w = BufWriter::new(tmp.as_file_mut());
-        write(&mut w)?;
-        w.flush().map_err(|e| FormatError::io(path, e))?;
-    }
-    tmp.persist(path)
-        .map_err(|e| FormatError::io(path, e.error))?;
-    Ok(())
+    crate::util::write_atomic_with(path, write, |e| FormatError::io(path, e))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::io::Write;
 
     #[test]
     fn failed_write_leaves_no_file() {

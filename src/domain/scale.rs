@@ -546,14 +546,7 @@ impl MetricPoses {
         };
         let mut text = serde_json::to_string_pretty(&file).expect("poses serialise");
         text.push('\n');
-        let mut tmp = path.as_os_str().to_owned();
-        tmp.push(".tmp");
-        let tmp = PathBuf::from(tmp);
-        std::fs::write(&tmp, text).map_err(|source| PosesFileError::Io {
-            path: tmp.clone(),
-            source,
-        })?;
-        std::fs::rename(&tmp, path).map_err(|source| PosesFileError::Io {
+        crate::util::write_atomic(path, text.as_bytes()).map_err(|source| PosesFileError::Io {
             path: path.to_path_buf(),
             source,
         })

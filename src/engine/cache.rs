@@ -18,33 +18,10 @@ use std::collections::BTreeMap;
 use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
 
-use anyhow::Context;
-use serde::{Deserialize, Serialize};
-
 use super::hash::{ContentHash, hash_file};
-use super::key::TaskKey;
-use super::provenance::RunInfo;
-use super::task::{OutputManifest, TaskId, UsedRef};
-
-/// Everything known about one successful execution, stored under its key hash.
-/// Provenance lives here too, so a cache hit still answers `provenance`.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct ActionRecord {
-    pub key_hash: ContentHash,
-    pub key: TaskKey,
-    pub group: Option<String>,
-    /// Key hashes of the upstream results that were read, to walk provenance
-    /// to exactly those records.
-    pub upstream_keys: BTreeMap<TaskId, ContentHash>,
-    pub manifest: OutputManifest,
-    /// Outputs whose provenance the action narrowed; the others used every
-    /// input and every upstream output.
-    pub uses: BTreeMap<String, Vec<UsedRef>>,
-    pub run: RunInfo,
-    /// Set when the action completed with a refusal (`TaskContext::refuse`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub refused: Option<String>,
-}
+use super::record::ActionRecord;
+use super::task::TaskId;
+use anyhow::Context;
 
 pub struct Cache {
     root: PathBuf,
@@ -330,23 +307,17 @@ pub fn unescape_id(s: &str) -> TaskId {
     TaskId(out)
 }
 
-/// Writes `bytes` to a temp file beside `path` and renames it into place, so
-/// a reader never sees a half-written file. The temp name carries the host
-/// as well as the pid: on a shared cache, processes on two nodes may have the
-/// same pid.
+/// The engine's atomic write: [`crate::util::write_atomic`] (temp name
+/// `.NAME.tmp.HOST.PID`, renamed into place, so a reader never sees a
+/// half-written file) after creating the parent dir, with the path in the
+/// error.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     if let Some(parent) = path.parent() {
         std::fs::create_dir_all(parent)
             .with_context(|| format!("cannot create {}", parent.display()))?;
     }
-    let tmp = path.with_file_name(format!(
-        ".{}.tmp.{}.{}",
-        path.file_name().expect("file path").to_string_lossy(),
-        super::lock::hostname(),
-        std::process::id()
-    ));
-    std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot rename into {}", path.display()))
+    crate::util::write_atomic(path, bytes)
+        .with_context(|| format!("cannot write {}", path.display()))
 }
 
 #[cfg(test)]

@@ -15,23 +15,36 @@ use std::time::SystemTime;
 use anyhow::Context;
 use rayon::prelude::*;
 
-use super::cache::ActionRecord;
+use super::cache::Cache;
 use super::hash::{ContentHash, hash_file};
 use super::key::TaskKey;
-use super::lock::hostname;
 use super::outtree::STATE_DIR;
-use super::provenance::{RunInfo, rfc3339, scaredc_build};
-use super::session::{Session, Upstream};
-use super::task::{Incompletes, OutputFile, OutputManifest, TaskContext, TaskSpec, UsedRef};
+use super::provenance::{rfc3339, scaredc_build};
+use super::record::{ActionRecord, RunInfo};
+use super::task::{
+    Incompletes, OutputFile, OutputManifest, TaskContext, TaskSpec, Upstream, UsedRef,
+};
 
+/// Where an execution reads and writes: the cache it commits to, and the
+/// dataset and out roots its action is given.
+#[derive(Clone, Copy)]
+pub struct Workspace<'a> {
+    pub cache: &'a Cache,
+    pub dataset: &'a Path,
+    pub out: &'a Path,
+}
+
+/// Runs `spec`'s action under `key` in a fresh staging dir and commits the
+/// result (objects, then the record); a failure keeps the staging dir in
+/// `cache/failed/` and commits nothing. The caller holds the task's lock.
 pub fn execute_and_commit(
-    session: &Session,
+    ws: Workspace<'_>,
     spec: &TaskSpec,
     key: &TaskKey,
     upstream: &Upstream,
     incomplete: &Incompletes,
 ) -> anyhow::Result<()> {
-    let cache = &session.cache;
+    let cache = ws.cache;
     // Another execution of this key (a cluster job the driver never
     // journaled, say) may have committed it while this one waited for the
     // task lock. (A record whose objects were removed as damaged is redone.)
@@ -39,7 +52,7 @@ pub fn execute_and_commit(
         && rec
             .manifest
             .values()
-            .all(|f| ContentHash::from_hex(&f.hash).is_some_and(|h| cache.object_path(&h).exists()))
+            .all(|f| cache.object_path(&f.hash).exists())
     {
         tracing::info!(
             "task {}: key {} is already committed",
@@ -55,8 +68,8 @@ pub fn execute_and_commit(
         .collect();
     let mut ctx = TaskContext::new(
         spec.id.clone(),
-        session.config.dataset.clone(),
-        session.config.out.clone(),
+        ws.dataset.to_path_buf(),
+        ws.out.to_path_buf(),
         staging.clone(),
         spec.resources.threads as usize,
         spec.params.clone(),
@@ -108,7 +121,7 @@ pub fn execute_and_commit(
         manifest.insert(
             rel.clone(),
             OutputFile {
-                hash: h.to_hex(),
+                hash: *h,
                 size: *size,
             },
         );
@@ -125,7 +138,7 @@ pub fn execute_and_commit(
             commands: ctx.commands().to_vec(),
             scaredc_version,
             git_commit,
-            host: hostname(),
+            host: crate::util::hostname(),
             started: rfc3339(started),
             ended: rfc3339(ended),
             exit_status: 0,
@@ -214,7 +227,6 @@ mod tests {
     use std::sync::Arc;
 
     use super::*;
-    use crate::engine::config::{DirOverrides, PipelineConfig};
     use crate::engine::task::{Action, Resources, TaskId};
 
     /// Copies `read` (dataset-relative) to `copy.txt`.
@@ -230,18 +242,14 @@ mod tests {
         }
     }
 
-    fn session(dir: &Path, read: &'static str) -> Session {
+    /// A cache, a dataset with `declared.txt` and `other.txt`, and the
+    /// spec and key of a task declaring only the first and reading `read`.
+    fn setup(dir: &Path, read: &'static str) -> (Cache, TaskSpec, TaskKey) {
         for f in ["declared.txt", "other.txt"] {
             std::fs::create_dir_all(dir.join("data")).unwrap();
             std::fs::write(dir.join("data").join(f), f).unwrap();
         }
-        let text = "[pipeline]\ndataset = \"data\"\n[stages.copy]\nkind = \"command\"\n";
-        let config = PipelineConfig::parse(
-            &dir.join("pipeline.toml"),
-            text.into(),
-            &DirOverrides::default(),
-        )
-        .unwrap();
+        let cache = Cache::open(&dir.join("cache")).unwrap();
         let spec = TaskSpec {
             id: TaskId("copy".to_string()),
             stage: "copy".to_string(),
@@ -256,34 +264,48 @@ mod tests {
             resources: Resources::default(),
             action: Arc::new(Copy { read }),
         };
-        Session::open(config, vec![spec], BTreeMap::new()).unwrap()
+        let key = TaskKey {
+            schema: crate::engine::key::SCHEMA_SALT.to_string(),
+            task: spec.id.clone(),
+            stage: spec.stage.clone(),
+            version: 1,
+            params: spec.params.clone(),
+            inputs: BTreeMap::from([(
+                "declared.txt".to_string(),
+                ContentHash::of_bytes(b"declared.txt"),
+            )]),
+            upstream: BTreeMap::new(),
+            tools: BTreeMap::new(),
+            incomplete: BTreeMap::new(),
+            resolved: BTreeMap::new(),
+        };
+        (cache, spec, key)
     }
 
-    fn execute(session: &Session) -> (anyhow::Result<()>, TaskKey) {
-        let spec = &session.graph.tasks()[0];
-        let none = crate::engine::task::Incompletes::new();
-        let key = session.key_for(spec, &Upstream::new(), &none).unwrap();
-        (
-            execute_and_commit(session, spec, &key, &Upstream::new(), &none),
-            key,
-        )
+    fn execute(dir: &Path, cache: &Cache, spec: &TaskSpec, key: &TaskKey) -> anyhow::Result<()> {
+        let ws = Workspace {
+            cache,
+            dataset: &dir.join("data"),
+            out: &dir.join("out"),
+        };
+        let none = Incompletes::new();
+        execute_and_commit(ws, spec, key, &Upstream::new(), &none)
     }
 
     #[test]
     fn a_declared_read_commits_the_result() {
         let dir = tempfile::tempdir().unwrap();
-        let s = session(dir.path(), "declared.txt");
-        let (r, key) = execute(&s);
-        r.unwrap();
-        let rec = s.cache.read_action(&key.hash()).unwrap().unwrap();
+        let (cache, spec, key) = setup(dir.path(), "declared.txt");
+        execute(dir.path(), &cache, &spec, &key).unwrap();
+        let rec = cache.read_action(&key.hash()).unwrap().unwrap();
         assert_eq!(rec.manifest.keys().collect::<Vec<_>>(), ["copy.txt"]);
     }
 
     #[test]
     fn an_undeclared_read_fails_the_task_and_commits_nothing() {
         let dir = tempfile::tempdir().unwrap();
-        let s = session(dir.path(), "other.txt");
-        let (r, key) = execute(&s);
+        let (cache, spec, key) = setup(dir.path(), "other.txt");
+        let r = execute(dir.path(), &cache, &spec, &key);
         let e = format!("{:#}", r.unwrap_err());
         assert!(
             e.contains("task copy failed")
@@ -291,7 +313,7 @@ mod tests {
             "{e}"
         );
         assert!(
-            s.cache.read_action(&key.hash()).unwrap().is_none(),
+            cache.read_action(&key.hash()).unwrap().is_none(),
             "no result under a key that does not cover other.txt"
         );
     }

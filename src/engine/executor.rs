@@ -3,14 +3,15 @@
 //! commits it (through [`super::exec::execute_and_commit`], directly or in a
 //! `scaredc exec-task` process). Executors never compute hashes or decide
 //! hits: the driver reads the committed result back from the cache. Every
-//! execution holds its task's lock (`slurm::TaskLock`). The SLURM executor
-//! is in [`super::slurm`].
+//! execution holds its task's lock ([`TaskLock`]). The SLURM executor is in
+//! `super::slurm` (which depends on this file, not the other way round).
 
+use super::exec::execute_and_commit;
 use super::hash::ContentHash;
 use super::key::TaskKey;
-use super::session::{Session, Upstream};
-use super::slurm::TaskLock;
-use super::task::{Resources, TaskSpec};
+use super::session::Session;
+use super::task::{Incompletes, Resources, TaskSpec, Upstream};
+use super::task_lock::TaskLock;
 
 /// One task to run, with the key the driver computed for it.
 pub struct Job<'a> {
@@ -19,7 +20,7 @@ pub struct Job<'a> {
     pub key_hash: ContentHash,
     pub upstream: &'a Upstream,
     /// Aggregate tasks: the dependencies that did not complete.
-    pub incomplete: &'a super::task::Incompletes,
+    pub incomplete: &'a Incompletes,
 }
 
 pub trait Executor: Sync {
@@ -50,13 +51,8 @@ impl Executor for LocalExecutor<'_> {
 
     fn execute(&self, job: &Job<'_>) -> anyhow::Result<()> {
         // A SLURM job of an earlier, killed driver may still run this task.
-        let _lock = TaskLock::acquire(&self.session.cache, &job.spec.id)?;
-        super::exec::execute_and_commit(
-            self.session,
-            job.spec,
-            job.key,
-            job.upstream,
-            job.incomplete,
-        )
+        let ws = self.session.workspace();
+        let _lock = TaskLock::acquire(ws.cache, &job.spec.id)?;
+        execute_and_commit(ws, job.spec, job.key, job.upstream, job.incomplete)
     }
 }

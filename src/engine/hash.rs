@@ -192,23 +192,22 @@ impl StatCache {
             .chain(fresh.iter())
             .collect();
         all.sort_by(|a, b| a.0.cmp(b.0));
-        let tmp = self
-            .file
-            .with_extension(format!("tmp.{}", std::process::id()));
-        {
-            let mut w = std::io::BufWriter::with_capacity(1 << 20, std::fs::File::create(&tmp)?);
-            writeln!(w, "{HEADER}")?;
-            for (path, (s, h)) in all {
-                // Paths with a newline cannot be stored in this line format;
-                // they are simply re-hashed next time.
-                let Some(p) = path.to_str().filter(|p| !p.contains('\n')) else {
-                    continue;
-                };
-                writeln!(w, "{h}\t{}\t{}\t{}\t{p}", s.size, s.mtime_ns, s.ino)?;
-            }
-            w.flush()?;
-        }
-        std::fs::rename(&tmp, &self.file)
+        crate::util::write_atomic_with(
+            &self.file,
+            |w| {
+                writeln!(w, "{HEADER}")?;
+                for (path, (s, h)) in all {
+                    // Paths with a newline cannot be stored in this line format;
+                    // they are simply re-hashed next time.
+                    let Some(p) = path.to_str().filter(|p| !p.contains('\n')) else {
+                        continue;
+                    };
+                    writeln!(w, "{h}\t{}\t{}\t{}\t{p}", s.size, s.mtime_ns, s.ino)?;
+                }
+                Ok(())
+            },
+            |e| e,
+        )
     }
 
     /// Drops entries whose file no longer exists (for `gc`).

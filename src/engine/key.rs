@@ -257,7 +257,7 @@ mod tests {
     fn manifest_hash_ignores_logs() {
         use crate::engine::task::OutputFile;
         let f = |h: &str| OutputFile {
-            hash: h.to_string(),
+            hash: ContentHash::of_bytes(h.as_bytes()),
             size: 1,
         };
         let a = OutputManifest::from([

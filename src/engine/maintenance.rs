@@ -37,11 +37,7 @@ pub fn gc(cache: &Cache, stat: &mut StatCache, dry_run: bool) -> anyhow::Result<
             continue;
         }
         if let Some(rec) = cache.read_action(&k)? {
-            live_objects.extend(
-                rec.manifest
-                    .values()
-                    .filter_map(|f| ContentHash::from_hex(&f.hash)),
-            );
+            live_objects.extend(rec.manifest.values().map(|f| f.hash));
             todo.extend(rec.upstream_keys.values().copied());
         }
     }
@@ -113,8 +109,7 @@ pub fn verify(cache: &Cache) -> anyhow::Result<VerifyReport> {
             continue;
         };
         for (path, f) in &rec.manifest {
-            let present =
-                ContentHash::from_hex(&f.hash).is_some_and(|h| cache.object_path(&h).is_file());
+            let present = cache.object_path(&f.hash).is_file();
             if !present {
                 missing.push((k, path.clone()));
             }

@@ -2,8 +2,8 @@
 //!
 //! Reading order: [`task`] (the contract with stages), [`config`]
 //! (`pipeline.toml`), [`graph`], [`hash`] and [`key`] (what a result depends
-//! on), [`cache`] and [`outtree`] (where results live), [`session`] (hit or
-//! miss, and why), [`exec`], [`executor`] and [`scheduler`] (running misses),
+//! on), [`record`], [`cache`] and [`outtree`] (what a result is, where results live), [`session`] (hit or
+//! miss, and why), [`exec`], [`task_lock`], [`executor`], [`walk`] and [`scheduler`] (running misses),
 //! [`slurm`] (the cluster executor), [`provenance`], [`lock`], [`tools`],
 //! [`maintenance`] (gc, verify, clean).
 
@@ -12,11 +12,14 @@ pub mod config;
 pub mod graph;
 pub mod hash;
 pub mod key;
+pub mod record;
 pub mod cache;
 pub mod outtree;
 pub mod session;
 pub mod exec;
+pub mod task_lock;
 pub mod executor;
+pub mod walk;
 pub mod scheduler;
 pub mod slurm;
 pub mod provenance;

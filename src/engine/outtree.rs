@@ -165,7 +165,7 @@ impl OutTree {
             .par_iter()
             .filter(|(rel, f)| {
                 stat.hash(&self.root.join(rel))
-                    .map_or(true, |h| h.to_hex() != f.hash)
+                    .map_or(true, |h| h != f.hash)
             })
             .map(|(rel, _)| rel.clone())
             .collect();
@@ -186,18 +186,13 @@ impl OutTree {
             .par_iter()
             .try_for_each(|rel| -> anyhow::Result<()> {
                 let f = &manifest[rel];
-                let hash = ContentHash::from_hex(&f.hash)
-                    .with_context(|| format!("bad hash in manifest for {rel}"))?;
+                let hash = f.hash;
                 let src = cache.object_path(&hash);
                 let dst = self.root.join(rel);
                 let parent = dst.parent().expect("output below the root");
                 std::fs::create_dir_all(parent)
                     .with_context(|| format!("cannot create {}", parent.display()))?;
-                let tmp = parent.join(format!(
-                    ".{}.scaredc-tmp.{}",
-                    dst.file_name().expect("file").to_string_lossy(),
-                    std::process::id()
-                ));
+                let tmp = crate::util::temp_path(&dst);
                 let _ = std::fs::remove_file(&tmp);
                 if std::fs::hard_link(&src, &tmp).is_err() {
                     std::fs::copy(&src, &tmp).with_context(|| {

@@ -1,6 +1,6 @@
 //! Provenance: what each output file was made from, and how.
 //!
-//! The task-level part ([`RunInfo`]) is stored once in the action record;
+//! The task-level part ([`super::record::RunInfo`]) is stored once in the action record;
 //! a per-file [`FileProvenance`] is assembled from the record on demand
 //! (narrowed by the action's `note_uses`). [`trace`] walks from one output
 //! back to the raw dataset files through the upstream records, and
@@ -10,27 +10,14 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::time::SystemTime;
 
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use serde_json::json;
 
-use super::cache::{ActionRecord, Cache};
+use super::cache::Cache;
 use super::hash::ContentHash;
 use super::key::is_log;
+use super::record::ActionRecord;
 use super::task::{CommandRecord, TaskId, UsedRef};
-
-/// How one successful execution went.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct RunInfo {
-    pub commands: Vec<CommandRecord>,
-    pub scaredc_version: String,
-    pub git_commit: String,
-    pub host: String,
-    /// RFC 3339, UTC.
-    pub started: String,
-    pub ended: String,
-    /// 0: only successful executions are recorded.
-    pub exit_status: i32,
-}
 
 /// The scaredc build: version and git commit (from `build.rs`).
 pub fn scaredc_build() -> (String, String) {
@@ -46,7 +33,7 @@ pub fn scaredc_build() -> (String, String) {
 #[derive(Clone, Debug, Serialize)]
 pub struct FileProvenance {
     pub path: String,
-    pub blake3: String,
+    pub blake3: ContentHash,
     pub size: u64,
     pub task: TaskId,
     pub stage: String,
@@ -72,7 +59,7 @@ pub struct FileProvenance {
 pub struct UpstreamUse {
     pub task: TaskId,
     pub path: String,
-    pub blake3: String,
+    pub blake3: ContentHash,
     /// Key hash of the upstream result (to continue the walk).
     pub key: ContentHash,
 }
@@ -107,7 +94,7 @@ pub fn file_provenance(
         upstream.push(UpstreamUse {
             task: task.clone(),
             path: p.to_string(),
-            blake3: f.hash.clone(),
+            blake3: f.hash,
             key: up.key_hash,
         });
         Ok(())
@@ -138,7 +125,7 @@ pub fn file_provenance(
     upstream.sort();
     Ok(FileProvenance {
         path: path.to_string(),
-        blake3: file.hash.clone(),
+        blake3: file.hash,
         size: file.size,
         task: rec.key.task.clone(),
         stage: rec.key.stage.clone(),
@@ -214,13 +201,7 @@ fn render_node<'a>(
     out: &mut String,
 ) {
     use std::fmt::Write;
-    let _ = writeln!(
-        out,
-        "{}  blake3 {}  {} B",
-        r.path,
-        &r.blake3[..12.min(r.blake3.len())],
-        r.size
-    );
+    let _ = writeln!(out, "{}  blake3 {}  {} B", r.path, r.blake3.short(), r.size);
     // A task that made several of the files used is shown once: a frame
     // sequence would otherwise repeat its extraction hundreds of times.
     let first = shown.insert(r.key);
@@ -263,7 +244,7 @@ fn render_node<'a>(
         match by_path.get(&(u.path.as_str(), u.key)) {
             Some(rec) => render_node(rec, by_path, &format!("{child_indent}{cont}"), shown, out),
             None => {
-                let _ = writeln!(out, "{}  blake3 {}", u.path, &u.blake3[..12]);
+                let _ = writeln!(out, "{}  blake3 {}", u.path, u.blake3.short());
             }
         }
     }

@@ -1,61 +1,33 @@
-//! The scheduler: walks the sealed graph, decides hit or miss for each task
-//! as soon as its dependencies are done, materialises hits, and hands misses
-//! to the [`Executor`] on a rayon pool while the sum of running task costs
-//! (declared `threads`) fits the executor's capacity.
+//! The scheduler: runs a session's graph. [`super::walk`] walks it (order,
+//! thread budget, failure propagation, `--fail-fast`); the scheduler's
+//! [`Visitor`] does each task: computes its key as soon as its dependencies
+//! are done, serves a hit (materialising it), hands a miss to the
+//! [`Executor`] and reads the result back from the cache, claims output
+//! paths, keeps the out tree's failure markers and the progress bars.
 //!
-//! Failure model: a failed task stops only its plain dependents (they are
-//! `skipped`, at once and transitively); independent tasks, such as other
-//! sequences, go on. An aggregate task waits until every dependency has
-//! settled and runs with those that succeeded, told which did not. A task
-//! that completes with a refusal is cached like a success but counts as
-//! `refused`: plain dependents are skipped, aggregates list it. Failed and
-//! skipped tasks leave a marker in the out tree (`OutTree::set_failure`),
-//! cleared when they next succeed. With `fail_fast`, no new task starts
-//! after the first failure. Tasks are
-//! started in topological order without backfilling, so a big task at the
-//! head of the queue is never starved by small ones.
+//! A task that completes with a refusal is cached like a success but counts
+//! as `refused`. Failed and skipped tasks leave a marker in the out tree
+//! (`OutTree::set_failure`), cleared when they next succeed.
 
-use std::collections::{HashMap, VecDeque};
-use std::sync::Arc;
-use std::sync::mpsc;
+use std::collections::HashMap;
 
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::Serialize;
 
-use super::cache::ActionRecord;
 use super::executor::{Executor, Job};
 use super::hash::ContentHash;
 use super::key::TaskKey;
 use super::outtree::FailureState;
-use super::session::{Session, Upstream, Verdict};
-use super::task::{
-    Incomplete, IncompleteKind, Incompletes, OutputManifest, TaskId, TaskSpec, first_line,
-};
+use super::record::ActionRecord;
+use super::session::{Session, Verdict, Wording};
+use super::task::{IncompleteKind, Incompletes, OutputManifest, TaskId, Upstream};
+use super::walk::{Cause, Runner, Settle, Visit, Visitor, walk};
+pub use super::walk::{Status, TaskOutcome};
 
 #[derive(Clone, Copy, Debug, Default)]
 pub struct RunOptions {
     pub fail_fast: bool,
     pub progress: bool,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Status {
-    Executed,
-    Cached,
-    /// Completed (executed or cached) with a refusal.
-    Refused,
-    Failed,
-    Skipped,
-}
-
-#[derive(Clone, Debug, Serialize)]
-pub struct TaskOutcome {
-    pub id: TaskId,
-    pub stage: String,
-    pub sequence: Option<String>,
-    pub status: Status,
-    pub reason: String,
 }
 
 /// The `run --json` summary.
@@ -88,8 +60,47 @@ impl RunSummary {
     }
 }
 
-/// A task picked to run, with what it needs.
+/// Runs every task of `session` (hits served, misses executed by
+/// `executor`). Returns the summary and each task's key hash (by position;
+/// `None` for tasks that got none).
+pub fn run(
+    session: &Session,
+    executor: &dyn Executor,
+    opts: RunOptions,
+) -> anyhow::Result<(RunSummary, Vec<Option<ContentHash>>)> {
+    session.cache().clear_tmp()?;
+    session.cache().add_root(session.out().root())?;
+    session.prehash_inputs();
+    // Saved now, not only at the end: `exec-task` processes (cluster jobs)
+    // load it and so need not re-read every input to recompute their keys.
+    if let Err(e) = session.stat().save() {
+        tracing::warn!("cannot save the stat cache: {e}");
+    }
+    let n = session.tasks().len();
+    let mut visitor = TaskVisitor {
+        session,
+        executor,
+        results: vec![None; n],
+        owners: HashMap::new(),
+        bars: Progress::new(session, opts.progress),
+    };
+    let runner = Dispatch { session, executor };
+    let outcomes = walk(session.graph(), &mut visitor, &runner, opts.fail_fast)?;
+    if let Err(e) = session.stat().save() {
+        tracing::warn!("cannot save the stat cache: {e}");
+    }
+    visitor.bars.finish();
+    let keys = visitor
+        .results
+        .iter()
+        .map(|r| r.as_ref().map(|(k, _)| *k))
+        .collect();
+    Ok((RunSummary::new(outcomes), keys))
+}
+
+/// A miss picked to run, with what its execution needs.
 struct Pending {
+    index: usize,
     key: TaskKey,
     key_hash: ContentHash,
     upstream: Upstream,
@@ -97,319 +108,103 @@ struct Pending {
     reasons: Vec<String>,
 }
 
-pub fn run(
-    session: &Session,
-    executor: &dyn Executor,
-    opts: RunOptions,
-) -> anyhow::Result<(RunSummary, Vec<Option<ContentHash>>)> {
-    session.cache.clear_tmp()?;
-    session.cache.add_root(session.out.root())?;
-    session.prehash_inputs();
-    // Saved now, not only at the end: `exec-task` processes (cluster jobs)
-    // load it and so need not re-read every input to recompute their keys.
-    if let Err(e) = session.stat.save() {
-        tracing::warn!("cannot save the stat cache: {e}");
-    }
-    let tasks = session.graph.tasks();
-    let n = tasks.len();
-    let bars = Progress::new(session, opts.progress);
-
-    let mut board = Board {
-        session,
-        fail_fast: opts.fail_fast,
-        results: vec![None; n],
-        causes: vec![None; n],
-        outcomes: vec![None; n],
-        waiting: (0..n).map(|i| session.graph.deps(i).len()).collect(),
-        ready: VecDeque::new(),
-        owners: HashMap::new(),
-        stopped: false,
-    };
-    board.ready = (0..n).filter(|&i| board.waiting[i] == 0).collect();
-    let mut pending: HashMap<usize, Arc<Pending>> = HashMap::new();
-
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(executor.capacity() as usize)
-        .thread_name(|i| format!("scaredc-worker-{i}"))
-        .build()?;
-    let (tx, rx) = mpsc::channel::<(usize, anyhow::Result<()>)>();
-    let mut running_cost = 0u32;
-    let mut running = 0usize;
-
-    pool.in_place_scope(|scope| {
-        loop {
-            // Settle or start ready tasks, in order.
-            while let Some(&i) = board.ready.front() {
-                if board.stopped {
-                    break;
-                }
-                let spec = &tasks[i];
-                if let std::collections::hash_map::Entry::Vacant(slot) = pending.entry(i) {
-                    let upstream = session.upstream_of(i, &board.results);
-                    let incomplete = board.incomplete_of(i);
-                    let decided = session
-                        .key_for(spec, &upstream, &incomplete)
-                        .and_then(|key| {
-                            let kh = key.hash();
-                            let v = session.check(spec, &key, kh)?;
-                            Ok((key, kh, v))
-                        });
-                    match decided {
-                        Err(e) => {
-                            board.ready.pop_front();
-                            board.fail(i, &e);
-                            bars.inc(&spec.stage);
-                            continue;
-                        }
-                        Ok((
-                            _,
-                            _,
-                            Verdict::Hit {
-                                record,
-                                restore,
-                                materialised,
-                            },
-                        )) => {
-                            board.ready.pop_front();
-                            let reason = match (restore.len(), materialised) {
-                                (0, true) => "up to date".to_string(),
-                                (0, false) => "result found in cache".to_string(),
-                                (k, _) => format!(
-                                    "restored {k} of {} outputs from cache",
-                                    record.manifest.len()
-                                ),
-                            };
-                            let link = !(restore.is_empty() && materialised);
-                            board.settle(
-                                i,
-                                &record,
-                                link.then_some(restore.as_slice()),
-                                Status::Cached,
-                                reason,
-                            );
-                            bars.inc(&spec.stage);
-                            continue;
-                        }
-                        Ok((key, key_hash, Verdict::Run(reasons))) => {
-                            slot.insert(Arc::new(Pending {
-                                key,
-                                key_hash,
-                                upstream,
-                                incomplete,
-                                reasons,
-                            }));
-                        }
-                    }
-                }
-                let cost = executor.cost(&spec.resources);
-                if running > 0 && running_cost + cost > executor.capacity() {
-                    break;
-                }
-                board.ready.pop_front();
-                running += 1;
-                running_cost += cost;
-                let p = Arc::clone(&pending[&i]);
-                let tx = tx.clone();
-                tracing::info!("running {} ({})", spec.id, p.reasons.join("; "));
-                scope.spawn(move |_| {
-                    let job = Job {
-                        spec,
-                        key: &p.key,
-                        key_hash: p.key_hash,
-                        upstream: &p.upstream,
-                        incomplete: &p.incomplete,
-                    };
-                    let r = executor.execute(&job);
-                    let _ = tx.send((i, r));
-                });
-            }
-            if running == 0 {
-                break;
-            }
-            let (i, r) = rx.recv().expect("workers hold a sender while running");
-            running -= 1;
-            running_cost -= executor.cost(&tasks[i].resources);
-            let p = pending.remove(&i).expect("running tasks are pending");
-            let record = r.and_then(|()| {
-                session.cache.read_action(&p.key_hash)?.ok_or_else(|| {
-                    anyhow::anyhow!("the executor reported success but the cache has no result")
-                })
-            });
-            match record {
-                Ok(record) => {
-                    let all: Vec<String> = record.manifest.keys().cloned().collect();
-                    board.settle(
-                        i,
-                        &record,
-                        Some(&all),
-                        Status::Executed,
-                        p.reasons.join("; "),
-                    );
-                }
-                Err(e) => board.fail(i, &e),
-            }
-            bars.inc(&tasks[i].stage);
-        }
-    });
-    if let Err(e) = session.stat.save() {
-        tracing::warn!("cannot save the stat cache: {e}");
-    }
-
-    // Whatever did not settle was stopped by --fail-fast (failures skip
-    // their dependents as they happen).
-    let Board {
-        results,
-        mut outcomes,
-        ..
-    } = board;
-    for i in 0..n {
-        if outcomes[i].is_none() {
-            let reason = "run stopped after a failure (--fail-fast)".to_string();
-            outcomes[i] = Some(outcome(&tasks[i], Status::Skipped, reason));
-        }
-    }
-    bars.finish();
-    let keys = results
-        .iter()
-        .map(|r| r.as_ref().map(|(k, _)| *k))
-        .collect();
-    Ok((
-        RunSummary::new(
-            outcomes
-                .into_iter()
-                .map(|o| o.expect("every task settled"))
-                .collect(),
-        ),
-        keys,
-    ))
-}
-
-fn outcome(spec: &TaskSpec, status: Status, reason: String) -> TaskOutcome {
-    TaskOutcome {
-        id: spec.id.clone(),
-        stage: spec.stage.clone(),
-        sequence: spec.group.clone(),
-        status,
-        reason,
-    }
-}
-
-/// The scheduler's bookkeeping, owned by the driver thread.
-struct Board<'a> {
+/// What the scheduler does with each task the walk hands it.
+struct TaskVisitor<'a> {
     session: &'a Session,
-    fail_fast: bool,
+    executor: &'a dyn Executor,
+    /// Completed tasks' results (key hash, manifest), by position.
     results: Vec<Option<(ContentHash, OutputManifest)>>,
-    /// Each task that did not complete: what it goes back to (the task that
-    /// failed or refused, what it did, and its error or refusal).
-    causes: Vec<Option<(TaskId, IncompleteKind, String)>>,
-    outcomes: Vec<Option<TaskOutcome>>,
-    /// Unfinished dependencies per task.
-    waiting: Vec<usize>,
-    ready: VecDeque<usize>,
     /// Out-tree path -> the task that produced it this run.
     owners: HashMap<String, TaskId>,
-    stopped: bool,
+    bars: Progress,
 }
 
-impl Board<'_> {
-    fn fail(&mut self, i: usize, e: &anyhow::Error) {
-        tracing::debug!("{e:#}");
-        let reason = format!("{e:#}");
-        let id = self.session.graph.tasks()[i].id.clone();
-        self.causes[i] = Some((id, IncompleteKind::Failed, reason.clone()));
-        self.mark(i, Status::Failed, reason);
-        self.stopped |= self.fail_fast;
-        self.release(i, false);
+impl Visitor for TaskVisitor<'_> {
+    type Job = Pending;
+
+    fn visit(&mut self, i: usize, incomplete: &Incompletes) -> Visit<Pending> {
+        let spec = &self.session.tasks()[i];
+        let upstream = self.session.upstream_of(i, &self.results);
+        let decided = self
+            .session
+            .key_for(spec, &upstream, incomplete)
+            .and_then(|key| {
+                let kh = key.hash();
+                let v = self.session.check(spec, &key, kh)?;
+                Ok((key, kh, v))
+            });
+        let settled = match decided {
+            Err(e) => Settle::Failed(format!("{e:#}")),
+            Ok((key, key_hash, Verdict::Run(reasons))) => {
+                let cost = self.executor.cost(&spec.resources);
+                let job = Pending {
+                    index: i,
+                    key,
+                    key_hash,
+                    upstream,
+                    incomplete: incomplete.clone(),
+                    reasons,
+                };
+                return Visit::Run { job, cost };
+            }
+            Ok((_, _, hit)) => {
+                let reason = hit.state().reasons(Wording::Run).join("; ");
+                let Verdict::Hit {
+                    record,
+                    restore,
+                    materialised,
+                } = hit
+                else {
+                    unreachable!("a miss was matched above")
+                };
+                let link = !(restore.is_empty() && materialised);
+                let link = link.then_some(restore.as_slice());
+                self.settle(i, &record, link, Status::Cached, reason)
+            }
+        };
+        self.bars.inc(&spec.stage);
+        Visit::Settled(settled)
     }
 
-    /// Records a failed or skipped outcome (its cause already set), in the
-    /// run and in the out tree.
-    fn mark(&mut self, i: usize, status: Status, reason: String) {
-        let spec = &self.session.graph.tasks()[i];
-        let kind = match status {
-            Status::Failed => IncompleteKind::Failed,
-            _ => IncompleteKind::Skipped,
+    fn ran(&mut self, i: usize, job: &Pending, result: anyhow::Result<()>) -> Settle {
+        let record = result.and_then(|()| {
+            self.session
+                .cache()
+                .read_action(&job.key_hash)?
+                .ok_or_else(|| {
+                    anyhow::anyhow!("the executor reported success but the cache has no result")
+                })
+        });
+        let settled = match record {
+            Ok(record) => {
+                let all: Vec<String> = record.manifest.keys().cloned().collect();
+                let reason = job.reasons.join("; ");
+                self.settle(i, &record, Some(&all), Status::Executed, reason)
+            }
+            Err(e) => Settle::Failed(format!("{e:#}")),
         };
-        let (cause, cause_kind, detail) = self.causes[i].clone().expect("cause set before marking");
+        self.bars.inc(&self.session.tasks()[i].stage);
+        settled
+    }
+
+    fn did_not_complete(&mut self, i: usize, kind: IncompleteKind, cause: &Cause) {
+        let spec = &self.session.tasks()[i];
         let marker = FailureState {
             task: spec.id.clone(),
             kind,
-            cause,
-            cause_kind,
-            reason: detail,
+            cause: cause.task.clone(),
+            cause_kind: cause.kind,
+            reason: cause.detail.clone(),
         };
-        if let Err(e) = self.session.out.set_failure(&marker) {
+        if let Err(e) = self.session.out().set_failure(&marker) {
             tracing::warn!("cannot record the failure of {}: {e:#}", spec.id);
         }
-        self.outcomes[i] = Some(outcome(spec, status, reason));
     }
+}
 
-    /// Task `i` settled: its dependents may become ready. If it did not
-    /// complete (`ok` false), its plain dependents are skipped, transitively.
-    fn release(&mut self, i: usize, ok: bool) {
-        let tasks = self.session.graph.tasks();
-        for &d in self.session.graph.dependents(i) {
-            if self.outcomes[d].is_some() {
-                continue;
-            }
-            if ok || tasks[d].aggregate {
-                self.waiting[d] -= 1;
-                if self.waiting[d] == 0 {
-                    self.ready.push_back(d);
-                }
-            } else {
-                let cause = self.causes[i]
-                    .clone()
-                    .expect("a task that did not complete has a cause");
-                let how = match cause.1 {
-                    IncompleteKind::Refused => "refused its result",
-                    _ => "failed",
-                };
-                let first = first_line(&cause.2);
-                let reason = if cause.0 == tasks[i].id {
-                    format!("upstream task {} {how}: {first}", cause.0)
-                } else {
-                    format!(
-                        "upstream task {} was skipped (task {} {how}: {first})",
-                        tasks[i].id, cause.0
-                    )
-                };
-                self.causes[d] = Some(cause);
-                self.mark(d, Status::Skipped, reason);
-                self.release(d, false);
-            }
-        }
-    }
-
-    /// The dependencies of (aggregate) task `i` that did not complete.
-    fn incomplete_of(&self, i: usize) -> Incompletes {
-        let mut out = Incompletes::new();
-        for &d in self.session.graph.deps(i) {
-            let Some(o) = &self.outcomes[d] else { continue };
-            let kind = match o.status {
-                Status::Failed => IncompleteKind::Failed,
-                Status::Skipped => IncompleteKind::Skipped,
-                Status::Refused => IncompleteKind::Refused,
-                _ => continue,
-            };
-            let Some((cause, cause_kind, reason)) = self.causes[d].clone() else {
-                continue;
-            };
-            out.insert(
-                o.id.clone(),
-                Incomplete {
-                    kind,
-                    cause,
-                    cause_kind,
-                    reason,
-                },
-            );
-        }
-        out
-    }
-
-    /// Materialises a task's result (`link`: the files to link, `None` if the
-    /// out tree already holds it), records the outcome and releases its dependents.
+impl TaskVisitor<'_> {
+    /// Claims and materialises a task's result (`link`: the files to link,
+    /// `None` if the out tree already holds it), clears its failure marker.
     fn settle(
         &mut self,
         i: usize,
@@ -417,28 +212,47 @@ impl Board<'_> {
         link: Option<&[String]>,
         status: Status,
         reason: String,
-    ) {
+    ) -> Settle {
         let done = claim_outputs(&mut self.owners, record).and_then(|()| match link {
             Some(files) => self.session.materialise(record, files),
             None => Ok(()),
         });
         if let Err(e) = done {
-            return self.fail(i, &e);
+            return Settle::Failed(format!("{e:#}"));
         }
-        let spec = &self.session.graph.tasks()[i];
-        if let Err(e) = self.session.out.clear_failure(&spec.id) {
+        let spec = &self.session.tasks()[i];
+        if let Err(e) = self.session.out().clear_failure(&spec.id) {
             tracing::warn!("cannot clear the failure marker of {}: {e:#}", spec.id);
         }
         self.results[i] = Some((record.key_hash, record.manifest.clone()));
-        let (status, reason) = match &record.refused {
-            Some(r) => (Status::Refused, format!("refused: {r}")),
-            None => (status, reason),
-        };
-        if let Some(r) = &record.refused {
-            self.causes[i] = Some((spec.id.clone(), IncompleteKind::Refused, r.clone()));
+        match &record.refused {
+            Some(r) => Settle::Refused(r.clone()),
+            None => Settle::Completed { status, reason },
         }
-        self.outcomes[i] = Some(outcome(spec, status, reason));
-        self.release(i, record.refused.is_none());
+    }
+}
+
+/// Hands the walk's jobs to the executor, on the walk's worker threads.
+struct Dispatch<'a> {
+    session: &'a Session,
+    executor: &'a dyn Executor,
+}
+
+impl Runner<Pending> for Dispatch<'_> {
+    fn capacity(&self) -> u32 {
+        self.executor.capacity()
+    }
+
+    fn run(&self, p: &Pending) -> anyhow::Result<()> {
+        let spec = &self.session.tasks()[p.index];
+        tracing::info!("running {} ({})", spec.id, p.reasons.join("; "));
+        self.executor.execute(&Job {
+            spec,
+            key: &p.key,
+            key_hash: p.key_hash,
+            upstream: &p.upstream,
+            incomplete: &p.incomplete,
+        })
     }
 }
 
@@ -478,9 +292,8 @@ impl Progress {
             .expect("template")
             .progress_chars("=> ");
         let mut bars = HashMap::new();
-        for decl in session.config.stages_in_order() {
+        for decl in session.config().stages_in_order() {
             let len = session
-                .graph
                 .tasks()
                 .iter()
                 .filter(|t| t.stage == decl.name)
@@ -511,21 +324,25 @@ impl Progress {
 
 #[cfg(test)]
 mod tests {
-    //! The walk alone: hand-made tasks with test actions, a real session
-    //! (cache and out tree in a temp dir) and the local executor.
+    //! What the visitor does per task: hand-made tasks with test actions, a
+    //! real session (cache and out tree in a temp dir), the local executor
+    //! or a counting fake. (The walk alone is tested in `walk`.)
     use super::*;
     use crate::engine::config::{DirOverrides, PipelineConfig};
     use crate::engine::executor::LocalExecutor;
-    use crate::engine::task::{Action, Resources, TaskContext};
+    use crate::engine::task::{Action, Resources, TaskContext, TaskSpec};
     use std::collections::BTreeMap;
+    use std::sync::Arc;
     use std::sync::atomic::{AtomicUsize, Ordering};
 
-    /// What a test task does: write its id, fail, or refuse.
+    /// What a test task does: write its id, fail, refuse, or write `NAME`
+    /// with the same bytes whatever its inputs.
     #[derive(Clone, Copy)]
     enum Does {
         Write,
         Fail,
         Refuse,
+        WriteFixed(&'static str),
     }
 
     struct TestAction {
@@ -536,6 +353,10 @@ mod tests {
     impl Action for TestAction {
         fn run(&self, ctx: &mut TaskContext) -> anyhow::Result<()> {
             self.runs.fetch_add(1, Ordering::SeqCst);
+            if let Does::WriteFixed(name) = self.does {
+                std::fs::write(ctx.out_dir().join(name), "fixed\n")?;
+                return Ok(());
+            }
             let id = ctx.id().to_string();
             let file = ctx.out_dir().join(id.replace('/', "_") + ".txt");
             // What an aggregate saw: the upstreams it read and the ones it was told of.
@@ -547,7 +368,7 @@ mod tests {
                 .collect();
             std::fs::write(&file, format!("read {read:?} told {told:?}\n"))?;
             match self.does {
-                Does::Write => Ok(()),
+                Does::Write | Does::WriteFixed(_) => Ok(()),
                 Does::Fail => anyhow::bail!("{id} broke"),
                 Does::Refuse => {
                     ctx.refuse("the evidence contradicts it: spread 0.498 > 0.05");
@@ -603,11 +424,15 @@ mod tests {
             ]
         }
 
-        fn run(&self, tasks: Vec<TaskSpec>, fail_fast: bool) -> RunSummary {
+        fn session(&self, tasks: Vec<TaskSpec>) -> Session {
             let path = self.dir.path().join("pipeline.toml");
             let text = "[pipeline]\ndataset = \"data\"\n".to_string();
             let config = PipelineConfig::parse(&path, text, &DirOverrides::default()).unwrap();
-            let session = Session::open(config, tasks, BTreeMap::new()).unwrap();
+            Session::open(config, tasks, BTreeMap::new()).unwrap()
+        }
+
+        fn run(&self, tasks: Vec<TaskSpec>, fail_fast: bool) -> RunSummary {
+            let session = self.session(tasks);
             let executor = LocalExecutor {
                 session: &session,
                 cores: 2,
@@ -721,10 +546,7 @@ mod tests {
             f.task("y/3", &["y/2"], Does::Write, false),
         ];
         // One core: a/1 runs first (sorted), fails, and stops the run.
-        let path = f.dir.path().join("pipeline.toml");
-        let text = "[pipeline]\ndataset = \"data\"\n".to_string();
-        let config = PipelineConfig::parse(&path, text, &DirOverrides::default()).unwrap();
-        let session = Session::open(config, tasks, BTreeMap::new()).unwrap();
+        let session = f.session(tasks);
         let executor = LocalExecutor {
             session: &session,
             cores: 1,
@@ -739,5 +561,84 @@ mod tests {
         assert_eq!(st, Status::Skipped);
         assert!(why.contains("--fail-fast"), "{why}");
         assert_eq!(f.runs.load(Ordering::SeqCst), 1);
+    }
+
+    /// Runs every job in-process, one at a time, and records which ran.
+    struct Counting<'a> {
+        session: &'a Session,
+        ran: std::sync::Mutex<Vec<String>>,
+    }
+
+    impl Executor for Counting<'_> {
+        fn capacity(&self) -> u32 {
+            1
+        }
+
+        fn execute(&self, job: &Job<'_>) -> anyhow::Result<()> {
+            self.ran.lock().unwrap().push(job.spec.id.to_string());
+            let ws = self.session.workspace();
+            super::super::exec::execute_and_commit(
+                ws,
+                job.spec,
+                job.key,
+                job.upstream,
+                job.incomplete,
+            )
+        }
+    }
+
+    fn run_counting(session: &Session) -> (RunSummary, Vec<String>) {
+        let executor = Counting {
+            session,
+            ran: Default::default(),
+        };
+        let s = run(session, &executor, RunOptions::default()).unwrap().0;
+        (s, executor.ran.into_inner().unwrap())
+    }
+
+    #[test]
+    fn a_second_task_writing_the_same_out_path_fails_naming_the_first() {
+        let f = Fixture::new();
+        let tasks = vec![
+            f.task("x", &[], Does::WriteFixed("same.txt"), false),
+            f.task("y", &[], Does::WriteFixed("same.txt"), false),
+            f.task("z", &["y"], Does::Write, false),
+        ];
+        let (s, ran) = run_counting(&f.session(tasks));
+        assert_eq!(ran, ["x", "y"]);
+        assert_eq!(status_of(&s, "x").0, Status::Executed);
+        let (st, why) = status_of(&s, "y");
+        assert_eq!(st, Status::Failed);
+        assert_eq!(why, "output same.txt is also produced by task x");
+        assert_eq!(status_of(&s, "z").0, Status::Skipped);
+        // The claim holds for cache hits too: the rerun serves x, fails y again.
+        let tasks = vec![
+            f.task("x", &[], Does::WriteFixed("same.txt"), false),
+            f.task("y", &[], Does::WriteFixed("same.txt"), false),
+        ];
+        let (s, _) = run_counting(&f.session(tasks));
+        assert_eq!(status_of(&s, "x").0, Status::Cached);
+        assert_eq!(status_of(&s, "y").0, Status::Failed);
+    }
+
+    #[test]
+    fn an_upstream_rerun_with_the_same_output_leaves_its_dependents_cached() {
+        let f = Fixture::new();
+        let src = f.dir.path().join("data/src.txt");
+        std::fs::write(&src, "one\n").unwrap();
+        let tasks = || {
+            let mut a = f.task("a", &[], Does::WriteFixed("a.txt"), false);
+            a.inputs = vec!["src.txt".to_string()];
+            vec![a, f.task("b", &["a"], Does::Write, false)]
+        };
+        let (s, ran) = run_counting(&f.session(tasks()));
+        assert_eq!((s.executed, ran.len()), (2, 2));
+        std::fs::write(&src, "two\n").unwrap();
+        let (s, ran) = run_counting(&f.session(tasks()));
+        assert_eq!(ran, ["a"], "b's key holds a's output, not a's key");
+        let (st, why) = status_of(&s, "a");
+        assert_eq!(st, Status::Executed);
+        assert!(why.contains("src.txt"), "{why}");
+        assert_eq!(status_of(&s, "b"), (Status::Cached, "up to date".into()));
     }
 }

@@ -1,7 +1,8 @@
 //! A [`Session`]: one pipeline, sealed into a graph, with its cache, out
 //! tree, stat cache and tool versions. It answers the questions every
 //! command asks: what is a task's key, is its result cached, is it
-//! materialised, and if not, why not.
+//! materialised, and if not, why not. Its stores are private: commands ask
+//! it (`lock`, `failure`, `pin_run`, ...) rather than reach into them.
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -9,26 +10,35 @@ use std::sync::Arc;
 use anyhow::Context;
 use rayon::prelude::*;
 
-use super::cache::{ActionRecord, Cache};
+use super::cache::Cache;
 use super::config::PipelineConfig;
+use super::exec::{Workspace, execute_and_commit};
 use super::graph::{SealedGraph, TaskGraph};
 use super::hash::{ContentHash, StatCache};
 use super::key::{SCHEMA_SALT, TaskKey, manifest_hash};
-use super::outtree::OutTree;
-use super::task::{Incomplete, IncompleteKind, Incompletes, OutputManifest, TaskId, TaskSpec};
+use super::lock::DirLock;
+use super::outtree::{FailureState, OutTree};
+use super::record::ActionRecord;
+use super::task::{
+    Incomplete, IncompleteKind, Incompletes, OutputManifest, TaskId, TaskSpec, Upstream,
+};
+use super::task_lock::TaskLock;
 use super::tools::ToolVersions;
 
 pub struct Session {
-    pub config: PipelineConfig,
-    pub graph: SealedGraph,
-    pub cache: Cache,
-    pub out: OutTree,
-    pub stat: StatCache,
-    pub tools: ToolVersions,
+    config: PipelineConfig,
+    graph: SealedGraph,
+    cache: Cache,
+    out: OutTree,
+    stat: StatCache,
+    tools: ToolVersions,
 }
 
-/// The upstream results a task reads: task -> (key hash, manifest).
-pub type Upstream = BTreeMap<TaskId, (ContentHash, OutputManifest)>;
+/// The cache and out-tree locks of a mutating command, released on drop.
+pub struct RunLocks {
+    _cache: DirLock,
+    _out: DirLock,
+}
 
 /// Whether a task must run.
 pub enum Verdict {
@@ -44,6 +54,30 @@ pub enum Verdict {
     Run(Vec<String>),
 }
 
+impl Verdict {
+    /// The verdict as an [`EvalState`] (what `status`, `run --dry-run`,
+    /// `explain` and the run's own report word).
+    pub fn state(&self) -> EvalState {
+        match self {
+            Verdict::Hit { record, .. } if record.refused.is_some() => {
+                EvalState::Refused(record.refused.clone().unwrap_or_default())
+            }
+            Verdict::Hit {
+                restore,
+                materialised: true,
+                ..
+            } if restore.is_empty() => EvalState::Fresh,
+            Verdict::Hit {
+                record, restore, ..
+            } => EvalState::Restore {
+                missing: restore.len(),
+                of: record.manifest.len(),
+            },
+            Verdict::Run(reasons) => EvalState::Stale(reasons.clone()),
+        }
+    }
+}
+
 /// One task as `status` and `run --dry-run` see it.
 pub struct Evaluation {
     pub index: usize,
@@ -53,12 +87,80 @@ pub struct Evaluation {
 }
 
 pub enum EvalState {
+    /// Cached and materialised.
     Fresh,
-    Restore(usize),
+    /// Cached; `missing` of its `of` outputs are to be (re)linked into the
+    /// out tree (0: all there, but the out tree records another result).
+    Restore {
+        missing: usize,
+        of: usize,
+    },
     Stale(Vec<String>),
     Blocked(TaskId),
     /// Cached, and a refusal.
     Refused(String),
+}
+
+/// Who words an [`EvalState`]: each command has said it its own way, and
+/// scripts read these lines, so the wording is kept per command (in one place).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Wording {
+    /// `run`, after serving a hit.
+    Run,
+    /// `run --dry-run`.
+    DryRun,
+    /// `status`.
+    Status,
+    /// `explain`'s `state` line.
+    Explain,
+}
+
+impl EvalState {
+    /// Whether the cache serves this task (a hit).
+    pub fn is_hit(&self) -> bool {
+        matches!(
+            self,
+            EvalState::Fresh | EvalState::Restore { .. } | EvalState::Refused(_)
+        )
+    }
+
+    /// `status`'s name for the state.
+    pub fn name(&self) -> &'static str {
+        match self {
+            EvalState::Fresh => "fresh",
+            EvalState::Restore { .. } => "restore",
+            EvalState::Stale(_) | EvalState::Blocked(_) => "stale",
+            EvalState::Refused(_) => "refused",
+        }
+    }
+
+    /// The reasons a command gives for this state: the one place a verdict
+    /// becomes text.
+    pub fn reasons(&self, wording: Wording) -> Vec<String> {
+        use EvalState as S;
+        use Wording as W;
+        let one = |s: String| vec![s];
+        match (self, wording) {
+            (S::Stale(r), _) => r.clone(),
+            (S::Blocked(d), _) => one(format!("upstream task {d} will run first")),
+            (_, W::Explain) => one("cached".to_string()),
+            (S::Fresh, W::Status) => vec![],
+            (S::Fresh, _) => one("up to date".to_string()),
+            (S::Restore { missing, .. }, W::Status) => one(format!(
+                "{missing} outputs missing or modified in the out tree"
+            )),
+            (S::Restore { missing: 0, .. }, _) => one("result found in cache".to_string()),
+            (S::Restore { missing, .. }, W::DryRun) => {
+                one(format!("{missing} outputs to restore from cache"))
+            }
+            (S::Restore { missing, of }, W::Run) => {
+                one(format!("restored {missing} of {of} outputs from cache"))
+            }
+            (S::Refused(r), W::Status) => one(r.clone()),
+            (S::Refused(r), W::DryRun) => one(format!("refused (cached): {r}")),
+            (S::Refused(r), W::Run) => one(format!("refused: {r}")),
+        }
+    }
 }
 
 impl Session {
@@ -80,6 +182,75 @@ impl Session {
             stat,
             tools: ToolVersions::new(tool_probes),
         })
+    }
+
+    pub fn config(&self) -> &PipelineConfig {
+        &self.config
+    }
+
+    pub fn graph(&self) -> &SealedGraph {
+        &self.graph
+    }
+
+    /// The tasks in topological order (positions are the graph's indices).
+    pub fn tasks(&self) -> &[TaskSpec] {
+        self.graph.tasks()
+    }
+
+    pub(super) fn cache(&self) -> &Cache {
+        &self.cache
+    }
+
+    pub(super) fn out(&self) -> &OutTree {
+        &self.out
+    }
+
+    pub(super) fn stat(&self) -> &StatCache {
+        &self.stat
+    }
+
+    /// What an execution of a task of this session reads and writes.
+    pub(super) fn workspace(&self) -> Workspace<'_> {
+        Workspace {
+            cache: &self.cache,
+            dataset: &self.config.dataset,
+            out: &self.config.out,
+        }
+    }
+
+    /// Locks the cache and the out tree for a mutating command (`run`).
+    pub fn lock(&self) -> anyhow::Result<RunLocks> {
+        Ok(RunLocks {
+            _cache: DirLock::acquire(&self.cache.lock_path())?,
+            _out: DirLock::acquire(&self.out.lock_path())?,
+        })
+    }
+
+    /// How the last attempt of `task` failed, if it did (its out-tree marker).
+    pub fn failure(&self, task: &TaskId) -> Option<FailureState> {
+        self.out.failure(task)
+    }
+
+    /// Where the staging dir of `task`'s last failed attempt is kept.
+    pub fn failed_dir(&self, task: &TaskId) -> std::path::PathBuf {
+        self.cache.failed_dir(task)
+    }
+
+    /// An out-tree-relative path in this session's out tree.
+    pub fn out_path(&self, rel: &str) -> std::path::PathBuf {
+        self.out.path_of(rel)
+    }
+
+    /// Pins a run's keys (`keys[i]`: task `i`'s key, `None` if it has none)
+    /// under `name`, so gc keeps them.
+    pub fn pin_run(&self, name: &str, keys: &[Option<ContentHash>]) -> anyhow::Result<()> {
+        let pinned: BTreeMap<TaskId, ContentHash> = self
+            .tasks()
+            .iter()
+            .zip(keys)
+            .filter_map(|(t, k)| k.map(|k| (t.id.clone(), k)))
+            .collect();
+        self.cache.pin(name, &pinned)
     }
 
     /// Hashes every declared input of every task, in parallel (through the
@@ -171,16 +342,11 @@ impl Session {
         // into the out tree is re-hashed.
         let broken: Vec<&String> = restore
             .par_iter()
-            .filter(|rel| {
-                let h = ContentHash::from_hex(&record.manifest[*rel].hash);
-                !h.is_some_and(|h| self.cache.object_is_intact(&h))
-            })
+            .filter(|rel| !self.cache.object_is_intact(&record.manifest[*rel].hash))
             .collect();
         if let Some(first) = broken.first() {
             for rel in &broken {
-                if let Some(h) = ContentHash::from_hex(&record.manifest[*rel].hash) {
-                    self.cache.quarantine(&h);
-                }
+                self.cache.quarantine(&record.manifest[*rel].hash);
             }
             return Ok(Verdict::Run(vec![format!(
                 "cached result is damaged: the object of {first} is missing or corrupt ({} of {} outputs)",
@@ -289,24 +455,12 @@ impl Session {
                 }
             };
             let kh = key.hash();
-            let state = match self.check(spec, &key, kh)? {
-                Verdict::Hit {
-                    record,
-                    restore,
-                    materialised,
-                } => {
-                    results[i] = Some((kh, record.manifest.clone()));
-                    refusals[i] = record.refused.clone();
-                    if let Some(r) = &record.refused {
-                        EvalState::Refused(r.clone())
-                    } else if restore.is_empty() && materialised {
-                        EvalState::Fresh
-                    } else {
-                        EvalState::Restore(restore.len())
-                    }
-                }
-                Verdict::Run(reasons) => EvalState::Stale(reasons),
-            };
+            let verdict = self.check(spec, &key, kh)?;
+            if let Verdict::Hit { record, .. } = &verdict {
+                results[i] = Some((kh, record.manifest.clone()));
+                refusals[i] = record.refused.clone();
+            }
+            let state = verdict.state();
             out.push(Evaluation {
                 index: i,
                 key: Some(kh),
@@ -333,11 +487,12 @@ impl Session {
             .collect()
     }
 
-    /// `exec-task`: recompute the key of one task from its dependencies'
-    /// materialised results, check it is the one the driver computed, run
-    /// the task and commit it to the cache (the driver materialises it).
-    /// The caller holds the task's lock.
+    /// `exec-task`: under the task's lock, recompute the key of one task
+    /// from its dependencies' materialised results, check it is the one the
+    /// driver computed, run the task and commit it to the cache (the driver
+    /// materialises it).
     pub fn exec_task(&self, id: &TaskId, expected: ContentHash) -> anyhow::Result<()> {
+        let _lock = TaskLock::acquire(&self.cache, id)?;
         let i = self
             .graph
             .position(id)
@@ -353,7 +508,7 @@ impl Session {
                 expected.short()
             );
         }
-        super::exec::execute_and_commit(self, spec, &key, &upstream, &incomplete)
+        execute_and_commit(self.workspace(), spec, &key, &upstream, &incomplete)
     }
 
     /// The upstream results of task `i` as materialised in the out tree (what

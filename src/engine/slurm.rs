@@ -15,7 +15,7 @@
 //!   killed one re-attaches to the jobs still running for the same keys,
 //!   cancels those whose key is no longer wanted, and resubmits only what
 //!   ended without a result.
-//! - Every execution holds its task's lock ([`TaskLock`]), so a task never
+//! - Every execution holds its task's lock ([`super::task_lock::TaskLock`]), so a task never
 //!   runs twice at once even if it was submitted twice (the driver killed
 //!   between `sbatch` and its journal entry).
 //!
@@ -26,7 +26,6 @@
 
 mod journal;
 pub mod queue;
-mod task_lock;
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -43,7 +42,6 @@ use super::session::Session;
 use super::task::{Resources, TaskId};
 use journal::{Journal, Submission};
 use queue::{JobId, JobStatus, Watcher};
-pub use task_lock::TaskLock;
 
 /// Jobs in flight when `[executor] max_jobs` is not set.
 pub const DEFAULT_MAX_JOBS: u32 = 100;
@@ -90,7 +88,7 @@ impl<'a> SlurmExecutor<'a> {
     pub fn new(session: &'a Session) -> anyhow::Result<Self> {
         let version = queue::probe()?;
         tracing::info!("slurm: {version}");
-        let config = &session.config;
+        let config = session.config();
         let exe = std::env::current_exe().context("cannot locate the scaredc binary")?;
         let pipeline = std::path::absolute(&config.path)
             .with_context(|| format!("cannot resolve {}", config.path.display()))?;
@@ -108,14 +106,14 @@ impl<'a> SlurmExecutor<'a> {
         .iter()
         .map(|p| p.to_string_lossy().into_owned())
         .collect();
-        let logs = session.cache.root().join("slurm").join("logs");
+        let logs = session.cache().root().join("slurm").join("logs");
         std::fs::create_dir_all(&logs)
             .with_context(|| format!("cannot create {}", logs.display()))?;
         let executor = SlurmExecutor {
             session,
             settings: config.executor.clone(),
             invocation,
-            journal: Journal::open(&session.cache)?,
+            journal: Journal::open(session.cache())?,
             logs,
             watcher: Watcher::new(Box::new(queue::squeue)),
             stats: Mutex::new(SlurmStats::default()),
@@ -139,7 +137,7 @@ impl<'a> SlurmExecutor<'a> {
         let states = queue::squeue(&ids)?;
         for s in &entries {
             if !queue::is_active(states.get(&s.job))
-                || self.session.cache.read_action(&s.key)?.is_some()
+                || self.session.cache().read_action(&s.key)?.is_some()
             {
                 self.journal.forget(&s.task)?;
             }
@@ -181,7 +179,7 @@ impl<'a> SlurmExecutor<'a> {
             &job.spec.resources,
             id,
             &log_pattern,
-            self.session.cache.root(),
+            self.session.cache().root(),
         );
         let script = job_script(&self.invocation, id, job.key_hash);
         let start = Instant::now();
@@ -232,7 +230,7 @@ impl<'a> SlurmExecutor<'a> {
             if i > 0 {
                 std::thread::sleep(Duration::from_millis(500));
             }
-            if self.session.cache.read_action(&key)?.is_some() {
+            if self.session.cache().read_action(&key)?.is_some() {
                 return Ok(true);
             }
         }

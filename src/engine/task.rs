@@ -19,6 +19,8 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
+use super::hash::ContentHash;
+
 /// A task's stable, human-readable id: `stage/group` (`colmap/dataset_1/keyframe_2`)
 /// or just `stage` for a task that runs once (`split`).
 #[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
@@ -195,11 +197,14 @@ pub fn first_line(text: &str) -> &str {
 /// Upstream tasks of an aggregate that did not complete.
 pub type Incompletes = BTreeMap<TaskId, Incomplete>;
 
+/// The upstream results a task reads: task -> (key hash, manifest).
+pub type Upstream = BTreeMap<TaskId, (ContentHash, OutputManifest)>;
+
 /// One file in an output manifest.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct OutputFile {
-    /// blake3 of the content, lowercase hex.
-    pub hash: String,
+    /// blake3 of the content (serialised as lowercase hex).
+    pub hash: ContentHash,
     pub size: u64,
 }
 
@@ -492,7 +497,7 @@ mod tests {
         manifest.insert(
             "dataset_1/keyframe_1/frames.json".to_string(),
             OutputFile {
-                hash: "00".repeat(32),
+                hash: ContentHash::of_bytes(b"{}"),
                 size: 2,
             },
         );

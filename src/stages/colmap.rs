@@ -29,7 +29,7 @@ use serde::{Deserialize, Serialize};
 
 use super::frames::{FrameList, frames_json, left_frame};
 use super::sequence::{Located, action_for, params_json, read_json, rel, stage_dir, write_json};
-use super::{PlanContext, StageKind};
+use super::{PlanContext, StageKind, kinds};
 use crate::domain::colmap::ladder::{AttemptFigures, AttemptOutcome, attempts, choose, passed};
 use crate::domain::colmap::{
     ColmapParams, ColmapVersion, ColmapWorkspace, FirstOctave, FrameExclusion, RegisteredSequence,
@@ -81,7 +81,7 @@ const MODEL_FILES: [&str; 3] = ["cameras.bin", "images.bin", "points3D.bin"];
 
 impl StageKind for ColmapStage {
     fn kind(&self) -> &'static str {
-        "colmap"
+        kinds::COLMAP
     }
 
     fn version(&self) -> u32 {
@@ -90,7 +90,7 @@ impl StageKind for ColmapStage {
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
-        let frames_stage = ctx.after_of_kind(decl, "frames")?.name.clone();
+        let frames_stage = ctx.after_of_kind(decl, kinds::FRAMES)?.name.clone();
         let root = ctx.dataset_root();
         let mut tasks = Vec::new();
         for seq in ctx.sequences() {

@@ -32,7 +32,7 @@ use std::sync::Arc;
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
-use super::{PlanContext, StageKind};
+use super::{PlanContext, StageKind, kinds};
 use crate::domain::types::SequenceId;
 use crate::engine::config::StageDecl;
 use crate::engine::key::{LOG_DIR, is_log};
@@ -69,7 +69,7 @@ pub enum Per {
 
 impl StageKind for CommandStage {
     fn kind(&self) -> &'static str {
-        "command"
+        kinds::COMMAND
     }
 
     fn version(&self) -> u32 {

@@ -58,7 +58,7 @@ use super::reproject::{frame_log_path, original_scene_points_path, scene_points_
 use super::sequence::{
     Located, PlanFailure, log_path, params_json, read_json, rel, stage_dir, write_json,
 };
-use super::{PlanContext, StageKind};
+use super::{PlanContext, StageKind, kinds};
 use crate::domain::disparity::{
     GroundTruth, depth_from_disparity, ground_truth_from_points, ground_truth_from_xyz,
 };
@@ -75,7 +75,7 @@ use crate::domain::scared::read_keyframe_depth;
 use crate::domain::stereo::external::{ExternalPair, MANIFEST, read_outputs, write_job};
 use crate::domain::stereo::grey_from_rgb;
 use crate::domain::stereo::sgm::{SgmParams, sgm_disparity};
-use crate::domain::synth::render::CameraModel;
+use crate::domain::synth::render::RayCamera;
 use crate::domain::synth::true_depth_path;
 use crate::domain::types::{
     DepthMap, FrameIndex, Grid, RgbImage, SequenceId, XyzImage, xyz_is_valid,
@@ -353,7 +353,7 @@ pub fn error_map_png(stage: &str, seq: &SequenceId, f: FrameIndex) -> String {
 
 impl StageKind for EvalStage {
     fn kind(&self) -> &'static str {
-        "eval"
+        kinds::EVAL
     }
 
     fn version(&self) -> u32 {
@@ -361,8 +361,8 @@ impl StageKind for EvalStage {
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
-        let frames_stage = ctx.after_of_kind(decl, "frames")?.name.clone();
-        let reproject_stage = ctx.after_of_kind(decl, "reproject")?.name.clone();
+        let frames_stage = ctx.after_of_kind(decl, kinds::FRAMES)?.name.clone();
+        let reproject_stage = ctx.after_of_kind(decl, kinds::REPROJECT)?.name.clone();
         let reproject_tasks = ctx.upstream_tasks(&reproject_stage)?;
         let pipeline_dir = pipeline_dir(ctx)?;
         let mut tasks = Vec::new();
@@ -703,7 +703,7 @@ impl Action for EvalAction {
         let camera = self
             .true_depth
             .as_ref()
-            .map(|_| CameraModel::new(calib.left, calib.left_distortion));
+            .map(|_| RayCamera::new(calib.left, calib.left_distortion));
         let mapped = spread(&frames, self.error_maps);
         let mut acc = Accumulators::new(
             self.min_coverage,
@@ -881,7 +881,7 @@ impl EvalAction {
         rectifier: &StereoRectifier,
         size: (u32, u32),
         predictor: &Predictor,
-        camera: Option<&CameraModel>,
+        camera: Option<&RayCamera>,
         with_error_map: bool,
     ) -> anyhow::Result<PairOutcome> {
         let rect = &rectifier.rect;
@@ -998,7 +998,7 @@ fn load_rectified(
 /// pixel centre's exact undistorted ray, scaled to its depth).
 fn points_of_depth<'a>(
     z: &'a DepthMap,
-    camera: &'a CameraModel,
+    camera: &'a RayCamera,
 ) -> impl Iterator<Item = Vector3<f64>> + 'a {
     (0..z.height).flat_map(move |v| {
         (0..z.width).filter_map(move |u| {
@@ -1387,7 +1387,7 @@ mod tests {
                     .iter()
                     .map(|f| {
                         let file = OutputFile {
-                            hash: String::new(),
+                            hash: crate::engine::hash::ContentHash::of_bytes(b""),
                             size: 0,
                         };
                         (f.clone(), file)

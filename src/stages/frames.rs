@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use super::sequence::{
     Located, PlanFailure, RelSource, log_path, params_json, rel, stage_dir, write_json,
 };
-use super::{PlanContext, StageKind};
+use super::{PlanContext, StageKind, kinds};
 use crate::domain::scared::PerFrameKind;
 use crate::domain::types::{FrameIndex, SequenceId};
 use crate::domain::video::{check_frame_count, extract_stereo_frames, frame_png_path, probe_video};
@@ -51,7 +51,7 @@ pub fn right_frame(seq: &SequenceId, f: FrameIndex) -> String {
 
 impl StageKind for FramesStage {
     fn kind(&self) -> &'static str {
-        "frames"
+        kinds::FRAMES
     }
 
     fn version(&self) -> u32 {
@@ -142,7 +142,7 @@ impl Action for FramesAction {
             std::fs::create_dir_all(&left)?;
             std::fs::create_dir_all(&right)?;
             let mut cmd = extract_stereo_frames(&video, &info, &left, &right);
-            ctx.run_command(&mut cmd, &log_path("frames", &self.seq))?;
+            ctx.run_command(&mut cmd, &log_path(kinds::FRAMES, &self.seq))?;
             // ffmpeg exits 0 on a video cut short; check every frame arrived.
             for f in &indices {
                 for dir in [&left, &right] {

@@ -28,6 +28,19 @@ use crate::domain::types::SequenceId;
 use crate::engine::config::{PipelineConfig, StageDecl};
 use crate::engine::task::{Action, TaskId, TaskSpec};
 
+/// The `kind = "..."` names of the builtin stage kinds: the one spelling
+/// every stage (and `explain`) uses to find a kind among its `after`.
+pub mod kinds {
+    pub const COMMAND: &str = "command";
+    pub const FRAMES: &str = "frames";
+    pub const COLMAP: &str = "colmap";
+    pub const SCALE: &str = "scale";
+    pub const REPROJECT: &str = "reproject";
+    pub const SPLIT: &str = "split";
+    pub const EVAL: &str = "eval";
+    pub const REPORT: &str = "report";
+}
+
 /// One kind of stage (`command`, `colmap`, ...).
 pub trait StageKind: Send + Sync {
     /// The `kind = "..."` name in `pipeline.toml`.

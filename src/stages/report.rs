@@ -37,7 +37,7 @@ use super::eval::{
 use super::reproject::frame_log_path;
 use super::scale::{ScaleRecord, scale_json};
 use super::sequence::{params_json, read_json, write_json};
-use super::{PlanContext, StageKind};
+use super::{PlanContext, StageKind, kinds};
 use crate::domain::metrics::{DepthMetrics, DisparityMetrics};
 use crate::domain::release::FrameLog;
 use crate::domain::types::SequenceId;
@@ -183,7 +183,7 @@ pub const SUMMARY_MD: &str = "summary.md";
 
 impl StageKind for ReportStage {
     fn kind(&self) -> &'static str {
-        "report"
+        kinds::REPORT
     }
 
     fn version(&self) -> u32 {
@@ -191,7 +191,7 @@ impl StageKind for ReportStage {
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
-        let eval = ctx.after_of_kind(decl, "eval")?.name.clone();
+        let eval = ctx.after_of_kind(decl, kinds::EVAL)?.name.clone();
         let optional = |kind: &str| -> anyhow::Result<Option<String>> {
             let listed = decl
                 .after
@@ -203,8 +203,8 @@ impl StageKind for ReportStage {
                 None
             })
         };
-        let scale = optional("scale")?;
-        let reproject = optional("reproject")?;
+        let scale = optional(kinds::SCALE)?;
+        let reproject = optional(kinds::REPROJECT)?;
         let params: ReportParams = ctx.params(decl, None)?;
         let task_of =
             |stage: &Option<String>, seq: &SequenceId| -> anyhow::Result<Option<TaskId>> {

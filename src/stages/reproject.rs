@@ -28,7 +28,7 @@ use super::colmap::{Registration, registration_json};
 use super::frames::{FrameList, frames_json, left_frame};
 use super::scale::poses_json;
 use super::sequence::{Located, RelSource, action_for, params_json, read_json, rel, stage_dir};
-use super::{PlanContext, StageKind};
+use super::{PlanContext, StageKind, kinds};
 use crate::domain::geometry::{PinholeIntrinsics, Rigid3};
 use crate::domain::label_quality::{KinematicComparison, LabelScorer, ScoreParams};
 use crate::domain::opencv_yaml::read_calibration;
@@ -151,7 +151,7 @@ pub fn original_scene_points_path(seq: &SequenceId, f: FrameIndex) -> String {
 
 impl StageKind for ReprojectStage {
     fn kind(&self) -> &'static str {
-        "reproject"
+        kinds::REPROJECT
     }
 
     fn version(&self) -> u32 {
@@ -162,18 +162,18 @@ impl StageKind for ReprojectStage {
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
-        let scale_stage = ctx.after_of_kind(decl, "scale")?.name.clone();
+        let scale_stage = ctx.after_of_kind(decl, kinds::SCALE)?.name.clone();
         let colmap_stage = ctx
             .after_of_kind(
                 ctx.config().stage(&scale_stage).context("scale stage")?,
-                "colmap",
+                kinds::COLMAP,
             )?
             .name
             .clone();
         let frames_stage = ctx
             .after_of_kind(
                 ctx.config().stage(&colmap_stage).context("colmap stage")?,
-                "frames",
+                kinds::FRAMES,
             )?
             .name
             .clone();

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use super::colmap::{Registration, model_dir, registration_json};
 use super::sequence::{Located, action_for, params_json, read_json, rel, stage_dir, write_json};
-use super::{PlanContext, StageKind};
+use super::{PlanContext, StageKind, kinds};
 use crate::domain::colmap::{ImageRole, Model, parse_image_name};
 use crate::domain::geometry::Rigid3;
 use crate::domain::scale::{MetricPoses, ScaleDiagnostics, ScaleParams, recover_scale};
@@ -42,7 +42,7 @@ pub fn poses_json(seq: &SequenceId) -> String {
 
 impl StageKind for ScaleStage {
     fn kind(&self) -> &'static str {
-        "scale"
+        kinds::SCALE
     }
 
     fn version(&self) -> u32 {
@@ -50,7 +50,7 @@ impl StageKind for ScaleStage {
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
-        let colmap_stage = ctx.after_of_kind(decl, "colmap")?.name.clone();
+        let colmap_stage = ctx.after_of_kind(decl, kinds::COLMAP)?.name.clone();
         let root = ctx.dataset_root();
         let colmap_tasks = ctx.upstream_tasks(&colmap_stage)?;
         let mut tasks = Vec::new();

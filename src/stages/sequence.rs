@@ -10,6 +10,7 @@ use serde::Serialize;
 
 use crate::domain::scared::{FrameDataSource, SequenceFiles};
 use crate::domain::types::SequenceId;
+use crate::engine::key::LOG_DIR;
 use crate::engine::task::{Action, TaskContext};
 
 /// A `/`-separated path relative to `root`.
@@ -88,7 +89,7 @@ pub fn stage_dir(seq: &SequenceId, dir: &str) -> String {
 /// The log of a stage's task in the out tree (logs are kept with the
 /// outputs but left out of what downstream keys see).
 pub fn log_path(stage: &str, seq: &SequenceId) -> String {
-    format!("logs/{stage}/{}.log", seq.rel_dir())
+    format!("{LOG_DIR}/{stage}/{}.log", seq.rel_dir())
 }
 
 /// A task that fails with a plan-time error about its sequence: planning

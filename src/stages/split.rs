@@ -15,7 +15,7 @@ use serde::Serialize;
 
 use super::reproject::{depth_path, frame_log_path, rgb_frame_path};
 use super::sequence::{params_json, write_json};
-use super::{PlanContext, StageKind};
+use super::{PlanContext, StageKind, kinds};
 use crate::domain::release::FrameLog;
 use crate::domain::split::{RgbdPair, SplitParams, split};
 use crate::domain::types::SequenceId;
@@ -37,7 +37,7 @@ struct SplitReport {
 
 impl StageKind for SplitStage {
     fn kind(&self) -> &'static str {
-        "split"
+        kinds::SPLIT
     }
 
     fn version(&self) -> u32 {
@@ -45,7 +45,7 @@ impl StageKind for SplitStage {
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
-        let reproject_stage = ctx.after_of_kind(decl, "reproject")?.name.clone();
+        let reproject_stage = ctx.after_of_kind(decl, kinds::REPROJECT)?.name.clone();
         // No params at all means the paper's split (a tagged enum cannot
         // default its tag by itself).
         let params: SplitParams = if ctx.config().resolved_params(&decl.name, None).is_empty() {

@@ -527,17 +527,10 @@ fn create_dir(dir: &Path) -> Result<(), ModelError> {
     })
 }
 
-/// Writes through `<name>.tmp` and a rename, so a crash never leaves a
-/// half-written file under the final name.
+/// Writes through the one atomic write ([`crate::util::write_atomic`]), so a
+/// crash never leaves a half-written file under the final name.
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ModelError> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
-    std::fs::write(&tmp, bytes).map_err(|source| ModelError::Write {
-        path: tmp.clone(),
-        source,
-    })?;
-    std::fs::rename(&tmp, path).map_err(|source| ModelError::Write {
+    crate::util::write_atomic(path, bytes).map_err(|source| ModelError::Write {
         path: path.to_path_buf(),
         source,
     })
@@ -1061,7 +1054,14 @@ mod tests {
         let first = std::fs::read(dir.path().join(IMAGES_BIN)).unwrap();
         again.write_binary(dir.path()).unwrap();
         assert_eq!(std::fs::read(dir.path().join(IMAGES_BIN)).unwrap(), first);
-        assert!(!dir.path().join("images.bin.tmp").exists());
+        let names: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        assert!(
+            names.iter().all(|n| !n.contains(".tmp")),
+            "no temp file left: {names:?}"
+        );
     }
 
     #[test]

@@ -248,7 +248,7 @@ mod tests {
     use super::*;
     use crate::domain::raster_io::{read_depth_exr, read_rgb_png};
     use crate::domain::scared::read_keyframe_depth;
-    use crate::domain::synth::render::{CameraModel, View};
+    use crate::domain::synth::render::{RayCamera, View};
     use crate::domain::synth::{
         KEYFRAME_SLOT, SynthConfig, SynthSummary, generate, noise_key, read_ground_truth_poses,
         sequence_setup, true_depth_path, true_keyframe_depth_path,
@@ -554,7 +554,7 @@ mod tests {
         // there (view-dependent), while dark (texture) points stay dark.
         let cfg = config();
         let calib = cfg.calibration(8).unwrap();
-        let cam = CameraModel::new(calib.left, calib.left_distortion);
+        let cam = RayCamera::new(calib.left, calib.left_distortion);
         let poses = read_ground_truth_poses(&g.root, seq).unwrap();
         let last = FrameIndex(FRAMES - 1);
         let last_from_first = poses[&last] * poses[&FrameIndex(0)].inverse();

@@ -82,7 +82,7 @@ use anyhow::{Context, bail, ensure};
 pub use cases::HardCase;
 use nalgebra::Matrix4;
 use rayon::prelude::*;
-use render::{CameraModel, Shading, View};
+use render::{RayCamera, Shading, View};
 use rng::{SplitMix64, derive};
 use scene::Scene;
 use serde::{Deserialize, Serialize};
@@ -417,15 +417,15 @@ fn first_timestamp_us(seq: SequenceId) -> i64 {
 /// The rig of one dataset: left and right camera models.
 struct Rig {
     calibration: StereoCalibration,
-    left: CameraModel,
-    right: CameraModel,
+    left: RayCamera,
+    right: RayCamera,
 }
 
 impl Rig {
     fn new(calibration: StereoCalibration) -> Self {
         Rig {
-            left: CameraModel::new(calibration.left, calibration.left_distortion),
-            right: CameraModel::new(calibration.right, calibration.right_distortion),
+            left: RayCamera::new(calibration.left, calibration.left_distortion),
+            right: RayCamera::new(calibration.right, calibration.right_distortion),
             calibration,
         }
     }
@@ -857,7 +857,7 @@ mod tests {
         kf_xyz: &XyzImage,
         frame: &RgbImage,
         frame_from_kf: &Rigid3,
-        cam: &CameraModel,
+        cam: &RayCamera,
     ) -> f64 {
         let (mut sum, mut n) = (0.0, 0usize);
         for (i, p) in kf_xyz
@@ -911,7 +911,7 @@ mod tests {
             kinematic.iter().map(|(i, _)| *i).collect::<Vec<_>>()
         );
         let frames = video_frames(g, &files);
-        let cam = CameraModel::new(calib.left, calib.left_distortion);
+        let cam = RayCamera::new(calib.left, calib.left_distortion);
         let sp = files.scene_points.as_ref().unwrap();
         let sp_dir = tempfile::tempdir().unwrap();
         let scene_points = sp

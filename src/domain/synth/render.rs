@@ -57,13 +57,15 @@ pub fn undistort(distortion: &Distortion, xd: f64, yd: f64) -> (f64, f64) {
 
 /// A distorted camera: intrinsics, distortion and the precomputed ray of
 /// every pixel centre (undistorted normalised coordinates, ray = (x, y, 1)).
-pub struct CameraModel {
+/// (Not COLMAP's camera model, `domain::colmap::CameraModel`, which names
+/// a parameterisation.)
+pub struct RayCamera {
     pub intrinsics: PinholeIntrinsics,
     pub distortion: Distortion,
     rays: Vec<[f64; 2]>,
 }
 
-impl CameraModel {
+impl RayCamera {
     pub fn new(intrinsics: PinholeIntrinsics, distortion: Distortion) -> Self {
         let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
         let mut rays = vec![[0.0; 2]; w * h];
@@ -72,7 +74,7 @@ impl CameraModel {
                 *r = Self::ray_at(&intrinsics, &distortion, u as f64, v as f64);
             }
         });
-        CameraModel {
+        RayCamera {
             intrinsics,
             distortion,
             rays,
@@ -318,7 +320,7 @@ const EDGE_JUMP: f64 = 0.02;
 /// Renders `camera` at pose `cam_from_world`.
 pub fn render(
     scene: &Scene,
-    camera: &CameraModel,
+    camera: &RayCamera,
     cam_from_world: &Rigid3,
     shading: &Shading,
 ) -> View {
@@ -357,7 +359,7 @@ pub fn expose(colours: &[[f64; 3]], width: u32, height: u32, shading: &Shading) 
 /// light only; its noise is [`expose`]'s).
 pub fn render_radiance(
     scene: &Scene,
-    camera: &CameraModel,
+    camera: &RayCamera,
     cam_from_world: &Rigid3,
     shading: &Shading,
 ) -> Radiance {
@@ -568,7 +570,7 @@ mod tests {
     #[test]
     fn pixel_rays_project_back_to_their_pixels() {
         let c = scared_calibration(1).unwrap().scaled(0.125);
-        let cam = CameraModel::new(c.left, c.left_distortion);
+        let cam = RayCamera::new(c.left, c.left_distortion);
         for (u, v) in [(0u32, 0u32), (159, 127), (80, 3), (17, 100)] {
             let uv = cam.project(&(cam.ray(u, v) * 73.0)).unwrap();
             assert!(
@@ -621,7 +623,7 @@ mod tests {
     fn depth_is_the_camera_z_of_the_hit_and_rendering_ignores_thread_count() {
         let scene = scene();
         let c = scared_calibration(6).unwrap().scaled(0.0625);
-        let cam = CameraModel::new(c.left, c.left_distortion);
+        let cam = RayCamera::new(c.left, c.left_distortion);
         let cam_from_world = Rigid3::from_rotation_translation(
             UnitQuaternion::from_euler_angles(0.03, -0.02, 0.5),
             Vector3::new(1.0, -2.0, -3.0),

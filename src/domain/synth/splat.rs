@@ -8,14 +8,14 @@
 //! what the original dataset ships, not the production reprojection of
 //! SCARED-C in `domain/reproject.rs`.
 
-use super::render::CameraModel;
+use super::render::RayCamera;
 use crate::domain::geometry::Rigid3;
 use crate::domain::types::{Grid, XyzImage, xyz_is_valid};
 use nalgebra::Vector3;
 
 /// `points` (in the source camera, invalid = NaN or 0) seen from a camera
 /// `dst_from_src` away; unknown pixels are all-zero, as in SCARED.
-pub fn splat(points: &XyzImage, dst_from_src: &Rigid3, dst: &CameraModel) -> XyzImage {
+pub fn splat(points: &XyzImage, dst_from_src: &Rigid3, dst: &RayCamera) -> XyzImage {
     let k = &dst.intrinsics;
     let mut out: XyzImage = Grid::filled(k.width, k.height, [0.0; 3]);
     for p in points.data.iter().filter(|p| xyz_is_valid(p)) {
@@ -38,7 +38,7 @@ mod tests {
     use crate::domain::geometry::{Distortion, PinholeIntrinsics};
     use nalgebra::UnitQuaternion;
 
-    fn camera() -> CameraModel {
+    fn camera() -> RayCamera {
         let k = PinholeIntrinsics {
             width: 40,
             height: 30,
@@ -47,7 +47,7 @@ mod tests {
             cx: 19.5,
             cy: 14.5,
         };
-        CameraModel::new(
+        RayCamera::new(
             k,
             Distortion {
                 k1: -0.01,

@@ -11,7 +11,7 @@
 //! camera's points with the same holes: a right pixel is valid only where
 //! its surface point is valid in the left map.
 
-use super::render::{CameraModel, View, cast};
+use super::render::{RayCamera, View, cast};
 use super::rng::SplitMix64;
 use super::scene::Scene;
 use crate::domain::geometry::Rigid3;
@@ -31,7 +31,7 @@ const SAME_POINT_MM: f64 = 0.3;
 const NAN3: [f32; 3] = [f32::NAN; 3];
 
 /// Camera-frame point of pixel (u, v) at depth `z`.
-fn point(camera: &CameraModel, u: u32, v: u32, z: f32) -> Vector3<f64> {
+fn point(camera: &RayCamera, u: u32, v: u32, z: f32) -> Vector3<f64> {
     camera.ray(u, v) * z as f64
 }
 
@@ -74,7 +74,7 @@ fn decodable_mask(width: u32, height: u32, rng: &mut SplitMix64) -> Grid<bool> {
 /// rendered keyframe views.
 pub fn keyframe_depth(
     scene: &Scene,
-    cameras: [&CameraModel; 2],
+    cameras: [&RayCamera; 2],
     views: [&View; 2],
     kf_cam_from_world: &Rigid3,
     right_from_left: &Rigid3,

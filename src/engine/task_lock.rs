@@ -22,10 +22,11 @@ use std::time::Duration;
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
-use super::queue::{self, JobId};
-use crate::engine::cache::Cache;
-use crate::engine::lock::{hostname, pid_alive};
-use crate::engine::task::TaskId;
+use super::cache::Cache;
+use super::lock::pid_alive;
+use super::slurm::queue::{self, JobId};
+use super::task::TaskId;
+use crate::util::hostname;
 
 /// Who holds a task lock.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]

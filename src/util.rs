@@ -1,0 +1,115 @@
+//! The little both layers share, knowing neither SCARED nor the cache: the
+//! one atomic write every writer uses (domain formats, cache records, the
+//! stat cache, out-tree links) and the host name that goes into its temp
+//! names and into lock files.
+//!
+//! It sits below `domain` (the lowest layer) so that `engine` need not
+//! reach into `domain` for a file-system helper.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+/// This machine's host name (`gethostname`), `unknown` if it cannot be read.
+pub fn hostname() -> String {
+    let mut buf = [0u8; 256];
+    // SAFETY: the buffer is valid for its length; gethostname NUL-terminates
+    // within it on success.
+    let r = unsafe { libc::gethostname(buf.as_mut_ptr().cast(), buf.len()) };
+    if r != 0 {
+        return "unknown".to_string();
+    }
+    let end = buf.iter().position(|&b| b == 0).unwrap_or(buf.len());
+    String::from_utf8_lossy(&buf[..end]).into_owned()
+}
+
+/// The temp name an atomic write of `path` goes through: `.NAME.tmp.HOST.PID`
+/// beside it. Hidden, in the same directory (so the rename stays on one file
+/// system), and carrying the host as well as the pid: on a shared cache,
+/// processes on two nodes may have the same pid.
+pub fn temp_path(path: &Path) -> PathBuf {
+    let name = path.file_name().map_or_else(
+        || std::borrow::Cow::Borrowed("file"),
+        |n| n.to_string_lossy(),
+    );
+    path.with_file_name(format!(".{name}.tmp.{}.{}", hostname(), std::process::id()))
+}
+
+/// Writes `bytes` to `path` atomically (see [`write_atomic_with`]).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    write_atomic_with(path, |w| w.write_all(bytes), |e| e)
+}
+
+/// Writes `path` through [`temp_path`]: `write` fills the temp file, which is
+/// flushed and renamed into place only if it succeeded, so a reader (or a
+/// crash) never sees a half-written file under the final name. On any error
+/// the temp file is removed. `io_error` turns the helper's own I/O errors
+/// into the caller's error type. Parent directories are not created.
+pub fn write_atomic_with<E>(
+    path: &Path,
+    write: impl FnOnce(&mut BufWriter<File>) -> Result<(), E>,
+    io_error: impl Fn(std::io::Error) -> E,
+) -> Result<(), E> {
+    let tmp = temp_path(path);
+    let result = File::create(&tmp).map_err(&io_error).and_then(|f| {
+        let mut w = BufWriter::with_capacity(1 << 16, f);
+        write(&mut w)?;
+        w.flush().map_err(&io_error)?;
+        drop(w);
+        std::fs::rename(&tmp, path).map_err(&io_error)
+    });
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_temp_name_is_hidden_beside_the_file_with_host_and_pid() {
+        let t = temp_path(Path::new("/d/actions/ab/cd.json"));
+        assert_eq!(t.parent(), Some(Path::new("/d/actions/ab")));
+        let name = t.file_name().unwrap().to_str().unwrap();
+        assert_eq!(
+            name,
+            format!(".cd.json.tmp.{}.{}", hostname(), std::process::id())
+        );
+    }
+
+    #[test]
+    fn a_failed_write_leaves_neither_the_file_nor_a_temp_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("x.txt");
+        std::fs::write(&p, b"old").unwrap();
+        let r: Result<(), String> = write_atomic_with(
+            &p,
+            |w| {
+                w.write_all(b"half").unwrap();
+                Err("boom".to_string())
+            },
+            |e| e.to_string(),
+        );
+        assert_eq!(r, Err("boom".to_string()));
+        assert_eq!(std::fs::read(&p).unwrap(), b"old", "the old file stays");
+        assert_eq!(
+            std::fs::read_dir(dir.path()).unwrap().count(),
+            1,
+            "temp left"
+        );
+        write_atomic(&p, b"whole").unwrap();
+        assert_eq!(std::fs::read(&p).unwrap(), b"whole");
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+
+    #[test]
+    fn a_missing_directory_is_an_error_not_created() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("no/such/x.txt");
+        let e = write_atomic(&p, b"x").unwrap_err();
+        assert_eq!(e.kind(), std::io::ErrorKind::NotFound);
+        assert!(!dir.path().join("no").exists());
+    }
+}
