@@ -280,4 +280,63 @@ mod tests {
         std::fs::write(&f, b"two!").unwrap();
         assert_eq!(c.hash(&f).unwrap(), ContentHash::of_bytes(b"two!"));
     }
+
+    /// A stat cache in `dir` that knows `f` (holding `content`), saved and
+    /// loaded again (so lookups go through the persisted entries), and
+    /// `f`'s mtime at that point.
+    fn primed(dir: &Path, f: &Path, content: &[u8]) -> (StatCache, std::time::SystemTime) {
+        std::fs::write(f, content).unwrap();
+        let cache_file = dir.join("statcache");
+        let c = StatCache::load(&cache_file);
+        assert_eq!(c.hash(f).unwrap(), ContentHash::of_bytes(content));
+        c.save().unwrap();
+        let mtime = std::fs::metadata(f).unwrap().modified().unwrap();
+        (StatCache::load(&cache_file), mtime)
+    }
+
+    fn set_mtime(f: &Path, t: std::time::SystemTime) {
+        let file = std::fs::File::options().write(true).open(f).unwrap();
+        file.set_modified(t).unwrap();
+    }
+
+    #[test]
+    fn stat_cache_serves_an_unchanged_stamp_without_reading() {
+        // The documented blind spot, and the proof the cache is consulted:
+        // same size, mtime and inode, other bytes: the old hash is served.
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("a.txt");
+        let (c, mtime) = primed(dir.path(), &f, b"one");
+        std::fs::write(&f, b"two").unwrap();
+        set_mtime(&f, mtime);
+        assert_eq!(c.hash(&f).unwrap(), ContentHash::of_bytes(b"one"));
+    }
+
+    #[test]
+    fn stat_cache_notices_an_mtime_change_with_the_same_size() {
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("a.txt");
+        let (c, mtime) = primed(dir.path(), &f, b"one");
+        let ino = std::fs::metadata(&f).unwrap().ino();
+        std::fs::write(&f, b"two").unwrap();
+        set_mtime(&f, mtime + std::time::Duration::from_nanos(1));
+        assert_eq!(std::fs::metadata(&f).unwrap().ino(), ino, "same inode");
+        assert_eq!(c.hash(&f).unwrap(), ContentHash::of_bytes(b"two"));
+    }
+
+    #[test]
+    fn stat_cache_notices_a_replaced_file_with_the_same_size_and_mtime() {
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("a.txt");
+        let (c, mtime) = primed(dir.path(), &f, b"one");
+        let ino = std::fs::metadata(&f).unwrap().ino();
+        // A new file renamed over the old one (what editors and `cp` + `mv` do).
+        let new = dir.path().join("new.txt");
+        std::fs::write(&new, b"two").unwrap();
+        set_mtime(&new, mtime);
+        std::fs::rename(&new, &f).unwrap();
+        let meta = std::fs::metadata(&f).unwrap();
+        assert_ne!(meta.ino(), ino, "another inode");
+        assert_eq!(meta.modified().unwrap(), mtime, "same mtime");
+        assert_eq!(c.hash(&f).unwrap(), ContentHash::of_bytes(b"two"));
+    }
 }

@@ -15,6 +15,7 @@
 //! - With `fail_fast`, nothing new is visited after the first failure;
 //!   whatever did not settle is skipped.
 
+use std::collections::hash_map::Entry;
 use std::collections::{HashMap, VecDeque};
 use std::sync::Arc;
 use std::sync::mpsc;
@@ -143,7 +144,7 @@ pub fn walk<V: Visitor>(
                 if board.stopped {
                     break;
                 }
-                if !pending.contains_key(&i) {
+                if let Entry::Vacant(slot) = pending.entry(i) {
                     match visitor.visit(i, &board.incomplete_of(i)) {
                         Visit::Settled(s) => {
                             board.ready.pop_front();
@@ -151,7 +152,7 @@ pub fn walk<V: Visitor>(
                             continue;
                         }
                         Visit::Run { job, cost } => {
-                            pending.insert(i, (Arc::new(job), cost));
+                            slot.insert((Arc::new(job), cost));
                         }
                     }
                 }
@@ -439,12 +440,14 @@ mod tests {
         }
     }
 
-    /// Sleeps per job; records the cost in flight, its maximum, and each
-    /// job's (start, end).
+    /// Cost in flight, its maximum, and each job's (start, end).
+    type RunnerState = (u32, u32, HashMap<String, (Instant, Instant)>);
+
+    /// Sleeps per job and records a [`RunnerState`].
     struct FakeRunner {
         capacity: u32,
         costs: HashMap<String, u32>,
-        state: Mutex<(u32, u32, HashMap<String, (Instant, Instant)>)>,
+        state: Mutex<RunnerState>,
     }
 
     impl FakeRunner {

@@ -30,7 +30,8 @@ use serde::{Deserialize, Serialize};
 use super::frames::{FrameList, frames_json, left_frame};
 use super::sequence::{Located, action_for, params_json, read_json, rel, stage_dir, write_json};
 use super::{PlanContext, StageKind, kinds};
-use crate::domain::colmap::ladder::{AttemptFigures, AttemptOutcome, attempts, choose, passed};
+use crate::domain::colmap::cli::attempts;
+use crate::domain::colmap::ladder::{AttemptFigures, AttemptOutcome, choose, passed};
 use crate::domain::colmap::{
     ColmapParams, ColmapVersion, ColmapWorkspace, FirstOctave, FrameExclusion, RegisteredSequence,
     feature_counts_from_log, plan_colmap, select_model,
@@ -219,21 +220,7 @@ impl Action for ColmapAction {
                 &mut logs,
                 k == 0,
             );
-            let (outcome, model) = match result {
-                Ok((figures, model)) => (
-                    AttemptOutcome::Judged {
-                        verdict: self.params.gate.judge(&figures),
-                        figures,
-                    },
-                    Some(model),
-                ),
-                Err(e) => (
-                    AttemptOutcome::Failed {
-                        reason: format!("{e:#}"),
-                    },
-                    None,
-                ),
-            };
+            let (outcome, model) = self.judge(result);
             tracing::info!("{}: attempt {k} ({name}): {outcome:?}", self.seq);
             let done = passed(&outcome);
             timings.push(serde_json::json!({
@@ -303,6 +290,29 @@ struct AttemptInput<'a> {
 }
 
 impl ColmapAction {
+    /// An attempt's outcome: its figures judged by the gate (and its model
+    /// kept), or its error.
+    fn judge(
+        &self,
+        result: anyhow::Result<(AttemptFigures, RegisteredSequence)>,
+    ) -> (AttemptOutcome, Option<RegisteredSequence>) {
+        match result {
+            Ok((figures, model)) => (
+                AttemptOutcome::Judged {
+                    verdict: self.params.gate.judge(&figures),
+                    figures,
+                },
+                Some(model),
+            ),
+            Err(e) => (
+                AttemptOutcome::Failed {
+                    reason: format!("{e:#}"),
+                },
+                None,
+            ),
+        }
+    }
+
     /// Runs one configuration (feature extraction only on the first) and
     /// measures its model for the gate.
     fn attempt(

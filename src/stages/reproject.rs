@@ -264,6 +264,43 @@ impl ReprojectAction {
     }
 }
 
+/// The release's frame log: every frame with a corrected pose registered,
+/// the low-scoring ones and those the registration excluded (by its reason's
+/// kind) excluded, every scored frame with its label quality.
+fn frame_log(
+    list: &FrameList,
+    poses: &MetricPoses,
+    low_score: &[FrameIndex],
+    quality: &BTreeMap<FrameIndex, LabelQuality>,
+    registration: &Registration,
+) -> anyhow::Result<FrameLog> {
+    let mut log = FrameLog::new();
+    for f in &list.frames {
+        if poses.frames.contains_key(f) {
+            log.register(*f)
+                .map_err(|c| anyhow::anyhow!("frame {} logged twice", c.0))?;
+        }
+    }
+    for f in low_score {
+        log.exclude(*f, "label_quality")
+            .map_err(|c| anyhow::anyhow!("frame {} logged twice", c.0))?;
+    }
+    for (f, q) in quality {
+        log.set_quality(*f, *q);
+    }
+    for ex in &registration.excluded {
+        let reason = serde_json::to_value(&ex.reason)?;
+        let reason = reason
+            .get("kind")
+            .and_then(|k| k.as_str())
+            .unwrap_or("excluded")
+            .to_string();
+        log.exclude(ex.frame, &reason)
+            .map_err(|c| anyhow::anyhow!("frame {} logged twice", c.0))?;
+    }
+    Ok(log)
+}
+
 impl Action for ReprojectAction {
     fn run(&self, ctx: &mut TaskContext) -> anyhow::Result<()> {
         let seq = &self.seq;
@@ -346,30 +383,7 @@ impl Action for ReprojectAction {
         reprojector.reproject_each(&original_jobs, |f, r| write_frame(&orig, f, r))?;
 
         // Release frame images, corrected frame_data, intrinsics, frame log.
-        let mut log = FrameLog::new();
-        for f in &list.frames {
-            if poses.frames.contains_key(f) {
-                log.register(*f)
-                    .map_err(|c| anyhow::anyhow!("frame {} logged twice", c.0))?;
-            }
-        }
-        for f in &low_score {
-            log.exclude(*f, "label_quality")
-                .map_err(|c| anyhow::anyhow!("frame {} logged twice", c.0))?;
-        }
-        for (f, q) in &quality {
-            log.set_quality(*f, *q);
-        }
-        for ex in &registration.excluded {
-            let reason = serde_json::to_value(&ex.reason)?;
-            let reason = reason
-                .get("kind")
-                .and_then(|k| k.as_str())
-                .unwrap_or("excluded")
-                .to_string();
-            log.exclude(ex.frame, &reason)
-                .map_err(|c| anyhow::anyhow!("frame {} logged twice", c.0))?;
-        }
+        let log = frame_log(&list, &poses, &low_score, &quality, &registration)?;
         for (f, pose) in &poses.frames {
             let src = ctx.upstream_file(&self.deps.frames, &left_frame(seq, *f))?;
             let dst = corrected.rgb_frame(*f);

@@ -21,6 +21,7 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
+use super::ladder::MatcherChoice;
 use super::{ColmapError, KEYFRAME_IMAGE_NAME, frame_image_name};
 use crate::domain::geometry::PinholeIntrinsics;
 use crate::domain::types::FrameIndex;
@@ -526,7 +527,6 @@ pub fn plan_colmap(
             .arg(&db);
         c
     };
-    let flag = |b: bool| if b { "1" } else { "0" };
     let matching_opts = |c: &mut Command| {
         c.arg(format!("--{pm}.use_gpu"))
             .arg("0")
@@ -535,39 +535,14 @@ pub fn plan_colmap(
     };
 
     let mut steps = Vec::new();
-    let camera: Vec<String> = seed.to_colmap().iter().map(|v| v.to_string()).collect();
-    let mut extract = base("feature_extractor");
-    extract
-        .arg("--image_path")
-        .arg(workspace.images_dir())
-        .args([
-            "--ImageReader.single_camera",
-            "1",
-            "--ImageReader.camera_model",
-            "PINHOLE",
-        ])
-        .arg("--ImageReader.camera_params")
-        .arg(camera.join(","))
-        .arg(format!("--{pe}.use_gpu"))
-        .arg("0")
-        .arg(format!("--{pe}.num_threads"))
-        .arg(&threads)
-        .arg("--SiftExtraction.first_octave")
-        .arg(match params.first_octave {
-            FirstOctave::Value(v) => v.to_string(),
-            FirstOctave::Auto => {
-                return Err(ColmapError::Params(
-                    "first_octave = \"auto\" must be resolved from the image size before planning"
-                        .into(),
-                ));
-            }
-        })
-        .arg("--SiftExtraction.max_num_features")
-        .arg(params.max_num_features.to_string());
-    steps.push(ColmapStep {
-        name: "feature_extractor",
-        command: extract,
-    });
+    steps.push(extraction_step(
+        base("feature_extractor"),
+        workspace,
+        params,
+        seed,
+        &threads,
+        pe,
+    )?);
 
     let mut pairs_file = None;
     match params.matcher {
@@ -616,14 +591,74 @@ pub fn plan_colmap(
         }
     }
 
-    let mut mapper = base("mapper");
+    steps.push(mapper_step(base("mapper"), workspace, params, &threads));
+
+    Ok(ColmapPlan {
+        workspace: workspace.clone(),
+        pairs_file,
+        steps,
+    })
+}
+
+/// Feature extraction with one shared PINHOLE camera seeded from `seed`
+/// (`extract`: the command so far, `pe`: the version's option prefix).
+fn extraction_step(
+    mut extract: Command,
+    workspace: &ColmapWorkspace,
+    params: &ColmapParams,
+    seed: &PinholeIntrinsics,
+    threads: &str,
+    pe: &str,
+) -> Result<ColmapStep, ColmapError> {
+    let camera: Vec<String> = seed.to_colmap().iter().map(|v| v.to_string()).collect();
+    extract
+        .arg("--image_path")
+        .arg(workspace.images_dir())
+        .args([
+            "--ImageReader.single_camera",
+            "1",
+            "--ImageReader.camera_model",
+            "PINHOLE",
+        ])
+        .arg("--ImageReader.camera_params")
+        .arg(camera.join(","))
+        .arg(format!("--{pe}.use_gpu"))
+        .arg("0")
+        .arg(format!("--{pe}.num_threads"))
+        .arg(threads)
+        .arg("--SiftExtraction.first_octave")
+        .arg(match params.first_octave {
+            FirstOctave::Value(v) => v.to_string(),
+            FirstOctave::Auto => {
+                return Err(ColmapError::Params(
+                    "first_octave = \"auto\" must be resolved from the image size before planning"
+                        .into(),
+                ));
+            }
+        })
+        .arg("--SiftExtraction.max_num_features")
+        .arg(params.max_num_features.to_string());
+    Ok(ColmapStep {
+        name: "feature_extractor",
+        command: extract,
+    })
+}
+
+/// Incremental mapping, refining the intrinsics `params` lets it refine
+/// (`mapper`: the command so far).
+fn mapper_step(
+    mut mapper: Command,
+    workspace: &ColmapWorkspace,
+    params: &ColmapParams,
+    threads: &str,
+) -> ColmapStep {
     mapper
         .arg("--image_path")
         .arg(workspace.images_dir())
         .arg("--output_path")
         .arg(workspace.sparse_dir())
         .arg("--Mapper.num_threads")
-        .arg(&threads)
+        .arg(threads)
         .args(["--Mapper.ba_refine_focal_length", flag(params.refine_focal)])
         .args([
             "--Mapper.ba_refine_principal_point",
@@ -638,16 +673,70 @@ pub fn plan_colmap(
             .arg("--Mapper.init_min_num_inliers")
             .arg(n.to_string());
     }
-    steps.push(ColmapStep {
+    ColmapStep {
         name: "mapper",
         command: mapper,
-    });
+    }
+}
 
-    Ok(ColmapPlan {
-        workspace: workspace.clone(),
-        pairs_file,
-        steps,
-    })
+/// The configurations to try, in order: the configured params, then the
+/// ladder ([`super::ladder`]), at most `max_attempts` in all. `frames` is the sequence's frame
+/// count (for `wide`). Each returned param set has an empty ladder.
+pub fn attempts(base: &ColmapParams, frames: usize) -> Vec<(String, ColmapParams)> {
+    let mut plain = base.clone();
+    plain.ladder.clear();
+    let mut out = vec![("as configured".to_string(), plain.clone())];
+    for a in &base.ladder {
+        let mut p = plain.clone();
+        match a.matcher {
+            Some(MatcherChoice::Sequential) => p.matcher = Matcher::Sequential,
+            Some(MatcherChoice::Exhaustive) => p.matcher = Matcher::Exhaustive,
+            Some(MatcherChoice::Wide) if frames <= base.exhaustive_max_frames => {
+                p.matcher = Matcher::Exhaustive
+            }
+            Some(MatcherChoice::Wide) => {
+                p.matcher = Matcher::Sequential;
+                p.overlap = base.overlap * 3;
+                p.quadratic_overlap = true;
+            }
+            None => {}
+        }
+        if let Some(v) = a.overlap {
+            p.overlap = v;
+        }
+        if let Some(v) = a.quadratic_overlap {
+            p.quadratic_overlap = v;
+        }
+        if let Some(v) = a.refine_focal {
+            p.refine_focal = v;
+        }
+        if let Some(v) = a.refine_principal_point {
+            p.refine_principal_point = v;
+        }
+        if a.init_min_tri_angle.is_some() {
+            p.init_min_tri_angle = a.init_min_tri_angle;
+        }
+        if a.init_min_num_inliers.is_some() {
+            p.init_min_num_inliers = a.init_min_num_inliers;
+        }
+        // A step that changes nothing would only repeat a failure.
+        if out.iter().any(|(_, q)| *q == p) {
+            continue;
+        }
+        let name = if a.name.is_empty() {
+            format!("attempt {}", out.len() + 1)
+        } else {
+            a.name.clone()
+        };
+        out.push((name, p));
+    }
+    out.truncate(base.max_attempts);
+    out
+}
+
+/// A boolean COLMAP option's value.
+fn flag(b: bool) -> &'static str {
+    if b { "1" } else { "0" }
 }
 
 /// Wall time of one step of [`run_plan`].
@@ -1076,5 +1165,55 @@ mod tests {
             &k,
         );
         assert!(matches!(twice, Err(ColmapError::Input { .. })));
+    }
+
+    #[test]
+    fn ladder_steps_change_only_what_they_name_and_wide_depends_on_length() {
+        let base = ColmapParams {
+            refine_focal: false,
+            refine_principal_point: false,
+            ..ColmapParams::default()
+        };
+        let short = attempts(&base, 30);
+        assert_eq!(short.len(), 5);
+        assert_eq!(short[0].1.matcher, Matcher::Sequential);
+        assert_eq!(short[1].1.matcher, Matcher::Exhaustive);
+        assert!(!short[1].1.refine_focal);
+        assert!(short[2].1.refine_focal && short[2].1.refine_principal_point);
+        assert_eq!(short[3].1.init_min_tri_angle, Some(4.0));
+        assert!(!short[3].1.refine_focal);
+        assert!(short.iter().all(|(_, p)| p.ladder.is_empty()));
+        let long = attempts(&base, 1000);
+        assert_eq!(long[1].1.matcher, Matcher::Sequential);
+        assert_eq!(long[1].1.overlap, 30);
+        assert!(long[1].1.quadratic_overlap);
+        let capped = attempts(
+            &ColmapParams {
+                max_attempts: 2,
+                ..base.clone()
+            },
+            30,
+        );
+        assert_eq!(capped.len(), 2);
+        // With refinement already configured, the refine step repeats the
+        // wide one and is dropped.
+        let refined = attempts(&ColmapParams::default(), 30);
+        assert_eq!(
+            refined.len(),
+            3,
+            "{:?}",
+            refined.iter().map(|a| &a.0).collect::<Vec<_>>()
+        );
+    }
+
+    #[test]
+    fn ladder_parses_from_toml_and_rejects_unknown_keys() {
+        let p: ColmapParams = toml::from_str(
+            "max_attempts = 2\nladder = [{ name = \"x\", matcher = \"exhaustive\", init_min_tri_angle = 2.0 }]\ngate = { max_spread = 0.05 }\n",
+        )
+        .unwrap();
+        assert_eq!(p.ladder.len(), 1);
+        assert_eq!(p.gate.max_spread, 0.05);
+        assert!(toml::from_str::<ColmapParams>("ladder = [{ matchr = \"wide\" }]\n").is_err());
     }
 }

@@ -575,6 +575,103 @@ fn sequence_setup(cfg: &SynthConfig, seq: SequenceId) -> anyhow::Result<Sequence
     })
 }
 
+/// The keyframe of `seq`: its rendered pair and structured-light depth
+/// (left, right), written with the calibration into its sequence dir below
+/// `data_root`; its true depth into the ground truth.
+fn write_keyframe(
+    cfg: &SynthConfig,
+    seq: SequenceId,
+    rig: &Rig,
+    scene: &Scene,
+    kf: &Rigid3,
+    data_root: &Path,
+) -> anyhow::Result<([View; 2], [XyzImage; 2])> {
+    let seq_dir = data_root.join(seq.rel_dir());
+    let kf_views = rig.render(
+        scene,
+        kf,
+        noise_key(cfg, seq, KEYFRAME_SLOT),
+        cfg.noise_sigma,
+    );
+    let [kf_left, kf_right] = structured_light::keyframe_depth(
+        scene,
+        [&rig.left, &rig.right],
+        [&kf_views[0], &kf_views[1]],
+        kf,
+        &rig.calibration.right_from_left,
+        &mut stream(cfg, seq, STREAM_HOLES),
+    );
+    write_calibration(
+        &seq_dir.join("endoscope_calibration.yaml"),
+        &rig.calibration,
+    )?;
+    write_rgb_png(&seq_dir.join("Left_Image.png"), &kf_views[0].rgb)?;
+    write_rgb_png(&seq_dir.join("Right_Image.png"), &kf_views[1].rgb)?;
+    write_xyz_tiff(&seq_dir.join("left_depth_map.tiff"), &kf_left)?;
+    write_xyz_tiff(&seq_dir.join("right_depth_map.tiff"), &kf_right)?;
+    write_depth_exr(
+        &true_keyframe_depth_path(data_root, seq),
+        &kf_views[0].depth,
+    )?;
+    Ok((kf_views, [kf_left, kf_right]))
+}
+
+/// Encodes the extracted frames in `frames_dir` into `video` (removing
+/// them) and, unless `cfg.unpacked`, packs each per-frame dir into a tar.gz.
+fn encode_and_pack(
+    cfg: &SynthConfig,
+    frames_dir: &Path,
+    video: &Path,
+    per_frame: [&Path; 2],
+) -> anyhow::Result<()> {
+    let mut encode = encode_stacked_video(frames_dir, video, cfg.fps);
+    let out = encode
+        .output()
+        .with_context(|| format!("cannot run {encode:?}"))?;
+    if !out.status.success() {
+        bail!(
+            "{encode:?} failed: {}",
+            String::from_utf8_lossy(&out.stderr).trim()
+        );
+    }
+    std::fs::remove_dir_all(frames_dir)
+        .with_context(|| format!("cannot remove {}", frames_dir.display()))?;
+    if !cfg.unpacked {
+        for dir in per_frame {
+            archive::write_tar_gz(dir, &dir.with_extension("tar.gz"))?;
+            std::fs::remove_dir_all(dir)
+                .with_context(|| format!("cannot remove {}", dir.display()))?;
+        }
+    }
+    Ok(())
+}
+
+/// The true poses file of a trajectory.
+fn true_poses(traj: &trajectory::Trajectory) -> PosesFile {
+    PosesFile {
+        keyframe: rows(&traj.keyframe_cam_from_world),
+        frames: traj
+            .frames_cam_from_world
+            .iter()
+            .enumerate()
+            .map(|(i, c)| FramePose {
+                frame: FrameIndex(i as u32),
+                cam_from_world: rows(c),
+            })
+            .collect(),
+    }
+}
+
+/// The largest kinematic drift over `frames`: (translation mm, rotation deg).
+fn max_drift(frames: &[FrameResult]) -> (f64, f64) {
+    frames.iter().fold((0.0, 0.0), |(mm, deg), f| {
+        (
+            f64::max(mm, f.drift.translation_mm),
+            f64::max(deg, f.drift.rotation_deg),
+        )
+    })
+}
+
 fn generate_sequence(
     cfg: &SynthConfig,
     seq: SequenceId,
@@ -603,26 +700,8 @@ fn generate_sequence(
         create_dir(d)?;
     }
 
-    // The keyframe: images, structured-light depth, calibration.
     let kf = traj.keyframe_cam_from_world;
-    let kf_views = rig.render(&scene, &kf, noise_key(KEYFRAME_SLOT), cfg.noise_sigma);
-    let [kf_left, kf_right] = structured_light::keyframe_depth(
-        &scene,
-        [&rig.left, &rig.right],
-        [&kf_views[0], &kf_views[1]],
-        &kf,
-        &rig.calibration.right_from_left,
-        &mut stream(STREAM_HOLES),
-    );
-    write_calibration(
-        &seq_dir.join("endoscope_calibration.yaml"),
-        &rig.calibration,
-    )?;
-    write_rgb_png(&seq_dir.join("Left_Image.png"), &kf_views[0].rgb)?;
-    write_rgb_png(&seq_dir.join("Right_Image.png"), &kf_views[1].rgb)?;
-    write_xyz_tiff(&seq_dir.join("left_depth_map.tiff"), &kf_left)?;
-    write_xyz_tiff(&seq_dir.join("right_depth_map.tiff"), &kf_right)?;
-    write_depth_exr(&true_keyframe_depth_path(gt_root, seq), &kf_views[0].depth)?;
+    let (kf_views, [kf_left, kf_right]) = write_keyframe(cfg, seq, &rig, &scene, &kf, data_root)?;
     let valid = kf_left.data.iter().filter(|p| p[2].is_finite()).count();
 
     // The video frames.
@@ -682,52 +761,18 @@ fn generate_sequence(
         })
         .collect::<anyhow::Result<_>>()?;
 
-    let video = data_dir.join("rgb.mp4");
-    let mut encode = encode_stacked_video(&frames_dir, &video, cfg.fps);
-    let out = encode
-        .output()
-        .with_context(|| format!("cannot run {encode:?}"))?;
-    if !out.status.success() {
-        bail!(
-            "{encode:?} failed: {}",
-            String::from_utf8_lossy(&out.stderr).trim()
-        );
-    }
-    std::fs::remove_dir_all(&frames_dir)
-        .with_context(|| format!("cannot remove {}", frames_dir.display()))?;
-    if !cfg.unpacked {
-        for dir in [&fd_dir, &sp_dir] {
-            archive::write_tar_gz(dir, &dir.with_extension("tar.gz"))?;
-            std::fs::remove_dir_all(dir)
-                .with_context(|| format!("cannot remove {}", dir.display()))?;
-        }
-    }
-
-    let poses = PosesFile {
-        keyframe: rows(&kf),
-        frames: traj
-            .frames_cam_from_world
-            .iter()
-            .enumerate()
-            .map(|(i, c)| FramePose {
-                frame: FrameIndex(i as u32),
-                cam_from_world: rows(c),
-            })
-            .collect(),
-    };
-    write_json(&gt_dir.join(POSES_FILE), &poses)?;
+    encode_and_pack(
+        cfg,
+        &frames_dir,
+        &data_dir.join("rgb.mp4"),
+        [&fd_dir, &sp_dir],
+    )?;
+    write_json(&gt_dir.join(POSES_FILE), &true_poses(&traj))?;
     let (mut lo, mut hi) = depth_range(&kf_views[0].depth);
     for f in &frames {
         (lo, hi) = (lo.min(f.depth.0), hi.max(f.depth.1));
     }
-    let max_drift_mm = frames
-        .iter()
-        .map(|f| f.drift.translation_mm)
-        .fold(0.0, f64::max);
-    let max_drift_deg = frames
-        .iter()
-        .map(|f| f.drift.rotation_deg)
-        .fold(0.0, f64::max);
+    let (max_drift_mm, max_drift_deg) = max_drift(&frames);
     write_json(
         &gt_dir.join(DRIFT_FILE),
         &DriftFile {
