@@ -6,7 +6,7 @@
 //!   actions/ab/cdef….json   one ActionRecord per task key hash (written last)
 //!   tmp/<task>/             staging dir of a running task (wiped by each run unless its task is locked)
 //!   failed/<task>/          staging dir of the last failed attempt, for inspection
-//!   locks/<task>.lock       per-task lock of a running execution (see `slurm::TaskLock`)
+//!   locks/<task>.lock       per-task lock of a running execution (see `task_lock::TaskLock`)
 //!   slurm/                  the SLURM executor's journal and job logs
 //!   pins/<name>.json        key hashes of a pinned run (kept by gc)
 //!   roots/<hash>            out trees that use this cache (their state is kept by gc)

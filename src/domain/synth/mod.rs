@@ -690,13 +690,9 @@ fn generate_sequence(
     let noise_key = |slot: u64| noise_key(cfg, seq, slot);
     let errors = trajectory::kinematic_errors(&mut stream(STREAM_DRIFT), cfg.frames, &cfg.drift);
     let data_dir = seq_dir.join("data");
-    let (fd_dir, sp_dir, frames_dir, depth_dir) = (
-        data_dir.join("frame_data"),
-        data_dir.join("scene_points"),
-        data_dir.join(".frames"),
-        gt_dir.join(DEPTH_DIR),
-    );
-    for d in [&fd_dir, &sp_dir, &frames_dir, &depth_dir] {
+    let [fd_dir, sp_dir, frames_dir] =
+        ["frame_data", "scene_points", ".frames"].map(|d| data_dir.join(d));
+    for d in [&fd_dir, &sp_dir, &frames_dir, &gt_dir.join(DEPTH_DIR)] {
         create_dir(d)?;
     }
 
@@ -768,10 +764,9 @@ fn generate_sequence(
         [&fd_dir, &sp_dir],
     )?;
     write_json(&gt_dir.join(POSES_FILE), &true_poses(&traj))?;
-    let (mut lo, mut hi) = depth_range(&kf_views[0].depth);
-    for f in &frames {
-        (lo, hi) = (lo.min(f.depth.0), hi.max(f.depth.1));
-    }
+    let (lo, hi) = (frames.iter()).fold(depth_range(&kf_views[0].depth), |(lo, hi), f| {
+        (lo.min(f.depth.0), hi.max(f.depth.1))
+    });
     let (max_drift_mm, max_drift_deg) = max_drift(&frames);
     write_json(
         &gt_dir.join(DRIFT_FILE),
