@@ -60,7 +60,7 @@ use super::reproject::{frame_log_path, original_scene_points_path, scene_points_
 use super::sequence::{
     Located, PlanFailure, log_path, params_json, read_json, rel, stage_dir, write_json,
 };
-use super::{PlanContext, StageKind};
+use super::{PlanContext, StageKind, kinds};
 use crate::domain::eval::error_map::spread;
 use crate::domain::eval::pair::write_external_job;
 use crate::domain::eval::{
@@ -238,7 +238,7 @@ pub fn error_map_png(stage: &str, seq: &SequenceId, f: FrameIndex) -> String {
 
 impl StageKind for EvalStage {
     fn kind(&self) -> &'static str {
-        "eval"
+        kinds::EVAL
     }
 
     fn version(&self) -> u32 {
@@ -246,8 +246,8 @@ impl StageKind for EvalStage {
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
-        let frames_stage = ctx.after_of_kind(decl, "frames")?.name.clone();
-        let reproject_stage = ctx.after_of_kind(decl, "reproject")?.name.clone();
+        let frames_stage = ctx.after_of_kind(decl, kinds::FRAMES)?.name.clone();
+        let reproject_stage = ctx.after_of_kind(decl, kinds::REPROJECT)?.name.clone();
         let reproject_tasks = ctx.upstream_tasks(&reproject_stage)?;
         let pipeline_dir = pipeline_dir(ctx)?;
         let mut tasks = Vec::new();
@@ -883,7 +883,7 @@ mod tests {
                     .iter()
                     .map(|f| {
                         let file = OutputFile {
-                            hash: String::new(),
+                            hash: crate::engine::hash::ContentHash::of_bytes(b""),
                             size: 0,
                         };
                         (f.clone(), file)

@@ -28,7 +28,7 @@ use crate::domain::rectify::StereoRectifier;
 use crate::domain::scared::read_keyframe_depth;
 use crate::domain::stereo::external::{ExternalPair, MANIFEST, read_outputs, write_job};
 use crate::domain::stereo::sgm::{SgmParams, sgm_disparity};
-use crate::domain::synth::render::CameraModel;
+use crate::domain::synth::render::RayCamera;
 use crate::domain::types::{DepthMap, FrameIndex, Grid, RgbImage, XyzImage, xyz_is_valid};
 
 /// A stereo pair: the keyframe's or a video frame's.
@@ -93,7 +93,7 @@ pub struct PairEvaluator<'a> {
     rectifier: &'a StereoRectifier,
     size: (u32, u32),
     predictor: &'a Predictor,
-    camera: Option<CameraModel>,
+    camera: Option<RayCamera>,
     error_map_max_px: f32,
 }
 
@@ -112,7 +112,7 @@ impl<'a> PairEvaluator<'a> {
             rectifier,
             size,
             predictor,
-            camera: with_truth.then(|| CameraModel::new(calib.left, calib.left_distortion)),
+            camera: with_truth.then(|| RayCamera::new(calib.left, calib.left_distortion)),
             error_map_max_px,
         }
     }
@@ -292,7 +292,7 @@ fn load_rectified(
 /// pixel centre's exact undistorted ray, scaled to its depth).
 fn points_of_depth<'a>(
     z: &'a DepthMap,
-    camera: &'a CameraModel,
+    camera: &'a RayCamera,
 ) -> impl Iterator<Item = Vector3<f64>> + 'a {
     (0..z.height).flat_map(move |v| {
         (0..z.width).filter_map(move |u| {
