@@ -72,7 +72,7 @@ pub enum Command {
         /// The records as JSON (same as --format json).
         #[arg(long)]
         json: bool,
-        /// A tree for the terminal, the records as JSON, or W3C PROV-JSON.
+        /// A tree for the terminal, the records as JSON, W3C PROV-JSON, or the release's RO-Crate.
         #[arg(long, value_enum, default_value_t = ProvFormat::Tree)]
         format: ProvFormat,
     },
@@ -167,6 +167,8 @@ pub enum ProvFormat {
     Tree,
     Json,
     ProvJson,
+    /// The release's Workflow Run RO-Crate (PATH: the out tree); also written to it.
+    RoCrate,
 }
 
 #[derive(Args, Debug)]

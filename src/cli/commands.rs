@@ -19,6 +19,7 @@ use crate::engine::hash::{ContentHash, StatCache};
 use crate::engine::lock::DirLock;
 use crate::engine::maintenance;
 use crate::engine::provenance;
+use crate::engine::rocrate;
 use crate::engine::scheduler::{self, RunOptions, Status};
 use crate::engine::session::{EvalState, Session};
 use crate::engine::slurm::{SlurmExecutor, TaskLock};
@@ -74,6 +75,9 @@ pub fn run(g: &Global, a: &RunArgs) -> anyhow::Result<ExitCode> {
             r
         }
     };
+    // The release-level metadata covers whatever is materialised, complete or not.
+    rocrate::write_release_metadata(&session.out, &session.cache, &g.pipeline)
+        .context("writing the release's RO-Crate")?;
     // Refused, failed or skipped: the release is incomplete, and scripts must see it.
     let code = failure_code(!summary.ok());
     let code = emit(code, |out| {
@@ -391,6 +395,9 @@ pub fn provenance(
     let config = load_config(g)?;
     let cache = Cache::open(&config.cache)?;
     let out = crate::engine::outtree::OutTree::new(&config.out);
+    if format == ProvFormat::RoCrate && !as_json {
+        return ro_crate(g, &cache, &out, path);
+    }
     let rel = out_relative(&config.out, path)?;
     let mut owner = None;
     for (task, key) in out.states()? {
@@ -419,7 +426,31 @@ pub fn provenance(
         ProvFormat::Tree => Ok(out.write_all(provenance::render_tree(&trace).as_bytes())?),
         ProvFormat::Json => json_line(out, &trace),
         ProvFormat::ProvJson => json_line(out, &provenance::prov_json(&trace)),
+        ProvFormat::RoCrate => unreachable!("handled above"),
     })
+}
+
+/// `provenance --format ro-crate OUT`: (re)writes the release's crate,
+/// preview and `SHA256SUMS` at the root of the out tree and prints the crate.
+fn ro_crate(
+    g: &Global,
+    cache: &Cache,
+    out: &crate::engine::outtree::OutTree,
+    path: &Path,
+) -> anyhow::Result<ExitCode> {
+    let same = |a: &Path, b: &Path| match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    };
+    if !same(path, out.root()) {
+        anyhow::bail!(
+            "--format ro-crate describes a whole release: give the out tree {}, not {}",
+            out.root().display(),
+            path.display()
+        );
+    }
+    let m = rocrate::write_release_metadata(out, cache, &g.pipeline)?;
+    emit(ExitCode::SUCCESS, |w| json_line(w, &m.crate_json))
 }
 
 /// An output path given on the command line, as an out-tree-relative path.

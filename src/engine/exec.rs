@@ -170,6 +170,12 @@ fn collect_outputs(staging: &Path) -> anyhow::Result<Vec<(String, PathBuf)>> {
     {
         anyhow::bail!("output {rel} is inside the engine's {STATE_DIR} dir");
     }
+    if let Some((rel, _)) = out
+        .iter()
+        .find(|(rel, _)| super::rocrate::RELEASE_FILES.contains(&rel.as_str()))
+    {
+        anyhow::bail!("output {rel} is a release-level file the engine writes after a run");
+    }
     out.sort();
     Ok(out)
 }

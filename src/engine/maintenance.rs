@@ -139,6 +139,12 @@ pub fn clean(cache: &Cache, out: &OutTree) -> anyhow::Result<usize> {
         }
         out.remove_state(&task)?;
     }
+    for f in super::rocrate::RELEASE_FILES {
+        if out.path_of(f).is_file() {
+            std::fs::remove_file(out.path_of(f))
+                .with_context(|| format!("cannot remove {}", out.path_of(f).display()))?;
+        }
+    }
     remove_empty_dirs(out.root(), true)?;
     Ok(removed)
 }

@@ -5,7 +5,7 @@
 //! on), [`cache`] and [`outtree`] (where results live), [`session`] (hit or
 //! miss, and why), [`exec`], [`executor`] and [`scheduler`] (running misses),
 //! [`slurm`] (the cluster executor), [`provenance`], [`lock`], [`tools`],
-//! [`maintenance`] (gc, verify, clean).
+//! [`maintenance`] (gc, verify, clean), [`rocrate`] (release-level metadata).
 
 pub mod task;
 pub mod config;
@@ -23,3 +23,4 @@ pub mod provenance;
 pub mod lock;
 pub mod tools;
 pub mod maintenance;
+pub mod rocrate;
