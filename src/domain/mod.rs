@@ -28,3 +28,4 @@ pub mod rectify;
 pub mod disparity;
 pub mod stereo;
 pub mod metrics;
+pub mod report_html;

@@ -126,6 +126,38 @@ pub struct RatioStats {
     pub relative_spread: f64,
     /// Standard deviation of the median over bootstrap resamples.
     pub bootstrap_std_error: f64,
+    /// The used ratios binned (for the release report's histogram).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub histogram: Option<RatioHistogram>,
+}
+
+/// Equal-width bins of the used ratios from their minimum to their maximum.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RatioHistogram {
+    pub lo: f64,
+    pub hi: f64,
+    pub counts: Vec<usize>,
+}
+
+/// Bins of [`RatioHistogram`].
+pub const HISTOGRAM_BINS: usize = 30;
+
+impl RatioHistogram {
+    /// `sorted` must be sorted and non-empty.
+    pub fn of_sorted(sorted: &[f64], bins: usize) -> Self {
+        let (lo, hi) = (sorted[0], sorted[sorted.len() - 1]);
+        let mut counts = vec![0; bins];
+        let width = (hi - lo) / bins as f64;
+        for v in sorted {
+            let i = if width > 0.0 {
+                (((v - lo) / width) as usize).min(bins - 1)
+            } else {
+                0
+            };
+            counts[i] += 1;
+        }
+        RatioHistogram { lo, hi, counts }
+    }
 }
 
 /// The per-sequence record of a scale recovery.
@@ -397,6 +429,7 @@ fn ratio_stats(samples: &[(f64, bool)], median_all: f64, params: &ScaleParams) -
             params.bootstrap_samples,
             params.bootstrap_seed,
         ),
+        histogram: Some(RatioHistogram::of_sorted(&sorted, HISTOGRAM_BINS)),
     }
 }
 
@@ -663,6 +696,17 @@ pub enum PosesFileError {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn histogram_counts_every_ratio_once_with_the_maximum_in_the_last_bin() {
+        let h = RatioHistogram::of_sorted(&[1.0, 1.5, 1.9, 2.0], 2);
+        assert_eq!((h.lo, h.hi), (1.0, 2.0));
+        assert_eq!(h.counts, vec![1, 3]);
+        assert_eq!(
+            RatioHistogram::of_sorted(&[3.0, 3.0], 4).counts,
+            vec![2, 0, 0, 0]
+        );
+    }
     use crate::domain::colmap::{Camera, CameraModel, Point2D, Point3D, TrackElement};
     use nalgebra::{UnitQuaternion, Vector3};
 

@@ -15,6 +15,7 @@ pub mod reproject;
 pub mod split;
 pub mod eval;
 pub mod report;
+pub mod report_page;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;

@@ -187,7 +187,8 @@ impl StageKind for ReportStage {
     }
 
     fn version(&self) -> u32 {
-        2
+        // 3: the HTML page (REPORT/index.html) and its thumbnails.
+        3
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
@@ -205,6 +206,8 @@ impl StageKind for ReportStage {
         };
         let scale = optional("scale")?;
         let reproject = optional("reproject")?;
+        // The HTML page shows the registration ladder (`registration.json`).
+        let colmap = optional("colmap")?;
         let params: ReportParams = ctx.params(decl, None)?;
         let task_of =
             |stage: &Option<String>, seq: &SequenceId| -> anyhow::Result<Option<TaskId>> {
@@ -225,16 +228,21 @@ impl StageKind for ReportStage {
                 eval: task_of(&Some(eval.clone()), seq)?,
                 scale: task_of(&scale, seq)?,
                 reproject: task_of(&reproject, seq)?,
+                colmap: task_of(&colmap, seq)?,
             };
             // What the report knows about the sequences comes only from its
             // dependencies (so from its key).
-            if entry.eval.is_some() || entry.scale.is_some() || entry.reproject.is_some() {
+            if entry.eval.is_some()
+                || entry.scale.is_some()
+                || entry.reproject.is_some()
+                || entry.colmap.is_some()
+            {
                 sequences.push(entry);
             }
         }
         let deps = sequences
             .iter()
-            .flat_map(|s| [&s.eval, &s.scale, &s.reproject])
+            .flat_map(|s| [&s.eval, &s.scale, &s.reproject, &s.colmap])
             .flatten()
             .cloned()
             .collect();
@@ -243,6 +251,7 @@ impl StageKind for ReportStage {
             scale_stage: scale.is_some(),
             reproject_stage: reproject.is_some(),
             summary: params.summary,
+            page_dir: decl.name.clone(),
             sequences,
         };
         // Which stages the tables and summary draw on shapes the output even
@@ -252,6 +261,7 @@ impl StageKind for ReportStage {
             eval,
             scale,
             reproject,
+            colmap,
         };
         let mut t = ctx.task(
             decl,
@@ -277,6 +287,8 @@ struct KeyParams {
     eval: String,
     scale: Option<String>,
     reproject: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    colmap: Option<String>,
 }
 
 struct SequenceTasks {
@@ -284,6 +296,7 @@ struct SequenceTasks {
     eval: Option<TaskId>,
     scale: Option<TaskId>,
     reproject: Option<TaskId>,
+    colmap: Option<TaskId>,
 }
 
 struct ReportAction {
@@ -291,6 +304,8 @@ struct ReportAction {
     scale_stage: bool,
     reproject_stage: bool,
     summary: bool,
+    /// The HTML page's directory: the stage's name.
+    page_dir: String,
     sequences: Vec<SequenceTasks>,
 }
 
@@ -353,6 +368,19 @@ impl Action for ReportAction {
             &format!("{dir}/per_keyframe.md"),
             &per_keyframe_md(&with_means, &models, &excluded_frames(&metrics)),
         )?;
+        let page_deps = self
+            .sequences
+            .iter()
+            .map(|s| self.page_deps(ctx, s))
+            .collect::<Vec<_>>();
+        super::report_page::write_page(
+            ctx,
+            &self.page_dir,
+            dir,
+            headline.iter().map(super::report_page::row).collect(),
+            with_means.iter().map(super::report_page::row).collect(),
+            &page_deps,
+        )?;
         if self.summary {
             let summary = self.release_summary(&inputs, headline);
             write_json(ctx, SUMMARY_JSON, &summary)?;
@@ -363,6 +391,32 @@ impl Action for ReportAction {
 }
 
 impl ReportAction {
+    /// What the HTML page may read of one sequence: its completed tasks.
+    fn page_deps(&self, ctx: &TaskContext, s: &SequenceTasks) -> super::report_page::SequenceDeps {
+        let mut causes = Vec::new();
+        let mut done = |t: &Option<TaskId>| -> Option<TaskId> {
+            let t = t.as_ref()?;
+            match ctx.incomplete().get(t) {
+                Some(i) => {
+                    causes.push(Cause::of(i).line());
+                    None
+                }
+                None => Some(t.clone()),
+            }
+        };
+        let deps = super::report_page::SequenceDeps {
+            seq: s.seq,
+            colmap: done(&s.colmap),
+            scale: done(&s.scale),
+            reproject: done(&s.reproject),
+            eval: done(&s.eval),
+            causes: Vec::new(),
+        };
+        causes.sort();
+        causes.dedup();
+        super::report_page::SequenceDeps { causes, ..deps }
+    }
+
     fn read_sequence(
         &self,
         ctx: &TaskContext,

@@ -46,7 +46,8 @@ impl StageKind for ScaleStage {
     }
 
     fn version(&self) -> u32 {
-        1
+        // 2: scale.json has the ratio histogram.
+        2
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
