@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # setup.sh - install the real external components scaredc drives: COLMAP and ffmpeg (Debian),
 # and for the test suite OpenCV's Python bindings with OpenEXR (the rectification reference and a
-# release reader), OpenEXR, imageio and tifffile (release readers). Idempotent and quick when
+# release reader), OpenEXR, imageio and tifffile (release readers), Chromium with its driver and
+# selenium (the report opened in a real browser), roc-validator and rocrate (the release's RO-Crate). Idempotent and quick when
 # everything is present. SLURM is installed and started by start-slurm.sh.
 set -euo pipefail
 log() { echo "[setup] $*" >&2; }
@@ -10,6 +11,10 @@ need=()
 command -v colmap >/dev/null 2>&1 || need+=(colmap)
 command -v ffmpeg >/dev/null 2>&1 || need+=(ffmpeg)
 command -v ffprobe >/dev/null 2>&1 || need+=(ffmpeg)
+if [[ ${SCAREDC_SETUP_PYTHON:-1} == 1 ]]; then
+  [[ -x /usr/bin/chromium ]] || need+=(chromium)
+  [[ -x /usr/bin/chromedriver ]] || need+=(chromium-driver)
+fi
 if [[ ${#need[@]} -gt 0 ]]; then
   log "installing ${need[*]}"
   export DEBIAN_FRONTEND=noninteractive
@@ -32,6 +37,15 @@ if [[ ${SCAREDC_SETUP_PYTHON:-1} == 1 ]]; then
     log "installing OpenEXR, imageio and tifffile (pip)"
     python3 -m pip install -q OpenEXR imageio tifffile
   fi
+  # The report's browser test (tests/release_report.rs) and the RO-Crate's
+  # validator and reader, pinned: a validator release can change its checks.
+  # (selenium 4.38: later releases need a newer certifi than the index has.)
+  SELENIUM=4.38.0 ROC_VALIDATOR=0.13.0 ROCRATE=0.16.0
+  if ! python3 -c "import sys, selenium, rocrate_validator, rocrate, importlib.metadata as m; sys.exit(selenium.__version__ != '$SELENIUM' or m.version('roc-validator') != '$ROC_VALIDATOR' or m.version('rocrate') != '$ROCRATE')" >/dev/null 2>&1; then
+    log "installing selenium==$SELENIUM roc-validator==$ROC_VALIDATOR rocrate==$ROCRATE (pip)"
+    python3 -m pip install -q "selenium==$SELENIUM" "roc-validator==$ROC_VALIDATOR" "rocrate==$ROCRATE"
+  fi
 fi
 log "colmap: $(colmap -h 2>&1 | head -1)"
 log "ffmpeg: $(ffmpeg -version 2>&1 | head -1)"
+[[ ! -x /usr/bin/chromium ]] || log "chromium: $(/usr/bin/chromium --version 2>/dev/null | head -1)"

@@ -1,0 +1,168 @@
+//! The release as a reader and a dataset host see it, on the repo's
+//! `pipeline.toml` over a small synthetic dataset with one sequence that is
+//! refused (textureless: no registration): the HTML report opened in real
+//! headless Chromium (no console errors, every image loaded, every table
+//! filled, every internal link resolving), and the Workflow Run RO-Crate
+//! validated by `rocrate-validator` at the profile's REQUIRED level, read
+//! back with `rocrate`, checked by `sha256sum -c`, and deterministic.
+//!
+//! Python, selenium, Chromium and the validators come from
+//! `scripts/setup.sh`; a missing one fails the test saying so.
+//! `SCAREDC_SCREENSHOT=path.png` also saves a screenshot of the page.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+
+use serde_json::Value;
+
+struct Fixture {
+    project: common::Project,
+    run: Value,
+}
+
+/// The repo's pipeline, run on `data/synthetic` (its default dataset).
+fn fixture() -> &'static Fixture {
+    static F: OnceLock<Fixture> = OnceLock::new();
+    F.get_or_init(|| {
+        let pipeline = std::fs::read_to_string(repo().join("pipeline.toml")).unwrap();
+        let project = common::Project::new(&pipeline, &[]);
+        project.ok(&[
+            "synth",
+            "--out",
+            "data/synthetic",
+            "--datasets",
+            "1,6",
+            "--keyframes",
+            "1",
+            "--frames",
+            "12",
+            "--case",
+            "dataset_6/keyframe_1=textureless",
+        ]);
+        let out = project.output(&["run", "--json", "-j", "2"]);
+        let run: Value = serde_json::from_slice(&out.stdout).expect("run --json prints JSON");
+        Fixture { project, run }
+    })
+}
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn python(script: &str, args: &[&Path]) -> String {
+    let out = Command::new("python3")
+        .arg(repo().join("tests/scripts").join(script))
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run python3 ({e}): run scripts/setup.sh"));
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "{script} failed (run scripts/setup.sh if a tool is missing):\nstdout:\n{stdout}\nstderr:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    println!("{stdout}");
+    stdout
+}
+
+fn last_json_line(text: &str) -> Value {
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{'))
+        .expect("a JSON line");
+    serde_json::from_str(line).unwrap()
+}
+
+#[test]
+fn the_run_publishes_one_sequence_and_refuses_the_textureless_one() {
+    let f = fixture();
+    assert_eq!(f.run["failed"], 0, "{}", f.run);
+    assert_eq!(f.run["refused"], 1, "{}", f.run);
+    let page = f.project.read("out/report/index.html");
+    assert!(
+        page.contains("dataset_6/keyframe_1</a></td><td>colmap refused: no registration passed")
+    );
+    assert!(page.contains("registered <b>12 of 12</b> frames"), "{page}");
+}
+
+#[test]
+fn the_report_loads_cleanly_in_headless_chromium() {
+    let f = fixture();
+    let index = f.project.path("out/report/index.html");
+    let shot = std::env::var_os("SCAREDC_SCREENSHOT").map(PathBuf::from);
+    let mut args = vec![index.as_path()];
+    if let Some(s) = &shot {
+        args.push(s.as_path());
+    }
+    let summary = last_json_line(&python("check_report.py", &args));
+    // 3 overlays and 3 error maps of the one published sequence.
+    assert_eq!(summary["images"], 6, "{summary}");
+    // Headline, per keyframe, the registration ladder, incomplete sequences.
+    assert_eq!(summary["tables"].as_array().unwrap().len(), 4, "{summary}");
+    assert!(
+        summary["links_checked"].as_u64().unwrap() >= 30,
+        "{summary}"
+    );
+    assert_eq!(summary["console_errors"], 0);
+    if let Some(s) = shot {
+        assert!(
+            std::fs::metadata(&s).unwrap().len() > 10_000,
+            "{}",
+            s.display()
+        );
+    }
+}
+
+#[test]
+fn the_crate_validates_reads_back_and_its_checksums_hold() {
+    let f = fixture();
+    let out = f.project.path("out");
+    let cache = tempfile::tempdir().unwrap();
+    let text = python("validate_rocrate.py", &[&out, &cache.path().join("http")]);
+    assert!(
+        text.contains("RO-Crate is a valid workflow-run-crate-0.5"),
+        "{text}"
+    );
+    let read_back = last_json_line(&text);
+    assert_eq!(read_back["main_entity"], "pipeline.toml");
+    // The release plus one per materialised task (refused ones included).
+    let tasks = std::fs::read_dir(out.join(".scaredc/tasks"))
+        .unwrap()
+        .count() as u64;
+    assert_eq!(read_back["create_actions"].as_u64().unwrap(), tasks + 1);
+
+    let sums = Command::new("sha256sum")
+        .args(["-c", "--quiet", "SHA256SUMS"])
+        .current_dir(&out)
+        .output()
+        .unwrap();
+    assert!(
+        sums.status.success(),
+        "{}",
+        String::from_utf8_lossy(&sums.stdout)
+    );
+    let listed = f.project.read("out/SHA256SUMS").lines().count();
+    assert!(listed > 100, "{listed} files in SHA256SUMS");
+}
+
+#[test]
+fn release_metadata_is_deterministic_and_in_no_task_key() {
+    let f = fixture();
+    let before = f.project.read("out/ro-crate-metadata.json");
+    let sums = f.project.read("out/SHA256SUMS");
+    // A rerun executes nothing (the metadata entered no key) and writes the
+    // same bytes; so does `provenance --format ro-crate`.
+    let out = f.project.output(&["run", "--json", "-j", "2"]);
+    let rerun: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(rerun["executed"], 0, "{rerun}");
+    assert_eq!(f.project.read("out/ro-crate-metadata.json"), before);
+    let printed = f.project.ok(&["provenance", "--format", "ro-crate", "out"]);
+    let printed: Value = serde_json::from_str(&printed).unwrap();
+    assert_eq!(printed, serde_json::from_str::<Value>(&before).unwrap());
+    assert_eq!(f.project.read("out/SHA256SUMS"), sums);
+    assert!(!sums.contains("ro-crate-metadata.json"));
+}
