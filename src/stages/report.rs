@@ -1323,6 +1323,7 @@ mod tests {
             scale_stage: true,
             reproject_stage: true,
             summary: true,
+            page_dir: "report".to_string(),
             sequences: Vec::new(),
         };
         let mut full = sequence(

@@ -329,9 +329,9 @@ fn sequence(
             esc(&provenance(rel))
         )
     };
-    let _ = write!(
+    let _ = writeln!(
         h,
-        "<h2 id=\"{}\">{}</h2>\n",
+        "<h2 id=\"{}\">{}</h2>",
         anchor(&s.sequence),
         esc(&s.sequence)
     );

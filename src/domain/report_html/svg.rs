@@ -16,7 +16,7 @@ const BOTTOM: f64 = 40.0;
 
 /// A round step for about `n` ticks over `span`.
 fn tick_step(span: f64, n: f64) -> f64 {
-    if !(span > 0.0) {
+    if span.is_nan() || span <= 0.0 {
         return 1.0;
     }
     let raw = span / n;
@@ -110,8 +110,11 @@ fn open(s: &mut String, label: &str) {
     );
 }
 
-/// A line plot of named series (`(name, colour, points)`), with a legend.
-pub fn lines(series: &[(&str, &str, Vec<(f64, f64)>)], xlabel: &str, ylabel: &str) -> String {
+/// One line: name, colour, points.
+pub type Series<'a> = (&'a str, &'a str, Vec<(f64, f64)>);
+
+/// A line plot of named series, with a legend.
+pub fn lines(series: &[Series], xlabel: &str, ylabel: &str) -> String {
     let all: Vec<(f64, f64)> = series.iter().flat_map(|s| s.2.iter().copied()).collect();
     let mut s = String::new();
     open(&mut s, ylabel);
