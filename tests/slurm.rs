@@ -73,7 +73,11 @@ fn tree_hashes(root: &Path) -> BTreeMap<String, String> {
                 .unwrap()
                 .to_string_lossy()
                 .into_owned();
-            if rel == "logs" || rel == ".scaredc" {
+            // The release-level metadata names hosts and times of the runs.
+            if rel == "logs"
+                || rel == ".scaredc"
+                || scaredc::engine::rocrate::RELEASE_FILES.contains(&rel.as_str())
+            {
                 continue;
             }
             if e.file_type().unwrap().is_dir() {

@@ -67,7 +67,8 @@ pub enum Command {
     },
     /// Trace an output file back to the dataset files it was made from.
     Provenance {
-        /// An output file (absolute, relative to the cwd, or relative to the out tree).
+        /// An output file (absolute, relative to the cwd, or relative to the out tree); with
+        /// `--format ro-crate`, the out tree itself.
         path: PathBuf,
         /// The records as JSON (same as --format json).
         #[arg(long)]
