@@ -276,6 +276,18 @@ mod tests {
     }
 
     #[test]
+    fn an_output_named_like_release_metadata_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("SHA256SUMS"), "x").unwrap();
+        let e = format!("{:#}", collect_outputs(dir.path()).unwrap_err());
+        assert!(e.contains("output SHA256SUMS is a release-level file"), "{e}");
+        std::fs::remove_file(dir.path().join("SHA256SUMS")).unwrap();
+        std::fs::create_dir(dir.path().join("sub")).unwrap();
+        std::fs::write(dir.path().join("sub/SHA256SUMS"), "x").unwrap();
+        assert_eq!(collect_outputs(dir.path()).unwrap().len(), 1);
+    }
+
+    #[test]
     fn a_declared_read_commits_the_result() {
         let dir = tempfile::tempdir().unwrap();
         let s = session(dir.path(), "declared.txt");
