@@ -127,9 +127,9 @@ pub fn verify(cache: &Cache) -> anyhow::Result<VerifyReport> {
     })
 }
 
-/// Removes every materialised output and the out tree's state (the cache
-/// keeps the results: the next run restores them as hits). Files the engine
-/// did not put there are left alone.
+/// Removes every materialised output, the release-level metadata and the
+/// out tree's state (the cache keeps the results: the next run restores
+/// them as hits). Files the engine did not put there are left alone.
 pub fn clean(cache: &Cache, out: &OutTree) -> anyhow::Result<usize> {
     let mut removed = 0;
     for (task, key) in out.states()? {
@@ -143,6 +143,7 @@ pub fn clean(cache: &Cache, out: &OutTree) -> anyhow::Result<usize> {
         if out.path_of(f).is_file() {
             std::fs::remove_file(out.path_of(f))
                 .with_context(|| format!("cannot remove {}", out.path_of(f).display()))?;
+            removed += 1;
         }
     }
     remove_empty_dirs(out.root(), true)?;
