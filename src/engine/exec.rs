@@ -280,7 +280,10 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         std::fs::write(dir.path().join("SHA256SUMS"), "x").unwrap();
         let e = format!("{:#}", collect_outputs(dir.path()).unwrap_err());
-        assert!(e.contains("output SHA256SUMS is a release-level file"), "{e}");
+        assert!(
+            e.contains("output SHA256SUMS is a release-level file"),
+            "{e}"
+        );
         std::fs::remove_file(dir.path().join("SHA256SUMS")).unwrap();
         std::fs::create_dir(dir.path().join("sub")).unwrap();
         std::fs::write(dir.path().join("sub/SHA256SUMS"), "x").unwrap();
