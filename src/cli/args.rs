@@ -67,12 +67,13 @@ pub enum Command {
     },
     /// Trace an output file back to the dataset files it was made from.
     Provenance {
-        /// An output file (absolute, relative to the cwd, or relative to the out tree).
+        /// An output file (absolute, relative to the cwd, or relative to the out tree); with
+        /// `--format ro-crate`, the out tree itself.
         path: PathBuf,
         /// The records as JSON (same as --format json).
         #[arg(long)]
         json: bool,
-        /// A tree for the terminal, the records as JSON, or W3C PROV-JSON.
+        /// A tree for the terminal, the records as JSON, W3C PROV-JSON, or the release's RO-Crate.
         #[arg(long, value_enum, default_value_t = ProvFormat::Tree)]
         format: ProvFormat,
     },
@@ -167,6 +168,8 @@ pub enum ProvFormat {
     Tree,
     Json,
     ProvJson,
+    /// The release's Workflow Run RO-Crate (PATH: the out tree); also written to it.
+    RoCrate,
 }
 
 #[derive(Args, Debug)]

@@ -36,3 +36,4 @@ pub mod stereo;
 pub mod metrics;
 pub mod eval;
 pub mod report;
+pub mod report_html;

@@ -183,6 +183,12 @@ fn collect_outputs(staging: &Path) -> anyhow::Result<Vec<(String, PathBuf)>> {
     {
         anyhow::bail!("output {rel} is inside the engine's {STATE_DIR} dir");
     }
+    if let Some((rel, _)) = out
+        .iter()
+        .find(|(rel, _)| super::rocrate::RELEASE_FILES.contains(&rel.as_str()))
+    {
+        anyhow::bail!("output {rel} is a release-level file the engine writes after a run");
+    }
     out.sort();
     Ok(out)
 }
@@ -290,6 +296,21 @@ mod tests {
         };
         let none = Incompletes::new();
         execute_and_commit(ws, spec, key, &Upstream::new(), &none)
+    }
+
+    #[test]
+    fn an_output_named_like_release_metadata_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("SHA256SUMS"), "x").unwrap();
+        let e = format!("{:#}", collect_outputs(dir.path()).unwrap_err());
+        assert!(
+            e.contains("output SHA256SUMS is a release-level file"),
+            "{e}"
+        );
+        std::fs::remove_file(dir.path().join("SHA256SUMS")).unwrap();
+        std::fs::create_dir(dir.path().join("sub")).unwrap();
+        std::fs::write(dir.path().join("sub/SHA256SUMS"), "x").unwrap();
+        assert_eq!(collect_outputs(dir.path()).unwrap().len(), 1);
     }
 
     #[test]

@@ -5,7 +5,7 @@
 //! on), [`record`], [`cache`] and [`outtree`] (what a result is, where results live), [`session`] (hit or
 //! miss, and why), [`exec`], [`task_lock`], [`executor`], [`walk`] and [`scheduler`] (running misses),
 //! [`slurm`] (the cluster executor), [`provenance`], [`lock`], [`tools`],
-//! [`maintenance`] (gc, verify, clean).
+//! [`maintenance`] (gc, verify, clean), [`rocrate`] (release-level metadata).
 
 pub mod task;
 pub mod config;
@@ -26,3 +26,4 @@ pub mod provenance;
 pub mod lock;
 pub mod tools;
 pub mod maintenance;
+pub mod rocrate;

@@ -184,6 +184,15 @@ impl Session {
         })
     }
 
+    /// Writes the release-level metadata (RO-Crate, preview, `SHA256SUMS`)
+    /// over whatever the out tree holds now; see `engine::rocrate`.
+    pub fn write_release_metadata(
+        &self,
+        pipeline: &std::path::Path,
+    ) -> anyhow::Result<super::rocrate::ReleaseMetadata> {
+        super::rocrate::write_release_metadata(&self.out, &self.cache, pipeline)
+    }
+
     pub fn config(&self) -> &PipelineConfig {
         &self.config
     }
