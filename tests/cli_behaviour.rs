@@ -95,6 +95,17 @@ fn dag_explain_and_provenance_end_quietly_when_stdout_closes() {
     );
 }
 
+/// `status` printed with `println!`, which panicked (exit 101) on a closed
+/// stdout; it goes through `emit` like the other commands.
+#[test]
+fn status_ends_quietly_when_stdout_closes() {
+    // Nothing run yet: every task of 1500 sequences is listed as stale.
+    let p = Project::new(CHAIN, &many_sequences());
+    let line = first_line_then_close(&p, &["status"]);
+    assert!(line.starts_with("stale   a/dataset_"), "{line}");
+    first_line_then_close(&p, &["status", "--json"]);
+}
+
 #[test]
 fn a_failing_command_keeps_its_status_when_stdout_closes() {
     let p = Project::new(CHAIN, &[(1, 1)]);

@@ -190,27 +190,24 @@ pub fn status(g: &Global, as_json: bool) -> anyhow::Result<ExitCode> {
         .iter()
         .filter(|r| r.1 != "fresh" && r.1 != "refused")
         .count();
-    if as_json {
-        let tasks: Vec<_> = rows
-            .iter()
-            .map(|(t, s, r)| json!({"id": t.id, "stage": t.stage, "sequence": t.group, "state": s, "reasons": r}))
-            .collect();
-        println!(
-            "{}",
-            serde_json::to_string_pretty(
-                &json!({"fresh": rows.len() - stale, "stale": stale, "tasks": tasks})
-            )?
-        );
-    } else {
+    let tasks: Vec<_> = rows
+        .iter()
+        .map(|(t, s, r)| json!({"id": t.id, "stage": t.stage, "sequence": t.group, "state": s, "reasons": r}))
+        .collect();
+    let fresh = rows.len() - stale;
+    emit(ExitCode::SUCCESS, |out| {
+        if as_json {
+            return json_line(out, &json!({"fresh": fresh, "stale": stale, "tasks": tasks}));
+        }
         for (t, s, r) in rows.iter().filter(|r| r.1 != "fresh") {
-            println!("{s:7} {}", t.id);
+            writeln!(out, "{s:7} {}", t.id)?;
             for reason in r {
-                println!("        {reason}");
+                writeln!(out, "        {reason}")?;
             }
         }
-        println!("{} of {} tasks up to date", rows.len() - stale, rows.len());
-    }
-    Ok(ExitCode::SUCCESS)
+        writeln!(out, "{fresh} of {} tasks up to date", rows.len())?;
+        Ok(())
+    })
 }
 
 pub fn explain(g: &Global, task: &str, as_json: bool) -> anyhow::Result<ExitCode> {
