@@ -197,7 +197,10 @@ pub fn status(g: &Global, as_json: bool) -> anyhow::Result<ExitCode> {
     let fresh = rows.len() - stale;
     emit(ExitCode::SUCCESS, |out| {
         if as_json {
-            return json_line(out, &json!({"fresh": fresh, "stale": stale, "tasks": tasks}));
+            return json_line(
+                out,
+                &json!({"fresh": fresh, "stale": stale, "tasks": tasks}),
+            );
         }
         for (t, s, r) in rows.iter().filter(|r| r.1 != "fresh") {
             writeln!(out, "{s:7} {}", t.id)?;

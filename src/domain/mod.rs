@@ -4,7 +4,7 @@
 //! Reading order: shared types and geometry; file formats; the synthetic
 //! dataset; then the science in pipeline order (COLMAP and scale, pose
 //! evaluation, reprojection, label quality, split, overlays, rectification,
-//! disparity, stereo, metrics).
+//! disparity, the stereo release, stereo, metrics).
 
 pub mod types;
 pub mod geometry;
@@ -19,6 +19,7 @@ pub mod truth;
 pub mod synth;
 pub mod colmap;
 pub mod scale;
+pub mod trajectory;
 pub mod pose_eval;
 pub mod reproject;
 pub mod label_quality;
@@ -26,5 +27,6 @@ pub mod split;
 pub mod overlay;
 pub mod rectify;
 pub mod disparity;
+pub mod stereo_release;
 pub mod stereo;
 pub mod metrics;

@@ -53,6 +53,8 @@ pub struct FileStorage {
     /// Where it was read from; names the file in errors (empty when built in memory).
     path: PathBuf,
     entries: Vec<(String, FsValue)>,
+    /// `# ...` lines written after the header (reading skips comments).
+    comments: Vec<String>,
 }
 
 impl FileStorage {
@@ -183,6 +185,16 @@ impl FileStorage {
         self.set(key, FsValue::Int(v));
     }
 
+    /// Adds a `# text` line, written after the header, before the entries
+    /// (OpenCV's reader skips comments, as ours does).
+    ///
+    /// # Panics
+    /// If `text` holds a line break.
+    pub fn add_comment(&mut self, text: &str) {
+        assert!(!text.contains('\n'), "a comment is one line");
+        self.comments.push(text.to_string());
+    }
+
     pub fn set_string(&mut self, key: &str, v: &str) {
         self.set(key, FsValue::Str(v.to_string()));
     }
@@ -190,6 +202,9 @@ impl FileStorage {
     /// The document as OpenCV would write it.
     pub fn to_text(&self) -> String {
         let mut out = String::from("%YAML:1.0\n---\n");
+        for c in &self.comments {
+            writeln!(out, "# {c}").unwrap();
+        }
         for (key, value) in &self.entries {
             match value {
                 FsValue::Int(v) => writeln!(out, "{key}: {v}"),
@@ -347,6 +362,7 @@ impl Parser<'_> {
         let mut fs = FileStorage {
             path: self.path.to_path_buf(),
             entries: Vec::new(),
+            comments: Vec::new(),
         };
         let mut i = 0;
         while i < self.lines.len() {

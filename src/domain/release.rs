@@ -281,15 +281,26 @@ const DISTORTION_KEY: &str = "distortion_coefficients";
 const CONVENTION_KEY: &str = "pixel_convention";
 const CONVENTION: &str = "opencv: the centre of the top-left pixel is at (0, 0)";
 
+/// The comment at the top of `intrinsics.yaml`: how the labels relate to
+/// the camera (the images are raw, distorted video; the labels are not).
+pub const INTRINSICS_COMMENT: [&str; 3] = [
+    "The depth and scene-point labels were projected with camera_matrix alone, without",
+    "distortion: label pixel (u, v) holds the point on the ray K^-1 (u, v, 1). The RGB",
+    "frames are the raw (distorted) video; distortion_coefficients describe them.",
+];
+
 /// Writes `intrinsics.yaml`: image size, 3x3 camera matrix and 1x5
 /// distortion (k1 k2 p1 p2 k3), in OpenCV's pixel convention, readable with
-/// `cv2.FileStorage`.
+/// `cv2.FileStorage`, with [`INTRINSICS_COMMENT`] on top.
 pub fn write_intrinsics_yaml(
     path: &Path,
     camera: &PinholeIntrinsics,
     distortion: &Distortion,
 ) -> Result<(), FormatError> {
     let mut fs = FileStorage::new();
+    for c in INTRINSICS_COMMENT {
+        fs.add_comment(c);
+    }
     fs.set_int(WIDTH_KEY, camera.width.into());
     fs.set_int(HEIGHT_KEY, camera.height.into());
     fs.set_matrix(CAMERA_KEY, 3, 3, &row_major3(&camera.matrix()));
@@ -448,6 +459,11 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("intrinsics.yaml");
         write_intrinsics_yaml(&p, &camera(), &Distortion::default()).unwrap();
+        let text = std::fs::read_to_string(&p).unwrap();
+        assert!(
+            text.contains("# The depth and scene-point labels were projected with camera_matrix alone, without\n# distortion"),
+            "{text}"
+        );
         let out = run_python_cv2(
             r#"
 import sys, cv2

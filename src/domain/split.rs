@@ -29,6 +29,16 @@
 //! given by the caller (they may not be empty, absolute or contain
 //! whitespace, so the format needs no quoting).
 //!
+//! # `splits/train.csv`, `splits/val.csv`
+//! The same frames, one row each with every file of the frame and its label
+//! scores, under the header [`RELEASE_CSV_COLUMNS`]: the rectified stereo
+//! pair, its depth, disparity and mask and the sequence's
+//! `rectification.yaml` (empty when the pipeline has no `stereo` stage),
+//! then the release's unrectified image, depth EXR, scene points,
+//! `frame_data` and `intrinsics.yaml`, and the corrected and original label
+//! scores (empty where unscored). Paths as in the lists; no field needs
+//! quoting.
+//!
 //! # Counts table
 //! CSV (`sequence,frames,split`, rows grouped by split in the order train,
 //! val, unassigned, sequences in the paper's short form `1_2`, then `total`
@@ -51,6 +61,86 @@ pub struct RgbdPair {
     pub image: String,
     /// Depth path relative to the dataset root.
     pub depth: String,
+}
+
+/// The header of `splits/{train,val}.csv`.
+pub const RELEASE_CSV_COLUMNS: [&str; 15] = [
+    "sequence",
+    "frame",
+    "left",
+    "right",
+    "depth",
+    "disparity",
+    "mask",
+    "rectification",
+    "image",
+    "release_depth",
+    "scene_points",
+    "frame_data",
+    "intrinsics",
+    "label_score_corrected",
+    "label_score_original",
+];
+
+/// One row of `splits/{train,val}.csv`: every file of a published frame
+/// (see the module doc; stereo fields empty without a stereo release).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReleaseRow {
+    pub sequence: SequenceId,
+    pub frame: FrameIndex,
+    pub left: String,
+    pub right: String,
+    pub depth: String,
+    pub disparity: String,
+    pub mask: String,
+    pub rectification: String,
+    pub image: String,
+    pub release_depth: String,
+    pub scene_points: String,
+    pub frame_data: String,
+    pub intrinsics: String,
+    pub label_score_corrected: Option<f64>,
+    pub label_score_original: Option<f64>,
+}
+
+impl ReleaseRow {
+    fn fields(&self) -> Vec<String> {
+        let score = |s: Option<f64>| s.map(|v| v.to_string()).unwrap_or_default();
+        vec![
+            self.sequence.rel_dir(),
+            self.frame.padded(),
+            self.left.clone(),
+            self.right.clone(),
+            self.depth.clone(),
+            self.disparity.clone(),
+            self.mask.clone(),
+            self.rectification.clone(),
+            self.image.clone(),
+            self.release_depth.clone(),
+            self.scene_points.clone(),
+            self.frame_data.clone(),
+            self.intrinsics.clone(),
+            score(self.label_score_corrected),
+            score(self.label_score_original),
+        ]
+    }
+}
+
+/// `splits/{train,val}.csv` for `subset`: the header, then the rows of the
+/// sequences `outcome` put in `subset`, by sequence and frame.
+pub fn release_csv(outcome: &SplitOutcome, rows: &[ReleaseRow], subset: Subset) -> String {
+    let mut out = RELEASE_CSV_COLUMNS.join(",");
+    out.push('\n');
+    let mut picked: Vec<&ReleaseRow> = rows
+        .iter()
+        .filter(|r| outcome.subset_of(r.sequence) == Some(subset))
+        .collect();
+    picked.sort_by_key(|r| (r.sequence, r.frame));
+    for r in picked {
+        out.push_str(&r.fields().join(","));
+        out.push('\n');
+    }
+    out
 }
 
 /// How to split (the `split` stage's `[params]`).
@@ -311,6 +401,14 @@ fn ratio_split(
 }
 
 impl SplitOutcome {
+    /// The subset `seq` went to (`None`: unassigned or absent).
+    pub fn subset_of(&self, seq: SequenceId) -> Option<Subset> {
+        self.counts
+            .iter()
+            .find(|c| c.sequence == seq)
+            .and_then(|c| c.subset)
+    }
+
     /// Number of pairs in `subset` (`None` = unassigned).
     pub fn total(&self, subset: Option<Subset>) -> usize {
         self.counts

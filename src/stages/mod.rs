@@ -12,6 +12,7 @@ pub mod frames;
 pub mod colmap;
 pub mod scale;
 pub mod reproject;
+pub mod stereo;
 pub mod split;
 pub mod eval;
 pub mod report;
@@ -59,6 +60,7 @@ pub fn registry() -> Vec<Box<dyn StageKind>> {
         Box::new(colmap::ColmapStage),
         Box::new(scale::ScaleStage),
         Box::new(reproject::ReprojectStage),
+        Box::new(stereo::StereoStage),
         Box::new(split::SplitStage),
         Box::new(eval::EvalStage),
         Box::new(report::ReportStage),

@@ -158,7 +158,8 @@ impl StageKind for ReprojectStage {
         // 2: depth EXR channel `Y` (was `Z`), Deflate scene-point TIFFs,
         // exact per-file provenance. 3: per-frame label scores in
         // frame_log.json, refusal of labels worse than the kinematic ones.
-        3
+        // 4: intrinsics.yaml says the labels were projected without distortion.
+        4
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {

@@ -6,18 +6,24 @@
 //! sequence, frame, image path, depth path, relative to the out tree),
 //! `splits/counts.csv`, `splits/counts.md` and `splits/report.json` (sequences
 //! the preset names that the dataset lacks, and present ones it assigns to
-//! neither side: reported, never silently dropped).
+//! neither side: reported, never silently dropped), and `splits/train.csv`,
+//! `splits/val.csv` (a header, then every file of each frame: the stereo
+//! release of a `stereo` stage in `after`, if there is one, the RGB-D
+//! release, the label scores; `domain::split`). With a stereo stage, a
+//! sequence whose stereo task did not complete is left out of every list
+//! and reported, so the lists always name the same frames.
 
 use std::sync::Arc;
 
 use anyhow::Context;
 use serde::Serialize;
 
-use super::reproject::{depth_path, frame_log_path, rgb_frame_path};
+use super::reproject::{depth_path, frame_log_path, rgb_frame_path, scene_points_path};
 use super::sequence::{params_json, write_json};
+use super::stereo;
 use super::{PlanContext, StageKind};
-use crate::domain::release::FrameLog;
-use crate::domain::split::{RgbdPair, SplitParams, split};
+use crate::domain::release::{FrameLog, ReleasePaths};
+use crate::domain::split::{ReleaseRow, RgbdPair, SplitParams, Subset, release_csv, split};
 use crate::domain::types::SequenceId;
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec};
@@ -41,7 +47,8 @@ impl StageKind for SplitStage {
     }
 
     fn version(&self) -> u32 {
-        2
+        // 3: train.csv and val.csv.
+        3
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
@@ -53,10 +60,31 @@ impl StageKind for SplitStage {
         } else {
             ctx.params(decl, None)?
         };
-        let sources: Vec<(SequenceId, TaskId)> = ctx
+        // The stereo release is optional; without it the CSVs' stereo columns are empty.
+        let stereo_stage = decl
+            .after
+            .iter()
+            .filter_map(|a| ctx.config().stage(a))
+            .any(|s| s.kind == "stereo")
+            .then(|| ctx.after_of_kind(decl, "stereo"))
+            .transpose()?
+            .map(|s| s.name.clone());
+        let sources: Vec<Source> = ctx
             .upstream_tasks(&reproject_stage)?
             .iter()
-            .filter_map(|t| Some((SequenceId::parse(t.group.as_deref()?)?, t.id.clone())))
+            .filter_map(|t| {
+                let seq = SequenceId::parse(t.group.as_deref()?)?;
+                let stereo = stereo_stage
+                    .as_ref()
+                    .map(|st| ctx.upstream_task(st, Some(&seq)))
+                    .transpose()
+                    .ok()?;
+                Some(Source {
+                    seq,
+                    reproject: t.id.clone(),
+                    stereo,
+                })
+            })
             .collect();
         let action = SplitAction {
             params: params.clone(),
@@ -69,7 +97,10 @@ impl StageKind for SplitStage {
             params_json(&params)?,
             Arc::new(action),
         );
-        t.deps = sources.into_iter().map(|(_, id)| id).collect();
+        t.deps = sources
+            .into_iter()
+            .flat_map(|s| std::iter::once(s.reproject).chain(s.stereo))
+            .collect();
         // The split covers the sequences that made it and lists the others.
         t.aggregate = true;
         Ok(vec![t])
@@ -84,17 +115,30 @@ struct IncompleteSequence {
     cause: super::report::Cause,
 }
 
+#[derive(Clone)]
+struct Source {
+    seq: SequenceId,
+    reproject: TaskId,
+    /// The sequence's stereo task, with a stereo stage.
+    stereo: Option<TaskId>,
+}
+
 struct SplitAction {
     params: SplitParams,
-    sources: Vec<(SequenceId, TaskId)>,
+    sources: Vec<Source>,
 }
 
 impl Action for SplitAction {
     fn run(&self, ctx: &mut TaskContext) -> anyhow::Result<()> {
         let mut pairs = Vec::new();
+        let mut rows = Vec::new();
         let mut incomplete = Vec::new();
-        for (seq, task) in &self.sources {
-            if let Some(i) = ctx.incomplete().get(task) {
+        for src in &self.sources {
+            let seq = &src.seq;
+            let failed = std::iter::once(&src.reproject)
+                .chain(&src.stereo)
+                .find_map(|t| ctx.incomplete().get(t));
+            if let Some(i) = failed {
                 let cause = super::report::Cause::of(i);
                 incomplete.push(IncompleteSequence {
                     sequence: seq.rel_dir(),
@@ -103,13 +147,45 @@ impl Action for SplitAction {
                 });
                 continue;
             }
-            let log = FrameLog::read(&ctx.upstream_file(task, &frame_log_path(seq))?)?;
-            pairs.extend(log.registered().into_iter().map(|f| RgbdPair {
-                sequence: *seq,
-                frame: f,
-                image: rgb_frame_path(seq, f),
-                depth: depth_path(seq, f),
-            }));
+            let log = FrameLog::read(&ctx.upstream_file(&src.reproject, &frame_log_path(seq))?)?;
+            let release = ReleasePaths::new(std::path::Path::new(&seq.rel_dir()));
+            let p = |path: std::path::PathBuf| path.to_string_lossy().into_owned();
+            for f in log.registered() {
+                pairs.push(RgbdPair {
+                    sequence: *seq,
+                    frame: f,
+                    image: rgb_frame_path(seq, f),
+                    depth: depth_path(seq, f),
+                });
+                let stereo = |path: fn(&SequenceId, _) -> String| {
+                    src.stereo
+                        .as_ref()
+                        .map(|_| path(seq, f))
+                        .unwrap_or_default()
+                };
+                let quality = log.quality().get(&f);
+                rows.push(ReleaseRow {
+                    sequence: *seq,
+                    frame: f,
+                    left: stereo(stereo::left_path),
+                    right: stereo(stereo::right_path),
+                    depth: stereo(stereo::depth_path),
+                    disparity: stereo(stereo::disparity_path),
+                    mask: stereo(stereo::mask_path),
+                    rectification: src
+                        .stereo
+                        .as_ref()
+                        .map(|_| stereo::rectification_path(seq))
+                        .unwrap_or_default(),
+                    image: rgb_frame_path(seq, f),
+                    release_depth: depth_path(seq, f),
+                    scene_points: scene_points_path(seq, f),
+                    frame_data: p(release.frame_data(f)),
+                    intrinsics: p(release.intrinsics()),
+                    label_score_corrected: quality.and_then(|q| q.corrected),
+                    label_score_original: quality.and_then(|q| q.original),
+                });
+            }
         }
         pairs.sort();
         let outcome = split(&pairs, &self.params).context("splitting the release")?;
@@ -125,8 +201,10 @@ impl Action for SplitAction {
         std::fs::write(dir.join("train.txt"), &outcome.train_txt)?;
         std::fs::write(dir.join("val.txt"), &outcome.val_txt)?;
         std::fs::write(dir.join("counts.csv"), outcome.counts_csv())?;
+        for (subset, name) in [(Subset::Train, "train.csv"), (Subset::Val, "val.csv")] {
+            std::fs::write(dir.join(name), release_csv(&outcome, &rows, subset))?;
+        }
         std::fs::write(dir.join("counts.md"), outcome.counts_markdown())?;
-        use crate::domain::split::Subset;
         let report = SplitReport {
             incomplete,
             missing: outcome.missing.iter().map(SequenceId::rel_dir).collect(),

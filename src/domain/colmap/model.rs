@@ -236,6 +236,22 @@ const IMAGES_TXT: &str = "images.txt";
 const POINTS_TXT: &str = "points3D.txt";
 
 impl Model {
+    /// The same reconstruction with lengths multiplied by `s` (SCARED-C
+    /// eq. 2 applied to the whole model): every image's `cam_from_world`
+    /// translation and every point; rotations, cameras (pixels) and
+    /// reprojection errors (pixels) are unchanged, so camera centres scale
+    /// by `s` too.
+    pub fn scaled(&self, s: f64) -> Model {
+        let mut m = self.clone();
+        for image in m.images.values_mut() {
+            image.tvec = image.tvec.map(|t| t * s);
+        }
+        for p in m.points3d.values_mut() {
+            p.xyz = p.xyz.map(|x| x * s);
+        }
+        m
+    }
+
     /// Whether `dir` holds a binary model (the three `.bin` files).
     pub fn is_binary_model_dir(dir: &Path) -> bool {
         [CAMERAS_BIN, IMAGES_BIN, POINTS_BIN]
