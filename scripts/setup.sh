@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # setup.sh - install the real external components scaredc drives: COLMAP and ffmpeg (Debian),
 # and for the test suite OpenCV's Python bindings with OpenEXR (the rectification reference and a
-# release reader), OpenEXR, imageio and tifffile (release readers). Idempotent and quick when
+# release reader), OpenEXR, imageio and tifffile (release readers), pycolmap (the metric COLMAP
+# model's reader) and wheel (pip-installing the Python loader offline). Idempotent and quick when
 # everything is present. SLURM is installed and started by start-slurm.sh.
 set -euo pipefail
 log() { echo "[setup] $*" >&2; }
@@ -31,6 +32,14 @@ if [[ ${SCAREDC_SETUP_PYTHON:-1} == 1 ]]; then
   if ! python3 -c 'import OpenEXR, imageio, tifffile' >/dev/null 2>&1; then
     log "installing OpenEXR, imageio and tifffile (pip)"
     python3 -m pip install -q OpenEXR imageio tifffile
+  fi
+  # pycolmap opens the release's metric COLMAP model (tests/release_formats.rs);
+  # pinned: 4.2.1 has Python 3.11 wheels and reads COLMAP 3.x binary models.
+  # wheel lets the test `pip install --no-build-isolation ./python` without an index.
+  PYCOLMAP=4.2.1
+  if ! python3 -c "import sys, pycolmap, wheel, PIL; sys.exit(pycolmap.__version__ != '$PYCOLMAP')" >/dev/null 2>&1; then
+    log "installing pycolmap==$PYCOLMAP, wheel and pillow (pip)"
+    python3 -m pip install -q "pycolmap==$PYCOLMAP" wheel pillow
   fi
 fi
 log "colmap: $(colmap -h 2>&1 | head -1)"

@@ -13,15 +13,9 @@ use scaredc::engine::cache::Cache;
 use scaredc::engine::outtree::OutTree;
 use scaredc::engine::provenance::file_provenance;
 
-const SPLIT: &str = r#"
-[stages.split]
-kind = "split"
-after = ["reproject"]
-"#;
-
 #[test]
 fn every_record_names_exactly_declared_files_and_every_declaration_is_used() {
-    let p = common::Project::new(&common::scared_pipeline("min_registered = 4", SPLIT), &[]);
+    let p = common::Project::new(&common::scared_pipeline("min_registered = 4", common::RELEASE_STAGES), &[]);
     p.ok(&[
         "synth",
         "--out",
@@ -45,7 +39,7 @@ fn every_record_names_exactly_declared_files_and_every_declaration_is_used() {
         .collect();
     assert_eq!(
         stages,
-        ["colmap", "frames", "reproject", "scale", "split"]
+        ["colmap", "frames", "reproject", "scale", "split", "stereo"]
             .map(String::from)
             .into(),
     );
@@ -153,5 +147,42 @@ fn every_record_names_exactly_declared_files_and_every_declaration_is_used() {
             .get("dataset_1/keyframe_1/endoscope_calibration.yaml")
             .is_some(),
         "{own}"
+    );
+
+    // A stereo label is made from the frame's scene points and the rig,
+    // never from the images; the kinematic trajectory from frame_data alone.
+    let own = |path: String| -> serde_json::Value {
+        let v: serde_json::Value =
+            serde_json::from_str(&p.ok(&["provenance", &path, "--json"])).unwrap();
+        v["records"][0].clone()
+    };
+    let rec = own(format!("out/{seq}/stereo/disparity/disparity{f:06}.tiff"));
+    let upstream: Vec<&str> = rec["upstream"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|u| u["path"].as_str().unwrap())
+        .collect();
+    assert!(
+        upstream.contains(&format!("{seq}/scene_points/scene_points{f:06}.tiff").as_str())
+            && upstream.contains(&format!("{seq}/intrinsics.yaml").as_str())
+            && !upstream.iter().any(|u| u.contains("/frames/left/")),
+        "{upstream:?}"
+    );
+    assert!(
+        rec["inputs"]
+            .get("dataset_1/keyframe_1/endoscope_calibration.yaml")
+            .is_some(),
+        "{rec}"
+    );
+    let rec = own(format!("out/{seq}/poses/trajectory_kinematic.txt"));
+    assert_eq!(rec["upstream"].as_array().map(Vec::len), Some(0), "{rec}");
+    assert!(
+        rec["inputs"]
+            .as_object()
+            .unwrap()
+            .keys()
+            .all(|k| k.contains("/data/frame_data/")),
+        "{rec}"
     );
 }

@@ -199,6 +199,18 @@ after = ["scale"]
     )
 }
 
+/// The stereo release and the split (CSV lists naming its files), as in
+/// the repo's pipeline.toml.
+pub const RELEASE_STAGES: &str = r#"
+[stages.stereo]
+kind = "stereo"
+after = ["frames", "reproject"]
+
+[stages.split]
+kind = "split"
+after = ["reproject", "stereo"]
+"#;
+
 /// The stereo evaluation and report stages, scoring against the synthetic
 /// ground truth.
 pub const EVAL_STAGES: &str = r#"
