@@ -15,7 +15,10 @@ use scaredc::engine::provenance::file_provenance;
 
 #[test]
 fn every_record_names_exactly_declared_files_and_every_declaration_is_used() {
-    let p = common::Project::new(&common::scared_pipeline("min_registered = 4", common::RELEASE_STAGES), &[]);
+    let p = common::Project::new(
+        &common::scared_pipeline("min_registered = 4", common::RELEASE_STAGES),
+        &[],
+    );
     p.ok(&[
         "synth",
         "--out",

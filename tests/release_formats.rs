@@ -145,20 +145,29 @@ fn tum_trajectories_are_camera_to_world_in_the_keyframe_camera() {
     let seq = SequenceId::new(1, 1);
     let poses =
         MetricPoses::read_json(&f.project.path(&format!("out/{SEQ}/scale/poses.json"))).unwrap();
-    let corrected =
-        read_tum(&f.project.path(&format!("out/{SEQ}/poses/trajectory_corrected.txt"))).unwrap();
+    let corrected = read_tum(
+        &f.project
+            .path(&format!("out/{SEQ}/poses/trajectory_corrected.txt")),
+    )
+    .unwrap();
     assert_eq!(corrected.len(), poses.frames.len());
     for ((_, kf_from_frame), (_, p)) in corrected.iter().zip(&poses.frames) {
         let e: Rigid3 = *kf_from_frame * p.frame_from_kf;
         assert!(e.translation().norm() < 1e-9 && e.angle_deg() < 1e-7);
     }
     let kinematic = common::kinematic_poses(&f.project.path("synthetic/dataset"), seq);
-    let tum = read_tum(&f.project.path(&format!("out/{SEQ}/poses/trajectory_kinematic.txt")))
-        .unwrap();
+    let tum = read_tum(
+        &f.project
+            .path(&format!("out/{SEQ}/poses/trajectory_kinematic.txt")),
+    )
+    .unwrap();
     assert_eq!(tum.len(), kinematic.len());
     for ((t, kf_from_frame), (frame, frame_from_kf)) in tum.iter().zip(&kinematic) {
         let e: Rigid3 = *kf_from_frame * *frame_from_kf;
-        assert!(e.translation().norm() < 1e-9 && e.angle_deg() < 1e-7, "{frame}");
+        assert!(
+            e.translation().norm() < 1e-9 && e.angle_deg() < 1e-7,
+            "{frame}"
+        );
         // 25 fps video: timestamps rise with the frame.
         if *frame > FrameIndex(0) {
             assert!(*t > tum[0].0);
@@ -197,7 +206,14 @@ fn pip_install_loader(target: &Path) {
     }
     // Its dependencies (numpy, pillow, tifffile) come with scripts/setup.sh.
     let out = Command::new("python3")
-        .args(["-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation"])
+        .args([
+            "-m",
+            "pip",
+            "install",
+            "-q",
+            "--no-deps",
+            "--no-build-isolation",
+        ])
         .arg("--target")
         .arg(target)
         .arg(&copy)

@@ -382,6 +382,8 @@ fn colmap_derived(rel: &str) -> bool {
         "colmap/registration.json",
         "frame_log.json",
         "scale/",
+        "poses/colmap/",
+        "poses/trajectory_corrected.txt",
         "depth/",
         "scene_points/",
         "frame_data/",

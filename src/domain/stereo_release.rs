@@ -499,7 +499,7 @@ mod tests {
             .collect();
         // No depth between the two planes (about 60 and 120 mm).
         assert!(
-            depths.iter().all(|&z| z < 64.0 || z > 115.0),
+            !depths.iter().any(|z| (64.0..=115.0).contains(z)),
             "an interpolated edge"
         );
         assert!(depths.iter().any(|&z| z < 64.0) && depths.iter().any(|&z| z > 115.0));
