@@ -69,23 +69,23 @@ impl StageKind for SplitStage {
             .then(|| ctx.after_of_kind(decl, "stereo"))
             .transpose()?
             .map(|s| s.name.clone());
-        let sources: Vec<Source> = ctx
-            .upstream_tasks(&reproject_stage)?
-            .iter()
-            .filter_map(|t| {
-                let seq = SequenceId::parse(t.group.as_deref()?)?;
-                let stereo = stereo_stage
-                    .as_ref()
-                    .map(|st| ctx.upstream_task(st, Some(&seq)))
-                    .transpose()
-                    .ok()?;
-                Some(Source {
-                    seq,
-                    reproject: t.id.clone(),
-                    stereo,
-                })
-            })
-            .collect();
+        let mut sources = Vec::new();
+        for t in ctx.upstream_tasks(&reproject_stage)? {
+            let Some(seq) = t.group.as_deref().and_then(SequenceId::parse) else {
+                continue;
+            };
+            // Every published sequence has its stereo task: a missing one
+            // is a pipeline error, never a sequence silently left out.
+            let stereo = stereo_stage
+                .as_ref()
+                .map(|st| ctx.upstream_task(st, Some(&seq)))
+                .transpose()?;
+            sources.push(Source {
+                seq,
+                reproject: t.id.clone(),
+                stereo,
+            });
+        }
         let action = SplitAction {
             params: params.clone(),
             sources: sources.clone(),
