@@ -4,7 +4,7 @@
 //! Reading order: shared types and geometry; file formats; the synthetic
 //! dataset; then the science in pipeline order (COLMAP and scale, pose
 //! evaluation, reprojection, label quality, split, overlays, rectification,
-//! disparity, stereo, metrics, stereo evaluation and its tables).
+//! disparity, the stereo release, stereo, metrics, stereo evaluation and its tables).
 
 pub mod types;
 pub mod geometry;
@@ -19,6 +19,7 @@ pub mod truth;
 pub mod synth;
 pub mod colmap;
 pub mod scale;
+pub mod trajectory;
 pub mod pose_eval;
 pub mod reproject;
 pub mod label_quality;
@@ -32,6 +33,7 @@ pub mod rectify;
 pub mod alignment;
 pub mod disparity_io;
 pub mod disparity;
+pub mod stereo_release;
 pub mod stereo;
 pub mod metrics;
 pub mod eval;

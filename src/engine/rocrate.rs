@@ -128,7 +128,7 @@ fn sha256_by_blake3(
     if !missing.is_empty() {
         let computed = missing
             .par_iter()
-            .map(|b| Ok(((*b).clone(), sha256_of(&cache.object_path(b))?)))
+            .map(|b| Ok((**b, sha256_of(&cache.object_path(b))?)))
             .collect::<anyhow::Result<Vec<_>>>()?;
         memo.extend(computed);
         let text: String = memo
@@ -274,7 +274,7 @@ fn build(out: &OutTree, cache: &Cache, workflow: &[u8]) -> anyhow::Result<(Value
     let mut files: BTreeMap<String, ReleaseFile> = BTreeMap::new();
     let blake3s: BTreeSet<ContentHash> = recs
         .iter()
-        .flat_map(|r| r.manifest.values().map(|f| f.hash.clone()))
+        .flat_map(|r| r.manifest.values().map(|f| f.hash))
         .collect();
     let sha = sha256_by_blake3(cache, &blake3s)?;
     for r in &recs {
@@ -282,7 +282,7 @@ fn build(out: &OutTree, cache: &Cache, workflow: &[u8]) -> anyhow::Result<(Value
             files.insert(
                 p.clone(),
                 ReleaseFile {
-                    blake3: f.hash.clone(),
+                    blake3: f.hash,
                     sha256: sha[&f.hash].clone(),
                     size: f.size,
                 },
