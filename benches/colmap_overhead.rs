@@ -16,8 +16,8 @@ use std::time::Instant;
 use nalgebra::Vector3;
 use scaredc::domain::colmap::{
     Camera, CameraModel, ColmapParams, ColmapVersion, ColmapWorkspace, FirstOctave, Image,
-    KEYFRAME_IMAGE_NAME, Model, Point2D, Point3D, TrackElement, frame_image_name, plan_colmap,
-    select_model,
+    KEYFRAME_IMAGE_NAME, MaxImageSize, Model, Point2D, Point3D, TrackElement, frame_image_name,
+    plan_colmap, select_model,
 };
 use scaredc::domain::geometry::PinholeIntrinsics;
 use scaredc::domain::scale::{ScaleParams, recover_scale};
@@ -229,6 +229,7 @@ fn main() {
             ColmapVersion::new(3, 8, 0),
             &ColmapParams {
                 first_octave: FirstOctave::Value(0),
+                max_image_size: MaxImageSize::Value(3200),
                 ..Default::default()
             },
             &ws,

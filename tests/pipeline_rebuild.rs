@@ -63,6 +63,30 @@ fn changing_reproject_fill_reruns_only_reprojection_and_what_follows() {
             "{id} should be a cache hit"
         );
     }
+
+    // `original_depth = false` leaves out original/depth/ (the Z channel of
+    // original/scene_points/, which stays), and nothing else.
+    let seq = p.path("out/dataset_1/keyframe_1");
+    let files = |dir: &str| {
+        std::fs::read_dir(seq.join(dir)).map_or(0, |d| {
+            d.flatten()
+                .filter(|e| e.file_type().is_ok_and(|t| t.is_file()))
+                .count()
+        })
+    };
+    let originals = files("original/depth");
+    assert!(originals > 0, "the default layout has original/depth/");
+    p.edit_pipeline("fill = 2", "fill = 2\noriginal_depth = false");
+    let run = p.run();
+    assert_eq!(
+        run.count("failed"),
+        0,
+        "{}",
+        serde_json::to_string_pretty(&run.0).unwrap()
+    );
+    assert_eq!(files("original/depth"), 0, "original/depth/ is left out");
+    assert_eq!(files("original/scene_points"), originals);
+    assert!(files("depth") > 0 && files("scene_points") > 0);
 }
 
 #[test]

@@ -174,6 +174,10 @@ fn readme_real_data_command_builds_a_complete_release_without_truth() {
         ex.contains("first_octave: auto -> -1 (image 320x256)"),
         "{ex}"
     );
+    assert!(
+        ex.contains("max_image_size: auto -> 1280 (image 320x256)"),
+        "{ex}"
+    );
     // Which attempt of the ladder won, and why.
     assert!(
         ex.contains("result    attempt 0 (as configured): registered 16 of 16, scale-ratio spread"),

@@ -32,8 +32,8 @@ use super::sequence::{Located, action_for, params_json, read_json, rel, stage_di
 use super::{PlanContext, StageKind};
 use crate::domain::colmap::ladder::{AttemptFigures, AttemptOutcome, attempts, choose, passed};
 use crate::domain::colmap::{
-    ColmapParams, ColmapVersion, ColmapWorkspace, FirstOctave, FrameExclusion, RegisteredSequence,
-    feature_counts_from_log, plan_colmap, select_model,
+    ColmapParams, ColmapVersion, ColmapWorkspace, FirstOctave, FrameExclusion, MaxImageSize,
+    RegisteredSequence, feature_counts_from_log, plan_colmap, select_model,
 };
 use crate::domain::geometry::StereoCalibration;
 use crate::domain::opencv_yaml::read_calibration;
@@ -121,6 +121,17 @@ impl StageKind for ColmapStage {
                     params.first_octave = FirstOctave::Value(v);
                     resolved.insert(
                         "first_octave".to_string(),
+                        ResolvedParam {
+                            value: v.into(),
+                            because: format!("image {w}x{h}"),
+                        },
+                    );
+                }
+                if params.max_image_size == MaxImageSize::Auto {
+                    let v = MaxImageSize::Auto.resolve(w, h);
+                    params.max_image_size = MaxImageSize::Value(v);
+                    resolved.insert(
+                        "max_image_size".to_string(),
                         ResolvedParam {
                             value: v.into(),
                             because: format!("image {w}x{h}"),

@@ -83,6 +83,11 @@ pub struct ReprojectStageParams {
     /// kinematic ones (median over the registered frames): the correction
     /// would make the labels worse, and the tool never publishes that.
     pub refuse_worse_than_kinematic: bool,
+    /// Write `original/depth/`. Off leaves it out of the release: it is
+    /// exactly the Z channel of `original/scene_points/` (which the eval
+    /// reads), about a quarter of a 1280x1024 frame's bytes
+    /// (docs/GUIDE.md, "Full scale"). On by default: the published layout.
+    pub original_depth: bool,
 }
 
 impl Default for ReprojectStageParams {
@@ -98,6 +103,7 @@ impl Default for ReprojectStageParams {
             score: ScoreParams::default(),
             min_label_score: None,
             refuse_worse_than_kinematic: true,
+            original_depth: true,
         }
     }
 }
@@ -322,7 +328,9 @@ impl Action for ReprojectAction {
         let corrected = ReleasePaths::new(&out.join(seq.rel_dir()));
         corrected.create_dirs()?;
         let orig = ReleasePaths::new(&out.join(seq.rel_dir()).join("original"));
-        std::fs::create_dir_all(orig.depth(FrameIndex(0)).parent().context("dir")?)?;
+        if self.params.original_depth {
+            std::fs::create_dir_all(orig.depth(FrameIndex(0)).parent().context("dir")?)?;
+        }
         std::fs::create_dir_all(orig.scene_points(FrameIndex(0)).parent().context("dir")?)?;
 
         let corrected_jobs: Vec<FrameJob> = poses
@@ -342,8 +350,9 @@ impl Action for ReprojectAction {
                 intrinsics,
             })
             .collect();
-        reprojector.reproject_each(&corrected_jobs, |f, r| write_frame(&corrected, f, r))?;
-        reprojector.reproject_each(&original_jobs, |f, r| write_frame(&orig, f, r))?;
+        reprojector.reproject_each(&corrected_jobs, |f, r| write_frame(&corrected, f, r, true))?;
+        let with_depth = self.params.original_depth;
+        reprojector.reproject_each(&original_jobs, |f, r| write_frame(&orig, f, r, with_depth))?;
 
         // Release frame images, corrected frame_data, intrinsics, frame log.
         let mut log = FrameLog::new();
@@ -470,7 +479,21 @@ impl ReprojectAction {
             let read = |p: std::path::PathBuf| -> anyhow::Result<DepthMap> {
                 Ok(crate::domain::raster_io::read_depth_exr(&p)?)
             };
-            let (Ok(kin), Ok(cor)) = (read(orig.depth(f)), read(corrected.depth(f))) else {
+            // Without `original/depth/`, its Z channel is the same map.
+            let kin = if self.params.original_depth {
+                read(orig.depth(f))
+            } else {
+                crate::domain::raster_io::read_xyz_tiff(&orig.scene_points(f))
+                    .map(|xyz| {
+                        DepthMap::from_vec(
+                            xyz.width,
+                            xyz.height,
+                            xyz.data.iter().map(|p| p[2]).collect(),
+                        )
+                    })
+                    .map_err(anyhow::Error::from)
+            };
+            let (Ok(kin), Ok(cor)) = (kin, read(corrected.depth(f))) else {
                 continue;
             };
             if let Some(img) = kinematic_vs_corrected(&rgb, &kin, &cor, &OverlayParams::default())?
@@ -526,7 +549,9 @@ impl ReprojectAction {
             ));
         }
         for &f in kinematic.keys() {
-            notes.push((original_depth_path(seq, f), original(f)));
+            if self.params.original_depth {
+                notes.push((original_depth_path(seq, f), original(f)));
+            }
             notes.push((original_scene_points_path(seq, f), original(f)));
         }
         for &f in overlays {
@@ -591,8 +616,15 @@ pub fn overlay_path(seq: &SequenceId, f: FrameIndex) -> String {
     stage_dir(seq, &format!("overlays/overlay{}.png", f.padded()))
 }
 
-fn write_frame(paths: &ReleasePaths, f: FrameIndex, r: &Reprojection) -> anyhow::Result<()> {
-    write_release_depth(&paths.depth(f), &r.depth)?;
+fn write_frame(
+    paths: &ReleasePaths,
+    f: FrameIndex,
+    r: &Reprojection,
+    with_depth: bool,
+) -> anyhow::Result<()> {
+    if with_depth {
+        write_release_depth(&paths.depth(f), &r.depth)?;
+    }
     write_release_scene_points(&paths.scene_points(f), &r.xyz)?;
     Ok(())
 }

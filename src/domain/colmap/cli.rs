@@ -181,6 +181,65 @@ impl<'de> Deserialize<'de> for FirstOctave {
     }
 }
 
+/// `SiftExtraction.max_image_size` (longest side SIFT sees; larger images
+/// are downscaled and the keypoints scaled back), or `auto`: chosen from
+/// the image size ([`MaxImageSize::for_size`]) by the stage at plan time.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum MaxImageSize {
+    #[default]
+    Auto,
+    Value(u32),
+}
+
+/// `auto` never downscales below this longest side: under it SIFT already
+/// runs on the upsampled image ([`OCTAVE_UPSAMPLE_BELOW_WIDTH`]) and every
+/// pixel counts.
+pub const MAX_IMAGE_SIZE_FLOOR: u32 = 1280;
+
+impl MaxImageSize {
+    /// The longest side `auto` means for images of `width` x `height`: the
+    /// full image. Downscaling is a param for studies (docs/GUIDE.md, "Full
+    /// scale"); no reduced size has yet been measured to keep the accuracy.
+    pub fn for_size(width: u32, height: u32) -> u32 {
+        width.max(height).max(MAX_IMAGE_SIZE_FLOOR)
+    }
+
+    /// This size for images of `width` x `height`.
+    pub fn resolve(self, width: u32, height: u32) -> u32 {
+        match self {
+            MaxImageSize::Auto => Self::for_size(width, height),
+            MaxImageSize::Value(v) => v,
+        }
+    }
+}
+
+impl Serialize for MaxImageSize {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            MaxImageSize::Auto => s.serialize_str("auto"),
+            MaxImageSize::Value(v) => s.serialize_u32(*v),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for MaxImageSize {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Raw {
+            Int(i64),
+            Str(String),
+        }
+        match Raw::deserialize(d)? {
+            Raw::Str(s) if s == "auto" => Ok(MaxImageSize::Auto),
+            Raw::Int(v) if (64..=100_000).contains(&v) => Ok(MaxImageSize::Value(v as u32)),
+            _ => Err(serde::de::Error::custom(
+                "max_image_size must be \"auto\" or a size in pixels from 64 to 100000",
+            )),
+        }
+    }
+}
+
 /// How image pairs are chosen for feature matching.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -233,8 +292,22 @@ pub struct ColmapParams {
     /// at a third of the cost. `auto` ([`FirstOctave::for_width`]) must be
     /// resolved before planning COLMAP's commands.
     pub first_octave: FirstOctave,
-    /// `SiftExtraction.max_num_features`.
+    /// `SiftExtraction.max_num_features`: the matching cost grows with its
+    /// square (docs/GUIDE.md, "COLMAP's cost").
     pub max_num_features: u32,
+    /// `SiftExtraction.max_image_size`; `auto` must be resolved before
+    /// planning, like `first_octave`.
+    pub max_image_size: MaxImageSize,
+    /// `Mapper.ba_local_num_images` (COLMAP's default 6 when unset).
+    pub ba_local_num_images: Option<u32>,
+    /// `Mapper.ba_global_images_ratio` and `Mapper.ba_global_points_ratio`:
+    /// a global bundle adjustment whenever the model grew by this factor
+    /// (COLMAP's default 1.1 when unset). Larger values bound the mapper's
+    /// cost on long sequences; the mapper still ends with a global one.
+    pub ba_global_images_ratio: Option<f64>,
+    pub ba_global_points_ratio: Option<f64>,
+    /// `Mapper.ba_global_max_refinements` (COLMAP's default 5 when unset).
+    pub ba_global_max_refinements: Option<u32>,
     /// `Mapper.ba_refine_focal_length`. The paper refines the calibration
     /// during bundle adjustment.
     pub refine_focal: bool,
@@ -275,6 +348,11 @@ impl Default for ColmapParams {
             keyframe_pairs: KeyframePairs::All,
             first_octave: FirstOctave::Auto,
             max_num_features: 4096,
+            max_image_size: MaxImageSize::Auto,
+            ba_local_num_images: None,
+            ba_global_images_ratio: None,
+            ba_global_points_ratio: None,
+            ba_global_max_refinements: None,
             refine_focal: true,
             refine_principal_point: true,
             threads: 2,
@@ -303,6 +381,21 @@ impl ColmapParams {
         }
         if self.max_num_features == 0 {
             return bad("max_num_features must be at least 1");
+        }
+        if self.ba_local_num_images == Some(0) {
+            return bad("ba_local_num_images must be at least 1");
+        }
+        for (name, r) in [
+            ("ba_global_images_ratio", self.ba_global_images_ratio),
+            ("ba_global_points_ratio", self.ba_global_points_ratio),
+        ] {
+            if let Some(r) = r
+                && !(r > 1.0 && r.is_finite())
+            {
+                return Err(ColmapError::Params(format!(
+                    "{name} must be greater than 1 (got {r})"
+                )));
+            }
         }
         if self.threads == 0 {
             return bad("threads must be at least 1");
@@ -563,7 +656,17 @@ pub fn plan_colmap(
             }
         })
         .arg("--SiftExtraction.max_num_features")
-        .arg(params.max_num_features.to_string());
+        .arg(params.max_num_features.to_string())
+        .arg(format!("--{pe}.max_image_size"))
+        .arg(match params.max_image_size {
+            MaxImageSize::Value(v) => v.to_string(),
+            MaxImageSize::Auto => {
+                return Err(ColmapError::Params(
+                    "max_image_size = \"auto\" must be resolved from the image size before planning"
+                        .into(),
+                ));
+            }
+        });
     steps.push(ColmapStep {
         name: "feature_extractor",
         command: extract,
@@ -637,6 +740,29 @@ pub fn plan_colmap(
         mapper
             .arg("--Mapper.init_min_num_inliers")
             .arg(n.to_string());
+    }
+    let optional = [
+        (
+            "ba_local_num_images",
+            params.ba_local_num_images.map(|v| v.to_string()),
+        ),
+        (
+            "ba_global_images_ratio",
+            params.ba_global_images_ratio.map(|v| v.to_string()),
+        ),
+        (
+            "ba_global_points_ratio",
+            params.ba_global_points_ratio.map(|v| v.to_string()),
+        ),
+        (
+            "ba_global_max_refinements",
+            params.ba_global_max_refinements.map(|v| v.to_string()),
+        ),
+    ];
+    for (name, value) in optional {
+        if let Some(v) = value {
+            mapper.arg(format!("--Mapper.{name}")).arg(v);
+        }
     }
     steps.push(ColmapStep {
         name: "mapper",
@@ -831,6 +957,7 @@ mod tests {
             ColmapVersion::new(3, 8, 0),
             &ColmapParams {
                 first_octave: FirstOctave::Value(0),
+                max_image_size: MaxImageSize::Value(3200),
                 ..Default::default()
             },
             &ws,
@@ -898,6 +1025,7 @@ mod tests {
             matcher: Matcher::Exhaustive,
             threads: 8,
             first_octave: FirstOctave::Value(0),
+            max_image_size: MaxImageSize::Value(3200),
             ..Default::default()
         };
         let plan = plan_colmap(
@@ -984,6 +1112,79 @@ mod tests {
     }
 
     #[test]
+    fn max_image_size_parses_and_auto_keeps_the_full_image() {
+        let json = serde_json::to_value(ColmapParams::default()).unwrap();
+        assert_eq!(json["max_image_size"], "auto");
+        let p: ColmapParams = toml::from_str("max_image_size = 640\n").unwrap();
+        assert_eq!(p.max_image_size, MaxImageSize::Value(640));
+        assert!(toml::from_str::<ColmapParams>("max_image_size = 10\n").is_err());
+        assert!(toml::from_str::<ColmapParams>("max_image_size = \"half\"\n").is_err());
+        assert_eq!(MaxImageSize::Auto.resolve(1280, 1024), 1280);
+        assert_eq!(MaxImageSize::Auto.resolve(320, 256), 1280);
+        assert_eq!(MaxImageSize::Auto.resolve(1024, 2048), 2048);
+        assert_eq!(MaxImageSize::Value(640).resolve(1280, 1024), 640);
+    }
+
+    #[test]
+    fn mapper_bundle_adjustment_bounds_are_passed_only_when_set() {
+        let ws = ColmapWorkspace::new("/w");
+        let base = ColmapParams {
+            first_octave: FirstOctave::Value(0),
+            max_image_size: MaxImageSize::Value(1280),
+            ..Default::default()
+        };
+        let plan = |p: &ColmapParams| {
+            plan_colmap(
+                Path::new("colmap"),
+                ColmapVersion::new(3, 8, 0),
+                p,
+                &ws,
+                &seed(),
+                &frames(4),
+            )
+            .unwrap()
+        };
+        let default_plan = plan(&base);
+        let mapper = default_plan.steps.last().unwrap();
+        assert_eq!(value(mapper, "--Mapper.ba_global_images_ratio"), None);
+        assert_eq!(
+            value(&default_plan.steps[0], "--SiftExtraction.max_image_size").as_deref(),
+            Some("1280")
+        );
+        let bounded = plan(&ColmapParams {
+            ba_local_num_images: Some(5),
+            ba_global_images_ratio: Some(1.4),
+            ba_global_points_ratio: Some(1.5),
+            ba_global_max_refinements: Some(2),
+            ..base.clone()
+        });
+        let mapper = bounded.steps.last().unwrap();
+        for (flag, v) in [
+            ("--Mapper.ba_local_num_images", "5"),
+            ("--Mapper.ba_global_images_ratio", "1.4"),
+            ("--Mapper.ba_global_points_ratio", "1.5"),
+            ("--Mapper.ba_global_max_refinements", "2"),
+        ] {
+            assert_eq!(value(mapper, flag).as_deref(), Some(v), "{flag}");
+        }
+        let unresolved = ColmapParams {
+            max_image_size: MaxImageSize::Auto,
+            ..base
+        };
+        assert!(matches!(
+            plan_colmap(
+                Path::new("colmap"),
+                ColmapVersion::new(3, 8, 0),
+                &unresolved,
+                &ws,
+                &seed(),
+                &frames(4)
+            ),
+            Err(ColmapError::Params(_))
+        ));
+    }
+
+    #[test]
     fn invalid_params_are_refused() {
         let check = |p: ColmapParams| matches!(p.validate(), Err(ColmapError::Params(_)));
         assert!(check(ColmapParams {
@@ -996,6 +1197,14 @@ mod tests {
         }));
         assert!(check(ColmapParams {
             threads: 0,
+            ..Default::default()
+        }));
+        assert!(check(ColmapParams {
+            ba_global_images_ratio: Some(1.0),
+            ..Default::default()
+        }));
+        assert!(check(ColmapParams {
+            ba_local_num_images: Some(0),
             ..Default::default()
         }));
         assert!(check(ColmapParams {

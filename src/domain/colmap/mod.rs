@@ -31,8 +31,8 @@ use serde::{Deserialize, Serialize};
 
 pub use cli::{
     ColmapParams, ColmapPlan, ColmapStep, ColmapVersion, ColmapWorkspace, FirstOctave,
-    KeyframePairs, Matcher, OptionPrefix, StepTiming, feature_counts_from_log, keyframe_pairs,
-    log_tail, plan_colmap, run_plan,
+    KeyframePairs, Matcher, MaxImageSize, OptionPrefix, StepTiming, feature_counts_from_log,
+    keyframe_pairs, log_tail, plan_colmap, run_plan,
 };
 pub use model::{Camera, CameraModel, Image, Model, ModelError, Point2D, Point3D, TrackElement};
 
@@ -471,6 +471,7 @@ mod tests {
             min_registered: 8,
             max_num_features: 1024,
             first_octave: FirstOctave::Value(0),
+            max_image_size: MaxImageSize::Value(3200),
             ..Default::default()
         }
     }
