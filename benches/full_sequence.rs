@@ -79,6 +79,8 @@ fn measured(cmd: &mut Command, log: &Path) -> (Cost, String, bool) {
     cmd.stdout(std::fs::File::create(&out_path).unwrap())
         .stderr(std::fs::File::create(log).unwrap());
     let start = Instant::now();
+    // Reaped by wait4 below (for its rusage), not by `Child::wait`.
+    #[allow(clippy::zombie_processes)]
     let child = cmd.spawn().expect("scaredc starts");
     let mut status = 0;
     // SAFETY: a zeroed rusage is a valid out-parameter for wait4.
@@ -304,7 +306,7 @@ fn colmap_steps(out: &Path) -> BTreeMap<String, f64> {
                     let (_, rest) = l.split_once("Elapsed time: ")?;
                     rest.split_whitespace().next()?.parse::<f64>().ok()
                 })
-                .last()
+                .next_back()
                 .unwrap_or(0.0);
             let step = p.file_stem().unwrap().to_string_lossy().into_owned();
             *steps.entry(step).or_insert(0.0) += minutes * 60.0;

@@ -85,8 +85,34 @@ fn changing_reproject_fill_reruns_only_reprojection_and_what_follows() {
         serde_json::to_string_pretty(&run.0).unwrap()
     );
     assert_eq!(files("original/depth"), 0, "original/depth/ is left out");
-    assert_eq!(files("original/scene_points"), originals);
+    let names = |dir: &str| -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(seq.join(dir))
+            .unwrap()
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .collect();
+        v.sort();
+        v
+    };
+    assert_eq!(
+        files("original/scene_points"),
+        originals,
+        "{:?}",
+        names("original/scene_points")
+    );
     assert!(files("depth") > 0 && files("scene_points") > 0);
+    // Regression: relinking an unchanged file left `.NAME.scaredc-tmp.PID`
+    // next to it (rename(2) of two links to one inode does nothing).
+    let mut stack = vec![p.path("out")];
+    while let Some(dir) = stack.pop() {
+        for e in std::fs::read_dir(&dir).unwrap().flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            assert!(!name.contains(".scaredc-tmp."), "{}", e.path().display());
+            if e.file_type().unwrap().is_dir() {
+                stack.push(e.path());
+            }
+        }
+    }
 }
 
 #[test]

@@ -206,6 +206,10 @@ impl OutTree {
                 }
                 std::fs::rename(&tmp, &dst)
                     .with_context(|| format!("cannot move {} into place", dst.display()))?;
+                // When `dst` already is a link to the same object (a rerun
+                // whose file did not change), rename(2) does nothing and
+                // leaves the temp name behind.
+                let _ = std::fs::remove_file(&tmp);
                 stat.record(&dst, hash)
                     .with_context(|| format!("cannot stat {}", dst.display()))?;
                 Ok(())
