@@ -33,8 +33,8 @@ use super::{PlanContext, StageKind, kinds};
 use crate::domain::colmap::cli::attempts;
 use crate::domain::colmap::ladder::{AttemptFigures, AttemptOutcome, choose, passed};
 use crate::domain::colmap::{
-    ColmapParams, ColmapVersion, ColmapWorkspace, FirstOctave, FrameExclusion, RegisteredSequence,
-    feature_counts_from_log, plan_colmap, select_model,
+    ColmapParams, ColmapVersion, ColmapWorkspace, FirstOctave, FrameExclusion, MaxImageSize,
+    RegisteredSequence, feature_counts_from_log, plan_colmap, select_model,
 };
 use crate::domain::geometry::StereoCalibration;
 use crate::domain::opencv_yaml::read_calibration;
@@ -122,6 +122,17 @@ impl StageKind for ColmapStage {
                     params.first_octave = FirstOctave::Value(v);
                     resolved.insert(
                         "first_octave".to_string(),
+                        ResolvedParam {
+                            value: v.into(),
+                            because: format!("image {w}x{h}"),
+                        },
+                    );
+                }
+                if params.max_image_size == MaxImageSize::Auto {
+                    let v = MaxImageSize::Auto.resolve(w, h);
+                    params.max_image_size = MaxImageSize::Value(v);
+                    resolved.insert(
+                        "max_image_size".to_string(),
                         ResolvedParam {
                             value: v.into(),
                             because: format!("image {w}x{h}"),
