@@ -7,6 +7,7 @@
 //! disparity, stereo, metrics, stereo evaluation and its tables).
 
 pub mod types;
+pub mod template;
 pub mod geometry;
 pub mod format_error;
 pub mod opencv_yaml;

@@ -33,6 +33,7 @@ use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
 use super::{PlanContext, StageKind, kinds};
+use crate::domain::template::{expand, sh_command, shell_quote, shell_quote_all};
 use crate::domain::types::SequenceId;
 use crate::engine::config::StageDecl;
 use crate::engine::key::{LOG_DIR, is_log};
@@ -245,11 +246,7 @@ impl CommandAction {
 
     fn value(&self, ctx: &TaskContext, name: &str) -> anyhow::Result<String> {
         let quoted = |paths: Vec<std::path::PathBuf>| {
-            paths
-                .iter()
-                .map(|p| shell_quote(&p.to_string_lossy()))
-                .collect::<Vec<_>>()
-                .join(" ")
+            shell_quote_all(paths.iter().map(|p| p.to_string_lossy()))
         };
         Ok(match name.split_once('.') {
             Some(("input", n)) => quoted(
@@ -285,12 +282,7 @@ impl CommandAction {
                 "dataset" => shell_quote(&ctx.dataset_root().to_string_lossy()),
                 "out_root" => shell_quote(&ctx.out_root().to_string_lossy()),
                 "threads" => ctx.threads().to_string(),
-                "incomplete" => ctx
-                    .incomplete()
-                    .keys()
-                    .map(|t| shell_quote(t.as_str()))
-                    .collect::<Vec<_>>()
-                    .join(" "),
+                "incomplete" => shell_quote_all(ctx.incomplete().keys().map(|t| t.as_str())),
                 _ => anyhow::bail!("unknown placeholder {{{name}}}"),
             },
         })
@@ -304,9 +296,7 @@ impl Action for CommandAction {
         std::fs::create_dir_all(&out)
             .with_context(|| format!("cannot create {}", out.display()))?;
         let log = format!("{LOG_DIR}/{}.log", self.out_rel());
-        let mut cmd = std::process::Command::new("sh");
-        cmd.arg("-c").arg(&script).current_dir(ctx.out_dir());
-        ctx.run_command(&mut cmd, &log)?;
+        ctx.run_command(&mut sh_command(&script, ctx.out_dir()), &log)?;
         for f in &self.params.outputs {
             if !out.join(f).is_file() {
                 anyhow::bail!(
@@ -319,61 +309,9 @@ impl Action for CommandAction {
     }
 }
 
-/// Replaces `{name}` by `value(name)`; `{{` and `}}` are literal braces.
-pub(super) fn expand(
-    template: &str,
-    mut value: impl FnMut(&str) -> anyhow::Result<String>,
-) -> anyhow::Result<String> {
-    let mut out = String::with_capacity(template.len());
-    let mut rest = template;
-    while let Some(i) = rest.find(['{', '}']) {
-        out.push_str(&rest[..i]);
-        let tail = &rest[i..];
-        if tail.starts_with("{{") || tail.starts_with("}}") {
-            out.push_str(&tail[..1]);
-            rest = &tail[2..];
-        } else if let Some(inner) = tail.strip_prefix('{') {
-            let end = inner
-                .find('}')
-                .ok_or_else(|| anyhow::anyhow!("unclosed `{{` in command"))?;
-            out.push_str(&value(&inner[..end])?);
-            rest = &inner[end + 1..];
-        } else {
-            anyhow::bail!("unmatched `}}` in command (write `}}}}` for a literal brace)");
-        }
-    }
-    out.push_str(rest);
-    Ok(out)
-}
-
-pub(super) fn shell_quote(s: &str) -> String {
-    if !s.is_empty()
-        && s.chars()
-            .all(|c| c.is_ascii_alphanumeric() || "/._-+=:,@".contains(c))
-    {
-        s.to_string()
-    } else {
-        format!("'{}'", s.replace('\'', r"'\''"))
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn expand_substitutes_and_escapes_braces() {
-        let r = expand("a {x} {{y}} b", |n| Ok(format!("<{n}>"))).unwrap();
-        assert_eq!(r, "a <x> {y} b");
-        assert!(expand("a {x", |_| Ok(String::new())).is_err());
-        assert!(expand("a } b", |_| Ok(String::new())).is_err());
-    }
-
-    #[test]
-    fn shell_quote_protects_spaces_and_quotes() {
-        assert_eq!(shell_quote("/a/b.png"), "/a/b.png");
-        assert_eq!(shell_quote("it's here"), r"'it'\''s here'");
-    }
 
     #[test]
     fn glob_files_is_relative_to_the_base_and_sorted() {

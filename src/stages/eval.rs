@@ -48,17 +48,16 @@
 //! task's files.
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::path::{Component, Path, PathBuf};
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{Context, bail, ensure};
 use serde::{Deserialize, Serialize};
 
-use super::command::{expand, shell_quote};
 use super::frames::{FrameList, frames_json, left_frame, right_frame};
 use super::reproject::{frame_log_path, original_scene_points_path, scene_points_path};
 use super::sequence::{
-    Located, PlanFailure, log_path, params_json, read_json, rel, stage_dir, write_json,
+    Located, PlanFailure, log_path, params_json, read_json, rel, rel_or_up, stage_dir, write_json,
 };
 use super::{PlanContext, StageKind, kinds};
 use crate::domain::eval::error_map::spread;
@@ -70,65 +69,22 @@ use crate::domain::eval::{
 // The model and metrics types are the domain's; re-exported where the
 // stage's params and outputs have always been named.
 pub use crate::domain::eval::{
-    BuiltinModel, DepthVsTrue, ExternalModel, ModelParam, SequenceMetrics, Variant, VariantMetrics,
-    pooled_pixels,
+    BuiltinModel, DepthVsTrue, ExternalModel, ModelParam, SequenceMetrics, SgmOptions, Variant,
+    VariantMetrics, pooled_pixels,
 };
 use crate::domain::metrics::DEFAULT_MIN_COVERAGE;
 use crate::domain::opencv_yaml::read_calibration;
 use crate::domain::raster_io::write_rgb_png;
 use crate::domain::rectify::{RectifyOptions, StereoRectifier};
 use crate::domain::release::FrameLog;
-use crate::domain::stereo::sgm::SgmParams;
+use crate::domain::stereo::external::{check_command, command_script, job_dir};
 use crate::domain::synth::true_depth_path;
+use crate::domain::template::sh_command;
 use crate::domain::types::{FrameIndex, SequenceId};
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, ResolvedParam, TaskContext, TaskId, TaskSpec};
 
 pub struct EvalStage;
-
-/// Overrides of the built-in matcher's params; an unset one follows the
-/// image width (see [`SgmOptions::resolve`]) or [`SgmParams::default`].
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct SgmOptions {
-    pub max_disp: Option<u32>,
-    pub scale: Option<f64>,
-    pub p1: Option<u16>,
-    pub p2: Option<u16>,
-    pub lr_max_diff: Option<u32>,
-}
-
-/// Widest image the matcher works on by default (SCARED's 1280 px frames
-/// are matched at half size, as [`SgmParams::default`]).
-const AUTO_MATCH_WIDTH: f64 = 640.0;
-
-impl SgmOptions {
-    /// The matcher's params for images `width` px wide. Unset `max_disp` is
-    /// a fifth of the width rounded up to 16 (SCARED's 1280 px frames reach
-    /// ~200 px of disparity at 20-30 mm: 256, as the default); unset `scale`
-    /// matches at most [`AUTO_MATCH_WIDTH`] px wide.
-    pub fn resolve(&self, width: u32) -> SgmParams {
-        let d = SgmParams::default();
-        let auto_max_disp = ((width / 5).div_ceil(16).max(1) * 16).min(width.max(1));
-        SgmParams {
-            max_disp: self.max_disp.unwrap_or(auto_max_disp),
-            p1: self.p1.unwrap_or(d.p1),
-            p2: self.p2.unwrap_or(d.p2),
-            scale: self
-                .scale
-                .unwrap_or((AUTO_MATCH_WIDTH / width.max(1) as f64).min(1.0)),
-            lr_max_diff: self.lr_max_diff.unwrap_or(d.lr_max_diff),
-        }
-    }
-
-    fn validate(&self) -> anyhow::Result<()> {
-        if let Some(s) = self.scale {
-            ensure!(s > 0.0 && s <= 1.0, "sgm.scale must be in (0, 1], got {s}");
-        }
-        ensure!(self.max_disp != Some(0), "sgm.max_disp must be at least 1");
-        Ok(())
-    }
-}
 
 /// `[stages.eval.params]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -176,9 +132,6 @@ impl Default for EvalParams {
     }
 }
 
-/// Placeholders of an external model's command.
-const PLACEHOLDERS: [&str; 3] = ["manifest", "weights", "threads"];
-
 impl EvalParams {
     fn validate(&self) -> anyhow::Result<()> {
         ensure!(
@@ -204,24 +157,7 @@ impl EvalParams {
                 "sgm params apply to model = \"sgm\" only"
             );
             ensure!(!m.version.trim().is_empty(), "model.version is empty");
-            let mut used = BTreeSet::new();
-            expand(&m.command, |name| {
-                ensure!(
-                    PLACEHOLDERS.contains(&name),
-                    "model.command: unknown placeholder {{{name}}} (known: {})",
-                    PLACEHOLDERS.map(|p| format!("{{{p}}}")).join(", ")
-                );
-                used.insert(name.to_string());
-                Ok(String::new())
-            })?;
-            ensure!(
-                used.contains("manifest"),
-                "model.command must pass the pairs' manifest as {{manifest}}"
-            );
-            ensure!(
-                !used.contains("weights") || m.weights.is_some(),
-                "model.command uses {{weights}} but model.weights is not set"
-            );
+            check_command(&m.command, m.weights.is_some())?;
         }
         Ok(())
     }
@@ -326,7 +262,7 @@ fn resolve_model(
                     if !path.is_file() {
                         bail!("weights file {} does not exist", path.display());
                     }
-                    Some(relative_to(dataset_root, &path))
+                    Some(rel_or_up(dataset_root, &path))
                 }
                 None => None,
             };
@@ -441,44 +377,6 @@ fn true_depth_inputs(root: &Path, seq: SequenceId) -> anyhow::Result<BTreeMap<Fr
         found.insert(f, rel(root, &true_depth_path(root, seq, f)));
     }
     Ok(found)
-}
-
-/// Lexically normalised absolute path (`.` dropped, `..` folded).
-fn normalise(p: &Path) -> PathBuf {
-    let mut out = PathBuf::new();
-    for c in p.components() {
-        match c {
-            Component::CurDir => {}
-            Component::ParentDir => {
-                out.pop();
-            }
-            c => out.push(c),
-        }
-    }
-    out
-}
-
-/// `path` relative to `base` (both absolute), `/`-separated, with `..` where
-/// it lies outside: how a weights file beside the dataset becomes a task
-/// input whose name moves with the project. (Files inside the dataset use
-/// `sequence::rel`, which gives the same name for them but keeps a path
-/// outside the root absolute.)
-fn relative_to(base: &Path, path: &Path) -> String {
-    let (base, path) = (normalise(base), normalise(path));
-    let common = base
-        .components()
-        .zip(path.components())
-        .take_while(|(a, b)| a == b)
-        .count();
-    let ups = base.components().count() - common;
-    std::iter::repeat_n("..".to_string(), ups)
-        .chain(
-            path.components()
-                .skip(common)
-                .map(|c| c.as_os_str().to_string_lossy().into_owned()),
-        )
-        .collect::<Vec<_>>()
-        .join("/")
 }
 
 struct EvalAction {
@@ -647,25 +545,14 @@ impl EvalAction {
         weights: Option<&str>,
         cwd: &Path,
     ) -> anyhow::Result<tempfile::TempDir> {
-        let job = tempfile::Builder::new()
-            .prefix("scaredc-eval-")
-            .tempdir()
-            .context("creating a scratch directory for the stereo model")?;
+        let job = job_dir()?;
         let manifest = write_external_job(job.path(), pairs, rectifier, size)?;
-        let threads = ctx.threads().to_string();
         let weights = weights.map(|w| ctx.input_path(w)).transpose()?;
-        let text = expand(command, |name| {
-            let path = match name {
-                "manifest" => manifest.as_path(),
-                "weights" => weights.as_deref().context("model.weights is not set")?,
-                "threads" => return Ok(threads.clone()),
-                other => bail!("unknown placeholder {{{other}}} in model.command"),
-            };
-            Ok(shell_quote(&path.to_string_lossy()))
-        })?;
-        let mut cmd = std::process::Command::new("sh");
-        cmd.arg("-c").arg(&text).current_dir(cwd);
-        ctx.run_command(&mut cmd, &log_path(&self.stage, &self.seq))?;
+        let script = command_script(command, &manifest, weights.as_deref(), ctx.threads())?;
+        ctx.run_command(
+            &mut sh_command(&script, cwd),
+            &log_path(&self.stage, &self.seq),
+        )?;
         Ok(job)
     }
 }
@@ -680,23 +567,6 @@ mod tests {
     use crate::domain::types::{Grid, RgbImage, XyzImage};
     use crate::engine::task::{OutputFile, OutputManifest};
     use nalgebra::Vector3;
-
-    #[test]
-    fn sgm_options_follow_the_image_width() {
-        // SCARED full size: the matcher's own defaults.
-        assert_eq!(SgmOptions::default().resolve(1280), SgmParams::default());
-        // The synthetic default size: full resolution, 64 disparities.
-        let small = SgmOptions::default().resolve(320);
-        assert_eq!((small.max_disp, small.scale), (64, 1.0));
-        let given = SgmOptions {
-            max_disp: Some(40),
-            scale: Some(0.75),
-            ..Default::default()
-        }
-        .resolve(320);
-        assert_eq!((given.max_disp, given.scale, given.p2), (40, 0.75, 120));
-        assert_eq!(SgmOptions::default().resolve(30).max_disp, 16);
-    }
 
     fn parse(text: &str) -> anyhow::Result<EvalParams> {
         let p: EvalParams = toml::from_str(text)?;
@@ -742,28 +612,6 @@ mod tests {
         assert!(ext("net {manifest} {weights}", "").contains("weights is not set"));
         assert!(err("min_coverage = 1.5").contains("min_coverage"));
         assert!(err("sgm = { scale = 0.0 }").contains("sgm.scale"));
-    }
-
-    #[test]
-    fn relative_to_walks_out_of_the_base() {
-        let base = Path::new("/tmp/x/dataset");
-        assert_eq!(
-            relative_to(base, Path::new("/tmp/x/dataset/a/b.exr")),
-            "a/b.exr"
-        );
-        assert_eq!(
-            relative_to(base, Path::new("/tmp/x/ground_truth/d.exr")),
-            "../ground_truth/d.exr"
-        );
-        assert_eq!(
-            relative_to(base, Path::new("/tmp/x/dataset/../w/./m.pth")),
-            "../w/m.pth"
-        );
-        // Joined onto the base it names the same file.
-        assert_eq!(
-            normalise(&base.join(relative_to(base, Path::new("/opt/w.pth")))),
-            Path::new("/opt/w.pth")
-        );
     }
 
     /// A tiny sequence on disk: a rectified rig (identity rectification)

@@ -3,7 +3,7 @@
 //! stage outputs, and a task that reports a plan-time problem of one
 //! sequence when it runs (so the other sequences go on).
 
-use std::path::Path;
+use std::path::{Component, Path, PathBuf};
 use std::sync::Arc;
 
 use serde::Serialize;
@@ -18,6 +18,45 @@ pub fn rel(root: &Path, path: &Path) -> String {
     let r = path.strip_prefix(root).unwrap_or(path);
     r.components()
         .map(|c| c.as_os_str().to_string_lossy())
+        .collect::<Vec<_>>()
+        .join("/")
+}
+
+/// Lexically normalised absolute path (`.` dropped, `..` folded).
+pub fn normalise(p: &Path) -> PathBuf {
+    let mut out = PathBuf::new();
+    for c in p.components() {
+        match c {
+            Component::CurDir => {}
+            Component::ParentDir => {
+                out.pop();
+            }
+            c => out.push(c),
+        }
+    }
+    out
+}
+
+/// `path` relative to `base` (both absolute), `/`-separated, with `..` where
+/// it lies outside: how a file beside the dataset (an external model's
+/// weights) becomes a task input whose name moves with the project. For a
+/// file inside the dataset it is [`rel`]'s name; [`rel`] (every other input)
+/// keeps a path outside the root absolute instead, so the two stay apart to
+/// keep the keys they have always made.
+pub fn rel_or_up(base: &Path, path: &Path) -> String {
+    let (base, path) = (normalise(base), normalise(path));
+    let common = base
+        .components()
+        .zip(path.components())
+        .take_while(|(a, b)| a == b)
+        .count();
+    let ups = base.components().count() - common;
+    std::iter::repeat_n("..".to_string(), ups)
+        .chain(
+            path.components()
+                .skip(common)
+                .map(|c| c.as_os_str().to_string_lossy().into_owned()),
+        )
         .collect::<Vec<_>>()
         .join("/")
 }
@@ -157,4 +196,32 @@ pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    #[test]
+    fn rel_or_up_walks_out_of_the_base() {
+        let base = Path::new("/tmp/x/dataset");
+        assert_eq!(
+            rel_or_up(base, Path::new("/tmp/x/dataset/a/b.exr")),
+            "a/b.exr"
+        );
+        assert_eq!(
+            rel_or_up(base, Path::new("/tmp/x/ground_truth/d.exr")),
+            "../ground_truth/d.exr"
+        );
+        assert_eq!(
+            rel_or_up(base, Path::new("/tmp/x/dataset/../w/./m.pth")),
+            "../w/m.pth"
+        );
+        // Joined onto the base it names the same file.
+        assert_eq!(
+            normalise(&base.join(rel_or_up(base, Path::new("/opt/w.pth")))),
+            Path::new("/opt/w.pth")
+        );
+    }
 }

@@ -10,7 +10,9 @@
 //! - [`accumulate`]: the pairs' contributions added in pair order (so sums
 //!   are deterministic) into pooled and mean-of-frames summaries
 //!   (`domain::metrics`);
-//! - [`error_map`]: the |disparity error| panels and which frames get them.
+//! - [`error_map`]: the |disparity error| panels and which frames get them;
+//! - [`sgm_options`]: the built-in matcher's overrides, resolved from the
+//!   image width.
 //!
 //! Here too: the schema of a sequence's `metrics.json` ([`SequenceMetrics`]),
 //! which the report's tables (`domain::report`) read back.
@@ -18,6 +20,7 @@
 pub mod accumulate;
 pub mod error_map;
 pub mod pair;
+pub mod sgm_options;
 
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -32,6 +35,7 @@ use crate::domain::types::{FrameIndex, RgbImage, SequenceId};
 
 pub use accumulate::SequenceAccumulators;
 pub use pair::{PairEvaluator, PairFiles, PairId, PairOutcome, Predictor, TruthFiles};
+pub use sgm_options::SgmOptions;
 
 /// The stereo model, as a pipeline names it (and `metrics.json` records it).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

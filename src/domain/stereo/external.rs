@@ -27,10 +27,11 @@
 //! into place.
 
 use crate::domain::disparity_io::read_disparity;
+use crate::domain::template::{expand, shell_quote};
 use crate::domain::types::{Grid, RgbImage};
 use anyhow::{Context, bail, ensure};
 use serde::{Deserialize, Serialize};
-use std::io::Write;
+use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
 /// File name of the manifest inside a job directory.
@@ -68,19 +69,72 @@ fn check_id(id: &str) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Creates `path` through a temporary file in the same directory, renamed
-/// into place once `write` has filled it.
+/// Placeholders of an external model's command.
+pub const PLACEHOLDERS: [&str; 3] = ["manifest", "weights", "threads"];
+
+/// Checks a model command's placeholders: only [`PLACEHOLDERS`], with
+/// `{manifest}` required and `{weights}` only if a weights file is set.
+pub fn check_command(command: &str, has_weights: bool) -> anyhow::Result<()> {
+    let mut used = std::collections::BTreeSet::new();
+    expand(command, |name| {
+        ensure!(
+            PLACEHOLDERS.contains(&name),
+            "model.command: unknown placeholder {{{name}}} (known: {})",
+            PLACEHOLDERS.map(|p| format!("{{{p}}}")).join(", ")
+        );
+        used.insert(name.to_string());
+        Ok(String::new())
+    })?;
+    ensure!(
+        used.contains("manifest"),
+        "model.command must pass the pairs' manifest as {{manifest}}"
+    );
+    ensure!(
+        !used.contains("weights") || has_weights,
+        "model.command uses {{weights}} but model.weights is not set"
+    );
+    Ok(())
+}
+
+/// The shell script of a model command: its placeholders replaced by the
+/// shell-quoted manifest and weights paths and the thread count.
+pub fn command_script(
+    command: &str,
+    manifest: &Path,
+    weights: Option<&Path>,
+    threads: usize,
+) -> anyhow::Result<String> {
+    expand(command, |name| {
+        let path = match name {
+            "manifest" => manifest,
+            "weights" => weights.context("model.weights is not set")?,
+            "threads" => return Ok(threads.to_string()),
+            other => bail!("unknown placeholder {{{other}}} in model.command"),
+        };
+        Ok(shell_quote(&path.to_string_lossy()))
+    })
+}
+
+/// A scratch job directory (removed when dropped).
+pub fn job_dir() -> anyhow::Result<tempfile::TempDir> {
+    tempfile::Builder::new()
+        .prefix("scaredc-eval-")
+        .tempdir()
+        .context("creating a scratch directory for the stereo model")
+}
+
+/// Creates `path` through [`crate::util::write_atomic_with`] (the one atomic
+/// write: a hidden temp name beside it, renamed into place once `write` has
+/// filled it, removed on error).
 fn write_atomic(
     path: &Path,
-    write: impl FnOnce(&mut std::fs::File) -> anyhow::Result<()>,
+    write: impl FnOnce(&mut std::io::BufWriter<std::fs::File>) -> anyhow::Result<()>,
 ) -> anyhow::Result<()> {
-    let dir = path.parent().context("output path has no directory")?;
-    let mut tmp = tempfile::NamedTempFile::new_in(dir)
-        .with_context(|| format!("cannot create a file in {}", dir.display()))?;
-    write(tmp.as_file_mut()).with_context(|| format!("cannot write {}", path.display()))?;
-    tmp.persist(path)
-        .with_context(|| format!("cannot rename into {}", path.display()))?;
-    Ok(())
+    crate::util::write_atomic_with(
+        path,
+        |w| write(w).with_context(|| format!("cannot write {}", path.display())),
+        |e| anyhow::Error::new(e).context(format!("cannot write {}", path.display())),
+    )
 }
 
 fn write_png(path: &Path, img: &RgbImage) -> anyhow::Result<()> {
@@ -90,10 +144,8 @@ fn write_png(path: &Path, img: &RgbImage) -> anyhow::Result<()> {
         img.data.iter().flatten().copied().collect(),
     )
     .expect("grid size matches its data");
-    write_atomic(path, |f| {
-        let mut w = std::io::BufWriter::new(f);
-        buf.write_to(&mut w, image::ImageFormat::Png)?;
-        w.flush()?;
+    write_atomic(path, |w| {
+        buf.write_to(w, image::ImageFormat::Png)?;
         Ok(())
     })
 }
