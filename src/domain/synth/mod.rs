@@ -672,6 +672,36 @@ fn max_drift(frames: &[FrameResult]) -> (f64, f64) {
     })
 }
 
+/// Video frame `i`'s stereo views: one render at its true pose, or (the
+/// blur case) the mean of the exposure's sub-frames along the sweep.
+fn render_frame(
+    cfg: &SynthConfig,
+    seq: SequenceId,
+    (rig, case, motion, scene, traj): (
+        &Rig,
+        Option<HardCase>,
+        &MotionConfig,
+        &Scene,
+        &trajectory::Trajectory,
+    ),
+    i: u32,
+    noise_key: u64,
+) -> anyhow::Result<[View; 2]> {
+    let truth = traj.frames_cam_from_world[i as usize];
+    Ok(match case {
+        Some(c @ HardCase::Blur) => {
+            let times = c.exposure_times(i, cfg.frames, motion, seq.dataset, cfg.scale)?;
+            // The middle sub-frame is the frame itself, exactly.
+            let mid = times.len() / 2;
+            let poses: Vec<Rigid3> = (times.iter().enumerate())
+                .map(|(j, &t)| if j == mid { truth } else { traj.sweep.at(t) })
+                .collect();
+            rig.render_exposure(scene, &poses, noise_key, cfg.noise_sigma)
+        }
+        _ => rig.render(scene, &truth, noise_key, cfg.noise_sigma),
+    })
+}
+
 fn generate_sequence(
     cfg: &SynthConfig,
     seq: SequenceId,
@@ -709,18 +739,8 @@ fn generate_sequence(
         .map(|i| -> anyhow::Result<FrameResult> {
             let index = FrameIndex(i);
             let truth = traj.frames_cam_from_world[i as usize];
-            let views = match case {
-                Some(c @ HardCase::Blur) => {
-                    let times = c.exposure_times(i, cfg.frames, &motion, seq.dataset, cfg.scale)?;
-                    // The middle sub-frame is the frame itself, exactly.
-                    let mid = times.len() / 2;
-                    let poses: Vec<Rigid3> = (times.iter().enumerate())
-                        .map(|(j, &t)| if j == mid { truth } else { traj.sweep.at(t) })
-                        .collect();
-                    rig.render_exposure(&scene, &poses, noise_key(i as u64), cfg.noise_sigma)
-                }
-                _ => rig.render(&scene, &truth, noise_key(i as u64), cfg.noise_sigma),
-            };
+            let setup = (&rig, case, &motion, &scene, &traj);
+            let views = render_frame(cfg, seq, setup, i, noise_key(i as u64))?;
             write_rgb_png(
                 &frame_png_path(&frames_dir, index),
                 &stacked(&views[0].rgb, &views[1].rgb),
