@@ -8,7 +8,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn script(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts").join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("scripts")
+        .join(name)
 }
 
 /// Runs `scripts/NAME ARGS`; returns (exit code, stdout).
@@ -56,7 +58,10 @@ fn check_import_cycles_finds_a_planted_cycle() {
     let (_dir, src) = tree(&[
         ("lib.rs", lib),
         ("a.rs", "//! a\nuse crate::b::B;\npub struct A(pub B);\n"),
-        ("b.rs", "//! b\npub struct B;\npub fn f(_: crate::a::A) {}\n"),
+        (
+            "b.rs",
+            "//! b\npub struct B;\npub fn f(_: crate::a::A) {}\n",
+        ),
     ]);
     let (code, out) = run("check-import-cycles", &[&src]);
     assert_eq!(code, 1, "{out}");
@@ -96,7 +101,10 @@ fn check_fn_length_finds_a_long_function_but_not_in_tests() {
     let (code, out) = run("check-fn-length", &[&src]);
     assert_eq!(code, 1, "{out}");
     assert!(out.contains(" 123 src/lib.rs:2 long\n"), "{out}");
-    assert!(!out.contains("short") && !out.contains("long_test"), "{out}");
+    assert!(
+        !out.contains("short") && !out.contains("long_test"),
+        "{out}"
+    );
     // An explicit allowance (with the limit) passes it.
     let (code, out) = run("check-fn-length", &["--allow", "src/lib.rs:long", &src]);
     assert_eq!(code, 0, "{out}");
