@@ -268,16 +268,73 @@ fn has_type(e: &Value, t: &str) -> bool {
     }
 }
 
+/// The crate's entities by `@id` (sorted, so the JSON is deterministic; a
+/// later entity with the same id replaces the earlier).
+#[derive(Default)]
+struct Graph(BTreeMap<String, Value>);
+
+impl Graph {
+    fn add(&mut self, e: Value) {
+        let k = e["@id"].as_str().expect("entity id").to_string();
+        self.0.insert(k, e);
+    }
+}
+
+/// What the task executions contribute beyond their own entities: the
+/// params' formal parameters, the stages with their tools, the dataset
+/// inputs, the run's time span and the preview's sections.
+#[derive(Default)]
+struct Tasks<'a> {
+    /// FormalParameter id -> (type, the PropertyValues exemplifying it).
+    formal: BTreeMap<String, (String, BTreeSet<String>)>,
+    /// Stage -> (version, tool -> tool version).
+    stages: BTreeMap<String, (u32, BTreeMap<String, String>)>,
+    /// Dataset input -> its blake3 (hex).
+    inputs: BTreeMap<String, String>,
+    starts: BTreeSet<String>,
+    ends: BTreeSet<String>,
+    sections: Vec<Section<'a>>,
+}
+
 /// The crate JSON, the `SHA256SUMS` text and the preview HTML.
 fn build(out: &OutTree, cache: &Cache, workflow: &[u8]) -> anyhow::Result<(Value, String, String)> {
     let recs = materialised(out, cache)?;
+    let files = release_files(cache, &recs)?;
+    let workflow_file = workflow_file(workflow);
+    let (version, commit) = scaredc_build();
+    let mut graph = Graph::default();
+    add_software(&mut graph, &version, &commit);
+    let tasks = add_tasks(&mut graph, cache, &recs)?;
+    add_params_and_stages(&mut graph, &tasks);
+    add_inputs_and_files(&mut graph, &tasks, &files);
+    add_release(&mut graph, &tasks, &files, &workflow_file, &version, &recs);
+    let crate_json = json!({
+        "@context": [
+            "https://w3id.org/ro/crate/1.1/context",
+            {
+                "sha256": "http://schema.org/sha256",
+                "blake3": "https://github.com/BLAKE3-team/BLAKE3-specs#blake3"
+            }
+        ],
+        "@graph": graph.0.into_values().collect::<Vec<_>>(),
+    });
+    let sums = sha256sums(&files, &workflow_file);
+    let preview = render_preview(&tasks.sections, &files, &version, &commit);
+    Ok((crate_json, sums, preview))
+}
+
+/// Every materialised file with its hashes and size.
+fn release_files(
+    cache: &Cache,
+    recs: &[ActionRecord],
+) -> anyhow::Result<BTreeMap<String, ReleaseFile>> {
     let mut files: BTreeMap<String, ReleaseFile> = BTreeMap::new();
     let blake3s: BTreeSet<ContentHash> = recs
         .iter()
         .flat_map(|r| r.manifest.values().map(|f| f.hash))
         .collect();
     let sha = sha256_by_blake3(cache, &blake3s)?;
-    for r in &recs {
+    for r in recs {
         for (p, f) in &r.manifest {
             files.insert(
                 p.clone(),
@@ -289,7 +346,12 @@ fn build(out: &OutTree, cache: &Cache, workflow: &[u8]) -> anyhow::Result<(Value
             );
         }
     }
-    let workflow_file = ReleaseFile {
+    Ok(files)
+}
+
+/// The copy of the pipeline file, hashed.
+fn workflow_file(workflow: &[u8]) -> ReleaseFile {
+    ReleaseFile {
         blake3: ContentHash::of_bytes(workflow),
         sha256: {
             let mut h = sha2::Sha256::new();
@@ -297,15 +359,12 @@ fn build(out: &OutTree, cache: &Cache, workflow: &[u8]) -> anyhow::Result<(Value
             h.finalize().iter().map(|b| format!("{b:02x}")).collect()
         },
         size: workflow.len() as u64,
-    };
-    let (version, commit) = scaredc_build();
+    }
+}
 
-    let mut graph: BTreeMap<String, Value> = BTreeMap::new();
-    let mut add = |e: Value| {
-        let k = e["@id"].as_str().expect("entity id").to_string();
-        graph.insert(k, e);
-    };
-    add(json!({
+/// The metadata descriptor, the profiles, scaredc and its pipeline language.
+fn add_software(graph: &mut Graph, version: &str, commit: &str) {
+    graph.add(json!({
         "@id": CRATE_METADATA,
         "@type": "CreativeWork",
         "conformsTo": [id(RO_CRATE_1_1), id(PROFILE_WROC)],
@@ -316,120 +375,156 @@ fn build(out: &OutTree, cache: &Cache, workflow: &[u8]) -> anyhow::Result<(Value
         (PROFILE_WORKFLOW, "Workflow Run Crate"),
         (PROFILE_WROC, "Workflow RO-Crate"),
     ] {
-        add(
+        graph.add(
             json!({"@id": p, "@type": "CreativeWork", "name": name, "version": p.rsplit('/').next()}),
         );
     }
-    add(json!({
+    graph.add(json!({
         "@id": "#scaredc",
         "@type": "SoftwareApplication",
         "name": "scaredc",
         "softwareVersion": version,
         "identifier": format!("git {commit}"),
     }));
-    add(json!({
+    graph.add(json!({
         "@id": "#scaredc-pipeline",
         "@type": "ComputerLanguage",
         "name": "scaredc pipeline.toml",
         "alternateName": "scaredc",
         "version": version,
     }));
+}
 
-    // Params: one FormalParameter per stage and name, one PropertyValue per
-    // task and name.
-    let mut formal: BTreeMap<String, (String, BTreeSet<String>)> = BTreeMap::new();
-    let mut stages: BTreeMap<String, (u32, BTreeMap<String, String>)> = BTreeMap::new();
-    let mut all_inputs: BTreeMap<String, String> = BTreeMap::new();
+/// One CreateAction per task execution, with its params (one
+/// FormalParameter per stage and name, one PropertyValue per task and name).
+fn add_tasks<'a>(
+    graph: &mut Graph,
+    cache: &Cache,
+    recs: &'a [ActionRecord],
+) -> anyhow::Result<Tasks<'a>> {
+    let mut tasks = Tasks::default();
     let by_task: BTreeMap<String, &ActionRecord> =
         recs.iter().map(|r| (r.key.task.to_string(), r)).collect();
-    let mut starts = BTreeSet::new();
-    let mut ends = BTreeSet::new();
-    let mut preview_sections = Vec::new();
-    for r in &recs {
-        let task = r.key.task.to_string();
+    for r in recs {
         let stage = r.key.stage.clone();
-        let entry = stages
+        let entry = tasks
+            .stages
             .entry(stage.clone())
             .or_insert_with(|| (r.key.version, BTreeMap::new()));
         entry.1.extend(r.key.tools.clone());
-        let mut upstream = BTreeMap::new();
-        for (t, k) in &r.upstream_keys {
-            match by_task.get(t.as_str()) {
-                Some(u) if u.key_hash == *k => {
-                    upstream.insert(t.to_string(), (*u).clone());
-                }
-                _ => {
-                    if let Some(u) = cache.read_action(k)? {
-                        upstream.insert(t.to_string(), u);
-                    }
-                }
-            }
-        }
+        let upstream = upstream_records(r, &by_task, cache)?;
         let (inputs, up_files) = objects(r, &upstream);
         let mut object: Vec<String> = Vec::new();
         for i in &inputs {
             let h = r.key.inputs.get(i).map(|h| h.to_hex()).unwrap_or_default();
-            all_inputs.insert(i.clone(), h);
+            tasks.inputs.insert(i.clone(), h);
             object.push(input_id(i));
         }
         object.extend(up_files.iter().cloned());
-        let mut pvs = Vec::new();
-        if let Value::Object(params) = &r.key.params {
-            for (name, v) in params {
-                let fp = format!("#param/{stage}/{name}");
-                let pv = format!("#pv/{task}/{name}");
-                let f = formal
-                    .entry(fp.clone())
-                    .or_insert_with(|| (param_type(v).to_string(), BTreeSet::new()));
-                f.1.insert(pv.clone());
-                add(json!({
-                    "@id": pv,
-                    "@type": "PropertyValue",
-                    "name": name,
-                    "value": param_value(v),
-                    "exampleOfWork": id(&fp),
-                }));
-                pvs.push(pv.clone());
-                object.push(pv);
+        object.extend(add_param_values(graph, &mut tasks.formal, r));
+        object.sort();
+        let results: Vec<String> = r.manifest.keys().cloned().collect();
+        graph.add(task_action(r, &object, &results));
+        tasks.starts.insert(r.run.started.clone());
+        tasks.ends.insert(r.run.ended.clone());
+        tasks.sections.push((r, inputs, up_files, results));
+    }
+    Ok(tasks)
+}
+
+/// The records of `r`'s upstream tasks: the materialised one when its key
+/// matches, else the cache's record of the key it ran with.
+fn upstream_records(
+    r: &ActionRecord,
+    by_task: &BTreeMap<String, &ActionRecord>,
+    cache: &Cache,
+) -> anyhow::Result<BTreeMap<String, ActionRecord>> {
+    let mut upstream = BTreeMap::new();
+    for (t, k) in &r.upstream_keys {
+        match by_task.get(t.as_str()) {
+            Some(u) if u.key_hash == *k => {
+                upstream.insert(t.to_string(), (*u).clone());
+            }
+            _ => {
+                if let Some(u) = cache.read_action(k)? {
+                    upstream.insert(t.to_string(), u);
+                }
             }
         }
-        for (name, rp) in &r.key.resolved {
-            let pv = format!("#pv/{task}/{name}/resolved");
-            add(json!({
+    }
+    Ok(upstream)
+}
+
+/// Adds the PropertyValues of `r`'s params (registering each with its
+/// stage's FormalParameter) and of its resolved `auto` params; returns their
+/// ids, in the order added.
+fn add_param_values(
+    graph: &mut Graph,
+    formal: &mut BTreeMap<String, (String, BTreeSet<String>)>,
+    r: &ActionRecord,
+) -> Vec<String> {
+    let task = r.key.task.to_string();
+    let stage = &r.key.stage;
+    let mut object = Vec::new();
+    if let Value::Object(params) = &r.key.params {
+        for (name, v) in params {
+            let fp = format!("#param/{stage}/{name}");
+            let pv = format!("#pv/{task}/{name}");
+            let f = formal
+                .entry(fp.clone())
+                .or_insert_with(|| (param_type(v).to_string(), BTreeSet::new()));
+            f.1.insert(pv.clone());
+            graph.add(json!({
                 "@id": pv,
                 "@type": "PropertyValue",
-                "name": format!("{name} (auto)"),
-                "value": param_value(&rp.value),
-                "description": rp.because,
+                "name": name,
+                "value": param_value(v),
+                "exampleOfWork": id(&fp),
             }));
             object.push(pv);
         }
-        object.sort();
-        let results: Vec<String> = r.manifest.keys().cloned().collect();
-        let mut action = json!({
-            "@id": action_id(&task),
-            "@type": "CreateAction",
-            "name": format!("task {task}"),
-            "instrument": id(&stage_id(&stage)),
-            "agent": id("#scaredc"),
-            "object": ids(&object),
-            "result": ids(&results),
-            "startTime": r.run.started,
-            "endTime": r.run.ended,
-            "actionStatus": id("http://schema.org/CompletedActionStatus"),
-            "identifier": format!("key {}", r.key_hash),
-        });
-        if let Some(reason) = &r.refused {
-            action["description"] = Value::String(format!("refused: {reason}"));
-        }
-        add(action);
-        starts.insert(r.run.started.clone());
-        ends.insert(r.run.ended.clone());
-        preview_sections.push((r, inputs, up_files, results));
     }
-    for (fp, (ty, examples)) in &formal {
+    for (name, rp) in &r.key.resolved {
+        let pv = format!("#pv/{task}/{name}/resolved");
+        graph.add(json!({
+            "@id": pv,
+            "@type": "PropertyValue",
+            "name": format!("{name} (auto)"),
+            "value": param_value(&rp.value),
+            "description": rp.because,
+        }));
+        object.push(pv);
+    }
+    object
+}
+
+/// The CreateAction of one task execution.
+fn task_action(r: &ActionRecord, object: &[String], results: &[String]) -> Value {
+    let task = r.key.task.to_string();
+    let mut action = json!({
+        "@id": action_id(&task),
+        "@type": "CreateAction",
+        "name": format!("task {task}"),
+        "instrument": id(&stage_id(&r.key.stage)),
+        "agent": id("#scaredc"),
+        "object": ids(object),
+        "result": ids(results),
+        "startTime": r.run.started,
+        "endTime": r.run.ended,
+        "actionStatus": id("http://schema.org/CompletedActionStatus"),
+        "identifier": format!("key {}", r.key_hash),
+    });
+    if let Some(reason) = &r.refused {
+        action["description"] = Value::String(format!("refused: {reason}"));
+    }
+    action
+}
+
+/// The FormalParameters, the stages and their tools.
+fn add_params_and_stages(graph: &mut Graph, tasks: &Tasks) {
+    for (fp, (ty, examples)) in &tasks.formal {
         let name = fp.trim_start_matches("#param/");
-        add(json!({
+        graph.add(json!({
             "@id": fp,
             "@type": "FormalParameter",
             "name": name,
@@ -439,16 +534,16 @@ fn build(out: &OutTree, cache: &Cache, workflow: &[u8]) -> anyhow::Result<(Value
             "conformsTo": id("https://bioschemas.org/profiles/FormalParameter/1.0-RELEASE"),
         }));
     }
-    for (stage, (v, tools)) in &stages {
+    for (stage, (v, tools)) in &tasks.stages {
         let mut tool_ids = Vec::new();
         for (tool, ver) in tools {
             let tid = format!("#tool/{tool}");
-            add(
+            graph.add(
                 json!({"@id": tid, "@type": "SoftwareApplication", "name": tool, "softwareVersion": ver}),
             );
             tool_ids.push(tid);
         }
-        add(json!({
+        graph.add(json!({
             "@id": stage_id(stage),
             "@type": "SoftwareApplication",
             "name": format!("scaredc stage {stage}"),
@@ -457,8 +552,12 @@ fn build(out: &OutTree, cache: &Cache, workflow: &[u8]) -> anyhow::Result<(Value
             "isPartOf": id("#scaredc"),
         }));
     }
-    for (i, h) in &all_inputs {
-        add(json!({
+}
+
+/// The dataset inputs and the release files.
+fn add_inputs_and_files(graph: &mut Graph, tasks: &Tasks, files: &BTreeMap<String, ReleaseFile>) {
+    for (i, h) in &tasks.inputs {
+        graph.add(json!({
             "@id": input_id(i),
             "@type": "PropertyValue",
             "name": format!("dataset file {i}"),
@@ -466,8 +565,8 @@ fn build(out: &OutTree, cache: &Cache, workflow: &[u8]) -> anyhow::Result<(Value
             "description": format!("blake3 {h}"),
         }));
     }
-    for (p, f) in &files {
-        add(json!({
+    for (p, f) in files {
+        graph.add(json!({
             "@id": p,
             "@type": "File",
             "name": p,
@@ -477,21 +576,32 @@ fn build(out: &OutTree, cache: &Cache, workflow: &[u8]) -> anyhow::Result<(Value
             "blake3": f.blake3,
         }));
     }
-    add(json!({
+}
+
+/// The workflow file, the release's run, `SHA256SUMS` and the root dataset.
+fn add_release(
+    graph: &mut Graph,
+    tasks: &Tasks,
+    files: &BTreeMap<String, ReleaseFile>,
+    workflow_file: &ReleaseFile,
+    version: &str,
+    recs: &[ActionRecord],
+) {
+    graph.add(json!({
         "@id": WORKFLOW_FILE,
         "@type": ["File", "SoftwareSourceCode", "ComputationalWorkflow"],
         "name": "the pipeline this release was built with",
         "programmingLanguage": id("#scaredc-pipeline"),
-        "input": ids(formal.keys()),
+        "input": ids(tasks.formal.keys()),
         "contentSize": workflow_file.size.to_string(),
         "encodingFormat": encoding_format(WORKFLOW_FILE),
         "version": version,
         "sha256": workflow_file.sha256,
         "blake3": workflow_file.blake3,
     }));
-    let all_objects: Vec<String> = all_inputs.keys().map(|i| input_id(i)).collect();
+    let all_objects: Vec<String> = tasks.inputs.keys().map(|i| input_id(i)).collect();
     let release: Vec<String> = files.keys().cloned().collect();
-    add(json!({
+    graph.add(json!({
         "@id": "#run",
         "@type": "CreateAction",
         "name": "the release: every materialised result of the pipeline",
@@ -499,8 +609,8 @@ fn build(out: &OutTree, cache: &Cache, workflow: &[u8]) -> anyhow::Result<(Value
         "agent": id("#scaredc"),
         "object": ids(&all_objects),
         "result": ids(&release),
-        "startTime": starts.first().cloned().unwrap_or_default(),
-        "endTime": ends.last().cloned().unwrap_or_default(),
+        "startTime": tasks.starts.first().cloned().unwrap_or_default(),
+        "endTime": tasks.ends.last().cloned().unwrap_or_default(),
         "actionStatus": id("http://schema.org/CompletedActionStatus"),
     }));
     let mut parts: Vec<String> = files.keys().cloned().collect();
@@ -510,35 +620,29 @@ fn build(out: &OutTree, cache: &Cache, workflow: &[u8]) -> anyhow::Result<(Value
     let mentions: Vec<String> = std::iter::once("#run".to_string())
         .chain(recs.iter().map(|r| action_id(r.key.task.as_str())))
         .collect();
-    add(json!({
+    graph.add(json!({
         "@id": SHA256SUMS,
         "@type": "File",
         "name": "sha256 of every release file (sha256sum -c)",
         "encodingFormat": "text/plain",
     }));
-    add(json!({
+    graph.add(json!({
         "@id": "./",
         "@type": "Dataset",
         "name": "scaredc release",
         "description": "A release built by scaredc: every file with its blake3 and sha256, every task execution with its inputs, params and tools.",
-        "datePublished": ends.last().cloned().unwrap_or_else(|| "1970-01-01T00:00:00Z".into()),
+        "datePublished": tasks.ends.last().cloned().unwrap_or_else(|| "1970-01-01T00:00:00Z".into()),
         "license": LICENSE,
         "conformsTo": [id(PROFILE_PROCESS), id(PROFILE_WORKFLOW), id(PROFILE_WROC)],
         "mainEntity": id(WORKFLOW_FILE),
         "hasPart": ids(&parts),
         "mentions": ids(&mentions),
     }));
-    let crate_json = json!({
-        "@context": [
-            "https://w3id.org/ro/crate/1.1/context",
-            {
-                "sha256": "http://schema.org/sha256",
-                "blake3": "https://github.com/BLAKE3-team/BLAKE3-specs#blake3"
-            }
-        ],
-        "@graph": graph.into_values().collect::<Vec<_>>(),
-    });
+}
 
+/// `SHA256SUMS`: `sha256  path` per release file and the workflow file,
+/// sorted by path.
+fn sha256sums(files: &BTreeMap<String, ReleaseFile>, workflow_file: &ReleaseFile) -> String {
     let mut sums = String::new();
     let mut listed: Vec<(&String, &String)> = files.iter().map(|(p, f)| (p, &f.sha256)).collect();
     let wf = WORKFLOW_FILE.to_string();
@@ -547,8 +651,7 @@ fn build(out: &OutTree, cache: &Cache, workflow: &[u8]) -> anyhow::Result<(Value
     for (p, s) in listed {
         let _ = writeln!(sums, "{s}  {p}");
     }
-    let preview = render_preview(&preview_sections, &files, &version, &commit);
-    Ok((crate_json, sums, preview))
+    sums
 }
 
 fn esc(s: &str) -> String {

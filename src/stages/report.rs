@@ -39,8 +39,8 @@ use crate::domain::eval::SequenceMetrics;
 use crate::domain::release::FrameLog;
 use crate::domain::report::{
     Combine, DepthAccuracy, Incomplete, ReleaseSummary, ScaleSummary, SequenceSummary, Table,
-    TableRow, excluded_frames, headline_md, headline_rows, model_names, per_keyframe_md,
-    per_keyframe_rows, rows_csv, summary_md, with_mean_rows,
+    TableRow, excluded_frames, headline_json, headline_md, headline_rows, model_names,
+    per_keyframe_json, per_keyframe_md, per_keyframe_rows, rows_csv, summary_md, with_mean_rows,
 };
 use crate::domain::types::SequenceId;
 use crate::engine::config::StageDecl;
@@ -77,15 +77,6 @@ impl Cause {
             reason: i.reason.clone(),
         }
     }
-}
-
-/// Out-tree paths of the tables about eval stage `eval`.
-pub fn headline_json(eval: &str) -> String {
-    format!("{eval}/headline.json")
-}
-
-pub fn per_keyframe_json(eval: &str) -> String {
-    format!("{eval}/per_keyframe.json")
 }
 
 pub const SUMMARY_JSON: &str = "summary.json";

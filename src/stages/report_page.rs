@@ -71,8 +71,8 @@ pub fn write_page(
         title: "SCARED-C release report".to_string(),
         headline,
         per_keyframe,
-        tables_file: super::report::headline_json(eval),
-        per_keyframe_file: super::report::per_keyframe_json(eval),
+        tables_file: crate::domain::report::headline_json(eval),
+        per_keyframe_file: crate::domain::report::per_keyframe_json(eval),
         sequences,
     };
     let up = "../".repeat(dir.split('/').count());

@@ -12,3 +12,15 @@ pub use tables::{
     Combine, Excluded, RowSums, Table, TableRow, excluded_frames, headline_md, headline_rows,
     model_names, per_keyframe_md, per_keyframe_rows, rows_csv, with_mean_rows,
 };
+
+/// Out-tree path of the headline table (Table 1) about eval stage `eval`
+/// (the `report` stage writes it; the HTML page links to it).
+pub fn headline_json(eval: &str) -> String {
+    format!("{eval}/headline.json")
+}
+
+/// Out-tree path of the per-keyframe-set table (Table 4) about eval stage
+/// `eval`.
+pub fn per_keyframe_json(eval: &str) -> String {
+    format!("{eval}/per_keyframe.json")
+}

@@ -339,7 +339,20 @@ fn sequence(
         let _ = write!(h, "<p class=\"bad\">{}</p>", esc(c));
     }
     h.push_str("<div class=\"grid\">");
-    // Registration.
+    registration_panel(h, s, &link);
+    scale_panel(h, s, &link);
+    quality_panel(h, s, &link);
+    epe_panel(h, s, &link);
+    h.push_str("</div>\n");
+    excluded_table(h, s);
+    figure_strip(h, s, href, provenance);
+}
+
+/// The "from FILE · provenance" line under a panel.
+type Link<'a> = &'a dyn Fn(&str) -> String;
+
+/// The attempts of the registration and which won.
+fn registration_panel(h: &mut String, s: &SequenceSection, link: Link) {
     h.push_str("<div><h3>Registration</h3>");
     match &s.registration {
         Some((reg, file)) => {
@@ -368,7 +381,10 @@ fn sequence(
         None => h.push_str("<p>no registration result</p>"),
     }
     h.push_str("</div>");
-    // Scale.
+}
+
+/// The scale with its ratio histogram.
+fn scale_panel(h: &mut String, s: &SequenceSection, link: Link) {
     h.push_str("<div><h3>Scale (mm per model unit)</h3>");
     match &s.scale {
         Some((sc, file)) => {
@@ -401,7 +417,10 @@ fn sequence(
         None => h.push_str("<p>no scale result</p>"),
     }
     h.push_str("</div>");
-    // Label quality.
+}
+
+/// The label quality per frame, corrected and original.
+fn quality_panel(h: &mut String, s: &SequenceSection, link: Link) {
     h.push_str("<div><h3>Label quality (photometric score, 1 = perfect)</h3>");
     match &s.frame_log {
         Some((log, file)) => {
@@ -424,7 +443,10 @@ fn sequence(
         None => h.push_str("<p>no frame log</p>"),
     }
     h.push_str("</div>");
-    // Stereo EPE.
+}
+
+/// The stereo EPE per frame, corrected and original.
+fn epe_panel(h: &mut String, s: &SequenceSection, link: Link) {
     h.push_str("<div><h3>Stereo EPE per frame (px)</h3>");
     match &s.epe {
         Some((orig, corr, file)) => {
@@ -441,8 +463,11 @@ fn sequence(
         }
         None => h.push_str("<p>no stereo evaluation</p>"),
     }
-    h.push_str("</div></div>\n");
-    // Excluded frames.
+    h.push_str("</div>");
+}
+
+/// The frames left out of the release and of the stereo evaluation, why.
+fn excluded_table(h: &mut String, s: &SequenceSection) {
     let mut excluded: Vec<(String, String)> = Vec::new();
     if let Some((log, _)) = &s.frame_log {
         for (f, reason) in log.excluded() {
@@ -475,6 +500,15 @@ fn sequence(
         }
         h.push_str("</table>");
     }
+}
+
+/// The thumbnails, each linking to its full figure and its provenance.
+fn figure_strip(
+    h: &mut String,
+    s: &SequenceSection,
+    href: &dyn Fn(&str) -> String,
+    provenance: &dyn Fn(&str) -> String,
+) {
     if !s.figures.is_empty() {
         h.push_str("<h3>Overlays (kinematic | corrected) and error maps (original | corrected)</h3><div class=\"strip\">");
         for f in &s.figures {
