@@ -278,8 +278,8 @@ impl Action for ReportAction {
             ctx,
             &self.page_dir,
             dir,
-            headline.iter().map(super::report_page::row).collect(),
-            with_means.iter().map(super::report_page::row).collect(),
+            headline.iter().map(Into::into).collect(),
+            with_means.iter().map(Into::into).collect(),
             &page_deps,
         )?;
         if self.summary {

@@ -37,23 +37,6 @@ pub struct SequenceDeps {
     pub causes: Vec<String>,
 }
 
-/// The tables as shown, from the report's rows.
-pub fn row(r: &crate::domain::report::TableRow) -> page::TableRow {
-    page::TableRow {
-        sequence: r.sequence.clone(),
-        variant: r.variant.name().to_string(),
-        epe: r.epe,
-        abs_rel: r.abs_rel,
-        delta1: r.delta1,
-        rmse: r.rmse,
-        bad3: r.bad3,
-        rmse_mm: r.rmse_mm,
-        mae_mm: r.mae_mm,
-        pixels: r.pixels,
-        frames: r.frames,
-    }
-}
-
 /// Writes `dir/index.html` and its thumbnails into the task's staging dir.
 pub fn write_page(
     ctx: &TaskContext,

@@ -159,6 +159,25 @@ pub struct Report {
     pub sequences: Vec<SequenceSection>,
 }
 
+/// The tables as shown, from the report's rows.
+impl From<&crate::domain::report::TableRow> for TableRow {
+    fn from(r: &crate::domain::report::TableRow) -> Self {
+        TableRow {
+            sequence: r.sequence.clone(),
+            variant: r.variant.name().to_string(),
+            epe: r.epe,
+            abs_rel: r.abs_rel,
+            delta1: r.delta1,
+            rmse: r.rmse,
+            bad3: r.bad3,
+            rmse_mm: r.rmse_mm,
+            mae_mm: r.mae_mm,
+            pixels: r.pixels,
+            frames: r.frames,
+        }
+    }
+}
+
 /// Downscales a PNG to at most `max_width` px wide (aspect kept), as PNG bytes.
 pub fn thumbnail(path: &Path, max_width: u32) -> Result<Vec<u8>, FormatError> {
     let img = image::open(path).map_err(|e| FormatError::invalid(path, e.to_string()))?;
