@@ -41,6 +41,7 @@ pub mod kinds {
     pub const SPLIT: &str = "split";
     pub const EVAL: &str = "eval";
     pub const REPORT: &str = "report";
+    pub const STEREO: &str = "stereo";
 }
 
 /// One kind of stage (`command`, `colmap`, ...).
@@ -150,6 +151,25 @@ impl<'a> PlanContext<'a> {
             anyhow::bail!("upstream stage `{stage}` has no task {id}");
         }
         Ok(id)
+    }
+
+    /// The stage of kind `kind` among `decl.after`, if one is listed (an
+    /// optional upstream: a report without a `scale`, a split without a
+    /// `stereo`); several of that kind is an error, as for `after_of_kind`.
+    pub fn optional_after_of_kind(
+        &self,
+        decl: &StageDecl,
+        kind: &str,
+    ) -> anyhow::Result<Option<String>> {
+        let listed = decl
+            .after
+            .iter()
+            .any(|a| self.config.stage(a).is_some_and(|s| s.kind == kind));
+        Ok(if listed {
+            Some(self.after_of_kind(decl, kind)?.name.clone())
+        } else {
+            None
+        })
     }
 
     /// The one stage of kind `kind` among `decl.after` (how a builtin stage

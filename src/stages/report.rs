@@ -94,17 +94,7 @@ impl StageKind for ReportStage {
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
         let eval = ctx.after_of_kind(decl, kinds::EVAL)?.name.clone();
-        let optional = |kind: &str| -> anyhow::Result<Option<String>> {
-            let listed = decl
-                .after
-                .iter()
-                .any(|a| ctx.config().stage(a).is_some_and(|s| s.kind == kind));
-            Ok(if listed {
-                Some(ctx.after_of_kind(decl, kind)?.name.clone())
-            } else {
-                None
-            })
-        };
+        let optional = |kind| ctx.optional_after_of_kind(decl, kind);
         let scale = optional(kinds::SCALE)?;
         let reproject = optional(kinds::REPROJECT)?;
         // The HTML page shows the registration ladder (`registration.json`).

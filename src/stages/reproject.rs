@@ -123,8 +123,15 @@ fn release(seq: &SequenceId) -> ReleasePaths {
     ReleasePaths::new(std::path::Path::new(&seq.rel_dir()))
 }
 
-fn path_str(p: std::path::PathBuf) -> String {
+/// An out-tree path as the `String` the engine's manifests and
+/// `TaskContext` take.
+pub(super) fn path_str(p: std::path::PathBuf) -> String {
     p.to_string_lossy().into_owned()
+}
+
+/// The sequence's `intrinsics.yaml` in the release.
+pub fn intrinsics_path(seq: &SequenceId) -> String {
+    path_str(release(seq).intrinsics())
 }
 
 pub fn depth_path(seq: &SequenceId, f: FrameIndex) -> String {
@@ -577,7 +584,7 @@ impl ReprojectAction {
         }
         let mut intrinsics = pinhole.clone();
         intrinsics.push(calibration.clone()); // D1
-        notes.push((path_str(release(seq).intrinsics()), intrinsics));
+        notes.push((intrinsics_path(seq), intrinsics));
         // The frame log also holds the label scores: the keyframe image
         // warped through both labels into every registered frame.
         let mut log_uses = vec![

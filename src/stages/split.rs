@@ -61,14 +61,7 @@ impl StageKind for SplitStage {
             ctx.params(decl, None)?
         };
         // The stereo release is optional; without it the CSVs' stereo columns are empty.
-        let stereo_stage = decl
-            .after
-            .iter()
-            .filter_map(|a| ctx.config().stage(a))
-            .any(|s| s.kind == "stereo")
-            .then(|| ctx.after_of_kind(decl, "stereo"))
-            .transpose()?
-            .map(|s| s.name.clone());
+        let stereo_stage = ctx.optional_after_of_kind(decl, kinds::STEREO)?;
         let mut sources = Vec::new();
         for t in ctx.upstream_tasks(&reproject_stage)? {
             let Some(seq) = t.group.as_deref().and_then(SequenceId::parse) else {

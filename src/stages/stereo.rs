@@ -17,13 +17,13 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::frames::{FrameList, frames_json, left_frame, right_frame};
-use super::reproject::{frame_log_path, scene_points_path};
+use super::reproject::{frame_log_path, intrinsics_path, path_str, scene_points_path};
 use super::sequence::{Located, action_for, params_json, read_json, rel};
-use super::{PlanContext, StageKind};
+use super::{PlanContext, StageKind, kinds};
 use crate::domain::opencv_yaml::read_calibration;
 use crate::domain::raster_io::{read_rgb_png, read_xyz_tiff, write_rgb_png};
 use crate::domain::rectify::{RectifyOptions, StereoRectifier};
-use crate::domain::release::{FrameLog, ReleasePaths, read_intrinsics_yaml};
+use crate::domain::release::{FrameLog, read_intrinsics_yaml};
 use crate::domain::stereo_release::{
     FrameCoverage, StereoPaths, StereoSummary, labels_from_scene_points, write_float_tiff_deflate,
     write_mask_png, write_rectification_yaml,
@@ -42,46 +42,38 @@ fn paths(seq: &SequenceId) -> StereoPaths {
     StereoPaths::new(std::path::Path::new(&seq.rel_dir()))
 }
 
-fn s(p: std::path::PathBuf) -> String {
-    p.to_string_lossy().into_owned()
-}
-
 /// Out-tree paths of the stereo release, for downstream stages.
 pub fn left_path(seq: &SequenceId, f: FrameIndex) -> String {
-    s(paths(seq).left(f))
+    path_str(paths(seq).left(f))
 }
 
 pub fn right_path(seq: &SequenceId, f: FrameIndex) -> String {
-    s(paths(seq).right(f))
+    path_str(paths(seq).right(f))
 }
 
 pub fn disparity_path(seq: &SequenceId, f: FrameIndex) -> String {
-    s(paths(seq).disparity(f))
+    path_str(paths(seq).disparity(f))
 }
 
 pub fn depth_path(seq: &SequenceId, f: FrameIndex) -> String {
-    s(paths(seq).depth(f))
+    path_str(paths(seq).depth(f))
 }
 
 pub fn mask_path(seq: &SequenceId, f: FrameIndex) -> String {
-    s(paths(seq).mask(f))
+    path_str(paths(seq).mask(f))
 }
 
 pub fn rectification_path(seq: &SequenceId) -> String {
-    s(paths(seq).rectification())
+    path_str(paths(seq).rectification())
 }
 
 pub fn summary_path(seq: &SequenceId) -> String {
-    s(paths(seq).summary())
-}
-
-fn intrinsics_path(seq: &SequenceId) -> String {
-    s(ReleasePaths::new(std::path::Path::new(&seq.rel_dir())).intrinsics())
+    path_str(paths(seq).summary())
 }
 
 impl StageKind for StereoStage {
     fn kind(&self) -> &'static str {
-        "stereo"
+        kinds::STEREO
     }
 
     fn version(&self) -> u32 {
@@ -89,8 +81,8 @@ impl StageKind for StereoStage {
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
-        let frames_stage = ctx.after_of_kind(decl, "frames")?.name.clone();
-        let reproject_stage = ctx.after_of_kind(decl, "reproject")?.name.clone();
+        let frames_stage = ctx.after_of_kind(decl, kinds::FRAMES)?.name.clone();
+        let reproject_stage = ctx.after_of_kind(decl, kinds::REPROJECT)?.name.clone();
         let root = ctx.dataset_root();
         let reproject_tasks = ctx.upstream_tasks(&reproject_stage)?;
         let mut tasks = Vec::new();

@@ -164,17 +164,20 @@ impl Serialize for FirstOctave {
     }
 }
 
+/// The raw TOML form of a param that is `"auto"` or an integer; each such
+/// param checks the string and the range and words its own error.
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum AutoOrInt {
+    Int(i64),
+    Str(String),
+}
+
 impl<'de> Deserialize<'de> for FirstOctave {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        #[derive(Deserialize)]
-        #[serde(untagged)]
-        enum Raw {
-            Int(i64),
-            Str(String),
-        }
-        match Raw::deserialize(d)? {
-            Raw::Str(s) if s == "auto" => Ok(FirstOctave::Auto),
-            Raw::Int(v) if (-1..=8).contains(&v) => Ok(FirstOctave::Value(v as i32)),
+        match AutoOrInt::deserialize(d)? {
+            AutoOrInt::Str(s) if s == "auto" => Ok(FirstOctave::Auto),
+            AutoOrInt::Int(v) if (-1..=8).contains(&v) => Ok(FirstOctave::Value(v as i32)),
             _ => Err(serde::de::Error::custom(
                 "first_octave must be \"auto\" or an integer from -1 to 8",
             )),
@@ -225,15 +228,9 @@ impl Serialize for MaxImageSize {
 
 impl<'de> Deserialize<'de> for MaxImageSize {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        #[derive(Deserialize)]
-        #[serde(untagged)]
-        enum Raw {
-            Int(i64),
-            Str(String),
-        }
-        match Raw::deserialize(d)? {
-            Raw::Str(s) if s == "auto" => Ok(MaxImageSize::Auto),
-            Raw::Int(v) if (64..=100_000).contains(&v) => Ok(MaxImageSize::Value(v as u32)),
+        match AutoOrInt::deserialize(d)? {
+            AutoOrInt::Str(s) if s == "auto" => Ok(MaxImageSize::Auto),
+            AutoOrInt::Int(v) if (64..=100_000).contains(&v) => Ok(MaxImageSize::Value(v as u32)),
             _ => Err(serde::de::Error::custom(
                 "max_image_size must be \"auto\" or a size in pixels from 64 to 100000",
             )),
