@@ -1,32 +1,18 @@
-//! The `stereo` stage: the stereo release of one sequence
-//! (`domain::stereo_release`). For every frame the release publishes
-//! (`frame_log.json`'s registered frames), the video pair rectified with the
-//! sequence's `endoscope_calibration.yaml` and the corrected labels
-//! (`SEQ/scene_points/`, projected with `intrinsics.yaml`'s pinhole)
-//! resampled onto the rectified left grid as float disparity and depth, with
-//! a validity mask; per sequence `rectification.yaml` and `stereo.json`.
-//!
-//! Outputs below `SEQ/stereo/`: `left/frame%06d.png`, `right/frame%06d.png`,
-//! `disparity/disparity%06d.tiff`, `depth/depth%06d.tiff` (float32, 0 =
-//! invalid), `mask/mask%06d.png` (255 = valid), `rectification.yaml`,
-//! `stereo.json`. A refused or failed `reproject` skips the sequence (the
-//! engine does that).
+//! The `stereo` stage: the stereo release of one sequence below
+//! `SEQ/stereo/` (rectified pairs, float disparity and depth, validity
+//! masks, `rectification.yaml`, `stereo.json`), written by
+//! `domain::stereo_release_build` for every frame `reproject` published. A
+//! refused or failed `reproject` skips the sequence (the engine does that).
 
-use anyhow::Context;
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::frames::{FrameList, frames_json, left_frame, right_frame};
 use super::reproject::{frame_log_path, intrinsics_path, path_str, scene_points_path};
 use super::sequence::{Located, action_for, params_json, read_json, rel};
 use super::{PlanContext, StageKind, kinds};
-use crate::domain::opencv_yaml::read_calibration;
-use crate::domain::raster_io::{read_rgb_png, read_xyz_tiff, write_rgb_png};
-use crate::domain::rectify::{RectifyOptions, StereoRectifier};
-use crate::domain::release::{FrameLog, read_intrinsics_yaml};
-use crate::domain::stereo_release::{
-    FrameCoverage, StereoPaths, StereoSummary, labels_from_scene_points, write_float_tiff_deflate,
-    write_mask_png, write_rectification_yaml,
+use crate::domain::stereo_release::StereoPaths;
+use crate::domain::stereo_release_build::{
+    StereoFrameFiles, StereoInput, StereoSources, build_stereo_release,
 };
 use crate::domain::types::{FrameIndex, SequenceId};
 use crate::engine::config::StageDecl;
@@ -104,13 +90,8 @@ impl StageKind for StereoStage {
                 };
                 Ok((action, vec![calibration]))
             });
-            let mut t = ctx.task(
-                decl,
-                self.version(),
-                Some(seq),
-                params_json(&params)?,
-                action,
-            );
+            let key = params_json(&params)?;
+            let mut t = ctx.task(decl, self.version(), Some(seq), key, action);
             t.inputs = inputs;
             t.deps = vec![frames, reproject];
             tasks.push(t);
@@ -126,121 +107,39 @@ struct StereoAction {
     calibration: String,
 }
 
-/// One frame's files: what it reads, where it writes.
-struct FrameFiles {
-    frame: FrameIndex,
-    left: std::path::PathBuf,
-    right: std::path::PathBuf,
-    scene_points: std::path::PathBuf,
-}
-
 impl Action for StereoAction {
     fn run(&self, ctx: &mut TaskContext) -> anyhow::Result<()> {
         let seq = &self.seq;
         let list: FrameList = read_json(&ctx.upstream_file(&self.frames, &frames_json(seq))?)?;
-        let log = FrameLog::read(&ctx.upstream_file(&self.reproject, &frame_log_path(seq))?)?;
-        let (pinhole, _) =
-            read_intrinsics_yaml(&ctx.upstream_file(&self.reproject, &intrinsics_path(seq))?)?;
-        let calib_path = ctx.input_path(&self.calibration)?;
-        let calib = read_calibration(&calib_path, list.width, list.height)?;
-        let rectifier = StereoRectifier::new(&calib, &RectifyOptions::default())
-            .with_context(|| format!("cannot rectify with {}", calib_path.display()))?;
-        let rect = &rectifier.rect;
-        let files: Vec<FrameFiles> = log
-            .registered()
-            .into_iter()
-            .map(|f| {
-                Ok(FrameFiles {
-                    frame: f,
-                    left: ctx.upstream_file(&self.frames, &left_frame(seq, f))?,
-                    right: ctx.upstream_file(&self.frames, &right_frame(seq, f))?,
-                    scene_points: ctx.upstream_file(&self.reproject, &scene_points_path(seq, f))?,
-                })
-            })
-            .collect::<anyhow::Result<_>>()?;
-
-        let out = StereoPaths::new(&ctx.out_dir().join(seq.rel_dir()));
-        out.create_dirs()?;
-        write_rectification_yaml(&out.rectification(), rect)?;
-        let mut frames: Vec<FrameCoverage> = files
-            .par_iter()
-            .map(|ff| -> anyhow::Result<FrameCoverage> {
-                let f = ff.frame;
-                let (left, right) =
-                    rectifier.rectify_pair(&read_rgb_png(&ff.left)?, &read_rgb_png(&ff.right)?);
-                write_rgb_png(&out.left(f), &left)?;
-                write_rgb_png(&out.right(f), &right)?;
-                let xyz = read_xyz_tiff(&ff.scene_points)?;
-                let labels = labels_from_scene_points(&xyz, &pinhole, rect)
-                    .with_context(|| format!("{}", ff.scene_points.display()))?;
-                write_float_tiff_deflate(&out.disparity(f), &labels.disparity)?;
-                write_float_tiff_deflate(&out.depth(f), &labels.depth)?;
-                write_mask_png(&out.mask(f), &labels.mask)?;
-                Ok(FrameCoverage {
-                    frame: f,
-                    coverage: (labels.coverage() * 1e6).round() / 1e6,
-                })
-            })
-            .collect::<anyhow::Result<_>>()?;
-        frames.sort_by_key(|c| c.frame);
-        let summary = StereoSummary {
-            width: rect.size.0,
-            height: rect.size.1,
-            focal_px: rect.focal_px(),
-            baseline_mm: rect.baseline_mm(),
-            frames,
+        let src = StereoSources {
+            size: (list.width, list.height),
+            calibration: ctx.input_path(&self.calibration)?,
+            frame_log: ctx.upstream_file(&self.reproject, &frame_log_path(seq))?,
+            intrinsics: ctx.upstream_file(&self.reproject, &intrinsics_path(seq))?,
         };
-        super::sequence::write_json(ctx, &summary_path(seq), &summary)?;
-        self.note_provenance(ctx, &log.registered());
+        let frame_files = |f| {
+            Ok(StereoFrameFiles {
+                left: ctx.upstream_file(&self.frames, &left_frame(seq, f))?,
+                right: ctx.upstream_file(&self.frames, &right_frame(seq, f))?,
+                scene_points: ctx.upstream_file(&self.reproject, &scene_points_path(seq, f))?,
+            })
+        };
+        let seq_dir = std::path::PathBuf::from(seq.rel_dir());
+        let release = build_stereo_release(ctx.out_dir(), &seq_dir, &src, frame_files)?;
+        // Each output names exactly what it was made from.
+        let up = |t: &TaskId, p: String| UsedRef::Upstream(t.clone(), p);
+        let used = |i: &StereoInput| match *i {
+            StereoInput::Calibration => UsedRef::Input(self.calibration.clone()),
+            StereoInput::FrameList => up(&self.frames, frames_json(seq)),
+            StereoInput::FrameLog => up(&self.reproject, frame_log_path(seq)),
+            StereoInput::Intrinsics => up(&self.reproject, intrinsics_path(seq)),
+            StereoInput::LeftFrame(f) => up(&self.frames, left_frame(seq, f)),
+            StereoInput::RightFrame(f) => up(&self.frames, right_frame(seq, f)),
+            StereoInput::ScenePoints(f) => up(&self.reproject, scene_points_path(seq, f)),
+        };
+        for (out, inputs) in release.uses {
+            ctx.note_uses(&path_str(out), inputs.iter().map(used).collect());
+        }
         Ok(())
-    }
-}
-
-impl StereoAction {
-    /// Each output names what it was made from: an image its video frame
-    /// and the rig; a label the frame's scene points, their pinhole and the
-    /// rig; the frame size comes from `frames.json`.
-    fn note_provenance(&self, ctx: &mut TaskContext, frames: &[FrameIndex]) {
-        let seq = &self.seq;
-        let rig = vec![
-            UsedRef::Input(self.calibration.clone()),
-            UsedRef::Upstream(self.frames.clone(), frames_json(seq)),
-        ];
-        let with = |mut v: Vec<UsedRef>| {
-            v.extend(rig.iter().cloned());
-            v
-        };
-        let mut notes = vec![(rectification_path(seq), rig.clone())];
-        let mut summary = with(vec![
-            UsedRef::Upstream(self.reproject.clone(), frame_log_path(seq)),
-            UsedRef::Upstream(self.reproject.clone(), intrinsics_path(seq)),
-        ]);
-        for &f in frames {
-            let up = |t: &TaskId, p: String| UsedRef::Upstream(t.clone(), p);
-            notes.push((
-                left_path(seq, f),
-                with(vec![up(&self.frames, left_frame(seq, f))]),
-            ));
-            notes.push((
-                right_path(seq, f),
-                with(vec![up(&self.frames, right_frame(seq, f))]),
-            ));
-            let labels = with(vec![
-                up(&self.reproject, scene_points_path(seq, f)),
-                up(&self.reproject, intrinsics_path(seq)),
-            ]);
-            for p in [
-                disparity_path(seq, f),
-                depth_path(seq, f),
-                mask_path(seq, f),
-            ] {
-                notes.push((p, labels.clone()));
-            }
-            summary.push(up(&self.reproject, scene_points_path(seq, f)));
-        }
-        notes.push((summary_path(seq), summary));
-        for (out, used) in notes {
-            ctx.note_uses(&out, used);
-        }
     }
 }
