@@ -617,3 +617,124 @@ mod label_gate_tests {
         assert!(worse_than_kinematic(&none, &evidence).is_none());
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::domain::colmap::ExclusionReason;
+    use crate::domain::release::FrameStatus;
+    use crate::domain::scale::FramePose;
+
+    fn poses(frames: &[u32]) -> MetricPoses {
+        let k = PinholeIntrinsics {
+            width: 8,
+            height: 6,
+            fx: 10.0,
+            fy: 10.0,
+            cx: 4.0,
+            cy: 3.0,
+        };
+        let pose = FramePose {
+            cam_from_world: Rigid3::identity(),
+            frame_from_kf: Rigid3::identity(),
+        };
+        MetricPoses {
+            scale: 1.0,
+            intrinsics: k,
+            keyframe_cam_from_world: Rigid3::identity(),
+            frames: frames.iter().map(|&f| (FrameIndex(f), pose)).collect(),
+        }
+    }
+
+    #[test]
+    fn the_layout_is_the_release_layout_below_the_sequence() {
+        let l = SequenceLayout::new(Path::new("dataset_2/keyframe_1"));
+        let s = |p: PathBuf| p.to_string_lossy().into_owned();
+        assert_eq!(
+            s(l.overlay(FrameIndex(7))),
+            "dataset_2/keyframe_1/overlays/overlay000007.png"
+        );
+        assert_eq!(
+            s(l.original().scene_points(FrameIndex(3))),
+            "dataset_2/keyframe_1/original/scene_points/scene_points000003.tiff"
+        );
+        assert_eq!(
+            s(l.corrected().frame_log()),
+            "dataset_2/keyframe_1/frame_log.json"
+        );
+    }
+
+    #[test]
+    fn the_frame_log_registers_posed_frames_and_excludes_by_reason_kind() {
+        let frames: Vec<FrameIndex> = (0..5).map(FrameIndex).collect();
+        let excluded = [FrameExclusion {
+            frame: FrameIndex(4),
+            reason: ExclusionReason::NotRegistered,
+        }];
+        let log = frame_log(
+            &frames,
+            &poses(&[0, 1, 3]),
+            &[FrameIndex(2)],
+            &BTreeMap::new(),
+            &excluded,
+        )
+        .unwrap();
+        assert_eq!(
+            log.registered(),
+            vec![FrameIndex(0), FrameIndex(1), FrameIndex(3)]
+        );
+        let reason = |f| match log.status(FrameIndex(f)) {
+            Some(FrameStatus::Excluded(reason)) => reason.clone(),
+            other => panic!("frame {f}: {other:?}"),
+        };
+        assert_eq!(reason(2), "label_quality");
+        assert_eq!(reason(4), "not_registered");
+        // A frame excluded twice is an error, not a silent overwrite.
+        let twice = frame_log(
+            &frames,
+            &poses(&[0]),
+            &[FrameIndex(0)],
+            &BTreeMap::new(),
+            &[],
+        );
+        assert!(twice.unwrap_err().to_string().contains("logged twice"));
+    }
+
+    #[test]
+    fn each_output_names_its_own_pose_and_pinhole() {
+        let seq = Path::new("dataset_1/keyframe_1");
+        let mut opts = ReleaseOptions::default();
+        let f = FrameIndex(5);
+        let uses = release_uses(seq, &[f], &[f, FrameIndex(6)], &[f], &opts);
+        let l = SequenceLayout::new(seq);
+        let of = |uses: &ReleaseUses, p: PathBuf| {
+            uses.iter().find(|(q, _)| *q == p).expect("noted").1.clone()
+        };
+        use ReleaseInput::*;
+        let pinhole = [Calibration, FrameList];
+        assert_eq!(
+            of(&uses, l.corrected().depth(f)),
+            [&[KeyframeDepth, Poses][..], &pinhole].concat()
+        );
+        assert_eq!(
+            of(&uses, l.original().depth(FrameIndex(6))),
+            [&[KeyframeDepth, KinematicPose(FrameIndex(6))][..], &pinhole].concat()
+        );
+        assert_eq!(of(&uses, l.corrected().rgb_frame(f)), vec![FrameImage(f)]);
+        assert!(of(&uses, l.overlay(f)).contains(&KinematicPose(f)));
+        assert!(of(&uses, l.corrected().frame_log()).contains(&Registration));
+        // COLMAP's camera comes with the poses; no original depth, none noted.
+        opts.intrinsics = IntrinsicsSource::Colmap;
+        opts.original_depth = false;
+        let uses = release_uses(seq, &[f], &[f], &[], &opts);
+        assert_eq!(
+            of(&uses, l.corrected().scene_points(f)),
+            vec![KeyframeDepth, Poses, Poses]
+        );
+        assert!(!uses.iter().any(|(p, _)| *p == l.original().depth(f)));
+        assert_eq!(
+            of(&uses, l.corrected().intrinsics()),
+            vec![Poses, Calibration]
+        );
+    }
+}
