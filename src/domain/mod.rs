@@ -7,7 +7,10 @@
 //! disparity, the stereo release, stereo, metrics, stereo evaluation and its tables).
 
 pub mod types;
+pub mod paths;
+pub mod json_file;
 pub mod template;
+pub mod command;
 pub mod geometry;
 pub mod format_error;
 pub mod opencv_yaml;

@@ -10,7 +10,7 @@
 //! wrong types come from the `toml` deserialiser (with its span), dangling
 //! stage references (`after`, `[[override]] stage`) are checked here.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -268,6 +268,21 @@ impl PipelineConfig {
         done
     }
 
+    /// The stages `decl` comes after, directly or transitively: the only
+    /// ones its tasks may depend on.
+    pub fn upstream_of(&self, decl: &StageDecl) -> BTreeSet<String> {
+        let mut seen = BTreeSet::new();
+        let mut todo: Vec<&String> = decl.after.iter().collect();
+        while let Some(s) = todo.pop() {
+            if seen.insert(s.clone())
+                && let Some(d) = self.stage(s)
+            {
+                todo.extend(&d.after);
+            }
+        }
+        seen
+    }
+
     /// Reports a cycle in `after` with its path.
     fn check_stage_cycles(&self) -> anyhow::Result<()> {
         let names: Vec<&str> = self.stages.iter().map(|s| s.name.as_str()).collect();
@@ -490,6 +505,20 @@ params = { depth = 250 }
                 .collect::<Vec<_>>(),
             ["a", "b"]
         );
+    }
+
+    #[test]
+    fn upstream_of_follows_after_transitively() {
+        let text = format!("{BASE}\n[stages.c]\nkind = \"command\"\nafter = [\"b\"]\n");
+        let c = parse(&text).unwrap();
+        let up = |s: &str| {
+            c.upstream_of(c.stage(s).unwrap())
+                .into_iter()
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(up("c"), ["a", "b"]);
+        assert_eq!(up("b"), ["a"]);
+        assert!(up("a").is_empty());
     }
 
     #[test]

@@ -392,6 +392,19 @@ impl TaskContext {
         Ok(self.out_root.join(rel))
     }
 
+    /// Absolute paths of every output (logs left out) of those of `deps`
+    /// that completed (an aggregate task is handed the others too, as
+    /// incomplete), in `deps` order and then path order.
+    pub fn upstream_outputs(&self, deps: &[TaskId]) -> anyhow::Result<Vec<PathBuf>> {
+        let mut files = Vec::new();
+        for t in deps.iter().filter(|t| !self.incomplete.contains_key(*t)) {
+            for rel in self.upstream(t)?.keys().filter(|r| !super::key::is_log(r)) {
+                files.push(self.upstream_file(t, rel)?);
+            }
+        }
+        Ok(files)
+    }
+
     /// The staging directory: write outputs at their final out-tree-relative
     /// paths below it. The engine moves them into place only on success.
     pub fn out_dir(&self) -> &Path {
@@ -567,6 +580,30 @@ mod tests {
                 && e.contains("not one of its declared dependencies"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn upstream_outputs_leave_out_logs_and_incomplete_tasks() {
+        let dir = tempfile::tempdir().unwrap();
+        let frames = TaskId("frames/dataset_1/keyframe_1".to_string());
+        let mut c = ctx(dir.path());
+        let log = "logs/frames/dataset_1/keyframe_1.log".to_string();
+        let file = c.upstream[&frames]["dataset_1/keyframe_1/frames.json"].clone();
+        c.upstream.get_mut(&frames).unwrap().insert(log, file);
+        assert_eq!(
+            c.upstream_outputs(std::slice::from_ref(&frames)).unwrap(),
+            [dir.path().join("out/dataset_1/keyframe_1/frames.json")]
+        );
+        let colmap = TaskId("colmap/dataset_1/keyframe_1".to_string());
+        assert!(c.upstream_outputs(&[colmap]).is_err());
+        let failed = Incomplete {
+            kind: IncompleteKind::Failed,
+            cause: frames.clone(),
+            cause_kind: IncompleteKind::Failed,
+            reason: "boom".to_string(),
+        };
+        let c = c.with_incomplete(Incompletes::from([(frames.clone(), failed)]));
+        assert!(c.upstream_outputs(&[frames]).unwrap().is_empty());
     }
 
     #[test]

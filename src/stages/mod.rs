@@ -25,7 +25,7 @@ use std::sync::Arc;
 use anyhow::Context;
 use serde::de::DeserializeOwned;
 
-use crate::domain::layout::discover_sequences;
+use crate::domain::layout::{discover_sequences, no_sequences_message};
 use crate::domain::types::SequenceId;
 use crate::engine::config::{PipelineConfig, StageDecl};
 use crate::engine::task::{Action, TaskId, TaskSpec};
@@ -276,7 +276,7 @@ pub fn plan(config: &PipelineConfig) -> anyhow::Result<Plan> {
             config,
             sequences: &sequences,
             planned: &planned,
-            upstream_stages: upstream_closure(config, decl),
+            upstream_stages: config.upstream_of(decl),
         };
         let tasks = kind
             .plan(decl, &ctx)
@@ -297,45 +297,4 @@ pub fn plan(config: &PipelineConfig) -> anyhow::Result<Plan> {
         .flat_map(|s| planned.remove(&s).unwrap_or_default())
         .collect();
     Ok(Plan { tasks, tool_probes })
-}
-
-/// Why `root` holds no sequence, and what one looks like; names the
-/// directories one level down that do hold sequences (`--dataset` one level
-/// too high is the usual mistake).
-fn no_sequences_message(root: &Path) -> String {
-    let mut below: Vec<String> = std::fs::read_dir(root)
-        .into_iter()
-        .flatten()
-        .flatten()
-        .filter(|e| e.path().is_dir())
-        .filter(|e| discover_sequences(&e.path()).is_ok_and(|s| !s.is_empty()))
-        .map(|e| e.path().display().to_string())
-        .collect();
-    below.sort();
-    let mut msg = format!(
-        "no sequence found under the dataset root {}: a sequence is a directory \
-         dataset_N/keyframe_M/ holding endoscope_calibration.yaml, Left_Image.png, \
-         left_depth_map.tiff and data/ (as SCARED unpacks)",
-        root.display()
-    );
-    if !below.is_empty() {
-        msg.push_str(&format!(
-            "; sequences exist one level down, in {}: pass that directory as --dataset",
-            below.join(", ")
-        ));
-    }
-    msg
-}
-
-fn upstream_closure(config: &PipelineConfig, decl: &StageDecl) -> BTreeSet<String> {
-    let mut seen = BTreeSet::new();
-    let mut todo: Vec<&String> = decl.after.iter().collect();
-    while let Some(s) = todo.pop() {
-        if seen.insert(s.clone())
-            && let Some(d) = config.stage(s)
-        {
-            todo.extend(&d.after);
-        }
-    }
-    seen
 }
