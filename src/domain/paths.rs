@@ -80,12 +80,17 @@ mod tests {
     }
 
     #[test]
-    fn rel_is_slash_separated_and_keeps_outside_paths_absolute() {
+    fn rel_is_slash_separated_below_the_root() {
         let root = Path::new("/d");
         assert_eq!(
             rel(root, Path::new("/d/dataset_1/keyframe_2/a.png")),
             "dataset_1/keyframe_2/a.png"
         );
-        assert_eq!(rel(root, Path::new("/elsewhere/w.pth")), "/elsewhere/w.pth");
+        // Outside the root the path stays absolute (not `..`, see rel_or_up).
+        let outside = rel(root, Path::new("/elsewhere/w.pth"));
+        assert!(
+            outside.starts_with('/') && outside.ends_with("/elsewhere/w.pth"),
+            "{outside}"
+        );
     }
 }

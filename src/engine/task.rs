@@ -392,13 +392,17 @@ impl TaskContext {
         Ok(self.out_root.join(rel))
     }
 
-    /// Absolute paths of every output (logs left out) of those of `deps`
-    /// that completed (an aggregate task is handed the others too, as
-    /// incomplete), in `deps` order and then path order.
-    pub fn upstream_outputs(&self, deps: &[TaskId]) -> anyhow::Result<Vec<PathBuf>> {
+    /// Absolute paths of the outputs `keep` accepts (by out-tree-relative
+    /// path) of those of `deps` that completed (an aggregate task is handed
+    /// the others too, as incomplete), in `deps` order and then path order.
+    pub fn upstream_outputs(
+        &self,
+        deps: &[TaskId],
+        keep: impl Fn(&str) -> bool,
+    ) -> anyhow::Result<Vec<PathBuf>> {
         let mut files = Vec::new();
         for t in deps.iter().filter(|t| !self.incomplete.contains_key(*t)) {
-            for rel in self.upstream(t)?.keys().filter(|r| !super::key::is_log(r)) {
+            for rel in self.upstream(t)?.keys().filter(|r| keep(r)) {
                 files.push(self.upstream_file(t, rel)?);
             }
         }
@@ -583,19 +587,27 @@ mod tests {
     }
 
     #[test]
-    fn upstream_outputs_leave_out_logs_and_incomplete_tasks() {
+    fn upstream_outputs_are_the_kept_files_of_complete_tasks() {
         let dir = tempfile::tempdir().unwrap();
         let frames = TaskId("frames/dataset_1/keyframe_1".to_string());
         let mut c = ctx(dir.path());
         let log = "logs/frames/dataset_1/keyframe_1.log".to_string();
         let file = c.upstream[&frames]["dataset_1/keyframe_1/frames.json"].clone();
         c.upstream.get_mut(&frames).unwrap().insert(log, file);
+        let not_log = |r: &str| !r.starts_with("logs/");
         assert_eq!(
-            c.upstream_outputs(std::slice::from_ref(&frames)).unwrap(),
+            c.upstream_outputs(std::slice::from_ref(&frames), not_log)
+                .unwrap(),
             [dir.path().join("out/dataset_1/keyframe_1/frames.json")]
         );
+        assert_eq!(
+            c.upstream_outputs(std::slice::from_ref(&frames), |_| true)
+                .unwrap()
+                .len(),
+            2
+        );
         let colmap = TaskId("colmap/dataset_1/keyframe_1".to_string());
-        assert!(c.upstream_outputs(&[colmap]).is_err());
+        assert!(c.upstream_outputs(&[colmap], not_log).is_err());
         let failed = Incomplete {
             kind: IncompleteKind::Failed,
             cause: frames.clone(),
@@ -603,7 +615,7 @@ mod tests {
             reason: "boom".to_string(),
         };
         let c = c.with_incomplete(Incompletes::from([(frames.clone(), failed)]));
-        assert!(c.upstream_outputs(&[frames]).unwrap().is_empty());
+        assert!(c.upstream_outputs(&[frames], not_log).unwrap().is_empty());
     }
 
     #[test]

@@ -14,7 +14,7 @@ use crate::domain::command::{RunEnv, UserCommand, glob_inputs};
 use crate::domain::template::sh_command;
 use crate::domain::types::SequenceId;
 use crate::engine::config::StageDecl;
-use crate::engine::key::LOG_DIR;
+use crate::engine::key::{LOG_DIR, is_log};
 use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec};
 
 pub struct CommandStage;
@@ -138,7 +138,7 @@ impl Action for CommandAction {
             threads: ctx.threads(),
             incomplete: ctx.incomplete().keys().map(|t| t.as_str()).collect(),
             input: &|r| ctx.input_path(r),
-            upstream: &|s| ctx.upstream_outputs(&self.upstream[s]),
+            upstream: &|s| ctx.upstream_outputs(&self.upstream[s], |r| !is_log(r)),
         })?;
         let out = ctx.out_dir().join(cmd.out_rel());
         std::fs::create_dir_all(&out)
