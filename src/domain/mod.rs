@@ -21,6 +21,7 @@ pub mod synth;
 pub mod colmap;
 pub mod scale;
 pub mod trajectory;
+pub mod scale_publish;
 pub mod pose_eval;
 pub mod reproject;
 pub mod label_quality;

@@ -178,6 +178,13 @@ pub struct ScaleDiagnostics {
     pub params: ScaleParams,
 }
 
+/// `SEQ/scale/scale.json`: the scale and its diagnostics.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ScaleRecord {
+    pub scale: f64,
+    pub diagnostics: ScaleDiagnostics,
+}
+
 /// A recovered scale: metric mm per model unit.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ScaleRecovery {

@@ -9,13 +9,81 @@
 //! `-start_number 0` explicitly.
 //!
 //! Commands are returned as [`Command`]s, not run, so that the stage runs them
-//! through the engine's logged `run_command`.
+//! through the engine's logged `run_command` ([`extract_sequence`] takes the
+//! runner as a closure).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use anyhow::Context;
+use serde::{Deserialize, Serialize};
+
 use super::format_error::{FormatError, FormatErrorKind};
+use super::scared::{FrameDataSource, PerFrameKind};
 use super::types::FrameIndex;
+
+/// `SEQ/frames/frames.json`: what downstream stages need to know about the frames.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FrameList {
+    pub width: u32,
+    pub height: u32,
+    pub frames: Vec<FrameIndex>,
+}
+
+/// A sequence's frames: without a video (`None`), an empty list of
+/// `width` x `height` (the keyframe image's size); with one, both eyes of
+/// every frame extracted to `left`/`right` (`%06d.png`, 0-based) after
+/// checking the frame count against `frame_data` and the eye size against
+/// the keyframe's. `run` runs the ffmpeg command (logged by the caller).
+pub fn extract_sequence(
+    (width, height): (u32, u32),
+    video: Option<(&Path, Option<FrameDataSource>)>,
+    left: &Path,
+    right: &Path,
+    run: impl FnOnce(&mut Command) -> anyhow::Result<()>,
+) -> anyhow::Result<FrameList> {
+    let mut list = FrameList {
+        width,
+        height,
+        frames: Vec::new(),
+    };
+    let Some((video, frame_data)) = video else {
+        return Ok(list);
+    };
+    let info = probe_video(video)?;
+    let source = frame_data.context("a video needs frame_data")?;
+    let indices = source.indices(PerFrameKind::FrameData)?;
+    check_frame_count(video, info.frames(), &indices)?;
+    if info.eye_size() != (width, height) {
+        anyhow::bail!(
+            "{}: video eye size {}x{} differs from the keyframe image {}x{}",
+            video.display(),
+            info.eye_size().0,
+            info.eye_size().1,
+            width,
+            height
+        );
+    }
+    std::fs::create_dir_all(left)?;
+    std::fs::create_dir_all(right)?;
+    run(&mut extract_stereo_frames(video, &info, left, right))?;
+    // ffmpeg exits 0 on a video cut short; check every frame arrived.
+    for f in &indices {
+        for dir in [left, right] {
+            let p = frame_png_path(dir, *f);
+            if !p.is_file() {
+                anyhow::bail!(
+                    "{}: ffmpeg wrote no frame {} ({})",
+                    video.display(),
+                    f,
+                    p.display()
+                );
+            }
+        }
+    }
+    list.frames = indices;
+    Ok(list)
+}
 
 /// The image-sequence pattern of input and output frames: `%06d.png`, 0-based.
 pub const FRAME_PATTERN: &str = "%06d.png";

@@ -16,25 +16,18 @@ use super::sequence::{
     Located, PlanFailure, RelSource, log_path, params_json, rel, stage_dir, write_json,
 };
 use super::{PlanContext, StageKind, kinds};
-use crate::domain::scared::PerFrameKind;
 use crate::domain::types::{FrameIndex, SequenceId};
-use crate::domain::video::{check_frame_count, extract_stereo_frames, frame_png_path, probe_video};
+use crate::domain::video::extract_sequence;
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, TaskContext, TaskSpec};
+
+pub use crate::domain::video::FrameList;
 
 pub struct FramesStage;
 
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FramesParams {}
-
-/// `SEQ/frames/frames.json`: what downstream stages need to know about the frames.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct FrameList {
-    pub width: u32,
-    pub height: u32,
-    pub frames: Vec<FrameIndex>,
-}
 
 /// Out-tree paths of a sequence's extracted frames.
 pub fn frames_json(seq: &SequenceId) -> String {
@@ -110,55 +103,21 @@ struct FramesAction {
 
 impl Action for FramesAction {
     fn run(&self, ctx: &mut TaskContext) -> anyhow::Result<()> {
-        let (width, height) = image::image_dimensions(ctx.input_path(&self.left_image)?)
+        let size = image::image_dimensions(ctx.input_path(&self.left_image)?)
             .with_context(|| format!("reading the size of {}", self.left_image))?;
-        let mut list = FrameList {
-            width,
-            height,
-            frames: Vec::new(),
-        };
-        if let Some(video_rel) = &self.video {
-            let video = ctx.input_path(video_rel)?;
-            let info = probe_video(&video)?;
-            let source = self
-                .frame_data
-                .as_ref()
-                .context("a video needs frame_data")?
-                .resolve(ctx)?;
-            let indices = source.indices(PerFrameKind::FrameData)?;
-            check_frame_count(&video, info.frames(), &indices)?;
-            if info.eye_size() != (width, height) {
-                anyhow::bail!(
-                    "{}: video eye size {}x{} differs from the keyframe image {}x{}",
-                    video.display(),
-                    info.eye_size().0,
-                    info.eye_size().1,
-                    width,
-                    height
-                );
-            }
-            let left = ctx.out_dir().join(stage_dir(&self.seq, "frames/left"));
-            let right = ctx.out_dir().join(stage_dir(&self.seq, "frames/right"));
-            std::fs::create_dir_all(&left)?;
-            std::fs::create_dir_all(&right)?;
-            let mut cmd = extract_stereo_frames(&video, &info, &left, &right);
-            ctx.run_command(&mut cmd, &log_path(kinds::FRAMES, &self.seq))?;
-            // ffmpeg exits 0 on a video cut short; check every frame arrived.
-            for f in &indices {
-                for dir in [&left, &right] {
-                    let p = frame_png_path(dir, *f);
-                    if !p.is_file() {
-                        anyhow::bail!(
-                            "{}: ffmpeg wrote no frame {} ({})",
-                            video.display(),
-                            f,
-                            p.display()
-                        );
-                    }
-                }
-            }
-            list.frames = indices;
-        }
+        let video = self.video.as_ref().map(|v| ctx.input_path(v)).transpose()?;
+        let frame_data = self
+            .frame_data
+            .as_ref()
+            .map(|s| s.resolve(ctx))
+            .transpose()?;
+        let [left, right] = ["left", "right"].map(|eye| {
+            ctx.out_dir()
+                .join(stage_dir(&self.seq, &format!("frames/{eye}")))
+        });
+        let video = video.as_deref().map(|v| (v, frame_data));
+        let log = log_path(kinds::FRAMES, &self.seq);
+        let list = extract_sequence(size, video, &left, &right, |cmd| ctx.run_command(cmd, &log))?;
         write_json(ctx, &frames_json(&self.seq), &list)
     }
 }

@@ -18,6 +18,7 @@
 //! order (extraction is multi-threaded).
 
 pub mod cli;
+pub mod driver;
 pub mod ladder;
 pub mod model;
 
