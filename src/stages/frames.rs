@@ -56,14 +56,9 @@ impl StageKind for FramesStage {
         let mut tasks = Vec::new();
         for seq in ctx.sequences() {
             let params: FramesParams = ctx.params(decl, Some(seq))?;
+            let key = params_json(&params)?;
             let task = |action: Arc<dyn Action>| -> anyhow::Result<TaskSpec> {
-                let mut t = ctx.task(
-                    decl,
-                    self.version(),
-                    Some(seq),
-                    params_json(&params)?,
-                    action,
-                );
+                let mut t = ctx.task(decl, self.version(), Some(seq), key.clone(), action);
                 t.tools = vec!["ffmpeg".to_string()];
                 Ok(t)
             };
@@ -106,15 +101,12 @@ impl Action for FramesAction {
         let size = image::image_dimensions(ctx.input_path(&self.left_image)?)
             .with_context(|| format!("reading the size of {}", self.left_image))?;
         let video = self.video.as_ref().map(|v| ctx.input_path(v)).transpose()?;
-        let frame_data = self
-            .frame_data
-            .as_ref()
-            .map(|s| s.resolve(ctx))
-            .transpose()?;
-        let [left, right] = ["left", "right"].map(|eye| {
+        let frame_data = (self.frame_data.as_ref().map(|s| s.resolve(ctx))).transpose()?;
+        let eye = |e: &str| {
             ctx.out_dir()
-                .join(stage_dir(&self.seq, &format!("frames/{eye}")))
-        });
+                .join(stage_dir(&self.seq, &format!("frames/{e}")))
+        };
+        let (left, right) = (eye("left"), eye("right"));
         let video = video.as_deref().map(|v| (v, frame_data));
         let log = log_path(kinds::FRAMES, &self.seq);
         let list = extract_sequence(size, video, &left, &right, |cmd| ctx.run_command(cmd, &log))?;

@@ -3,16 +3,11 @@
 //! D_hat) at the sparse points the keyframe sees, with the filters of
 //! [`ScaleParams`]), then metric poses (eq. 2) relative to the keyframe.
 //!
-//! The science is `domain::scale_publish`. Outputs `SEQ/scale/scale.json`
-//! (the scale and its diagnostics) and
-//! `SEQ/scale/poses.json` (per frame `cam_from_world` and `frame_from_kf`, mm),
-//! and the metric poses in standard formats: `SEQ/poses/colmap/*.bin`, the
-//! winning COLMAP model with translations and points scaled to mm (COLMAP's
-//! world frame, as `cam_from_world` in poses.json), and TUM trajectories
-//! (`domain::trajectory`; camera-to-world, world = the keyframe camera, mm)
-//! of the corrected poses (`SEQ/poses/trajectory_corrected.txt`) and of
-//! SCARED's kinematic ones (`SEQ/poses/trajectory_kinematic.txt`), stamped
-//! with `frame_data`'s timestamps.
+//! The work is `domain::scale_publish`. Outputs `SEQ/scale/scale.json` (the
+//! scale and its diagnostics), `SEQ/scale/poses.json` (per frame
+//! `cam_from_world` and `frame_from_kf`, mm), `SEQ/poses/colmap/*.bin` (the
+//! winning model scaled to mm) and the TUM trajectories of the corrected
+//! and of SCARED's kinematic poses (`SEQ/poses/trajectory_*.txt`).
 
 use anyhow::Context;
 
@@ -79,11 +74,8 @@ impl StageKind for ScaleStage {
             let params: ScaleParams = ctx.params(decl, Some(seq))?;
             let located = Located::find(root, *seq);
             let (action, inputs) = action_for(&located, |l| {
-                let frame_data = l
-                    .files
-                    .frame_data
-                    .clone()
-                    .context("a sequence with video has frame_data")?;
+                let frame_data =
+                    (l.files.frame_data.clone()).context("a sequence with video has frame_data")?;
                 let frame_data_inputs = Located::source_inputs(root, &frame_data);
                 let action = ScaleAction {
                     seq: *seq,
@@ -97,13 +89,8 @@ impl StageKind for ScaleStage {
                 inputs.extend(frame_data_inputs);
                 Ok((action, inputs))
             });
-            let mut t = ctx.task(
-                decl,
-                self.version(),
-                Some(seq),
-                params_json(&params)?,
-                action,
-            );
+            let key = params_json(&params)?;
+            let mut t = ctx.task(decl, self.version(), Some(seq), key, action);
             t.inputs = inputs;
             t.deps = vec![colmap_task];
             tasks.push(t);
@@ -129,10 +116,9 @@ impl Action for ScaleAction {
         let registration: Registration = read_json(&up(&registration_json(seq))?)?;
         // The model is read as a directory: every file of it must be a
         // declared upstream output.
-        let model_files = MODEL_FILES.map(|f| up(&format!("{}/{f}", model_dir(seq))));
-        let model_files = model_files
-            .into_iter()
-            .collect::<anyhow::Result<Vec<_>>>()?;
+        let model_files: Vec<_> = (MODEL_FILES.iter())
+            .map(|f| up(&format!("{}/{f}", model_dir(seq))))
+            .collect::<anyhow::Result<_>>()?;
         let out = ctx.out_dir();
         let record = publish_scale(&ScaleInput {
             model_dir: model_files[0].parent().context("model directory")?,
