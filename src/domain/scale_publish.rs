@@ -159,3 +159,30 @@ fn write_trajectories(
     )?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_missing_model_is_an_error_naming_its_directory() {
+        let dir = tempfile::tempdir().unwrap();
+        let model_dir = dir.path().join("sparse/0");
+        let out = |f: &str| dir.path().join(f);
+        let err = publish_scale(&ScaleInput {
+            model_dir: &model_dir,
+            registered: &[],
+            depth: out("left_depth_map.tiff"),
+            params: &ScaleParams::default(),
+            frame_data: FrameDataSource::Dir(out("frame_data")),
+            label: "dataset_1/keyframe_1".into(),
+            poses_json: out("poses.json"),
+            metric_model: out("poses/colmap"),
+            corrected_trajectory: out("corrected.txt"),
+            kinematic_trajectory: out("kinematic.txt"),
+        })
+        .expect_err("no model, no scale");
+        assert!(format!("{err:#}").contains("sparse/0"), "{err:#}");
+        assert!(!out("poses.json").exists(), "nothing is written on failure");
+    }
+}

@@ -304,6 +304,40 @@ pub(crate) mod tests {
     use crate::domain::raster_io::{read_rgb_png, write_rgb_png};
     use crate::domain::types::{Grid, RgbImage};
 
+    #[test]
+    fn a_sequence_without_video_lists_no_frames_and_runs_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let (left, right) = (dir.path().join("left"), dir.path().join("right"));
+        let list = extract_sequence((320, 256), None, &left, &right, |_| {
+            panic!("no video, no ffmpeg")
+        })
+        .unwrap();
+        assert_eq!(
+            list,
+            FrameList {
+                width: 320,
+                height: 256,
+                frames: Vec::new()
+            }
+        );
+        assert!(!left.exists() && !right.exists());
+    }
+
+    #[test]
+    fn a_video_without_frame_data_is_refused_before_ffmpeg_runs() {
+        let dir = tempfile::tempdir().unwrap();
+        let (left, right) = (dir.path().join("left"), dir.path().join("right"));
+        let video = test_video(dir.path(), 2);
+        let err = extract_sequence((32, 12), Some((&video, None)), &left, &right, |_| {
+            panic!("refused before extraction")
+        })
+        .expect_err("a video needs frame_data");
+        assert!(
+            format!("{err:#}").contains("a video needs frame_data"),
+            "{err:#}"
+        );
+    }
+
     pub(crate) fn run(mut c: Command) {
         let out = c
             .output()
