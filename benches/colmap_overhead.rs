@@ -231,7 +231,8 @@ fn main() {
                 first_octave: FirstOctave::Value(0),
                 max_image_size: MaxImageSize::Value(3200),
                 ..Default::default()
-            },
+            }
+            .with_auto_resolved(320, 256),
             &ws,
             &k,
             &frames,

@@ -25,6 +25,7 @@
 //!   reporting the driver's own CPU time as its overhead;
 //! - `FULL_SCALE_UNTIL=scale`: stop after that stage (parameter studies
 //!   of COLMAP need only `frames`, `colmap` and `scale`);
+//! - `FULL_SCALE_COLMAP_THREADS`: the colmap stage's `threads` (2);
 //! - `FULL_SCALE_LABEL`: names the run folder (default from the config);
 //! - `FULL_SCALE_BIN`: another `scaredc` binary (to compare builds).
 //!
@@ -48,6 +49,7 @@ use scaredc::domain::pose_eval::{evaluate_poses, similarity_scale};
 use scaredc::domain::scale::MetricPoses;
 use scaredc::domain::synth::read_ground_truth_poses;
 use scaredc::domain::types::SequenceId;
+use scaredc::engine::child::wait_measured;
 
 fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
     std::env::var(name)
@@ -78,25 +80,14 @@ fn measured(cmd: &mut Command, log: &Path) -> (Cost, String, bool) {
     let out_path = log.with_extension("stdout");
     cmd.stdout(std::fs::File::create(&out_path).unwrap())
         .stderr(std::fs::File::create(log).unwrap());
-    let start = Instant::now();
-    // Reaped by wait4 below (for its rusage), not by `Child::wait`.
-    #[allow(clippy::zombie_processes)]
     let child = cmd.spawn().expect("scaredc starts");
-    let mut status = 0;
-    // SAFETY: a zeroed rusage is a valid out-parameter for wait4.
-    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
-    // SAFETY: waits for our own child, whose pid we hold.
-    let r = unsafe { libc::wait4(child.id() as i32, &mut status, 0, &mut ru) };
-    assert_eq!(r, child.id() as i32, "wait4 failed");
-    let wall_s = start.elapsed().as_secs_f64();
-    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    let (status, usage) = wait_measured(child, Instant::now()).expect("wait4");
     let cost = Cost {
-        wall_s,
-        cpu_s: tv(ru.ru_utime) + tv(ru.ru_stime),
-        // ru_maxrss is in KiB on Linux.
-        peak_rss_mb: ru.ru_maxrss as f64 / 1024.0,
+        wall_s: usage.wall_s(),
+        cpu_s: usage.cpu_s(),
+        peak_rss_mb: usage.peak_rss_mb(),
     };
-    let ok = libc::WIFEXITED(status) && libc::WEXITSTATUS(status) == 0;
+    let ok = status.success();
     (
         cost,
         std::fs::read_to_string(&out_path).unwrap_or_default(),
@@ -192,6 +183,16 @@ fn pipeline(colmap_extra: &str, reproject_extra: &str) -> toml::Table {
             .as_table_mut()
             .unwrap();
         params.extend(add);
+    }
+    // `FULL_SCALE_COLMAP_THREADS`: the colmap tasks' declared threads (the
+    // repo's 2 fill this machine's node, so one sequence's COLMAP runs at
+    // a time; 1 lets two sequences' run side by side).
+    if let Ok(t) = std::env::var("FULL_SCALE_COLMAP_THREADS") {
+        let t: i64 = t.parse().expect("FULL_SCALE_COLMAP_THREADS is a number");
+        table["stages"]["colmap"]
+            .as_table_mut()
+            .unwrap()
+            .insert("threads".into(), toml::Value::Integer(t));
     }
     table
 }
@@ -315,6 +316,140 @@ fn colmap_steps(out: &Path) -> BTreeMap<String, f64> {
     steps
 }
 
+/// Each COLMAP step's CPU time (user+sys, from the `usage` that
+/// `run_command` records per command in the colmap tasks' action records),
+/// summed by step (the log's file stem) over sequences and ladder attempts.
+fn colmap_step_cpu(cache: &Path) -> BTreeMap<String, f64> {
+    let mut steps = BTreeMap::new();
+    let mut stack = vec![cache.join("actions")];
+    while let Some(dir) = stack.pop() {
+        let Ok(rd) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for e in rd.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+                continue;
+            }
+            let Ok(text) = std::fs::read_to_string(&p) else {
+                continue;
+            };
+            let Ok(rec) = serde_json::from_str::<serde_json::Value>(&text) else {
+                continue;
+            };
+            if rec["key"]["stage"] != "colmap" {
+                continue;
+            }
+            for c in rec["run"]["commands"].as_array().into_iter().flatten() {
+                let (Some(log), Some(cpu)) = (c["log"].as_str(), c["usage"]["cpu_ms"].as_f64())
+                else {
+                    continue;
+                };
+                let step = Path::new(log)
+                    .file_stem()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_default();
+                *steps.entry(step).or_insert(0.0) += cpu / 1e3;
+            }
+        }
+    }
+    steps
+}
+
+/// Seconds since the epoch of an engine timestamp (`YYYY-MM-DDTHH:MM:SSZ`).
+fn epoch_s(t: &str) -> i64 {
+    let n = |a: usize, b: usize| t[a..b].parse::<i64>().unwrap();
+    let (y, m, d) = (n(0, 4), n(5, 7), n(8, 10));
+    // Days from civil (H. Hinnant's algorithm).
+    let y = if m <= 2 { y - 1 } else { y };
+    let era = y.div_euclid(400);
+    let yoe = y - era * 400;
+    let doy = (153 * (if m > 2 { m - 3 } else { m + 9 }) + 2) / 5 + d - 1;
+    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
+    let days = era * 146_097 + doe - 719_468;
+    days * 86_400 + n(11, 13) * 3600 + n(14, 16) * 60 + n(17, 19)
+}
+
+/// Every executed task's (task id, start, end) from the action records.
+fn task_intervals(cache: &Path) -> Vec<(String, i64, i64)> {
+    let mut out = Vec::new();
+    let mut stack = vec![cache.join("actions")];
+    while let Some(dir) = stack.pop() {
+        for e in std::fs::read_dir(&dir).into_iter().flatten().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+                continue;
+            }
+            let Some(rec) = std::fs::read_to_string(&p)
+                .ok()
+                .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            else {
+                continue;
+            };
+            let (Some(task), Some(a), Some(b)) = (
+                rec["key"]["task"].as_str(),
+                rec["run"]["started"].as_str(),
+                rec["run"]["ended"].as_str(),
+            ) else {
+                continue;
+            };
+            out.push((task.to_string(), epoch_s(a), epoch_s(b)));
+        }
+    }
+    out.sort();
+    out
+}
+
+/// How the SLURM run spread: the most tasks running at once, and each
+/// sequence's span (first start to last end, from the earliest start).
+fn print_concurrency(cache: &Path, seqs: &[SequenceId]) {
+    let tasks = task_intervals(cache);
+    let t0 = tasks.iter().map(|t| t.1).min().unwrap_or(0);
+    let mut events: Vec<(i64, i32)> = Vec::new();
+    for (_, a, b) in &tasks {
+        events.push((*a, 1));
+        events.push((*b, -1)); // an end at t sorts before a start at t
+    }
+    events.sort();
+    let (mut now, mut max) = (0, 0);
+    for (_, d) in events {
+        now += d;
+        max = max.max(now);
+    }
+    println!(
+        "full_scale executor=slurm tasks={} max_tasks_at_once={max}",
+        tasks.len()
+    );
+    let mut spans = Vec::new();
+    for seq in seqs {
+        let dir = seq.rel_dir();
+        let mine: Vec<_> = tasks.iter().filter(|t| t.0.ends_with(&dir)).collect();
+        let (Some(a), Some(b)) = (
+            mine.iter().map(|t| t.1).min(),
+            mine.iter().map(|t| t.2).max(),
+        ) else {
+            continue;
+        };
+        spans.push((a, b));
+        println!(
+            "full_scale executor=slurm seq={seq} tasks={} start_s={} end_s={}",
+            mine.len(),
+            a - t0,
+            b - t0
+        );
+    }
+    // Seconds during which at least two sequences had started and not ended.
+    let mut overlap = 0;
+    for (i, x) in spans.iter().enumerate() {
+        for y in &spans[i + 1..] {
+            overlap += (x.1.min(y.1) - x.0.max(y.0)).max(0);
+        }
+    }
+    println!("full_scale executor=slurm sequences_overlap_s={overlap}");
+}
+
 fn main() {
     let frames: u32 = env_or("FULL_SCALE_FRAMES", 101);
     let scale: f64 = env_or("FULL_SCALE_SCALE", 1.0);
@@ -391,6 +526,7 @@ fn main() {
             summary["executed"],
             load()
         );
+        print_concurrency(&cache, &seqs);
         total = cost;
     } else {
         let mut seen = BTreeSet::new();
@@ -420,10 +556,13 @@ fn main() {
         }
     }
 
+    let step_cpu = colmap_step_cpu(&cache);
     for (step, s) in colmap_steps(&out) {
         println!(
-            "full_scale colmap_step={step} seconds_per_frame={:.3} (COLMAP's own elapsed time)",
-            s / total_frames
+            "full_scale colmap_step={step} seconds_per_frame={:.3} cpu_seconds_per_frame={:.3} \
+             (wall: COLMAP's own elapsed time; CPU: the action record's usage)",
+            s / total_frames,
+            step_cpu.get(&step).copied().unwrap_or(f64::NAN) / total_frames
         );
     }
     for seq in &seqs {

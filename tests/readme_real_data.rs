@@ -178,6 +178,14 @@ fn readme_real_data_command_builds_a_complete_release_without_truth() {
         ex.contains("max_image_size: auto -> 1280 (image 320x256)"),
         "{ex}"
     );
+    // The cost params keep the thorough set below 960 px (GUIDE section 8).
+    for line in [
+        "overlap: auto -> 10 (image 320x256)",
+        "max_num_features: auto -> 4096 (image 320x256)",
+        "ba_global_max_refinements: auto -> \"colmap's default\" (image 320x256)",
+    ] {
+        assert!(ex.contains(line), "{line} in {ex}");
+    }
     // Which attempt of the ladder won, and why.
     assert!(
         ex.contains("result    attempt 0 (as configured): registered 16 of 16, scale-ratio spread"),

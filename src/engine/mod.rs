@@ -8,6 +8,7 @@
 //! [`maintenance`] (gc, verify, clean), [`rocrate`] (release-level metadata).
 
 pub mod task;
+pub mod child;
 pub mod config;
 pub mod graph;
 pub mod hash;

@@ -230,6 +230,10 @@ pub struct CommandRecord {
     pub exit_code: Option<i32>,
     /// Out-tree-relative path of the captured stdout+stderr log.
     pub log: String,
+    /// What the command cost (wall, CPU, peak RSS); absent in records
+    /// written before it was kept. Never part of a key.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub usage: Option<super::child::ChildUsage>,
 }
 
 /// What an action sees while it runs.
@@ -443,17 +447,21 @@ impl TaskContext {
             writeln!(log_file, "$ {}", argv.join(" "))?;
         }
         let out = log_file.try_clone()?;
-        let status = cmd
+        let started = std::time::Instant::now();
+        let child = cmd
             .stdin(Stdio::null())
             .stdout(Stdio::from(out))
             .stderr(Stdio::from(log_file))
-            .status()
+            .spawn()
             .with_context(|| format!("cannot start {}", argv[0]))?;
+        let (status, usage) = super::child::wait_measured(child, started)
+            .with_context(|| format!("waiting for {}", argv[0]))?;
         self.commands.push(CommandRecord {
             argv: argv.clone(),
             env,
             exit_code: status.code(),
             log: log.to_string(),
+            usage: Some(usage),
         });
         if !status.success() {
             let text = std::fs::read_to_string(&log_path).unwrap_or_default();

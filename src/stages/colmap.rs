@@ -33,8 +33,8 @@ use super::{PlanContext, StageKind, kinds};
 use crate::domain::colmap::cli::attempts;
 use crate::domain::colmap::ladder::{AttemptFigures, AttemptOutcome, choose, passed};
 use crate::domain::colmap::{
-    ColmapParams, ColmapVersion, ColmapWorkspace, FirstOctave, FrameExclusion, MaxImageSize,
-    RegisteredSequence, feature_counts_from_log, plan_colmap, select_model,
+    ColmapParams, ColmapVersion, ColmapWorkspace, FrameExclusion, RegisteredSequence,
+    feature_counts_from_log, plan_colmap, select_model,
 };
 use crate::domain::geometry::StereoCalibration;
 use crate::domain::opencv_yaml::read_calibration;
@@ -117,24 +117,11 @@ impl StageKind for ColmapStage {
                 // `auto` params are resolved from the images at plan time,
                 // so the resolved value is in the key and `explain` shows it.
                 let (w, h) = l.files.image_size()?;
-                if params.first_octave == FirstOctave::Auto {
-                    let v = FirstOctave::Auto.resolve(w);
-                    params.first_octave = FirstOctave::Value(v);
+                for r in params.resolve_auto(w, h) {
                     resolved.insert(
-                        "first_octave".to_string(),
+                        r.name.to_string(),
                         ResolvedParam {
-                            value: v.into(),
-                            because: format!("image {w}x{h}"),
-                        },
-                    );
-                }
-                if params.max_image_size == MaxImageSize::Auto {
-                    let v = MaxImageSize::Auto.resolve(w, h);
-                    params.max_image_size = MaxImageSize::Value(v);
-                    resolved.insert(
-                        "max_image_size".to_string(),
-                        ResolvedParam {
-                            value: v.into(),
+                            value: r.value,
                             because: format!("image {w}x{h}"),
                         },
                     );

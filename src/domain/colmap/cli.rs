@@ -238,6 +238,74 @@ impl<'de> Deserialize<'de> for MaxImageSize {
     }
 }
 
+/// A cost param that is `"auto"` (resolved from the images at plan time by
+/// [`ColmapParams::resolve_auto`], so the resolved value is in the task key
+/// and `explain` shows it) or a value given in the pipeline.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum Auto<T> {
+    #[default]
+    Auto,
+    Value(T),
+}
+
+impl<T: Copy> Auto<T> {
+    /// The value, or `auto_value` where it is `auto`.
+    pub fn or(self, auto_value: T) -> T {
+        match self {
+            Auto::Auto => auto_value,
+            Auto::Value(v) => v,
+        }
+    }
+
+    /// The value for a command line; `auto` there is a planning bug.
+    fn resolved(self, name: &str) -> Result<T, ColmapError> {
+        match self {
+            Auto::Value(v) => Ok(v),
+            Auto::Auto => Err(ColmapError::Params(format!(
+                "{name} = \"auto\" must be resolved from the image size before planning"
+            ))),
+        }
+    }
+}
+
+impl<T: Serialize> Serialize for Auto<T> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Auto::Auto => s.serialize_str("auto"),
+            Auto::Value(v) => v.serialize(s),
+        }
+    }
+}
+
+impl<'de, T: Deserialize<'de>> Deserialize<'de> for Auto<T> {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Raw<T> {
+            Value(T),
+            Str(String),
+        }
+        match Raw::<T>::deserialize(d)? {
+            Raw::Value(v) => Ok(Auto::Value(v)),
+            Raw::Str(s) if s == "auto" => Ok(Auto::Auto),
+            Raw::Str(s) => Err(serde::de::Error::custom(format!(
+                "expected \"auto\" or a number, got \"{s}\""
+            ))),
+        }
+    }
+}
+
+/// Images at least this wide get the cost-bounded configuration from
+/// `auto` ([`ColmapParams::resolve_auto`]): 2048 features, overlap 5,
+/// global bundle adjustment at 1.4x growth with 2 refinements. Measured on
+/// 1280x1024 synthetic sequences of 40 and 101 frames (docs/GUIDE.md, "Full
+/// scale"): about 0.4x COLMAP's CPU time for camera centres within the
+/// run-to-run spread. Narrower images keep the thorough configuration
+/// (4096 features, overlap 10, COLMAP's bundle-adjustment defaults), which
+/// costs under 2 CPU seconds per frame there and was measured more accurate
+/// at 320x256.
+pub const COST_BOUNDED_FROM_WIDTH: u32 = 960;
+
 /// How image pairs are chosen for feature matching.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -276,7 +344,8 @@ pub struct ColmapParams {
     pub matcher: Matcher,
     /// `SequentialMatching.overlap`. 2-3 failed to initialise on test
     /// videos; 5 and more worked.
-    pub overlap: u32,
+    /// `auto`: 10, or 5 from [`COST_BOUNDED_FROM_WIDTH`].
+    pub overlap: Auto<u32>,
     /// `SequentialMatching.quadratic_overlap`: also match at 2^k offsets.
     /// Off by default: it doubles the matching cost.
     pub quadratic_overlap: bool,
@@ -291,8 +360,9 @@ pub struct ColmapParams {
     /// resolved before planning COLMAP's commands.
     pub first_octave: FirstOctave,
     /// `SiftExtraction.max_num_features`: the matching cost grows with its
-    /// square (docs/GUIDE.md, "COLMAP's cost").
-    pub max_num_features: u32,
+    /// square (docs/GUIDE.md, "COLMAP's cost"). `auto`: 4096, or 2048 from
+    /// [`COST_BOUNDED_FROM_WIDTH`].
+    pub max_num_features: Auto<u32>,
     /// `SiftExtraction.max_image_size`; `auto` must be resolved before
     /// planning, like `first_octave`.
     pub max_image_size: MaxImageSize,
@@ -302,10 +372,13 @@ pub struct ColmapParams {
     /// a global bundle adjustment whenever the model grew by this factor
     /// (COLMAP's default 1.1 when unset). Larger values bound the mapper's
     /// cost on long sequences; the mapper still ends with a global one.
-    pub ba_global_images_ratio: Option<f64>,
-    pub ba_global_points_ratio: Option<f64>,
-    /// `Mapper.ba_global_max_refinements` (COLMAP's default 5 when unset).
-    pub ba_global_max_refinements: Option<u32>,
+    /// `auto`: COLMAP's default (not passed), or 1.4 from
+    /// [`COST_BOUNDED_FROM_WIDTH`].
+    pub ba_global_images_ratio: Auto<Option<f64>>,
+    pub ba_global_points_ratio: Auto<Option<f64>>,
+    /// `Mapper.ba_global_max_refinements`. `auto`: COLMAP's default 5 (not
+    /// passed), or 2 from [`COST_BOUNDED_FROM_WIDTH`].
+    pub ba_global_max_refinements: Auto<Option<u32>>,
     /// `Mapper.ba_refine_focal_length`. The paper refines the calibration
     /// during bundle adjustment.
     pub refine_focal: bool,
@@ -339,18 +412,18 @@ impl Default for ColmapParams {
     fn default() -> Self {
         ColmapParams {
             matcher: Matcher::Sequential,
-            overlap: 10,
+            overlap: Auto::Auto,
             quadratic_overlap: false,
             loop_detection: false,
             vocab_tree_path: None,
             keyframe_pairs: KeyframePairs::All,
             first_octave: FirstOctave::Auto,
-            max_num_features: 4096,
+            max_num_features: Auto::Auto,
             max_image_size: MaxImageSize::Auto,
             ba_local_num_images: None,
-            ba_global_images_ratio: None,
-            ba_global_points_ratio: None,
-            ba_global_max_refinements: None,
+            ba_global_images_ratio: Auto::Auto,
+            ba_global_points_ratio: Auto::Auto,
+            ba_global_max_refinements: Auto::Auto,
             refine_focal: true,
             refine_principal_point: true,
             threads: 2,
@@ -365,10 +438,77 @@ impl Default for ColmapParams {
     }
 }
 
+/// One `auto` param as [`ColmapParams::resolve_auto`] resolved it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AutoResolved {
+    pub name: &'static str,
+    pub value: serde_json::Value,
+}
+
 impl ColmapParams {
+    /// These params with every `auto` resolved for `width` x `height`
+    /// images ([`Self::resolve_auto`]).
+    pub fn with_auto_resolved(mut self, width: u32, height: u32) -> Self {
+        self.resolve_auto(width, height);
+        self
+    }
+
+    /// Resolves every `auto` cost param from the image size (`width` x
+    /// `height`, the sequence's frames), returning what it resolved, in
+    /// name order. Params given in the pipeline are left alone.
+    pub fn resolve_auto(&mut self, width: u32, height: u32) -> Vec<AutoResolved> {
+        let mut out = Vec::new();
+        let mut note =
+            |name: &'static str, v: serde_json::Value| out.push(AutoResolved { name, value: v });
+        if self.first_octave == FirstOctave::Auto {
+            let v = FirstOctave::Auto.resolve(width);
+            self.first_octave = FirstOctave::Value(v);
+            note("first_octave", v.into());
+        }
+        if self.max_image_size == MaxImageSize::Auto {
+            let v = MaxImageSize::Auto.resolve(width, height);
+            self.max_image_size = MaxImageSize::Value(v);
+            note("max_image_size", v.into());
+        }
+        let bounded = width >= COST_BOUNDED_FROM_WIDTH;
+        fn pick<T>(bounded: bool, thorough: T, cheap: T) -> T {
+            if bounded { cheap } else { thorough }
+        }
+        if self.overlap == Auto::Auto {
+            let v = pick(bounded, 10, 5);
+            self.overlap = Auto::Value(v);
+            note("overlap", v.into());
+        }
+        if self.max_num_features == Auto::Auto {
+            let v = pick(bounded, 4096, 2048);
+            self.max_num_features = Auto::Value(v);
+            note("max_num_features", v.into());
+        }
+        for (name, field) in [
+            ("ba_global_images_ratio", &mut self.ba_global_images_ratio),
+            ("ba_global_points_ratio", &mut self.ba_global_points_ratio),
+        ] {
+            if *field == Auto::Auto {
+                let v = pick(bounded, None, Some(1.4));
+                *field = Auto::Value(v);
+                note(name, v.map_or("colmap's default".into(), Into::into));
+            }
+        }
+        if self.ba_global_max_refinements == Auto::Auto {
+            let v = pick(bounded, None, Some(2));
+            self.ba_global_max_refinements = Auto::Value(v);
+            note(
+                "ba_global_max_refinements",
+                v.map_or("colmap's default".into(), Into::into),
+            );
+        }
+        out.sort_by_key(|r| r.name);
+        out
+    }
+
     pub fn validate(&self) -> Result<(), ColmapError> {
         let bad = |m: &str| Err(ColmapError::Params(m.to_string()));
-        if self.overlap == 0 {
+        if self.overlap == Auto::Value(0) {
             return bad("overlap must be at least 1 (5 or more recommended)");
         }
         if self.loop_detection && self.vocab_tree_path.as_deref().unwrap_or("").is_empty() {
@@ -377,15 +517,21 @@ impl ColmapParams {
         if let KeyframePairs::Nearest { count: 0, .. } = self.keyframe_pairs {
             return bad("keyframe_pairs nearest count must be at least 1");
         }
-        if self.max_num_features == 0 {
+        if self.max_num_features == Auto::Value(0) {
             return bad("max_num_features must be at least 1");
         }
         if self.ba_local_num_images == Some(0) {
             return bad("ba_local_num_images must be at least 1");
         }
         for (name, r) in [
-            ("ba_global_images_ratio", self.ba_global_images_ratio),
-            ("ba_global_points_ratio", self.ba_global_points_ratio),
+            (
+                "ba_global_images_ratio",
+                self.ba_global_images_ratio.or(None),
+            ),
+            (
+                "ba_global_points_ratio",
+                self.ba_global_points_ratio.or(None),
+            ),
         ] {
             if let Some(r) = r
                 && !(r > 1.0 && r.is_finite())
@@ -640,7 +786,7 @@ pub fn plan_colmap(
             let mut seq = base("sequential_matcher");
             matching_opts(&mut seq);
             seq.arg("--SequentialMatching.overlap")
-                .arg(params.overlap.to_string())
+                .arg(params.overlap.resolved("overlap")?.to_string())
                 .args([
                     "--SequentialMatching.quadratic_overlap",
                     flag(params.quadratic_overlap),
@@ -681,7 +827,7 @@ pub fn plan_colmap(
         }
     }
 
-    steps.push(mapper_step(base("mapper"), workspace, params, &threads));
+    steps.push(mapper_step(base("mapper"), workspace, params, &threads)?);
 
     Ok(ColmapPlan {
         workspace: workspace.clone(),
@@ -727,7 +873,12 @@ fn extraction_step(
             }
         })
         .arg("--SiftExtraction.max_num_features")
-        .arg(params.max_num_features.to_string())
+        .arg(
+            params
+                .max_num_features
+                .resolved("max_num_features")?
+                .to_string(),
+        )
         .arg(format!("--{pe}.max_image_size"))
         .arg(match params.max_image_size {
             MaxImageSize::Value(v) => v.to_string(),
@@ -751,7 +902,7 @@ fn mapper_step(
     workspace: &ColmapWorkspace,
     params: &ColmapParams,
     threads: &str,
-) -> ColmapStep {
+) -> Result<ColmapStep, ColmapError> {
     mapper
         .arg("--image_path")
         .arg(workspace.images_dir())
@@ -780,15 +931,24 @@ fn mapper_step(
         ),
         (
             "ba_global_images_ratio",
-            params.ba_global_images_ratio.map(|v| v.to_string()),
+            params
+                .ba_global_images_ratio
+                .resolved("ba_global_images_ratio")?
+                .map(|v| v.to_string()),
         ),
         (
             "ba_global_points_ratio",
-            params.ba_global_points_ratio.map(|v| v.to_string()),
+            params
+                .ba_global_points_ratio
+                .resolved("ba_global_points_ratio")?
+                .map(|v| v.to_string()),
         ),
         (
             "ba_global_max_refinements",
-            params.ba_global_max_refinements.map(|v| v.to_string()),
+            params
+                .ba_global_max_refinements
+                .resolved("ba_global_max_refinements")?
+                .map(|v| v.to_string()),
         ),
     ];
     for (name, value) in optional {
@@ -796,10 +956,10 @@ fn mapper_step(
             mapper.arg(format!("--Mapper.{name}")).arg(v);
         }
     }
-    ColmapStep {
+    Ok(ColmapStep {
         name: "mapper",
         command: mapper,
-    }
+    })
 }
 
 /// The configurations to try, in order: the configured params, then the
@@ -819,13 +979,16 @@ pub fn attempts(base: &ColmapParams, frames: usize) -> Vec<(String, ColmapParams
             }
             Some(MatcherChoice::Wide) => {
                 p.matcher = Matcher::Sequential;
-                p.overlap = base.overlap * 3;
+                p.overlap = match base.overlap {
+                    Auto::Value(v) => Auto::Value(v * 3),
+                    Auto::Auto => Auto::Auto,
+                };
                 p.quadratic_overlap = true;
             }
             None => {}
         }
         if let Some(v) = a.overlap {
-            p.overlap = v;
+            p.overlap = Auto::Value(v);
         }
         if let Some(v) = a.quadratic_overlap {
             p.quadratic_overlap = v;
@@ -1045,7 +1208,8 @@ mod tests {
                 first_octave: FirstOctave::Value(0),
                 max_image_size: MaxImageSize::Value(3200),
                 ..Default::default()
-            },
+            }
+            .with_auto_resolved(320, 256),
             &ws,
             &seed(),
             &frames(4),
@@ -1113,7 +1277,8 @@ mod tests {
             first_octave: FirstOctave::Value(0),
             max_image_size: MaxImageSize::Value(3200),
             ..Default::default()
-        };
+        }
+        .with_auto_resolved(320, 256);
         let plan = plan_colmap(
             Path::new("colmap"),
             ColmapVersion::new(3, 13, 0),
@@ -1172,7 +1337,7 @@ mod tests {
             "overlap = 7\nrefine_focal = false\nkeyframe_pairs = { nearest = { count = 30, around_frame = 120 } }\n",
         )
         .unwrap();
-        assert_eq!(p.overlap, 7);
+        assert_eq!(p.overlap, Auto::Value(7));
         assert!(!p.refine_focal && p.refine_principal_point);
         assert_eq!(
             p.keyframe_pairs,
@@ -1218,7 +1383,8 @@ mod tests {
             first_octave: FirstOctave::Value(0),
             max_image_size: MaxImageSize::Value(1280),
             ..Default::default()
-        };
+        }
+        .with_auto_resolved(320, 256);
         let plan = |p: &ColmapParams| {
             plan_colmap(
                 Path::new("colmap"),
@@ -1239,9 +1405,9 @@ mod tests {
         );
         let bounded = plan(&ColmapParams {
             ba_local_num_images: Some(5),
-            ba_global_images_ratio: Some(1.4),
-            ba_global_points_ratio: Some(1.5),
-            ba_global_max_refinements: Some(2),
+            ba_global_images_ratio: Auto::Value(Some(1.4)),
+            ba_global_points_ratio: Auto::Value(Some(1.5)),
+            ba_global_max_refinements: Auto::Value(Some(2)),
             ..base.clone()
         });
         let mapper = bounded.steps.last().unwrap();
@@ -1274,7 +1440,7 @@ mod tests {
     fn invalid_params_are_refused() {
         let check = |p: ColmapParams| matches!(p.validate(), Err(ColmapError::Params(_)));
         assert!(check(ColmapParams {
-            overlap: 0,
+            overlap: Auto::Value(0),
             ..Default::default()
         }));
         assert!(check(ColmapParams {
@@ -1286,7 +1452,7 @@ mod tests {
             ..Default::default()
         }));
         assert!(check(ColmapParams {
-            ba_global_images_ratio: Some(1.0),
+            ba_global_images_ratio: Auto::Value(Some(1.0)),
             ..Default::default()
         }));
         assert!(check(ColmapParams {
@@ -1378,7 +1544,7 @@ mod tests {
         let base = ColmapParams {
             refine_focal: false,
             refine_principal_point: false,
-            ..ColmapParams::default()
+            ..ColmapParams::default().with_auto_resolved(320, 256)
         };
         let short = attempts(&base, 30);
         assert_eq!(short.len(), 5);
@@ -1391,7 +1557,7 @@ mod tests {
         assert!(short.iter().all(|(_, p)| p.ladder.is_empty()));
         let long = attempts(&base, 1000);
         assert_eq!(long[1].1.matcher, Matcher::Sequential);
-        assert_eq!(long[1].1.overlap, 30);
+        assert_eq!(long[1].1.overlap, Auto::Value(30));
         assert!(long[1].1.quadratic_overlap);
         let capped = attempts(
             &ColmapParams {
@@ -1421,5 +1587,89 @@ mod tests {
         assert_eq!(p.ladder.len(), 1);
         assert_eq!(p.gate.max_spread, 0.05);
         assert!(toml::from_str::<ColmapParams>("ladder = [{ matchr = \"wide\" }]\n").is_err());
+    }
+
+    #[test]
+    fn auto_cost_params_resolve_from_the_image_width_and_keep_what_is_set() {
+        let mut small = ColmapParams::default();
+        let got = small.resolve_auto(320, 256);
+        let names: Vec<&str> = got.iter().map(|r| r.name).collect();
+        assert_eq!(
+            names,
+            [
+                "ba_global_images_ratio",
+                "ba_global_max_refinements",
+                "ba_global_points_ratio",
+                "first_octave",
+                "max_image_size",
+                "max_num_features",
+                "overlap",
+            ]
+        );
+        assert_eq!(small.overlap, Auto::Value(10));
+        assert_eq!(small.max_num_features, Auto::Value(4096));
+        assert_eq!(small.ba_global_images_ratio, Auto::Value(None));
+        assert_eq!(small.ba_global_max_refinements, Auto::Value(None));
+        let mut full = ColmapParams::default();
+        full.resolve_auto(1280, 1024);
+        assert_eq!(full.overlap, Auto::Value(5));
+        assert_eq!(full.max_num_features, Auto::Value(2048));
+        assert_eq!(full.ba_global_images_ratio, Auto::Value(Some(1.4)));
+        assert_eq!(full.ba_global_points_ratio, Auto::Value(Some(1.4)));
+        assert_eq!(full.ba_global_max_refinements, Auto::Value(Some(2)));
+        assert_eq!(full.first_octave, FirstOctave::Value(0));
+        // The boundary is the width, inclusive.
+        let mut edge = ColmapParams::default();
+        edge.resolve_auto(COST_BOUNDED_FROM_WIDTH, 100);
+        assert_eq!(edge.overlap, Auto::Value(5));
+        // A value given in the pipeline is never resolved over.
+        let mut set = ColmapParams {
+            overlap: Auto::Value(7),
+            ba_global_images_ratio: Auto::Value(None),
+            ..Default::default()
+        };
+        let got = set.resolve_auto(1280, 1024);
+        assert!(
+            got.iter()
+                .all(|r| r.name != "overlap" && r.name != "ba_global_images_ratio")
+        );
+        assert_eq!(set.overlap, Auto::Value(7));
+        assert_eq!(set.ba_global_images_ratio, Auto::Value(None));
+        assert_eq!(set.ba_global_points_ratio, Auto::Value(Some(1.4)));
+    }
+
+    #[test]
+    fn auto_cost_params_parse_and_an_unresolved_one_cannot_be_planned() {
+        let p: ColmapParams = serde_json::from_str(
+            r#"{"overlap": "auto", "max_num_features": 1024, "ba_global_images_ratio": 1.3}"#,
+        )
+        .unwrap();
+        assert_eq!(p.overlap, Auto::Auto);
+        assert_eq!(p.max_num_features, Auto::Value(1024));
+        assert_eq!(p.ba_global_images_ratio, Auto::Value(Some(1.3)));
+        let json = serde_json::to_value(&p).unwrap();
+        assert_eq!(json["overlap"], "auto");
+        assert_eq!(json["max_num_features"], 1024);
+        let bad = serde_json::from_str::<ColmapParams>(r#"{"overlap": "many"}"#).unwrap_err();
+        assert!(
+            bad.to_string().contains("expected \"auto\" or a number"),
+            "{bad}"
+        );
+        let ws = ColmapWorkspace::new("/w");
+        let unresolved = ColmapParams {
+            first_octave: FirstOctave::Value(0),
+            max_image_size: MaxImageSize::Value(1280),
+            ..Default::default()
+        };
+        let err = plan_colmap(
+            Path::new("colmap"),
+            ColmapVersion::new(3, 8, 0),
+            &unresolved,
+            &ws,
+            &seed(),
+            &frames(4),
+        )
+        .unwrap_err();
+        assert!(err.to_string().contains("must be resolved"), "{err}");
     }
 }

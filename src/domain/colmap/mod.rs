@@ -464,16 +464,17 @@ mod tests {
     /// unobservable, so they are held at the (true) seed.
     fn crop_params() -> ColmapParams {
         ColmapParams {
-            overlap: 5,
+            overlap: super::cli::Auto::Value(5),
             refine_focal: false,
             refine_principal_point: false,
             threads: 2,
             min_registered: 8,
-            max_num_features: 1024,
+            max_num_features: super::cli::Auto::Value(1024),
             first_octave: FirstOctave::Value(0),
             max_image_size: MaxImageSize::Value(3200),
             ..Default::default()
         }
+        .with_auto_resolved(320, 256)
     }
 
     #[test]
