@@ -24,8 +24,8 @@ use anyhow::Context;
 use super::frames::{FrameList, frames_json, left_frame};
 use super::sequence::{Located, action_for, params_json, read_json, rel, stage_dir, write_json};
 use super::{PlanContext, StageKind, kinds};
+use crate::domain::colmap::ColmapParams;
 use crate::domain::colmap::driver::{LadderInput, drive_ladder};
-use crate::domain::colmap::{ColmapParams, FirstOctave, MaxImageSize};
 use crate::domain::types::SequenceId;
 use crate::engine::config::StageDecl;
 use crate::engine::key::LOG_DIR;
@@ -80,15 +80,8 @@ impl StageKind for ColmapStage {
                 // `auto` params are resolved from the images at plan time,
                 // so the resolved value is in the key and `explain` shows it.
                 let (w, h) = l.files.image_size()?;
-                if params.first_octave == FirstOctave::Auto {
-                    let v = FirstOctave::Auto.resolve(w);
-                    params.first_octave = FirstOctave::Value(v);
-                    resolved.insert("first_octave".to_string(), auto(v, w, h));
-                }
-                if params.max_image_size == MaxImageSize::Auto {
-                    let v = MaxImageSize::Auto.resolve(w, h);
-                    params.max_image_size = MaxImageSize::Value(v);
-                    resolved.insert("max_image_size".to_string(), auto(v, w, h));
+                for r in params.resolve_auto(w, h) {
+                    resolved.insert(r.name.to_string(), auto(r.value, w, h));
                 }
                 let f = &l.files;
                 let inputs = [&f.left_image, &f.left_depth, &f.calibration].map(|p| rel(root, p));
