@@ -10,6 +10,7 @@ pub mod types;
 pub mod template;
 pub mod geometry;
 pub mod format_error;
+pub mod files;
 pub mod opencv_yaml;
 pub mod raster_io;
 pub mod scared;

@@ -1,53 +1,13 @@
 //! The `eval` stage: stereo evaluation of one sequence (SCARED-C §3.1,
-//! Tables 1 and 4). A stereo model predicts, from the images alone, the
-//! disparity of every registered frame's rectified video pair and of the
-//! keyframe pair; the prediction is scored against ground truth made from
-//! each version of the data. The model never sees the depth labels, so the
-//! better the labels fit the images, the better the scores (the paper's
-//! argument for its corrected depth):
-//!
-//! - `original`: the frame's depth as SCARED made it, the keyframe depth
-//!   moved with the kinematic poses (`SEQ/original/scene_points/`);
-//! - `corrected`: SCARED-C's depth (`SEQ/scene_points/`);
-//! - `keyframes`: the keyframe's `Left_Image.png`/`Right_Image.png` against
-//!   its structured-light `left_depth_map.tiff` (the reference row);
-//! - `true` (only where the dataset carries bound ground truth, synthetic
-//!   data, with `truth = "auto"`): the true depth of the frame.
-//!
-//! Both images are rectified with the sequence's `endoscope_calibration.yaml`
-//! (Bouguet, as OpenCV, see `domain::rectify`). Ground-truth disparity comes
-//! from the labels' 3-D points projected through the rectification
-//! (`domain::disparity`); depth from the predicted disparity uses the
-//! rectified focal length and baseline of P2. Disparity (EPE, RMSE, Bad-1/2/3,
-//! KITTI D1) and depth (AbsRel, SqRel, RMSE, RMSElog, MAE, delta < 1.25^k)
-//! metrics are summarised pooled and as the mean of frames; frames whose
-//! ground truth covers less than `min_coverage` of the image are listed and
-//! excluded (`domain::metrics`). With ground truth the reprojected depth maps
-//! are also scored directly against the true depth, no stereo model involved
-//! (`depth_vs_true`: the release summary's "depth accuracy where ground truth
-//! exists").
-//!
-//! Outputs: `SEQ/STAGE/metrics.json` ([`SequenceMetrics`]) and, for
-//! `error_maps` frames spread evenly over the registered ones,
-//! `SEQ/STAGE/error_map_%06d.png`: |disparity error| against the original
-//! (left) and the corrected (right) ground truth, Turbo from 0 (blue) to
-//! `error_map_max_px` (red), the dimmed image where there is no ground truth,
-//! black where there is ground truth but no prediction.
-//!
-//! Models ([`ModelParam`]): `"sgm"`, the built-in semi-global matcher, with
-//! [`SgmOptions`] defaulting to the image size; or an external command
-//! (`domain::stereo::external`): every rectified pair is written to a scratch
-//! job directory, the command runs once per sequence with `sh -c` in the
-//! pipeline file's directory (placeholders `{manifest}`, `{weights}`,
-//! `{threads}`, shell-quoted; output in `logs/STAGE/SEQ.log`), and the float
-//! disparities it wrote are read back. The command and its `version` are
-//! params and the weights file an input, so all three are in the key.
-//!
-//! The science (pairs, accumulators, error maps, the `metrics.json` schema)
-//! is `domain::eval`; this file holds the params, the planning and the
-//! task's files.
+//! Tables 1 and 4; the science, the model's run and the outputs
+//! `SEQ/STAGE/metrics.json` and `SEQ/STAGE/error_map_%06d.png` are
+//! `domain::eval::sequence`). This file holds the params (the model,
+//! [`ModelParam`]: `"sgm"` with [`SgmOptions`] whose unset values are
+//! resolved from the image width here, or an external command whose
+//! `version` is a param and weights an input, so all are in the key), the
+//! planning and the task's files.
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -56,15 +16,14 @@ use serde::{Deserialize, Serialize};
 
 use super::frames::{FrameList, frames_json, left_frame, right_frame};
 use super::reproject::{frame_log_path, original_scene_points_path, scene_points_path};
+
 use super::sequence::{
-    Located, PlanFailure, log_path, params_json, read_json, rel, rel_or_up, stage_dir, write_json,
+    Located, PlanFailure, log_path, params_json, read_json, rel, rel_or_up, stage_dir,
 };
 use super::{PlanContext, StageKind, kinds};
-use crate::domain::eval::error_map::spread;
-use crate::domain::eval::pair::write_external_job;
 use crate::domain::eval::{
-    PairEvaluator, PairFiles, PairId, Predictor, RectificationInfo, SequenceAccumulators,
-    TruthFiles, evaluate_pairs,
+    EvalSettings, FrameFile, JobModel, SequenceIo, SequencePaths, evaluate_sequence,
+    true_depth_files,
 };
 // The model and metrics types are the domain's; re-exported where the
 // stage's params and outputs have always been named.
@@ -73,13 +32,7 @@ pub use crate::domain::eval::{
     VariantMetrics, pooled_pixels,
 };
 use crate::domain::metrics::DEFAULT_MIN_COVERAGE;
-use crate::domain::opencv_yaml::read_calibration;
-use crate::domain::raster_io::write_rgb_png;
-use crate::domain::rectify::{RectifyOptions, StereoRectifier};
-use crate::domain::release::FrameLog;
-use crate::domain::stereo::external::{check_command, command_script, job_dir};
-use crate::domain::synth::true_depth_path;
-use crate::domain::template::sh_command;
+use crate::domain::stereo::external::check_command;
 use crate::domain::types::{FrameIndex, SequenceId};
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, ResolvedParam, TaskContext, TaskId, TaskSpec};
@@ -188,39 +141,37 @@ impl StageKind for EvalStage {
         let pipeline_dir = pipeline_dir(ctx)?;
         let mut tasks = Vec::new();
         for seq in ctx.sequences() {
-            let params: EvalParams = ctx.params(decl, Some(seq))?;
-            params
-                .validate()
-                .with_context(|| format!("stages.{}.params (for {seq})", decl.name))?;
+            let (params, name): (EvalParams, _) = (ctx.params(decl, Some(seq))?, &decl.name);
+            let context = || format!("stages.{name}.params (for {seq})");
+            params.validate().with_context(context)?;
             let model = resolve_model(&params, ctx.dataset_root(), &pipeline_dir)
-                .with_context(|| format!("stages.{}.params.model", decl.name))?;
-            let frames_task = ctx.upstream_task(&frames_stage, Some(seq))?;
-            let reproject_task = Some(TaskId::new(&reproject_stage, Some(&seq.rel_dir())))
+                .with_context(|| format!("stages.{name}.params.model"))?;
+            let frames = ctx.upstream_task(&frames_stage, Some(seq))?;
+            let reproject = Some(TaskId::new(&reproject_stage, Some(&seq.rel_dir())))
                 .filter(|id| reproject_tasks.iter().any(|t| &t.id == id));
-            let planned = plan_sequence(
-                &decl.name,
-                ctx.dataset_root(),
-                *seq,
-                &params,
-                model,
-                frames_task.clone(),
-                reproject_task.clone(),
-            );
-            let (action, inputs, resolved): (Arc<dyn Action>, Vec<String>, _) = match planned {
-                Ok((action, inputs, resolved)) => (Arc::new(action), inputs, resolved),
-                Err(e) => (PlanFailure::action(e), Vec::new(), BTreeMap::new()),
-            };
-            let mut t = ctx.task(
+            let deps = std::iter::once(frames.clone())
+                .chain(reproject.clone())
+                .collect();
+            let tasks_of = (frames, reproject);
+            let root = ctx.dataset_root();
+            let (action, inputs, resolved): (Arc<dyn Action>, _, _) =
+                match plan_sequence(name, root, *seq, &params, model, tasks_of) {
+                    Ok((action, inputs, resolved)) => (Arc::new(action), inputs, resolved),
+                    Err(e) => (PlanFailure::action(e), Vec::new(), BTreeMap::new()),
+                };
+            let t = ctx.task(
                 decl,
                 self.version(),
                 Some(seq),
                 params_json(&params)?,
                 action,
             );
-            t.inputs = inputs;
-            t.resolved = resolved;
-            t.deps = std::iter::once(frames_task).chain(reproject_task).collect();
-            tasks.push(t);
+            tasks.push(TaskSpec {
+                inputs,
+                resolved,
+                deps,
+                ..t
+            });
         }
         Ok(tasks)
     }
@@ -235,325 +186,162 @@ fn pipeline_dir(ctx: &PlanContext) -> anyhow::Result<PathBuf> {
     std::path::absolute(dir).with_context(|| format!("cannot resolve {}", dir.display()))
 }
 
-/// The model as the action runs it: the weights as a task input.
-#[derive(Clone, Debug)]
-enum Model {
-    Sgm(SgmOptions),
-    External {
-        command: String,
-        /// Dataset-relative input path.
-        weights: Option<String>,
-        /// Where the command runs (the pipeline file's directory).
-        cwd: PathBuf,
-    },
-}
-
+/// The model, and its weights as a dataset-relative task input.
 fn resolve_model(
     params: &EvalParams,
-    dataset_root: &Path,
+    root: &Path,
     pipeline_dir: &Path,
-) -> anyhow::Result<Model> {
-    Ok(match &params.model {
-        ModelParam::Builtin(BuiltinModel::Sgm) => Model::Sgm(params.sgm),
-        ModelParam::External(m) => {
-            let weights = match &m.weights {
-                Some(w) => {
-                    let path = pipeline_dir.join(w);
-                    if !path.is_file() {
-                        bail!("weights file {} does not exist", path.display());
-                    }
-                    Some(rel_or_up(dataset_root, &path))
-                }
-                None => None,
-            };
-            Model::External {
-                command: m.command.clone(),
-                weights,
-                cwd: pipeline_dir.to_path_buf(),
-            }
-        }
-    })
+) -> anyhow::Result<(JobModel, Option<String>)> {
+    let ModelParam::External(m) = &params.model else {
+        return Ok((JobModel::Sgm(params.sgm), None));
+    };
+    let weights = m.weights.as_ref().map(|w| pipeline_dir.join(w));
+    if let Some(path) = weights.as_ref().filter(|p| !p.is_file()) {
+        bail!("weights file {} does not exist", path.display());
+    }
+    let (command, cwd) = (m.command.clone(), pipeline_dir.to_path_buf());
+    let weights = weights.map(|p| rel_or_up(root, &p));
+    Ok((JobModel::External { command, cwd }, weights))
 }
 
 /// The action and inputs of one sequence, or the problem with its files.
-#[allow(clippy::too_many_arguments)]
 fn plan_sequence(
     stage: &str,
     root: &Path,
     seq: SequenceId,
     params: &EvalParams,
-    model: Model,
-    frames_task: TaskId,
-    reproject_task: Option<TaskId>,
+    (model, weights): (JobModel, Option<String>),
+    tasks: (TaskId, Option<TaskId>),
 ) -> anyhow::Result<(EvalAction, Vec<String>, BTreeMap<String, ResolvedParam>)> {
     let files = Located::find(root, seq)?.files;
     // The matcher's unset params are `auto`: resolved from the image width
     // here, so that the key and `explain` show them.
     let mut resolved = BTreeMap::new();
     let model = match model {
-        Model::Sgm(o) => {
+        JobModel::Sgm(o) => {
             let (w, h) = files.image_size()?;
-            let r = o.resolve(w);
-            let because = format!("image {w}x{h}");
-            if o.max_disp.is_none() {
-                let value = r.max_disp.into();
-                let because = because.clone();
-                resolved.insert("sgm.max_disp".to_string(), ResolvedParam { value, because });
+            let (options, auto) = o.with_auto_resolved(w);
+            for (name, value) in auto {
+                let because = format!("image {w}x{h}");
+                resolved.insert(name, ResolvedParam { value, because });
             }
-            if o.scale.is_none() {
-                let value = r.scale.into();
-                resolved.insert("sgm.scale".to_string(), ResolvedParam { value, because });
-            }
-            Model::Sgm(SgmOptions {
-                max_disp: Some(r.max_disp),
-                scale: Some(r.scale),
-                ..o
-            })
+            JobModel::Sgm(options)
         }
         m => m,
     };
-    let true_depth = match params.truth {
-        TruthParam::Off => None,
-        TruthParam::Auto => match crate::domain::truth::locate(root, seq)? {
-            Some(_) => Some(true_depth_inputs(root, seq)?),
-            None => None,
-        },
+    let true_depth: Option<BTreeMap<FrameIndex, String>> = match params.truth {
+        TruthParam::Auto if crate::domain::truth::locate(root, seq)?.is_some() => {
+            let found = true_depth_files(root, seq)?;
+            Some(found.into_iter().map(|(f, p)| (f, rel(root, &p))).collect())
+        }
+        _ => None,
     };
-    let action = EvalAction {
-        stage: stage.to_string(),
+    let keyframe = [&files.left_image, &files.right_image, &files.left_depth].map(|p| rel(root, p));
+    let calibration = rel(root, &files.calibration);
+    let mut inputs: Vec<String> = keyframe.iter().chain([&calibration]).cloned().collect();
+    inputs.extend(
+        weights
+            .iter()
+            .chain(true_depth.iter().flat_map(|m| m.values()))
+            .cloned(),
+    );
+    inputs.sort();
+    inputs.dedup();
+    let settings = EvalSettings {
         seq,
-        frames_task,
-        reproject_task,
-        calibration: rel(root, &files.calibration),
-        left_image: rel(root, &files.left_image),
-        right_image: rel(root, &files.right_image),
-        left_depth: rel(root, &files.left_depth),
         model_param: params.model.clone(),
         model,
         min_coverage: params.min_coverage,
         error_maps: params.error_maps,
         error_map_max_px: params.error_map_max_px,
+        truth: true_depth.is_some(),
+    };
+    let stage = stage.to_string();
+    let (frames_task, reproject_task) = tasks;
+    let action = EvalAction {
+        stage,
+        settings,
+        frames_task,
+        reproject_task,
+        calibration,
+        keyframe,
+        weights,
         true_depth,
     };
-    let mut inputs = vec![
-        action.calibration.clone(),
-        action.left_image.clone(),
-        action.right_image.clone(),
-        action.left_depth.clone(),
-    ];
-    if let Model::External {
-        weights: Some(w), ..
-    } = &action.model
-    {
-        inputs.push(w.clone());
-    }
-    inputs.extend(action.true_depth.iter().flat_map(|m| m.values().cloned()));
-    inputs.sort();
-    inputs.dedup();
     Ok((action, inputs, resolved))
-}
-
-/// The true depth files of `seq` (its ground truth bound, see
-/// `domain::truth`), by frame, as dataset-relative inputs: their contents,
-/// not the spelling of a path, go into the key.
-fn true_depth_inputs(root: &Path, seq: SequenceId) -> anyhow::Result<BTreeMap<FrameIndex, String>> {
-    let probe = true_depth_path(root, seq, FrameIndex(0));
-    let dir = probe.parent().context("true depth path has a directory")?;
-    let entries = std::fs::read_dir(dir)
-        .with_context(|| format!("ground truth: cannot list {}", dir.display()))?;
-    let mut found = BTreeMap::new();
-    for entry in entries {
-        let name = entry?.file_name();
-        let name = name.to_string_lossy();
-        let Some(f) = name
-            .strip_prefix("depth")
-            .and_then(|n| n.strip_suffix(".exr"))
-            .filter(|n| n.len() == 6)
-            .and_then(|n| n.parse().ok())
-            .map(FrameIndex)
-        else {
-            continue;
-        };
-        found.insert(f, rel(root, &true_depth_path(root, seq, f)));
-    }
-    Ok(found)
 }
 
 struct EvalAction {
     stage: String,
-    seq: SequenceId,
+    settings: EvalSettings,
     frames_task: TaskId,
     reproject_task: Option<TaskId>,
+    /// Dataset-relative inputs: the calibration, the keyframe's left and
+    /// right images and depth, the weights, the true depth per frame.
     calibration: String,
-    left_image: String,
-    right_image: String,
-    left_depth: String,
-    model_param: ModelParam,
-    model: Model,
-    min_coverage: f64,
-    error_maps: u32,
-    error_map_max_px: f32,
-    /// Dataset-relative true depth per frame, with ground truth.
+    keyframe: [String; 3],
+    weights: Option<String>,
     true_depth: Option<BTreeMap<FrameIndex, String>>,
 }
 
 impl Action for EvalAction {
     fn run(&self, ctx: &mut TaskContext) -> anyhow::Result<()> {
-        let list: FrameList =
-            read_json(&ctx.upstream_file(&self.frames_task, &frames_json(&self.seq))?)?;
-        let size = (list.width, list.height);
-        let calib_path = ctx.input_path(&self.calibration)?;
-        let calib = read_calibration(&calib_path, list.width, list.height)?;
-        let rectifier = StereoRectifier::new(&calib, &RectifyOptions::default())
-            .with_context(|| format!("cannot rectify with {}", calib_path.display()))?;
-        ensure!(
-            rectifier.rect.is_horizontal(),
-            "{}: the stereo rig is not horizontal",
-            calib_path.display()
-        );
-        let frames = self.registered_frames(ctx, &list)?;
-        let pairs = self.pair_files(ctx, &frames)?;
-        // The external model's job directory lives until every pair is read back.
-        let (predictor, _job) = match &self.model {
-            Model::Sgm(options) => (Predictor::Sgm(options.resolve(list.width)), None),
-            Model::External {
-                command,
-                weights,
-                cwd,
-            } => {
-                let job = self.run_external(
-                    ctx,
-                    &rectifier,
-                    size,
-                    &pairs,
-                    command,
-                    weights.as_deref(),
-                    cwd,
-                )?;
-                (Predictor::External(job.path().to_path_buf()), Some(job))
-            }
+        let seq = &self.settings.seq;
+        let list: FrameList = read_json(&ctx.upstream_file(&self.frames_task, &frames_json(seq))?)?;
+        let frame_log = self.reproject_task.as_ref();
+        let frame_log = frame_log.map(|t| ctx.upstream_file(t, &frame_log_path(seq)));
+        let [left, right, depth] = self.keyframe.each_ref().map(|p| ctx.input_path(p));
+        let paths = SequencePaths {
+            size: (list.width, list.height),
+            extracted: list.frames,
+            calibration: ctx.input_path(&self.calibration)?,
+            frame_log: frame_log.transpose()?,
+            keyframe: [left?, right?, depth?],
+            weights: self
+                .weights
+                .as_deref()
+                .map(|w| ctx.input_path(w))
+                .transpose()?,
+            threads: ctx.threads(),
+            metrics: ctx.out_dir().join(metrics_json(&self.stage, seq)),
         };
-        let evaluator = PairEvaluator::new(
-            &rectifier,
-            &calib,
-            size,
-            &predictor,
-            self.true_depth.is_some(),
-            self.error_map_max_px,
-        );
-        let mut acc = SequenceAccumulators::new(
-            self.min_coverage,
-            self.reproject_task.is_some(),
-            self.true_depth.is_some(),
-        );
-        let mapped = spread(&frames, self.error_maps);
-        evaluate_pairs(self.seq, &evaluator, &pairs, &mapped, &mut acc, |f, img| {
-            let path = ctx.out_dir().join(error_map_png(&self.stage, &self.seq, f));
-            std::fs::create_dir_all(path.parent().context("error map dir")?)?;
-            Ok(write_rgb_png(&path, img)?)
-        })?;
-        let (variants, depth_vs_true) = acc.finish();
-        let metrics = SequenceMetrics {
-            sequence: self.seq.rel_dir(),
-            model: self.model_param.clone(),
-            sgm: match &predictor {
-                Predictor::Sgm(p) => Some(*p),
-                Predictor::External(_) => None,
-            },
-            rectification: RectificationInfo::of(&rectifier.rect),
-            min_coverage: self.min_coverage,
-            frames,
-            variants,
-            depth_vs_true,
-        };
-        write_json(ctx, &metrics_json(&self.stage, &self.seq), &metrics)
+        evaluate_sequence(&self.settings, &paths, &mut Io { action: self, ctx })?;
+        Ok(())
     }
 }
 
-impl EvalAction {
-    /// The frames the reprojection published (none without a reproject task).
-    fn registered_frames(
-        &self,
-        ctx: &TaskContext,
-        list: &FrameList,
-    ) -> anyhow::Result<Vec<FrameIndex>> {
-        let Some(task) = &self.reproject_task else {
-            return Ok(Vec::new());
+/// The task's files as `domain::eval` asks for them.
+struct Io<'a> {
+    action: &'a EvalAction,
+    ctx: &'a mut TaskContext,
+}
+
+impl SequenceIo for Io<'_> {
+    fn frame_file(&self, file: FrameFile, f: FrameIndex) -> anyhow::Result<PathBuf> {
+        let (a, seq) = (self.action, &self.action.settings.seq);
+        let reproject = || a.reproject_task.as_ref().context("frames need reproject");
+        let (task, rel) = match file {
+            FrameFile::Left => (&a.frames_task, left_frame(seq, f)),
+            FrameFile::Right => (&a.frames_task, right_frame(seq, f)),
+            FrameFile::Original => (reproject()?, original_scene_points_path(seq, f)),
+            FrameFile::Corrected => (reproject()?, scene_points_path(seq, f)),
+            FrameFile::TrueDepth => {
+                let map = a.true_depth.as_ref().context("no ground truth")?;
+                let missing = || format!("ground truth has no true depth for {seq} frame {f}");
+                return self.ctx.input_path(map.get(&f).with_context(missing)?);
+            }
         };
-        let path = ctx.upstream_file(task, &frame_log_path(&self.seq))?;
-        let registered = FrameLog::read(&path)?.registered();
-        let extracted: BTreeSet<FrameIndex> = list.frames.iter().copied().collect();
-        if let Some(f) = registered.iter().find(|f| !extracted.contains(f)) {
-            bail!(
-                "{}: frame {f} is registered but the frames stage did not extract it",
-                path.display()
-            );
-        }
-        Ok(registered)
+        self.ctx.upstream_file(task, &rel)
     }
 
-    /// Every pair's files, sorted by label (frames, then the keyframe).
-    fn pair_files(
-        &self,
-        ctx: &TaskContext,
-        frames: &[FrameIndex],
-    ) -> anyhow::Result<Vec<PairFiles>> {
-        let mut pairs = Vec::with_capacity(frames.len() + 1);
-        for &f in frames {
-            let reproject = self
-                .reproject_task
-                .as_ref()
-                .context("frames need reproject")?;
-            let true_depth = match &self.true_depth {
-                Some(map) => Some(ctx.input_path(map.get(&f).with_context(|| {
-                    format!("ground truth has no true depth for {} frame {f}", self.seq)
-                })?)?),
-                None => None,
-            };
-            pairs.push(PairFiles {
-                id: PairId::Frame(f),
-                left: ctx.upstream_file(&self.frames_task, &left_frame(&self.seq, f))?,
-                right: ctx.upstream_file(&self.frames_task, &right_frame(&self.seq, f))?,
-                truth: TruthFiles::Frame {
-                    original: ctx
-                        .upstream_file(reproject, &original_scene_points_path(&self.seq, f))?,
-                    corrected: ctx.upstream_file(reproject, &scene_points_path(&self.seq, f))?,
-                    true_depth,
-                },
-            });
-        }
-        pairs.push(PairFiles {
-            id: PairId::Keyframe,
-            left: ctx.input_path(&self.left_image)?,
-            right: ctx.input_path(&self.right_image)?,
-            truth: TruthFiles::Keyframe(ctx.input_path(&self.left_depth)?),
-        });
-        Ok(pairs)
+    fn error_map(&self, f: FrameIndex) -> PathBuf {
+        let rel = error_map_png(&self.action.stage, &self.action.settings.seq, f);
+        self.ctx.out_dir().join(rel)
     }
 
-    /// Writes every rectified pair into a scratch job directory
-    /// (`domain::eval::pair::write_external_job`), runs the external command
-    /// once over all of them, and returns the job directory.
-    #[allow(clippy::too_many_arguments)]
-    fn run_external(
-        &self,
-        ctx: &mut TaskContext,
-        rectifier: &StereoRectifier,
-        size: (u32, u32),
-        pairs: &[PairFiles],
-        command: &str,
-        weights: Option<&str>,
-        cwd: &Path,
-    ) -> anyhow::Result<tempfile::TempDir> {
-        let job = job_dir()?;
-        let manifest = write_external_job(job.path(), pairs, rectifier, size)?;
-        let weights = weights.map(|w| ctx.input_path(w)).transpose()?;
-        let script = command_script(command, &manifest, weights.as_deref(), ctx.threads())?;
-        ctx.run_command(
-            &mut sh_command(&script, cwd),
-            &log_path(&self.stage, &self.seq),
-        )?;
-        Ok(job)
+    fn run_model(&mut self, cmd: &mut std::process::Command) -> anyhow::Result<()> {
+        let log = log_path(&self.action.stage, &self.action.settings.seq);
+        self.ctx.run_command(cmd, &log)
     }
 }
 
@@ -562,8 +350,10 @@ mod tests {
     use super::*;
     use crate::domain::geometry::{Distortion, PinholeIntrinsics, Rigid3, StereoCalibration};
     use crate::domain::opencv_yaml::write_calibration;
-    use crate::domain::raster_io::{read_rgb_png, write_depth_exr, write_xyz_tiff};
+    use crate::domain::raster_io::{read_rgb_png, write_depth_exr, write_rgb_png, write_xyz_tiff};
+    use crate::domain::release::FrameLog;
     use crate::domain::stereo::sgm::tests::plane_pair;
+    use crate::domain::synth::true_depth_path;
     use crate::domain::types::{Grid, RgbImage, XyzImage};
     use crate::engine::task::{OutputFile, OutputManifest};
     use nalgebra::Vector3;
@@ -765,8 +555,7 @@ mod tests {
                 self.seq,
                 &params,
                 model,
-                self.frames_task.clone(),
-                Some(self.reproject_task.clone()),
+                (self.frames_task.clone(), Some(self.reproject_task.clone())),
             )
             .unwrap();
             assert!(inputs.contains(&"dataset_1/keyframe_1/left_depth_map.tiff".to_string()));
@@ -887,8 +676,7 @@ mod tests {
             fx.seq,
             &params,
             model,
-            fx.frames_task.clone(),
-            Some(fx.reproject_task.clone()),
+            (fx.frames_task.clone(), Some(fx.reproject_task.clone())),
         )
         .err()
         .expect("a mismatched truth is refused");

@@ -12,7 +12,9 @@
 //!   (`domain::metrics`);
 //! - [`error_map`]: the |disparity error| panels and which frames get them;
 //! - [`sgm_options`]: the built-in matcher's overrides, resolved from the
-//!   image width.
+//!   image width;
+//! - [`sequence`]: one sequence end to end (its pairs, the model's run, the
+//!   scoring, `metrics.json` and the error maps), the `eval` stage's one call.
 //!
 //! Here too: the schema of a sequence's `metrics.json` ([`SequenceMetrics`]),
 //! which the report's tables (`domain::report`) read back.
@@ -20,6 +22,7 @@
 pub mod accumulate;
 pub mod error_map;
 pub mod pair;
+pub mod sequence;
 pub mod sgm_options;
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -35,6 +38,10 @@ use crate::domain::types::{FrameIndex, RgbImage, SequenceId};
 
 pub use accumulate::SequenceAccumulators;
 pub use pair::{PairEvaluator, PairFiles, PairId, PairOutcome, Predictor, TruthFiles};
+pub use sequence::{
+    EvalSettings, FrameFile, JobModel, SequenceIo, SequencePaths, evaluate_sequence,
+    true_depth_files,
+};
 pub use sgm_options::SgmOptions;
 
 /// The stereo model, as a pipeline names it (and `metrics.json` records it).

@@ -42,6 +42,26 @@ impl SgmOptions {
         }
     }
 
+    /// These options with the unset `max_disp` and `scale` resolved for
+    /// images `width` px wide (see [`SgmOptions::resolve`]), and the values
+    /// so resolved by name (`sgm.max_disp`), for the key and `explain`.
+    pub fn with_auto_resolved(&self, width: u32) -> (SgmOptions, Vec<(String, serde_json::Value)>) {
+        let r = self.resolve(width);
+        let mut auto = Vec::new();
+        if self.max_disp.is_none() {
+            auto.push(("sgm.max_disp".to_string(), r.max_disp.into()));
+        }
+        if self.scale.is_none() {
+            auto.push(("sgm.scale".to_string(), r.scale.into()));
+        }
+        let options = SgmOptions {
+            max_disp: Some(r.max_disp),
+            scale: Some(r.scale),
+            ..*self
+        };
+        (options, auto)
+    }
+
     /// Refuses a scale outside (0, 1] and a zero `max_disp`.
     pub fn validate(&self) -> anyhow::Result<()> {
         if let Some(s) = self.scale {
@@ -71,5 +91,21 @@ mod tests {
         .resolve(320);
         assert_eq!((given.max_disp, given.scale, given.p2), (40, 0.75, 120));
         assert_eq!(SgmOptions::default().resolve(30).max_disp, 16);
+    }
+
+    #[test]
+    fn auto_resolution_names_only_the_unset_values() {
+        let (o, auto) = SgmOptions::default().with_auto_resolved(320);
+        assert_eq!((o.max_disp, o.scale), (Some(64), Some(1.0)));
+        let names: Vec<&str> = auto.iter().map(|(n, _)| n.as_str()).collect();
+        assert_eq!(names, ["sgm.max_disp", "sgm.scale"]);
+        assert_eq!(auto[0].1, serde_json::json!(64));
+        let given = SgmOptions {
+            max_disp: Some(40),
+            ..Default::default()
+        };
+        let (o, auto) = given.with_auto_resolved(320);
+        assert_eq!(o.max_disp, Some(40));
+        assert_eq!(auto.len(), 1);
     }
 }

@@ -1,9 +1,18 @@
 //! The SCARED-C release's reports, rendered from the results of the other
 //! stages: the paper's stereo tables ([`tables`]) and the release summary
-//! ([`summary`]), as JSON rows, CSV and Markdown.
+//! ([`summary`]), as JSON rows, CSV and Markdown; the files the `report`
+//! stage writes ([`outputs`]) from what it resolved of each sequence
+//! ([`sources`]).
 
+pub mod outputs;
+pub mod sources;
 pub mod summary;
 pub mod tables;
+
+pub use outputs::{ReportJob, SUMMARY_JSON, SUMMARY_MD, write_report};
+pub use sources::{
+    EvalFiles, ReprojectFiles, SequenceSources, Upstream, UpstreamFile, frame_files,
+};
 
 pub use summary::{
     Cause, DepthAccuracy, Incomplete, ReleaseSummary, ScaleSummary, SequenceSummary, summary_md,

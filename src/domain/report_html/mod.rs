@@ -12,6 +12,7 @@
 //! upstream JSON files with only the fields the page shows, so the page does
 //! not break when a stage adds a field.
 
+pub mod page;
 pub mod svg;
 
 use std::fmt::Write as _;
