@@ -26,6 +26,7 @@ pub mod pose_eval;
 pub mod reproject;
 pub mod label_quality;
 pub mod split;
+pub mod split_files;
 pub mod overlay;
 pub mod luma;
 pub mod numeric;
