@@ -3,11 +3,11 @@
 
 use super::colmap::registration_json;
 use super::eval::{error_map_png, metrics_json};
-use super::report::Cause;
+
 use super::reproject::{frame_log_path, overlay_path};
 use super::scale::scale_json;
 use crate::domain::report::{
-    EvalFiles, ReprojectFiles, SequenceSources, Upstream, UpstreamFile, frame_files,
+    Cause, EvalFiles, ReprojectFiles, SequenceSources, Upstream, UpstreamFile, frame_files,
 };
 use crate::domain::types::{FrameIndex, SequenceId};
 use crate::engine::task::{TaskContext, TaskId};
