@@ -123,3 +123,94 @@ pub fn write_split(
     write_json(&dir.join("report.json"), &report)?;
     Ok(outcome)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::domain::release::LabelQuality;
+
+    fn row(seq: SequenceId, f: FrameIndex) -> ReleaseRow {
+        let p = |name: &str| format!("{}/{name}{}", seq.rel_dir(), f.padded());
+        ReleaseRow {
+            sequence: seq,
+            frame: f,
+            left: String::new(),
+            right: String::new(),
+            depth: String::new(),
+            disparity: String::new(),
+            mask: String::new(),
+            rectification: String::new(),
+            image: p("rgb"),
+            release_depth: p("depth"),
+            scene_points: p("points"),
+            frame_data: p("data"),
+            intrinsics: "intrinsics.yaml".to_string(),
+            label_score_corrected: None,
+            label_score_original: None,
+        }
+    }
+
+    #[test]
+    fn published_frames_are_split_and_incomplete_sequences_reported() {
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b, c) = (
+            SequenceId::new(1, 1),
+            SequenceId::new(1, 2),
+            SequenceId::new(2, 1),
+        );
+        let mut logs = Vec::new();
+        for (i, seq) in [a, b].into_iter().enumerate() {
+            let mut log = FrameLog::new();
+            log.register(FrameIndex(i as u32)).unwrap();
+            let quality = LabelQuality {
+                corrected: Some(0.5),
+                original: None,
+            };
+            log.set_quality(FrameIndex(i as u32), quality);
+            let path = dir.path().join(format!("log{i}.json"));
+            log.write(&path).unwrap();
+            logs.push((seq, path));
+        }
+        let mut sources: Vec<SplitSource> = logs
+            .into_iter()
+            .map(|(seq, frame_log)| SplitSource::Published {
+                seq,
+                frame_log,
+                row: Box::new(move |f| row(seq, f)),
+            })
+            .collect();
+        let cause = Cause {
+            task: "colmap/dataset_2/keyframe_1".to_string(),
+            stage: "colmap".to_string(),
+            status: "failed".to_string(),
+            reason: "no model\nmore".to_string(),
+        };
+        sources.push(SplitSource::Incomplete { seq: c, cause });
+        let params = SplitParams::Lists {
+            train: vec![a],
+            val: vec![b, c],
+        };
+        let outcome = write_split(dir.path(), &params, &sources).unwrap();
+        assert_eq!(outcome.missing, [c]);
+        let splits = dir.path().join("splits");
+        let train = std::fs::read_to_string(splits.join("train.txt")).unwrap();
+        assert_eq!(
+            train,
+            "dataset_1/keyframe_1 000000 dataset_1/keyframe_1/rgb000000 dataset_1/keyframe_1/depth000000\n"
+        );
+        let val_csv = std::fs::read_to_string(splits.join("val.csv")).unwrap();
+        let last = val_csv.lines().last().unwrap();
+        assert!(last.starts_with("dataset_1/keyframe_2,000001,"), "{last}");
+        assert!(last.ends_with(",intrinsics.yaml,0.5,"), "{last}");
+        let report: serde_json::Value =
+            crate::domain::files::read_json(&splits.join("report.json")).unwrap();
+        assert_eq!(report["incomplete"][0]["line"], "colmap failed: no model");
+        assert_eq!(
+            (report["train_pairs"].as_u64(), report["val_pairs"].as_u64()),
+            (Some(1), Some(1))
+        );
+        for name in ["counts.csv", "counts.md", "val.txt", "train.csv"] {
+            assert!(splits.join(name).is_file(), "{name}");
+        }
+    }
+}
