@@ -1,6 +1,7 @@
-//! The JSON and text files the release's stages write (and read back), as
-//! `stages::sequence` writes them: parent directories created, JSON pretty
-//! with sorted keys and a final newline, errors naming the file.
+//! JSON and text files as the pipeline writes and reads them: parent
+//! directories created, JSON pretty with sorted keys and a final newline (so
+//! the same value always makes the same bytes, and the same content hash),
+//! errors naming the file.
 
 use std::path::Path;
 
@@ -47,5 +48,22 @@ mod tests {
         assert_eq!(back["z"], 1);
         let err = read_json::<i32>(&dir.path().join("none.json")).unwrap_err();
         assert!(format!("{err:#}").contains("reading"), "{err:#}");
+    }
+
+    #[test]
+    fn read_json_names_the_file_it_cannot_parse() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("bad.json");
+        std::fs::write(&path, "{").unwrap();
+        let err = format!("{:#}", read_json::<serde_json::Value>(&path).unwrap_err());
+        assert!(
+            err.starts_with(&format!("parsing {}", path.display())),
+            "{err}"
+        );
+        let missing = format!(
+            "{:#}",
+            read_json::<serde_json::Value>(&dir.path().join("no")).unwrap_err()
+        );
+        assert!(missing.starts_with("reading "), "{missing}");
     }
 }

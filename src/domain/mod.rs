@@ -8,7 +8,6 @@
 
 pub mod types;
 pub mod paths;
-pub mod json_file;
 pub mod template;
 pub mod command;
 pub mod geometry;

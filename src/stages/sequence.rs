@@ -1,4 +1,4 @@
-//! What the SCARED stages share beyond `domain::{layout, paths, json_file}`
+//! What the SCARED stages share beyond `domain::{layout, paths, files}`
 //! (re-exported here): dataset sources resolved at run time, logs, and a
 //! task that reports a plan-time problem of one sequence when it runs (so
 //! the other sequences go on).
@@ -8,7 +8,7 @@ use std::sync::Arc;
 
 use serde::Serialize;
 
-pub use crate::domain::json_file::read_json;
+pub use crate::domain::files::read_json;
 pub use crate::domain::layout::{Located, stage_dir};
 pub use crate::domain::paths::{rel, rel_or_up};
 use crate::domain::scared::FrameDataSource;
@@ -95,5 +95,5 @@ pub fn write_json<T: Serialize>(
     rel_path: &str,
     value: &T,
 ) -> anyhow::Result<()> {
-    crate::domain::json_file::write_json_file(&ctx.out_dir().join(rel_path), value)
+    crate::domain::files::write_json(&ctx.out_dir().join(rel_path), value)
 }
