@@ -11,110 +11,25 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use anyhow::{Context, bail, ensure};
-use serde::{Deserialize, Serialize};
+use anyhow::Context;
 
 use super::frames::{FrameList, frames_json, left_frame, right_frame};
 use super::reproject::{frame_log_path, original_scene_points_path, scene_points_path};
 
-use super::sequence::{
-    Located, PlanFailure, log_path, params_json, read_json, rel, rel_or_up, stage_dir,
-};
+use super::sequence::{PlanFailure, log_path, params_json, read_json, stage_dir};
 use super::{PlanContext, StageKind, kinds};
-use crate::domain::eval::{
-    EvalSettings, FrameFile, JobModel, SequenceIo, SequencePaths, evaluate_sequence,
-    true_depth_files,
-};
+use crate::domain::eval::{FrameFile, JobModel, SequenceIo, SequencePaths, evaluate_sequence};
 // The model and metrics types are the domain's; re-exported where the
 // stage's params and outputs have always been named.
 pub use crate::domain::eval::{
-    BuiltinModel, DepthVsTrue, ExternalModel, ModelParam, SequenceMetrics, SgmOptions, Variant,
-    VariantMetrics, pooled_pixels,
+    BuiltinModel, DepthVsTrue, EvalParams, ExternalModel, ModelParam, SequenceMetrics,
+    SequencePlan, SgmOptions, TruthParam, Variant, VariantMetrics, pooled_pixels,
 };
-use crate::domain::metrics::DEFAULT_MIN_COVERAGE;
-use crate::domain::stereo::external::check_command;
 use crate::domain::types::{FrameIndex, SequenceId};
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, ResolvedParam, TaskContext, TaskId, TaskSpec};
 
 pub struct EvalStage;
-
-/// `[stages.eval.params]`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct EvalParams {
-    pub model: ModelParam,
-    /// Built-in matcher overrides (only with `model = "sgm"`).
-    pub sgm: SgmOptions,
-    /// Frames whose ground truth covers less of the image are excluded.
-    pub min_coverage: f64,
-    /// How many frames get an error map.
-    pub error_maps: u32,
-    /// |disparity error| shown at the red end of the error maps.
-    pub error_map_max_px: f32,
-    /// `"auto"`: score against the sequence's own ground truth when the
-    /// dataset carries one (synthetic data; `domain::truth`), adding the
-    /// `true` variant; `"off"`: never.
-    pub truth: TruthParam,
-    /// Removed: truth is a property of the dataset, not of the pipeline.
-    /// Kept only to refuse old pipeline files with a clear message.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub ground_truth: Option<String>,
-}
-
-/// Whether eval uses a dataset's own ground truth.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum TruthParam {
-    #[default]
-    Auto,
-    Off,
-}
-
-impl Default for EvalParams {
-    fn default() -> Self {
-        EvalParams {
-            model: ModelParam::Builtin(BuiltinModel::Sgm),
-            sgm: SgmOptions::default(),
-            min_coverage: DEFAULT_MIN_COVERAGE,
-            error_maps: 3,
-            error_map_max_px: 5.0,
-            truth: TruthParam::Auto,
-            ground_truth: None,
-        }
-    }
-}
-
-impl EvalParams {
-    fn validate(&self) -> anyhow::Result<()> {
-        ensure!(
-            self.ground_truth.is_none(),
-            "ground_truth is no longer a param: a synthetic dataset carries its own truth \
-             (dataset_N/keyframe_M/ground_truth/), used by `truth = \"auto\"` (the default); \
-             remove the line"
-        );
-        ensure!(
-            (0.0..=1.0).contains(&self.min_coverage),
-            "min_coverage must be in [0, 1], got {}",
-            self.min_coverage
-        );
-        ensure!(
-            self.error_map_max_px.is_finite() && self.error_map_max_px > 0.0,
-            "error_map_max_px must be positive, got {}",
-            self.error_map_max_px
-        );
-        self.sgm.validate()?;
-        if let ModelParam::External(m) = &self.model {
-            ensure!(
-                self.sgm == SgmOptions::default(),
-                "sgm params apply to model = \"sgm\" only"
-            );
-            ensure!(!m.version.trim().is_empty(), "model.version is empty");
-            check_command(&m.command, m.weights.is_some())?;
-        }
-        Ok(())
-    }
-}
 
 /// Out-tree path of a sequence's metrics written by eval stage `stage`.
 pub fn metrics_json(stage: &str, seq: &SequenceId) -> String {
@@ -144,7 +59,7 @@ impl StageKind for EvalStage {
             let (params, name): (EvalParams, _) = (ctx.params(decl, Some(seq))?, &decl.name);
             let context = || format!("stages.{name}.params (for {seq})");
             params.validate().with_context(context)?;
-            let model = resolve_model(&params, ctx.dataset_root(), &pipeline_dir)
+            let model = (params.resolve_model(ctx.dataset_root(), &pipeline_dir))
                 .with_context(|| format!("stages.{name}.params.model"))?;
             let frames = ctx.upstream_task(&frames_stage, Some(seq))?;
             let reproject = Some(TaskId::new(&reproject_stage, Some(&seq.rel_dir())))
@@ -186,126 +101,59 @@ fn pipeline_dir(ctx: &PlanContext) -> anyhow::Result<PathBuf> {
     std::path::absolute(dir).with_context(|| format!("cannot resolve {}", dir.display()))
 }
 
-/// The model, and its weights as a dataset-relative task input.
-fn resolve_model(
-    params: &EvalParams,
-    root: &Path,
-    pipeline_dir: &Path,
-) -> anyhow::Result<(JobModel, Option<String>)> {
-    let ModelParam::External(m) = &params.model else {
-        return Ok((JobModel::Sgm(params.sgm), None));
-    };
-    let weights = m.weights.as_ref().map(|w| pipeline_dir.join(w));
-    if let Some(path) = weights.as_ref().filter(|p| !p.is_file()) {
-        bail!("weights file {} does not exist", path.display());
-    }
-    let (command, cwd) = (m.command.clone(), pipeline_dir.to_path_buf());
-    let weights = weights.map(|p| rel_or_up(root, &p));
-    Ok((JobModel::External { command, cwd }, weights))
-}
-
 /// The action and inputs of one sequence, or the problem with its files.
 fn plan_sequence(
     stage: &str,
     root: &Path,
     seq: SequenceId,
     params: &EvalParams,
-    (model, weights): (JobModel, Option<String>),
-    tasks: (TaskId, Option<TaskId>),
+    model: (JobModel, Option<String>),
+    (frames_task, reproject_task): (TaskId, Option<TaskId>),
 ) -> anyhow::Result<(EvalAction, Vec<String>, BTreeMap<String, ResolvedParam>)> {
-    let files = Located::find(root, seq)?.files;
-    // The matcher's unset params are `auto`: resolved from the image width
-    // here, so that the key and `explain` show them.
-    let mut resolved = BTreeMap::new();
-    let model = match model {
-        JobModel::Sgm(o) => {
-            let (w, h) = files.image_size()?;
-            let (options, auto) = o.with_auto_resolved(w);
-            for (name, value) in auto {
-                let because = format!("image {w}x{h}");
-                resolved.insert(name, ResolvedParam { value, because });
-            }
-            JobModel::Sgm(options)
-        }
-        m => m,
-    };
-    let true_depth: Option<BTreeMap<FrameIndex, String>> = match params.truth {
-        TruthParam::Auto if crate::domain::truth::locate(root, seq)?.is_some() => {
-            let found = true_depth_files(root, seq)?;
-            Some(found.into_iter().map(|(f, p)| (f, rel(root, &p))).collect())
-        }
-        _ => None,
-    };
-    let keyframe = [&files.left_image, &files.right_image, &files.left_depth].map(|p| rel(root, p));
-    let calibration = rel(root, &files.calibration);
-    let mut inputs: Vec<String> = keyframe.iter().chain([&calibration]).cloned().collect();
-    inputs.extend(
-        weights
-            .iter()
-            .chain(true_depth.iter().flat_map(|m| m.values()))
-            .cloned(),
-    );
-    inputs.sort();
-    inputs.dedup();
-    let settings = EvalSettings {
-        seq,
-        model_param: params.model.clone(),
-        model,
-        min_coverage: params.min_coverage,
-        error_maps: params.error_maps,
-        error_map_max_px: params.error_map_max_px,
-        truth: true_depth.is_some(),
-    };
+    let mut plan = params.plan_sequence(root, seq, model)?;
+    let resolved = std::mem::take(&mut plan.auto)
+        .into_iter()
+        .map(|(name, value, because)| (name, ResolvedParam { value, because }))
+        .collect();
+    let inputs = plan.inputs();
     let stage = stage.to_string();
-    let (frames_task, reproject_task) = tasks;
     let action = EvalAction {
         stage,
-        settings,
+        plan,
         frames_task,
         reproject_task,
-        calibration,
-        keyframe,
-        weights,
-        true_depth,
     };
     Ok((action, inputs, resolved))
 }
 
 struct EvalAction {
     stage: String,
-    settings: EvalSettings,
+    plan: SequencePlan,
     frames_task: TaskId,
     reproject_task: Option<TaskId>,
-    /// Dataset-relative inputs: the calibration, the keyframe's left and
-    /// right images and depth, the weights, the true depth per frame.
-    calibration: String,
-    keyframe: [String; 3],
-    weights: Option<String>,
-    true_depth: Option<BTreeMap<FrameIndex, String>>,
 }
 
 impl Action for EvalAction {
     fn run(&self, ctx: &mut TaskContext) -> anyhow::Result<()> {
-        let seq = &self.settings.seq;
+        let seq = &self.plan.settings.seq;
         let list: FrameList = read_json(&ctx.upstream_file(&self.frames_task, &frames_json(seq))?)?;
         let frame_log = self.reproject_task.as_ref();
         let frame_log = frame_log.map(|t| ctx.upstream_file(t, &frame_log_path(seq)));
-        let [left, right, depth] = self.keyframe.each_ref().map(|p| ctx.input_path(p));
+        let [left, right, depth] = self.plan.keyframe.each_ref().map(|p| ctx.input_path(p));
         let paths = SequencePaths {
             size: (list.width, list.height),
             extracted: list.frames,
-            calibration: ctx.input_path(&self.calibration)?,
+            calibration: ctx.input_path(&self.plan.calibration)?,
             frame_log: frame_log.transpose()?,
             keyframe: [left?, right?, depth?],
-            weights: self
-                .weights
+            weights: (self.plan.weights)
                 .as_deref()
                 .map(|w| ctx.input_path(w))
                 .transpose()?,
             threads: ctx.threads(),
             metrics: ctx.out_dir().join(metrics_json(&self.stage, seq)),
         };
-        evaluate_sequence(&self.settings, &paths, &mut Io { action: self, ctx })?;
+        evaluate_sequence(&self.plan.settings, &paths, &mut Io { action: self, ctx })?;
         Ok(())
     }
 }
@@ -318,7 +166,7 @@ struct Io<'a> {
 
 impl SequenceIo for Io<'_> {
     fn frame_file(&self, file: FrameFile, f: FrameIndex) -> anyhow::Result<PathBuf> {
-        let (a, seq) = (self.action, &self.action.settings.seq);
+        let (a, seq) = (self.action, &self.action.plan.settings.seq);
         let reproject = || a.reproject_task.as_ref().context("frames need reproject");
         let (task, rel) = match file {
             FrameFile::Left => (&a.frames_task, left_frame(seq, f)),
@@ -326,7 +174,7 @@ impl SequenceIo for Io<'_> {
             FrameFile::Original => (reproject()?, original_scene_points_path(seq, f)),
             FrameFile::Corrected => (reproject()?, scene_points_path(seq, f)),
             FrameFile::TrueDepth => {
-                let map = a.true_depth.as_ref().context("no ground truth")?;
+                let map = a.plan.true_depth.as_ref().context("no ground truth")?;
                 let missing = || format!("ground truth has no true depth for {seq} frame {f}");
                 return self.ctx.input_path(map.get(&f).with_context(missing)?);
             }
@@ -335,12 +183,12 @@ impl SequenceIo for Io<'_> {
     }
 
     fn error_map(&self, f: FrameIndex) -> PathBuf {
-        let rel = error_map_png(&self.action.stage, &self.action.settings.seq, f);
+        let rel = error_map_png(&self.action.stage, &self.action.plan.settings.seq, f);
         self.ctx.out_dir().join(rel)
     }
 
     fn run_model(&mut self, cmd: &mut std::process::Command) -> anyhow::Result<()> {
-        let log = log_path(&self.action.stage, &self.action.settings.seq);
+        let log = log_path(&self.action.stage, &self.action.plan.settings.seq);
         self.ctx.run_command(cmd, &log)
     }
 }
@@ -362,46 +210,6 @@ mod tests {
         let p: EvalParams = toml::from_str(text)?;
         p.validate()?;
         Ok(p)
-    }
-
-    #[test]
-    fn params_take_the_builtin_or_an_external_model() {
-        assert_eq!(parse("").unwrap(), EvalParams::default());
-        let p = parse("model = \"sgm\"\nsgm = { max_disp = 96 }").unwrap();
-        assert_eq!(p.sgm.max_disp, Some(96));
-        let p = parse(
-            "model = { command = \"run {manifest} --ckpt {weights}\", version = \"fs-1\", weights = \"w.pth\" }",
-        )
-        .unwrap();
-        let ModelParam::External(m) = &p.model else {
-            panic!("{p:?}")
-        };
-        assert_eq!(
-            (m.version.as_str(), m.weights.as_deref()),
-            ("fs-1", Some("w.pth"))
-        );
-        // The key holds the model as written.
-        let json = params_json(&p).unwrap();
-        assert_eq!(json["model"]["command"], "run {manifest} --ckpt {weights}");
-        assert_eq!(params_json(&EvalParams::default()).unwrap()["model"], "sgm");
-    }
-
-    #[test]
-    fn params_reject_bad_models_and_values() {
-        let err = |text: &str| format!("{:#}", parse(text).unwrap_err());
-        assert!(err("model = \"raft\"").contains("`model` is \"sgm\" or a table"));
-        assert!(err("modle = \"sgm\"").contains("unknown field"));
-        let ext = |cmd: &str, extra: &str| {
-            err(&format!(
-                "model = {{ command = \"{cmd}\", version = \"1\" }}\n{extra}"
-            ))
-        };
-        assert!(ext("net {manifest}", "sgm = { scale = 0.5 }").contains("model = \"sgm\" only"));
-        assert!(ext("net", "").contains("{manifest}"));
-        assert!(ext("net {manifest} {gpu}", "").contains("unknown placeholder {gpu}"));
-        assert!(ext("net {manifest} {weights}", "").contains("weights is not set"));
-        assert!(err("min_coverage = 1.5").contains("min_coverage"));
-        assert!(err("sgm = { scale = 0.0 }").contains("sgm.scale"));
     }
 
     /// A tiny sequence on disk: a rectified rig (identity rectification)
@@ -548,7 +356,7 @@ mod tests {
         fn run(&self, params: &str, staging: &str) -> (PathBuf, SequenceMetrics) {
             let params = parse(params).unwrap();
             let root = self.dir.path().join("data");
-            let model = resolve_model(&params, &root, self.dir.path()).unwrap();
+            let model = params.resolve_model(&root, self.dir.path()).unwrap();
             let (action, inputs, _) = plan_sequence(
                 "eval",
                 &root,
@@ -669,7 +477,7 @@ mod tests {
         std::fs::write(&calib, text + "\n").unwrap();
         let params = parse("sgm = { max_disp = 32 }").unwrap();
         let root = fx.dir.path().join("data");
-        let model = resolve_model(&params, &root, fx.dir.path()).unwrap();
+        let model = params.resolve_model(&root, fx.dir.path()).unwrap();
         let err = plan_sequence(
             "eval",
             &root,

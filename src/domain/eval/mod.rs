@@ -13,6 +13,8 @@
 //! - [`error_map`]: the |disparity error| panels and which frames get them;
 //! - [`sgm_options`]: the built-in matcher's overrides, resolved from the
 //!   image width;
+//! - [`params`]: the `eval` stage's params and one sequence planned from
+//!   them (model, dataset-relative inputs, `auto` values);
 //! - [`sequence`]: one sequence end to end (its pairs, the model's run, the
 //!   scoring, `metrics.json` and the error maps), the `eval` stage's one call.
 //!
@@ -22,6 +24,7 @@
 pub mod accumulate;
 pub mod error_map;
 pub mod pair;
+pub mod params;
 pub mod sequence;
 pub mod sgm_options;
 
@@ -38,6 +41,7 @@ use crate::domain::types::{FrameIndex, RgbImage, SequenceId};
 
 pub use accumulate::SequenceAccumulators;
 pub use pair::{PairEvaluator, PairFiles, PairId, PairOutcome, Predictor, TruthFiles};
+pub use params::{EvalParams, SequencePlan, TruthParam};
 pub use sequence::{
     EvalSettings, FrameFile, JobModel, SequenceIo, SequencePaths, evaluate_sequence,
     true_depth_files,
