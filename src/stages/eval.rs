@@ -1,11 +1,11 @@
 //! The `eval` stage: stereo evaluation of one sequence (SCARED-C §3.1,
 //! Tables 1 and 4; the science, the model's run and the outputs
 //! `SEQ/STAGE/metrics.json` and `SEQ/STAGE/error_map_%06d.png` are
-//! `domain::eval::sequence`). This file holds the params (the model,
-//! [`ModelParam`]: `"sgm"` with [`SgmOptions`] whose unset values are
-//! resolved from the image width here, or an external command whose
-//! `version` is a param and weights an input, so all are in the key), the
-//! planning and the task's files.
+//! `domain::eval::sequence`; the params, [`EvalParams`], and what a
+//! sequence's evaluation is planned from them are `domain::eval::params`).
+//! This file holds the planning (the model's weights and the true depth as
+//! task inputs, the matcher's `auto` values for the key and `explain`) and
+//! the task's files.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
