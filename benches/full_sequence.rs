@@ -49,7 +49,9 @@ use scaredc::domain::pose_eval::{evaluate_poses, similarity_scale};
 use scaredc::domain::scale::MetricPoses;
 use scaredc::domain::synth::read_ground_truth_poses;
 use scaredc::domain::types::SequenceId;
+use scaredc::engine::cache::Cache;
 use scaredc::engine::child::wait_measured;
+use scaredc::engine::record::ActionRecord;
 
 fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
     std::env::var(name)
@@ -316,42 +318,28 @@ fn colmap_steps(out: &Path) -> BTreeMap<String, f64> {
     steps
 }
 
+/// Every action record in the run's cache (through the engine's own reader).
+fn action_records(cache: &Path) -> Vec<ActionRecord> {
+    let cache = Cache::open(cache).expect("the run's cache opens");
+    let keys = cache.list_actions().expect("the cache lists its records");
+    keys.iter()
+        .filter_map(|k| cache.read_action(k).expect("a record reads"))
+        .collect()
+}
+
 /// Each COLMAP step's CPU time (user+sys, from the `usage` that
 /// `run_command` records per command in the colmap tasks' action records),
 /// summed by step (the log's file stem) over sequences and ladder attempts.
-fn colmap_step_cpu(cache: &Path) -> BTreeMap<String, f64> {
+fn colmap_step_cpu(records: &[ActionRecord]) -> BTreeMap<String, f64> {
     let mut steps = BTreeMap::new();
-    let mut stack = vec![cache.join("actions")];
-    while let Some(dir) = stack.pop() {
-        let Ok(rd) = std::fs::read_dir(&dir) else {
-            continue;
-        };
-        for e in rd.flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                stack.push(p);
-                continue;
-            }
-            let Ok(text) = std::fs::read_to_string(&p) else {
+    for rec in records.iter().filter(|r| r.key.stage == "colmap") {
+        for c in &rec.run.commands {
+            let (Some(stem), Some(usage)) = (Path::new(&c.log).file_stem(), c.usage) else {
                 continue;
             };
-            let Ok(rec) = serde_json::from_str::<serde_json::Value>(&text) else {
-                continue;
-            };
-            if rec["key"]["stage"] != "colmap" {
-                continue;
-            }
-            for c in rec["run"]["commands"].as_array().into_iter().flatten() {
-                let (Some(log), Some(cpu)) = (c["log"].as_str(), c["usage"]["cpu_ms"].as_f64())
-                else {
-                    continue;
-                };
-                let step = Path::new(log)
-                    .file_stem()
-                    .map(|s| s.to_string_lossy().into_owned())
-                    .unwrap_or_default();
-                *steps.entry(step).or_insert(0.0) += cpu / 1e3;
-            }
+            *steps
+                .entry(stem.to_string_lossy().into_owned())
+                .or_insert(0.0) += usage.cpu_s();
         }
     }
     steps
@@ -372,40 +360,22 @@ fn epoch_s(t: &str) -> i64 {
 }
 
 /// Every executed task's (task id, start, end) from the action records.
-fn task_intervals(cache: &Path) -> Vec<(String, i64, i64)> {
-    let mut out = Vec::new();
-    let mut stack = vec![cache.join("actions")];
-    while let Some(dir) = stack.pop() {
-        for e in std::fs::read_dir(&dir).into_iter().flatten().flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                stack.push(p);
-                continue;
-            }
-            let Some(rec) = std::fs::read_to_string(&p)
-                .ok()
-                .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-            else {
-                continue;
-            };
-            let (Some(task), Some(a), Some(b)) = (
-                rec["key"]["task"].as_str(),
-                rec["run"]["started"].as_str(),
-                rec["run"]["ended"].as_str(),
-            ) else {
-                continue;
-            };
-            out.push((task.to_string(), epoch_s(a), epoch_s(b)));
-        }
-    }
+fn task_intervals(records: &[ActionRecord]) -> Vec<(String, i64, i64)> {
+    let mut out: Vec<_> = records
+        .iter()
+        .map(|r| {
+            let id = r.key.task.as_str().to_string();
+            (id, epoch_s(&r.run.started), epoch_s(&r.run.ended))
+        })
+        .collect();
     out.sort();
     out
 }
 
 /// How the SLURM run spread: the most tasks running at once, and each
 /// sequence's span (first start to last end, from the earliest start).
-fn print_concurrency(cache: &Path, seqs: &[SequenceId]) {
-    let tasks = task_intervals(cache);
+fn print_concurrency(records: &[ActionRecord], seqs: &[SequenceId]) {
+    let tasks = task_intervals(records);
     let t0 = tasks.iter().map(|t| t.1).min().unwrap_or(0);
     let mut events: Vec<(i64, i32)> = Vec::new();
     for (_, a, b) in &tasks {
@@ -526,7 +496,7 @@ fn main() {
             summary["executed"],
             load()
         );
-        print_concurrency(&cache, &seqs);
+        print_concurrency(&action_records(&cache), &seqs);
         total = cost;
     } else {
         let mut seen = BTreeSet::new();
@@ -556,7 +526,7 @@ fn main() {
         }
     }
 
-    let step_cpu = colmap_step_cpu(&cache);
+    let step_cpu = colmap_step_cpu(&action_records(&cache));
     for (step, s) in colmap_steps(&out) {
         println!(
             "full_scale colmap_step={step} seconds_per_frame={:.3} cpu_seconds_per_frame={:.3} \
