@@ -330,7 +330,7 @@ mod tests {
     use super::*;
     use crate::engine::config::{DirOverrides, PipelineConfig};
     use crate::engine::executor::LocalExecutor;
-    use crate::engine::task::{Action, Resources, TaskContext, TaskSpec};
+    use crate::engine::task::{Action, TaskContext, TaskSpec};
     use std::collections::BTreeMap;
     use std::sync::Arc;
     use std::sync::atomic::{AtomicUsize, Ordering};
@@ -394,23 +394,11 @@ mod tests {
         }
 
         fn task(&self, id: &str, deps: &[&str], does: Does, aggregate: bool) -> TaskSpec {
-            TaskSpec {
-                id: TaskId(id.to_string()),
-                stage: id.split('/').next().unwrap().to_string(),
-                group: id.split_once('/').map(|(_, g)| g.to_string()),
-                version: 1,
-                params: serde_json::json!({}),
-                resolved: BTreeMap::new(),
-                inputs: vec![],
-                deps: deps.iter().map(|d| TaskId(d.to_string())).collect(),
-                tools: vec![],
-                aggregate,
-                resources: Resources::default(),
-                action: Arc::new(TestAction {
-                    does,
-                    runs: Arc::clone(&self.runs),
-                }),
-            }
+            let action = Arc::new(TestAction {
+                does,
+                runs: Arc::clone(&self.runs),
+            });
+            TaskSpec::for_test(id, deps, aggregate, action)
         }
 
         /// a/1 -> b/1, a/2 -> b/2 (a/2 does `a2`), report after both b's.

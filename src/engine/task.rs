@@ -107,6 +107,33 @@ pub struct TaskSpec {
     pub action: Arc<dyn Action>,
 }
 
+#[cfg(test)]
+impl TaskSpec {
+    /// A task for engine unit tests: `id` is `stage/group`, version 1, no
+    /// params, inputs or tools, default resources.
+    pub(crate) fn for_test(
+        id: &str,
+        deps: &[&str],
+        aggregate: bool,
+        action: Arc<dyn Action>,
+    ) -> Self {
+        TaskSpec {
+            id: TaskId(id.to_string()),
+            stage: id.split('/').next().unwrap().to_string(),
+            group: id.split_once('/').map(|(_, g)| g.to_string()),
+            version: 1,
+            params: serde_json::json!({}),
+            resolved: BTreeMap::new(),
+            inputs: vec![],
+            deps: deps.iter().map(|d| TaskId(d.to_string())).collect(),
+            tools: vec![],
+            aggregate,
+            resources: Resources::default(),
+            action,
+        }
+    }
+}
+
 impl fmt::Debug for TaskSpec {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.debug_struct("TaskSpec")

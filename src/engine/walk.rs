@@ -328,8 +328,7 @@ mod tests {
     //! fake runner (sleeps, and records what ran at once).
     use super::*;
     use crate::engine::graph::TaskGraph;
-    use crate::engine::task::{Action, Resources, TaskContext};
-    use std::collections::BTreeMap;
+    use crate::engine::task::{Action, TaskContext};
     use std::sync::Mutex;
     use std::time::{Duration, Instant};
 
@@ -345,20 +344,7 @@ mod tests {
     fn graph(tasks: &[(&str, &[&str], bool)]) -> SealedGraph {
         let specs = tasks
             .iter()
-            .map(|(id, deps, aggregate)| TaskSpec {
-                id: TaskId(id.to_string()),
-                stage: id.split('/').next().unwrap().to_string(),
-                group: id.split_once('/').map(|(_, g)| g.to_string()),
-                version: 1,
-                params: serde_json::json!({}),
-                resolved: BTreeMap::new(),
-                inputs: vec![],
-                deps: deps.iter().map(|d| TaskId(d.to_string())).collect(),
-                tools: vec![],
-                aggregate: *aggregate,
-                resources: Resources::default(),
-                action: Arc::new(Noop),
-            })
+            .map(|(id, deps, aggregate)| TaskSpec::for_test(id, deps, *aggregate, Arc::new(Noop)))
             .collect();
         TaskGraph::build(specs).unwrap().seal().unwrap()
     }

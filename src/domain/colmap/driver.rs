@@ -350,7 +350,7 @@ pub fn describe_attempts(reg: &Registration) -> Vec<String> {
 fn failure_line(reason: &str) -> String {
     let mut lines = reason.lines().map(str::trim).filter(|l| !l.is_empty());
     let first = lines.next().unwrap_or("").trim_end_matches(':');
-    match lines.filter(|l| !l.starts_with("(task ")).next_back() {
+    match lines.rfind(|l| !l.starts_with("(task ")) {
         Some(last) => format!("{first}: {last}"),
         None => first.to_string(),
     }
