@@ -418,6 +418,23 @@ fn print_concurrency(records: &[ActionRecord], seqs: &[SequenceId]) {
         }
     }
     println!("full_scale executor=slurm sequences_overlap_s={overlap}");
+    // Which nodes ran what: from each record's SLURM placement.
+    let mut per_node: BTreeMap<String, (usize, BTreeSet<String>)> = BTreeMap::new();
+    for r in records {
+        let node = r.run.slurm.as_ref().map_or("none", |p| p.node.as_str());
+        let e = per_node.entry(node.to_string()).or_default();
+        e.0 += 1;
+        if let Some(g) = &r.group {
+            e.1.insert(g.clone());
+        }
+    }
+    for (node, (n, groups)) in &per_node {
+        let groups: Vec<_> = groups.iter().map(String::as_str).collect();
+        println!(
+            "full_scale executor=slurm node={node} tasks={n} sequences={}",
+            groups.join(",")
+        );
+    }
 }
 
 fn main() {

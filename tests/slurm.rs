@@ -569,3 +569,77 @@ fn a_task_lock_held_by_a_live_job_is_waited_for_then_broken() {
     );
     assert!(!p.path("cache/locks/a+sdataset_1+skeyframe_1.lock").exists());
 }
+
+/// The compute nodes of the test cluster, as `sinfo` names them.
+fn cluster_nodes() -> Vec<String> {
+    let out = Command::new("sinfo")
+        .args(["-h", "-N", "-o", "%N"])
+        .output()
+        .expect("sinfo runs (is SLURM up? scripts/start-slurm.sh)");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mut nodes: Vec<String> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| l.trim().to_string())
+        .filter(|l| !l.is_empty())
+        .collect();
+    nodes.sort();
+    nodes.dedup();
+    nodes
+}
+
+/// `scripts/test` starts a two-node cluster (`SLURM_NODES=2`): four
+/// sequences' tasks submitted together spread over both nodes (the
+/// cluster places a job on its least loaded node, as a real one can be
+/// told to), and every action record, and the provenance of every output,
+/// names the SLURM job and node that ran it.
+#[test]
+fn concurrent_jobs_spread_over_the_nodes_and_each_record_names_its_job_and_node() {
+    let nodes = cluster_nodes();
+    assert!(
+        nodes.len() >= 2,
+        "the test cluster has two nodes (scripts/test: SLURM_NODES=2): {nodes:?}"
+    );
+    let pipeline = "[pipeline]\ndataset = \"data\"\n\n[stages.a]\nkind = \"command\"\n\
+                    [stages.a.params]\ninputs = { src = \"src.txt\" }\n\
+                    command = \"sleep 3; cat {input.src} > {out}/a.txt\"\n";
+    let p = Project::new(pipeline, SLOW_SEQS);
+    let (r, _) = slurm_run(&p, true);
+    assert_eq!(r.count("executed") as usize, SLOW_SEQS.len(), "{:?}", r.0);
+    let jobs: Vec<String> = jobs_of(&p).iter().map(|(id, _)| id.to_string()).collect();
+    assert_eq!(jobs.len(), SLOW_SEQS.len(), "{jobs:?}");
+
+    let cache = scaredc::engine::cache::Cache::open(&p.path("cache")).unwrap();
+    let mut used = std::collections::BTreeSet::new();
+    for key in cache.list_actions().unwrap() {
+        let rec = cache
+            .read_action(&key)
+            .unwrap()
+            .expect("a listed record reads");
+        let placed = rec
+            .run
+            .slurm
+            .as_ref()
+            .unwrap_or_else(|| panic!("{} has no slurm placement", rec.key.task));
+        assert!(jobs.contains(&placed.job_id), "{placed:?} not in {jobs:?}");
+        assert!(nodes.contains(&placed.node), "{placed:?} not in {nodes:?}");
+        used.insert(placed.node.clone());
+    }
+    assert!(
+        used.len() >= 2,
+        "all four jobs ran on {used:?} of {nodes:?}"
+    );
+
+    let prov: Value =
+        serde_json::from_str(&p.ok(&["provenance", "a/dataset_1/keyframe_2/a.txt", "--json"]))
+            .expect("provenance --json prints JSON");
+    let placed = &prov["records"][0]["slurm"];
+    assert!(
+        jobs.contains(&placed["job_id"].as_str().unwrap_or_default().to_string())
+            && nodes.contains(&placed["node"].as_str().unwrap_or_default().to_string()),
+        "{prov}"
+    );
+}

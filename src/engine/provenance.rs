@@ -16,7 +16,7 @@ use serde_json::json;
 use super::cache::Cache;
 use super::hash::ContentHash;
 use super::key::is_log;
-use super::record::ActionRecord;
+use super::record::{ActionRecord, SlurmPlacement};
 use super::task::{CommandRecord, TaskId, UsedRef};
 
 /// The scaredc build: version and git commit (from `build.rs`).
@@ -53,6 +53,9 @@ pub struct FileProvenance {
     pub started: String,
     pub ended: String,
     pub exit_status: i32,
+    /// The SLURM job and node, for a task run on SLURM.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub slurm: Option<SlurmPlacement>,
 }
 
 #[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize)]
@@ -142,6 +145,7 @@ pub fn file_provenance(
         started: rec.run.started.clone(),
         ended: rec.run.ended.clone(),
         exit_status: rec.run.exit_status,
+        slurm: rec.run.slurm.clone(),
     })
 }
 

@@ -705,7 +705,7 @@ li:target,tr:target{{background:#ffe9a8}}table{{border-collapse:collapse}}td{{pa
             r.key_hash,
             esc(&r.run.started),
             esc(&r.run.ended),
-            esc(&r.run.host)
+            esc(&r.run.place())
         );
         for (t, v) in &r.key.tools {
             let _ = write!(h, "<tr><td>tool {}</td><td>{}</td></tr>", esc(t), esc(v));
