@@ -642,4 +642,12 @@ fn concurrent_jobs_spread_over_the_nodes_and_each_record_names_its_job_and_node(
             && nodes.contains(&placed["node"].as_str().unwrap_or_default().to_string()),
         "{prov}"
     );
+    // The RO-Crate's page says where each task ran, as GUIDE section 7 shows.
+    let page = std::fs::read_to_string(p.path("out/ro-crate-preview.html")).unwrap();
+    let shown = format!(
+        "(slurm job {}, node {})",
+        placed["job_id"].as_str().unwrap(),
+        placed["node"].as_str().unwrap()
+    );
+    assert!(page.contains(&shown), "{shown} not in the RO-Crate page");
 }
