@@ -288,7 +288,16 @@ fn aggregate(cost: &[u8], w: usize, h: usize, nd: usize, p1: i16, p2: i16) -> Ve
     // Left-to-right and right-to-left, rows independent.
     sum.par_chunks_mut(w * nd)
         .zip(cost.par_chunks(w * nd))
-        .for_each(|(s, c)| with_simd(|| horizontal_paths(c, s, nd, p1, p2)));
+        .for_each(|(s, c)| {
+            // Zero already, but written before the first `+=` reads it: a
+            // large `vec![0; n]` is fresh pages, and a page read first maps
+            // the shared zero page, so the first add to it is a
+            // copy-on-write fault with a TLB shootdown to every thread. At
+            // 640x512x128 (84 MB of sums) that was about an eighth of the
+            // eval stage's CPU time (perf: `ptep_clear_flush`).
+            s.fill(0);
+            with_simd(|| horizontal_paths(c, s, nd, p1, p2))
+        });
     // Down (rows in order) and up: vertical and both diagonals.
     vertical_sweep(cost, &mut sum, w, h, nd, p1, p2, false);
     vertical_sweep(cost, &mut sum, w, h, nd, p1, p2, true);
