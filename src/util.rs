@@ -1,14 +1,62 @@
 //! The little both layers share, knowing neither SCARED nor the cache: the
 //! one atomic write every writer uses (domain formats, cache records, the
-//! stat cache, out-tree links) and the host name that goes into its temp
-//! names and into lock files.
+//! stat cache, out-tree links), the host name that goes into its temp
+//! names and into lock files, and the one way a file is hashed
+//! ([`blake3_file`]: the cache's keys and the ground truth's binding).
 //!
 //! It sits below `domain` (the lowest layer) so that `engine` need not
 //! reach into `domain` for a file-system helper.
 
 use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::{BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
+
+/// Files at least this big are read in chunks of this size, each hashed
+/// with rayon (blake3's tree hashing parallelises within a chunk); smaller
+/// ones are read whole.
+///
+/// Not mmap, which blake3 offers: a mapped file's pages count in the
+/// process's resident set while it is mapped, so hashing a sequence's 5.8 GB
+/// `scene_points.tar.gz` made the task's peak RSS 5.8 GB (as `ps`, `wait4`
+/// and SLURM's accounting report it), and a forked child such as ffmpeg
+/// inherits that high-water mark. Reading whole files did the same for the
+/// ground truth's binding of `rgb.mp4`. Chunks keep it at 8 MB.
+pub const HASH_CHUNK: usize = 8 << 20;
+
+/// blake3 of a file's content, in memory bounded by [`HASH_CHUNK`].
+pub fn blake3_file(path: &Path) -> std::io::Result<blake3::Hash> {
+    let mut file = File::open(path)?;
+    let len = file.metadata()?.len();
+    if len < HASH_CHUNK as u64 {
+        let mut bytes = Vec::with_capacity(len as usize);
+        file.read_to_end(&mut bytes)?;
+        return Ok(blake3::hash(&bytes));
+    }
+    let mut h = blake3::Hasher::new();
+    let mut buf = vec![0u8; HASH_CHUNK];
+    loop {
+        let n = read_full(&mut file, &mut buf)?;
+        if n == 0 {
+            break;
+        }
+        h.update_rayon(&buf[..n]);
+    }
+    Ok(h.finalize())
+}
+
+/// Reads until `buf` is full or the file ends; the bytes read.
+fn read_full(file: &mut File, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut n = 0;
+    while n < buf.len() {
+        match file.read(&mut buf[n..]) {
+            Ok(0) => break,
+            Ok(k) => n += k,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(n)
+}
 
 /// This machine's host name (`gethostname`), `unknown` if it cannot be read.
 pub fn hostname() -> String {

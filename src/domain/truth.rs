@@ -54,11 +54,11 @@ pub struct TruthBinding {
 }
 
 fn hash_file(path: &Path) -> Result<String, TruthError> {
-    let bytes = std::fs::read(path).map_err(|source| TruthError::Io {
+    let h = crate::util::blake3_file(path).map_err(|source| TruthError::Io {
         path: path.to_path_buf(),
         source,
     })?;
-    Ok(blake3::hash(&bytes).to_hex().to_string())
+    Ok(h.to_hex().to_string())
 }
 
 fn binding_of(seq_dir: &Path, seq: SequenceId) -> Result<TruthBinding, TruthError> {

@@ -1,5 +1,5 @@
-//! Content hashing: the [`ContentHash`] type (blake3), file hashing (mmap +
-//! rayon for big files) and the [`StatCache`] that keeps a no-op run from
+//! Content hashing: the [`ContentHash`] type (blake3), file hashing (chunked
+//! reads, rayon within a chunk, for big files) and the [`StatCache`] that keeps a no-op run from
 //! re-reading unchanged files.
 //!
 //! The stat cache maps an absolute path to (size, mtime in ns, inode, blake3),
@@ -68,20 +68,9 @@ impl<'de> Deserialize<'de> for ContentHash {
     }
 }
 
-/// Files at least this big are hashed with mmap and rayon (blake3's tree
-/// hashing parallelises); smaller ones are read, which is faster for them.
-const MMAP_THRESHOLD: u64 = 1 << 20;
-
-/// Hashes a file's content.
+/// Hashes a file's content (in bounded memory: [`crate::util::blake3_file`]).
 pub fn hash_file(path: &Path) -> std::io::Result<ContentHash> {
-    let len = std::fs::metadata(path)?.len();
-    if len >= MMAP_THRESHOLD {
-        let mut h = blake3::Hasher::new();
-        h.update_mmap_rayon(path)?;
-        Ok(ContentHash(*h.finalize().as_bytes()))
-    } else {
-        Ok(ContentHash::of_bytes(&std::fs::read(path)?))
-    }
+    Ok(ContentHash(*crate::util::blake3_file(path)?.as_bytes()))
 }
 
 #[derive(Clone, Copy, PartialEq, Eq)]
@@ -255,7 +244,8 @@ mod tests {
     fn big_files_hash_like_small_ones() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("big");
-        let data: Vec<u8> = (0..(MMAP_THRESHOLD as usize + 17))
+        // Two full chunks and a partial one.
+        let data: Vec<u8> = (0..(2 * crate::util::HASH_CHUNK + 17))
             .map(|i| (i % 251) as u8)
             .collect();
         std::fs::write(&p, &data).unwrap();
