@@ -231,9 +231,12 @@ dataset = "data"
 kind = "command"
 [stages.slow.params]
 inputs = { src = "src.txt" }
-command = "echo {sequence} >> {dataset}/../runs.txt; sleep 3; cat {input.src} > {out}/x.txt"
+command = "echo {sequence} >> {dataset}/../runs.txt; case {sequence} in *_1) sleep 1;; *) sleep 8;; esac; cat {input.src} > {out}/x.txt"
 "#;
 
+/// SLOW's sequences: keyframe_1 takes 1 s and the others 8 s, so that when
+/// the first result lands the others still run, whether the cluster runs
+/// two of them at once (one node) or all four (`SLURM_NODES=2`).
 const SLOW_SEQS: &[(u32, u32)] = &[(1, 1), (1, 2), (1, 3), (1, 4)];
 
 fn wait_for(what: &str, mut cond: impl FnMut() -> bool) {
