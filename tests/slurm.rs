@@ -1,9 +1,10 @@
-//! The SLURM executor against a real SLURM (the single-node cluster of
+//! The SLURM executor against a real SLURM (the two-node cluster of
 //! `scripts/start-slurm.sh`, which `scripts/test` starts before `cargo
-//! test`): same outputs as the local executor, a no-op rerun submits
-//! nothing, a failed job is reported with its log and stops only its
-//! dependents, a killed driver restarted re-attaches to its jobs, and a
-//! task lock held by a live job is waited for.
+//! test` with `SLURM_NODES=2`): same outputs as the local executor, a no-op
+//! rerun submits nothing, a failed job is reported with its log and stops
+//! only its dependents, a killed driver restarted re-attaches to its jobs,
+//! a task lock held by a live job is waited for, and concurrent jobs spread
+//! over the nodes with each record naming its job and node.
 //!
 //! Jobs are counted from `squeue` itself (each job's comment names its
 //! cache), not from what the driver says it did.
