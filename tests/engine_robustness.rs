@@ -335,3 +335,65 @@ fn exec_task_refuses_a_key_that_is_not_the_drivers() {
     let key = explain["key_hash"].as_str().unwrap();
     p.ok(&["exec-task", "b/dataset_1/keyframe_1", "--key", key]);
 }
+
+/// Every file below `dir`.
+fn walk_files(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    let mut dirs = vec![dir.to_path_buf()];
+    while let Some(d) = dirs.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let path = e.unwrap().path();
+            if path.is_dir() {
+                dirs.push(path);
+            } else {
+                out.push(path);
+            }
+        }
+    }
+    out
+}
+
+/// The threads of the task's record (`run.threads`), read through the engine.
+fn recorded_threads(p: &Project, task: &str) -> Option<u32> {
+    let cache = scaredc::engine::cache::Cache::open(&p.path("cache")).unwrap();
+    let records: Vec<_> = cache
+        .list_actions()
+        .unwrap()
+        .iter()
+        .filter_map(|k| cache.read_action(k).unwrap())
+        .filter(|r| r.key.task.as_str() == task)
+        .collect();
+    assert_eq!(records.len(), 1, "one record of {task}");
+    records[0].run.threads
+}
+
+/// A SLURM job (`exec-task`) runs its task's parallel loops on as many
+/// threads as the stage declares (its `--cpus-per-task`), not on every core
+/// the node shows; a local run gives them the run's `-j`.
+#[test]
+fn exec_task_runs_on_the_stages_threads_and_a_local_run_on_its_jobs() {
+    let pipeline = CHAIN.replace(
+        "[stages.b]\nkind = \"command\"",
+        "[stages.b]\nkind = \"command\"\nthreads = 3",
+    );
+    assert_ne!(pipeline, CHAIN);
+    let p = Project::new(&pipeline, &[(1, 1)]);
+    p.ok(&["run", "-j", "5"]);
+    assert_eq!(recorded_threads(&p, "b/dataset_1/keyframe_1"), Some(5));
+
+    let explain: serde_json::Value =
+        serde_json::from_str(&p.ok(&["explain", "b/dataset_1/keyframe_1", "--json"])).unwrap();
+    let key = explain["key_hash"].as_str().unwrap().to_string();
+    // Forget b's result (only), as a job finds it on a fresh cache.
+    let b_record = walk_files(&p.path("cache/actions"))
+        .into_iter()
+        .find(|f| {
+            let rec: serde_json::Value =
+                serde_json::from_slice(&std::fs::read(f).unwrap()).unwrap();
+            rec["key"]["task"] == "b/dataset_1/keyframe_1"
+        })
+        .expect("b has a record");
+    std::fs::remove_file(b_record).unwrap();
+    p.ok(&["exec-task", "b/dataset_1/keyframe_1", "--key", &key]);
+    assert_eq!(recorded_threads(&p, "b/dataset_1/keyframe_1"), Some(7));
+}

@@ -142,6 +142,7 @@ pub fn execute_and_commit(
             started: rfc3339(started),
             ended: rfc3339(ended),
             exit_status: 0,
+            threads: Some(rayon::current_num_threads() as u32),
             slurm: super::record::SlurmPlacement::from_env(),
         },
         refused: ctx.refused.clone(),

@@ -43,6 +43,11 @@ pub struct RunInfo {
     pub ended: String,
     /// 0: only successful executions are recorded.
     pub exit_status: i32,
+    /// The threads its parallel loops had (rayon's pool): the run's `-j`
+    /// locally, the stage's `threads` in a SLURM job. None in records
+    /// written before it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub threads: Option<u32>,
     /// The SLURM job and node that ran it; none for a local run (the field
     /// is then left out, so local records are as before).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -122,6 +127,7 @@ mod tests {
             started: "s".into(),
             ended: "e".into(),
             exit_status: 0,
+            threads: None,
             slurm: None,
         };
         let json = serde_json::to_value(&run).unwrap();

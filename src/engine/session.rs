@@ -517,7 +517,16 @@ impl Session {
                 expected.short()
             );
         }
-        execute_and_commit(self.workspace(), spec, &key, &upstream, &incomplete)
+        // A job owns the cores SLURM gave it (`--cpus-per-task`: the stage's
+        // threads), whatever the cluster's task plugin lets it see: the
+        // task's own parallel loops (eval's pairs, the matcher, the
+        // reprojection) run on a pool of that many threads, so that neither
+        // its CPU use nor its memory (eval holds one pair per thread) grows
+        // with the node's core count.
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(spec.resources.threads.max(1) as usize)
+            .build()?;
+        pool.install(|| execute_and_commit(self.workspace(), spec, &key, &upstream, &incomplete))
     }
 
     /// The upstream results of task `i` as materialised in the out tree (what
