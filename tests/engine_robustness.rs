@@ -374,7 +374,7 @@ fn recorded_threads(p: &Project, task: &str) -> Option<u32> {
 fn exec_task_runs_on_the_stages_threads_and_a_local_run_on_its_jobs() {
     let pipeline = CHAIN.replace(
         "[stages.b]\nkind = \"command\"",
-        "[stages.b]\nkind = \"command\"\nthreads = 3",
+        "[stages.b]\nkind = \"command\"\nthreads = 7",
     );
     assert_ne!(pipeline, CHAIN);
     let p = Project::new(&pipeline, &[(1, 1)]);
