@@ -379,6 +379,19 @@ pub struct ColmapParams {
     /// `Mapper.ba_global_max_refinements`. `auto`: COLMAP's default 5 (not
     /// passed), or 2 from [`COST_BOUNDED_FROM_WIDTH`].
     pub ba_global_max_refinements: Auto<Option<u32>>,
+    /// `Mapper.ba_global_function_tolerance`: a global bundle adjustment
+    /// stops once an iteration improves the cost by less than this fraction
+    /// (COLMAP's default 0 when unset: on to the gradient tolerance). On a
+    /// 1000-frame sweep the iterations after the second gained under 1e-5
+    /// each while costing a minute or more (docs/GUIDE.md, "Long
+    /// sequences"); not measured as a default yet. Left out of the key when
+    /// unset, so that existing keys stay.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ba_global_function_tolerance: Option<f64>,
+    /// `Mapper.ba_global_max_num_iterations` (COLMAP's default 50 when
+    /// unset); out of the key when unset, like the tolerance.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ba_global_max_num_iterations: Option<u32>,
     /// `Mapper.ba_refine_focal_length`. The paper refines the calibration
     /// during bundle adjustment.
     pub refine_focal: bool,
@@ -424,6 +437,8 @@ impl Default for ColmapParams {
             ba_global_images_ratio: Auto::Auto,
             ba_global_points_ratio: Auto::Auto,
             ba_global_max_refinements: Auto::Auto,
+            ba_global_function_tolerance: None,
+            ba_global_max_num_iterations: None,
             refine_focal: true,
             refine_principal_point: true,
             threads: 2,
@@ -522,6 +537,16 @@ impl ColmapParams {
         }
         if self.ba_local_num_images == Some(0) {
             return bad("ba_local_num_images must be at least 1");
+        }
+        if let Some(t) = self.ba_global_function_tolerance
+            && !((0.0..1.0).contains(&t))
+        {
+            return Err(ColmapError::Params(format!(
+                "ba_global_function_tolerance must be in [0, 1) (got {t})"
+            )));
+        }
+        if self.ba_global_max_num_iterations == Some(0) {
+            return bad("ba_global_max_num_iterations must be at least 1");
         }
         for (name, r) in [
             (
@@ -949,6 +974,14 @@ fn mapper_step(
                 .ba_global_max_refinements
                 .resolved("ba_global_max_refinements")?
                 .map(|v| v.to_string()),
+        ),
+        (
+            "ba_global_function_tolerance",
+            params.ba_global_function_tolerance.map(|v| v.to_string()),
+        ),
+        (
+            "ba_global_max_num_iterations",
+            params.ba_global_max_num_iterations.map(|v| v.to_string()),
         ),
     ];
     for (name, value) in optional {
@@ -1408,14 +1441,20 @@ mod tests {
             ba_global_images_ratio: Auto::Value(Some(1.4)),
             ba_global_points_ratio: Auto::Value(Some(1.5)),
             ba_global_max_refinements: Auto::Value(Some(2)),
+            ba_global_function_tolerance: Some(1e-5),
+            ba_global_max_num_iterations: Some(10),
             ..base.clone()
         });
+        assert_eq!(value(mapper, "--Mapper.ba_global_function_tolerance"), None);
+        assert_eq!(value(mapper, "--Mapper.ba_global_max_num_iterations"), None);
         let mapper = bounded.steps.last().unwrap();
         for (flag, v) in [
             ("--Mapper.ba_local_num_images", "5"),
             ("--Mapper.ba_global_images_ratio", "1.4"),
             ("--Mapper.ba_global_points_ratio", "1.5"),
             ("--Mapper.ba_global_max_refinements", "2"),
+            ("--Mapper.ba_global_function_tolerance", "0.00001"),
+            ("--Mapper.ba_global_max_num_iterations", "10"),
         ] {
             assert_eq!(value(mapper, flag).as_deref(), Some(v), "{flag}");
         }
@@ -1434,6 +1473,25 @@ mod tests {
             ),
             Err(ColmapError::Params(_))
         ));
+    }
+
+    /// A param added to `ColmapParams` must not change the keys of
+    /// pipelines that do not set it (the key holds the serialized params,
+    /// and a changed key reruns COLMAP for nothing): unset, the
+    /// global-adjustment stopping params are not serialized.
+    #[test]
+    fn unset_global_stopping_params_leave_the_key_as_it_was() {
+        let json = serde_json::to_value(ColmapParams::default()).unwrap();
+        assert!(json.get("ba_global_function_tolerance").is_none(), "{json}");
+        assert!(json.get("ba_global_max_num_iterations").is_none(), "{json}");
+        let set = ColmapParams {
+            ba_global_function_tolerance: Some(1e-5),
+            ..Default::default()
+        };
+        let json = serde_json::to_value(&set).unwrap();
+        assert_eq!(json["ba_global_function_tolerance"], 1e-5);
+        let back: ColmapParams = serde_json::from_value(json).unwrap();
+        assert_eq!(back, set);
     }
 
     #[test]
@@ -1457,6 +1515,18 @@ mod tests {
         }));
         assert!(check(ColmapParams {
             ba_local_num_images: Some(0),
+            ..Default::default()
+        }));
+        assert!(check(ColmapParams {
+            ba_global_function_tolerance: Some(1.0),
+            ..Default::default()
+        }));
+        assert!(check(ColmapParams {
+            ba_global_function_tolerance: Some(f64::NAN),
+            ..Default::default()
+        }));
+        assert!(check(ColmapParams {
+            ba_global_max_num_iterations: Some(0),
             ..Default::default()
         }));
         assert!(check(ColmapParams {
