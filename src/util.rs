@@ -27,35 +27,17 @@ pub const HASH_CHUNK: usize = 8 << 20;
 pub fn blake3_file(path: &Path) -> std::io::Result<blake3::Hash> {
     let mut file = File::open(path)?;
     let len = file.metadata()?.len();
+    let mut buf = Vec::with_capacity(len.min(HASH_CHUNK as u64) as usize);
     if len < HASH_CHUNK as u64 {
-        let mut bytes = Vec::with_capacity(len as usize);
-        file.read_to_end(&mut bytes)?;
-        return Ok(blake3::hash(&bytes));
+        file.read_to_end(&mut buf)?;
+        return Ok(blake3::hash(&buf));
     }
     let mut h = blake3::Hasher::new();
-    let mut buf = vec![0u8; HASH_CHUNK];
-    loop {
-        let n = read_full(&mut file, &mut buf)?;
-        if n == 0 {
-            break;
-        }
-        h.update_rayon(&buf[..n]);
+    while (&mut file).take(HASH_CHUNK as u64).read_to_end(&mut buf)? > 0 {
+        h.update_rayon(&buf);
+        buf.clear();
     }
     Ok(h.finalize())
-}
-
-/// Reads until `buf` is full or the file ends; the bytes read.
-fn read_full(file: &mut File, buf: &mut [u8]) -> std::io::Result<usize> {
-    let mut n = 0;
-    while n < buf.len() {
-        match file.read(&mut buf[n..]) {
-            Ok(0) => break,
-            Ok(k) => n += k,
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-            Err(e) => return Err(e),
-        }
-    }
-    Ok(n)
 }
 
 /// This machine's host name (`gethostname`), `unknown` if it cannot be read.

@@ -336,23 +336,6 @@ fn exec_task_refuses_a_key_that_is_not_the_drivers() {
     p.ok(&["exec-task", "b/dataset_1/keyframe_1", "--key", key]);
 }
 
-/// Every file below `dir`.
-fn walk_files(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
-    let mut out = Vec::new();
-    let mut dirs = vec![dir.to_path_buf()];
-    while let Some(d) = dirs.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let path = e.unwrap().path();
-            if path.is_dir() {
-                dirs.push(path);
-            } else {
-                out.push(path);
-            }
-        }
-    }
-    out
-}
-
 /// The threads of the task's record (`run.threads`), read through the engine.
 fn recorded_threads(p: &Project, task: &str) -> Option<u32> {
     let cache = scaredc::engine::cache::Cache::open(&p.path("cache")).unwrap();
@@ -385,15 +368,9 @@ fn exec_task_runs_on_the_stages_threads_and_a_local_run_on_its_jobs() {
         serde_json::from_str(&p.ok(&["explain", "b/dataset_1/keyframe_1", "--json"])).unwrap();
     let key = explain["key_hash"].as_str().unwrap().to_string();
     // Forget b's result (only), as a job finds it on a fresh cache.
-    let b_record = walk_files(&p.path("cache/actions"))
-        .into_iter()
-        .find(|f| {
-            let rec: serde_json::Value =
-                serde_json::from_slice(&std::fs::read(f).unwrap()).unwrap();
-            rec["key"]["task"] == "b/dataset_1/keyframe_1"
-        })
-        .expect("b has a record");
-    std::fs::remove_file(b_record).unwrap();
+    let cache = scaredc::engine::cache::Cache::open(&p.path("cache")).unwrap();
+    let key_hash = scaredc::engine::hash::ContentHash::from_hex(&key).unwrap();
+    cache.remove_action(&key_hash).unwrap();
     p.ok(&["exec-task", "b/dataset_1/keyframe_1", "--key", &key]);
     assert_eq!(recorded_threads(&p, "b/dataset_1/keyframe_1"), Some(7));
 }

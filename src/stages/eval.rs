@@ -196,6 +196,7 @@ impl SequenceIo for Io<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::domain::eval::params::tests::parse;
     use crate::domain::geometry::{Distortion, PinholeIntrinsics, Rigid3, StereoCalibration};
     use crate::domain::opencv_yaml::write_calibration;
     use crate::domain::raster_io::{read_rgb_png, write_depth_exr, write_rgb_png, write_xyz_tiff};
@@ -205,12 +206,6 @@ mod tests {
     use crate::domain::types::{Grid, RgbImage, XyzImage};
     use crate::engine::task::{OutputFile, OutputManifest};
     use nalgebra::Vector3;
-
-    fn parse(text: &str) -> anyhow::Result<EvalParams> {
-        let p: EvalParams = toml::from_str(text)?;
-        p.validate()?;
-        Ok(p)
-    }
 
     /// A tiny sequence on disk: a rectified rig (identity rectification)
     /// looking at a textured plane at 50 mm (10 px of disparity), with the

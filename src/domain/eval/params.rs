@@ -200,10 +200,11 @@ impl EvalParams {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    fn parse(text: &str) -> anyhow::Result<EvalParams> {
+    /// The params as the pipeline file gives them, validated.
+    pub(crate) fn parse(text: &str) -> anyhow::Result<EvalParams> {
         let p: EvalParams = toml::from_str(text)?;
         p.validate()?;
         Ok(p)
