@@ -35,6 +35,8 @@
 //!
 //! Prints `full_scale stage=<name> seconds_per_frame=<x> cpu_seconds_per_frame=<c>
 //! frames=<n> peak_rss_mb=<m> load=<l>` per stage, `full_scale colmap_step=…`,
+//! `full_scale global_ba log=<mapper log> images=<n> solves=<s> iterations=<i>
+//! seconds=<t>` per global bundle adjustment (COLMAP's solver time),
 //! `full_scale kind=<file kind> mb_per_frame=<y>`, `full_scale accuracy …` per
 //! sequence and `full_scale total_seconds_per_frame=<x> release_mb_per_frame=<y>`.
 
@@ -44,6 +46,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
+use scaredc::domain::colmap::{GlobalAdjustment, global_adjustments_from_log};
 use scaredc::domain::geometry::{Rigid3, camera_centre};
 use scaredc::domain::pose_eval::{evaluate_poses, similarity_scale};
 use scaredc::domain::scale::MetricPoses;
@@ -318,6 +321,27 @@ fn colmap_steps(out: &Path) -> BTreeMap<String, f64> {
     steps
 }
 
+/// Each `mapper.log`'s global bundle adjustments, by the log's path below
+/// `logs/colmap` (one per sequence and ladder attempt), sorted.
+fn global_adjustments(out: &Path) -> BTreeMap<String, Vec<GlobalAdjustment>> {
+    let mut found = BTreeMap::new();
+    let root = out.join("logs/colmap");
+    let mut stack = vec![root.clone()];
+    while let Some(dir) = stack.pop() {
+        for e in std::fs::read_dir(&dir).into_iter().flatten().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.file_name().is_some_and(|n| n == "mapper.log") {
+                let text = std::fs::read_to_string(&p).unwrap_or_default();
+                let rel = p.strip_prefix(&root).unwrap().to_string_lossy().into_owned();
+                found.insert(rel, global_adjustments_from_log(&text));
+            }
+        }
+    }
+    found
+}
+
 /// Every action record in the run's cache (through the engine's own reader).
 fn action_records(cache: &Path) -> Vec<ActionRecord> {
     let cache = Cache::open(cache).expect("the run's cache opens");
@@ -550,6 +574,19 @@ fn main() {
              (wall: COLMAP's own elapsed time; CPU: the action record's usage)",
             s / total_frames,
             step_cpu.get(&step).copied().unwrap_or(f64::NAN) / total_frames
+        );
+    }
+    for (log, adjustments) in global_adjustments(&out) {
+        for g in &adjustments {
+            println!(
+                "full_scale global_ba log={log} images={} solves={} iterations={} seconds={:.1}",
+                g.images, g.solves, g.iterations, g.seconds
+            );
+        }
+        println!(
+            "full_scale global_ba log={log} adjustments={} total_seconds={:.1}",
+            adjustments.len(),
+            adjustments.iter().map(|g| g.seconds).sum::<f64>()
         );
     }
     for seq in &seqs {

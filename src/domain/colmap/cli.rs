@@ -1140,6 +1140,70 @@ pub fn feature_counts_from_log(log: &str) -> BTreeMap<String, usize> {
     counts
 }
 
+/// One global bundle adjustment of a `mapper` log: how many images were
+/// registered when it ran, and what its solves cost.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GlobalAdjustment {
+    /// Images registered when it ran (the count of the last
+    /// `Registering image #ID (N)` before it).
+    pub images: usize,
+    /// Solves at that size (COLMAP refines a global adjustment up to
+    /// `ba_global_max_refinements` times, re-filtering in between).
+    pub solves: usize,
+    /// LM iterations over those solves.
+    pub iterations: usize,
+    /// Solver seconds over those solves (Ceres' own `Time`).
+    pub seconds: f64,
+}
+
+/// The global bundle adjustments of a `mapper` log, in order, solves at
+/// the same image count merged: each `Global bundle adjustment` heading,
+/// then its `Bundle adjustment report`'s `Iterations` and `Time` lines
+/// (glog prefixes are ignored). Why the mapper's cost grows faster than the
+/// frame count on long sequences is read off these (docs/GUIDE.md §10).
+pub fn global_adjustments_from_log(log: &str) -> Vec<GlobalAdjustment> {
+    let mut out: Vec<GlobalAdjustment> = Vec::new();
+    let mut images = 0;
+    // Inside a global adjustment, before its report's `Time` line.
+    let mut open: Option<usize> = None;
+    let field = |line: &str, name: &str| -> Option<f64> {
+        let (_, rest) = line.split_once(name)?;
+        rest.trim_start().strip_prefix(':')?.split_whitespace().next()?.parse().ok()
+    };
+    for line in log.lines() {
+        if let Some((_, rest)) = line.split_once("Registering image #")
+            && let Some(n) = rest
+                .split_once('(')
+                .and_then(|(_, r)| r.split_once(')'))
+                .and_then(|(n, _)| n.trim().parse().ok())
+        {
+            images = n;
+        } else if line.contains("Global bundle adjustment") {
+            open = Some(0);
+        } else if let Some(iterations) = open.as_mut() {
+            if let Some(i) = field(line, "Iterations") {
+                *iterations = i as usize;
+            } else if let Some(t) = field(line, "Time") {
+                let iterations = open.take().unwrap_or(0);
+                match out.last_mut() {
+                    Some(last) if last.images == images => {
+                        last.solves += 1;
+                        last.iterations += iterations;
+                        last.seconds += t;
+                    }
+                    _ => out.push(GlobalAdjustment {
+                        images,
+                        solves: 1,
+                        iterations,
+                        seconds: t,
+                    }),
+                }
+            }
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1555,6 +1619,67 @@ mod tests {
         assert_eq!(counts.get("frame000000.png"), Some(&207));
         assert_eq!(counts.get("keyframe.png"), Some(&0));
         assert_eq!(counts.len(), 2);
+    }
+
+    #[test]
+    fn global_adjustments_are_read_by_image_count_with_refinements_merged() {
+        let log = "\
+==============================================================================
+Registering image #3 (3)
+==============================================================================
+  => Image sees 120 / 900 points
+I1219 incremental_mapper.cc:1] Registering image #4 (4)
+==============================================================================
+Global bundle adjustment
+==============================================================================
+iter      cost      cost_change  |gradient|   |step|    tr_ratio  tr_radius  ls_iter  iter_time  total_time
+   0  1.2e+03    0.00e+00    1.0e+04   0.00e+00   0.00e+00  1.00e+04        0    1.0e-01    1.2e-01
+
+Bundle adjustment report
+------------------------
+    Residuals : 4000
+   Parameters : 2100
+   Iterations : 3
+         Time : 1.5 [s]
+ Initial cost : 0.41 [px]
+   Final cost : 0.40 [px]
+  Termination : Convergence
+
+==============================================================================
+Global bundle adjustment
+==============================================================================
+Bundle adjustment report
+------------------------
+   Iterations : 2
+         Time : 0.5 [s]
+==============================================================================
+Local bundle adjustment
+==============================================================================
+Registering image #9 (5)
+Global bundle adjustment
+I1219 bundle_adjustment.cc:1]    Iterations : 8
+I1219 bundle_adjustment.cc:2]          Time : 12.25 [s]
+";
+        let got = global_adjustments_from_log(log);
+        assert_eq!(
+            got,
+            [
+                GlobalAdjustment {
+                    images: 4,
+                    solves: 2,
+                    iterations: 5,
+                    seconds: 2.0
+                },
+                GlobalAdjustment {
+                    images: 5,
+                    solves: 1,
+                    iterations: 8,
+                    seconds: 12.25
+                },
+            ]
+        );
+        // A log without a global adjustment (it failed early) has none.
+        assert!(global_adjustments_from_log("Registering image #1 (1)\n").is_empty());
     }
 
     #[test]
