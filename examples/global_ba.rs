@@ -1,0 +1,29 @@
+//! Prints the global bundle adjustments of COLMAP `mapper` logs, one line
+//! each (`images=<n> solves=<s> iterations=<i> seconds=<t>`, COLMAP's own
+//! solver time), through the same reader as the `full_sequence` bench
+//! (`domain::colmap::global_adjustments_from_log`): for a log of a run
+//! that ran before the bench printed them, or one still running.
+//!
+//! `cargo run --release --example global_ba -- out/logs/colmap/SEQ/attempt_0/mapper.log`
+
+use anyhow::Context;
+use scaredc::domain::colmap::global_adjustments_from_log;
+
+fn main() -> anyhow::Result<()> {
+    for path in std::env::args().skip(1) {
+        let text = std::fs::read_to_string(&path).with_context(|| format!("reading {path}"))?;
+        let all = global_adjustments_from_log(&text);
+        for g in &all {
+            println!(
+                "global_ba log={path} images={} solves={} iterations={} seconds={:.1}",
+                g.images, g.solves, g.iterations, g.seconds
+            );
+        }
+        println!(
+            "global_ba log={path} adjustments={} total_seconds={:.1}",
+            all.len(),
+            all.iter().map(|g| g.seconds).sum::<f64>()
+        );
+    }
+    Ok(())
+}
