@@ -334,7 +334,11 @@ fn global_adjustments(out: &Path) -> BTreeMap<String, Vec<GlobalAdjustment>> {
                 stack.push(p);
             } else if p.file_name().is_some_and(|n| n == "mapper.log") {
                 let text = std::fs::read_to_string(&p).unwrap_or_default();
-                let rel = p.strip_prefix(&root).unwrap().to_string_lossy().into_owned();
+                let rel = p
+                    .strip_prefix(&root)
+                    .unwrap()
+                    .to_string_lossy()
+                    .into_owned();
                 found.insert(rel, global_adjustments_from_log(&text));
             }
         }
@@ -586,7 +590,7 @@ fn main() {
         println!(
             "full_scale global_ba log={log} adjustments={} total_seconds={:.1}",
             adjustments.len(),
-            adjustments.iter().map(|g| g.seconds).sum::<f64>()
+            adjustments.iter().fold(0.0, |s, g| s + g.seconds)
         );
     }
     for seq in &seqs {

@@ -22,7 +22,7 @@ fn main() -> anyhow::Result<()> {
         println!(
             "global_ba log={path} adjustments={} total_seconds={:.1}",
             all.len(),
-            all.iter().map(|g| g.seconds).sum::<f64>()
+            all.iter().fold(0.0, |s, g| s + g.seconds)
         );
     }
     Ok(())

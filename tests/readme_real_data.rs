@@ -183,6 +183,7 @@ fn readme_real_data_command_builds_a_complete_release_without_truth() {
         "overlap: auto -> 10 (image 320x256)",
         "max_num_features: auto -> 4096 (image 320x256)",
         "ba_global_max_refinements: auto -> \"colmap's default\" (image 320x256)",
+        "ba_global_function_tolerance: auto -> \"colmap's default\" (image 320x256)",
     ] {
         assert!(ex.contains(line), "{line} in {ex}");
     }

@@ -297,7 +297,8 @@ impl<'de, T: Deserialize<'de>> Deserialize<'de> for Auto<T> {
 
 /// Images at least this wide get the cost-bounded configuration from
 /// `auto` ([`ColmapParams::resolve_auto`]): 2048 features, overlap 5,
-/// global bundle adjustment at 1.4x growth with 2 refinements. Measured on
+/// global bundle adjustment at 1.4x growth with 2 refinements, stopping at
+/// a function tolerance of [`GLOBAL_FUNCTION_TOLERANCE`]. Measured on
 /// 1280x1024 synthetic sequences of 40 and 101 frames (docs/GUIDE.md, "Full
 /// scale"): about 0.4x COLMAP's CPU time for camera centres within the
 /// run-to-run spread. Narrower images keep the thorough configuration
@@ -305,6 +306,12 @@ impl<'de, T: Deserialize<'de>> Deserialize<'de> for Auto<T> {
 /// costs under 2 CPU seconds per frame there and was measured more accurate
 /// at 320x256.
 pub const COST_BOUNDED_FROM_WIDTH: u32 = 960;
+
+/// The global bundle adjustment's function tolerance from
+/// [`COST_BOUNDED_FROM_WIDTH`]: measured at no loss of accuracy on 1280x1024
+/// sequences of 40 and 101 frames, and what bounds the mapper on a
+/// 1000-frame sweep (docs/GUIDE.md §10, "Long sequences").
+pub const GLOBAL_FUNCTION_TOLERANCE: f64 = 1e-5;
 
 /// How image pairs are chosen for feature matching.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -381,13 +388,12 @@ pub struct ColmapParams {
     pub ba_global_max_refinements: Auto<Option<u32>>,
     /// `Mapper.ba_global_function_tolerance`: a global bundle adjustment
     /// stops once an iteration improves the cost by less than this fraction
-    /// (COLMAP's default 0 when unset: on to the gradient tolerance). On a
-    /// 1000-frame sweep the iterations after the second gained under 1e-5
-    /// each while costing a minute or more (docs/GUIDE.md, "Long
-    /// sequences"); not measured as a default yet. Left out of the key when
-    /// unset, so that existing keys stay.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub ba_global_function_tolerance: Option<f64>,
+    /// (COLMAP's default 0: on to the gradient tolerance). On a long sweep
+    /// the iterations after the second or third gain under 1e-5 each while
+    /// costing a minute or more (docs/GUIDE.md §10, "Long sequences").
+    /// `auto`: COLMAP's default (not passed), or 1e-5 from
+    /// [`COST_BOUNDED_FROM_WIDTH`].
+    pub ba_global_function_tolerance: Auto<Option<f64>>,
     /// `Mapper.ba_global_max_num_iterations` (COLMAP's default 50 when
     /// unset); out of the key when unset, like the tolerance.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -437,7 +443,7 @@ impl Default for ColmapParams {
             ba_global_images_ratio: Auto::Auto,
             ba_global_points_ratio: Auto::Auto,
             ba_global_max_refinements: Auto::Auto,
-            ba_global_function_tolerance: None,
+            ba_global_function_tolerance: Auto::Auto,
             ba_global_max_num_iterations: None,
             refine_focal: true,
             refine_principal_point: true,
@@ -509,6 +515,14 @@ impl ColmapParams {
                 note(name, v.map_or("colmap's default".into(), Into::into));
             }
         }
+        if self.ba_global_function_tolerance == Auto::Auto {
+            let v = pick(bounded, None, Some(GLOBAL_FUNCTION_TOLERANCE));
+            self.ba_global_function_tolerance = Auto::Value(v);
+            note(
+                "ba_global_function_tolerance",
+                v.map_or("colmap's default".into(), Into::into),
+            );
+        }
         if self.ba_global_max_refinements == Auto::Auto {
             let v = pick(bounded, None, Some(2));
             self.ba_global_max_refinements = Auto::Value(v);
@@ -538,7 +552,7 @@ impl ColmapParams {
         if self.ba_local_num_images == Some(0) {
             return bad("ba_local_num_images must be at least 1");
         }
-        if let Some(t) = self.ba_global_function_tolerance
+        if let Auto::Value(Some(t)) = self.ba_global_function_tolerance
             && !((0.0..1.0).contains(&t))
         {
             return Err(ColmapError::Params(format!(
@@ -977,7 +991,10 @@ fn mapper_step(
         ),
         (
             "ba_global_function_tolerance",
-            params.ba_global_function_tolerance.map(|v| v.to_string()),
+            params
+                .ba_global_function_tolerance
+                .resolved("ba_global_function_tolerance")?
+                .map(|v| v.to_string()),
         ),
         (
             "ba_global_max_num_iterations",
@@ -1145,7 +1162,7 @@ pub fn feature_counts_from_log(log: &str) -> BTreeMap<String, usize> {
 #[derive(Clone, Debug, PartialEq)]
 pub struct GlobalAdjustment {
     /// Images registered when it ran (the count of the last
-    /// `Registering image #ID (N)` before it).
+    /// `Registering image #ID (N)` before it; 2 after the initial pair).
     pub images: usize,
     /// Solves at that size (COLMAP refines a global adjustment up to
     /// `ba_global_max_refinements` times, re-filtering in between).
@@ -1168,7 +1185,12 @@ pub fn global_adjustments_from_log(log: &str) -> Vec<GlobalAdjustment> {
     let mut open: Option<usize> = None;
     let field = |line: &str, name: &str| -> Option<f64> {
         let (_, rest) = line.split_once(name)?;
-        rest.trim_start().strip_prefix(':')?.split_whitespace().next()?.parse().ok()
+        rest.trim_start()
+            .strip_prefix(':')?
+            .split_whitespace()
+            .next()?
+            .parse()
+            .ok()
     };
     for line in log.lines() {
         if let Some((_, rest)) = line.split_once("Registering image #")
@@ -1178,6 +1200,8 @@ pub fn global_adjustments_from_log(log: &str) -> Vec<GlobalAdjustment> {
                 .and_then(|(n, _)| n.trim().parse().ok())
         {
             images = n;
+        } else if line.contains("Initializing with image pair") {
+            images = 2;
         } else if line.contains("Global bundle adjustment") {
             open = Some(0);
         } else if let Some(iterations) = open.as_mut() {
@@ -1505,7 +1529,7 @@ mod tests {
             ba_global_images_ratio: Auto::Value(Some(1.4)),
             ba_global_points_ratio: Auto::Value(Some(1.5)),
             ba_global_max_refinements: Auto::Value(Some(2)),
-            ba_global_function_tolerance: Some(1e-5),
+            ba_global_function_tolerance: Auto::Value(Some(1e-5)),
             ba_global_max_num_iterations: Some(10),
             ..base.clone()
         });
@@ -1542,20 +1566,25 @@ mod tests {
     /// A param added to `ColmapParams` must not change the keys of
     /// pipelines that do not set it (the key holds the serialized params,
     /// and a changed key reruns COLMAP for nothing): unset, the
-    /// global-adjustment stopping params are not serialized.
+    /// global adjustment's iteration cap is not serialized. The function
+    /// tolerance is `auto` (serialized as such, resolved in the key).
     #[test]
-    fn unset_global_stopping_params_leave_the_key_as_it_was() {
+    fn an_unset_iteration_cap_leaves_the_key_as_it_was_and_the_tolerance_is_auto() {
         let json = serde_json::to_value(ColmapParams::default()).unwrap();
-        assert!(json.get("ba_global_function_tolerance").is_none(), "{json}");
+        assert_eq!(json["ba_global_function_tolerance"], "auto", "{json}");
         assert!(json.get("ba_global_max_num_iterations").is_none(), "{json}");
         let set = ColmapParams {
-            ba_global_function_tolerance: Some(1e-5),
+            ba_global_function_tolerance: Auto::Value(Some(1e-6)),
+            ba_global_max_num_iterations: Some(20),
             ..Default::default()
         };
         let json = serde_json::to_value(&set).unwrap();
-        assert_eq!(json["ba_global_function_tolerance"], 1e-5);
+        assert_eq!(json["ba_global_function_tolerance"], 1e-6);
+        assert_eq!(json["ba_global_max_num_iterations"], 20);
         let back: ColmapParams = serde_json::from_value(json).unwrap();
         assert_eq!(back, set);
+        let p: ColmapParams = toml::from_str("ba_global_function_tolerance = 0.0001\n").unwrap();
+        assert_eq!(p.ba_global_function_tolerance, Auto::Value(Some(1e-4)));
     }
 
     #[test]
@@ -1582,11 +1611,11 @@ mod tests {
             ..Default::default()
         }));
         assert!(check(ColmapParams {
-            ba_global_function_tolerance: Some(1.0),
+            ba_global_function_tolerance: Auto::Value(Some(1.0)),
             ..Default::default()
         }));
         assert!(check(ColmapParams {
-            ba_global_function_tolerance: Some(f64::NAN),
+            ba_global_function_tolerance: Auto::Value(Some(f64::NAN)),
             ..Default::default()
         }));
         assert!(check(ColmapParams {
@@ -1624,6 +1653,10 @@ mod tests {
     #[test]
     fn global_adjustments_are_read_by_image_count_with_refinements_merged() {
         let log = "\
+Initializing with image pair #1001 and #596
+Global bundle adjustment
+   Iterations : 6
+         Time : 0.01 [s]
 ==============================================================================
 Registering image #3 (3)
 ==============================================================================
@@ -1664,6 +1697,12 @@ I1219 bundle_adjustment.cc:2]          Time : 12.25 [s]
         assert_eq!(
             got,
             [
+                GlobalAdjustment {
+                    images: 2,
+                    solves: 1,
+                    iterations: 6,
+                    seconds: 0.01
+                },
                 GlobalAdjustment {
                     images: 4,
                     solves: 2,
@@ -1792,6 +1831,7 @@ I1219 bundle_adjustment.cc:2]          Time : 12.25 [s]
         assert_eq!(
             names,
             [
+                "ba_global_function_tolerance",
                 "ba_global_images_ratio",
                 "ba_global_max_refinements",
                 "ba_global_points_ratio",
@@ -1805,6 +1845,7 @@ I1219 bundle_adjustment.cc:2]          Time : 12.25 [s]
         assert_eq!(small.max_num_features, Auto::Value(4096));
         assert_eq!(small.ba_global_images_ratio, Auto::Value(None));
         assert_eq!(small.ba_global_max_refinements, Auto::Value(None));
+        assert_eq!(small.ba_global_function_tolerance, Auto::Value(None));
         let mut full = ColmapParams::default();
         full.resolve_auto(1280, 1024);
         assert_eq!(full.overlap, Auto::Value(5));
@@ -1812,6 +1853,10 @@ I1219 bundle_adjustment.cc:2]          Time : 12.25 [s]
         assert_eq!(full.ba_global_images_ratio, Auto::Value(Some(1.4)));
         assert_eq!(full.ba_global_points_ratio, Auto::Value(Some(1.4)));
         assert_eq!(full.ba_global_max_refinements, Auto::Value(Some(2)));
+        assert_eq!(
+            full.ba_global_function_tolerance,
+            Auto::Value(Some(GLOBAL_FUNCTION_TOLERANCE))
+        );
         assert_eq!(full.first_octave, FirstOctave::Value(0));
         // The boundary is the width, inclusive.
         let mut edge = ColmapParams::default();
