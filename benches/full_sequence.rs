@@ -46,7 +46,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
-use scaredc::domain::colmap::{GlobalAdjustment, global_adjustments_from_log};
+use scaredc::domain::colmap::{
+    GlobalAdjustment, global_adjustment_lines, global_adjustments_from_log,
+};
 use scaredc::domain::geometry::{Rigid3, camera_centre};
 use scaredc::domain::pose_eval::{evaluate_poses, similarity_scale};
 use scaredc::domain::scale::MetricPoses;
@@ -581,17 +583,9 @@ fn main() {
         );
     }
     for (log, adjustments) in global_adjustments(&out) {
-        for g in &adjustments {
-            println!(
-                "full_scale global_ba log={log} images={} solves={} iterations={} seconds={:.1}",
-                g.images, g.solves, g.iterations, g.seconds
-            );
+        for line in global_adjustment_lines(&adjustments) {
+            println!("full_scale global_ba log={log} {line}");
         }
-        println!(
-            "full_scale global_ba log={log} adjustments={} total_seconds={:.1}",
-            adjustments.len(),
-            adjustments.iter().fold(0.0, |s, g| s + g.seconds)
-        );
     }
     for seq in &seqs {
         let poses_file = out.join(seq.rel_dir()).join("scale/poses.json");

@@ -7,23 +7,14 @@
 //! `cargo run --release --example global_ba -- out/logs/colmap/SEQ/attempt_0/mapper.log`
 
 use anyhow::Context;
-use scaredc::domain::colmap::global_adjustments_from_log;
+use scaredc::domain::colmap::{global_adjustment_lines, global_adjustments_from_log};
 
 fn main() -> anyhow::Result<()> {
     for path in std::env::args().skip(1) {
         let text = std::fs::read_to_string(&path).with_context(|| format!("reading {path}"))?;
-        let all = global_adjustments_from_log(&text);
-        for g in &all {
-            println!(
-                "global_ba log={path} images={} solves={} iterations={} seconds={:.1}",
-                g.images, g.solves, g.iterations, g.seconds
-            );
+        for line in global_adjustment_lines(&global_adjustments_from_log(&text)) {
+            println!("global_ba log={path} {line}");
         }
-        println!(
-            "global_ba log={path} adjustments={} total_seconds={:.1}",
-            all.len(),
-            all.iter().fold(0.0, |s, g| s + g.seconds)
-        );
     }
     Ok(())
 }

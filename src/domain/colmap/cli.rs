@@ -395,7 +395,7 @@ pub struct ColmapParams {
     /// [`COST_BOUNDED_FROM_WIDTH`].
     pub ba_global_function_tolerance: Auto<Option<f64>>,
     /// `Mapper.ba_global_max_num_iterations` (COLMAP's default 50 when
-    /// unset); out of the key when unset, like the tolerance.
+    /// unset); out of the key when unset, so that existing keys stay.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub ba_global_max_num_iterations: Option<u32>,
     /// `Mapper.ba_refine_focal_length`. The paper refines the calibration
@@ -1228,6 +1228,27 @@ pub fn global_adjustments_from_log(log: &str) -> Vec<GlobalAdjustment> {
     out
 }
 
+/// One line per global adjustment (`images=<n> solves=<s> iterations=<i>
+/// seconds=<t>`), then `adjustments=<k> total_seconds=<t>`: how the bench
+/// and `examples/global_ba` print them.
+pub fn global_adjustment_lines(all: &[GlobalAdjustment]) -> Vec<String> {
+    let mut lines: Vec<String> = all
+        .iter()
+        .map(|g| {
+            format!(
+                "images={} solves={} iterations={} seconds={:.1}",
+                g.images, g.solves, g.iterations, g.seconds
+            )
+        })
+        .collect();
+    lines.push(format!(
+        "adjustments={} total_seconds={:.1}",
+        all.len(),
+        all.iter().fold(0.0, |s, g| s + g.seconds)
+    ));
+    lines
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1716,6 +1737,18 @@ I1219 bundle_adjustment.cc:2]          Time : 12.25 [s]
                     seconds: 12.25
                 },
             ]
+        );
+        assert_eq!(
+            global_adjustment_lines(&got[1..]),
+            [
+                "images=4 solves=2 iterations=5 seconds=2.0",
+                "images=5 solves=1 iterations=8 seconds=12.2",
+                "adjustments=2 total_seconds=14.2",
+            ]
+        );
+        assert_eq!(
+            global_adjustment_lines(&[]),
+            ["adjustments=0 total_seconds=0.0"]
         );
         // A log without a global adjustment (it failed early) has none.
         assert!(global_adjustments_from_log("Registering image #1 (1)\n").is_empty());

@@ -33,8 +33,8 @@ use serde::{Deserialize, Serialize};
 pub use cli::{
     ColmapParams, ColmapPlan, ColmapStep, ColmapVersion, ColmapWorkspace, FirstOctave,
     GlobalAdjustment, KeyframePairs, Matcher, MaxImageSize, OptionPrefix, StepTiming,
-    feature_counts_from_log, global_adjustments_from_log, keyframe_pairs, log_tail, plan_colmap,
-    run_plan,
+    feature_counts_from_log, global_adjustment_lines, global_adjustments_from_log, keyframe_pairs,
+    log_tail, plan_colmap, run_plan,
 };
 pub use model::{Camera, CameraModel, Image, Model, ModelError, Point2D, Point3D, TrackElement};
 
