@@ -24,6 +24,7 @@ use anyhow::Context;
 use super::frames::{FrameList, frames_json, left_frame};
 use super::sequence::{Located, action_for, params_json, read_json, rel, stage_dir, write_json};
 use super::{PlanContext, StageKind, kinds};
+use crate::domain::colmap::cli::{Auto, MAP_SUBSET_FROM_FRAMES, MAP_SUBSET_STRIDE};
 use crate::domain::colmap::ColmapParams;
 use crate::domain::colmap::driver::{LadderInput, drive_ladder};
 use crate::domain::types::SequenceId;
@@ -83,6 +84,11 @@ impl StageKind for ColmapStage {
                 for r in params.resolve_auto(w, h) {
                     resolved.insert(r.name.to_string(), auto(r.value, w, h));
                 }
+                if params.map_every == Auto::Auto {
+                    // The frame count is known when the task runs; the rule
+                    // is shown, the value is in registration.json.
+                    resolved.insert("map_every".to_string(), map_every_rule());
+                }
                 let f = &l.files;
                 let inputs = [&f.left_image, &f.left_depth, &f.calibration].map(|p| rel(root, p));
                 let [keyframe_image, keyframe_depth, calibration] = inputs.clone();
@@ -115,6 +121,17 @@ struct ColmapAction {
     keyframe_depth: String,
     calibration: String,
     params: ColmapParams,
+}
+
+/// How `map_every = "auto"` resolves, for `explain` and the key.
+fn map_every_rule() -> ResolvedParam {
+    ResolvedParam {
+        value: format!(
+            "1 below {MAP_SUBSET_FROM_FRAMES} frames, {MAP_SUBSET_STRIDE} from {MAP_SUBSET_FROM_FRAMES}"
+        )
+        .into(),
+        because: "the frame count, when the task runs".to_string(),
+    }
 }
 
 /// An `auto` param's value resolved from the image size (in the key, shown by `explain`).

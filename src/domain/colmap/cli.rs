@@ -262,7 +262,7 @@ impl<T: Copy> Auto<T> {
         match self {
             Auto::Value(v) => Ok(v),
             Auto::Auto => Err(ColmapError::Params(format!(
-                "{name} = \"auto\" must be resolved from the image size before planning"
+                "{name} = \"auto\" must be resolved before planning"
             ))),
         }
     }
@@ -312,6 +312,26 @@ pub const COST_BOUNDED_FROM_WIDTH: u32 = 960;
 /// sequences of 40 and 101 frames, and what bounds the mapper on a
 /// 1000-frame sweep (docs/GUIDE.md §10, "Long sequences").
 pub const GLOBAL_FUNCTION_TOLERANCE: f64 = 1e-5;
+
+/// Sequences of at least this many frames are mapped on a subset from
+/// `map_every = "auto"` ([`ColmapParams::resolve_frame_count`]): below it
+/// the mapper's cost is a minor part of COLMAP's, and every frame takes part
+/// in bundle adjustment.
+pub const MAP_SUBSET_FROM_FRAMES: usize = 300;
+
+/// `map_every = "auto"` for a sequence of `frames` frames.
+pub fn auto_map_every(frames: usize) -> u32 {
+    if frames >= MAP_SUBSET_FROM_FRAMES {
+        MAP_SUBSET_STRIDE
+    } else {
+        1
+    }
+}
+
+/// The stride of that subset: the mapper sees every third frame. With
+/// sequential overlap 5 each mapped frame is still matched with its two
+/// mapped neighbours (docs/GUIDE.md §10, "Long sequences").
+pub const MAP_SUBSET_STRIDE: u32 = 3;
 
 /// How image pairs are chosen for feature matching.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -398,6 +418,16 @@ pub struct ColmapParams {
     /// unset); out of the key when unset, so that existing keys stay.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub ba_global_max_num_iterations: Option<u32>,
+    /// The mapper builds the model from every `map_every`-th frame (by
+    /// position in the sequence, the last one included) and the keyframe;
+    /// `image_registrator` then registers every other frame against that
+    /// model (absolute pose and its refinement, no bundle adjustment, no
+    /// new points). The mapper's bundle adjustments grow faster than the
+    /// frame count, so this bounds COLMAP's cost on long sequences.
+    /// `auto`: 1 (every frame mapped) below [`MAP_SUBSET_FROM_FRAMES`]
+    /// frames, [`MAP_SUBSET_STRIDE`] from it; resolved from the frame count
+    /// when the task runs ([`ColmapParams::resolve_frame_count`]).
+    pub map_every: Auto<u32>,
     /// `Mapper.ba_refine_focal_length`. The paper refines the calibration
     /// during bundle adjustment.
     pub refine_focal: bool,
@@ -445,6 +475,7 @@ impl Default for ColmapParams {
             ba_global_max_refinements: Auto::Auto,
             ba_global_function_tolerance: Auto::Auto,
             ba_global_max_num_iterations: None,
+            map_every: Auto::Auto,
             refine_focal: true,
             refine_principal_point: true,
             threads: 2,
@@ -535,6 +566,28 @@ impl ColmapParams {
         out
     }
 
+    /// Resolves `map_every = "auto"` from the sequence's frame count (the
+    /// frames are known only when the task runs; the count is a function of
+    /// the task's inputs, so the key still decides it). Returns the value.
+    pub fn resolve_frame_count(&mut self, frames: usize) -> u32 {
+        let v = self.map_every.or(auto_map_every(frames));
+        self.map_every = Auto::Value(v);
+        v
+    }
+
+    /// The frames the mapper sees (all of them unless `map_every` > 1):
+    /// every `map_every`-th of `frames` (sorted) by position, and the last.
+    pub fn mapped_frames(&self, frames: &[FrameIndex]) -> Vec<FrameIndex> {
+        let k = self.map_every.or(auto_map_every(frames.len())).max(1) as usize;
+        let mut out: Vec<FrameIndex> = frames.iter().copied().step_by(k).collect();
+        if let Some(last) = frames.last()
+            && out.last() != Some(last)
+        {
+            out.push(*last);
+        }
+        out
+    }
+
     pub fn validate(&self) -> Result<(), ColmapError> {
         let bad = |m: &str| Err(ColmapError::Params(m.to_string()));
         if self.overlap == Auto::Value(0) {
@@ -548,6 +601,17 @@ impl ColmapParams {
         }
         if self.max_num_features == Auto::Value(0) {
             return bad("max_num_features must be at least 1");
+        }
+        if self.map_every == Auto::Value(0) {
+            return bad("map_every must be at least 1");
+        }
+        if let (Auto::Value(k), Auto::Value(o)) = (self.map_every, self.overlap)
+            && self.matcher == Matcher::Sequential
+            && k > o
+        {
+            return Err(ColmapError::Params(format!(
+                "map_every ({k}) must not exceed overlap ({o}): the mapped frames would share no matches"
+            )));
         }
         if self.ba_local_num_images == Some(0) {
             return bad("ba_local_num_images must be at least 1");
@@ -634,6 +698,17 @@ impl ColmapWorkspace {
 
     pub fn pairs_path(&self) -> PathBuf {
         self.root.join("keyframe_pairs.txt")
+    }
+
+    /// The images the mapper maps when `map_every` > 1 (one name a line).
+    pub fn image_list_path(&self) -> PathBuf {
+        self.root.join("mapped_images.txt")
+    }
+
+    /// Where `image_registrator` writes the model with every frame it
+    /// registered (`registered_NAME/0`), next to the mapper's `sparse_NAME`.
+    pub fn registered_dir(&self) -> PathBuf {
+        self.root.join(self.sparse.replacen("sparse", "registered", 1))
     }
 
     /// Where the mapper writes `0/`, `1/`, ...
@@ -752,6 +827,12 @@ pub struct ColmapPlan {
     pub workspace: ColmapWorkspace,
     /// Contents of [`ColmapWorkspace::pairs_path`], if the matcher needs it.
     pub pairs_file: Option<String>,
+    /// Contents of [`ColmapWorkspace::image_list_path`] when the mapper maps
+    /// a subset (`map_every` > 1); the frames outside it are left to
+    /// [`registrator_step`].
+    pub image_list_file: Option<String>,
+    /// The frames the mapper maps, sorted (all of them unless `map_every` > 1).
+    pub mapped: Vec<FrameIndex>,
     pub steps: Vec<ColmapStep>,
 }
 
@@ -761,9 +842,13 @@ impl ColmapPlan {
     /// ([`ColmapWorkspace::link_images`]).
     pub fn prepare(&self) -> Result<(), ColmapError> {
         let ws = &self.workspace;
-        if let Some(text) = &self.pairs_file {
-            let path = ws.pairs_path();
-            std::fs::write(&path, text).map_err(|source| ColmapError::Io { path, source })?;
+        for (text, path) in [
+            (&self.pairs_file, ws.pairs_path()),
+            (&self.image_list_file, ws.image_list_path()),
+        ] {
+            if let Some(text) = text {
+                std::fs::write(&path, text).map_err(|source| ColmapError::Io { path, source })?;
+            }
         }
         let sparse = ws.sparse_dir();
         std::fs::create_dir_all(&sparse).map_err(|source| ColmapError::Io {
@@ -866,13 +951,55 @@ pub fn plan_colmap(
         }
     }
 
-    steps.push(mapper_step(base("mapper"), workspace, params, &threads)?);
+    let mut mapper = base("mapper");
+    let mapped = params.mapped_frames(frames);
+    let image_list_file = (mapped.len() < frames.len()).then(|| {
+        mapper
+            .arg("--image_list_path")
+            .arg(workspace.image_list_path());
+        let names = mapped.iter().map(|f| frame_image_name(*f));
+        let mut text: String = names.map(|n| n + "\n").collect();
+        text.push_str(KEYFRAME_IMAGE_NAME);
+        text.push('\n');
+        text
+    });
+    steps.push(mapper_step(mapper, workspace, params, &threads)?);
 
     Ok(ColmapPlan {
         workspace: workspace.clone(),
         pairs_file,
+        image_list_file,
+        mapped,
         steps,
     })
+}
+
+/// Registers the frames the mapper did not map (`map_every` > 1) against
+/// the model in `model_dir`, writing the model with them to
+/// `workspace.registered_dir()/0` (which must exist): COLMAP's `image_registrator`, absolute pose from the 2D-3D
+/// matches and its refinement per image, no bundle adjustment and no new
+/// points, so the mapped frames' poses and the points stay as mapped.
+pub fn registrator_step(
+    program: &Path,
+    params: &ColmapParams,
+    workspace: &ColmapWorkspace,
+    model_dir: &Path,
+) -> ColmapStep {
+    let mut c = Command::new(program);
+    c.arg("image_registrator")
+        .args(["--log_to_stderr", "1"])
+        .arg("--database_path")
+        .arg(workspace.database_path())
+        .arg("--input_path")
+        .arg(model_dir)
+        .arg("--output_path")
+        .arg(workspace.registered_dir().join("0"))
+        .arg("--Mapper.num_threads")
+        .arg(params.threads.to_string());
+    ColmapStep {
+        name: "image_registrator",
+        command: c,
+    }
 }
 
 /// Feature extraction with one shared PINHOLE camera seeded from `seed`

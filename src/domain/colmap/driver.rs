@@ -22,6 +22,7 @@ use super::{
     ColmapParams, ColmapVersion, ColmapWorkspace, FrameExclusion, RegisteredSequence,
     feature_counts_from_log, plan_colmap, select_model,
 };
+use super::cli::registrator_step;
 use crate::domain::geometry::StereoCalibration;
 use crate::domain::opencv_yaml::read_calibration;
 use crate::domain::scale::{ScaleParams, recover_scale};
@@ -37,6 +38,11 @@ pub struct Registration {
     /// How many models the winning attempt's mapper made.
     pub models_found: usize,
     pub registered: Vec<FrameIndex>,
+    /// Registered frames the mapper did not map (`map_every` > 1): their
+    /// poses are `image_registrator`'s (absolute pose and its refinement
+    /// against the mapped model), not bundle-adjusted. Sorted.
+    #[serde(default)]
+    pub registered_after_mapping: Vec<FrameIndex>,
     pub excluded: Vec<FrameExclusion>,
     /// Index of the published attempt; `None` when refused.
     pub winner: Option<usize>,
@@ -107,16 +113,19 @@ pub fn drive_ladder(
         .context("creating a scratch directory for colmap")?;
     let ws = ColmapWorkspace::new(scratch.path());
     let linked = ws.link_images(&input.frames, &input.keyframe_image, &calib.left)?;
+    // `map_every = "auto"` depends on the frame count, known only now.
+    let mut params = input.params.clone();
+    params.resolve_frame_count(linked.len());
     let mut records: Vec<AttemptRecord> = Vec::new();
     let mut timings = Vec::new();
-    let mut models: Vec<Option<RegisteredSequence>> = Vec::new();
+    let mut models: Vec<Option<Mapped>> = Vec::new();
     let mut driver = Attempts {
         input,
         run,
         extractor_log: String::new(),
         logs: Vec::new(),
     };
-    for (k, (name, params)) in attempts(input.params, linked.len()).iter().enumerate() {
+    for (k, (name, params)) in attempts(&params, linked.len()).iter().enumerate() {
         let started = std::time::Instant::now();
         let attempt_ws = ws.with_sparse(&k.to_string());
         let result = driver.attempt(&AttemptInput {
@@ -130,7 +139,7 @@ pub fn drive_ladder(
             log_dir: &format!("{}/attempt_{k}", input.log_dir),
             first: k == 0,
         });
-        let (outcome, model) = judge(input.params, result);
+        let (outcome, model) = judge(&params, result);
         tracing::info!("{}: attempt {k} ({name}): {outcome:?}", input.label);
         let done = passed(&outcome);
         timings.push(serde_json::json!({
@@ -152,6 +161,7 @@ pub fn drive_ladder(
     let mut registration = Registration {
         models_found: 0,
         registered: Vec::new(),
+        registered_after_mapping: Vec::new(),
         excluded: Vec::new(),
         winner,
         attempts: records,
@@ -159,12 +169,19 @@ pub fn drive_ladder(
     let refused = match winner {
         None => Some(refusal_reason(&registration.attempts)),
         Some(w) => {
-            let chosen = models[w].take().expect("a judged attempt has a model");
+            let Mapped {
+                model: chosen,
+                mapped,
+            } = models[w].take().expect("a judged attempt has a model");
             publish_model(&chosen, &input.out_dir.join(&input.model_dir))?;
             let files = MODEL_FILES.map(|f| format!("{}/{f}", input.model_dir));
             driver.logs.extend(files);
             registration.models_found = chosen.models_found;
             registration.registered = chosen.frame_image_ids.keys().copied().collect();
+            registration.registered_after_mapping = (registration.registered.iter())
+                .filter(|f| mapped.binary_search(f).is_err())
+                .copied()
+                .collect();
             registration.excluded = chosen.exclusions.clone();
             None
         }
@@ -210,12 +227,19 @@ struct Attempts<'a, 'r> {
     logs: Vec<String>,
 }
 
+/// An attempt's model and the frames its mapper mapped (sorted; the others
+/// were registered to it afterwards).
+struct Mapped {
+    model: RegisteredSequence,
+    mapped: Vec<FrameIndex>,
+}
+
 /// An attempt's outcome: its figures judged by the gate (and its model
 /// kept), or its error.
 fn judge(
     params: &ColmapParams,
-    result: anyhow::Result<(AttemptFigures, RegisteredSequence)>,
-) -> (AttemptOutcome, Option<RegisteredSequence>) {
+    result: anyhow::Result<(AttemptFigures, Mapped)>,
+) -> (AttemptOutcome, Option<Mapped>) {
     match result {
         Ok((figures, model)) => (
             AttemptOutcome::Judged {
@@ -234,12 +258,10 @@ fn judge(
 }
 
 impl Attempts<'_, '_> {
-    /// Runs one configuration (feature extraction only on the first) and
-    /// measures its model for the gate.
-    fn attempt(
-        &mut self,
-        a: &AttemptInput,
-    ) -> anyhow::Result<(AttemptFigures, RegisteredSequence)> {
+    /// Runs one configuration (feature extraction only on the first; the
+    /// registrator after the mapper when it mapped a subset) and measures
+    /// its model for the gate.
+    fn attempt(&mut self, a: &AttemptInput) -> anyhow::Result<(AttemptFigures, Mapped)> {
         let mut plan = plan_colmap(
             a.program,
             a.version,
@@ -261,20 +283,39 @@ impl Attempts<'_, '_> {
             }
         }
         let counts = feature_counts_from_log(&self.extractor_log);
-        let chosen = select_model(
-            &a.ws.sparse_dir(),
-            a.linked,
-            &counts,
-            a.params.min_registered,
-        )
-        .with_context(|| {
+        let context = || {
             format!(
                 "registering {} with {} frames",
                 self.input.keyframe_image.display(),
                 a.linked.len()
             )
-        })?;
-        Ok((figures(&chosen, a), chosen))
+        };
+        let subset = plan.mapped.len() < a.linked.len();
+        // With a subset, the keyframe's model is chosen among the mapper's
+        // and the rest registered to it; `min_registered` judges the result.
+        let min = if subset { 1 } else { a.params.min_registered };
+        let mut chosen =
+            select_model(&a.ws.sparse_dir(), a.linked, &counts, min).with_context(context)?;
+        if subset {
+            let out = a.ws.registered_dir().join("0");
+            std::fs::create_dir_all(&out)
+                .with_context(|| format!("creating {}", out.display()))?;
+            let mut step = registrator_step(a.program, a.params, a.ws, &chosen.model_dir);
+            let log = format!("{}/{}.log", a.log_dir, step.name);
+            self.logs.push(log.clone());
+            (self.run)(&mut step.command, &log)?;
+            let models_found = chosen.models_found;
+            chosen = select_model(
+                &a.ws.registered_dir(),
+                a.linked,
+                &counts,
+                a.params.min_registered,
+            )
+            .with_context(context)?;
+            chosen.models_found = models_found;
+        }
+        let mapped = plan.mapped;
+        Ok((figures(&chosen, a), Mapped { model: chosen, mapped }))
     }
 }
 
@@ -450,6 +491,7 @@ mod tests {
         let mut reg = Registration {
             models_found: 1,
             registered: vec![FrameIndex(0)],
+            registered_after_mapping: vec![],
             excluded: Vec::new(),
             winner: Some(1),
             attempts: vec![
@@ -484,6 +526,7 @@ mod tests {
         let reg = Registration {
             models_found: 2,
             registered: vec![FrameIndex(0), FrameIndex(2)],
+            registered_after_mapping: vec![],
             excluded: Vec::new(),
             winner: Some(0),
             attempts: vec![record("as configured", judged(2, 0.01))],
