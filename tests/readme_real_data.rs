@@ -184,6 +184,8 @@ fn readme_real_data_command_builds_a_complete_release_without_truth() {
         "max_num_features: auto -> 4096 (image 320x256)",
         "ba_global_max_refinements: auto -> \"colmap's default\" (image 320x256)",
         "ba_global_function_tolerance: auto -> \"colmap's default\" (image 320x256)",
+        // Resolved from the frame count when the task runs (GUIDE section 10).
+        "map_every: auto -> \"1 below 300 frames, 3 from 300\" (the frame count, when the task runs)",
     ] {
         assert!(ex.contains(line), "{line} in {ex}");
     }

@@ -708,7 +708,8 @@ impl ColmapWorkspace {
     /// Where `image_registrator` writes the model with every frame it
     /// registered (`registered_NAME/0`), next to the mapper's `sparse_NAME`.
     pub fn registered_dir(&self) -> PathBuf {
-        self.root.join(self.sparse.replacen("sparse", "registered", 1))
+        self.root
+            .join(self.sparse.replacen("sparse", "registered", 1))
     }
 
     /// Where the mapper writes `0/`, `1/`, ...
@@ -1759,6 +1760,25 @@ mod tests {
             ..Default::default()
         }));
         assert!(check(ColmapParams {
+            map_every: Auto::Value(0),
+            ..Default::default()
+        }));
+        // Mapped frames 6 apart share no sequential matches at overlap 5.
+        assert!(check(ColmapParams {
+            map_every: Auto::Value(6),
+            overlap: Auto::Value(5),
+            ..Default::default()
+        }));
+        assert!(
+            ColmapParams {
+                map_every: Auto::Value(5),
+                overlap: Auto::Value(5),
+                ..Default::default()
+            }
+            .validate()
+            .is_ok()
+        );
+        assert!(check(ColmapParams {
             ba_global_function_tolerance: Auto::Value(Some(1.0)),
             ..Default::default()
         }));
@@ -2071,5 +2091,108 @@ I1219 bundle_adjustment.cc:2]          Time : 12.25 [s]
         )
         .unwrap_err();
         assert!(err.to_string().contains("must be resolved"), "{err}");
+    }
+
+    #[test]
+    fn map_every_auto_maps_every_third_frame_from_300_frames_and_keeps_what_is_set() {
+        let mut short = ColmapParams::default();
+        assert_eq!(short.resolve_frame_count(MAP_SUBSET_FROM_FRAMES - 1), 1);
+        assert_eq!(short.map_every, Auto::Value(1));
+        let mut long = ColmapParams::default();
+        assert_eq!(long.resolve_frame_count(MAP_SUBSET_FROM_FRAMES), 3);
+        let mut set = ColmapParams {
+            map_every: Auto::Value(2),
+            ..Default::default()
+        };
+        assert_eq!(set.resolve_frame_count(1000), 2);
+        // Unresolved, the subset follows the same rule.
+        assert_eq!(
+            ColmapParams::default().mapped_frames(&frames(30)),
+            frames(30)
+        );
+        assert_eq!(
+            ColmapParams::default().mapped_frames(&frames(300)).len(),
+            101, // 0, 3, ..., 297 and the last, 299
+        );
+    }
+
+    #[test]
+    fn the_mapped_subset_is_every_kth_frame_by_position_and_the_last() {
+        let p = ColmapParams {
+            map_every: Auto::Value(3),
+            ..Default::default()
+        };
+        let idx = |v: &[u32]| v.iter().map(|&i| FrameIndex(i)).collect::<Vec<_>>();
+        assert_eq!(p.mapped_frames(&frames(8)), idx(&[0, 3, 6, 7]));
+        assert_eq!(p.mapped_frames(&frames(7)), idx(&[0, 3, 6]));
+        // Positions, not frame numbers: a sequence with gaps keeps its stride.
+        assert_eq!(
+            p.mapped_frames(&idx(&[10, 11, 15, 16, 17])),
+            idx(&[10, 16, 17])
+        );
+        assert_eq!(p.mapped_frames(&[]), Vec::<FrameIndex>::new());
+    }
+
+    #[test]
+    fn a_mapped_subset_gives_the_mapper_an_image_list_with_the_keyframe() {
+        let ws = ColmapWorkspace::new("/w").with_sparse("0");
+        let plan = |k: u32| {
+            let p = ColmapParams {
+                map_every: Auto::Value(k),
+                first_octave: FirstOctave::Value(0),
+                max_image_size: MaxImageSize::Value(1280),
+                ..Default::default()
+            }
+            .with_auto_resolved(320, 256);
+            plan_colmap(
+                Path::new("colmap"),
+                ColmapVersion::new(3, 8, 0),
+                &p,
+                &ws,
+                &seed(),
+                &frames(7),
+            )
+            .unwrap()
+        };
+        let all = plan(1);
+        assert_eq!(all.image_list_file, None);
+        assert_eq!(all.mapped, frames(7));
+        assert_eq!(value(all.steps.last().unwrap(), "--image_list_path"), None);
+
+        let sub = plan(3);
+        assert_eq!(
+            sub.image_list_file.as_deref(),
+            Some("frame000000.png\nframe000003.png\nframe000006.png\nkeyframe.png\n")
+        );
+        let mapper = sub.steps.last().unwrap();
+        assert_eq!(mapper.name, "mapper");
+        assert_eq!(
+            value(mapper, "--image_list_path").as_deref(),
+            Some("/w/mapped_images.txt")
+        );
+        // Every frame is still extracted and matched: the registrator needs
+        // the unmapped frames' matches with the mapped ones.
+        assert_eq!(value(&sub.steps[0], "--image_list_path"), None);
+
+        let reg = registrator_step(
+            Path::new("colmap"),
+            &ColmapParams::default(),
+            &ws,
+            Path::new("/w/sparse_0/1"),
+        );
+        assert_eq!(reg.name, "image_registrator");
+        assert_eq!(args_of(&reg)[1], "image_registrator");
+        assert_eq!(
+            value(&reg, "--input_path").as_deref(),
+            Some("/w/sparse_0/1")
+        );
+        assert_eq!(
+            value(&reg, "--output_path").as_deref(),
+            Some("/w/registered_0/0")
+        );
+        assert_eq!(
+            value(&reg, "--database_path").as_deref(),
+            Some("/w/database.db")
+        );
     }
 }

@@ -17,12 +17,12 @@ use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
 use super::cli::attempts;
+use super::cli::registrator_step;
 use super::ladder::{AttemptFigures, AttemptOutcome, choose, passed};
 use super::{
     ColmapParams, ColmapVersion, ColmapWorkspace, FrameExclusion, RegisteredSequence,
     feature_counts_from_log, plan_colmap, select_model,
 };
-use super::cli::registrator_step;
 use crate::domain::geometry::StereoCalibration;
 use crate::domain::opencv_yaml::read_calibration;
 use crate::domain::scale::{ScaleParams, recover_scale};
@@ -298,8 +298,7 @@ impl Attempts<'_, '_> {
             select_model(&a.ws.sparse_dir(), a.linked, &counts, min).with_context(context)?;
         if subset {
             let out = a.ws.registered_dir().join("0");
-            std::fs::create_dir_all(&out)
-                .with_context(|| format!("creating {}", out.display()))?;
+            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
             let mut step = registrator_step(a.program, a.params, a.ws, &chosen.model_dir);
             let log = format!("{}/{}.log", a.log_dir, step.name);
             self.logs.push(log.clone());
@@ -315,7 +314,13 @@ impl Attempts<'_, '_> {
             chosen.models_found = models_found;
         }
         let mapped = plan.mapped;
-        Ok((figures(&chosen, a), Mapped { model: chosen, mapped }))
+        Ok((
+            figures(&chosen, a),
+            Mapped {
+                model: chosen,
+                mapped,
+            },
+        ))
     }
 }
 
@@ -381,6 +386,13 @@ pub fn describe_attempts(reg: &Registration) -> Vec<String> {
         .collect();
     if reg.winner.is_none() {
         lines.push("no attempt published: the sequence is refused".to_string());
+    } else if !reg.registered_after_mapping.is_empty() {
+        let n = reg.registered_after_mapping.len();
+        lines.push(format!(
+            "mapped {} of the {} registered frames; {n} registered to that model afterwards (image_registrator, no bundle adjustment)",
+            reg.registered.len() - n,
+            reg.registered.len(),
+        ));
     }
     lines
 }
@@ -514,6 +526,15 @@ mod tests {
             "attempt 1 (wide matching): registered 10 of 10, scale-ratio spread 0.0100, \
              500 points, mean reprojection 0.500 px: passed <- published"
         );
+        // A mapped subset says how many frames the mapper saw.
+        reg.registered = (0..10).map(FrameIndex).collect();
+        reg.registered_after_mapping = vec![FrameIndex(1), FrameIndex(2)];
+        let lines = describe_attempts(&reg);
+        assert_eq!(
+            lines[2],
+            "mapped 8 of the 10 registered frames; 2 registered to that model afterwards \
+             (image_registrator, no bundle adjustment)"
+        );
         reg.winner = None;
         let lines = describe_attempts(&reg);
         assert_eq!(lines.len(), 3);
@@ -526,7 +547,7 @@ mod tests {
         let reg = Registration {
             models_found: 2,
             registered: vec![FrameIndex(0), FrameIndex(2)],
-            registered_after_mapping: vec![],
+            registered_after_mapping: vec![FrameIndex(2)],
             excluded: Vec::new(),
             winner: Some(0),
             attempts: vec![record("as configured", judged(2, 0.01))],
@@ -535,6 +556,11 @@ mod tests {
         assert!(text.contains("\"outcome\":\"judged\""), "{text}");
         let back: Registration = serde_json::from_str(&text).unwrap();
         assert_eq!(back, reg);
+        // A registration.json from before `map_every` still reads.
+        let old = text.replace(",\"registered_after_mapping\":[2]", "");
+        assert_ne!(old, text);
+        let back: Registration = serde_json::from_str(&old).unwrap();
+        assert!(back.registered_after_mapping.is_empty());
     }
 
     #[test]
