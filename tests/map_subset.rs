@@ -82,7 +82,10 @@ fn a_mapped_subset_registers_every_frame_as_accurately_as_mapping_all() {
     );
     assert!(e.centre_rmse_mm < 0.12, "{e:?}");
     assert!(e.rotation_rmse_deg < 0.2, "{e:?}");
-    assert!(e.centre_rmse_mm < kin.centre_rmse_mm / 10.0, "{e:?} {kin:?}");
+    assert!(
+        e.centre_rmse_mm < kin.centre_rmse_mm / 10.0,
+        "{e:?} {kin:?}"
+    );
     // An unmapped frame's depth is published like a mapped one's.
     for f in [FrameIndex(1), FrameIndex(3)] {
         let depth = p.path(&format!("{dir}/depth/depth{}.exr", f.padded()));
@@ -92,7 +95,9 @@ fn a_mapped_subset_registers_every_frame_as_accurately_as_mapping_all() {
     // `explain` says what was mapped and what was registered afterwards.
     let ex = p.ok(&["explain", "colmap/dataset_1/keyframe_1"]);
     assert!(
-        ex.contains("mapped 11 of the 31 registered frames; 20 registered to that model afterwards"),
+        ex.contains(
+            "mapped 11 of the 31 registered frames; 20 registered to that model afterwards"
+        ),
         "{ex}"
     );
     assert!(ex.contains("\"map_every\": 3"), "{ex}");
