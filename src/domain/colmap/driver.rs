@@ -114,8 +114,8 @@ pub fn drive_ladder(
     let ws = ColmapWorkspace::new(scratch.path());
     let linked = ws.link_images(&input.frames, &input.keyframe_image, &calib.left)?;
     // `map_every = "auto"` depends on the frame count, known only now.
-    let mut params = input.params.clone();
-    params.resolve_frame_count(linked.len());
+    let mut base = input.params.clone();
+    base.resolve_frame_count(linked.len());
     let mut records: Vec<AttemptRecord> = Vec::new();
     let mut timings = Vec::new();
     let mut models: Vec<Option<Mapped>> = Vec::new();
@@ -125,7 +125,7 @@ pub fn drive_ladder(
         extractor_log: String::new(),
         logs: Vec::new(),
     };
-    for (k, (name, params)) in attempts(&params, linked.len()).iter().enumerate() {
+    for (k, (name, params)) in attempts(&base, linked.len()).iter().enumerate() {
         let started = std::time::Instant::now();
         let attempt_ws = ws.with_sparse(&k.to_string());
         let result = driver.attempt(&AttemptInput {
@@ -139,7 +139,7 @@ pub fn drive_ladder(
             log_dir: &format!("{}/attempt_{k}", input.log_dir),
             first: k == 0,
         });
-        let (outcome, model) = judge(&params, result);
+        let (outcome, model) = judge(&base, result);
         tracing::info!("{}: attempt {k} ({name}): {outcome:?}", input.label);
         let done = passed(&outcome);
         timings.push(serde_json::json!({

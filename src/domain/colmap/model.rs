@@ -892,7 +892,7 @@ fn read_images_txt(path: &Path) -> Result<BTreeMap<u32, Image>, ModelError> {
         i += 1;
         let mut k = Fields::new(kp_text, path, *kp_line);
         let toks = k.rest();
-        if toks.len() % 3 != 0 {
+        if !toks.len().is_multiple_of(3) {
             return Err(k.err(format!(
                 "{} keypoint fields is not a multiple of 3",
                 toks.len()
@@ -939,7 +939,7 @@ fn read_points_txt(path: &Path) -> Result<BTreeMap<u64, Point3D>, ModelError> {
         let rgb = [f.next("r")?, f.next("g")?, f.next("b")?];
         let error = f.next("error")?;
         let toks = f.rest();
-        if toks.len() % 2 != 0 {
+        if !toks.len().is_multiple_of(2) {
             return Err(f.err(format!(
                 "{} track fields is not a multiple of 2",
                 toks.len()
