@@ -102,3 +102,35 @@ fn a_mapped_subset_registers_every_frame_as_accurately_as_mapping_all() {
     );
     assert!(ex.contains("\"map_every\": 3"), "{ex}");
 }
+
+#[test]
+fn a_map_every_beyond_the_resolved_overlap_fails_the_sequence_naming_both() {
+    // At 320x256 `overlap = "auto"` resolves to 10: mapped frames 11 apart
+    // would share no matches, which is known before COLMAP runs.
+    let pipeline = common::scared_pipeline("first_octave = -1\nmap_every = 11", "");
+    let p = common::Project::new(&pipeline, &[]);
+    p.ok(&[
+        "synth",
+        "--out",
+        "synthetic",
+        "--datasets",
+        "1",
+        "--keyframes",
+        "1",
+        "--frames",
+        "6",
+    ]);
+    let out = p.output(&["run", "--json", "-j", "2"]);
+    assert!(!out.status.success(), "the run must fail");
+    let run = common::Run(serde_json::from_slice(&out.stdout).expect("run --json"));
+    assert_eq!(run.count("failed"), 1, "{:#}", run.0);
+    let reason = run.reason("colmap/dataset_1/keyframe_1");
+    assert!(
+        reason.contains("map_every (11) must not exceed overlap (10)")
+            && reason.contains("as resolved for 320x256 images"),
+        "{reason}"
+    );
+    // Nothing of COLMAP's started: no logs, no model.
+    assert!(!p.path("out/logs/colmap").exists());
+    assert!(!p.path("out/dataset_1/keyframe_1/colmap").exists());
+}

@@ -84,6 +84,14 @@ impl StageKind for ColmapStage {
                 for r in params.resolve_auto(w, h) {
                     resolved.insert(r.name.to_string(), auto(r.value, w, h));
                 }
+                // A value given with one resolved from the images (say
+                // `map_every` against an `auto` overlap) is checked now.
+                params.validate().with_context(|| {
+                    format!(
+                        "stages.{}.params, as resolved for {w}x{h} images",
+                        decl.name
+                    )
+                })?;
                 if params.map_every == Auto::Auto {
                     // The frame count is known when the task runs; the rule
                     // is shown, the value is in registration.json.
