@@ -48,9 +48,12 @@ fn main() -> anyhow::Result<()> {
     }
     let c = similarity_scale(&from, &to).context("too few frames for the scale error")?;
     let e = acc.errors.context("no frame registered")?;
+    let worst = (acc.per_frame.iter())
+        .max_by(|a, b| a.centre_error_mm.total_cmp(&b.centre_error_mm))
+        .map_or(-1, |w| i64::from(w.frame.0));
     println!(
         "model_accuracy model={} registered={}/{} points={} centre_rmse_mm={:.4} \
-         centre_max_mm={:.4} rotation_rmse_deg={:.4} scale_error_pct={:+.4}",
+         centre_max_mm={:.4} worst_frame={worst} rotation_rmse_deg={:.4} scale_error_pct={:+.4}",
         chosen.model_dir.display(),
         acc.registered,
         acc.frames,
