@@ -38,9 +38,10 @@ pub struct Registration {
     /// How many models the winning attempt's mapper made.
     pub models_found: usize,
     pub registered: Vec<FrameIndex>,
-    /// Registered frames the mapper did not map (`map_every` > 1): their
-    /// poses are `image_registrator`'s (absolute pose and its refinement
-    /// against the mapped model), not bundle-adjusted. Sorted.
+    /// Registered frames that the mapper's model did not hold (with
+    /// `map_every` above 1: the frames it was not given, and any it failed
+    /// to register): their poses are `image_registrator`'s (absolute pose and its
+    /// refinement against the mapped model), not bundle-adjusted. Sorted.
     #[serde(default)]
     pub registered_after_mapping: Vec<FrameIndex>,
     pub excluded: Vec<FrameExclusion>,
@@ -227,8 +228,8 @@ struct Attempts<'a, 'r> {
     logs: Vec<String>,
 }
 
-/// An attempt's model and the frames its mapper mapped (sorted; the others
-/// were registered to it afterwards).
+/// An attempt's model and the frames the mapper registered in it (sorted;
+/// the others were registered to it afterwards).
 struct Mapped {
     model: RegisteredSequence,
     mapped: Vec<FrameIndex>,
@@ -296,6 +297,7 @@ impl Attempts<'_, '_> {
         let min = if subset { 1 } else { a.params.min_registered };
         let mut chosen =
             select_model(&a.ws.sparse_dir(), a.linked, &counts, min).with_context(context)?;
+        let mapped: Vec<FrameIndex> = chosen.frame_image_ids.keys().copied().collect();
         if subset {
             let out = a.ws.registered_dir().join("0");
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
@@ -313,7 +315,6 @@ impl Attempts<'_, '_> {
             .with_context(context)?;
             chosen.models_found = models_found;
         }
-        let mapped = plan.mapped;
         Ok((
             figures(&chosen, a),
             Mapped {
