@@ -13,10 +13,12 @@ use scaredc::domain::synth::read_ground_truth_poses;
 use scaredc::domain::types::{FrameIndex, SequenceId};
 use serde_json::Value;
 
-#[test]
-fn a_mapped_subset_registers_every_frame_as_accurately_as_mapping_all() {
-    let pipeline = common::scared_pipeline("first_octave = -1\nmap_every = 3", "");
+/// The SCARED stages with `colmap_params` (and the octave of
+/// pipeline.toml at 320x256) over one synthetic sequence of `frames` frames.
+fn project(colmap_params: &str, frames: u32) -> common::Project {
+    let pipeline = common::scared_pipeline(&format!("first_octave = -1\n{colmap_params}"), "");
     let p = common::Project::new(&pipeline, &[]);
+    let frames = frames.to_string();
     p.ok(&[
         "synth",
         "--out",
@@ -26,8 +28,14 @@ fn a_mapped_subset_registers_every_frame_as_accurately_as_mapping_all() {
         "--keyframes",
         "1",
         "--frames",
-        "31",
+        &frames,
     ]);
+    p
+}
+
+#[test]
+fn a_mapped_subset_registers_every_frame_as_accurately_as_mapping_all() {
+    let p = project("map_every = 3", 31);
     let run = p.run();
     assert_eq!(run.count("failed"), 0, "{:#}", run.0);
     let seq = SequenceId::new(1, 1);
@@ -107,19 +115,7 @@ fn a_mapped_subset_registers_every_frame_as_accurately_as_mapping_all() {
 fn a_map_every_beyond_the_resolved_overlap_fails_the_sequence_naming_both() {
     // At 320x256 `overlap = "auto"` resolves to 10: mapped frames 11 apart
     // would share no matches, which is known before COLMAP runs.
-    let pipeline = common::scared_pipeline("first_octave = -1\nmap_every = 11", "");
-    let p = common::Project::new(&pipeline, &[]);
-    p.ok(&[
-        "synth",
-        "--out",
-        "synthetic",
-        "--datasets",
-        "1",
-        "--keyframes",
-        "1",
-        "--frames",
-        "6",
-    ]);
+    let p = project("map_every = 11", 6);
     let out = p.output(&["run", "--json", "-j", "2"]);
     assert!(!out.status.success(), "the run must fail");
     let run = common::Run(serde_json::from_slice(&out.stdout).expect("run --json"));

@@ -832,8 +832,6 @@ pub struct ColmapPlan {
     /// a subset (`map_every` > 1); the frames outside it are left to
     /// [`registrator_step`].
     pub image_list_file: Option<String>,
-    /// The frames the mapper maps, sorted (all of them unless `map_every` > 1).
-    pub mapped: Vec<FrameIndex>,
     pub steps: Vec<ColmapStep>,
 }
 
@@ -879,15 +877,7 @@ pub fn plan_colmap(
     let prefix = version.option_prefix();
     let threads = params.threads.to_string();
     let (pe, pm) = (prefix.extraction, prefix.matching);
-    let db = workspace.database_path();
-    let base = |name: &'static str| {
-        let mut c = Command::new(program);
-        c.arg(name)
-            .args(["--log_to_stderr", "1"])
-            .arg("--database_path")
-            .arg(&db);
-        c
-    };
+    let base = |name: &'static str| colmap_command(program, name, workspace);
     let matching_opts = |c: &mut Command| {
         c.arg(format!("--{pm}.use_gpu"))
             .arg("0")
@@ -970,28 +960,35 @@ pub fn plan_colmap(
         workspace: workspace.clone(),
         pairs_file,
         image_list_file,
-        mapped,
         steps,
     })
 }
 
+/// `colmap NAME` on the workspace's database, logging to stderr (which the
+/// runner captures; glog would otherwise write into `/tmp`).
+fn colmap_command(program: &Path, name: &str, workspace: &ColmapWorkspace) -> Command {
+    let mut c = Command::new(program);
+    c.arg(name)
+        .args(["--log_to_stderr", "1"])
+        .arg("--database_path")
+        .arg(workspace.database_path());
+    c
+}
+
 /// Registers the frames the mapper did not map (`map_every` > 1) against
 /// the model in `model_dir`, writing the model with them to
-/// `workspace.registered_dir()/0` (which must exist): COLMAP's `image_registrator`, absolute pose from the 2D-3D
-/// matches and its refinement per image, no bundle adjustment and no new
-/// points, so the mapped frames' poses and the points stay as mapped.
+/// `workspace.registered_dir()/0` (which must exist): COLMAP's
+/// `image_registrator`, absolute pose from the 2D-3D matches and its
+/// refinement per image, no bundle adjustment and no new points, so the
+/// mapped frames' poses and the points stay as mapped.
 pub fn registrator_step(
     program: &Path,
     params: &ColmapParams,
     workspace: &ColmapWorkspace,
     model_dir: &Path,
 ) -> ColmapStep {
-    let mut c = Command::new(program);
-    c.arg("image_registrator")
-        .args(["--log_to_stderr", "1"])
-        .arg("--database_path")
-        .arg(workspace.database_path())
-        .arg("--input_path")
+    let mut c = colmap_command(program, "image_registrator", workspace);
+    c.arg("--input_path")
         .arg(model_dir)
         .arg("--output_path")
         .arg(workspace.registered_dir().join("0"))
@@ -2156,7 +2153,6 @@ I1219 bundle_adjustment.cc:2]          Time : 12.25 [s]
         };
         let all = plan(1);
         assert_eq!(all.image_list_file, None);
-        assert_eq!(all.mapped, frames(7));
         assert_eq!(value(all.steps.last().unwrap(), "--image_list_path"), None);
 
         let sub = plan(3);

@@ -291,7 +291,7 @@ impl Attempts<'_, '_> {
                 a.linked.len()
             )
         };
-        let subset = plan.mapped.len() < a.linked.len();
+        let subset = plan.image_list_file.is_some();
         // With a subset, the keyframe's model is chosen among the mapper's
         // and the rest registered to it; `min_registered` judges the result.
         let min = if subset { 1 } else { a.params.min_registered };
