@@ -201,6 +201,12 @@ pub struct SynthArgs {
     /// short_sweep, low_texture, specular, blur, occluder (docs/GUIDE.md).
     #[arg(long = "case", value_name = "SEQUENCE=CASE")]
     pub cases: Vec<String>,
+    /// The keyframe scan's error: `scared` (real SCARED's white noise 0.69 %, a smooth
+    /// bias of the same size, 0.5 % outliers, holes at speculars), `exact` (the exact ray
+    /// cast), or a number: that relative white noise and bias with SCARED's outliers and
+    /// holes (docs/GUIDE.md, "Synthetic data").
+    #[arg(long, default_value = "scared", value_name = "scared|exact|REL")]
+    pub scan_error: String,
 }
 
 #[derive(Args, Debug)]

@@ -8,7 +8,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 
 use super::args::SynthArgs;
-use crate::domain::synth::{CONFIG_FILE, HardCase, SynthConfig, TRUTH_DIR, generate};
+use crate::domain::synth::{CONFIG_FILE, HardCase, ScanError, SynthConfig, TRUTH_DIR, generate};
 use crate::domain::types::SequenceId;
 
 pub fn synth(a: &SynthArgs) -> anyhow::Result<ExitCode> {
@@ -19,6 +19,7 @@ pub fn synth(a: &SynthArgs) -> anyhow::Result<ExitCode> {
         frames: a.frames,
         scale: a.scale,
         unpacked: a.unpacked,
+        scan_error: parse_scan_error(&a.scan_error)?,
         ..SynthConfig::default()
     };
     cfg.cases = parse_cases(&a.cases, &cfg.sequences())?;
@@ -48,6 +49,23 @@ pub fn synth(a: &SynthArgs) -> anyhow::Result<ExitCode> {
         TRUTH_DIR
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// `--scan-error`: `scared`, `exact` or a relative noise level.
+fn parse_scan_error(value: &str) -> anyhow::Result<ScanError> {
+    match value {
+        "scared" => Ok(ScanError::default()),
+        "exact" => Ok(ScanError::exact()),
+        v => {
+            let rel: f64 = v.parse().map_err(|_| {
+                anyhow::anyhow!("--scan-error {v:?}: expected scared, exact or a number like 0.015")
+            })?;
+            let e = ScanError::at_level(rel);
+            e.validate()
+                .map_err(|m| anyhow::anyhow!("--scan-error {v}: {m}"))?;
+            Ok(e)
+        }
+    }
 }
 
 /// `--case SEQUENCE=CASE` values, checked against the sequences that will be

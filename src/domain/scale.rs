@@ -299,15 +299,34 @@ pub fn sample_depth(depth: &XyzImage, uv: &Vector2<f64>) -> DepthSample {
     }
 }
 
-/// Recovers the metric scale of `model` from the keyframe's metric depth
-/// (`depth`: XYZ in the keyframe camera, mm, NaN = unknown), SCARED-C eq. 1
-/// with the filters of [`ScaleParams`].
-pub fn recover_scale(
+/// One keyframe point that passed the filters: where it projects in the
+/// keyframe, its model depth D̂ and the metric depth D read there.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct KeyframeSample {
+    pub point_id: u64,
+    pub uv: Vector2<f64>,
+    pub model_depth: f64,
+    pub metric_depth: f64,
+    /// The depth was interpolated (else the nearest pixel).
+    pub bilinear: bool,
+}
+
+impl KeyframeSample {
+    pub fn ratio(&self) -> f64 {
+        self.metric_depth / self.model_depth
+    }
+}
+
+/// The keyframe's points of `model` that pass [`ScaleParams`]' point
+/// filters, with their depths (before the MAD rejection), the rejections,
+/// and the keyframe camera. The scale recovery and the registration gate
+/// both start from these, so they judge the same points.
+pub fn keyframe_samples(
     model: &Model,
     keyframe: &Image,
     depth: &XyzImage,
     params: &ScaleParams,
-) -> Result<ScaleRecovery, ScaleError> {
+) -> Result<(Vec<KeyframeSample>, Rejections, PinholeIntrinsics), ScaleError> {
     params.validate()?;
     let inconsistent = |message: String| ScaleError::Inconsistent {
         image_id: keyframe.image_id,
@@ -333,12 +352,11 @@ pub fn recover_scale(
 
     let ids = keyframe.observed_point_ids();
     let mut rejected = Rejections::default();
-    // (D / D_hat, depth was interpolated)
-    let mut samples: Vec<(f64, bool)> = Vec::with_capacity(ids.len());
-    for id in &ids {
+    let mut samples: Vec<KeyframeSample> = Vec::with_capacity(ids.len());
+    for &id in &ids {
         let point = model
             .points3d
-            .get(id)
+            .get(&id)
             .ok_or_else(|| inconsistent(format!("point {id} is missing")))?;
         if point.track.len() < params.min_track_length {
             rejected.short_track += 1;
@@ -360,33 +378,68 @@ pub fn recover_scale(
             rejected.not_in_front += 1;
             continue;
         };
+        let sample = |metric_depth, bilinear| KeyframeSample {
+            point_id: id,
+            uv,
+            model_depth: x_in_kf.z,
+            metric_depth,
+            bilinear,
+        };
         match sample_depth(depth, &uv) {
-            DepthSample::Bilinear(z) => samples.push((z / x_in_kf.z, true)),
-            DepthSample::Nearest(z) => samples.push((z / x_in_kf.z, false)),
+            DepthSample::Bilinear(z) => samples.push(sample(z, true)),
+            DepthSample::Nearest(z) => samples.push(sample(z, false)),
             DepthSample::OutsideImage => rejected.outside_image += 1,
             DepthSample::Invalid => rejected.no_metric_depth += 1,
         }
     }
+    Ok((samples, rejected, k))
+}
 
-    // Reject ratios far from the median, in scaled MADs.
+/// The samples whose ratio is within `mad_k` scaled MADs of the median of
+/// all, and the median of all; `None` without samples.
+pub fn reject_outlier_ratios(
+    samples: &[KeyframeSample],
+    mad_k: f64,
+) -> Option<(Vec<KeyframeSample>, f64)> {
+    if samples.is_empty() {
+        return None;
+    }
+    let mut sorted: Vec<f64> = samples.iter().map(|s| s.ratio()).collect();
+    sorted.sort_by(f64::total_cmp);
+    let median_all = quantile(&sorted, 0.5);
+    // The floor keeps exactly consistent ratios (MAD ~ 0) from being
+    // split by the rounding of the f32 depth map.
+    let limit = (mad_k * 1.4826 * mad(&sorted, median_all)).max(MAD_FLOOR * median_all.abs());
+    let kept = samples
+        .iter()
+        .filter(|s| (s.ratio() - median_all).abs() <= limit)
+        .copied()
+        .collect();
+    Some((kept, median_all))
+}
+
+/// Recovers the metric scale of `model` from the keyframe's metric depth
+/// (`depth`: XYZ in the keyframe camera, mm, NaN = unknown), SCARED-C eq. 1
+/// with the filters of [`ScaleParams`].
+pub fn recover_scale(
+    model: &Model,
+    keyframe: &Image,
+    depth: &XyzImage,
+    params: &ScaleParams,
+) -> Result<ScaleRecovery, ScaleError> {
+    let ids_observed = keyframe.observed_point_ids().len();
+    let (all, mut rejected, k) = keyframe_samples(model, keyframe, depth, params)?;
+    let mut samples: Vec<(f64, bool)> = Vec::new();
     let mut stats = None;
-    if !samples.is_empty() {
-        let mut sorted: Vec<f64> = samples.iter().map(|s| s.0).collect();
-        sorted.sort_by(f64::total_cmp);
-        let median_all = quantile(&sorted, 0.5);
-        // The floor keeps exactly consistent ratios (MAD ~ 0) from being
-        // split by the rounding of the f32 depth map.
-        let limit =
-            (params.mad_k * 1.4826 * mad(&sorted, median_all)).max(MAD_FLOOR * median_all.abs());
-        let before = samples.len();
-        samples.retain(|s| (s.0 - median_all).abs() <= limit);
-        rejected.outlier_ratio = before - samples.len();
+    if let Some((kept, median_all)) = reject_outlier_ratios(&all, params.mad_k) {
+        rejected.outlier_ratio = all.len() - kept.len();
+        samples = kept.iter().map(|s| (s.ratio(), s.bilinear)).collect();
         if !samples.is_empty() {
             stats = Some(ratio_stats(&samples, median_all, params));
         }
     }
     let diagnostics = ScaleDiagnostics {
-        points_observed: ids.len(),
+        points_observed: ids_observed,
         points_used: samples.len(),
         rejected,
         sampled_bilinear: samples.iter().filter(|s| s.1).count(),
@@ -442,7 +495,7 @@ fn ratio_stats(samples: &[(f64, bool)], median_all: f64, params: &ScaleParams) -
 
 /// Linear interpolation between order statistics (Hyndman and Fan type 7,
 /// numpy's default); `sorted` must be sorted and non-empty.
-fn quantile(sorted: &[f64], q: f64) -> f64 {
+pub(crate) fn quantile(sorted: &[f64], q: f64) -> f64 {
     let h = (sorted.len() - 1) as f64 * q;
     let lo = h.floor() as usize;
     let hi = (lo + 1).min(sorted.len() - 1);
@@ -450,7 +503,7 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
 }
 
 /// Median absolute deviation from `centre` (unscaled).
-fn mad(values: &[f64], centre: f64) -> f64 {
+pub(crate) fn mad(values: &[f64], centre: f64) -> f64 {
     let mut dev: Vec<f64> = values.iter().map(|v| (v - centre).abs()).collect();
     dev.sort_by(f64::total_cmp);
     quantile(&dev, 0.5)
@@ -479,7 +532,7 @@ impl SplitMix64 {
 
 /// Standard error of the median by the bootstrap (Efron 1979): the standard
 /// deviation of the medians of `samples` resamples with replacement.
-fn bootstrap_median_std_error(values: &[f64], samples: u32, seed: u64) -> f64 {
+pub(crate) fn bootstrap_median_std_error(values: &[f64], samples: u32, seed: u64) -> f64 {
     let mut rng = SplitMix64(seed);
     let mut buf = vec![0.0; values.len()];
     let medians: Vec<f64> = (0..samples)

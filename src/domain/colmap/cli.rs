@@ -452,6 +452,10 @@ pub struct ColmapParams {
     pub max_attempts: usize,
     /// The quality gate every attempt must pass to be published.
     pub gate: super::ladder::GateParams,
+    /// Run every configuration of the ladder even after one passed (the
+    /// winner is chosen among all): for measuring the gate, at the cost of
+    /// every attempt's COLMAP time.
+    pub try_every_attempt: bool,
     /// `matcher = "wide"` in a ladder step: exhaustive up to this many
     /// frames, sequential with 3x the overlap and quadratic overlap beyond.
     pub exhaustive_max_frames: usize,
@@ -485,6 +489,7 @@ impl Default for ColmapParams {
             ladder: super::ladder::default_ladder(),
             max_attempts: 5,
             gate: super::ladder::GateParams::default(),
+            try_every_attempt: false,
             exhaustive_max_frames: 150,
         }
     }

@@ -18,6 +18,7 @@ use serde::{Deserialize, Serialize};
 
 use super::cli::attempts;
 use super::cli::registrator_step;
+use super::evidence::keyframe_evidence;
 use super::ladder::{AttemptFigures, AttemptOutcome, choose, passed};
 use super::{
     ColmapParams, ColmapVersion, ColmapWorkspace, FrameExclusion, RegisteredSequence,
@@ -142,7 +143,16 @@ pub fn drive_ladder(
         });
         let (outcome, model) = judge(&base, result);
         tracing::info!("{}: attempt {k} ({name}): {outcome:?}", input.label);
-        let done = passed(&outcome);
+        // Every attempt's model stays with its logs (not in the release), so
+        // a refusal can be audited on the model that was refused.
+        if let Some(m) = &model {
+            let dir = format!("{}/attempt_{k}/model", input.log_dir);
+            publish_model(&m.model, &input.out_dir.join(&dir))?;
+            driver
+                .logs
+                .extend(MODEL_FILES.map(|f| format!("{dir}/{f}")));
+        }
+        let done = passed(&outcome) && !base.try_every_attempt;
         timings.push(serde_json::json!({
             "attempt": name,
             "seconds": (started.elapsed().as_secs_f64() * 10.0).round() / 10.0,
@@ -325,14 +335,14 @@ impl Attempts<'_, '_> {
     }
 }
 
-/// The gate's figures of a model.
+/// The gate's figures of a model, from the points the scale stage uses.
 fn figures(chosen: &RegisteredSequence, a: &AttemptInput) -> AttemptFigures {
     // The scale recovery's own diagnostics, without its refusal limits:
     // the gate judges them.
     let scale_params = ScaleParams {
         max_spread: f64::MAX,
         min_points: 1,
-        ..ScaleParams::default()
+        ..a.params.gate.points.clone()
     };
     let diagnostics = match recover_scale(&chosen.model, chosen.keyframe(), a.depth, &scale_params)
     {
@@ -350,6 +360,13 @@ fn figures(chosen: &RegisteredSequence, a: &AttemptInput) -> AttemptFigures {
         scale_spread: ratios.map(|r| r.relative_spread),
         scale: ratios.map(|r| r.scale),
         mean_reprojection_px,
+        evidence: keyframe_evidence(
+            &chosen.model,
+            chosen.keyframe(),
+            a.depth,
+            &a.calib.left,
+            &scale_params,
+        ),
     }
 }
 
@@ -443,6 +460,7 @@ mod tests {
             scale_spread: Some(spread),
             scale: Some(2.0),
             mean_reprojection_px: 0.5,
+            evidence: Default::default(),
         };
         AttemptOutcome::Judged {
             verdict: GateParams::default().judge(&figures),

@@ -115,6 +115,10 @@ pub struct GateParams {
     pub min_points: usize,
     pub max_mean_reprojection_px: f64,
     pub min_registered_fraction: f64,
+    /// The point filters of the scale recovery (its limits are not used
+    /// here): the gate judges the points the `scale` stage will use, and
+    /// that stage checks that its filters are these.
+    pub points: crate::domain::scale::ScaleParams,
 }
 
 impl Default for GateParams {
@@ -124,6 +128,7 @@ impl Default for GateParams {
             min_points: 100,
             max_mean_reprojection_px: 2.0,
             min_registered_fraction: 0.8,
+            points: crate::domain::scale::ScaleParams::default(),
         }
     }
 }
@@ -154,6 +159,9 @@ pub struct AttemptFigures {
     pub scale_spread: Option<f64>,
     pub scale: Option<f64>,
     pub mean_reprojection_px: f64,
+    /// The noise-aware figures ([`super::evidence`]).
+    #[serde(default)]
+    pub evidence: super::evidence::KeyframeEvidence,
 }
 
 /// The gate's verdict on one attempt.
@@ -268,6 +276,7 @@ mod tests {
             scale_spread: Some(spread),
             scale: Some(1.0),
             mean_reprojection_px: 0.5,
+            evidence: Default::default(),
         }
     }
 

@@ -19,6 +19,7 @@
 
 pub mod cli;
 pub mod driver;
+pub mod evidence;
 pub mod ladder;
 pub mod model;
 

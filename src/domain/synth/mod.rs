@@ -65,6 +65,7 @@ pub mod calibrations;
 pub mod cases;
 pub mod render;
 pub mod rng;
+pub mod scan_error;
 pub mod scene;
 pub mod splat;
 pub mod structured_light;
@@ -80,6 +81,7 @@ use crate::domain::types::{DepthMap, FrameIndex, Grid, RgbImage, SequenceId, Xyz
 use crate::domain::video::{encode_stacked_video, frame_png_path};
 use anyhow::{Context, bail, ensure};
 pub use cases::HardCase;
+pub use scan_error::ScanError;
 use nalgebra::Matrix4;
 use rayon::prelude::*;
 use render::{RayCamera, Shading, View};
@@ -109,6 +111,9 @@ pub struct SynthConfig {
     pub drift: DriftConfig,
     /// Sensor noise, standard deviation in 8-bit levels.
     pub noise_sigma: f64,
+    /// The keyframe scan's error: SCARED's by default, [`ScanError::exact`]
+    /// for the exact ray cast ([`scan_error`]).
+    pub scan_error: ScanError,
     /// Video frame rate (frame_data timestamps follow it).
     pub fps: u32,
     /// Hard cases by sequence (`dataset_N/keyframe_M`), see [`cases`].
@@ -131,6 +136,7 @@ impl Default for SynthConfig {
             motion: MotionConfig::default(),
             drift: DriftConfig::default(),
             noise_sigma: 1.5,
+            scan_error: ScanError::default(),
             fps: 25,
             cases: BTreeMap::new(),
         }
@@ -170,6 +176,9 @@ impl SynthConfig {
             self.noise_sigma >= 0.0,
             "synth noise_sigma must not be negative"
         );
+        self.scan_error
+            .validate()
+            .map_err(|e| anyhow::anyhow!("synth config: {e}"))?;
         let sequences = self.sequences();
         for name in self.cases.keys() {
             let seq = SequenceId::parse(name).filter(|s| s.rel_dir() == *name);
@@ -599,6 +608,7 @@ fn write_keyframe(
         [&kf_views[0], &kf_views[1]],
         kf,
         &rig.calibration.right_from_left,
+        &cfg.scan_error,
         &mut stream(cfg, seq, STREAM_HOLES),
     );
     write_calibration(

@@ -274,10 +274,10 @@ pub struct Shading {
 // hides most of the inverse-square law).
 const AMBIENT: f64 = 0.6;
 const DIFFUSE: f64 = 0.45;
-const SPECULAR: f64 = 90.0;
-const SHININESS: i32 = 120;
-const FALLOFF_REF_MM: f64 = 85.0;
-const FALLOFF_EXP: f64 = 0.5;
+const SPECULAR: f64 = 350.0;
+const SHININESS: i32 = 60;
+const FALLOFF_REF_MM: f64 = 95.0;
+const FALLOFF_EXP: f64 = 2.0;
 // The `specular` hard case: wet tissue everywhere the broad wetness says,
 // with a highlight strong enough to saturate the sensor in blobs (as glare
 // on real mucosa under an endoscope light does). Sharp (exponent 300, about

@@ -10,9 +10,15 @@
 //! low-albedo spots where decoding fails). The right map holds the right
 //! camera's points with the same holes: a right pixel is valid only where
 //! its surface point is valid in the left map.
+//!
+//! Then the scan's error ([`super::scan_error`]): white noise, a smooth
+//! bias and outliers along each ray, and holes where the keyframe image is
+//! specular. The right map holds the same erroneous points as the left (one
+//! scan seen from two cameras).
 
 use super::render::{RayCamera, View, cast};
 use super::rng::SplitMix64;
+use super::scan_error::{ScanError, ScanPixel};
 use super::scene::Scene;
 use crate::domain::geometry::Rigid3;
 use crate::domain::types::{Grid, XyzImage};
@@ -78,6 +84,7 @@ pub fn keyframe_depth(
     views: [&View; 2],
     kf_cam_from_world: &Rigid3,
     right_from_left: &Rigid3,
+    scan_error: &ScanError,
     rng: &mut SplitMix64,
 ) -> [XyzImage; 2] {
     let [left_cam, right_cam] = cameras;
@@ -85,6 +92,7 @@ pub fn keyframe_depth(
     let (w, h) = (left_cam.intrinsics.width, left_cam.intrinsics.height);
     let decodable = decodable_mask(w, h, rng);
     let angle = rng.range(0.0, std::f64::consts::TAU);
+    let field = scan_error.field(w, h, rng);
     let projector_in_cam = Vector3::new(angle.cos(), angle.sin(), 0.0) * PROJECTOR_OFFSET_MM;
     let world_from_cam = kf_cam_from_world.inverse();
     let projector = world_from_cam.transform_point(&projector_in_cam);
@@ -105,7 +113,23 @@ pub fn keyframe_depth(
             if lit { to_f32(&x_in_cam) } else { NAN3 }
         })
         .collect();
-    let left = Grid::from_vec(w, h, left);
+    let exact_left = Grid::from_vec(w, h, left);
+    // The scan's error per left pixel (1 = exact; 0 = a hole).
+    let factors: Vec<f64> = (0..w * h)
+        .into_par_iter()
+        .map(|i| match field.at(i % w, i / w, *left_view.rgb.get(i % w, i / w)) {
+            ScanPixel::Factor(f) => f,
+            ScanPixel::Hole => 0.0,
+        })
+        .collect();
+    let factors = Grid::from_vec(w, h, factors);
+    let left = Grid::from_vec(
+        w,
+        h,
+        (exact_left.data.iter().zip(&factors.data))
+            .map(|(p, &f)| if f > 0.0 { p.map(|c| (c as f64 * f) as f32) } else { NAN3 })
+            .collect(),
+    );
     let (rw, rh) = (right_cam.intrinsics.width, right_cam.intrinsics.height);
     let left_from_right = right_from_left.inverse();
     let right = (0..rw * rh)
@@ -121,12 +145,20 @@ pub fn keyframe_depth(
             let seen = left_cam
                 .project(&x_in_left)
                 .and_then(|uv| left_cam.intrinsics.pixel_of(&uv));
-            let valid = seen.is_some_and(|(lu, lv)| {
-                let p = left.get(lu, lv);
+            let valid = seen.filter(|&(lu, lv)| {
+                let p = exact_left.get(lu, lv);
                 p[2].is_finite()
+                    && *factors.get(lu, lv) > 0.0
                     && ((p[2] as f64) - x_in_left.z).abs() < SAME_POINT_MM + 0.02 * x_in_left.z
             });
-            if valid { to_f32(&x_in_right) } else { NAN3 }
+            match valid {
+                // The same scanned point as the left pixel's, error included.
+                Some((lu, lv)) => {
+                    let scanned = x_in_left * *factors.get(lu, lv);
+                    to_f32(&right_from_left.transform_point(&scanned))
+                }
+                None => NAN3,
+            }
         })
         .collect();
     [left, Grid::from_vec(rw, rh, right)]
