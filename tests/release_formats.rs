@@ -240,7 +240,8 @@ fn python_loader_installs_with_pip_and_reads_the_release() {
         f.project.dir.path(),
     );
     let frames = csv_rows(&f.project, "train").len() - 1;
-    assert_eq!(out.trim(), format!("ok {frames}"));
+    // No keyframe stage in these release stages: video rows only.
+    assert_eq!(out.trim(), format!("ok {frames} keyframes 0"));
 
     // The guide's example, exactly as printed there, run where out/ is.
     let example = guide_example();

@@ -3,8 +3,12 @@
 A release (the out tree of `scaredc run`) lists its frames in
 `splits/train.csv` and `splits/val.csv` (header `sequence,frame,left,right,
 depth,disparity,mask,rectification,image,release_depth,scene_points,
-frame_data,intrinsics,label_score_corrected,label_score_original`; paths
-relative to the release root). Conventions (docs/GUIDE.md): pixels in
+frame_data,intrinsics,label_score_corrected,label_score_original,kind`; paths
+relative to the release root). `kind` is `keyframe` for a sequence's
+keyframe (SCARED's structured-light pair, below `SEQ/keyframe/`, frame 0,
+no `frame_data`: its pose is the identity) and `video` for a video frame;
+a release from before the column has video rows only. Conventions
+(docs/GUIDE.md): pixels in
 OpenCV's convention (the centre of the top-left pixel is (0, 0)); all
 stereo rasters on the rectified left grid; disparity `d = x_left - x_right`
 > 0 in pixels, depth Z along the rectified left axis in mm, `Z = f B / d`
@@ -63,6 +67,14 @@ def _score(text):
     return float(text) if text else None
 
 
+KINDS = ("keyframe", "video")
+
+
+def _kind(row):
+    """A row's kind; a CSV without the column holds video frames only."""
+    return row.get("kind") or "video"
+
+
 class Dataset:
     """The frames of one split of a release, in the CSV's order.
 
@@ -73,18 +85,34 @@ class Dataset:
     `baseline_mm`, `pose` (4 x 4 `rect_from_kf`: keyframe-camera points to
     this frame's rectified left camera, mm, so `depth`, `K` and `pose`
     agree), `frame_from_kf` (the release's pose, unrectified left camera),
-    `R1`, `label_score_corrected`, `label_score_original` (float or None).
+    `R1`, `label_score_corrected`, `label_score_original` (float or None),
+    `kind` (`"keyframe"` or `"video"`). A keyframe's `frame_from_kf` is the
+    identity (it is the keyframe) and its scores are None.
+
+    `kinds` keeps only rows of those kinds (default: both), e.g.
+    `Dataset(root, "val", kinds=("keyframe",))` for the structured-light
+    pairs alone.
     """
 
-    def __init__(self, root, split="train"):
+    def __init__(self, root, split="train", kinds=KINDS):
         self.root = os.fspath(root)
         path = os.path.join(self.root, "splits", f"{split}.csv")
         if not os.path.isfile(path):
             raise FileNotFoundError(
                 f"{path}: no such split (a release has splits/train.csv and splits/val.csv)"
             )
+        unknown = [k for k in kinds if k not in KINDS]
+        if unknown or isinstance(kinds, str):
+            raise ValueError(f"kinds must be a tuple of {KINDS}, got {kinds!r}")
         with open(path, newline="", encoding="utf-8") as f:
-            self.rows = list(csv.DictReader(f))
+            rows = list(csv.DictReader(f))
+        for row in rows:
+            if _kind(row) not in KINDS:
+                raise ValueError(
+                    f"{path}: frame {row.get('sequence')} {row.get('frame')} has kind "
+                    f"{row.get('kind')!r} (expected one of {KINDS})"
+                )
+        self.rows = [r for r in rows if _kind(r) in kinds]
         for row in self.rows:
             if not row.get("left"):
                 raise ValueError(
@@ -110,7 +138,11 @@ class Dataset:
             raise IndexError(f"frame {i} of a split of {len(self)}")
         row = self.rows[i]
         rect = self.rectification(row["rectification"])
-        frame_from_kf = read_frame_pose(self._path(row["frame_data"]))
+        kind = _kind(row)
+        if kind == "keyframe" and not row.get("frame_data"):
+            frame_from_kf = np.eye(4)
+        else:
+            frame_from_kf = read_frame_pose(self._path(row["frame_data"]))
         rect_from_left = np.eye(4)
         rect_from_left[:3, :3] = rect["R1"]
         disparity = tifffile.imread(self._path(row["disparity"]))
@@ -130,6 +162,7 @@ class Dataset:
             "R1": rect["R1"].copy(),
             "label_score_corrected": _score(row.get("label_score_corrected")),
             "label_score_original": _score(row.get("label_score_original")),
+            "kind": kind,
         }
 
     def __iter__(self):

@@ -17,12 +17,14 @@ pub fn write_json<T: Serialize>(path: &Path, value: &T) -> anyhow::Result<()> {
     write_text(path, &text)
 }
 
-/// Writes `text` to `path`, creating its directory.
+/// Writes `text` to `path` atomically (`util::write_atomic`), creating its
+/// directory.
 pub fn write_text(path: &Path, text: impl AsRef<[u8]>) -> anyhow::Result<()> {
     if let Some(parent) = path.parent() {
         std::fs::create_dir_all(parent)?;
     }
-    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+    crate::util::write_atomic(path, text.as_ref())
+        .with_context(|| format!("writing {}", path.display()))
 }
 
 /// Reads JSON from `path`.

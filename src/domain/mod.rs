@@ -42,6 +42,7 @@ pub mod disparity_io;
 pub mod disparity;
 pub mod stereo_release;
 pub mod stereo_release_build;
+pub mod keyframe_release;
 pub mod stereo;
 pub mod metrics;
 pub mod eval;

@@ -297,8 +297,19 @@ pub fn write_intrinsics_yaml(
     camera: &PinholeIntrinsics,
     distortion: &Distortion,
 ) -> Result<(), FormatError> {
+    write_intrinsics_yaml_commented(path, camera, distortion, &INTRINSICS_COMMENT)
+}
+
+/// [`write_intrinsics_yaml`] with another comment on top (the keyframe's
+/// labels relate to the camera differently: `domain::keyframe_release`).
+pub fn write_intrinsics_yaml_commented(
+    path: &Path,
+    camera: &PinholeIntrinsics,
+    distortion: &Distortion,
+    comment: &[&str],
+) -> Result<(), FormatError> {
     let mut fs = FileStorage::new();
-    for c in INTRINSICS_COMMENT {
+    for c in comment {
         fs.add_comment(c);
     }
     fs.set_int(WIDTH_KEY, camera.width.into());

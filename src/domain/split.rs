@@ -29,14 +29,23 @@
 //! given by the caller (they may not be empty, absolute or contain
 //! whitespace, so the format needs no quoting).
 //!
+//! A sequence's keyframe (SCARED's structured-light pair, published for
+//! every sequence whose keyframe files are valid: `domain::keyframe_release`)
+//! is a row too, first in its sequence, with frame `000000` (the keyframe
+//! is the reference of SCARED's poses) and its own paths below
+//! `SEQ/keyframe/`; the CSVs' `kind` column tells it from a video frame 0.
+//!
 //! # `splits/train.csv`, `splits/val.csv`
 //! The same frames, one row each with every file of the frame and its label
 //! scores, under the header [`RELEASE_CSV_COLUMNS`]: the rectified stereo
 //! pair, its depth, disparity and mask and the sequence's
 //! `rectification.yaml` (empty when the pipeline has no `stereo` stage),
 //! then the release's unrectified image, depth EXR, scene points,
-//! `frame_data` and `intrinsics.yaml`, and the corrected and original label
-//! scores (empty where unscored). Paths as in the lists; no field needs
+//! `frame_data` and `intrinsics.yaml`, the corrected and original label
+//! scores (empty where unscored), and last the row's `kind`: `keyframe` or
+//! `video`. A keyframe row has every stereo field (the keyframe stage
+//! rectifies it), no label scores and no `frame_data` (its pose is the
+//! identity: it is the keyframe). Paths as in the lists; no field needs
 //! quoting.
 //!
 //! # Counts table
@@ -44,6 +53,10 @@
 //! val, unassigned, sequences in the paper's short form `1_2`, then `total`
 //! rows per split and `total,N,train+val`) and Markdown in the layout of the
 //! paper's table (train and validation side by side, totals, grand total).
+//! Frames are counted as the paper's table counts them: a sequence's
+//! published video frames, or 1 for a sequence that has none but its
+//! keyframe (the keyframe-only 1_4, 1_5, 2_5, 3_5, 6_5, 7_5 count 1 each; a
+//! video sequence's keyframe is not counted again beside its frames).
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt;
@@ -52,10 +65,29 @@ use serde::{Deserialize, Serialize};
 
 use crate::domain::types::{FrameIndex, SequenceId};
 
+/// What a row of the split is: a sequence's keyframe or one of its video
+/// frames (keyframes sort first).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FrameKind {
+    Keyframe,
+    Video,
+}
+
+impl fmt::Display for FrameKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            FrameKind::Keyframe => "keyframe",
+            FrameKind::Video => "video",
+        })
+    }
+}
+
 /// One RGB-D pair as it goes into a split file.
 #[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]
 pub struct RgbdPair {
     pub sequence: SequenceId,
+    pub kind: FrameKind,
     pub frame: FrameIndex,
     /// Image path relative to the dataset root.
     pub image: String,
@@ -64,7 +96,7 @@ pub struct RgbdPair {
 }
 
 /// The header of `splits/{train,val}.csv`.
-pub const RELEASE_CSV_COLUMNS: [&str; 15] = [
+pub const RELEASE_CSV_COLUMNS: [&str; 16] = [
     "sequence",
     "frame",
     "left",
@@ -80,6 +112,7 @@ pub const RELEASE_CSV_COLUMNS: [&str; 15] = [
     "intrinsics",
     "label_score_corrected",
     "label_score_original",
+    "kind",
 ];
 
 /// One row of `splits/{train,val}.csv`: every file of a published frame
@@ -88,6 +121,7 @@ pub const RELEASE_CSV_COLUMNS: [&str; 15] = [
 pub struct ReleaseRow {
     pub sequence: SequenceId,
     pub frame: FrameIndex,
+    pub kind: FrameKind,
     pub left: String,
     pub right: String,
     pub depth: String,
@@ -122,6 +156,7 @@ impl ReleaseRow {
             self.intrinsics.clone(),
             score(self.label_score_corrected),
             score(self.label_score_original),
+            self.kind.to_string(),
         ]
     }
 }
@@ -135,7 +170,7 @@ pub fn release_csv(outcome: &SplitOutcome, rows: &[ReleaseRow], subset: Subset) 
         .iter()
         .filter(|r| outcome.subset_of(r.sequence) == Some(subset))
         .collect();
-    picked.sort_by_key(|r| (r.sequence, r.frame));
+    picked.sort_by_key(|r| (r.sequence, r.kind, r.frame));
     for r in picked {
         out.push_str(&r.fields().join(","));
         out.push('\n');
@@ -227,9 +262,10 @@ pub enum SplitError {
         what: &'static str,
         path: String,
     },
-    #[error("{sequence} frame {frame} appears more than once")]
+    #[error("{sequence} {kind} frame {frame} appears more than once")]
     DuplicatePair {
         sequence: SequenceId,
+        kind: FrameKind,
         frame: FrameIndex,
     },
     #[error("{0} is in both the train and the validation list")]
@@ -242,7 +278,12 @@ pub enum SplitError {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct SequenceCount {
     pub sequence: SequenceId,
+    /// As the paper counts: the video frames, or the keyframe when the
+    /// sequence has no video frame (see the module doc).
     pub frames: usize,
+    /// Rows of each kind in the lists.
+    pub video: usize,
+    pub keyframes: usize,
     /// `None`: present but in neither list.
     pub subset: Option<Subset>,
 }
@@ -281,14 +322,24 @@ pub fn split(pairs: &[RgbdPair], params: &SplitParams) -> Result<SplitOutcome, S
     }
     for list in by_seq.values_mut() {
         list.sort();
-        if let Some(w) = list.windows(2).find(|w| w[0].frame == w[1].frame) {
+        let same = |w: &[&RgbdPair]| w[0].kind == w[1].kind && w[0].frame == w[1].frame;
+        if let Some(w) = list.windows(2).find(|w| same(w)) {
             return Err(SplitError::DuplicatePair {
                 sequence: w[0].sequence,
+                kind: w[0].kind,
                 frame: w[0].frame,
             });
         }
     }
-    let frames: BTreeMap<SequenceId, usize> = by_seq.iter().map(|(s, v)| (*s, v.len())).collect();
+    let of_kind = |list: &[&RgbdPair], kind| list.iter().filter(|p| p.kind == kind).count();
+    let kinds: BTreeMap<SequenceId, (usize, usize)> = by_seq
+        .iter()
+        .map(|(s, v)| (*s, (of_kind(v, FrameKind::Video), of_kind(v, FrameKind::Keyframe))))
+        .collect();
+    let frames: BTreeMap<SequenceId, usize> = kinds
+        .iter()
+        .map(|(s, &(video, keyframes))| (*s, if video > 0 { video } else { keyframes }))
+        .collect();
     let (assigned, listed) = assign(&frames, params)?;
     let missing = listed
         .into_iter()
@@ -299,6 +350,8 @@ pub fn split(pairs: &[RgbdPair], params: &SplitParams) -> Result<SplitOutcome, S
         .map(|(&sequence, &frames)| SequenceCount {
             sequence,
             frames,
+            video: kinds[&sequence].0,
+            keyframes: kinds[&sequence].1,
             subset: assigned.get(&sequence).copied(),
         })
         .collect();
@@ -409,12 +462,25 @@ impl SplitOutcome {
             .and_then(|c| c.subset)
     }
 
-    /// Number of pairs in `subset` (`None` = unassigned).
+    /// Number of frames in `subset` (`None` = unassigned), as the paper
+    /// counts them (see the module doc).
     pub fn total(&self, subset: Option<Subset>) -> usize {
         self.counts
             .iter()
             .filter(|c| c.subset == subset)
             .map(|c| c.frames)
+            .sum()
+    }
+
+    /// Rows of `kind` in `subset`'s list.
+    pub fn rows_of(&self, subset: Option<Subset>, kind: FrameKind) -> usize {
+        self.counts
+            .iter()
+            .filter(|c| c.subset == subset)
+            .map(|c| match kind {
+                FrameKind::Video => c.video,
+                FrameKind::Keyframe => c.keyframes,
+            })
             .sum()
     }
 
@@ -566,10 +632,31 @@ mod tests {
         let seq = SequenceId::new(d, k);
         RgbdPair {
             sequence: seq,
+            kind: FrameKind::Video,
             frame: FrameIndex(f),
             image: format!("{}/rgb_frames/frame{:06}.png", seq.rel_dir(), f),
             depth: format!("{}/depth/depth{:06}.exr", seq.rel_dir(), f),
         }
+    }
+
+    fn keyframe_pair(d: u32, k: u32) -> RgbdPair {
+        let seq = SequenceId::new(d, k);
+        RgbdPair {
+            sequence: seq,
+            kind: FrameKind::Keyframe,
+            frame: FrameIndex(0),
+            image: format!("{}/keyframe/left.png", seq.rel_dir()),
+            depth: format!("{}/keyframe/depth.exr", seq.rel_dir()),
+        }
+    }
+
+    /// As the release has them: a keyframe row for every sequence, video
+    /// rows for those with more than the one frame the paper counts.
+    fn release_pairs(counts: &[((u32, u32), usize)]) -> Vec<RgbdPair> {
+        let mut v = pairs(&counts.iter().copied().filter(|c| c.1 > 1).collect::<Vec<_>>());
+        v.extend(counts.iter().map(|&((d, k), _)| keyframe_pair(d, k)));
+        v.reverse();
+        v
     }
 
     fn pairs(counts: &[((u32, u32), usize)]) -> Vec<RgbdPair> {
@@ -605,6 +692,40 @@ mod tests {
             csv.ends_with("7_5,1,val\ntotal,12330,train\ntotal,4805,val\ntotal,17135,train+val\n")
         );
         assert_eq!(csv.lines().count(), 1 + 25 + 3);
+    }
+
+    #[test]
+    fn keyframe_rows_count_as_the_paper_counts_them() {
+        // Every sequence has its keyframe row; the keyframe-only ones count
+        // 1 frame each, a video sequence its video frames alone.
+        let out = split(&release_pairs(&PAPER_COUNTS), &SplitParams::Paper).unwrap();
+        assert_eq!(out.total(Some(Subset::Train)), 12_330);
+        assert_eq!(out.total(Some(Subset::Val)), 4_805);
+        assert_eq!(out.rows_of(Some(Subset::Train), FrameKind::Keyframe), 12);
+        assert_eq!(out.rows_of(Some(Subset::Val), FrameKind::Keyframe), 13);
+        assert_eq!(out.rows_of(Some(Subset::Val), FrameKind::Video), 4_805 - 6);
+        assert_eq!(lines_of(&out.train_txt).len(), 12_330 + 12);
+        assert_eq!(lines_of(&out.val_txt).len(), 4_805 + 7);
+        let c15 = out.counts.iter().find(|c| c.sequence == SequenceId::new(1, 5));
+        assert_eq!(c15.map(|c| (c.frames, c.video, c.keyframes)), Some((1, 0, 1)));
+        assert!(out.counts_csv().contains("\n1_5,1,val\n2_1,11,val\n"));
+        // The keyframe comes first in its sequence, beside video frame 0.
+        let first: Vec<&str> = out.train_txt.lines().take(2).collect();
+        assert_eq!(
+            first,
+            [
+                "dataset_1/keyframe_1 000000 dataset_1/keyframe_1/keyframe/left.png dataset_1/keyframe_1/keyframe/depth.exr",
+                "dataset_1/keyframe_1 000000 dataset_1/keyframe_1/rgb_frames/frame000000.png dataset_1/keyframe_1/depth/depth000000.exr",
+            ]
+        );
+        let dup = [keyframe_pair(1, 4), keyframe_pair(1, 4)];
+        assert!(matches!(
+            split(&dup, &SplitParams::Paper),
+            Err(SplitError::DuplicatePair {
+                kind: FrameKind::Keyframe,
+                ..
+            })
+        ));
     }
 
     #[test]
@@ -764,6 +885,7 @@ mod tests {
             split(&dup, &SplitParams::Paper),
             Err(SplitError::DuplicatePair {
                 sequence: SequenceId::new(1, 1),
+                kind: FrameKind::Video,
                 frame: FrameIndex(4)
             })
         );

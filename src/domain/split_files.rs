@@ -6,30 +6,55 @@
 //! a task of theirs did not complete, those the preset names that the
 //! dataset lacks, and present ones it assigns to neither side: reported,
 //! never silently dropped).
+//!
+//! A sequence has two parts: its video frames (the reprojection's frame
+//! log) and its keyframe (the `keyframe` stage's). Each is published or
+//! incomplete on its own: a sequence whose COLMAP was refused is listed as
+//! incomplete for its video and still has its keyframe row; a keyframe-only
+//! sequence (no video tasks) has only its keyframe row.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use serde::Serialize;
 
-use crate::domain::files::write_json;
+use crate::domain::files::{write_json, write_text};
 use crate::domain::release::FrameLog;
 use crate::domain::report::Cause;
-use crate::domain::split::{ReleaseRow, RgbdPair, SplitOutcome, SplitParams, Subset};
+use crate::domain::split::{FrameKind, ReleaseRow, RgbdPair, SplitOutcome, SplitParams, Subset};
 use crate::domain::split::{release_csv, split};
 use crate::domain::types::{FrameIndex, SequenceId};
 
 /// One sequence the split covers, as the stage resolved it.
-pub enum SplitSource<'a> {
-    /// A task of its failed or refused: left out of every list and reported.
-    Incomplete { seq: SequenceId, cause: Cause },
+pub struct SplitSource<'a> {
+    pub seq: SequenceId,
+    pub video: VideoSource<'a>,
+    pub keyframe: KeyframeSource,
+}
+
+/// A sequence's video frames.
+pub enum VideoSource<'a> {
+    /// The pipeline has no video task for it (a keyframe-only sequence).
+    Absent,
+    /// A task of its failed or refused: its frames are left out of every
+    /// list and reported.
+    Incomplete(Cause),
     Published {
-        seq: SequenceId,
         /// The reprojection's frame log (which frames, their label scores).
         frame_log: PathBuf,
         /// Frame `f`'s row with every path; the label scores are filled here.
         row: Box<dyn Fn(FrameIndex) -> ReleaseRow + 'a>,
     },
+}
+
+/// A sequence's keyframe.
+pub enum KeyframeSource {
+    /// The pipeline has no keyframe stage.
+    Absent,
+    /// Its keyframe task failed: left out and reported.
+    Incomplete(Cause),
+    /// The keyframe's row.
+    Published(ReleaseRow),
 }
 
 /// `splits/report.json`.
@@ -40,13 +65,22 @@ struct SplitReport {
     incomplete: Vec<IncompleteSequence>,
     missing: Vec<String>,
     unassigned: Vec<String>,
+    /// Frames per side, counted as the paper counts them (a keyframe-only
+    /// sequence's keyframe counts 1; `domain::split`).
     train_pairs: usize,
     val_pairs: usize,
+    /// Rows of each kind in the lists.
+    train_keyframes: usize,
+    val_keyframes: usize,
+    train_video_frames: usize,
+    val_video_frames: usize,
 }
 
 #[derive(Serialize)]
 struct IncompleteSequence {
     sequence: String,
+    /// What is left out: `video` (its frames) or `keyframe`.
+    part: FrameKind,
     /// `colmap failed: <first line of the reason>`.
     line: String,
     cause: Cause,
@@ -63,37 +97,44 @@ pub fn write_split(
     let mut rows = Vec::new();
     let mut incomplete = Vec::new();
     for src in sources {
-        let (seq, frame_log, row) = match src {
-            SplitSource::Incomplete { seq, cause } => {
-                incomplete.push(IncompleteSequence {
-                    sequence: seq.rel_dir(),
-                    line: cause.line(),
-                    cause: cause.clone(),
-                });
-                continue;
-            }
-            SplitSource::Published {
-                seq,
-                frame_log,
-                row,
-            } => (seq, frame_log, row),
+        let seq = src.seq;
+        let mut report = |part, cause: &Cause| {
+            incomplete.push(IncompleteSequence {
+                sequence: seq.rel_dir(),
+                part,
+                line: cause.line(),
+                cause: cause.clone(),
+            })
         };
-        let log = FrameLog::read(frame_log)?;
-        for f in log.registered() {
-            let quality = log.quality().get(&f);
-            let row = ReleaseRow {
-                label_score_corrected: quality.and_then(|q| q.corrected),
-                label_score_original: quality.and_then(|q| q.original),
-                ..row(f)
-            };
-            pairs.push(RgbdPair {
-                sequence: *seq,
-                frame: f,
-                image: row.image.clone(),
-                depth: row.release_depth.clone(),
-            });
-            rows.push(row);
+        match &src.keyframe {
+            KeyframeSource::Absent => {}
+            KeyframeSource::Incomplete(cause) => report(FrameKind::Keyframe, cause),
+            KeyframeSource::Published(row) => rows.push(row.clone()),
         }
+        match &src.video {
+            VideoSource::Absent => {}
+            VideoSource::Incomplete(cause) => report(FrameKind::Video, cause),
+            VideoSource::Published { frame_log, row } => {
+                let log = FrameLog::read(frame_log)?;
+                for f in log.registered() {
+                    let quality = log.quality().get(&f);
+                    rows.push(ReleaseRow {
+                        label_score_corrected: quality.and_then(|q| q.corrected),
+                        label_score_original: quality.and_then(|q| q.original),
+                        ..row(f)
+                    });
+                }
+            }
+        }
+    }
+    for row in &rows {
+        pairs.push(RgbdPair {
+            sequence: row.sequence,
+            kind: row.kind,
+            frame: row.frame,
+            image: row.image.clone(),
+            depth: row.release_depth.clone(),
+        });
     }
     pairs.sort();
     let outcome = split(&pairs, params).context("splitting the release")?;
@@ -105,20 +146,23 @@ pub fn write_split(
         );
     }
     let dir = out.join("splits");
-    std::fs::create_dir_all(&dir)?;
-    std::fs::write(dir.join("train.txt"), &outcome.train_txt)?;
-    std::fs::write(dir.join("val.txt"), &outcome.val_txt)?;
-    std::fs::write(dir.join("counts.csv"), outcome.counts_csv())?;
+    write_text(&dir.join("train.txt"), &outcome.train_txt)?;
+    write_text(&dir.join("val.txt"), &outcome.val_txt)?;
+    write_text(&dir.join("counts.csv"), outcome.counts_csv())?;
     for (subset, name) in [(Subset::Train, "train.csv"), (Subset::Val, "val.csv")] {
-        std::fs::write(dir.join(name), release_csv(&outcome, &rows, subset))?;
+        write_text(&dir.join(name), release_csv(&outcome, &rows, subset))?;
     }
-    std::fs::write(dir.join("counts.md"), outcome.counts_markdown())?;
+    write_text(&dir.join("counts.md"), outcome.counts_markdown())?;
     let report = SplitReport {
         incomplete,
         missing: outcome.missing.iter().map(SequenceId::rel_dir).collect(),
         unassigned: outcome.unassigned.iter().map(SequenceId::rel_dir).collect(),
         train_pairs: outcome.total(Some(Subset::Train)),
         val_pairs: outcome.total(Some(Subset::Val)),
+        train_keyframes: outcome.rows_of(Some(Subset::Train), FrameKind::Keyframe),
+        val_keyframes: outcome.rows_of(Some(Subset::Val), FrameKind::Keyframe),
+        train_video_frames: outcome.rows_of(Some(Subset::Train), FrameKind::Video),
+        val_video_frames: outcome.rows_of(Some(Subset::Val), FrameKind::Video),
     };
     write_json(&dir.join("report.json"), &report)?;
     Ok(outcome)
@@ -134,6 +178,7 @@ mod tests {
         ReleaseRow {
             sequence: seq,
             frame: f,
+            kind: FrameKind::Video,
             left: String::new(),
             right: String::new(),
             depth: String::new(),
@@ -151,12 +196,13 @@ mod tests {
     }
 
     #[test]
-    fn published_frames_are_split_and_incomplete_sequences_reported() {
+    fn published_frames_and_keyframes_are_split_and_incomplete_parts_reported() {
         let dir = tempfile::tempdir().unwrap();
-        let (a, b, c) = (
+        let (a, b, c, d) = (
             SequenceId::new(1, 1),
             SequenceId::new(1, 2),
             SequenceId::new(2, 1),
+            SequenceId::new(2, 5),
         );
         let mut logs = Vec::new();
         for (i, seq) in [a, b].into_iter().enumerate() {
@@ -171,44 +217,88 @@ mod tests {
             log.write(&path).unwrap();
             logs.push((seq, path));
         }
+        let kf_row = |seq: SequenceId| ReleaseRow {
+            kind: FrameKind::Keyframe,
+            image: format!("{}/keyframe/left.png", seq.rel_dir()),
+            release_depth: format!("{}/keyframe/depth.exr", seq.rel_dir()),
+            ..row(seq, FrameIndex(0))
+        };
         let mut sources: Vec<SplitSource> = logs
             .into_iter()
-            .map(|(seq, frame_log)| SplitSource::Published {
+            .map(|(seq, frame_log)| SplitSource {
                 seq,
-                frame_log,
-                row: Box::new(move |f| row(seq, f)),
+                video: VideoSource::Published {
+                    frame_log,
+                    row: Box::new(move |f| row(seq, f)),
+                },
+                keyframe: KeyframeSource::Absent,
             })
             .collect();
+        // a's keyframe is published; b's failed.
+        sources[0].keyframe = KeyframeSource::Published(kf_row(a));
+        let kf_cause = Cause {
+            task: "keyframe/dataset_1/keyframe_2".to_string(),
+            stage: "keyframe".to_string(),
+            status: "failed".to_string(),
+            reason: "bad tiff".to_string(),
+        };
+        sources[1].keyframe = KeyframeSource::Incomplete(kf_cause);
         let cause = Cause {
             task: "colmap/dataset_2/keyframe_1".to_string(),
             stage: "colmap".to_string(),
             status: "failed".to_string(),
             reason: "no model\nmore".to_string(),
         };
-        sources.push(SplitSource::Incomplete { seq: c, cause });
+        // c: refused video, published keyframe; d: keyframe only.
+        sources.push(SplitSource {
+            seq: c,
+            video: VideoSource::Incomplete(cause),
+            keyframe: KeyframeSource::Published(kf_row(c)),
+        });
+        sources.push(SplitSource {
+            seq: d,
+            video: VideoSource::Absent,
+            keyframe: KeyframeSource::Published(kf_row(d)),
+        });
         let params = SplitParams::Lists {
             train: vec![a],
-            val: vec![b, c],
+            val: vec![b, c, d],
         };
         let outcome = write_split(dir.path(), &params, &sources).unwrap();
-        assert_eq!(outcome.missing, [c]);
+        // The refused c and the keyframe-only d are in the split by their keyframes.
+        assert!(outcome.missing.is_empty(), "{:?}", outcome.missing);
         let splits = dir.path().join("splits");
         let train = std::fs::read_to_string(splits.join("train.txt")).unwrap();
         assert_eq!(
             train,
-            "dataset_1/keyframe_1 000000 dataset_1/keyframe_1/rgb000000 dataset_1/keyframe_1/depth000000\n"
+            "dataset_1/keyframe_1 000000 dataset_1/keyframe_1/keyframe/left.png dataset_1/keyframe_1/keyframe/depth.exr\n\
+             dataset_1/keyframe_1 000000 dataset_1/keyframe_1/rgb000000 dataset_1/keyframe_1/depth000000\n"
         );
         let val_csv = std::fs::read_to_string(splits.join("val.csv")).unwrap();
-        let last = val_csv.lines().last().unwrap();
-        assert!(last.starts_with("dataset_1/keyframe_2,000001,"), "{last}");
-        assert!(last.ends_with(",intrinsics.yaml,0.5,"), "{last}");
+        let lines: Vec<&str> = val_csv.lines().collect();
+        assert!(lines[0].ends_with(",label_score_original,kind"), "{}", lines[0]);
+        assert_eq!(lines.len(), 4, "{val_csv}");
+        assert!(lines[1].starts_with("dataset_1/keyframe_2,000001,"), "{}", lines[1]);
+        assert!(lines[1].ends_with(",intrinsics.yaml,0.5,,video"), "{}", lines[1]);
+        for (line, seq) in [(lines[2], c), (lines[3], d)] {
+            assert!(line.starts_with(&format!("{},000000,", seq.rel_dir())), "{line}");
+            assert!(line.ends_with(",keyframe"), "{line}");
+        }
         let report: serde_json::Value =
             crate::domain::files::read_json(&splits.join("report.json")).unwrap();
-        assert_eq!(report["incomplete"][0]["line"], "colmap failed: no model");
-        assert_eq!(
-            (report["train_pairs"].as_u64(), report["val_pairs"].as_u64()),
-            (Some(1), Some(1))
-        );
+        let incomplete = report["incomplete"].as_array().unwrap();
+        assert_eq!(incomplete.len(), 2, "{report:#}");
+        assert_eq!(incomplete[0]["line"], "keyframe failed: bad tiff");
+        assert_eq!(incomplete[0]["part"], "keyframe");
+        assert_eq!(incomplete[1]["line"], "colmap failed: no model");
+        assert_eq!(incomplete[1]["sequence"], "dataset_2/keyframe_1");
+        assert_eq!(incomplete[1]["part"], "video");
+        let n = |k: &str| report[k].as_u64().unwrap();
+        assert_eq!((n("train_pairs"), n("val_pairs")), (1, 3));
+        assert_eq!((n("train_keyframes"), n("val_keyframes")), (1, 2));
+        assert_eq!((n("train_video_frames"), n("val_video_frames")), (1, 1));
+        let counts = std::fs::read_to_string(splits.join("counts.csv")).unwrap();
+        assert!(counts.contains("\n2_1,1,val\n2_5,1,val\n"), "{counts}");
         for name in ["counts.csv", "counts.md", "val.txt", "train.csv"] {
             assert!(splits.join(name).is_file(), "{name}");
         }

@@ -87,6 +87,21 @@ pub fn labels_from_scene_points(
     pinhole: &PinholeIntrinsics,
     rect: &Rectification,
 ) -> Result<StereoLabels, StereoLabelError> {
+    labels_from_points_on_grid(xyz, pinhole, &Distortion::default(), rect)
+}
+
+/// The labels of the rectified left image from points `xyz` (unrectified
+/// left camera, mm) held on the pixel grid of the camera `pinhole` with
+/// `distortion`: the release's scene points have none (they were projected
+/// with the pinhole alone), a keyframe's structured-light map is on the raw
+/// image's pixels, so it takes the calibration's distortion, and each
+/// rectified pixel samples it where the image's own remap does.
+pub fn labels_from_points_on_grid(
+    xyz: &XyzImage,
+    pinhole: &PinholeIntrinsics,
+    distortion: &Distortion,
+    rect: &Rectification,
+) -> Result<StereoLabels, StereoLabelError> {
     if (xyz.width, xyz.height) != (pinhole.width, pinhole.height) {
         return Err(StereoLabelError::SizeMismatch {
             got_w: xyz.width,
@@ -100,7 +115,7 @@ pub fn labels_from_scene_points(
     }
     let map = undistort_rectify_map(
         pinhole,
-        &Distortion::default(),
+        distortion,
         &rect.r1,
         &rect.p1,
         rect.size,

@@ -46,7 +46,8 @@ impl StageKind for EvalStage {
     }
 
     fn version(&self) -> u32 {
-        1
+        // 2: runs, on the keyframe pair alone, when the sequence's reprojection did not complete.
+        2
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
@@ -81,10 +82,14 @@ impl StageKind for EvalStage {
                 params_json(&params)?,
                 action,
             );
+            // Aggregate over its own sequence's tasks: a refused or failed
+            // COLMAP (so no reprojection) still leaves the keyframe pair,
+            // which needs no pose, to evaluate.
             tasks.push(TaskSpec {
                 inputs,
                 resolved,
                 deps,
+                aggregate: true,
                 ..t
             });
         }
@@ -136,16 +141,32 @@ struct EvalAction {
 impl Action for EvalAction {
     fn run(&self, ctx: &mut TaskContext) -> anyhow::Result<()> {
         let seq = &self.plan.settings.seq;
-        let list: FrameList = read_json(&ctx.upstream_file(&self.frames_task, &frames_json(seq))?)?;
-        let frame_log = self.reproject_task.as_ref();
-        let frame_log = frame_log.map(|t| ctx.upstream_file(t, &frame_log_path(seq)));
         let [left, right, depth] = self.plan.keyframe.each_ref().map(|p| ctx.input_path(p));
+        let [left, right, depth] = [left?, right?, depth?];
+        // Without the extracted frames (their task failed), the keyframe
+        // pair alone, at its own size.
+        let list = if ctx.incomplete().contains_key(&self.frames_task) {
+            let (width, height) = image::image_dimensions(&left)
+                .with_context(|| format!("reading the size of {}", left.display()))?;
+            FrameList {
+                width,
+                height,
+                frames: Vec::new(),
+            }
+        } else {
+            read_json(&ctx.upstream_file(&self.frames_task, &frames_json(seq))?)?
+        };
+        // Without a reprojection (its task, or one before it, failed or
+        // refused), no video frame is evaluated: the keyframe pair only.
+        let frame_log = (self.reproject_task.as_ref())
+            .filter(|t| !ctx.incomplete().contains_key(*t))
+            .map(|t| ctx.upstream_file(t, &frame_log_path(seq)));
         let paths = SequencePaths {
             size: (list.width, list.height),
             extracted: list.frames,
             calibration: ctx.input_path(&self.plan.calibration)?,
             frame_log: frame_log.transpose()?,
-            keyframe: [left?, right?, depth?],
+            keyframe: [left, right, depth],
             weights: (self.plan.weights)
                 .as_deref()
                 .map(|w| ctx.input_path(w))

@@ -13,6 +13,7 @@ pub mod colmap;
 pub mod scale;
 pub mod reproject;
 pub mod stereo;
+pub mod keyframe;
 pub mod split;
 pub mod eval;
 pub mod report;
@@ -42,6 +43,7 @@ pub mod kinds {
     pub const EVAL: &str = "eval";
     pub const REPORT: &str = "report";
     pub const STEREO: &str = "stereo";
+    pub const KEYFRAME: &str = "keyframe";
 }
 
 /// One kind of stage (`command`, `colmap`, ...).
@@ -76,6 +78,7 @@ pub fn registry() -> Vec<Box<dyn StageKind>> {
         Box::new(scale::ScaleStage),
         Box::new(reproject::ReprojectStage),
         Box::new(stereo::StereoStage),
+        Box::new(keyframe::KeyframeStage),
         Box::new(split::SplitStage),
         Box::new(eval::EvalStage),
         Box::new(report::ReportStage),

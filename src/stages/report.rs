@@ -58,8 +58,8 @@ impl StageKind for ReportStage {
     }
 
     fn version(&self) -> u32 {
-        // 3: the HTML page (REPORT/index.html) and its thumbnails.
-        3
+        // 3: the HTML page (REPORT/index.html) and its thumbnails. 4: keyframes in the summary.
+        4
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
@@ -69,6 +69,8 @@ impl StageKind for ReportStage {
         let reproject = optional(kinds::REPROJECT)?;
         // The HTML page shows the registration ladder (`registration.json`).
         let colmap = optional(kinds::COLMAP)?;
+        // The summary counts each sequence's published keyframe.
+        let keyframe = optional(kinds::KEYFRAME)?;
         let params: ReportParams = ctx.params(decl, None)?;
         let task_of = |stage: Option<&String>, seq: &SequenceId| -> anyhow::Result<_> {
             let Some(stage) = stage else { return Ok(None) };
@@ -87,6 +89,7 @@ impl StageKind for ReportStage {
                 scale: task_of(scale.as_ref(), seq)?,
                 reproject: task_of(reproject.as_ref(), seq)?,
                 colmap: task_of(colmap.as_ref(), seq)?,
+                keyframe: task_of(keyframe.as_ref(), seq)?,
             };
             // What the report knows about the sequences comes only from its
             // dependencies (so from its key).
@@ -99,6 +102,7 @@ impl StageKind for ReportStage {
             eval: eval.clone(),
             scale_stage: scale.is_some(),
             reproject_stage: reproject.is_some(),
+            keyframe_stage: keyframe.is_some(),
             summary: params.summary,
             page_dir: decl.name.clone(),
             sequences,
@@ -111,6 +115,7 @@ impl StageKind for ReportStage {
             scale,
             reproject,
             colmap,
+            keyframe,
         };
         let t = ctx.task(
             decl,
@@ -140,12 +145,15 @@ struct KeyParams {
     reproject: Option<String>,
     #[serde(skip_serializing_if = "Option::is_none")]
     colmap: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    keyframe: Option<String>,
 }
 
 struct ReportAction {
     eval: String,
     scale_stage: bool,
     reproject_stage: bool,
+    keyframe_stage: bool,
     summary: bool,
     /// The HTML page's directory: the stage's name.
     page_dir: String,
@@ -163,6 +171,7 @@ impl Action for ReportAction {
             summary: self.summary,
             scale_stage: self.scale_stage,
             reproject_stage: self.reproject_stage,
+            keyframe_stage: self.keyframe_stage,
         };
         let provenance = |rel: &str| format!("{CRATE_PREVIEW}#{}", preview_anchor(rel));
         write_report(&job, &sources, &provenance)

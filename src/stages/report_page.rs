@@ -3,6 +3,7 @@
 
 use super::colmap::registration_json;
 use super::eval::{error_map_png, metrics_json};
+use super::keyframe;
 
 use super::reproject::{frame_log_path, overlay_path};
 use super::scale::scale_json;
@@ -21,11 +22,18 @@ pub struct SequenceTasks {
     pub scale: Option<TaskId>,
     pub reproject: Option<TaskId>,
     pub colmap: Option<TaskId>,
+    pub keyframe: Option<TaskId>,
 }
 
 impl SequenceTasks {
     pub fn tasks(&self) -> impl Iterator<Item = &TaskId> {
-        [&self.eval, &self.scale, &self.reproject, &self.colmap]
+        [
+            &self.eval,
+            &self.scale,
+            &self.reproject,
+            &self.colmap,
+            &self.keyframe,
+        ]
             .into_iter()
             .flatten()
     }
@@ -71,6 +79,7 @@ impl SequenceTasks {
                     error_maps: frames(&t, &|f| error_map_png(eval, seq, f))?,
                 })
             })?,
+            keyframe: upstream(&self.keyframe).try_map(|t| file(&t, keyframe::summary_path(seq)))?,
         })
     }
 }

@@ -5,18 +5,21 @@
 //! stage in `after`) and `splits/report.json` are `domain::split_files`.
 //! With a stereo stage, a sequence whose stereo task did not complete is
 //! left out of every list and reported, so the lists always name the same
-//! frames.
+//! frames. With a `keyframe` stage in `after`, every sequence's keyframe is
+//! a row (`kind` = `keyframe`), whatever became of its video frames: a
+//! refused sequence and a keyframe-only one are in the split by their
+//! keyframes.
 
 use std::sync::Arc;
 
 use super::report::Cause;
 use super::reproject::{depth_path, frame_log_path, rgb_frame_path, scene_points_path};
 use super::sequence::params_json;
-use super::stereo;
+use super::{keyframe, stereo};
 use super::{PlanContext, StageKind, kinds};
 use crate::domain::release::ReleasePaths;
-use crate::domain::split::{ReleaseRow, SplitParams};
-use crate::domain::split_files::{SplitSource, write_split};
+use crate::domain::split::{FrameKind, ReleaseRow, SplitParams};
+use crate::domain::split_files::{KeyframeSource, SplitSource, VideoSource, write_split};
 use crate::domain::types::{FrameIndex, SequenceId};
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec};
@@ -29,8 +32,8 @@ impl StageKind for SplitStage {
     }
 
     fn version(&self) -> u32 {
-        // 3: train.csv and val.csv.
-        3
+        // 3: train.csv and val.csv. 4: keyframe rows and the `kind` column.
+        4
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
@@ -44,22 +47,35 @@ impl StageKind for SplitStage {
         };
         // The stereo release is optional; without it the CSVs' stereo columns are empty.
         let stereo_stage = ctx.optional_after_of_kind(decl, kinds::STEREO)?;
+        // So is the keyframe stage; with it every sequence's keyframe is a row.
+        let keyframe_stage = ctx.optional_after_of_kind(decl, kinds::KEYFRAME)?;
+        let task_of = |stage: &Option<String>, seq: &SequenceId| -> anyhow::Result<_> {
+            let Some(stage) = stage else { return Ok(None) };
+            let id = TaskId::new(stage, Some(&seq.rel_dir()));
+            Ok(ctx
+                .upstream_tasks(stage)?
+                .iter()
+                .any(|t| t.id == id)
+                .then_some(id))
+        };
         let mut sources = Vec::new();
-        for t in ctx.upstream_tasks(&reproject_stage)? {
-            let Some(seq) = t.group.as_deref().and_then(SequenceId::parse) else {
-                continue;
-            };
+        for seq in ctx.sequences() {
+            let reproject = task_of(&Some(reproject_stage.clone()), seq)?;
             // Every published sequence has its stereo task: a missing one
             // is a pipeline error, never a sequence silently left out.
-            let stereo = stereo_stage
-                .as_ref()
-                .map(|st| ctx.upstream_task(st, Some(&seq)))
-                .transpose()?;
-            let reproject = t.id.clone();
+            let stereo = match (&reproject, &stereo_stage) {
+                (Some(_), Some(st)) => Some(ctx.upstream_task(st, Some(seq))?),
+                _ => None,
+            };
+            let keyframe = task_of(&keyframe_stage, seq)?;
+            if reproject.is_none() && keyframe.is_none() {
+                continue; // keyframe-only, and no keyframe stage
+            }
             sources.push(Source {
-                seq,
+                seq: *seq,
                 reproject,
                 stereo,
+                keyframe,
             });
         }
         let deps = sources.iter().flat_map(|s| s.tasks().cloned()).collect();
@@ -77,9 +93,12 @@ impl StageKind for SplitStage {
 
 struct Source {
     seq: SequenceId,
-    reproject: TaskId,
+    /// The sequence's video tasks (`None`: a keyframe-only sequence).
+    reproject: Option<TaskId>,
     /// The sequence's stereo task, with a stereo stage.
     stereo: Option<TaskId>,
+    /// The sequence's keyframe task, with a keyframe stage.
+    keyframe: Option<TaskId>,
 }
 
 struct SplitAction {
@@ -98,22 +117,62 @@ impl Action for SplitAction {
 
 impl Source {
     fn tasks(&self) -> impl Iterator<Item = &TaskId> + Clone {
-        std::iter::once(&self.reproject).chain(&self.stereo)
+        self.video_tasks().chain(&self.keyframe)
+    }
+
+    fn video_tasks(&self) -> impl Iterator<Item = &TaskId> + Clone {
+        self.reproject.iter().chain(&self.stereo)
     }
 
     fn resolve(&self, ctx: &TaskContext) -> anyhow::Result<SplitSource<'_>> {
         let seq = self.seq;
-        if let Some(i) = self.tasks().find_map(|t| ctx.incomplete().get(t)) {
-            let cause = Cause::of(i);
-            return Ok(SplitSource::Incomplete { seq, cause });
-        }
-        let frame_log = ctx.upstream_file(&self.reproject, &frame_log_path(&seq))?;
-        let row = Box::new(move |f| self.row(f));
-        Ok(SplitSource::Published {
+        let cause = |t: &TaskId| ctx.incomplete().get(t).map(Cause::of);
+        let video = match &self.reproject {
+            None => VideoSource::Absent,
+            Some(reproject) => match self.video_tasks().find_map(cause) {
+                Some(cause) => VideoSource::Incomplete(cause),
+                None => VideoSource::Published {
+                    frame_log: ctx.upstream_file(reproject, &frame_log_path(&seq))?,
+                    row: Box::new(move |f| self.row(f)),
+                },
+            },
+        };
+        let keyframe = match &self.keyframe {
+            None => KeyframeSource::Absent,
+            Some(t) => match cause(t) {
+                Some(cause) => KeyframeSource::Incomplete(cause),
+                None => KeyframeSource::Published(self.keyframe_row()),
+            },
+        };
+        Ok(SplitSource {
             seq,
-            frame_log,
-            row,
+            video,
+            keyframe,
         })
+    }
+
+    /// The keyframe's row: every path below `SEQ/keyframe/`, its frame 0,
+    /// no `frame_data` (the keyframe is the poses' reference).
+    fn keyframe_row(&self) -> ReleaseRow {
+        let seq = &self.seq;
+        ReleaseRow {
+            sequence: *seq,
+            frame: FrameIndex(0),
+            kind: FrameKind::Keyframe,
+            left: keyframe::stereo_left_path(seq),
+            right: keyframe::stereo_right_path(seq),
+            depth: keyframe::stereo_depth_path(seq),
+            disparity: keyframe::stereo_disparity_path(seq),
+            mask: keyframe::stereo_mask_path(seq),
+            rectification: keyframe::rectification_path(seq),
+            image: keyframe::left_path(seq),
+            release_depth: keyframe::depth_path(seq),
+            scene_points: keyframe::scene_points_path(seq),
+            frame_data: String::new(),
+            intrinsics: keyframe::intrinsics_path(seq),
+            label_score_corrected: None,
+            label_score_original: None,
+        }
     }
 
     /// Every path of frame `f` (stereo ones empty without a stereo task).
@@ -130,6 +189,7 @@ impl Source {
         ReleaseRow {
             sequence: *seq,
             frame: f,
+            kind: FrameKind::Video,
             left: stereo(stereo::left_path),
             right: stereo(stereo::right_path),
             depth: stereo(stereo::depth_path),

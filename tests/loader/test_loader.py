@@ -46,7 +46,15 @@ except FileNotFoundError as e:
 else:
     raise AssertionError("a missing split is an error")
 
+try:
+    Dataset(root, "train", kinds=("frames",))
+except ValueError as e:
+    assert "kinds must be" in str(e), e
+else:
+    raise AssertionError("an unknown kind is an error")
+
 checked = 0
+keyframes = 0
 for split in ("train", "val"):
     with open(os.path.join(root, "splits", f"{split}.csv"), newline="") as f:
         rows = list(csv.DictReader(f))
@@ -55,27 +63,56 @@ for split in ("train", "val"):
     with open(os.path.join(root, "splits", f"{split}.txt")) as f:
         plain = [l.split() for l in f.read().splitlines()]
     assert [(r["sequence"], r["frame"]) for r in rows] == [(p[0], p[1]) for p in plain]
+    assert [r["image"] for r in rows] == [p[2] for p in plain]
+    for kind in ("keyframe", "video"):
+        only = Dataset(root, split, kinds=(kind,))
+        assert len(only) == sum(r["kind"] == kind for r in rows), (split, kind)
+        assert all(only[i]["kind"] == kind for i in range(len(only)))
     for i, s in enumerate(ds):
         row = rows[i]
         seq = s["sequence"]
         assert seq == row["sequence"] and s["frame"] == int(row["frame"])
+        assert s["kind"] == row["kind"] and s["kind"] in ("keyframe", "video"), row
         name = f"{s['frame']:06d}"
-        sd = os.path.join(root, seq, "stereo")
-        for key, sub in (("left", "left"), ("right", "right")):
-            want = cv2.imread(os.path.join(sd, sub, f"frame{name}.png"))[:, :, ::-1]
+        if s["kind"] == "keyframe":
+            # The keyframe: its own files below SEQ/keyframe/, the identity pose.
+            kd = os.path.join(seq, "keyframe")
+            assert row["image"] == os.path.join(kd, "left.png"), row
+            assert row["release_depth"] == os.path.join(kd, "depth.exr"), row
+            assert row["frame_data"] == "" and s["frame"] == 0, row
+            assert np.array_equal(s["frame_from_kf"], np.eye(4))
+            assert s["label_score_corrected"] is None and s["label_score_original"] is None
+            files = {k: os.path.join(root, row[k]) for k in ("left", "right", "disparity", "depth")}
+            rect_yaml = os.path.join(root, row["rectification"])
+            assert rect_yaml == os.path.join(root, kd, "stereo", "rectification.yaml")
+        else:
+            sd = os.path.join(root, seq, "stereo")
+            files = {
+                "left": os.path.join(sd, "left", f"frame{name}.png"),
+                "right": os.path.join(sd, "right", f"frame{name}.png"),
+                "disparity": os.path.join(sd, "disparity", f"disparity{name}.tiff"),
+                "depth": os.path.join(sd, "depth", f"depth{name}.tiff"),
+            }
+            rect_yaml = os.path.join(sd, "rectification.yaml")
+        for key in ("left", "right"):
+            want = cv2.imread(files[key])[:, :, ::-1]
             assert s[key].dtype == np.uint8 and np.array_equal(s[key], want), key
-        d = tifffile.imread(os.path.join(sd, "disparity", f"disparity{name}.tiff"))
-        z = tifffile.imread(os.path.join(sd, "depth", f"depth{name}.tiff"))
+        d = tifffile.imread(files["disparity"])
+        z = tifffile.imread(files["depth"])
         assert s["disparity"].dtype == np.float32 and np.array_equal(s["disparity"], d)
         assert np.array_equal(s["depth"], z)
         assert s["mask"].dtype == bool and np.array_equal(s["mask"], d > 0)
-        fs = cv2.FileStorage(os.path.join(sd, "rectification.yaml"), cv2.FILE_STORAGE_READ)
+        fs = cv2.FileStorage(rect_yaml, cv2.FILE_STORAGE_READ)
         p1, p2, r1 = (fs.getNode(k).mat() for k in ("P1", "P2", "R1"))
         assert np.array_equal(s["K"], p1[:, :3]) and np.array_equal(s["R1"], r1)
         assert s["baseline_mm"] == -p2[0, 3] / p2[0, 0]
         m = s["mask"]
         zz = s["focal_px"] * s["baseline_mm"] / s["disparity"][m]
         assert np.allclose(zz, s["depth"][m], rtol=1e-5)
+        if s["kind"] == "keyframe":
+            keyframes += 1
+            checked += 1
+            continue
         # The pose: the release's corrected frame_data, which is poses.json's.
         with open(os.path.join(root, seq, "frame_data", f"frame_data{name}.json")) as f:
             fd = np.array(json.load(f)["camera-pose"])
@@ -100,4 +137,4 @@ for split in ("train", "val"):
         assert s["label_score_original"] == want_q.get("original")
         checked += 1
 assert checked > 0
-print("ok", checked)
+print("ok", checked, "keyframes", keyframes)

@@ -15,7 +15,8 @@ pub use sources::{
 };
 
 pub use summary::{
-    Cause, DepthAccuracy, Incomplete, ReleaseSummary, ScaleSummary, SequenceSummary, summary_md,
+    Cause, DepthAccuracy, Incomplete, ReleaseSummary, ScaleSummary, SequenceSummary, Totals,
+    summary_md,
 };
 pub use tables::{
     Combine, Excluded, RowSums, Table, TableRow, excluded_frames, headline_md, headline_rows,

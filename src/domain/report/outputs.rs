@@ -10,12 +10,13 @@ use serde::Deserialize;
 
 use super::sources::SequenceSources;
 use super::{
-    Cause, Combine, DepthAccuracy, Incomplete, ReleaseSummary, ScaleSummary, SequenceSummary,
+    Cause, Combine, DepthAccuracy, Incomplete, ReleaseSummary, ScaleSummary, SequenceSummary, Totals,
     Table, TableRow, excluded_frames, headline_json, headline_md, headline_rows, model_names,
     per_keyframe_json, per_keyframe_md, per_keyframe_rows, rows_csv, summary_md, with_mean_rows,
 };
 use crate::domain::eval::SequenceMetrics;
 use crate::domain::files::{read_json, write_json, write_text};
+use crate::domain::keyframe_release::KeyframeSummary;
 use crate::domain::release::FrameLog;
 use crate::domain::scale::ScaleDiagnostics;
 use crate::domain::types::SequenceId;
@@ -37,6 +38,8 @@ pub struct ReportJob<'a> {
     /// Whether the pipeline has a scale / reproject stage.
     pub scale_stage: bool,
     pub reproject_stage: bool,
+    /// Whether the pipeline has a keyframe stage.
+    pub keyframe_stage: bool,
 }
 
 /// `SEQ/scale/scale.json`, the fields the summary shows.
@@ -52,6 +55,8 @@ struct SequenceInputs {
     metrics: Option<SequenceMetrics>,
     scale: Option<ScaleRecord>,
     frame_log: Option<FrameLog>,
+    /// Whether its keyframe was published (`None`: no keyframe task).
+    keyframe: Option<bool>,
     /// Upstream tasks of this sequence that failed, were skipped or refused.
     causes: Vec<Cause>,
     /// Whether the pipeline has a scale / reproject task for it.
@@ -115,7 +120,12 @@ pub fn write_report(
 /// Reads what the completed tasks published; the others are listed with
 /// their cause (a refused one's evidence is not a result).
 fn read_sequence(s: &SequenceSources) -> anyhow::Result<SequenceInputs> {
-    let mut causes: Vec<Cause> = [s.eval.cause(), s.scale.cause(), s.reproject.cause()]
+    let mut causes: Vec<Cause> = [
+        s.eval.cause(),
+        s.scale.cause(),
+        s.reproject.cause(),
+        s.keyframe.cause(),
+    ]
         .into_iter()
         .flatten()
         .cloned()
@@ -132,6 +142,10 @@ fn read_sequence(s: &SequenceSources) -> anyhow::Result<SequenceInputs> {
         Some(r) => Some(FrameLog::read(&r.frame_log.path)?),
         None => None,
     };
+    // The summary only counts it, but a published keyframe must be one.
+    if let Some(f) = s.keyframe.done() {
+        let _: KeyframeSummary = read_json(&f.path)?;
+    }
     causes.sort();
     causes.dedup();
     Ok(SequenceInputs {
@@ -139,6 +153,7 @@ fn read_sequence(s: &SequenceSources) -> anyhow::Result<SequenceInputs> {
         metrics,
         scale,
         frame_log,
+        keyframe: (!s.keyframe.is_absent()).then(|| s.keyframe.done().is_some()),
         causes,
         has_scale_task: !s.scale.is_absent(),
         has_reproject_task: !s.reproject.is_absent(),
@@ -168,6 +183,13 @@ fn missing(job: &ReportJob, i: &SequenceInputs) -> Vec<String> {
     if i.frame_log.as_ref().map(|l| l.registered().len()) == Some(0) {
         missing.push("no registered frames".to_string());
     }
+    if job.keyframe_stage && i.keyframe != Some(true) {
+        missing.push(if i.keyframe.is_some() {
+            "no keyframe".to_string()
+        } else {
+            "no keyframe (no `keyframe` task)".to_string()
+        });
+    }
     missing
 }
 
@@ -191,6 +213,7 @@ fn release_summary(
         sequences.push(SequenceSummary {
             sequence: i.seq.rel_dir(),
             frames_registered: registered,
+            keyframes: i.keyframe.map(usize::from),
             frames_total: i
                 .frame_log
                 .as_ref()
@@ -220,8 +243,13 @@ fn release_summary(
                 .collect(),
         });
     }
+    let totals = Totals {
+        video_frames: sequences.iter().filter_map(|s| s.frames_registered).sum(),
+        keyframes: sequences.iter().filter_map(|s| s.keyframes).sum(),
+    };
     ReleaseSummary {
         sequences,
+        totals,
         incomplete,
         stereo,
     }
@@ -243,6 +271,7 @@ mod tests {
             summary: true,
             scale_stage: true,
             reproject_stage: true,
+            keyframe_stage: false,
         };
         let mut full = sequence(
             "dataset_1/keyframe_1",
@@ -266,6 +295,7 @@ mod tests {
                 metrics: Some(full),
                 scale: None,
                 frame_log: Some(log),
+                keyframe: None,
                 causes: Vec::new(),
                 has_scale_task: false,
                 has_reproject_task: true,
@@ -275,6 +305,7 @@ mod tests {
                 metrics: None,
                 scale: None,
                 frame_log: Some(FrameLog::new()),
+                keyframe: None,
                 causes: Vec::new(),
                 has_scale_task: false,
                 has_reproject_task: true,
@@ -308,5 +339,60 @@ mod tests {
             md.contains("- dataset_1/keyframe_5: no `eval` result;"),
             "{md}"
         );
+    }
+    #[test]
+    fn a_refused_sequence_is_incomplete_for_its_video_and_counts_its_keyframe() {
+        let job = ReportJob {
+            out: Path::new("out"),
+            eval: "eval",
+            page_dir: "report",
+            summary: true,
+            scale_stage: true,
+            reproject_stage: true,
+            keyframe_stage: true,
+        };
+        let mut log = FrameLog::new();
+        log.register(FrameIndex(0)).unwrap();
+        log.register(FrameIndex(1)).unwrap();
+        let refused = Cause {
+            task: "colmap/dataset_1/keyframe_2".to_string(),
+            stage: "colmap".to_string(),
+            status: "refused".to_string(),
+            reason: "no registration passed the quality gate".to_string(),
+        };
+        let input = |seq, frame_log, keyframe, causes| SequenceInputs {
+            seq,
+            metrics: None,
+            scale: None,
+            frame_log,
+            keyframe,
+            causes,
+            has_scale_task: true,
+            has_reproject_task: true,
+        };
+        let inputs = [
+            input(SequenceId::new(1, 1), Some(log), Some(true), vec![]),
+            input(SequenceId::new(1, 2), None, Some(true), vec![refused]),
+            input(SequenceId::new(1, 3), None, Some(false), vec![]),
+        ];
+        let s = release_summary(&job, &inputs, Vec::new());
+        let keyframes: Vec<Option<usize>> = s.sequences.iter().map(|q| q.keyframes).collect();
+        assert_eq!(keyframes, [Some(1), Some(1), Some(0)]);
+        assert_eq!(
+            s.totals,
+            Totals {
+                video_frames: 2,
+                keyframes: 2
+            }
+        );
+        let refused = s.incomplete.iter().find(|i| i.sequence == "dataset_1/keyframe_2");
+        let refused = refused.expect("the refused sequence is listed");
+        assert!(refused.missing.contains(&"no reprojection".to_string()));
+        assert!(!refused.missing.iter().any(|m| m.contains("keyframe")), "{refused:?}");
+        let lost = s.incomplete.iter().find(|i| i.sequence == "dataset_1/keyframe_3");
+        assert!(lost.unwrap().missing.contains(&"no keyframe".to_string()));
+        let md = summary_md(&s, &[]);
+        assert!(md.contains("| dataset_1/keyframe_2 | – | 1 | – |"), "{md}");
+        assert!(md.contains("Published: 2 video frames and 2 keyframes"), "{md}");
     }
 }

@@ -99,6 +99,8 @@ pub struct SequenceSources {
     pub scale: Upstream<UpstreamFile>,
     pub reproject: Upstream<ReprojectFiles>,
     pub eval: Upstream<EvalFiles>,
+    /// The keyframe's `keyframe.json`.
+    pub keyframe: Upstream<UpstreamFile>,
 }
 
 #[cfg(test)]

@@ -15,6 +15,9 @@ use crate::domain::eval::Variant;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ReleaseSummary {
     pub sequences: Vec<SequenceSummary>,
+    /// What the release publishes, over every sequence.
+    #[serde(default)]
+    pub totals: Totals,
     /// Sequences lacking a result, with what they lack.
     pub incomplete: Vec<Incomplete>,
     /// The headline rows (pooled).
@@ -24,12 +27,25 @@ pub struct ReleaseSummary {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SequenceSummary {
     pub sequence: String,
+    /// Published video frames (`None`: no reprojection).
     pub frames_registered: Option<usize>,
+    /// Published keyframes: 1, or 0 when its keyframe task did not
+    /// complete (`None`: the pipeline has no keyframe stage). A sequence
+    /// refused for its video still counts its keyframe.
+    #[serde(default)]
+    pub keyframes: Option<usize>,
     /// Registered plus excluded frames.
     pub frames_total: Option<usize>,
     pub scale: Option<ScaleSummary>,
     /// `original` and `corrected` depth maps against the true depth.
     pub depth_vs_true: BTreeMap<Variant, DepthAccuracy>,
+}
+
+/// Published frames of the whole release, by kind.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Totals {
+    pub video_frames: usize,
+    pub keyframes: usize,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -92,7 +108,7 @@ pub fn summary_md(s: &ReleaseSummary, models: &[String]) -> String {
         .filter(|v| s.sequences.iter().any(|q| q.depth_vs_true.contains_key(v)))
         .collect();
     let mut out = String::from("# SCARED-C release summary\n\n## Sequences\n\n");
-    out.push_str("| Sequence | Frames (registered / total) | Scale | Points used | Relative spread | Bootstrap s.e. |");
+    out.push_str("| Sequence | Frames (registered / total) | Keyframe | Scale | Points used | Relative spread | Bootstrap s.e. |");
     for v in &truth {
         let _ = write!(
             out,
@@ -101,7 +117,7 @@ pub fn summary_md(s: &ReleaseSummary, models: &[String]) -> String {
             capitalised(*v)
         );
     }
-    out.push_str("\n|---|---:|---:|---:|---:|---:|");
+    out.push_str("\n|---|---:|---:|---:|---:|---:|---:|");
     out.push_str(&"---:|---:|".repeat(truth.len()));
     out.push('\n');
     for q in &s.sequences {
@@ -112,9 +128,10 @@ pub fn summary_md(s: &ReleaseSummary, models: &[String]) -> String {
         let scale = q.scale.as_ref();
         let _ = write!(
             out,
-            "| {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} |",
             q.sequence,
             frames,
+            q.keyframes.map_or("–".to_string(), |k| k.to_string()),
             opt_num(scale.map(|s| s.scale), 5),
             scale.map_or("–".to_string(), |s| s.points_used.to_string()),
             opt_num(scale.and_then(|s| s.relative_spread), 3),
@@ -131,6 +148,12 @@ pub fn summary_md(s: &ReleaseSummary, models: &[String]) -> String {
         }
         out.push('\n');
     }
+    let _ = writeln!(
+        out,
+        "\nPublished: {} video frames and {} keyframes (a keyframe needs no pose: \
+         a sequence refused for its video keeps its keyframe).",
+        s.totals.video_frames, s.totals.keyframes
+    );
     if !truth.is_empty() {
         out.push_str(
             "\nDepth accuracy vs true: each published depth map against the true depth \
