@@ -189,11 +189,21 @@ fn every_keyframe_is_published_split_counted_and_evaluated() {
             .contains("video frames and 3 keyframes")
     );
 
-    // Eval: the refused sequence's keyframe pair is scored (no video frame).
+    // Eval: the refused sequence's keyframe pair is scored (no video frame;
+    // SGM is poor on a textureless image, so only that it was scored).
     let metrics = json(&p, &format!("out/{REFUSED}/eval/metrics.json"));
     assert_eq!(metrics["frames"].as_array().unwrap().len(), 0, "{metrics}");
     let kf = &metrics["variants"]["keyframes"]["disparity"];
-    assert!(kf["pooled"]["epe"].as_f64().unwrap() < 1.0, "{kf}");
+    assert_eq!(kf["frames_used"], 1, "{kf}");
+    assert_eq!(kf["frames"][0]["frame"], "keyframe", "{kf}");
+    assert!(kf["frames"][0]["evaluated_pixels"].as_u64().unwrap() > 1000, "{kf}");
+    assert!(kf["pooled"]["epe"].as_f64().unwrap().is_finite(), "{kf}");
+    // On the textured keyframes the matcher agrees with the structured light.
+    for seq in [GOOD, KEYFRAME_ONLY] {
+        let m = json(&p, &format!("out/{seq}/eval/metrics.json"));
+        let epe = m["variants"]["keyframes"]["disparity"]["pooled"]["epe"].as_f64();
+        assert!(epe.unwrap() < 1.0, "{seq}: keyframe EPE {epe:?}");
+    }
     let per = json(&p, "out/eval/per_keyframe.json");
     let listed: Vec<&str> = per["rows"]
         .as_array()
