@@ -87,7 +87,12 @@ fn every_keyframe_is_published_split_counted_and_evaluated() {
     let out = p.output(&["run", "--json", "-j", "2"]);
     let run = common::Run(serde_json::from_slice(&out.stdout).unwrap());
     assert_eq!(out.status.code(), Some(1), "the refusal makes the status 1");
-    assert_eq!(run.ids("refused"), [format!("colmap/{REFUSED}")], "{}", run.0);
+    assert_eq!(
+        run.ids("refused"),
+        [format!("colmap/{REFUSED}")],
+        "{}",
+        run.0
+    );
     assert_eq!(run.count("failed"), 0, "{}", run.0);
     let executed = run.executed();
     for seq in [GOOD, REFUSED, KEYFRAME_ONLY] {
@@ -118,15 +123,27 @@ fn every_keyframe_is_published_split_counted_and_evaluated() {
             assert!(path.is_file(), "{} is missing", path.display());
         }
     }
-    for absent in ["frame_log.json", "rgb_frames", "depth", "stereo", "frame_data"] {
+    for absent in [
+        "frame_log.json",
+        "rgb_frames",
+        "depth",
+        "stereo",
+        "frame_data",
+    ] {
         let path = p.path(&format!("out/{REFUSED}/{absent}"));
         assert!(!path.exists(), "{} exists", path.display());
     }
     assert!(p.path(&format!("out/{GOOD}/frame_log.json")).is_file());
     // The keyframe's depth is SCARED's structured light, valid where it is.
     let summary: Value = json(&p, &format!("out/{REFUSED}/keyframe/keyframe.json"));
-    assert!(summary["valid_points"].as_u64().unwrap() > 1000, "{summary}");
-    assert!(summary["stereo"]["coverage"].as_f64().unwrap() > 0.3, "{summary}");
+    assert!(
+        summary["valid_points"].as_u64().unwrap() > 1000,
+        "{summary}"
+    );
+    assert!(
+        summary["stereo"]["coverage"].as_f64().unwrap() > 0.3,
+        "{summary}"
+    );
 
     // The split: each keyframe a `keyframe` row, video rows of the good one only.
     let mut rows = csv(&p, "train");
@@ -139,7 +156,14 @@ fn every_keyframe_is_published_split_counted_and_evaluated() {
         assert_eq!(kf.len(), 1, "{seq}: {kf:?}");
         assert_eq!(kf[0]["image"], format!("{seq}/keyframe/left.png"));
         assert_eq!(kf[0]["frame"], "000000");
-        for col in ["left", "right", "depth", "disparity", "mask", "release_depth"] {
+        for col in [
+            "left",
+            "right",
+            "depth",
+            "disparity",
+            "mask",
+            "release_depth",
+        ] {
             assert!(p.path(&format!("out/{}", kf[0][col])).is_file(), "{col}");
         }
         let video = rows
@@ -148,7 +172,10 @@ fn every_keyframe_is_published_split_counted_and_evaluated() {
             .count();
         assert_eq!(video > 0, seq == GOOD, "{seq}: {video} video rows");
     }
-    assert!(rows.iter().all(|r| r["kind"] == "keyframe" || r["kind"] == "video"));
+    assert!(
+        rows.iter()
+            .all(|r| r["kind"] == "keyframe" || r["kind"] == "video")
+    );
     // The plain lists hold the same rows, in the same order.
     let plain = p.read("out/splits/train.txt") + &p.read("out/splits/val.txt");
     let images: Vec<&str> = plain
@@ -183,7 +210,10 @@ fn every_keyframe_is_published_split_counted_and_evaluated() {
         .find(|i| i["sequence"] == REFUSED)
         .expect("the refused sequence is listed");
     assert_eq!(refused["causes"][0]["status"], "refused", "{refused}");
-    assert!(!refused["missing"].to_string().contains("keyframe"), "{refused}");
+    assert!(
+        !refused["missing"].to_string().contains("keyframe"),
+        "{refused}"
+    );
     assert!(
         p.read("out/summary.md")
             .contains("video frames and 3 keyframes")
@@ -196,7 +226,10 @@ fn every_keyframe_is_published_split_counted_and_evaluated() {
     let kf = &metrics["variants"]["keyframes"]["disparity"];
     assert_eq!(kf["frames_used"], 1, "{kf}");
     assert_eq!(kf["frames"][0]["frame"], "keyframe", "{kf}");
-    assert!(kf["frames"][0]["evaluated_pixels"].as_u64().unwrap() > 1000, "{kf}");
+    assert!(
+        kf["frames"][0]["evaluated_pixels"].as_u64().unwrap() > 1000,
+        "{kf}"
+    );
     assert!(kf["pooled"]["epe"].as_f64().unwrap().is_finite(), "{kf}");
     // On the textured keyframes the matcher agrees with the structured light.
     for seq in [GOOD, KEYFRAME_ONLY] {
@@ -224,7 +257,11 @@ fn every_keyframe_is_published_split_counted_and_evaluated() {
     .unwrap();
     let root = &prov["records"][0];
     let inputs: Vec<&String> = root["inputs"].as_object().unwrap().keys().collect();
-    assert_eq!(inputs, [&format!("{REFUSED}/left_depth_map.tiff")], "{prov:#}");
+    assert_eq!(
+        inputs,
+        [&format!("{REFUSED}/left_depth_map.tiff")],
+        "{prov:#}"
+    );
 
     // The Python loader reads the keyframe rows (identity pose, no scores).
     let python = Path::new(env!("CARGO_MANIFEST_DIR")).join("python");

@@ -42,8 +42,7 @@ use super::release::{
 };
 use super::scared::read_keyframe_depth;
 use super::stereo_release::{
-    labels_from_points_on_grid, write_float_tiff_deflate, write_mask_png,
-    write_rectification_yaml,
+    labels_from_points_on_grid, write_float_tiff_deflate, write_mask_png, write_rectification_yaml,
 };
 use super::types::{Grid, xyz_is_valid};
 
@@ -213,7 +212,11 @@ pub fn build_keyframe_release(
             })
         }
     };
-    fits(&src.right_image, "Right_Image.png", (right.width, right.height))?;
+    fits(
+        &src.right_image,
+        "Right_Image.png",
+        (right.width, right.height),
+    )?;
     let xyz = read_keyframe_depth(&src.left_depth)?;
     fits(&src.left_depth, "the depth map", (xyz.width, xyz.height))?;
     let calib = read_calibration(&src.calibration, w, h)?;
@@ -282,7 +285,10 @@ pub fn keyframe_uses(sequence_dir: &Path) -> Vec<(PathBuf, Vec<KeyframeInput>)> 
         (p.stereo_left(), vec![LeftImage, Calibration]),
         (p.stereo_right(), vec![RightImage, Calibration, LeftImage]),
         (p.rectification(), vec![Calibration, LeftImage]),
-        (p.summary(), vec![Calibration, LeftImage, RightImage, LeftDepth]),
+        (
+            p.summary(),
+            vec![Calibration, LeftImage, RightImage, LeftDepth],
+        ),
     ];
     for label in [p.stereo_disparity(), p.stereo_depth(), p.stereo_mask()] {
         notes.push((label, vec![LeftDepth, Calibration, LeftImage]));
@@ -296,7 +302,9 @@ mod tests {
     use super::*;
     use crate::domain::geometry::{Distortion, PinholeIntrinsics, Rigid3, StereoCalibration};
     use crate::domain::opencv_yaml::write_calibration;
-    use crate::domain::raster_io::{read_depth_exr, read_float_tiff, read_xyz_tiff, write_xyz_tiff};
+    use crate::domain::raster_io::{
+        read_depth_exr, read_float_tiff, read_xyz_tiff, write_xyz_tiff,
+    };
     use crate::domain::release::read_intrinsics_yaml;
     use crate::domain::types::{RgbImage, XyzImage};
     use nalgebra::Vector3;
@@ -362,8 +370,11 @@ mod tests {
                 if u < W / 4 && v < H / 4 {
                     return [f32::NAN; 3];
                 }
-                let (x, y) =
-                    undistort(&distortion, (u as f64 - k.cx) / k.fx, (v as f64 - k.cy) / k.fy);
+                let (x, y) = undistort(
+                    &distortion,
+                    (u as f64 - k.cx) / k.fx,
+                    (v as f64 - k.cy) / k.fy,
+                );
                 let t = Z_MM / (1.0 - tilt * x);
                 [(t * x) as f32, (t * y) as f32, t as f32]
             })
@@ -415,8 +426,7 @@ mod tests {
         assert!((d - expect).abs() < 1e-3, "{d} vs {expect}");
         assert_eq!(*disparity.get(2, 2), 0.0, "no depth, no disparity");
         assert!(s.stereo.coverage > 0.5 && s.stereo.coverage < 0.95, "{s:?}");
-        let json: KeyframeSummary =
-            crate::domain::files::read_json(&p.summary()).unwrap();
+        let json: KeyframeSummary = crate::domain::files::read_json(&p.summary()).unwrap();
         assert_eq!(&json, s);
     }
 
@@ -465,8 +475,8 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let src = keyframe(dir.path(), Distortion::default(), 0.0);
         write_rgb_png(&src.right_image, &Grid::filled(W / 2, H, [0u8; 3])).unwrap();
-        let err = build_keyframe_release(&dir.path().join("out"), Path::new("s"), &src)
-            .unwrap_err();
+        let err =
+            build_keyframe_release(&dir.path().join("out"), Path::new("s"), &src).unwrap_err();
         let msg = format!("{err:#}");
         assert!(msg.contains("Right_Image.png is 32x48"), "{msg}");
         assert!(!dir.path().join("out/s/keyframe/left.png").exists());

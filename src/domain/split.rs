@@ -334,7 +334,15 @@ pub fn split(pairs: &[RgbdPair], params: &SplitParams) -> Result<SplitOutcome, S
     let of_kind = |list: &[&RgbdPair], kind| list.iter().filter(|p| p.kind == kind).count();
     let kinds: BTreeMap<SequenceId, (usize, usize)> = by_seq
         .iter()
-        .map(|(s, v)| (*s, (of_kind(v, FrameKind::Video), of_kind(v, FrameKind::Keyframe))))
+        .map(|(s, v)| {
+            (
+                *s,
+                (
+                    of_kind(v, FrameKind::Video),
+                    of_kind(v, FrameKind::Keyframe),
+                ),
+            )
+        })
         .collect();
     let frames: BTreeMap<SequenceId, usize> = kinds
         .iter()
@@ -653,7 +661,13 @@ mod tests {
     /// As the release has them: a keyframe row for every sequence, video
     /// rows for those with more than the one frame the paper counts.
     fn release_pairs(counts: &[((u32, u32), usize)]) -> Vec<RgbdPair> {
-        let mut v = pairs(&counts.iter().copied().filter(|c| c.1 > 1).collect::<Vec<_>>());
+        let mut v = pairs(
+            &counts
+                .iter()
+                .copied()
+                .filter(|c| c.1 > 1)
+                .collect::<Vec<_>>(),
+        );
         v.extend(counts.iter().map(|&((d, k), _)| keyframe_pair(d, k)));
         v.reverse();
         v
@@ -706,8 +720,14 @@ mod tests {
         assert_eq!(out.rows_of(Some(Subset::Val), FrameKind::Video), 4_805 - 6);
         assert_eq!(lines_of(&out.train_txt).len(), 12_330 + 12);
         assert_eq!(lines_of(&out.val_txt).len(), 4_805 + 7);
-        let c15 = out.counts.iter().find(|c| c.sequence == SequenceId::new(1, 5));
-        assert_eq!(c15.map(|c| (c.frames, c.video, c.keyframes)), Some((1, 0, 1)));
+        let c15 = out
+            .counts
+            .iter()
+            .find(|c| c.sequence == SequenceId::new(1, 5));
+        assert_eq!(
+            c15.map(|c| (c.frames, c.video, c.keyframes)),
+            Some((1, 0, 1))
+        );
         assert!(out.counts_csv().contains("\n1_5,1,val\n2_1,11,val\n"));
         // The keyframe comes first in its sequence, beside video frame 0.
         let first: Vec<&str> = out.train_txt.lines().take(2).collect();

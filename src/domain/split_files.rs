@@ -54,7 +54,7 @@ pub enum KeyframeSource {
     /// Its keyframe task failed: left out and reported.
     Incomplete(Cause),
     /// The keyframe's row.
-    Published(ReleaseRow),
+    Published(Box<ReleaseRow>),
 }
 
 /// `splits/report.json`.
@@ -109,7 +109,7 @@ pub fn write_split(
         match &src.keyframe {
             KeyframeSource::Absent => {}
             KeyframeSource::Incomplete(cause) => report(FrameKind::Keyframe, cause),
-            KeyframeSource::Published(row) => rows.push(row.clone()),
+            KeyframeSource::Published(row) => rows.push((**row).clone()),
         }
         match &src.video {
             VideoSource::Absent => {}
@@ -235,7 +235,7 @@ mod tests {
             })
             .collect();
         // a's keyframe is published; b's failed.
-        sources[0].keyframe = KeyframeSource::Published(kf_row(a));
+        sources[0].keyframe = KeyframeSource::Published(Box::new(kf_row(a)));
         let kf_cause = Cause {
             task: "keyframe/dataset_1/keyframe_2".to_string(),
             stage: "keyframe".to_string(),
@@ -253,12 +253,12 @@ mod tests {
         sources.push(SplitSource {
             seq: c,
             video: VideoSource::Incomplete(cause),
-            keyframe: KeyframeSource::Published(kf_row(c)),
+            keyframe: KeyframeSource::Published(Box::new(kf_row(c))),
         });
         sources.push(SplitSource {
             seq: d,
             video: VideoSource::Absent,
-            keyframe: KeyframeSource::Published(kf_row(d)),
+            keyframe: KeyframeSource::Published(Box::new(kf_row(d))),
         });
         let params = SplitParams::Lists {
             train: vec![a],
@@ -276,12 +276,27 @@ mod tests {
         );
         let val_csv = std::fs::read_to_string(splits.join("val.csv")).unwrap();
         let lines: Vec<&str> = val_csv.lines().collect();
-        assert!(lines[0].ends_with(",label_score_original,kind"), "{}", lines[0]);
+        assert!(
+            lines[0].ends_with(",label_score_original,kind"),
+            "{}",
+            lines[0]
+        );
         assert_eq!(lines.len(), 4, "{val_csv}");
-        assert!(lines[1].starts_with("dataset_1/keyframe_2,000001,"), "{}", lines[1]);
-        assert!(lines[1].ends_with(",intrinsics.yaml,0.5,,video"), "{}", lines[1]);
+        assert!(
+            lines[1].starts_with("dataset_1/keyframe_2,000001,"),
+            "{}",
+            lines[1]
+        );
+        assert!(
+            lines[1].ends_with(",intrinsics.yaml,0.5,,video"),
+            "{}",
+            lines[1]
+        );
         for (line, seq) in [(lines[2], c), (lines[3], d)] {
-            assert!(line.starts_with(&format!("{},000000,", seq.rel_dir())), "{line}");
+            assert!(
+                line.starts_with(&format!("{},000000,", seq.rel_dir())),
+                "{line}"
+            );
             assert!(line.ends_with(",keyframe"), "{line}");
         }
         let report: serde_json::Value =

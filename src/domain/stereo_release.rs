@@ -113,13 +113,7 @@ pub fn labels_from_points_on_grid(
     if !rect.is_horizontal() {
         return Err(StereoLabelError::NotHorizontal);
     }
-    let map = undistort_rectify_map(
-        pinhole,
-        distortion,
-        &rect.r1,
-        &rect.p1,
-        rect.size,
-    );
+    let map = undistort_rectify_map(pinhole, distortion, &rect.r1, &rect.p1, rect.size);
     let fb = rect.focal_px() * rect.baseline_mm();
     let doffs = rect.disparity_offset();
     let (w, h) = rect.size;

@@ -106,7 +106,13 @@ impl StageKind for KeyframeStage {
                 ];
                 Ok((action, inputs))
             });
-            let mut t = ctx.task(decl, self.version(), Some(seq), params_json(&params)?, action);
+            let mut t = ctx.task(
+                decl,
+                self.version(),
+                Some(seq),
+                params_json(&params)?,
+                action,
+            );
             // No deps: the keyframe reads only the dataset.
             t.inputs = inputs;
             tasks.push(t);
@@ -146,7 +152,9 @@ impl Action for KeyframeAction {
         let release = build_keyframe_release(ctx.out_dir(), &seq_dir, &src)?;
         // Each output names exactly the keyframe files it was made from.
         for (out, inputs) in release.uses {
-            let used = inputs.iter().map(|i| UsedRef::Input(self.input(i).to_string()));
+            let used = inputs
+                .iter()
+                .map(|i| UsedRef::Input(self.input(i).to_string()));
             ctx.note_uses(&path_str(out), used.collect());
         }
         Ok(())

@@ -34,8 +34,8 @@ impl SequenceTasks {
             &self.colmap,
             &self.keyframe,
         ]
-            .into_iter()
-            .flatten()
+        .into_iter()
+        .flatten()
     }
 
     /// What the report may read of them: a task that did not complete is
@@ -79,7 +79,8 @@ impl SequenceTasks {
                     error_maps: frames(&t, &|f| error_map_png(eval, seq, f))?,
                 })
             })?,
-            keyframe: upstream(&self.keyframe).try_map(|t| file(&t, keyframe::summary_path(seq)))?,
+            keyframe: upstream(&self.keyframe)
+                .try_map(|t| file(&t, keyframe::summary_path(seq)))?,
         })
     }
 }

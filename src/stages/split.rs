@@ -15,8 +15,8 @@ use std::sync::Arc;
 use super::report::Cause;
 use super::reproject::{depth_path, frame_log_path, rgb_frame_path, scene_points_path};
 use super::sequence::params_json;
-use super::{keyframe, stereo};
 use super::{PlanContext, StageKind, kinds};
+use super::{keyframe, stereo};
 use crate::domain::release::ReleasePaths;
 use crate::domain::split::{FrameKind, ReleaseRow, SplitParams};
 use crate::domain::split_files::{KeyframeSource, SplitSource, VideoSource, write_split};
@@ -141,7 +141,7 @@ impl Source {
             None => KeyframeSource::Absent,
             Some(t) => match cause(t) {
                 Some(cause) => KeyframeSource::Incomplete(cause),
-                None => KeyframeSource::Published(self.keyframe_row()),
+                None => KeyframeSource::Published(Box::new(self.keyframe_row())),
             },
         };
         Ok(SplitSource {

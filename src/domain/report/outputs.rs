@@ -10,9 +10,10 @@ use serde::Deserialize;
 
 use super::sources::SequenceSources;
 use super::{
-    Cause, Combine, DepthAccuracy, Incomplete, ReleaseSummary, ScaleSummary, SequenceSummary, Totals,
-    Table, TableRow, excluded_frames, headline_json, headline_md, headline_rows, model_names,
-    per_keyframe_json, per_keyframe_md, per_keyframe_rows, rows_csv, summary_md, with_mean_rows,
+    Cause, Combine, DepthAccuracy, Incomplete, ReleaseSummary, ScaleSummary, SequenceSummary,
+    Table, TableRow, Totals, excluded_frames, headline_json, headline_md, headline_rows,
+    model_names, per_keyframe_json, per_keyframe_md, per_keyframe_rows, rows_csv, summary_md,
+    with_mean_rows,
 };
 use crate::domain::eval::SequenceMetrics;
 use crate::domain::files::{read_json, write_json, write_text};
@@ -126,10 +127,10 @@ fn read_sequence(s: &SequenceSources) -> anyhow::Result<SequenceInputs> {
         s.reproject.cause(),
         s.keyframe.cause(),
     ]
-        .into_iter()
-        .flatten()
-        .cloned()
-        .collect();
+    .into_iter()
+    .flatten()
+    .cloned()
+    .collect();
     let metrics = match s.eval.done() {
         Some(e) => Some(read_json(&e.metrics.path)?),
         None => None,
@@ -385,14 +386,26 @@ mod tests {
                 keyframes: 2
             }
         );
-        let refused = s.incomplete.iter().find(|i| i.sequence == "dataset_1/keyframe_2");
+        let refused = s
+            .incomplete
+            .iter()
+            .find(|i| i.sequence == "dataset_1/keyframe_2");
         let refused = refused.expect("the refused sequence is listed");
         assert!(refused.missing.contains(&"no reprojection".to_string()));
-        assert!(!refused.missing.iter().any(|m| m.contains("keyframe")), "{refused:?}");
-        let lost = s.incomplete.iter().find(|i| i.sequence == "dataset_1/keyframe_3");
+        assert!(
+            !refused.missing.iter().any(|m| m.contains("keyframe")),
+            "{refused:?}"
+        );
+        let lost = s
+            .incomplete
+            .iter()
+            .find(|i| i.sequence == "dataset_1/keyframe_3");
         assert!(lost.unwrap().missing.contains(&"no keyframe".to_string()));
         let md = summary_md(&s, &[]);
         assert!(md.contains("| dataset_1/keyframe_2 | – | 1 | – |"), "{md}");
-        assert!(md.contains("Published: 2 video frames and 2 keyframes"), "{md}");
+        assert!(
+            md.contains("Published: 2 video frames and 2 keyframes"),
+            "{md}"
+        );
     }
 }
