@@ -260,9 +260,17 @@ fn a_textureless_sequence_among_good_ones_is_refused_alone_and_listed() {
     let split = r.json("splits/report.json");
     assert_eq!(split["incomplete"][0]["sequence"], "dataset_1/keyframe_3");
     assert_eq!(split["incomplete"][0]["cause"]["stage"], "colmap");
+    // 16 + 16 video frames, and the refused sequence's keyframe (it needs
+    // no pose) counts 1, as the paper counts a sequence without video frames.
     assert_eq!(
         split["train_pairs"].as_u64().unwrap() + split["val_pairs"].as_u64().unwrap(),
-        32
+        33
+    );
+    assert_eq!(split["incomplete"][0]["part"], "video");
+    assert!(
+        r.out
+            .join("dataset_1/keyframe_3/keyframe/depth.exr")
+            .is_file()
     );
     // The evidence of the refusal is published; no model, no labels.
     let reg = r.json("dataset_1/keyframe_3/colmap/registration.json");
