@@ -87,6 +87,21 @@ pub fn labels_from_scene_points(
     pinhole: &PinholeIntrinsics,
     rect: &Rectification,
 ) -> Result<StereoLabels, StereoLabelError> {
+    labels_from_points_on_grid(xyz, pinhole, &Distortion::default(), rect)
+}
+
+/// The labels of the rectified left image from points `xyz` (unrectified
+/// left camera, mm) held on the pixel grid of the camera `pinhole` with
+/// `distortion`: the release's scene points have none (they were projected
+/// with the pinhole alone), a keyframe's structured-light map is on the raw
+/// image's pixels, so it takes the calibration's distortion, and each
+/// rectified pixel samples it where the image's own remap does.
+pub fn labels_from_points_on_grid(
+    xyz: &XyzImage,
+    pinhole: &PinholeIntrinsics,
+    distortion: &Distortion,
+    rect: &Rectification,
+) -> Result<StereoLabels, StereoLabelError> {
     if (xyz.width, xyz.height) != (pinhole.width, pinhole.height) {
         return Err(StereoLabelError::SizeMismatch {
             got_w: xyz.width,
@@ -98,13 +113,7 @@ pub fn labels_from_scene_points(
     if !rect.is_horizontal() {
         return Err(StereoLabelError::NotHorizontal);
     }
-    let map = undistort_rectify_map(
-        pinhole,
-        &Distortion::default(),
-        &rect.r1,
-        &rect.p1,
-        rect.size,
-    );
+    let map = undistort_rectify_map(pinhole, distortion, &rect.r1, &rect.p1, rect.size);
     let fb = rect.focal_px() * rect.baseline_mm();
     let doffs = rect.disparity_offset();
     let (w, h) = rect.size;
