@@ -224,6 +224,16 @@ pub fn explain(g: &Global, task: &str, as_json: bool) -> anyhow::Result<ExitCode
                 outcome.extend(crate::stages::colmap::describe_attempts(&reg));
             }
         }
+        // For a release: where its original labels came from and how the
+        // corrected ones compared with them.
+        if let (Some(crate::stages::kinds::REPROJECT), Some(seq)) =
+            (kind, spec.group.as_deref().and_then(SequenceId::parse))
+        {
+            let path = session.out_path(&crate::stages::reproject::frame_log_path(&seq));
+            if let Ok(log) = crate::domain::release::FrameLog::read(&path) {
+                outcome.extend(crate::domain::release_build::describe_labels(&log));
+            }
+        }
     }
     let overrides = session
         .config()

@@ -400,38 +400,211 @@ pub fn photometric_score(
     LabelScorer::new(kf_image, kf_points, params)?.score(frame_image, frame_from_kf, k)
 }
 
-/// Corrected against kinematic labels of one sequence, over the frames
-/// scored both ways.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct KinematicComparison {
-    pub corrected_median: f64,
-    pub original_median: f64,
-    /// Frames whose corrected label scores below its kinematic one.
-    pub worse_frames: usize,
-    pub frames: usize,
+/// A per-frame label held as that frame's own points (SCARED's shipped
+/// `scene_points`, in the frame's left camera) scored against the keyframe
+/// image: the same score with the roles swapped. The frame's points are moved
+/// into the keyframe by `kf_from_frame` (for SCARED's scene points, the
+/// inverse of the kinematic `frame_from_kf` they were made with), the keyframe
+/// image sampled there, and the windows (in frame pixels) compared by ZNCC.
+/// ZNCC is symmetric in its two images, so a label scores the same either way
+/// up to the window domain (frame pixels with a point here, keyframe pixels
+/// with a point there). `None` as [`LabelScorer::score`].
+pub fn score_frame_points(
+    frame_image: &RgbImage,
+    frame_points: &XyzImage,
+    kf_image: &RgbImage,
+    kf_from_frame: &Rigid3,
+    k: &PinholeIntrinsics,
+    params: &ScoreParams,
+) -> Option<FrameScore> {
+    LabelScorer::new(frame_image, frame_points, params)?.score(kf_image, kf_from_frame, k)
 }
 
-impl KinematicComparison {
+/// How corrected labels are compared with the original ones (the `reproject`
+/// stage's `[params.label_comparison]`), see [`PairedComparison`].
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ComparisonParams {
+    /// The sequence is refused only when the whole confidence interval of
+    /// the median per-frame difference (corrected - original) lies below
+    /// `-margin`.
+    pub margin: f64,
+    /// A frame whose corrected score is below its original one by more than
+    /// this is excluded (reason `label_worse_than_original`).
+    pub frame_margin: f64,
+    /// Two-sided confidence of the interval (0 < c < 1).
+    pub confidence: f64,
+    /// Bootstrap resamples.
+    pub resamples: u32,
+    /// Seed of the resampling (fixed: the same scores give the same interval).
+    pub seed: u64,
+}
+
+impl Default for ComparisonParams {
+    /// `margin` 0.02 and `frame_margin` 0.15 (ZNCC): see the test
+    /// `equal_quality_labels_differ_by_less_than_the_frame_margin` for the
+    /// measurement behind them and docs/GUIDE.md ("Per-frame label quality").
+    /// 95 % and 2000 resamples: the usual percentile bootstrap (Efron &
+    /// Tibshirani, "An Introduction to the Bootstrap", 1993, ch. 13), whose
+    /// 2.5 % tail is then estimated from 50 resamples.
+    fn default() -> Self {
+        ComparisonParams {
+            margin: 0.02,
+            frame_margin: 0.15,
+            confidence: 0.95,
+            resamples: 2000,
+            seed: 1,
+        }
+    }
+}
+
+/// Why [`ComparisonParams`] are unusable.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum ComparisonParamsError {
+    #[error("label_comparison.margin must be finite and non-negative (got {0})")]
+    Margin(f64),
+    #[error("label_comparison.frame_margin must be finite and non-negative (got {0})")]
+    FrameMargin(f64),
+    #[error("label_comparison.confidence must be in (0, 1) (got {0})")]
+    Confidence(f64),
+    #[error("label_comparison.resamples must be at least 100 (got {0})")]
+    Resamples(u32),
+}
+
+impl ComparisonParams {
+    pub fn validate(&self) -> Result<(), ComparisonParamsError> {
+        let ok = |x: f64| x.is_finite() && x >= 0.0;
+        if !ok(self.margin) {
+            return Err(ComparisonParamsError::Margin(self.margin));
+        }
+        if !ok(self.frame_margin) {
+            return Err(ComparisonParamsError::FrameMargin(self.frame_margin));
+        }
+        if !(self.confidence > 0.0 && self.confidence < 1.0) {
+            return Err(ComparisonParamsError::Confidence(self.confidence));
+        }
+        if self.resamples < 100 {
+            return Err(ComparisonParamsError::Resamples(self.resamples));
+        }
+        Ok(())
+    }
+
+    /// Whether a frame's corrected label is clearly worse than its original one.
+    pub fn frame_is_worse(&self, corrected: f64, original: f64) -> bool {
+        corrected < original - self.frame_margin
+    }
+}
+
+/// Corrected against original labels of one sequence, paired by frame: the
+/// median per-frame difference `corrected - original` of the label score
+/// with a seeded percentile-bootstrap confidence interval (frames resampled
+/// with replacement, the median of each resample; Efron & Tibshirani 1993).
+/// The medians of the two sides alone would ignore the pairing (a frame far
+/// from the keyframe scores lower under both labels); comparing them with no
+/// margin refuses half the time when both labels are equally good.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PairedComparison {
+    /// Frames scored both ways.
+    pub frames: usize,
+    pub corrected_median: f64,
+    pub original_median: f64,
+    /// Median of the per-frame differences (corrected - original).
+    pub median_difference: f64,
+    /// Its confidence interval [low, high].
+    pub interval: [f64; 2],
+    pub confidence: f64,
+    pub margin: f64,
+    pub resamples: u32,
+    pub seed: u64,
+    /// Frames whose corrected label scores below the original one at all,
+    /// and by more than the frame margin.
+    pub worse_frames: usize,
+    pub clearly_worse_frames: usize,
+    pub frame_margin: f64,
+    /// `interval[1] < -margin`: clear evidence the correction made the
+    /// labels worse.
+    pub corrected_is_worse: bool,
+}
+
+/// SplitMix64 (Steele, Lea & Flood, "Fast splittable pseudorandom number
+/// generators", OOPSLA 2014): the resampling's own generator, so the
+/// interval depends on the seed alone.
+struct SplitMix64(u64);
+
+impl SplitMix64 {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in 0..n (n small: the modulo bias is below 2^-50).
+    fn below(&mut self, n: usize) -> usize {
+        (self.next() % n as u64) as usize
+    }
+}
+
+fn median_of(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// The `q` quantile (0..=1) of sorted `v`, linearly interpolated.
+fn quantile_sorted(v: &[f64], q: f64) -> f64 {
+    let pos = q * (v.len() - 1) as f64;
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    v[lo] + (v[hi] - v[lo]) * (pos - lo as f64)
+}
+
+impl PairedComparison {
     /// Compares (corrected, original) scores; `None` without any pair.
-    pub fn of(pairs: &[(f64, f64)]) -> Option<Self> {
+    /// Deterministic: the same pairs in the same order and params give the
+    /// same interval.
+    pub fn of(pairs: &[(f64, f64)], p: &ComparisonParams) -> Option<Self> {
         if pairs.is_empty() {
             return None;
         }
-        let median = |mut v: Vec<f64>| {
-            v.sort_by(f64::total_cmp);
-            v[v.len() / 2]
-        };
-        Some(KinematicComparison {
-            corrected_median: median(pairs.iter().map(|p| p.0).collect()),
-            original_median: median(pairs.iter().map(|p| p.1).collect()),
-            worse_frames: pairs.iter().filter(|p| p.0 < p.1).count(),
-            frames: pairs.len(),
+        let n = pairs.len();
+        let diffs: Vec<f64> = pairs.iter().map(|(c, o)| c - o).collect();
+        let mut rng = SplitMix64(p.seed);
+        let mut sample = vec![0.0; n];
+        let mut medians: Vec<f64> = (0..p.resamples.max(1))
+            .map(|_| {
+                for s in sample.iter_mut() {
+                    *s = diffs[rng.below(n)];
+                }
+                median_of(&mut sample)
+            })
+            .collect();
+        medians.sort_by(f64::total_cmp);
+        let tail = (1.0 - p.confidence) / 2.0;
+        let interval = [
+            quantile_sorted(&medians, tail),
+            quantile_sorted(&medians, 1.0 - tail),
+        ];
+        let side = |i: usize| median_of(&mut pairs.iter().map(|q| [q.0, q.1][i]).collect::<Vec<_>>());
+        Some(PairedComparison {
+            frames: n,
+            corrected_median: side(0),
+            original_median: side(1),
+            median_difference: median_of(&mut diffs.clone()),
+            interval,
+            confidence: p.confidence,
+            margin: p.margin,
+            resamples: p.resamples,
+            seed: p.seed,
+            worse_frames: pairs.iter().filter(|q| q.0 < q.1).count(),
+            clearly_worse_frames: pairs.iter().filter(|q| p.frame_is_worse(q.0, q.1)).count(),
+            frame_margin: p.frame_margin,
+            corrected_is_worse: interval[1] < -p.margin,
         })
-    }
-
-    /// Whether the correction made the labels worse (median against median).
-    pub fn corrected_is_worse(&self) -> bool {
-        self.corrected_median < self.original_median
     }
 }
 
@@ -530,6 +703,106 @@ mod tests {
     #[should_panic(expected = "lengths differ")]
     fn spearman_refuses_unpaired_data() {
         spearman(&[1.0, 2.0], &[1.0]);
+    }
+
+    // ---- the paired comparison ----------------------------------------------
+
+    /// `n` frames of (corrected, original) scores: a per-frame base that falls
+    /// with the distance from the keyframe (shared by both labels, as on real
+    /// sequences) plus independent noise of `sigma` on each side, and
+    /// `shift` added to the corrected side.
+    fn paired_scores(seed: u64, n: usize, shift: f64, sigma: f64) -> Vec<(f64, f64)> {
+        let mut rng = SplitMix64(seed ^ 0x5eed);
+        let mut unit = || (rng.next() >> 11) as f64 / (1u64 << 53) as f64;
+        // Approximately normal: the sum of 12 uniforms minus 6 (Irwin-Hall).
+        let mut normal = || (0..12).map(|_| unit()).sum::<f64>() - 6.0;
+        (0..n)
+            .map(|i| {
+                let base = 0.9 - 0.5 * i as f64 / n as f64;
+                let c = base + shift + sigma * normal();
+                let o = base + sigma * normal();
+                (c, o)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn equal_quality_labels_are_not_refused_over_many_seeds() {
+        // Regression test of the strict comparison of medians, which refused
+        // about half of the sequences whose two labels were equally good.
+        let p = ComparisonParams::default();
+        let (mut refused, mut old_rule, mut excluded_frames, mut frames) = (0, 0, 0, 0);
+        for seed in 0..200u64 {
+            for n in [8usize, 30, 120] {
+                let pairs = paired_scores(seed, n, 0.0, 0.03);
+                let c = PairedComparison::of(&pairs, &ComparisonParams { seed, ..p }).unwrap();
+                refused += usize::from(c.corrected_is_worse);
+                old_rule += usize::from(c.corrected_median < c.original_median);
+                excluded_frames += c.clearly_worse_frames;
+                frames += n;
+                assert!(c.interval[0] <= c.median_difference + 1e-12, "{c:?}");
+                assert!(c.interval[1] >= c.median_difference - 1e-12, "{c:?}");
+            }
+        }
+        println!(
+            "equal labels: refused {refused} of 600, strict medians {old_rule} of 600, frames excluded {excluded_frames} of {frames}"
+        );
+        assert_eq!(refused, 0, "equal-quality labels refused");
+        // The old rule is the coin flip this test is there to catch.
+        assert!((200..=400).contains(&old_rule), "{old_rule}");
+        // Noise of 0.03 per side: a difference below -0.15 is 3.5 sigma.
+        assert!(excluded_frames * 1000 < frames, "{excluded_frames} of {frames}");
+    }
+
+    #[test]
+    fn clearly_worse_labels_are_refused_over_many_seeds() {
+        let p = ComparisonParams::default();
+        for seed in 0..200u64 {
+            for n in [8usize, 30, 120] {
+                let pairs = paired_scores(seed, n, -0.2, 0.03);
+                let c = PairedComparison::of(&pairs, &ComparisonParams { seed, ..p }).unwrap();
+                assert!(c.corrected_is_worse, "seed {seed}, {n} frames: {c:?}");
+                assert!(c.interval[1] < -p.margin, "{c:?}");
+            }
+        }
+        // Slightly worse, within the margin: no clear evidence, published.
+        let pairs = paired_scores(3, 120, -0.005, 0.01);
+        let c = PairedComparison::of(&pairs, &p).unwrap();
+        assert!(c.median_difference < 0.0 && !c.corrected_is_worse, "{c:?}");
+    }
+
+    #[test]
+    fn the_interval_is_seeded_and_small_samples_need_every_frame() {
+        let p = ComparisonParams::default();
+        let pairs = paired_scores(7, 40, -0.01, 0.05);
+        let a = PairedComparison::of(&pairs, &p).unwrap();
+        assert_eq!(a, PairedComparison::of(&pairs, &p).unwrap());
+        let b = PairedComparison::of(&pairs, &ComparisonParams { seed: 2, ..p }).unwrap();
+        assert_ne!(a.interval, b.interval);
+        assert_eq!(a.median_difference, b.median_difference);
+        // One frame: the interval is that frame's difference.
+        let one = PairedComparison::of(&[(0.5, 0.9)], &p).unwrap();
+        assert_eq!(one.interval, [one.median_difference; 2]);
+        assert!(one.corrected_is_worse && one.clearly_worse_frames == 1);
+        // Three frames, one better: the interval reaches above -margin.
+        let three = PairedComparison::of(&[(0.5, 0.9), (0.6, 0.8), (0.95, 0.7)], &p).unwrap();
+        assert!(!three.corrected_is_worse, "{three:?}");
+        assert_eq!((three.worse_frames, three.clearly_worse_frames), (2, 2));
+        assert!(PairedComparison::of(&[], &p).is_none());
+        assert!(p.frame_is_worse(0.5, 0.66) && !p.frame_is_worse(0.5, 0.64));
+        assert_eq!(p.validate(), Ok(()));
+        let bad = ComparisonParams {
+            confidence: 1.0,
+            ..p
+        };
+        assert_eq!(bad.validate(), Err(ComparisonParamsError::Confidence(1.0)));
+        let bad = ComparisonParams { resamples: 10, ..p };
+        assert_eq!(bad.validate(), Err(ComparisonParamsError::Resamples(10)));
+        let bad = ComparisonParams {
+            margin: f64::NAN,
+            ..p
+        };
+        assert!(bad.validate().is_err());
     }
 
     // ---- params ----------------------------------------------------------
@@ -942,6 +1215,66 @@ mod tests {
             errors.len()
         );
         assert!(rho >= 0.7, "Spearman {rho}");
+    }
+
+    /// The measurement behind [`ComparisonParams::default`]'s margins: two
+    /// labels of the same quality (the same pose error, in two directions)
+    /// score apart by the score's own noise; a frame is excluded only when
+    /// its corrected label scores below its original one by more than
+    /// that, and the sequence margin is a fraction of the loss a quarter
+    /// millimetre of pose error costs.
+    #[test]
+    fn equal_quality_labels_differ_by_less_than_the_frame_margin() {
+        let f = fixture();
+        let p = ComparisonParams::default();
+        let (mut worst, mut loss_quarter_mm) = (0.0f64, Vec::new());
+        for frame in 1..8u32 {
+            let i = FrameIndex(frame);
+            let exact = f.score(i, &f.truth[&i], None).zncc;
+            for mm in [0.1, 0.25, 0.5] {
+                let a = f.score(i, &(perturbation(mm, frame) * f.truth[&i]), None).zncc;
+                let b = f.score(i, &(perturbation(mm, frame + 50) * f.truth[&i]), None).zncc;
+                println!("frame {frame}, {mm} mm: {a:.4} vs {b:.4}, exact {exact:.4}");
+                worst = worst.max((a - b).abs());
+                if mm == 0.25 {
+                    loss_quarter_mm.push(exact - a.max(b));
+                }
+            }
+        }
+        let loss = median(loss_quarter_mm);
+        println!(
+            "largest |difference| of equal-quality labels {worst:.4}; median loss of 0.25 mm {loss:.4}; frame_margin {}, margin {}",
+            p.frame_margin, p.margin
+        );
+        assert!(worst < p.frame_margin, "{worst} >= {}", p.frame_margin);
+        assert!(p.margin < loss, "margin {} vs a 0.25 mm loss {loss}", p.margin);
+    }
+
+    /// A label held as the frame's own points (SCARED's shipped scene points)
+    /// scores like the same label held as keyframe points and a pose.
+    #[test]
+    fn frame_points_score_like_the_keyframe_side() {
+        let f = fixture();
+        let rep = Reprojector::new(&f.kf_points, ReprojectParams::default()).unwrap();
+        for frame in [1u32, 4, 7] {
+            let i = FrameIndex(frame);
+            for (name, pose) in [("true", f.truth[&i]), ("kinematic", f.kinematic[&i])] {
+                let kf_side = f.score(i, &pose, None).zncc;
+                let label = rep.reproject(&pose, &f.k);
+                let frame_side = score_frame_points(
+                    &f.frames[frame as usize],
+                    &label.xyz,
+                    &f.kf_image,
+                    &pose.inverse(),
+                    &f.k,
+                    &ScoreParams::default(),
+                )
+                .unwrap()
+                .zncc;
+                println!("frame {frame}, {name}: keyframe side {kf_side:.4}, frame side {frame_side:.4}");
+                assert!((kf_side - frame_side).abs() < 0.1, "{kf_side} vs {frame_side}");
+            }
+        }
     }
 
     #[test]

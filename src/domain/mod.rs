@@ -28,6 +28,7 @@ pub mod scale_publish;
 pub mod pose_eval;
 pub mod reproject;
 pub mod label_quality;
+pub mod original_labels;
 pub mod split;
 pub mod split_files;
 pub mod overlay;

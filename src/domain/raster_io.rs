@@ -40,7 +40,16 @@ fn describe_tiff_color(c: ColorType) -> (usize, String) {
 /// pixel: (width, height, interleaved samples).
 fn read_f32_tiff(path: &Path, channels: usize) -> Result<(u32, u32, Vec<f32>), FormatError> {
     let file = std::fs::File::open(path).map_err(|e| FormatError::io(path, e))?;
-    let mut dec = Decoder::new(BufReader::new(file)).map_err(|e| tiff_error(path, e))?;
+    read_f32_tiff_from(path, BufReader::new(file), channels)
+}
+
+/// [`read_f32_tiff`] from any seekable reader; `path` names it in errors.
+fn read_f32_tiff_from<R: std::io::Read + std::io::Seek>(
+    path: &Path,
+    reader: R,
+    channels: usize,
+) -> Result<(u32, u32, Vec<f32>), FormatError> {
+    let mut dec = Decoder::new(reader).map_err(|e| tiff_error(path, e))?;
     let (w, h) = dec.dimensions().map_err(|e| tiff_error(path, e))?;
     let color = dec.colortype().map_err(|e| tiff_error(path, e))?;
     let (n, name) = describe_tiff_color(color);
@@ -104,6 +113,14 @@ fn decoding_name(d: &DecodingResult, color: &str) -> String {
 /// A float32 H x W x 3 TIFF, channels in file order.
 pub fn read_xyz_tiff(path: &Path) -> Result<XyzImage, FormatError> {
     let (w, h, s) = read_f32_tiff(path, 3)?;
+    let data = s.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
+    Ok(Grid::from_vec(w, h, data))
+}
+
+/// A float32 H x W x 3 TIFF held in memory (a member read out of an
+/// archive); `name` is what errors call it (the archive path and member).
+pub fn read_xyz_tiff_bytes(name: &Path, bytes: &[u8]) -> Result<XyzImage, FormatError> {
+    let (w, h, s) = read_f32_tiff_from(name, std::io::Cursor::new(bytes), 3)?;
     let data = s.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
     Ok(Grid::from_vec(w, h, data))
 }

@@ -19,6 +19,8 @@ use serde::{Deserialize, Serialize};
 
 use super::format_error::{FormatError, FormatErrorKind, write_atomically};
 use super::geometry::{Distortion, PinholeIntrinsics};
+use super::label_quality::PairedComparison;
+use super::original_labels::OriginalLabels;
 use super::opencv_yaml::{FileStorage, distortion_from, pinhole_from_row_major, row_major3};
 use super::raster_io::{write_depth_exr, write_xyz_tiff_deflate};
 use super::types::{DepthMap, FrameIndex, Grid, XyzImage, xyz_is_valid};
@@ -125,11 +127,18 @@ pub struct FrameLogConflict(pub FrameIndex);
 pub struct FrameLog {
     frames: BTreeMap<FrameIndex, FrameStatus>,
     quality: BTreeMap<FrameIndex, LabelQuality>,
+    /// Where the original labels came from (and how far the kinematic
+    /// reprojection is from shipped ones).
+    pub original_labels: Option<OriginalLabels>,
+    /// The paired test of corrected against original label scores.
+    pub label_comparison: Option<PairedComparison>,
 }
 
 /// A frame's label quality without ground truth: the photometric score
 /// (`domain::label_quality`, local ZNCC, 1 = perfect) of its corrected and
-/// of its original (kinematic) depth label; `None` where it cannot be scored.
+/// of its original depth label (SCARED's shipped scene points, or the
+/// kinematic reprojection where none ship: `FrameLog::original_labels`);
+/// `None` where it cannot be scored.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LabelQuality {
     pub corrected: Option<f64>,
@@ -137,7 +146,8 @@ pub struct LabelQuality {
 }
 
 /// The file form: `{"registered": [..], "excluded": [{"frame", "reason"}],
-/// "label_quality": [{"frame", "corrected", "original"}]}`.
+/// "label_quality": [{"frame", "corrected", "original"}], "original_labels":
+/// {..}, "label_comparison": {..}}` (the last three left out when empty).
 #[derive(Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct FrameLogFile {
@@ -145,6 +155,10 @@ struct FrameLogFile {
     excluded: Vec<ExcludedFrame>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     label_quality: Vec<FrameQuality>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    original_labels: Option<OriginalLabels>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    label_comparison: Option<PairedComparison>,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -237,6 +251,8 @@ impl FrameLog {
                     original: q.original,
                 })
                 .collect(),
+            original_labels: self.original_labels.clone(),
+            label_comparison: self.label_comparison.clone(),
         };
         serde_json::to_string_pretty(&file).expect("frame log serialises")
     }
@@ -269,6 +285,8 @@ impl FrameLog {
             };
             log.set_quality(q.frame, quality);
         }
+        log.original_labels = file.original_labels;
+        log.label_comparison = file.label_comparison;
         Ok(log)
     }
 }

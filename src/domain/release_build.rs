@@ -6,18 +6,23 @@
 //!   in the release layout directly under `SEQ/` (`rgb_frames/`,
 //!   `scene_points/`, `depth/`, `frame_data/` with the corrected
 //!   `camera-pose`, `intrinsics.yaml`, `frame_log.json`);
-//! - **original**: through SCARED's kinematic `camera-pose`, which is how
-//!   SCARED made its non-keyframe depth, under `SEQ/original/` (every frame
-//!   that has a kinematic pose).
+//! - **original**: SCARED's own labels under `SEQ/original/`: the left half
+//!   of the sequence's shipped `data/scene_points` (`domain::original_labels`,
+//!   every frame it ships), and how far our reprojection through SCARED's
+//!   kinematic `camera-pose` is from them; for a sequence that ships none,
+//!   that kinematic reprojection itself, named as the fallback it is
+//!   (`frame_log.json` `original_labels.source`).
 //!
 //! Plus `SEQ/overlays/overlay%06d.png` for a few frames: the image with the
 //! kinematic (left) and corrected (right) depth blended on top.
 //!
 //! Every label is scored first (`domain::label_quality`): the scores go into
-//! the frame log, may exclude frames, and when the corrected labels score
-//! worse than the kinematic ones the sequence is refused before anything
-//! that looks like a release is written; only `SEQ/label_quality.json` (the
-//! evidence) is. [`build_release`] returns, with what it published, what
+//! the frame log, a frame whose corrected label scores clearly below its
+//! original one is excluded (`label_worse_than_original`), and when a paired
+//! bootstrap test finds clear evidence that the corrected labels are worse
+//! ([`PairedComparison`]) the sequence is refused and nothing that looks like
+//! a release is kept; `SEQ/label_quality.json` (the scores, the interval and
+//! the decision) is written either way. [`build_release`] returns, with what it published, what
 //! each output was made from ([`ReleaseInput`]), so the caller can record
 //! exact provenance without knowing the layout.
 
@@ -29,7 +34,13 @@ use serde::{Deserialize, Serialize};
 
 use super::colmap::FrameExclusion;
 use super::geometry::{PinholeIntrinsics, Rigid3};
-use super::label_quality::{KinematicComparison, LabelScorer, ScoreParams};
+use super::label_quality::{
+    ComparisonParams, LabelScorer, PairedComparison, ScoreParams, score_frame_points,
+};
+use super::original_labels::{
+    DepthDifference, KinematicVsShipped, OriginalLabels, OriginalLabelsParam, OriginalSource,
+    depth_difference, for_each_shipped,
+};
 use super::opencv_yaml::read_calibration;
 use super::overlay::{OverlayParams, kinematic_vs_corrected};
 use super::raster_io::{read_depth_exr, read_rgb_png, read_xyz_tiff, write_rgb_png};
@@ -40,6 +51,7 @@ use super::release::{
 use super::reproject::{EdgeThreshold, FrameJob, ReprojectParams, Reprojection, Reprojector};
 use super::scale::MetricPoses;
 use super::scared::{FrameData, FrameDataSource, read_keyframe_depth, write_frame_data};
+use super::types::Grid;
 use super::types::{DepthMap, FrameIndex, XyzImage};
 
 /// Which pinhole the depth is projected with.
@@ -71,7 +83,7 @@ impl SequenceLayout {
         ReleasePaths::new(&self.root)
     }
 
-    /// The kinematic labels, `SEQ/original/`.
+    /// The original labels, `SEQ/original/`.
     pub fn original(&self) -> ReleasePaths {
         ReleasePaths::new(&self.root.join("original"))
     }
@@ -82,7 +94,8 @@ impl SequenceLayout {
             .join(format!("overlay{}.png", f.padded()))
     }
 
-    /// Where a refused sequence's label scores are published (the evidence).
+    /// The label scores, the paired comparison and its decision (published
+    /// for a refused sequence too: the evidence).
     pub fn label_quality(&self) -> PathBuf {
         self.root.join("label_quality.json")
     }
@@ -109,10 +122,16 @@ pub struct ReleaseOptions {
     /// falls with the distance from the keyframe even for true poses, so a
     /// fixed threshold is a blunt tool: off by default.
     pub min_label_score: Option<f64>,
-    /// Refuse the sequence when its corrected labels score worse than its
-    /// kinematic ones (median over the registered frames): the correction
-    /// would make the labels worse, and the tool never publishes that.
+    /// Refuse the sequence when its corrected labels score clearly worse
+    /// than its original ones (the paired test of `label_comparison`): the
+    /// correction would make the labels worse, and the tool never publishes
+    /// that.
     pub refuse_worse_than_kinematic: bool,
+    /// The paired test, and the margin that excludes a single frame.
+    pub label_comparison: ComparisonParams,
+    /// Which labels `original/` holds (`auto`: SCARED's shipped scene points
+    /// where the sequence has them, else the kinematic reprojection).
+    pub original_labels: OriginalLabelsParam,
     /// Write `original/depth/`. Off leaves it out of the release: it is
     /// exactly the Z channel of `original/scene_points/` (which the eval
     /// reads), about a quarter of a 1280x1024 frame's bytes
@@ -133,6 +152,8 @@ impl Default for ReleaseOptions {
             score: ScoreParams::default(),
             min_label_score: None,
             refuse_worse_than_kinematic: true,
+            label_comparison: ComparisonParams::default(),
+            original_labels: OriginalLabelsParam::default(),
             original_depth: true,
         }
     }
@@ -165,6 +186,17 @@ pub struct ReleaseSources<'a> {
     pub keyframe_depth: PathBuf,
     /// The keyframe image, warped through the labels for their score.
     pub keyframe_image: PathBuf,
+    /// Where the original labels come from.
+    pub original: OriginalChoice,
+}
+
+/// The original labels' source as resolved for the sequence.
+pub struct OriginalChoice {
+    /// SCARED's shipped scene points, with their dataset-relative name;
+    /// `None`: the kinematic reprojection (the fallback).
+    pub shipped: Option<(FrameDataSource, String)>,
+    /// Why (`OriginalSource::resolve`).
+    pub because: String,
 }
 
 /// One thing an output was made from.
@@ -183,6 +215,8 @@ pub enum ReleaseInput {
     FrameImage(FrameIndex),
     /// The frame's kinematic `frame_data`.
     KinematicPose(FrameIndex),
+    /// The frame's shipped `scene_points%06d.tiff`.
+    ShippedScenePoints(FrameIndex),
 }
 
 /// Each output (path relative to the out tree) with what it was made from.
@@ -227,7 +261,7 @@ pub fn build_release(
     };
 
     // Label quality first: it may exclude frames, or refuse the sequence
-    // before anything that looks like a release is written.
+    // before anything that looks like a release is kept.
     let kf_image = read_rgb_png(&src.keyframe_image)?;
     let labels = Labels {
         frames: src.frames,
@@ -236,45 +270,95 @@ pub fn build_release(
         kinematic: &kinematic,
         k: &intrinsics,
     };
-    let quality = score_labels(&labels, &kf_image, &opts.score, &frame_image)?;
     let out = SequenceLayout::new(&out_dir.join(sequence_dir));
-    let evidence = SequenceLayout::new(sequence_dir).label_quality();
-    let refusal = opts
-        .refuse_worse_than_kinematic
-        .then(|| worse_than_kinematic(&quality, &evidence))
-        .flatten();
-    if let Some(reason) = refusal {
-        let mut log = FrameLog::new();
-        for (f, q) in &quality {
-            log.set_quality(*f, *q);
+    let shipped = match &src.original.shipped {
+        Some((source, name)) => {
+            let pass = Shipped {
+                source,
+                name,
+                size: src.size,
+                labels: &labels,
+                reprojector: &reprojector,
+                kf_image: &kf_image,
+            };
+            Some(pass.run(&out, opts, &frame_image)?)
         }
-        let path = out.label_quality();
-        std::fs::create_dir_all(path.parent().context("dir")?)?;
-        log.write(&path)?;
+        None => None,
+    };
+    let mut quality = score_labels(
+        &labels,
+        &kf_image,
+        &opts.score,
+        shipped.is_none(),
+        &frame_image,
+    )?;
+    if let Some(s) = &shipped {
+        for (f, q) in quality.iter_mut() {
+            q.original = s.scores.get(f).copied();
+        }
+    }
+    let original = original_labels(src, &shipped, &kinematic);
+    let evidence = SequenceLayout::new(sequence_dir).label_quality();
+    let comparison = compare_labels(&quality, &opts.label_comparison);
+    let refusal = match &comparison {
+        Some(c) if opts.refuse_worse_than_kinematic && c.corrected_is_worse => {
+            Some(refusal_reason(c, &evidence))
+        }
+        _ => None,
+    };
+    let mut poses = poses;
+    let mut dropped = Vec::new();
+    if refusal.is_none() {
+        dropped = frames_to_drop(&quality, opts);
+        for (f, _) in &dropped {
+            poses.frames.remove(f);
+        }
+    }
+    let record = LabelQualityRecord {
+        decision: if refusal.is_some() { "refused" } else { "published" }.to_string(),
+        reason: refusal.clone(),
+        original_labels: original.clone(),
+        comparison: comparison.clone(),
+        frames: quality
+            .iter()
+            .map(|(f, q)| FrameLabelQuality {
+                frame: *f,
+                corrected: q.corrected,
+                original: q.original,
+                excluded: dropped.iter().find(|(d, _)| d == f).map(|(_, r)| r.clone()),
+            })
+            .collect(),
+    };
+    let record_path = out.label_quality();
+    std::fs::create_dir_all(record_path.parent().context("dir")?)?;
+    super::files::write_json(&record_path, &record)?;
+    if let Some(reason) = refusal {
+        // Nothing that looks like a release stays: the shipped pass wrote
+        // the original labels already.
+        let orig = out.original();
+        if orig.root().exists() {
+            std::fs::remove_dir_all(orig.root())
+                .with_context(|| format!("removing {}", orig.root().display()))?;
+        }
         return Ok(ReleaseOutcome::Refused { reason });
     }
-    let mut poses = poses;
-    let mut low_score = Vec::new();
-    if let Some(min) = opts.min_label_score {
-        for (f, q) in &quality {
-            if q.corrected.is_none_or(|s| s < min) {
-                poses.frames.remove(f);
-                low_score.push(*f);
-            }
-        }
-    }
 
-    write_labels(&out, &reprojector, &poses, &kinematic, &intrinsics, opts)?;
+    write_labels(&out, &reprojector, &poses, &kinematic, &intrinsics, opts, shipped.is_none())?;
     // Release frame images, corrected frame_data, intrinsics, frame log.
-    let log = frame_log(src.frames, &poses, &low_score, &quality, src.excluded)?;
+    let mut log = frame_log(src.frames, &poses, &dropped, &quality, src.excluded)?;
+    log.original_labels = Some(original);
+    log.label_comparison = comparison;
     write_frames(&out.corrected(), &poses, &kinematic, &frame_image)?;
     let corrected = out.corrected();
     write_intrinsics_yaml(&corrected.intrinsics(), &intrinsics, &calib.left_distortion)?;
     log.write(&corrected.frame_log())?;
     let overlays = write_overlays(&out, &poses, opts, &frame_image)?;
     let frames: Vec<FrameIndex> = poses.frames.keys().copied().collect();
-    let kinematic: Vec<FrameIndex> = kinematic.keys().copied().collect();
-    let uses = release_uses(sequence_dir, &frames, &kinematic, &overlays, opts);
+    let originals = match &shipped {
+        Some(s) => OriginalFrames::Shipped(s.frames.clone()),
+        None => OriginalFrames::Kinematic(kinematic.keys().copied().collect()),
+    };
+    let uses = release_uses(sequence_dir, &frames, &originals, &overlays, opts);
     Ok(ReleaseOutcome::Published {
         frames,
         overlays,
@@ -282,8 +366,208 @@ pub fn build_release(
     })
 }
 
-/// Both label variants of every frame: the corrected ones of the frames
-/// with a metric pose, the original ones of the frames with a kinematic one.
+/// `SEQ/label_quality.json`: every scored frame, the paired comparison and
+/// the decision.
+#[derive(Serialize)]
+struct LabelQualityRecord {
+    decision: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    reason: Option<String>,
+    original_labels: OriginalLabels,
+    comparison: Option<PairedComparison>,
+    frames: Vec<FrameLabelQuality>,
+}
+
+#[derive(Serialize)]
+struct FrameLabelQuality {
+    frame: FrameIndex,
+    corrected: Option<f64>,
+    original: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    excluded: Option<String>,
+}
+
+/// What the shipped pass found.
+struct ShippedLabels {
+    /// Frames written to `original/`.
+    frames: Vec<FrameIndex>,
+    /// The original label score of every registered frame that has one.
+    scores: BTreeMap<FrameIndex, f64>,
+    /// The kinematic reprojection's distance from the shipped label.
+    differences: Vec<(FrameIndex, DepthDifference)>,
+}
+
+/// One pass over SCARED's shipped scene points.
+struct Shipped<'a> {
+    source: &'a FrameDataSource,
+    name: &'a str,
+    size: (u32, u32),
+    labels: &'a Labels<'a>,
+    reprojector: &'a Reprojector,
+    kf_image: &'a super::types::RgbImage,
+}
+
+impl Shipped<'_> {
+    /// Streams the archive once: every shipped frame's left points written
+    /// to `original/`, compared with the kinematic reprojection of that
+    /// frame, and (a registered frame) scored photometrically through the
+    /// kinematic pose SCARED made them with.
+    fn run(
+        &self,
+        out: &SequenceLayout,
+        opts: &ReleaseOptions,
+        frame_image: &impl Fn(FrameIndex) -> anyhow::Result<PathBuf>,
+    ) -> anyhow::Result<ShippedLabels> {
+        let orig = out.original();
+        let dir = |p: PathBuf| -> anyhow::Result<()> {
+            Ok(std::fs::create_dir_all(p.parent().context("dir")?)?)
+        };
+        dir(orig.scene_points(FrameIndex(0)))?;
+        if opts.original_depth {
+            dir(orig.depth(FrameIndex(0)))?;
+        }
+        let l = self.labels;
+        let expected: Vec<FrameIndex> = l.kinematic.keys().copied().collect();
+        let mut found = ShippedLabels {
+            frames: Vec::new(),
+            scores: BTreeMap::new(),
+            differences: Vec::new(),
+        };
+        let frames = for_each_shipped(self.source, self.size, &expected, |f, left| {
+            write_release_scene_points(&orig.scene_points(f), &left)?;
+            if opts.original_depth {
+                let z = Grid::from_vec(left.width, left.height, left.data.iter().map(|p| p[2]).collect());
+                write_release_depth(&orig.depth(f), &z)?;
+            }
+            let Some(kin) = l.kinematic.get(&f) else {
+                return Ok(());
+            };
+            let ours = self.reprojector.reproject(&kin.frame_from_kf, l.k);
+            found.differences.push((f, depth_difference(&ours.depth, &left)));
+            if l.poses.frames.contains_key(&f) && l.frames.contains(&f) {
+                let img = read_rgb_png(&frame_image(f)?)?;
+                let kf_from_frame = kin.frame_from_kf.inverse();
+                let s = score_frame_points(&img, &left, self.kf_image, &kf_from_frame, l.k, &opts.score);
+                if let Some(s) = s {
+                    found.scores.insert(f, (s.zncc * 1e4).round() / 1e4);
+                }
+            }
+            Ok::<(), anyhow::Error>(())
+        })
+        .with_context(|| format!("reading the shipped scene points {}", self.name))?;
+        found.frames = frames;
+        Ok(found)
+    }
+}
+
+/// `frame_log.json`'s `original_labels`.
+fn original_labels(
+    src: &ReleaseSources,
+    shipped: &Option<ShippedLabels>,
+    kinematic: &BTreeMap<FrameIndex, FrameData>,
+) -> OriginalLabels {
+    match (shipped, &src.original.shipped) {
+        (Some(s), Some((_, name))) => OriginalLabels {
+            source: OriginalSource::ShippedScenePoints,
+            from: Some(name.clone()),
+            because: src.original.because.clone(),
+            frames: s.frames.len(),
+            kinematic_vs_shipped: Some(KinematicVsShipped::of(&s.differences)),
+        },
+        _ => OriginalLabels {
+            source: OriginalSource::KinematicReprojectionFallback,
+            from: None,
+            because: src.original.because.clone(),
+            frames: kinematic.len(),
+            kinematic_vs_shipped: None,
+        },
+    }
+}
+
+/// What `explain` says about a release's labels: the original labels'
+/// source (and its distance from the kinematic reprojection), the paired
+/// comparison and the frames it excluded.
+pub fn describe_labels(log: &FrameLog) -> Vec<String> {
+    let mut lines = Vec::new();
+    if let Some(o) = &log.original_labels {
+        let from = o.from.as_deref().map(|f| format!(" ({f})")).unwrap_or_default();
+        lines.push(format!(
+            "original labels: {}{from}, {} frames: {}",
+            o.source.name(),
+            o.frames,
+            o.because
+        ));
+        if let Some(k) = &o.kinematic_vs_shipped {
+            lines.push(k.describe());
+        }
+    }
+    if let Some(c) = &log.label_comparison {
+        lines.push(format!(
+            "label score corrected - original: median {:.4}, {:.0} % interval [{:.4}, {:.4}] over {} frames (refused only below -{})",
+            c.median_difference,
+            c.confidence * 100.0,
+            c.interval[0],
+            c.interval[1],
+            c.frames,
+            c.margin
+        ));
+    }
+    let worse = log
+        .excluded()
+        .iter()
+        .filter(|(_, r)| r.starts_with("label_worse_than_original"))
+        .count();
+    if worse > 0 {
+        lines.push(format!(
+            "{worse} frames excluded: corrected label clearly worse than the original"
+        ));
+    }
+    lines
+}
+
+/// The paired comparison over the frames scored both ways.
+pub fn compare_labels(
+    q: &BTreeMap<FrameIndex, LabelQuality>,
+    params: &ComparisonParams,
+) -> Option<PairedComparison> {
+    let pairs: Vec<(f64, f64)> = q
+        .values()
+        .filter_map(|q| Some((q.corrected?, q.original?)))
+        .collect();
+    PairedComparison::of(&pairs, params)
+}
+
+/// The frames left out for their label score, with the reason the frame log
+/// records: below `min_label_score` (`label_quality`), or clearly worse
+/// than the original label (`label_worse_than_original`, with both scores).
+pub fn frames_to_drop(
+    quality: &BTreeMap<FrameIndex, LabelQuality>,
+    opts: &ReleaseOptions,
+) -> Vec<(FrameIndex, String)> {
+    let c = &opts.label_comparison;
+    quality
+        .iter()
+        .filter_map(|(f, q)| {
+            if let Some(min) = opts.min_label_score
+                && q.corrected.is_none_or(|s| s < min)
+            {
+                return Some((*f, "label_quality".to_string()));
+            }
+            let (cor, orig) = (q.corrected?, q.original?);
+            c.frame_is_worse(cor, orig).then(|| {
+                let why = format!(
+                    "label_worse_than_original: corrected label score {cor:.4} < original {orig:.4} - frame_margin {}",
+                    c.frame_margin
+                );
+                (*f, why)
+            })
+        })
+        .collect()
+}
+
+/// The corrected labels of the frames with a metric pose and, with
+/// `kinematic_original` (the fallback), the original ones of the frames with
+/// a kinematic pose.
 fn write_labels(
     out: &SequenceLayout,
     reprojector: &Reprojector,
@@ -291,14 +575,17 @@ fn write_labels(
     kinematic: &BTreeMap<FrameIndex, FrameData>,
     intrinsics: &PinholeIntrinsics,
     opts: &ReleaseOptions,
+    kinematic_original: bool,
 ) -> anyhow::Result<()> {
     let corrected = out.corrected();
     corrected.create_dirs()?;
     let orig = out.original();
-    if opts.original_depth {
-        std::fs::create_dir_all(orig.depth(FrameIndex(0)).parent().context("dir")?)?;
+    if kinematic_original {
+        if opts.original_depth {
+            std::fs::create_dir_all(orig.depth(FrameIndex(0)).parent().context("dir")?)?;
+        }
+        std::fs::create_dir_all(orig.scene_points(FrameIndex(0)).parent().context("dir")?)?;
     }
-    std::fs::create_dir_all(orig.scene_points(FrameIndex(0)).parent().context("dir")?)?;
     let job = |(f, frame_from_kf): (&FrameIndex, Rigid3)| FrameJob {
         frame: *f,
         frame_from_kf,
@@ -311,6 +598,7 @@ fn write_labels(
         .collect();
     let original_jobs: Vec<FrameJob> = kinematic
         .iter()
+        .filter(|_| kinematic_original)
         .map(|(f, fd)| job((f, fd.frame_from_kf)))
         .collect();
     reprojector.reproject_each(&corrected_jobs, |f, r| write_frame(&corrected, f, r, true))?;
@@ -360,12 +648,13 @@ fn write_frames(
 }
 
 /// The release's frame log: every frame with a corrected pose registered,
-/// the low-scoring ones and those the registration excluded (by its reason's
-/// kind) excluded, every scored frame with its label quality.
+/// those dropped for their label score (with the reason) and those the
+/// registration excluded (by its reason's kind) excluded, every scored frame
+/// with its label quality.
 pub fn frame_log(
     frames: &[FrameIndex],
     poses: &MetricPoses,
-    low_score: &[FrameIndex],
+    dropped: &[(FrameIndex, String)],
     quality: &BTreeMap<FrameIndex, LabelQuality>,
     excluded: &[FrameExclusion],
 ) -> anyhow::Result<FrameLog> {
@@ -376,8 +665,8 @@ pub fn frame_log(
                 .map_err(|c| anyhow::anyhow!("frame {} logged twice", c.0))?;
         }
     }
-    for f in low_score {
-        log.exclude(*f, "label_quality")
+    for (f, reason) in dropped {
+        log.exclude(*f, reason)
             .map_err(|c| anyhow::anyhow!("frame {} logged twice", c.0))?;
     }
     for (f, q) in quality {
@@ -406,13 +695,15 @@ pub struct Labels<'a> {
     pub k: &'a PinholeIntrinsics,
 }
 
-/// The photometric score of every registered frame's corrected and
-/// original label (the keyframe image warped through the label's depth
-/// and pose into the frame, compared by local ZNCC), to 4 decimals.
+/// The photometric score of every registered frame's corrected label and,
+/// with `kinematic_original`, of its kinematic reprojection (the keyframe
+/// image warped through the label's depth and pose into the frame,
+/// compared by local ZNCC), to 4 decimals.
 pub fn score_labels(
     labels: &Labels,
     kf_image: &super::types::RgbImage,
     params: &ScoreParams,
+    kinematic_original: bool,
     frame_image: &impl Fn(FrameIndex) -> anyhow::Result<PathBuf>,
 ) -> anyhow::Result<BTreeMap<FrameIndex, LabelQuality>> {
     let Some(scorer) = LabelScorer::new(kf_image, labels.kf_xyz, params) else {
@@ -436,7 +727,13 @@ pub fn score_labels(
             };
             let q = LabelQuality {
                 corrected: score(labels.poses.frames.get(f).map(|p| &p.frame_from_kf)),
-                original: score(labels.kinematic.get(f).map(|d| &d.frame_from_kf)),
+                original: score(
+                    labels
+                        .kinematic
+                        .get(f)
+                        .filter(|_| kinematic_original)
+                        .map(|d| &d.frame_from_kf),
+                ),
             };
             Ok((*f, q))
         })
@@ -444,28 +741,22 @@ pub fn score_labels(
     Ok(scored.into_iter().collect())
 }
 
-/// The refusal when the corrected labels score worse than the kinematic
-/// ones (median over the frames scored both ways), with the figures;
-/// `evidence` is where the scores are published.
-pub fn worse_than_kinematic(
-    q: &BTreeMap<FrameIndex, LabelQuality>,
-    evidence: &Path,
-) -> Option<String> {
-    let pairs: Vec<(f64, f64)> = q
-        .values()
-        .filter_map(|q| Some((q.corrected?, q.original?)))
-        .collect();
-    let cmp = KinematicComparison::of(&pairs)?;
-    cmp.corrected_is_worse().then(|| {
-        format!(
-            "corrected labels are photometrically worse than the kinematic ones: median label score {:.4} vs {:.4} (local ZNCC, 1 = perfect), worse on {} of {} frames; see {}",
-            cmp.corrected_median,
-            cmp.original_median,
-            cmp.worse_frames,
-            cmp.frames,
-            evidence.display()
-        )
-    })
+/// The refusal of labels clearly worse than the original ones, with the
+/// figures; `evidence` is where the scores are published.
+pub fn refusal_reason(c: &PairedComparison, evidence: &Path) -> String {
+    format!(
+        "corrected labels are photometrically worse than the original ones: median per-frame difference of the label score {:.4}, {:.0} % interval [{:.4}, {:.4}] below -{} (local ZNCC, 1 = perfect; medians {:.4} vs {:.4}), worse on {} of {} frames; see {}",
+        c.median_difference,
+        c.confidence * 100.0,
+        c.interval[0],
+        c.interval[1],
+        c.margin,
+        c.corrected_median,
+        c.original_median,
+        c.worse_frames,
+        c.frames,
+        evidence.display()
+    )
 }
 
 /// The overlays of the first, evenly spaced and last published frames
@@ -522,14 +813,24 @@ fn write_overlays(
     Ok(written)
 }
 
+/// The frames with an original label, by where it came from.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum OriginalFrames {
+    /// Those the dataset ships scene points for.
+    Shipped(Vec<FrameIndex>),
+    /// The kinematic reprojection of those with a kinematic pose.
+    Kinematic(Vec<FrameIndex>),
+}
+
 /// What every output of a published release was made from, exactly: a
 /// depth map (or scene-point file) the keyframe depth, its pose (the metric
 /// poses, or that frame's kinematic `frame_data`) and the pinhole (M1 of the
-/// calibration at the frames' size, or COLMAP's camera in the poses).
+/// calibration at the frames' size, or COLMAP's camera in the poses); a
+/// shipped original label its scene-point file.
 pub fn release_uses(
     sequence_dir: &Path,
     frames: &[FrameIndex],
-    kinematic: &[FrameIndex],
+    originals: &OriginalFrames,
     overlays: &[FrameIndex],
     opts: &ReleaseOptions,
 ) -> ReleaseUses {
@@ -545,7 +846,12 @@ pub fn release_uses(
         used
     };
     let corrected = with(vec![KeyframeDepth, Poses], &pinhole);
-    let original = |f: FrameIndex| with(vec![KeyframeDepth, KinematicPose(f)], &pinhole);
+    let original = |f: FrameIndex| match originals {
+        OriginalFrames::Shipped(_) => vec![ShippedScenePoints(f)],
+        OriginalFrames::Kinematic(_) => with(vec![KeyframeDepth, KinematicPose(f)], &pinhole),
+    };
+    let (OriginalFrames::Shipped(original_frames) | OriginalFrames::Kinematic(original_frames)) =
+        originals;
     let mut notes: ReleaseUses = Vec::new();
     for &f in frames {
         notes.push((release.depth(f), corrected.clone()));
@@ -553,7 +859,7 @@ pub fn release_uses(
         notes.push((release.rgb_frame(f), vec![FrameImage(f)]));
         notes.push((release.frame_data(f), vec![Poses, KinematicPose(f)]));
     }
-    for &f in kinematic {
+    for &f in original_frames {
         if opts.original_depth {
             notes.push((orig.depth(f), original(f)));
         }
@@ -573,49 +879,14 @@ pub fn release_uses(
     for &f in frames {
         log_uses.extend([FrameImage(f), KinematicPose(f)]);
     }
+    // The shipped labels' scores, and their distance from the kinematic
+    // reprojection of every frame.
+    if let OriginalFrames::Shipped(shipped) = originals {
+        log_uses.extend(shipped.iter().map(|&f| ShippedScenePoints(f)));
+    }
+    notes.push((layout.label_quality(), log_uses.clone()));
     notes.push((release.frame_log(), log_uses));
     notes
-}
-
-#[cfg(test)]
-mod label_gate_tests {
-    use super::*;
-
-    fn q(pairs: &[(f64, f64)]) -> BTreeMap<FrameIndex, LabelQuality> {
-        pairs
-            .iter()
-            .enumerate()
-            .map(|(i, &(c, o))| {
-                let q = LabelQuality {
-                    corrected: Some(c),
-                    original: Some(o),
-                };
-                (FrameIndex(i as u32), q)
-            })
-            .collect()
-    }
-
-    #[test]
-    fn corrected_labels_worse_than_kinematic_are_refused_with_the_medians() {
-        let evidence = SequenceLayout::new(Path::new("dataset_2/keyframe_1")).label_quality();
-        let worse = |pairs: &[(f64, f64)]| worse_than_kinematic(&q(pairs), &evidence);
-        let r = worse(&[(0.5, 0.9), (0.6, 0.8), (0.95, 0.7)]).expect("refused");
-        assert!(r.contains("median label score 0.6000 vs 0.8000"), "{r}");
-        assert!(r.contains("worse on 2 of 3 frames"), "{r}");
-        assert!(r.contains("dataset_2/keyframe_1/label_quality.json"), "{r}");
-        // Better, or equal: published.
-        assert!(worse(&[(0.97, 0.3), (0.96, 0.2)]).is_none());
-        assert!(worse(&[(0.8, 0.8)]).is_none());
-        // Nothing scored both ways: no evidence either way.
-        let none = BTreeMap::from([(
-            FrameIndex(0),
-            LabelQuality {
-                corrected: Some(0.1),
-                original: None,
-            },
-        )]);
-        assert!(worse_than_kinematic(&none, &evidence).is_none());
-    }
 }
 
 #[cfg(test)]
@@ -674,7 +945,7 @@ mod tests {
         let log = frame_log(
             &frames,
             &poses(&[0, 1, 3]),
-            &[FrameIndex(2)],
+            &[(FrameIndex(2), "label_quality".to_string())],
             &BTreeMap::new(),
             &excluded,
         )
@@ -693,7 +964,7 @@ mod tests {
         let twice = frame_log(
             &frames,
             &poses(&[0]),
-            &[FrameIndex(0)],
+            &[(FrameIndex(0), "label_quality".to_string())],
             &BTreeMap::new(),
             &[],
         );
@@ -705,7 +976,8 @@ mod tests {
         let seq = Path::new("dataset_1/keyframe_1");
         let mut opts = ReleaseOptions::default();
         let f = FrameIndex(5);
-        let uses = release_uses(seq, &[f], &[f, FrameIndex(6)], &[f], &opts);
+        let kin = OriginalFrames::Kinematic(vec![f, FrameIndex(6)]);
+        let uses = release_uses(seq, &[f], &kin, &[f], &opts);
         let l = SequenceLayout::new(seq);
         let of = |uses: &ReleaseUses, p: PathBuf| {
             uses.iter().find(|(q, _)| *q == p).expect("noted").1.clone()
@@ -726,7 +998,7 @@ mod tests {
         // COLMAP's camera comes with the poses; no original depth, none noted.
         opts.intrinsics = IntrinsicsSource::Colmap;
         opts.original_depth = false;
-        let uses = release_uses(seq, &[f], &[f], &[], &opts);
+        let uses = release_uses(seq, &[f], &OriginalFrames::Kinematic(vec![f]), &[], &opts);
         assert_eq!(
             of(&uses, l.corrected().scene_points(f)),
             vec![KeyframeDepth, Poses, Poses]
@@ -736,5 +1008,64 @@ mod tests {
             of(&uses, l.corrected().intrinsics()),
             vec![Poses, Calibration]
         );
+        // Shipped original labels: each file from its own shipped file.
+        let shipped = OriginalFrames::Shipped(vec![f, FrameIndex(9)]);
+        let uses = release_uses(seq, &[f], &shipped, &[f], &opts);
+        assert_eq!(
+            of(&uses, l.original().scene_points(FrameIndex(9))),
+            vec![ShippedScenePoints(FrameIndex(9))]
+        );
+        let log = of(&uses, l.corrected().frame_log());
+        assert!(log.contains(&ShippedScenePoints(FrameIndex(9))), "{log:?}");
+        assert_eq!(of(&uses, l.label_quality()), log);
+        assert!(of(&uses, l.overlay(f)).contains(&ShippedScenePoints(f)));
+    }
+
+    fn quality(pairs: &[(Option<f64>, Option<f64>)]) -> BTreeMap<FrameIndex, LabelQuality> {
+        pairs
+            .iter()
+            .enumerate()
+            .map(|(i, &(corrected, original))| {
+                (FrameIndex(i as u32), LabelQuality { corrected, original })
+            })
+            .collect()
+    }
+
+    #[test]
+    fn frames_clearly_worse_than_the_original_are_dropped_with_both_scores() {
+        let q = quality(&[
+            (Some(0.9), Some(0.3)),
+            (Some(0.5), Some(0.7)), // worse by 0.2 > 0.15
+            (Some(0.6), Some(0.7)), // worse by 0.1: kept
+            (None, Some(0.9)),
+            (Some(0.2), None),
+        ]);
+        let mut opts = ReleaseOptions::default();
+        let dropped = frames_to_drop(&q, &opts);
+        assert_eq!(dropped.len(), 1, "{dropped:?}");
+        assert_eq!(dropped[0].0, FrameIndex(1));
+        assert!(
+            dropped[0].1.starts_with("label_worse_than_original: corrected label score 0.5000 < original 0.7000"),
+            "{}",
+            dropped[0].1
+        );
+        opts.min_label_score = Some(0.55);
+        let dropped: Vec<FrameIndex> = frames_to_drop(&q, &opts).into_iter().map(|d| d.0).collect();
+        assert_eq!(dropped, [1, 3, 4].map(FrameIndex));
+    }
+
+    #[test]
+    fn the_refusal_names_the_interval_and_the_evidence() {
+        let evidence = SequenceLayout::new(Path::new("dataset_2/keyframe_1")).label_quality();
+        let q = quality(&[(Some(0.5), Some(0.9)); 6]);
+        let c = compare_labels(&q, &ComparisonParams::default()).unwrap();
+        assert!(c.corrected_is_worse, "{c:?}");
+        let r = refusal_reason(&c, &evidence);
+        assert!(r.contains("difference of the label score -0.4000"), "{r}");
+        assert!(r.contains("95 % interval [-0.4000, -0.4000] below -0.02"), "{r}");
+        assert!(r.contains("worse on 6 of 6 frames"), "{r}");
+        assert!(r.contains("dataset_2/keyframe_1/label_quality.json"), "{r}");
+        // Nothing scored both ways: no evidence either way.
+        assert!(compare_labels(&quality(&[(Some(0.1), None)]), &ComparisonParams::default()).is_none());
     }
 }

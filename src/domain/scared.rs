@@ -20,7 +20,7 @@ use super::opencv_yaml::{
     ROTATION_TOLERANCE, check_shape, distortion_from, pinhole_from_row_major, rigid_from_parts,
     row_major3,
 };
-use super::raster_io::{read_xyz_tiff, write_xyz_tiff};
+use super::raster_io::{read_xyz_tiff, read_xyz_tiff_bytes, write_xyz_tiff};
 use super::types::{FrameIndex, Grid, XyzImage, xyz_is_valid};
 
 /// One `frame_data%06d.json`.
@@ -621,7 +621,22 @@ pub fn read_keyframe_depth(path: &Path) -> Result<XyzImage, FormatError> {
 /// right) with Z in channel 2 (checked by the data) and unknown = NaN. A frame
 /// with no valid point is returned as such, not rejected: the caller decides.
 pub fn read_scene_points(path: &Path) -> Result<(XyzImage, XyzImage), FormatError> {
-    let mut img = read_xyz_tiff(path)?;
+    split_scene_points(path, read_xyz_tiff(path)?)
+}
+
+/// [`read_scene_points`] of a file held in memory (an archive member);
+/// `name` is what errors call it.
+pub fn read_scene_points_bytes(
+    name: &Path,
+    bytes: &[u8],
+) -> Result<(XyzImage, XyzImage), FormatError> {
+    split_scene_points(name, read_xyz_tiff_bytes(name, bytes)?)
+}
+
+fn split_scene_points(
+    path: &Path,
+    mut img: XyzImage,
+) -> Result<(XyzImage, XyzImage), FormatError> {
     if img.height % 2 != 0 {
         return Err(FormatError::new(
             path,

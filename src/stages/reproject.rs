@@ -1,9 +1,14 @@
 //! The `reproject` stage: the keyframe's depth pushed into every registered
-//! frame through the corrected poses (the release under `SEQ/`) and through
-//! SCARED's kinematic ones (`SEQ/original/`), with overlays, or the sequence
-//! refused when its corrected labels score worse (SCARED-C §2.2, last
-//! paragraph; the writing is `domain::release_build`). Every output's
-//! provenance names exactly what it was made from.
+//! frame through the corrected poses (the release under `SEQ/`), the original
+//! labels (`SEQ/original/`: SCARED's shipped scene points, or where none ship
+//! the keyframe depth through SCARED's kinematic poses, the fallback;
+//! `domain::original_labels`), with overlays, or the sequence refused when a
+//! paired test finds its corrected labels clearly worse (SCARED-C §2.2, last
+//! paragraph; the writing is `domain::release_build`). Which source the
+//! original labels come from is resolved at plan time (the `auto` param
+//! `original_labels`, in the key and shown by `explain`), and the shipped
+//! files are inputs of the task. Every output's provenance names exactly
+//! what it was made from.
 
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
@@ -14,10 +19,12 @@ use super::scale::poses_json;
 use super::sequence::{Located, RelSource, action_for, params_json, read_json, rel};
 use super::{PlanContext, StageKind, kinds};
 pub use crate::domain::release_build::IntrinsicsSource;
+use crate::domain::original_labels::{OriginalLabelsParam, OriginalSource, shipped_name};
 use crate::domain::release_build::{
-    ReleaseInput, ReleaseOptions, ReleaseOutcome, ReleaseSources, ReleaseUses, SequenceLayout,
-    build_release,
+    OriginalChoice, ReleaseInput, ReleaseOptions, ReleaseOutcome, ReleaseSources, ReleaseUses,
+    SequenceLayout, build_release,
 };
+use crate::engine::task::ResolvedParam;
 use crate::domain::types::{FrameIndex, SequenceId};
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec, UsedRef};
@@ -88,7 +95,11 @@ impl StageKind for ReprojectStage {
         // exact per-file provenance. 3: per-frame label scores in
         // frame_log.json, refusal of labels worse than the kinematic ones.
         // 4: intrinsics.yaml says the labels were projected without distortion.
-        4
+        // 5: original/ from SCARED's shipped scene points where they exist,
+        // the kinematic reprojection named as the fallback; the paired
+        // bootstrap refusal, frames clearly worse than the original
+        // excluded, label_quality.json always.
+        5
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
@@ -110,12 +121,32 @@ impl StageKind for ReprojectStage {
                 frames: ctx.upstream_task(&frames_stage, Some(seq))?,
             };
             let located = Located::find(root, *seq);
+            let mut resolved = std::collections::BTreeMap::new();
             let (action, inputs) = action_for(&located, |l| {
                 let f = &l.files;
                 let frame_data = f
                     .frame_data
                     .clone()
                     .context("a sequence with video has frame_data")?;
+                let shipped = f.scene_points.as_ref().map(|s| shipped_name(root, s));
+                let (source, because) =
+                    OriginalSource::resolve(params.0.original_labels, shipped.as_deref());
+                if params.0.original_labels == OriginalLabelsParam::Auto {
+                    let value = serde_json::json!(source.name());
+                    let because = because.clone();
+                    resolved.insert(
+                        "original_labels".to_string(),
+                        ResolvedParam { value, because },
+                    );
+                }
+                let scene_points = match (source, &f.scene_points) {
+                    (OriginalSource::ShippedScenePoints, Some(s)) => Some(ShippedSource {
+                        source: RelSource::new(root, s),
+                        inputs: Located::source_inputs(root, s),
+                        name: shipped_name(root, s),
+                    }),
+                    _ => None,
+                };
                 let action = ReprojectAction {
                     seq: *seq,
                     deps: deps.clone(),
@@ -124,16 +155,24 @@ impl StageKind for ReprojectStage {
                     calibration: rel(root, &f.calibration),
                     frame_data: RelSource::new(root, &frame_data),
                     frame_data_inputs: Located::source_inputs(root, &frame_data),
+                    scene_points,
+                    original_because: because,
                     params: params.clone(),
                 };
                 let a = &action;
                 let files = [&a.depth, &a.keyframe_image, &a.calibration].into_iter();
-                let inputs = files.chain(&a.frame_data_inputs).cloned().collect();
+                let shipped = a.scene_points.iter().flat_map(|s| &s.inputs);
+                let inputs = files
+                    .chain(&a.frame_data_inputs)
+                    .chain(shipped)
+                    .cloned()
+                    .collect();
                 Ok((action, inputs))
             });
             let key = params_json(&params)?;
             let mut t = ctx.task(decl, self.version(), Some(seq), key, action);
             t.inputs = inputs;
+            t.resolved = resolved;
             t.deps = vec![deps.frames, deps.colmap, deps.scale];
             tasks.push(t);
         }
@@ -164,7 +203,18 @@ struct ReprojectAction {
     calibration: String,
     frame_data: RelSource,
     frame_data_inputs: Vec<String>,
+    /// SCARED's shipped scene points, when the original labels come from them.
+    scene_points: Option<ShippedSource>,
+    original_because: String,
     params: ReprojectStageParams,
+}
+
+/// A sequence's shipped `data/scene_points(.tar.gz)`.
+struct ShippedSource {
+    source: RelSource,
+    /// Its files (the archive, or every file of the directory).
+    inputs: Vec<String>,
+    name: String,
 }
 
 impl ReprojectAction {
@@ -175,6 +225,21 @@ impl ReprojectAction {
             .iter()
             .find(|p| p.ends_with(&name))
             .or_else(|| self.frame_data_inputs.first())
+            .cloned()
+            .unwrap_or_default()
+    }
+
+    /// What frame `f`'s shipped scene points were read from (the member
+    /// file of a directory, or the archive).
+    fn scene_points_input(&self, f: FrameIndex) -> String {
+        let Some(s) = &self.scene_points else {
+            return String::new();
+        };
+        let name = format!("scene_points{}.tiff", f.padded());
+        s.inputs
+            .iter()
+            .find(|p| p.ends_with(&name))
+            .or_else(|| s.inputs.first())
             .cloned()
             .unwrap_or_default()
     }
@@ -194,6 +259,7 @@ impl ReprojectAction {
             ReleaseInput::Calibration => UsedRef::Input(self.calibration.clone()),
             ReleaseInput::FrameImage(f) => up(&self.deps.frames, left_frame(seq, f)),
             ReleaseInput::KinematicPose(f) => UsedRef::Input(self.frame_data_input(f)),
+            ReleaseInput::ShippedScenePoints(f) => UsedRef::Input(self.scene_points_input(f)),
         };
         for (out, inputs) in uses {
             ctx.note_uses(&path_str(out), inputs.iter().map(used).collect());
@@ -216,6 +282,13 @@ impl Action for ReprojectAction {
             frame_data: self.frame_data.resolve(ctx)?,
             keyframe_depth: ctx.input_path(&self.depth)?,
             keyframe_image: ctx.input_path(&self.keyframe_image)?,
+            original: OriginalChoice {
+                shipped: match &self.scene_points {
+                    Some(s) => Some((s.source.resolve(ctx)?, s.name.clone())),
+                    None => None,
+                },
+                because: self.original_because.clone(),
+            },
         };
         let frame_image = |f| ctx.upstream_file(&self.deps.frames, &left_frame(seq, f));
         let seq_dir = std::path::PathBuf::from(seq.rel_dir());

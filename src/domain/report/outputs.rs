@@ -9,6 +9,7 @@ use std::path::Path;
 use serde::Deserialize;
 
 use super::sources::SequenceSources;
+use super::summary::{LabelComparisonSummary, OriginalLabelsSummary};
 use super::{
     Cause, Combine, DepthAccuracy, Incomplete, ReleaseSummary, ScaleSummary, SequenceSummary,
     Table, TableRow, excluded_frames, headline_json, headline_md, headline_rows, model_names,
@@ -218,6 +219,8 @@ fn release_summary(
                     )
                 })
                 .collect(),
+            original_labels: i.frame_log.as_ref().and_then(original_labels_summary),
+            label_comparison: i.frame_log.as_ref().and_then(label_comparison_summary),
         });
     }
     ReleaseSummary {
@@ -225,6 +228,34 @@ fn release_summary(
         incomplete,
         stereo,
     }
+}
+
+fn original_labels_summary(log: &FrameLog) -> Option<OriginalLabelsSummary> {
+    let o = log.original_labels.as_ref()?;
+    let k = o.kinematic_vs_shipped.as_ref();
+    Some(OriginalLabelsSummary {
+        source: o.source.name().to_string(),
+        from: o.from.clone(),
+        frames: o.frames,
+        kinematic_vs_shipped_median_abs_dz_mm: k.and_then(|k| k.median_abs_dz_mm),
+        kinematic_vs_shipped_abs_rel: k.and_then(|k| k.abs_rel),
+        kinematic_vs_shipped_coverage: k.and_then(|k| k.coverage),
+    })
+}
+
+fn label_comparison_summary(log: &FrameLog) -> Option<LabelComparisonSummary> {
+    let c = log.label_comparison.as_ref()?;
+    Some(LabelComparisonSummary {
+        frames: c.frames,
+        median_difference: c.median_difference,
+        interval: c.interval,
+        corrected_is_worse: c.corrected_is_worse,
+        frames_excluded_worse: log
+            .excluded()
+            .iter()
+            .filter(|(_, r)| r.starts_with("label_worse_than_original"))
+            .count(),
+    })
 }
 
 #[cfg(test)]

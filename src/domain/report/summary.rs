@@ -1,6 +1,8 @@
 //! The release summary (`summary.{md,json}`): per sequence the registered /
 //! total frames, the scale and its diagnostics and, with ground truth, the
-//! reprojected depth's accuracy against the true depth; the sequences
+//! reprojected depth's accuracy against the true depth, where the original
+//! labels came from (and how far the kinematic reprojection is from SCARED's
+//! shipped ones), the corrected-vs-original label comparison; the sequences
 //! lacking a result with what they lack and why; the headline stereo rows.
 
 use std::collections::BTreeMap;
@@ -30,6 +32,40 @@ pub struct SequenceSummary {
     pub scale: Option<ScaleSummary>,
     /// `original` and `corrected` depth maps against the true depth.
     pub depth_vs_true: BTreeMap<Variant, DepthAccuracy>,
+    /// The original labels' source, from the frame log.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub original_labels: Option<OriginalLabelsSummary>,
+    /// The paired label-score comparison, from the frame log.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub label_comparison: Option<LabelComparisonSummary>,
+}
+
+/// Where a sequence's original labels came from; for SCARED's shipped
+/// scene points, how far the kinematic reprojection is from them.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct OriginalLabelsSummary {
+    /// `shipped_scene_points` or `kinematic_reprojection_fallback`.
+    pub source: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub from: Option<String>,
+    pub frames: usize,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kinematic_vs_shipped_median_abs_dz_mm: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kinematic_vs_shipped_abs_rel: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kinematic_vs_shipped_coverage: Option<f64>,
+}
+
+/// The corrected-minus-original label score: median, interval, and the
+/// frames excluded as clearly worse.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LabelComparisonSummary {
+    pub frames: usize,
+    pub median_difference: f64,
+    pub interval: [f64; 2],
+    pub corrected_is_worse: bool,
+    pub frames_excluded_worse: usize,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -137,6 +173,7 @@ pub fn summary_md(s: &ReleaseSummary, models: &[String]) -> String {
              of its frame, pooled over the sequence's frames (no stereo model involved).\n",
         );
     }
+    original_labels_md(&mut out, s);
     out.push_str("\n## Incomplete sequences\n\n");
     if s.incomplete.is_empty() {
         out.push_str("None.\n");
@@ -158,4 +195,47 @@ pub fn summary_md(s: &ReleaseSummary, models: &[String]) -> String {
         headline_table(&s.stereo)
     );
     out
+}
+
+/// The "Original labels" section: per sequence the source and, for shipped
+/// labels, the kinematic reprojection's distance from them; the label-score
+/// comparison.
+fn original_labels_md(out: &mut String, s: &ReleaseSummary) {
+    let rows: Vec<&SequenceSummary> = s
+        .sequences
+        .iter()
+        .filter(|q| q.original_labels.is_some() || q.label_comparison.is_some())
+        .collect();
+    if rows.is_empty() {
+        return;
+    }
+    out.push_str("\n## Original labels\n\n");
+    out.push_str("| Sequence | Source | Kinematic vs shipped median \\|dz\\| (mm) | Abs. Rel. | Coverage | Label score corrected − original (95 % interval) | Frames excluded as worse |\n");
+    out.push_str("|---|---|---:|---:|---:|---|---:|\n");
+    for q in rows {
+        let o = q.original_labels.as_ref();
+        let c = q.label_comparison.as_ref();
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {} | {} | {} |",
+            q.sequence,
+            o.map_or("–".to_string(), |o| o.source.replace('_', " ")),
+            opt_num(o.and_then(|o| o.kinematic_vs_shipped_median_abs_dz_mm), 4),
+            opt_num(o.and_then(|o| o.kinematic_vs_shipped_abs_rel), 5),
+            opt_num(o.and_then(|o| o.kinematic_vs_shipped_coverage), 3),
+            c.map_or("–".to_string(), |c| format!(
+                "{:.4} [{:.4}, {:.4}]",
+                c.median_difference, c.interval[0], c.interval[1]
+            )),
+            c.map_or("–".to_string(), |c| c.frames_excluded_worse.to_string()),
+        );
+    }
+    out.push_str(
+        "\nOriginal labels: SCARED's shipped scene points where the sequence has them, else \
+         scaredc's reprojection of the keyframe depth through the kinematic poses (the fallback). \
+         Kinematic vs shipped: that reprojection against the shipped labels over the pixels both \
+         label (median over frames of each frame's median). The label score is the photometric \
+         ZNCC of `frame_log.json`; a sequence is refused only when the whole interval lies below \
+         the margin.\n",
+    );
 }
