@@ -24,7 +24,6 @@
 //! naming the archive (and the member) and the problem.
 
 use std::collections::BTreeSet;
-use std::io::Read;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
@@ -398,6 +397,8 @@ mod tests {
             out.push((f, left.get(0, 0)[2]));
             Ok::<(), FormatError>(())
         })?;
+        // Archive order is the archiver's (directory order).
+        out.sort_by_key(|(f, _)| *f);
         Ok(out)
     }
 
@@ -411,11 +412,11 @@ mod tests {
         assert_eq!(read_all(&t, (6, 4), &expected).unwrap(), want);
         // The wrong frame size names the member.
         let e = read_all(&t, (6, 5), &expected).unwrap_err().to_string();
-        assert!(e.contains("scene_points000000.tiff") && e.contains("wrong shape"), "{e}");
+        assert!(e.contains("scene_points.tar.gz/scene_points/scene_points00000") && e.contains("wrong shape: expected 6x10"), "{e}");
         // A frame with frame_data but no scene points.
         let more: Vec<FrameIndex> = (0..5).map(FrameIndex).collect();
         let e = read_all(&t, (6, 4), &more).unwrap_err().to_string();
-        assert!(e.contains("scene_points.tar.gz") && e.contains("2 of the 5 frames (frames 3, 4)"), "{e}");
+        assert!(e.contains("scene_points.tar.gz") && e.contains("2 of the 5 frames with frame_data (frames 3, 4)"), "{e}");
     }
 
     #[test]

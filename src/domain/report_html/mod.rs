@@ -530,7 +530,7 @@ fn figure_strip(
     provenance: &dyn Fn(&str) -> String,
 ) {
     if !s.figures.is_empty() {
-        h.push_str("<h3>Overlays (kinematic | corrected) and error maps (original | corrected)</h3><div class=\"strip\">");
+        h.push_str("<h3>Overlays (original | corrected) and error maps (original | corrected)</h3><div class=\"strip\">");
         for f in &s.figures {
             let _ = write!(
                 h,
