@@ -441,16 +441,21 @@ pub struct ComparisonParams {
 }
 
 impl Default for ComparisonParams {
-    /// `margin` 0.02 and `frame_margin` 0.15 (ZNCC): see the test
-    /// `equal_quality_labels_differ_by_less_than_the_frame_margin` for the
-    /// measurement behind them and docs/GUIDE.md ("Per-frame label quality").
+    /// `margin` 0.02 and `frame_margin` 0.25 (ZNCC), measured by the test
+    /// `equal_quality_labels_differ_by_less_than_the_frame_margin` on the
+    /// synthetic sequence: two labels with the same pose error in different
+    /// directions score up to 0.018 apart at 0.1 mm, 0.083 at 0.25 mm and
+    /// 0.197 at 0.5 mm, so a single frame is excluded only beyond all of
+    /// those; a 0.1 mm pose error costs the median frame 0.018 and 0.25 mm
+    /// costs 0.10, so the sequence is refused only when its median frame
+    /// is surely worse by more than about what 0.1 mm costs.
     /// 95 % and 2000 resamples: the usual percentile bootstrap (Efron &
     /// Tibshirani, "An Introduction to the Bootstrap", 1993, ch. 13), whose
     /// 2.5 % tail is then estimated from 50 resamples.
     fn default() -> Self {
         ComparisonParams {
             margin: 0.02,
-            frame_margin: 0.15,
+            frame_margin: 0.25,
             confidence: 0.95,
             resamples: 2000,
             seed: 1,
@@ -750,7 +755,7 @@ mod tests {
         assert_eq!(refused, 0, "equal-quality labels refused");
         // The old rule is the coin flip this test is there to catch.
         assert!((200..=400).contains(&old_rule), "{old_rule}");
-        // Noise of 0.03 per side: a difference below -0.15 is 3.5 sigma.
+        // Noise of 0.03 per side: a difference below -0.25 is 5.9 sigma.
         assert!(excluded_frames * 1000 < frames, "{excluded_frames} of {frames}");
     }
 
@@ -787,9 +792,9 @@ mod tests {
         // Three frames, one better: the interval reaches above -margin.
         let three = PairedComparison::of(&[(0.5, 0.9), (0.6, 0.8), (0.95, 0.7)], &p).unwrap();
         assert!(!three.corrected_is_worse, "{three:?}");
-        assert_eq!((three.worse_frames, three.clearly_worse_frames), (2, 2));
+        assert_eq!((three.worse_frames, three.clearly_worse_frames), (2, 1));
         assert!(PairedComparison::of(&[], &p).is_none());
-        assert!(p.frame_is_worse(0.5, 0.66) && !p.frame_is_worse(0.5, 0.64));
+        assert!(p.frame_is_worse(0.5, 0.76) && !p.frame_is_worse(0.5, 0.74));
         assert_eq!(p.validate(), Ok(()));
         let bad = ComparisonParams {
             confidence: 1.0,
@@ -1227,7 +1232,7 @@ mod tests {
     fn equal_quality_labels_differ_by_less_than_the_frame_margin() {
         let f = fixture();
         let p = ComparisonParams::default();
-        let (mut worst, mut loss_quarter_mm) = (0.0f64, Vec::new());
+        let (mut worst, mut loss_tenth_mm, mut loss_quarter_mm) = (0.0f64, Vec::new(), Vec::new());
         for frame in 1..8u32 {
             let i = FrameIndex(frame);
             let exact = f.score(i, &f.truth[&i], None).zncc;
@@ -1236,18 +1241,25 @@ mod tests {
                 let b = f.score(i, &(perturbation(mm, frame + 50) * f.truth[&i]), None).zncc;
                 println!("frame {frame}, {mm} mm: {a:.4} vs {b:.4}, exact {exact:.4}");
                 worst = worst.max((a - b).abs());
+                if mm == 0.1 {
+                    loss_tenth_mm.push(exact - a.max(b));
+                }
                 if mm == 0.25 {
                     loss_quarter_mm.push(exact - a.max(b));
                 }
             }
         }
-        let loss = median(loss_quarter_mm);
+        let (tenth, quarter) = (median(loss_tenth_mm), median(loss_quarter_mm));
         println!(
-            "largest |difference| of equal-quality labels {worst:.4}; median loss of 0.25 mm {loss:.4}; frame_margin {}, margin {}",
+            "largest |difference| of equal-quality labels {worst:.4}; median loss of 0.1 mm {tenth:.4}, of 0.25 mm {quarter:.4}; frame_margin {}, margin {}",
             p.frame_margin, p.margin
         );
         assert!(worst < p.frame_margin, "{worst} >= {}", p.frame_margin);
-        assert!(p.margin < loss, "margin {} vs a 0.25 mm loss {loss}", p.margin);
+        assert!(
+            tenth / 2.0 < p.margin && p.margin < quarter,
+            "margin {} vs the loss of 0.1 mm {tenth} and 0.25 mm {quarter}",
+            p.margin
+        );
     }
 
     /// A label held as the frame's own points (SCARED's shipped scene points)

@@ -1035,8 +1035,8 @@ mod tests {
     fn frames_clearly_worse_than_the_original_are_dropped_with_both_scores() {
         let q = quality(&[
             (Some(0.9), Some(0.3)),
-            (Some(0.5), Some(0.7)), // worse by 0.2 > 0.15
-            (Some(0.6), Some(0.7)), // worse by 0.1: kept
+            (Some(0.4), Some(0.7)), // worse by 0.3 > 0.25
+            (Some(0.5), Some(0.7)), // worse by 0.2: kept
             (None, Some(0.9)),
             (Some(0.2), None),
         ]);
@@ -1045,11 +1045,11 @@ mod tests {
         assert_eq!(dropped.len(), 1, "{dropped:?}");
         assert_eq!(dropped[0].0, FrameIndex(1));
         assert!(
-            dropped[0].1.starts_with("label_worse_than_original: corrected label score 0.5000 < original 0.7000"),
+            dropped[0].1.starts_with("label_worse_than_original: corrected label score 0.4000 < original 0.7000"),
             "{}",
             dropped[0].1
         );
-        opts.min_label_score = Some(0.55);
+        opts.min_label_score = Some(0.45);
         let dropped: Vec<FrameIndex> = frames_to_drop(&q, &opts).into_iter().map(|d| d.0).collect();
         assert_eq!(dropped, [1, 3, 4].map(FrameIndex));
     }
