@@ -41,7 +41,11 @@ fn truncated_scene_points_archive_fails_only_its_sequence() {
     std::fs::remove_file(seq(6).join("data/scene_points.tar.gz")).unwrap();
 
     let out = p.output(&["run", "--json"]);
-    assert_eq!(out.status.code(), Some(1), "a failed task makes the exit status 1");
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "a failed task makes the exit status 1"
+    );
     let run = common::Run(serde_json::from_slice(&out.stdout).unwrap());
     let r = run.reason("reproject/dataset_2/keyframe_1");
     println!("reproject/dataset_2/keyframe_1: {r}");
@@ -49,11 +53,11 @@ fn truncated_scene_points_archive_fails_only_its_sequence() {
         r.contains("dataset_2/keyframe_1/data/scene_points.tar.gz"),
         "the error names the archive: {r}"
     );
+    assert!(r.contains("truncated"), "the error says what is wrong: {r}");
     assert!(
-        r.contains("truncated"),
-        "the error says what is wrong: {r}"
+        run.ids("skipped")
+            .contains(&"stereo/dataset_2/keyframe_1".to_string())
     );
-    assert!(run.ids("skipped").contains(&"stereo/dataset_2/keyframe_1".to_string()));
     assert!(!p.path("out/dataset_2/keyframe_1/frame_log.json").exists());
 
     // 1: the shipped labels, and how far the kinematic reprojection is
@@ -72,7 +76,9 @@ fn truncated_scene_points_archive_fails_only_its_sequence() {
         k["abs_rel"].as_f64().unwrap(),
         k["coverage"].as_f64().unwrap(),
     );
-    println!("dataset_1: kinematic vs shipped median |dz| {dz:.4} mm, AbsRel {rel:.5}, coverage {cov:.3}");
+    println!(
+        "dataset_1: kinematic vs shipped median |dz| {dz:.4} mm, AbsRel {rel:.5}, coverage {cov:.3}"
+    );
     assert_eq!(k["frames"], 8);
     assert!(dz < 0.5, "median |dz| {dz} mm");
     assert!(rel < 0.01, "AbsRel {rel}");
@@ -94,9 +100,9 @@ fn truncated_scene_points_archive_fails_only_its_sequence() {
         .find(|p| p.ends_with("scene_points000003.tiff"))
         .expect("member");
     let (left, _) = scaredc::domain::scared::read_scene_points(&member).unwrap();
-    let ours = scaredc::domain::raster_io::read_xyz_tiff(&p.path(
-        "out/dataset_1/keyframe_1/original/scene_points/scene_points000003.tiff",
-    ))
+    let ours = scaredc::domain::raster_io::read_xyz_tiff(
+        &p.path("out/dataset_1/keyframe_1/original/scene_points/scene_points000003.tiff"),
+    )
     .unwrap();
     let same = left
         .data
@@ -106,7 +112,10 @@ fn truncated_scene_points_archive_fails_only_its_sequence() {
     assert!(same, "original/ is not the shipped left points");
     // The paired comparison and its decision.
     let c = &log["label_comparison"];
-    let (lo, hi) = (c["interval"][0].as_f64().unwrap(), c["interval"][1].as_f64().unwrap());
+    let (lo, hi) = (
+        c["interval"][0].as_f64().unwrap(),
+        c["interval"][1].as_f64().unwrap(),
+    );
     println!("dataset_1: label score corrected - original {c}");
     assert!(lo <= hi && c["corrected_is_worse"] == false, "{c}");
     let q = json(&p, "out/dataset_1/keyframe_1/label_quality.json");
@@ -117,7 +126,10 @@ fn truncated_scene_points_archive_fails_only_its_sequence() {
         exp.contains("auto      original_labels: auto -> \"shipped_scene_points\" (the sequence ships dataset_1/keyframe_1/data/scene_points.tar.gz)"),
         "{exp}"
     );
-    assert!(exp.contains("result    kinematic reprojection vs shipped: median |dz|"), "{exp}");
+    assert!(
+        exp.contains("result    kinematic reprojection vs shipped: median |dz|"),
+        "{exp}"
+    );
 
     // 6: the fallback, named as such.
     let log = json(&p, "out/dataset_6/keyframe_1/frame_log.json");
@@ -154,7 +166,10 @@ fn truncated_scene_points_archive_fails_only_its_sequence() {
     );
     let md = p.read("out/summary.md");
     assert!(md.contains("## Original labels"), "{md}");
-    assert!(md.contains("| dataset_1/keyframe_1 | shipped scene points |"), "{md}");
+    assert!(
+        md.contains("| dataset_1/keyframe_1 | shipped scene points |"),
+        "{md}"
+    );
     // The broken sequence is listed with its cause.
     assert!(
         s["incomplete"]
@@ -179,7 +194,10 @@ fn truncated_scene_points_archive_fails_only_its_sequence() {
     let st = p.ok(&["status"]);
     println!("{st}");
     assert!(st.contains("reproject/dataset_1/keyframe_1"), "{st}");
-    assert!(st.contains("dataset_1/keyframe_1/data/scene_points.tar.gz"), "{st}");
+    assert!(
+        st.contains("dataset_1/keyframe_1/data/scene_points.tar.gz"),
+        "{st}"
+    );
 }
 
 fn walk(dir: &std::path::Path) -> Vec<std::path::PathBuf> {

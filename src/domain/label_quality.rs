@@ -594,7 +594,8 @@ impl PairedComparison {
             quantile_sorted(&medians, tail),
             quantile_sorted(&medians, 1.0 - tail),
         ];
-        let side = |i: usize| median_of(&mut pairs.iter().map(|q| [q.0, q.1][i]).collect::<Vec<_>>());
+        let side =
+            |i: usize| median_of(&mut pairs.iter().map(|q| [q.0, q.1][i]).collect::<Vec<_>>());
         Some(PairedComparison {
             frames: n,
             corrected_median: side(0),
@@ -756,7 +757,10 @@ mod tests {
         // The old rule is the coin flip this test is there to catch.
         assert!((200..=400).contains(&old_rule), "{old_rule}");
         // Noise of 0.03 per side: a difference below -0.25 is 5.9 sigma.
-        assert!(excluded_frames * 1000 < frames, "{excluded_frames} of {frames}");
+        assert!(
+            excluded_frames * 1000 < frames,
+            "{excluded_frames} of {frames}"
+        );
     }
 
     #[test]
@@ -1237,8 +1241,12 @@ mod tests {
             let i = FrameIndex(frame);
             let exact = f.score(i, &f.truth[&i], None).zncc;
             for mm in [0.1, 0.25, 0.5] {
-                let a = f.score(i, &(perturbation(mm, frame) * f.truth[&i]), None).zncc;
-                let b = f.score(i, &(perturbation(mm, frame + 50) * f.truth[&i]), None).zncc;
+                let a = f
+                    .score(i, &(perturbation(mm, frame) * f.truth[&i]), None)
+                    .zncc;
+                let b = f
+                    .score(i, &(perturbation(mm, frame + 50) * f.truth[&i]), None)
+                    .zncc;
                 println!("frame {frame}, {mm} mm: {a:.4} vs {b:.4}, exact {exact:.4}");
                 worst = worst.max((a - b).abs());
                 if mm == 0.1 {
@@ -1283,8 +1291,13 @@ mod tests {
                 )
                 .unwrap()
                 .zncc;
-                println!("frame {frame}, {name}: keyframe side {kf_side:.4}, frame side {frame_side:.4}");
-                assert!((kf_side - frame_side).abs() < 0.1, "{kf_side} vs {frame_side}");
+                println!(
+                    "frame {frame}, {name}: keyframe side {kf_side:.4}, frame side {frame_side:.4}"
+                );
+                assert!(
+                    (kf_side - frame_side).abs() < 0.1,
+                    "{kf_side} vs {frame_side}"
+                );
             }
         }
     }

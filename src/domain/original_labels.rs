@@ -290,7 +290,9 @@ pub fn for_each_shipped<E: From<FormatError>>(
         .copied()
         .collect();
     if !missing.is_empty() {
-        return Err(FormatError::invalid(source.path(), missing_message(&missing, expected.len())).into());
+        return Err(
+            FormatError::invalid(source.path(), missing_message(&missing, expected.len())).into(),
+        );
     }
     Ok(seen.into_iter().collect())
 }
@@ -339,13 +341,20 @@ mod tests {
         assert_eq!(d.median_abs_dz_mm, Some(1.0));
         assert!((d.abs_rel.unwrap() - 7.0 / 50.0 / 6.0).abs() < 1e-12);
         let none = depth_difference(&Grid::filled(4, 2, 0.0), &reference);
-        assert_eq!((none.pixels, none.median_abs_dz_mm, none.abs_rel), (0, None, None));
+        assert_eq!(
+            (none.pixels, none.median_abs_dz_mm, none.abs_rel),
+            (0, None, None)
+        );
         let seq = KinematicVsShipped::of(&[(FrameIndex(3), none), (FrameIndex(1), d)]);
         assert_eq!(seq.frames, 2);
         assert_eq!(seq.per_frame[0].frame, FrameIndex(1));
         assert_eq!(seq.median_abs_dz_mm, Some(1.0));
         assert!((seq.coverage.unwrap() - 6.0 / 14.0).abs() < 1e-12);
-        assert!(seq.describe().contains("median |dz| 1.0000 mm"), "{}", seq.describe());
+        assert!(
+            seq.describe().contains("median |dz| 1.0000 mm"),
+            "{}",
+            seq.describe()
+        );
     }
 
     #[test]
@@ -407,16 +416,25 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let (d, t) = shipped(dir.path(), 3);
         let expected: Vec<FrameIndex> = (0..3).map(FrameIndex).collect();
-        let want: Vec<(FrameIndex, f32)> = (0..3).map(|i| (FrameIndex(i), 40.0 + i as f32)).collect();
+        let want: Vec<(FrameIndex, f32)> =
+            (0..3).map(|i| (FrameIndex(i), 40.0 + i as f32)).collect();
         assert_eq!(read_all(&d, (6, 4), &expected).unwrap(), want);
         assert_eq!(read_all(&t, (6, 4), &expected).unwrap(), want);
         // The wrong frame size names the member.
         let e = read_all(&t, (6, 5), &expected).unwrap_err().to_string();
-        assert!(e.contains("scene_points.tar.gz/scene_points/scene_points00000") && e.contains("wrong shape: expected 6x10"), "{e}");
+        assert!(
+            e.contains("scene_points.tar.gz/scene_points/scene_points00000")
+                && e.contains("wrong shape: expected 6x10"),
+            "{e}"
+        );
         // A frame with frame_data but no scene points.
         let more: Vec<FrameIndex> = (0..5).map(FrameIndex).collect();
         let e = read_all(&t, (6, 4), &more).unwrap_err().to_string();
-        assert!(e.contains("scene_points.tar.gz") && e.contains("2 of the 5 frames with frame_data (frames 3, 4)"), "{e}");
+        assert!(
+            e.contains("scene_points.tar.gz")
+                && e.contains("2 of the 5 frames with frame_data (frames 3, 4)"),
+            "{e}"
+        );
     }
 
     #[test]

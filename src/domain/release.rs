@@ -20,8 +20,8 @@ use serde::{Deserialize, Serialize};
 use super::format_error::{FormatError, FormatErrorKind, write_atomically};
 use super::geometry::{Distortion, PinholeIntrinsics};
 use super::label_quality::PairedComparison;
-use super::original_labels::OriginalLabels;
 use super::opencv_yaml::{FileStorage, distortion_from, pinhole_from_row_major, row_major3};
+use super::original_labels::OriginalLabels;
 use super::raster_io::{write_depth_exr, write_xyz_tiff_deflate};
 use super::types::{DepthMap, FrameIndex, Grid, XyzImage, xyz_is_valid};
 

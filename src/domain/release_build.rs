@@ -37,11 +37,11 @@ use super::geometry::{PinholeIntrinsics, Rigid3};
 use super::label_quality::{
     ComparisonParams, LabelScorer, PairedComparison, ScoreParams, score_frame_points,
 };
+use super::opencv_yaml::read_calibration;
 use super::original_labels::{
     DepthDifference, KinematicVsShipped, OriginalLabels, OriginalLabelsParam, OriginalSource,
     depth_difference, for_each_shipped,
 };
-use super::opencv_yaml::read_calibration;
 use super::overlay::{OverlayParams, kinematic_vs_corrected};
 use super::raster_io::{read_depth_exr, read_rgb_png, read_xyz_tiff, write_rgb_png};
 use super::release::{
@@ -315,7 +315,12 @@ pub fn build_release(
         }
     }
     let record = LabelQualityRecord {
-        decision: if refusal.is_some() { "refused" } else { "published" }.to_string(),
+        decision: if refusal.is_some() {
+            "refused"
+        } else {
+            "published"
+        }
+        .to_string(),
         reason: refusal.clone(),
         original_labels: original.clone(),
         comparison: comparison.clone(),
@@ -343,7 +348,15 @@ pub fn build_release(
         return Ok(ReleaseOutcome::Refused { reason });
     }
 
-    write_labels(&out, &reprojector, &poses, &kinematic, &intrinsics, opts, shipped.is_none())?;
+    write_labels(
+        &out,
+        &reprojector,
+        &poses,
+        &kinematic,
+        &intrinsics,
+        opts,
+        shipped.is_none(),
+    )?;
     // Release frame images, corrected frame_data, intrinsics, frame log.
     let mut log = frame_log(src.frames, &poses, &dropped, &quality, src.excluded)?;
     log.original_labels = Some(original);
@@ -436,18 +449,31 @@ impl Shipped<'_> {
         let frames = for_each_shipped(self.source, self.size, &expected, |f, left| {
             write_release_scene_points(&orig.scene_points(f), &left)?;
             if opts.original_depth {
-                let z = Grid::from_vec(left.width, left.height, left.data.iter().map(|p| p[2]).collect());
+                let z = Grid::from_vec(
+                    left.width,
+                    left.height,
+                    left.data.iter().map(|p| p[2]).collect(),
+                );
                 write_release_depth(&orig.depth(f), &z)?;
             }
             let Some(kin) = l.kinematic.get(&f) else {
                 return Ok(());
             };
             let ours = self.reprojector.reproject(&kin.frame_from_kf, l.k);
-            found.differences.push((f, depth_difference(&ours.depth, &left)));
+            found
+                .differences
+                .push((f, depth_difference(&ours.depth, &left)));
             if l.poses.frames.contains_key(&f) && l.frames.contains(&f) {
                 let img = read_rgb_png(&frame_image(f)?)?;
                 let kf_from_frame = kin.frame_from_kf.inverse();
-                let s = score_frame_points(&img, &left, self.kf_image, &kf_from_frame, l.k, &opts.score);
+                let s = score_frame_points(
+                    &img,
+                    &left,
+                    self.kf_image,
+                    &kf_from_frame,
+                    l.k,
+                    &opts.score,
+                );
                 if let Some(s) = s {
                     found.scores.insert(f, (s.zncc * 1e4).round() / 1e4);
                 }
@@ -490,7 +516,11 @@ fn original_labels(
 pub fn describe_labels(log: &FrameLog) -> Vec<String> {
     let mut lines = Vec::new();
     if let Some(o) = &log.original_labels {
-        let from = o.from.as_deref().map(|f| format!(" ({f})")).unwrap_or_default();
+        let from = o
+            .from
+            .as_deref()
+            .map(|f| format!(" ({f})"))
+            .unwrap_or_default();
         lines.push(format!(
             "original labels: {}{from}, {} frames: {}",
             o.source.name(),
@@ -1026,7 +1056,13 @@ mod tests {
             .iter()
             .enumerate()
             .map(|(i, &(corrected, original))| {
-                (FrameIndex(i as u32), LabelQuality { corrected, original })
+                (
+                    FrameIndex(i as u32),
+                    LabelQuality {
+                        corrected,
+                        original,
+                    },
+                )
             })
             .collect()
     }
@@ -1045,7 +1081,9 @@ mod tests {
         assert_eq!(dropped.len(), 1, "{dropped:?}");
         assert_eq!(dropped[0].0, FrameIndex(1));
         assert!(
-            dropped[0].1.starts_with("label_worse_than_original: corrected label score 0.4000 < original 0.7000"),
+            dropped[0].1.starts_with(
+                "label_worse_than_original: corrected label score 0.4000 < original 0.7000"
+            ),
             "{}",
             dropped[0].1
         );
@@ -1062,10 +1100,15 @@ mod tests {
         assert!(c.corrected_is_worse, "{c:?}");
         let r = refusal_reason(&c, &evidence);
         assert!(r.contains("difference of the label score -0.4000"), "{r}");
-        assert!(r.contains("95 % interval [-0.4000, -0.4000] below -0.02"), "{r}");
+        assert!(
+            r.contains("95 % interval [-0.4000, -0.4000] below -0.02"),
+            "{r}"
+        );
         assert!(r.contains("worse on 6 of 6 frames"), "{r}");
         assert!(r.contains("dataset_2/keyframe_1/label_quality.json"), "{r}");
         // Nothing scored both ways: no evidence either way.
-        assert!(compare_labels(&quality(&[(Some(0.1), None)]), &ComparisonParams::default()).is_none());
+        assert!(
+            compare_labels(&quality(&[(Some(0.1), None)]), &ComparisonParams::default()).is_none()
+        );
     }
 }

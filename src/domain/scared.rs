@@ -633,10 +633,7 @@ pub fn read_scene_points_bytes(
     split_scene_points(name, read_xyz_tiff_bytes(name, bytes)?)
 }
 
-fn split_scene_points(
-    path: &Path,
-    mut img: XyzImage,
-) -> Result<(XyzImage, XyzImage), FormatError> {
+fn split_scene_points(path: &Path, mut img: XyzImage) -> Result<(XyzImage, XyzImage), FormatError> {
     if img.height % 2 != 0 {
         return Err(FormatError::new(
             path,

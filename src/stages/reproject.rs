@@ -18,15 +18,15 @@ use super::frames::{FrameList, frames_json, left_frame};
 use super::scale::poses_json;
 use super::sequence::{Located, RelSource, action_for, params_json, read_json, rel};
 use super::{PlanContext, StageKind, kinds};
-pub use crate::domain::release_build::IntrinsicsSource;
 use crate::domain::original_labels::{OriginalLabelsParam, OriginalSource, shipped_name};
+pub use crate::domain::release_build::IntrinsicsSource;
 use crate::domain::release_build::{
     OriginalChoice, ReleaseInput, ReleaseOptions, ReleaseOutcome, ReleaseSources, ReleaseUses,
     SequenceLayout, build_release,
 };
-use crate::engine::task::ResolvedParam;
 use crate::domain::types::{FrameIndex, SequenceId};
 use crate::engine::config::StageDecl;
+use crate::engine::task::ResolvedParam;
 use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec, UsedRef};
 
 pub struct ReprojectStage;
