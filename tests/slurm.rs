@@ -384,11 +384,12 @@ fn colmap_derived(rel: &str) -> bool {
         return false;
     };
     // registration.json holds the gate's figures of COLMAP's model, and
-    // frame_log.json the label scores under its poses.
+    // frame_log.json and label_quality.json the label scores under its poses.
     [
         "colmap/sparse/",
         "colmap/registration.json",
         "frame_log.json",
+        "label_quality.json",
         "scale/",
         "poses/colmap/",
         "poses/trajectory_corrected.txt",
