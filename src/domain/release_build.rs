@@ -314,37 +314,14 @@ pub fn build_release(
             poses.frames.remove(f);
         }
     }
-    let record = LabelQualityRecord {
-        decision: if refusal.is_some() {
-            "refused"
-        } else {
-            "published"
-        }
-        .to_string(),
-        reason: refusal.clone(),
-        original_labels: original.clone(),
-        comparison: comparison.clone(),
-        frames: quality
-            .iter()
-            .map(|(f, q)| FrameLabelQuality {
-                frame: *f,
-                corrected: q.corrected,
-                original: q.original,
-                excluded: dropped.iter().find(|(d, _)| d == f).map(|(_, r)| r.clone()),
-            })
-            .collect(),
-    };
+    let record = LabelQualityRecord::new(&quality, &dropped, &refusal, &original, &comparison);
     let record_path = out.label_quality();
     std::fs::create_dir_all(record_path.parent().context("dir")?)?;
     super::files::write_json(&record_path, &record)?;
     if let Some(reason) = refusal {
         // Nothing that looks like a release stays: the shipped pass wrote
         // the original labels already.
-        let orig = out.original();
-        if orig.root().exists() {
-            std::fs::remove_dir_all(orig.root())
-                .with_context(|| format!("removing {}", orig.root().display()))?;
-        }
+        remove_dir_if_present(out.original().root())?;
         return Ok(ReleaseOutcome::Refused { reason });
     }
 
@@ -379,6 +356,13 @@ pub fn build_release(
     })
 }
 
+fn remove_dir_if_present(dir: &Path) -> anyhow::Result<()> {
+    if dir.exists() {
+        std::fs::remove_dir_all(dir).with_context(|| format!("removing {}", dir.display()))?;
+    }
+    Ok(())
+}
+
 /// `SEQ/label_quality.json`: every scored frame, the paired comparison and
 /// the decision.
 #[derive(Serialize)]
@@ -389,6 +373,37 @@ struct LabelQualityRecord {
     original_labels: OriginalLabels,
     comparison: Option<PairedComparison>,
     frames: Vec<FrameLabelQuality>,
+}
+
+impl LabelQualityRecord {
+    fn new(
+        quality: &BTreeMap<FrameIndex, LabelQuality>,
+        dropped: &[(FrameIndex, String)],
+        refusal: &Option<String>,
+        original: &OriginalLabels,
+        comparison: &Option<PairedComparison>,
+    ) -> Self {
+        let decision = if refusal.is_some() {
+            "refused"
+        } else {
+            "published"
+        };
+        LabelQualityRecord {
+            decision: decision.to_string(),
+            reason: refusal.clone(),
+            original_labels: original.clone(),
+            comparison: comparison.clone(),
+            frames: quality
+                .iter()
+                .map(|(f, q)| FrameLabelQuality {
+                    frame: *f,
+                    corrected: q.corrected,
+                    original: q.original,
+                    excluded: dropped.iter().find(|(d, _)| d == f).map(|(_, r)| r.clone()),
+                })
+                .collect(),
+        }
+    }
 }
 
 #[derive(Serialize)]

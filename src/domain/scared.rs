@@ -634,7 +634,7 @@ pub fn read_scene_points_bytes(
 }
 
 fn split_scene_points(path: &Path, mut img: XyzImage) -> Result<(XyzImage, XyzImage), FormatError> {
-    if img.height % 2 != 0 {
+    if !img.height.is_multiple_of(2) {
         return Err(FormatError::new(
             path,
             FormatErrorKind::WrongShape {
