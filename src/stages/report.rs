@@ -59,7 +59,9 @@ impl StageKind for ReportStage {
 
     fn version(&self) -> u32 {
         // 3: the HTML page (REPORT/index.html) and its thumbnails.
-        3
+        // 4: the summary's original labels (source, kinematic vs shipped)
+        // and label comparison; the page's overlays called original.
+        4
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
