@@ -74,6 +74,26 @@ impl Default for ScaleParams {
 }
 
 impl ScaleParams {
+    /// Whether `other` keeps the same keyframe points (the filters and the
+    /// MAD rejection; not the limits or the bootstrap).
+    pub fn same_filters(&self, other: &ScaleParams) -> bool {
+        self.min_track_length == other.min_track_length
+            && self.min_triangulation_angle_deg == other.min_triangulation_angle_deg
+            && self.max_reprojection_error == other.max_reprojection_error
+            && self.mad_k == other.mad_k
+    }
+
+    /// The point filters, as `explain` and errors print them.
+    pub fn describe_filters(&self) -> String {
+        format!(
+            "min_track_length {}, min_triangulation_angle_deg {}, max_reprojection_error {}, mad_k {}",
+            self.min_track_length,
+            self.min_triangulation_angle_deg,
+            self.max_reprojection_error,
+            self.mad_k
+        )
+    }
+
     pub fn validate(&self) -> Result<(), ScaleError> {
         let bad = |m: &str| Err(ScaleError::Params(m.to_string()));
         if !(self.max_reprojection_error > 0.0) {

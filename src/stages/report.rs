@@ -58,7 +58,10 @@ impl StageKind for ReportStage {
     }
 
     fn version(&self) -> u32 {
-        // 3: the HTML page (REPORT/index.html) and its thumbnails. 4: keyframes in the summary.
+        // 3: the HTML page (REPORT/index.html) and its thumbnails.
+        // 4: keyframes in the summary; the summary's original labels
+        // (source, kinematic vs shipped) and label comparison; the page's
+        // overlays called original.
         4
     }
 

@@ -114,6 +114,19 @@ impl Action for ScaleAction {
         let seq = &self.seq;
         let up = |rel: &str| ctx.upstream_file(&self.colmap_task, rel);
         let registration: Registration = read_json(&up(&registration_json(seq))?)?;
+        // The gate published this model on the points its filters kept; a
+        // scale from other points would not be the scale it judged.
+        if let Some(w) = registration.winner.and_then(|w| registration.attempts.get(w)) {
+            let judged = &w.params.gate.points;
+            anyhow::ensure!(
+                judged.same_filters(&self.params),
+                "{seq}: the scale stage's point filters ({}) are not the ones the colmap gate \
+                 judged this model with ({}); set the same values in the colmap stage's \
+                 [params.gate.points]",
+                self.params.describe_filters(),
+                judged.describe_filters()
+            );
+        }
         // The model is read as a directory: every file of it must be a
         // declared upstream output.
         let model_files: Vec<_> = (MODEL_FILES.iter())

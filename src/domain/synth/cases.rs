@@ -282,6 +282,8 @@ mod tests {
                 .into_iter()
                 .map(|c| (seq_of(c).rel_dir(), c))
                 .collect(),
+            // These tests check geometry against the truth: the exact scan.
+            scan_error: crate::domain::synth::ScanError::exact(),
             ..SynthConfig::default()
         }
     }

@@ -843,6 +843,8 @@ mod tests {
             keyframes: 1,
             frames: 5,
             scale: 0.125,
+            // These tests check geometry against the truth: the exact scan.
+            scan_error: crate::domain::synth::ScanError::exact(),
             ..SynthConfig::default()
         }
     }
