@@ -1997,11 +1997,11 @@ I1219 bundle_adjustment.cc:2]          Time : 12.25 [s]
     #[test]
     fn ladder_parses_from_toml_and_rejects_unknown_keys() {
         let p: ColmapParams = toml::from_str(
-            "max_attempts = 2\nladder = [{ name = \"x\", matcher = \"exhaustive\", init_min_tri_angle = 2.0 }]\ngate = { max_spread = 0.05 }\n",
+            "max_attempts = 2\nladder = [{ name = \"x\", matcher = \"exhaustive\", init_min_tri_angle = 2.0 }]\ngate = { max_excess_spread = 0.05 }\n",
         )
         .unwrap();
         assert_eq!(p.ladder.len(), 1);
-        assert_eq!(p.gate.max_spread, 0.05);
+        assert_eq!(p.gate.max_excess_spread, 0.05);
         assert!(toml::from_str::<ColmapParams>("ladder = [{ matchr = \"wide\" }]\n").is_err());
     }
 

@@ -168,7 +168,7 @@ pub fn drive_ladder(
         }
     }
     let outcomes: Vec<AttemptOutcome> = records.iter().map(|r| r.outcome.clone()).collect();
-    let winner = choose(&outcomes);
+    let winner = choose(&outcomes, base.gate.coverage_tolerance);
     let mut registration = Registration {
         models_found: 0,
         registered: Vec::new(),
@@ -381,9 +381,15 @@ pub fn describe_attempts(reg: &Registration) -> Vec<String> {
             let what = match &a.outcome {
                 AttemptOutcome::Failed { reason } => format!("failed: {}", failure_line(reason)),
                 AttemptOutcome::Judged { figures, verdict } => {
-                    let spread = figures
-                        .scale_spread
-                        .map_or("-".to_string(), |s| format!("{s:.4}"));
+                    let f4 = |x: Option<f64>| x.map_or("-".to_string(), |s| format!("{s:.4}"));
+                    let e = &figures.evidence;
+                    let spread = format!(
+                        "{} ({} beyond the scan's noise floor {}; focal drift {})",
+                        f4(figures.scale_spread),
+                        f4(e.excess_spread),
+                        f4(e.noise_floor),
+                        f4(e.focal_drift)
+                    );
                     let judged = if verdict.quality && verdict.coverage {
                         "passed".to_string()
                     } else {
@@ -460,7 +466,12 @@ mod tests {
             scale_spread: Some(spread),
             scale: Some(2.0),
             mean_reprojection_px: 0.5,
-            evidence: Default::default(),
+            evidence: crate::domain::colmap::evidence::KeyframeEvidence {
+                excess_spread: Some(spread),
+                noise_floor: Some(0.005),
+                focal_drift: Some(0.0),
+                ..Default::default()
+            },
         };
         AttemptOutcome::Judged {
             verdict: GateParams::default().judge(&figures),
@@ -512,7 +523,7 @@ mod tests {
             "{reason}"
         );
         assert!(
-            reason.contains("wide matching: scale-ratio spread 0.4980 > 0.025"),
+            reason.contains("wide matching: scale-ratio spread 0.4980 beyond the scan's noise"),
             "{reason}"
         );
     }
@@ -534,7 +545,8 @@ mod tests {
         assert_eq!(lines.len(), 2);
         assert!(
             lines[0].starts_with(
-                "attempt 0 (as configured): registered 3 of 10, scale-ratio spread 0.4980, \
+                "attempt 0 (as configured): registered 3 of 10, scale-ratio spread 0.4980 \
+                 (0.4980 beyond the scan's noise floor 0.0050; focal drift 0.0000), \
                  500 points, mean reprojection 0.500 px: not passed: scale-ratio spread"
             ),
             "{}",
@@ -542,7 +554,8 @@ mod tests {
         );
         assert_eq!(
             lines[1],
-            "attempt 1 (wide matching): registered 10 of 10, scale-ratio spread 0.0100, \
+            "attempt 1 (wide matching): registered 10 of 10, scale-ratio spread 0.0100 \
+             (0.0100 beyond the scan's noise floor 0.0050; focal drift 0.0000), \
              500 points, mean reprojection 0.500 px: passed <- published"
         );
         // A mapped subset says how many frames the mapper saw.

@@ -111,32 +111,58 @@ pub fn default_ladder() -> Vec<Attempt> {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct GateParams {
-    pub max_spread: f64,
+    /// The ratios' spread with the scan's white noise removed
+    /// ([`super::evidence`]: `excess_spread`) at most this.
+    pub max_excess_spread: f64,
+    /// The model's keyframe focal length at most this far from the
+    /// calibration's, relative.
+    pub max_focal_drift: f64,
     pub min_points: usize,
     pub max_mean_reprojection_px: f64,
     pub min_registered_fraction: f64,
+    /// Among the attempts that pass quality, those registering at least
+    /// (1 - this) of the most registered frames compete on accuracy (the
+    /// lowest excess spread wins).
+    pub coverage_tolerance: f64,
     /// The point filters of the scale recovery (its limits are not used
     /// here): the gate judges the points the `scale` stage will use, and
     /// that stage checks that its filters are these.
     pub points: crate::domain::scale::ScaleParams,
+    /// Replaced by `max_excess_spread`: the raw spread grows with the
+    /// scan's noise. Kept only to say so when a pipeline sets it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_spread: Option<f64>,
 }
 
 impl Default for GateParams {
     fn default() -> Self {
         GateParams {
-            max_spread: 0.025,
+            max_excess_spread: 0.15,
+            max_focal_drift: 0.03,
             min_points: 100,
             max_mean_reprojection_px: 2.0,
             min_registered_fraction: 0.8,
+            coverage_tolerance: 0.05,
             points: crate::domain::scale::ScaleParams::default(),
+            max_spread: None,
         }
     }
 }
 
 impl GateParams {
     pub fn validate(&self) -> Result<(), String> {
-        if !(self.max_spread > 0.0) {
-            return Err("gate.max_spread must be positive".into());
+        if self.max_spread.is_some() {
+            return Err("gate.max_spread was replaced by gate.max_excess_spread (the spread \
+                 with the keyframe scan's own white noise removed; the raw spread grows \
+                 with the scan's noise and refused healthy sequences): see docs/GUIDE.md, \
+                 section 8"
+                .into());
+        }
+        if !(self.max_excess_spread > 0.0) {
+            return Err("gate.max_excess_spread must be positive".into());
+        }
+        if !(self.max_focal_drift >= 0.0) {
+            return Err("gate.max_focal_drift must not be negative".into());
         }
         if !(self.max_mean_reprojection_px > 0.0) {
             return Err("gate.max_mean_reprojection_px must be positive".into());
@@ -144,7 +170,12 @@ impl GateParams {
         if !(0.0..=1.0).contains(&self.min_registered_fraction) {
             return Err("gate.min_registered_fraction must be in [0, 1]".into());
         }
-        Ok(())
+        if !(0.0..1.0).contains(&self.coverage_tolerance) {
+            return Err("gate.coverage_tolerance must be in [0, 1)".into());
+        }
+        self.points
+            .validate()
+            .map_err(|e| format!("gate.points: {e}"))
     }
 }
 
@@ -177,19 +208,31 @@ impl GateParams {
     pub fn judge(&self, f: &AttemptFigures) -> GateVerdict {
         let mut reasons = Vec::new();
         let mut quality = true;
-        match f.scale_spread {
-            Some(s) if s <= self.max_spread => {}
-            Some(s) => {
+        let e = &f.evidence;
+        match (e.excess_spread, e.noise_floor) {
+            (Some(x), _) if x <= self.max_excess_spread => {}
+            (Some(x), floor) => {
                 quality = false;
                 reasons.push(format!(
-                    "scale-ratio spread {s:.4} > {} (the model disagrees with the keyframe depth)",
-                    self.max_spread
+                    "scale-ratio spread {x:.4} beyond the scan's noise (raw {}, noise floor {}) > {} \
+                     (the model disagrees with the keyframe depth)",
+                    f.scale_spread.map_or("-".into(), |s| format!("{s:.4}")),
+                    floor.map_or("-".into(), |n| format!("{n:.4}")),
+                    self.max_excess_spread
                 ));
             }
-            None => {
+            (None, _) => {
                 quality = false;
                 reasons.push("no usable keyframe point for the scale".into());
             }
+        }
+        if let Some(d) = e.focal_drift.filter(|d| !(*d <= self.max_focal_drift)) {
+            quality = false;
+            reasons.push(format!(
+                "focal length {:.1} % from the calibration > {:.1} % (refined intrinsics drifted)",
+                100.0 * d,
+                100.0 * self.max_focal_drift
+            ));
         }
         if f.scale_points < self.min_points {
             quality = false;
@@ -237,26 +280,25 @@ pub enum AttemptOutcome {
     },
 }
 
-/// Index of the winning attempt, or `None`: the first passing quality and
-/// coverage; else the quality-passing one with the most registered frames
-/// (the earliest on ties).
-pub fn choose(outcomes: &[AttemptOutcome]) -> Option<usize> {
-    let judged = outcomes.iter().enumerate().filter_map(|(i, o)| match o {
-        AttemptOutcome::Judged { figures, verdict } if verdict.quality => {
-            Some((i, figures, verdict))
-        }
-        _ => None,
-    });
-    let mut best: Option<(usize, usize)> = None;
-    for (i, f, v) in judged {
-        if v.coverage {
-            return Some(i);
-        }
-        if best.is_none_or(|(_, n)| f.registered > n) {
-            best = Some((i, f.registered));
-        }
-    }
-    best.map(|(i, _)| i)
+/// Index of the winning attempt, or `None` when no attempt passes
+/// quality. Among the quality passes, those registering at least (1 -
+/// `coverage_tolerance`) of the most registered frames compete, and the
+/// lowest excess spread wins (the earliest on ties): more frames only
+/// when they are clearly more, else the more accurate model.
+pub fn choose(outcomes: &[AttemptOutcome], coverage_tolerance: f64) -> Option<usize> {
+    let passing: Vec<(usize, &AttemptFigures)> = (outcomes.iter().enumerate())
+        .filter_map(|(i, o)| match o {
+            AttemptOutcome::Judged { figures, verdict } if verdict.quality => Some((i, figures)),
+            _ => None,
+        })
+        .collect();
+    let most = passing.iter().map(|(_, f)| f.registered).max()?;
+    let floor = (1.0 - coverage_tolerance) * most as f64;
+    let spread = |f: &AttemptFigures| f.evidence.excess_spread.unwrap_or(f64::INFINITY);
+    (passing.iter())
+        .filter(|(_, f)| f.registered as f64 >= floor)
+        .min_by(|a, b| spread(a.1).total_cmp(&spread(b.1)).then(a.0.cmp(&b.0)))
+        .map(|(i, _)| *i)
 }
 
 /// Whether to go on after `outcome`: only a full pass stops the ladder.
@@ -267,64 +309,87 @@ pub fn passed(outcome: &AttemptOutcome) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::domain::colmap::evidence::KeyframeEvidence;
 
-    fn figures(registered: usize, spread: f64) -> AttemptFigures {
+    /// An attempt's figures: `excess` spread, focal drift and points.
+    fn figures(registered: usize, excess: f64, drift: f64, points: usize) -> AttemptFigures {
         AttemptFigures {
             registered,
             frames: 30,
-            scale_points: 500,
-            scale_spread: Some(spread),
+            scale_points: points,
+            scale_spread: Some(excess + 0.01),
             scale: Some(1.0),
             mean_reprojection_px: 0.5,
-            evidence: Default::default(),
+            evidence: KeyframeEvidence {
+                points,
+                excess_spread: Some(excess),
+                noise_floor: Some(0.0046),
+                focal_drift: Some(drift),
+                ..KeyframeEvidence::default()
+            },
         }
     }
 
-    fn judged(g: &GateParams, registered: usize, spread: f64) -> AttemptOutcome {
-        let f = figures(registered, spread);
+    fn judged(g: &GateParams, registered: usize, excess: f64) -> AttemptOutcome {
+        let f = figures(registered, excess, 0.0, 500);
         AttemptOutcome::Judged {
             verdict: g.judge(&f),
             figures: f,
         }
     }
 
+    /// Figures of `examples/gate_sweep` (module docs): healthy models at
+    /// 1.5 % scan noise reach an excess spread of 0.075-0.08, and must pass;
+    /// the distorted short-sweep model (0.498) and refined intrinsics that
+    /// drifted 4.7-23 % must not.
     #[test]
-    fn the_distorted_short_sweep_is_refused_and_healthy_ones_pass() {
+    fn healthy_models_on_noisy_scans_pass_and_distorted_or_drifted_ones_do_not() {
         let g = GateParams::default();
-        // Figures of the issue: healthy 0.006-0.013, distorted 0.498; motion
-        // blur 0.046 (0.69 mm off) is not let through either.
-        assert!(!g.judge(&figures(30, 0.046)).quality);
-        for healthy in [0.006, 0.013, 0.021] {
-            assert!(g.judge(&figures(30, healthy)).quality);
+        for healthy in [0.009, 0.038, 0.080] {
+            let v = g.judge(&figures(30, healthy, 0.0, 1000));
+            assert!(v.quality, "{healthy}: {:?}", v.reasons);
         }
-        let v = g.judge(&figures(30, 0.498));
+        let v = g.judge(&figures(30, 0.498, 0.0, 1000));
         assert!(!v.quality);
-        assert!(
-            v.reasons[0].contains("spread 0.4980 > 0.025"),
-            "{:?}",
-            v.reasons
-        );
+        assert!(v.reasons[0].contains("0.4980 beyond the scan's noise"), "{:?}", v.reasons);
+        let v = g.judge(&figures(30, 0.02, 0.047, 1000));
+        assert!(!v.quality);
+        assert!(v.reasons[0].contains("focal length 4.7 %"), "{:?}", v.reasons);
+        // Blur's 54 points are too few, whatever the spread.
+        assert!(!g.judge(&figures(30, 0.02, 0.0, 54)).quality);
     }
 
     #[test]
-    fn the_first_full_pass_wins_else_the_best_covered_quality_pass() {
+    fn the_old_max_spread_param_is_refused_with_its_replacement() {
+        let g = GateParams {
+            max_spread: Some(0.025),
+            ..GateParams::default()
+        };
+        assert!(g.validate().unwrap_err().contains("max_excess_spread"));
+        assert!(GateParams::default().validate().is_ok());
+    }
+
+    #[test]
+    fn the_most_accurate_pass_wins_within_the_coverage_tolerance() {
         let g = GateParams::default();
         let failed = AttemptOutcome::Failed {
             reason: "no good initial image pair".into(),
         };
         let distorted = judged(&g, 30, 0.5);
-        let good = judged(&g, 30, 0.01);
-        assert_eq!(
-            choose(&[failed.clone(), distorted.clone(), good.clone()]),
-            Some(2)
-        );
+        let good = judged(&g, 30, 0.03);
+        let better = judged(&g, 29, 0.01);
+        assert_eq!(choose(&[failed.clone(), distorted.clone(), good.clone()], 0.05), Some(2));
         assert!(!passed(&distorted) && passed(&good));
-        // 11 of 30 and 20 of 30 frames, both accurate: the one with more frames.
+        // 29 of 30 frames is within 5 % of 30: the more accurate one wins.
+        assert_eq!(choose(&[good.clone(), better.clone()], 0.05), Some(1));
+        // Without a tolerance, the frame count decides.
+        assert_eq!(choose(&[good.clone(), better], 0.0), Some(0));
+        // 11 and 20 of 30 frames, both accurate: the one with clearly more frames.
         let few = judged(&g, 11, 0.01);
-        let more = judged(&g, 20, 0.01);
-        assert_eq!(choose(&[few.clone(), more.clone(), few]), Some(1));
+        let more = judged(&g, 20, 0.03);
+        assert_eq!(choose(&[few.clone(), more.clone(), few], 0.05), Some(1));
         assert!(!passed(&more));
         // Nothing accurate: refused.
-        assert_eq!(choose(&[failed, distorted]), None);
+        assert_eq!(choose(&[failed, distorted], 0.05), None);
     }
 }

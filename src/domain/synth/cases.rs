@@ -410,7 +410,9 @@ mod tests {
             // Sensor noise alone gives 1.5 * 0.67 = 1.0 grey level of detail
             // (minus a little: the box mean contains the pixel).
             assert!(d < 1.2, "image {i}: detail sigma {d}");
-            assert!(s < 12.0, "image {i}: global sigma {s}");
+            // The 1/r^2 falloff over the tissue's depth range shades the
+            // image broadly (about 17 grey levels); the detail stays noise.
+            assert!(s < 22.0, "image {i}: global sigma {s}");
         }
         for img in std::iter::once(&nkf).chain(&nframes) {
             assert!(
@@ -549,8 +551,9 @@ mod tests {
         for f in std::iter::once(f_kf).chain(per_frame.iter().copied()) {
             assert!((0.005..=0.2).contains(&f), "saturated fraction {f}");
         }
-        // The default glints saturate too, in specks: several times less.
-        assert!(3.0 * f_default < f_kf, "{f_default} vs {f_kf}");
+        // The default glints saturate too (SCARED's 2 % of near-white
+        // pixels, more on a glossy view like this one's 5 %): less.
+        assert!(f_default < f_kf, "{f_default} vs {f_kf}");
         // Move the tissue seen in frame 0 into the last frame with the true
         // depth and poses: saturated tissue points mostly are not saturated
         // there (view-dependent), while dark (texture) points stay dark.
@@ -594,7 +597,10 @@ mod tests {
             "specular: {moved} saturated points of frame 0 in view of frame {last}: {persist:.3} still saturated; dark points still dark {dark_persist:.3}"
         );
         assert!(moved > 50 && dark_seen > 50, "{moved} {dark_seen}");
-        assert!(persist < 0.35, "highlight stays on the tissue: {persist}");
+        // Under the 1/r^2 falloff near tissue also saturates diffusely, and
+        // that stays (as on real SCARED frames, 12 % of whose pixels have a
+        // channel at 250 or above): so less than half, not a third.
+        assert!(persist < 0.5, "highlight stays on the tissue: {persist}");
         assert!(dark_persist > 0.6, "the warp is wrong: {dark_persist}");
     }
 
