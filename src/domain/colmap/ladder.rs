@@ -21,25 +21,48 @@
 //! # The gate (no ground truth)
 //! What real data has: the keyframe's structured-light depth at the model's
 //! sparse points. With the right model the ratios metric / unscaled depth
-//! agree (SCARED-C eq. 1); a distorted model spreads them. [`GateParams`]:
-//! - **quality (hard)**: relative spread (p95 - p5) / median of the ratios
-//!   at most `max_spread`, at least `min_points` usable points, and a mean
-//!   reprojection error of the model's points at most
-//!   `max_mean_reprojection_px`. Measured on synthetic sequences at 320x256
-//!   with real COLMAP (`tests/hard_cases.rs`, `tests/pipeline_synthetic.rs`):
-//!   healthy 0.006-0.013 (980-1180 points, centres 0.04-0.06 mm), short
-//!   sweeps 0.015-0.021 (0.03-0.05 mm), specular 0.010-0.011 (0.11-0.12 mm),
-//!   low texture 0.028 (0.40-0.84 mm, 213 points), motion blur 0.046-0.105
-//!   (0.69-2.19 mm, 54 points), a distorted short-sweep model 0.498
-//!   (4.05 mm). The defaults 0.025 and 100 points keep every model measured
-//!   within 0.4 mm and none measured beyond; the margin on the healthy side
-//!   is 2x, so check `registration.json` on real data;
+//! agree (SCARED-C eq. 1) up to the scan's error; a distorted model spreads
+//! them. Real scans are noisy (0.45 mm at 65 mm on a public SCARED frame),
+//! and the raw spread (p95 - p5) / median grows with that noise: at 0.69 %
+//! white noise with a smooth bias of the same size, healthy models reach
+//! 0.045, at 1.5 % 0.087, so the old limit of 0.025 refused every healthy
+//! real sequence. [`GateParams`] judges evidence that does not grow with
+//! the scan's white noise ([`super::evidence`]):
+//! - **excess spread** at most `max_excess_spread` (0.15): the ratios'
+//!   robust scatter with the white-noise floor, measured on the scan
+//!   itself, removed;
+//! - **focal drift** at most `max_focal_drift` (1.5 %): a model whose
+//!   refined focal length left the calibration;
+//! - at least `min_points` (100) usable points and a mean reprojection error
+//!   at most `max_mean_reprojection_px` (2 px);
 //! - **coverage (soft)**: at least `min_registered_fraction` of the frames.
 //!
-//! The first attempt passing both wins. If none does, the attempt that
-//! passes quality with the most registered frames wins (the paper's 11 of
-//! 88). If no attempt passes quality, the sequence is refused with every
-//! attempt's figures: it is never published.
+//! Measured by `examples/gate_sweep` (real COLMAP, 16 frames at 320x256,
+//! seeds 1-2, every ladder attempt, 3 scan-noise draws per level; the
+//! table is in docs/GUIDE.md, section 8):
+//!
+//! | models | scan noise 0 / 0.69 % / 1.5 %: excess spread | focal drift | centres (mm) |
+//! |---|---|---|---|
+//! | healthy, short sweep, specular, occluder (intrinsics fixed) | <= 0.020 / 0.047 / 0.087 | 0 | 0.03-0.24 |
+//! | low texture, blur (intrinsics fixed) | 0.010-0.055 / 0.017-0.087 / 0.034-0.118 | 0 | 0.22-1.07 (kinematic 1.53-1.57) |
+//! | any case, refined intrinsics | 0.013-0.159 | 0.024-5.2 | 0.22-88 |
+//!
+//! So the limits: 0.15 is 1.7x the worst healthy excess spread at 1.5 %
+//! noise (3.2x at SCARED's 0.69 %), and 3.3x below the distorted short-sweep
+//! model measured earlier on exact scans (0.498, 4.05 mm off); 1.5 % focal
+//! drift is 1.6x below the smallest drift of a refined model (2.4 %, 0.4-0.5
+//! mm off) and leaves room for a calibration off by 1 %. What the keyframe
+//! cannot tell: low-texture and blurred sweeps give 0.2-1.1 mm models whose
+//! evidence overlaps the healthy ones' at real noise; they pass (below the
+//! kinematic error), and the label score is what flags their frames.
+//!
+//! Among the attempts that pass quality, those within `coverage_tolerance`
+//! of the most registered frames compete and the lowest excess spread wins
+//! (the paper's 11 of 88 frames, if that is all there is). The ladder stops
+//! at the first attempt passing quality and coverage (`try_every_attempt`
+//! runs them all). If no attempt passes quality, the sequence is refused
+//! with every attempt's figures: its video frames are never published (its
+//! keyframe is: it needs no pose).
 
 use serde::{Deserialize, Serialize};
 
@@ -138,7 +161,7 @@ impl Default for GateParams {
     fn default() -> Self {
         GateParams {
             max_excess_spread: 0.15,
-            max_focal_drift: 0.03,
+            max_focal_drift: 0.015,
             min_points: 100,
             max_mean_reprojection_px: 2.0,
             min_registered_fraction: 0.8,
