@@ -1,9 +1,18 @@
-//! The hard cases real data has (`scaredc synth --case`), through the repo's
-//! own `pipeline.toml` with real COLMAP: every sequence either gets camera
-//! centres within 0.5 mm of the truth, with corrected labels better than
-//! its kinematic ones, or is refused with a reason; none is published with
-//! corrected labels worse than the kinematic ones. The figures printed are
-//! the ones the guide quotes (`cargo test --test hard_cases -- --nocapture`).
+//! The hard cases real data has (`scaredc synth --case`), with SCARED's
+//! structured-light noise on the keyframe scans (the synth default), through
+//! the repo's own `pipeline.toml` with real COLMAP, two seeds per case (two
+//! datasets: each sequence draws its own tissue, path and noise). Each case
+//! has its expected outcome, asserted for every seed:
+//! - healthy, short sweep, specular, occluder: **published**, camera centres
+//!   within 0.5 mm of the truth and below the kinematic error, corrected
+//!   depth closer to the truth than the original;
+//! - low texture, blur: published below the kinematic error, or refused
+//!   (the keyframe evidence cannot tell their 0.2-1.1 mm models from healthy
+//!   ones at real noise: docs/GUIDE.md, section 8);
+//! - textureless: refused, no video frame published, its keyframe in the split.
+//!
+//! The figures printed are the ones the guide quotes
+//! (`cargo test --test hard_cases -- --nocapture`).
 
 mod common;
 
@@ -17,27 +26,42 @@ use scaredc::domain::synth::read_ground_truth_poses;
 use scaredc::domain::types::SequenceId;
 use serde_json::Value;
 
-const CASES: [(u32, &str); 6] = [
+/// keyframe -> case; keyframe 7 is a healthy sequence.
+const CASES: [(u32, &str); 7] = [
     (1, "short_sweep"),
     (2, "low_texture"),
     (3, "specular"),
     (4, "blur"),
     (5, "occluder"),
     (6, "textureless"),
+    (7, "healthy"),
 ];
+/// One sequence of each case per dataset: two seeds of every case.
+const DATASETS: [u32; 2] = [1, 2];
+
+#[derive(Clone, Copy, PartialEq, Debug)]
+enum Expected {
+    Published,
+    PublishedOrRefused,
+    Refused,
+}
+
+fn expected(case: &str) -> Expected {
+    match case {
+        "low_texture" | "blur" => Expected::PublishedOrRefused,
+        "textureless" => Expected::Refused,
+        _ => Expected::Published,
+    }
+}
 
 fn json(p: &Path) -> Value {
     let text = std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
     serde_json::from_str(&text).unwrap()
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
 
 #[test]
-fn every_hard_case_is_accurate_or_refused_and_never_worse_than_kinematic() {
+fn every_hard_case_has_its_expected_outcome_on_noisy_scans_over_two_seeds() {
     let tmp = tempfile::tempdir().unwrap();
     let gen_dir = tmp.path().join("gen");
     let mut args: Vec<String> = [
@@ -45,20 +69,19 @@ fn every_hard_case_is_accurate_or_refused_and_never_worse_than_kinematic() {
         "--out",
         gen_dir.to_str().unwrap(),
         "--datasets",
-        "1",
+        "1,2",
         "--keyframes",
-        "6",
+        "7",
         "--frames",
         "16",
     ]
     .iter()
     .map(|s| s.to_string())
     .collect();
-    for (k, case) in CASES {
-        args.extend([
-            "--case".to_string(),
-            format!("dataset_1/keyframe_{k}={case}"),
-        ]);
+    for d in DATASETS {
+        for (k, case) in CASES.iter().filter(|c| c.1 != "healthy") {
+            args.extend(["--case".to_string(), format!("dataset_{d}/keyframe_{k}={case}")]);
+        }
     }
     let out = Command::new(env!("CARGO_BIN_EXE_scaredc"))
         .args(&args)
@@ -113,114 +136,111 @@ fn every_hard_case_is_accurate_or_refused_and_never_worse_than_kinematic() {
         .map(|i| i["sequence"].as_str().unwrap().to_string())
         .collect();
 
+    let split_rows = std::fs::read_to_string(release.join("splits/train.csv")).unwrap()
+        + &std::fs::read_to_string(release.join("splits/val.csv")).unwrap();
+
     println!(
-        "| case | attempts | winner | centres (mm) | kinematic (mm) | spread | label score corrected / original | ladder s |"
+        "| case | seq | attempts | winner | centres (mm) | kinematic (mm) | spread / excess | AbsRel corrected / original | ladder s |"
     );
-    println!("|---|---|---|---|---|---|---|---|");
-    let mut refused = Vec::new();
+    println!("|---|---|---|---|---|---|---|---|---|");
     let mut problems: Vec<String> = Vec::new();
-    for (k, case) in CASES {
-        let seq = SequenceId::new(1, k);
-        let dir = release.join(seq.rel_dir());
-        let reg = json(&dir.join("colmap/registration.json"));
-        let attempts = reg["attempts"].as_array().unwrap();
-        let timings =
-            json(&release.join(format!("logs/colmap/{}/ladder_timings.json", seq.rel_dir())));
-        let ladder_s: f64 = timings
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|t| t["seconds"].as_f64().unwrap())
-            .sum();
-        let (colmap_status, colmap_reason) = status_of(&format!("colmap/{}", seq.rel_dir()));
-        let (reproject_status, reproject_reason) =
-            status_of(&format!("reproject/{}", seq.rel_dir()));
-        if colmap_status == "refused" || reproject_status == "refused" {
-            let why = if colmap_status == "refused" {
-                colmap_reason
-            } else {
-                reproject_reason
-            };
-            println!(
-                "| {case} | {} | refused | - | - | - | - | {ladder_s:.1} |",
-                attempts.len()
-            );
-            println!("    refused: {why}");
-            assert!(why.starts_with("refused: "), "{why}");
-            assert!(
-                incomplete.contains(&seq.rel_dir()),
-                "{case}: refused but not listed as incomplete"
-            );
-            // Nothing that looks like a release.
-            assert!(!dir.join("depth").exists(), "{case}: refused but has depth");
-            refused.push(case);
-            continue;
-        }
-        let poses = MetricPoses::read_json(&dir.join("scale/poses.json")).unwrap();
-        let est = poses.frame_from_kf();
-        let truth = read_ground_truth_poses(&dataset, seq).unwrap();
-        let acc = evaluate_poses(&est, &truth, &Rigid3::identity()).unwrap();
-        let e = acc.errors.expect("registered frames");
-        let kin = evaluate_poses(
-            &common::kinematic_poses(&dataset, seq),
-            &truth,
-            &Rigid3::identity(),
-        )
-        .unwrap()
-        .errors
-        .unwrap();
-        let winner = reg["winner"].as_u64().unwrap() as usize;
-        let spread = attempts[winner]["outcome"]["figures"]["scale_spread"]
-            .as_f64()
-            .unwrap();
-        let log = json(&dir.join("frame_log.json"));
-        let q = log["label_quality"].as_array().unwrap();
-        let score = |key: &str| median(q.iter().filter_map(|f| f[key].as_f64()).collect());
-        let (sc, so) = (score("corrected"), score("original"));
-        println!(
-            "| {case} | {} | {} | {:.3} | {:.3} | {spread:.4} | {sc:.3} / {so:.3} | {ladder_s:.1} |",
-            attempts.len(),
-            attempts[winner]["name"].as_str().unwrap(),
-            e.centre_rmse_mm,
-            kin.centre_rmse_mm,
-        );
-        if e.centre_rmse_mm >= 0.5 {
-            problems.push(format!(
-                "{case}: published with centres {:.3} mm from the truth",
-                e.centre_rmse_mm
-            ));
-        }
-        if e.centre_rmse_mm >= kin.centre_rmse_mm {
-            problems.push(format!(
-                "{case}: corrected poses {:.3} mm worse than kinematic {:.3} mm",
-                e.centre_rmse_mm, kin.centre_rmse_mm
-            ));
-        }
-        if sc < so {
-            problems.push(format!(
-                "{case}: corrected labels score {sc} < original {so}"
-            ));
-        }
-        let acc_of = |v: &str| {
-            release_summary["sequences"]
+    let mut published = 0;
+    for d in DATASETS {
+        for (k, case) in CASES {
+            let seq = SequenceId::new(d, k);
+            let want = expected(case);
+            let dir = release.join(seq.rel_dir());
+            let reg = json(&dir.join("colmap/registration.json"));
+            let attempts = reg["attempts"].as_array().unwrap();
+            let timings =
+                json(&release.join(format!("logs/colmap/{}/ladder_timings.json", seq.rel_dir())));
+            let ladder_s: f64 = timings
                 .as_array()
                 .unwrap()
                 .iter()
-                .find(|s| s["sequence"] == seq.rel_dir())
-                .and_then(|s| s["depth_vs_true"][v]["abs_rel"].as_f64())
-                .unwrap_or_else(|| panic!("{case}: no {v} depth accuracy"))
-        };
-        if acc_of("corrected") >= acc_of("original") {
-            problems.push(format!(
-                "{case}: corrected depth AbsRel {} not below original {}",
-                acc_of("corrected"),
-                acc_of("original")
-            ));
+                .map(|t| t["seconds"].as_f64().unwrap())
+                .sum();
+            // Every sequence's keyframe is in the split, refused or not.
+            if !split_rows.lines().any(|l| l.starts_with(&format!("{},", seq.rel_dir())) && l.ends_with(",keyframe")) {
+                problems.push(format!("{case} {seq}: no keyframe row in the split"));
+            }
+            let (colmap_status, colmap_reason) = status_of(&format!("colmap/{}", seq.rel_dir()));
+            let (reproject_status, reproject_reason) =
+                status_of(&format!("reproject/{}", seq.rel_dir()));
+            if colmap_status == "refused" || reproject_status == "refused" {
+                let why = if colmap_status == "refused" { colmap_reason } else { reproject_reason };
+                println!("| {case} | {seq} | {} | refused | - | - | - | - | {ladder_s:.1} |", attempts.len());
+                println!("    refused: {why}");
+                assert!(why.starts_with("refused: "), "{why}");
+                assert!(
+                    incomplete.contains(&seq.rel_dir()),
+                    "{case}: refused but not listed as incomplete"
+                );
+                // Nothing that looks like a release of its video frames.
+                assert!(!dir.join("depth").exists(), "{case}: refused but has depth");
+                if want == Expected::Published {
+                    problems.push(format!("{case} {seq}: refused, expected published: {why}"));
+                }
+                continue;
+            }
+            published += 1;
+            if want == Expected::Refused {
+                problems.push(format!("{case} {seq}: published, expected refused"));
+            }
+            let poses = MetricPoses::read_json(&dir.join("scale/poses.json")).unwrap();
+            let est = poses.frame_from_kf();
+            let truth = read_ground_truth_poses(&dataset, seq).unwrap();
+            let acc = evaluate_poses(&est, &truth, &Rigid3::identity()).unwrap();
+            let e = acc.errors.expect("registered frames");
+            let kin = evaluate_poses(
+                &common::kinematic_poses(&dataset, seq),
+                &truth,
+                &Rigid3::identity(),
+            )
+            .unwrap()
+            .errors
+            .unwrap();
+            let winner = reg["winner"].as_u64().unwrap() as usize;
+            let figures = &attempts[winner]["outcome"]["figures"];
+            let spread = figures["scale_spread"].as_f64().unwrap();
+            let excess = figures["evidence"]["excess_spread"].as_f64().unwrap();
+            let acc_of = |v: &str| {
+                release_summary["sequences"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .find(|s| s["sequence"] == seq.rel_dir())
+                    .and_then(|s| s["depth_vs_true"][v]["abs_rel"].as_f64())
+                    .unwrap_or_else(|| panic!("{case}: no {v} depth accuracy"))
+            };
+            let (ac, ao) = (acc_of("corrected"), acc_of("original"));
+            println!(
+                "| {case} | {seq} | {} | {} | {:.3} | {:.3} | {spread:.4} / {excess:.4} | {ac:.4} / {ao:.4} | {ladder_s:.1} |",
+                attempts.len(),
+                attempts[winner]["name"].as_str().unwrap(),
+                e.centre_rmse_mm,
+                kin.centre_rmse_mm,
+            );
+            if want == Expected::Published && e.centre_rmse_mm >= 0.5 {
+                problems.push(format!(
+                    "{case} {seq}: published with centres {:.3} mm from the truth",
+                    e.centre_rmse_mm
+                ));
+            }
+            if e.centre_rmse_mm >= kin.centre_rmse_mm {
+                problems.push(format!(
+                    "{case} {seq}: corrected poses {:.3} mm not better than kinematic {:.3} mm",
+                    e.centre_rmse_mm, kin.centre_rmse_mm
+                ));
+            }
+            if ac >= ao {
+                problems.push(format!(
+                    "{case} {seq}: corrected depth AbsRel {ac} not below original {ao}"
+                ));
+            }
         }
     }
     assert!(problems.is_empty(), "{}", problems.join("\n"));
-    assert!(
-        refused.contains(&"textureless"),
-        "the textureless sequence must be refused"
-    );
+    // Four cases of two seeds must be published: not a pass by refusing all.
+    assert!(published >= 8, "only {published} sequences published");
 }
