@@ -218,3 +218,69 @@ command = "date +%s%N > {out}/start; sleep 0.3; date +%s%N > {out}/end"
         assert!(w[0].1 <= w[1].0, "tasks overlapped: {spans:?}");
     }
 }
+
+/// Every file and directory under `root`: path -> (inode, mtime in ns, size).
+fn tree_state(root: &std::path::Path) -> std::collections::BTreeMap<String, (u64, i128, u64)> {
+    use std::os::unix::fs::MetadataExt;
+    let mut out = std::collections::BTreeMap::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        for e in std::fs::read_dir(&dir).unwrap() {
+            let e = e.unwrap();
+            let m = std::fs::symlink_metadata(e.path()).unwrap();
+            let rel = e.path().strip_prefix(root).unwrap().display().to_string();
+            // The lock is taken by every run, by design.
+            if rel.ends_with("lock") {
+                continue;
+            }
+            let mut mtime = m.mtime() as i128 * 1_000_000_000 + m.mtime_nsec() as i128;
+            // The run lock is created and removed in out/.scaredc: its
+            // directory's mtime moves; every file in it must not.
+            if rel == ".scaredc" {
+                mtime = 0;
+            }
+            out.insert(rel, (m.ino(), mtime, m.len()));
+            if m.is_dir() {
+                stack.push(e.path());
+            }
+        }
+    }
+    out
+}
+
+/// Regression: every `run`, a no-op included, rewrote the release-root
+/// files (`ro-crate-metadata.json`, its preview, `SHA256SUMS`,
+/// `pipeline.toml`). A no-op now leaves every file under `out/` and
+/// `cache/` as it was, by inode and mtime.
+#[test]
+fn a_no_op_run_rewrites_no_crate_and_touches_nothing() {
+    let p = Project::new(CHAIN, SEQS);
+    p.run();
+    let crate_file = p.path("out/ro-crate-metadata.json");
+    assert!(crate_file.is_file());
+    let (out_before, cache_before) = (tree_state(&p.path("out")), tree_state(&p.path("cache")));
+    let second = p.run();
+    assert_eq!(second.count("executed"), 0);
+    let changed = |a: &std::collections::BTreeMap<String, (u64, i128, u64)>,
+                   b: &std::collections::BTreeMap<String, (u64, i128, u64)>| {
+        let mut c: Vec<String> = a
+            .iter()
+            .filter(|(k, v)| b.get(*k) != Some(v))
+            .map(|(k, _)| k.clone())
+            .collect();
+        c.extend(b.keys().filter(|k| !a.contains_key(*k)).cloned());
+        c
+    };
+    assert_eq!(changed(&out_before, &tree_state(&p.path("out"))), Vec::<String>::new());
+    assert_eq!(
+        changed(&cache_before, &tree_state(&p.path("cache"))),
+        Vec::<String>::new()
+    );
+    // A change rewrites them, and a removed crate is written again.
+    p.edit_pipeline("suffix = \"s1\"", "suffix = \"s2\"");
+    p.run();
+    assert_ne!(tree_state(&p.path("out"))["ro-crate-metadata.json"], out_before["ro-crate-metadata.json"]);
+    std::fs::remove_file(&crate_file).unwrap();
+    p.run();
+    assert!(crate_file.is_file(), "a removed crate is written again");
+}

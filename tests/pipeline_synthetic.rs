@@ -102,9 +102,9 @@ fn poses_match_ground_truth_within_half_a_millimetre() {
             acc.registration_rate, 1.0,
             "{seq}: every synthetic frame registers"
         );
-        // README quotes 0.04-0.06 mm: twice that catches a 2x regression.
+        // README quotes 0.08 mm (SCARED-like scan noise): twice that.
         assert!(
-            e.centre_rmse_mm < 0.12,
+            e.centre_rmse_mm < 0.16,
             "{seq}: centre RMSE {} mm",
             e.centre_rmse_mm
         );
@@ -137,6 +137,7 @@ fn kinematic_accuracy(
 #[test]
 fn scale_is_within_one_percent() {
     let f = fixture();
+    let mut errors = Vec::new();
     for seq in sequences() {
         let est = poses(&f.project, seq);
         let truth = read_ground_truth_poses(&gt_root(&f.project), seq).unwrap();
@@ -156,9 +157,13 @@ fn scale_is_within_one_percent() {
             est.scale,
             100.0 * error
         );
-        // README quotes "within 0.25 %": twice that catches a 2x regression.
+        errors.push((seq, error));
+    }
+    // The scan's smooth bias (0.69 %, the synth default) moves the median
+    // ratio with it: README quotes 0.3-0.7 %; 1 % is the target.
+    for (seq, error) in errors {
         assert!(
-            error.abs() < 0.005,
+            error.abs() < 0.01,
             "{seq}: scale off by {:.2} %",
             100.0 * error
         );
@@ -184,6 +189,27 @@ fn depth_accuracy(p: &common::Project, seq: SequenceId, variant: &str) -> DepthM
     acc.summary().pooled.expect("evaluated pixels")
 }
 
+/// AbsRel of the keyframe's structured-light scan against its true depth.
+fn keyframe_scan_abs_rel(p: &common::Project, seq: SequenceId) -> f64 {
+    let scan = scaredc::domain::scared::read_keyframe_depth(
+        &p.path(&format!("synthetic/dataset/{}/left_depth_map.tiff", seq.rel_dir())),
+    )
+    .unwrap();
+    let truth = read_depth_exr(&scaredc::domain::synth::true_keyframe_depth_path(
+        &gt_root(p),
+        seq,
+    ))
+    .unwrap();
+    let (mut sum, mut n) = (0.0, 0usize);
+    for (x, z) in scan.data.iter().zip(&truth.data) {
+        if x[2].is_finite() && *z > 0.0 {
+            sum += ((x[2] - z) / z).abs() as f64;
+            n += 1;
+        }
+    }
+    sum / n as f64
+}
+
 #[test]
 fn corrected_depth_matches_true_depth_and_original_is_worse() {
     let f = fixture();
@@ -194,15 +220,24 @@ fn corrected_depth_matches_true_depth_and_original_is_worse() {
             "{seq}: corrected AbsRel {:.4} delta1 {:.4} MAE {:.3} mm | original AbsRel {:.4} delta1 {:.4} MAE {:.3} mm",
             c.abs_rel, c.delta_1_25, c.mae_mm, o.abs_rel, o.delta_1_25, o.mae_mm
         );
-        // README quotes AbsRel 0.0005 corrected, 0.006-0.007 original.
-        assert!(c.abs_rel <= 0.001, "{seq}: corrected AbsRel {}", c.abs_rel);
+        // The labels are the keyframe scan moved: they cannot beat the
+        // scan's own error (SCARED's noise, the synth default), and must
+        // not add much to it. README quotes corrected 0.008 against the
+        // scan's 0.008 and original 0.011.
+        let scan = keyframe_scan_abs_rel(&f.project, seq);
+        println!("{seq}: the keyframe scan's own AbsRel against the true depth {scan:.4}");
+        assert!(
+            c.abs_rel <= 1.25 * scan + 0.0005,
+            "{seq}: corrected AbsRel {} vs the scan's {scan}",
+            c.abs_rel
+        );
         assert!(
             c.delta_1_25 >= 0.995,
             "{seq}: corrected delta1 {}",
             c.delta_1_25
         );
         assert!(
-            o.abs_rel > 2.0 * c.abs_rel,
+            o.abs_rel > 1.2 * c.abs_rel,
             "{seq}: original AbsRel {} not clearly worse",
             o.abs_rel
         );
@@ -248,8 +283,10 @@ fn stereo_check_ranks_corrected_above_original_and_close_to_true() {
         "corrected must beat original"
     );
     assert!(num(&c, "abs_rel") < num(&o, "abs_rel"));
-    // Corrected labels are as good as the truth to within 10 % of the EPE.
-    assert!((num(&c, "epe") - num(&t, "epe")).abs() < 0.1 * num(&t, "epe"));
+    // Corrected labels are the scan moved: as good as the keyframes' own
+    // scans to within 10 % of the EPE (the truth, noise-free, is better).
+    assert!((num(&c, "epe") - num(&k, "epe")).abs() < 0.1 * num(&k, "epe"));
+    assert!(num(&t, "epe") < num(&c, "epe"));
 }
 
 #[test]

@@ -234,6 +234,81 @@ fn objects(
     (inputs, files)
 }
 
+/// Where [`refresh_release_metadata`] records what the release-root files
+/// were last built from (`out/.scaredc/release-metadata.json`).
+const STAMP_FILE: &str = "release-metadata.json";
+
+/// What the release-root files were built from, and each file's size and
+/// mtime as written: a run whose records, pipeline and build are the same,
+/// and whose files are still as written, has nothing to rewrite.
+#[derive(serde::Serialize, serde::Deserialize, PartialEq, Debug)]
+struct Stamp {
+    fingerprint: String,
+    files: BTreeMap<String, (u64, i128)>,
+}
+
+/// Size and mtime (ns) of each release-root file, or `None` if one is missing.
+fn file_stats(root: &Path) -> Option<BTreeMap<String, (u64, i128)>> {
+    RELEASE_FILES
+        .iter()
+        .map(|f| {
+            let m = std::fs::metadata(root.join(f)).ok()?;
+            let mtime = m.modified().ok()?.duration_since(std::time::UNIX_EPOCH).ok()?;
+            Some((f.to_string(), (m.len(), mtime.as_nanos() as i128)))
+        })
+        .collect()
+}
+
+/// blake3 over the materialised records (sorted by task), the pipeline
+/// file and this build: everything [`build`] reads.
+fn fingerprint(recs: &[ActionRecord], workflow: &[u8]) -> anyhow::Result<String> {
+    let mut h = blake3::Hasher::new();
+    let (version, commit) = scaredc_build();
+    h.update(version.as_bytes());
+    h.update(b"\0");
+    h.update(commit.as_bytes());
+    h.update(b"\0");
+    h.update(&(workflow.len() as u64).to_le_bytes());
+    h.update(workflow);
+    for r in recs {
+        let bytes = serde_json::to_vec(r)?;
+        h.update(&(bytes.len() as u64).to_le_bytes());
+        h.update(&bytes);
+    }
+    Ok(h.finalize().to_hex().to_string())
+}
+
+/// What `run` calls after every run: the release-root files are rebuilt
+/// and rewritten only when what they describe changed (or one of them was
+/// removed or touched since); a run that executed nothing writes nothing.
+/// Returns whether they were written.
+pub fn refresh_release_metadata(
+    out: &OutTree,
+    cache: &Cache,
+    pipeline: &Path,
+) -> anyhow::Result<bool> {
+    let workflow = std::fs::read(pipeline)
+        .with_context(|| format!("cannot read the pipeline file {}", pipeline.display()))?;
+    let recs = materialised(out, cache)?;
+    let fingerprint = fingerprint(&recs, &workflow)?;
+    let root = out.root();
+    let stamp_path = root.join(super::outtree::STATE_DIR).join(STAMP_FILE);
+    let old: Option<Stamp> = std::fs::read(&stamp_path)
+        .ok()
+        .and_then(|b| serde_json::from_slice(&b).ok());
+    if let Some(old) = old
+        && old.fingerprint == fingerprint
+        && file_stats(root).as_ref() == Some(&old.files)
+    {
+        return Ok(false);
+    }
+    write_release_metadata(out, cache, pipeline)?;
+    let files = file_stats(root).context("the release-root files just written are missing")?;
+    let stamp = serde_json::to_vec_pretty(&Stamp { fingerprint, files })?;
+    write_atomic(&stamp_path, &stamp)?;
+    Ok(true)
+}
+
 /// Builds the crate, the preview and `SHA256SUMS` of `out` and writes them
 /// (and the copy of `pipeline`) atomically at its root.
 pub fn write_release_metadata(

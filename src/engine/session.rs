@@ -184,13 +184,11 @@ impl Session {
         })
     }
 
-    /// Writes the release-level metadata (RO-Crate, preview, `SHA256SUMS`)
-    /// over whatever the out tree holds now; see `engine::rocrate`.
-    pub fn write_release_metadata(
-        &self,
-        pipeline: &std::path::Path,
-    ) -> anyhow::Result<super::rocrate::ReleaseMetadata> {
-        super::rocrate::write_release_metadata(&self.out, &self.cache, pipeline)
+    /// Brings the release-level metadata (RO-Crate, preview, `SHA256SUMS`)
+    /// up to what the out tree holds now, writing nothing when nothing it
+    /// describes changed; see `engine::rocrate::refresh_release_metadata`.
+    pub fn write_release_metadata(&self, pipeline: &std::path::Path) -> anyhow::Result<bool> {
+        super::rocrate::refresh_release_metadata(&self.out, &self.cache, pipeline)
     }
 
     pub fn config(&self) -> &PipelineConfig {
