@@ -70,7 +70,10 @@ try_every_attempt = true
 fn bin() -> PathBuf {
     let exe = std::env::current_exe().expect("current exe");
     // target/release/examples/gate_sweep -> target/release/scaredc
-    exe.parent().and_then(Path::parent).expect("target dir").join("scaredc")
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("target dir")
+        .join("scaredc")
 }
 
 fn run(cmd: &mut Command) -> anyhow::Result<()> {
@@ -115,7 +118,13 @@ fn prepare(work: &Path, seed: u64, frames: u32) -> anyhow::Result<PathBuf> {
 }
 
 /// The keyframe pose and the frames' `cam_from_world` of a kept model.
-fn poses(model: &Model) -> Option<(Rigid3, BTreeMap<scaredc::domain::types::FrameIndex, Rigid3>, u32)> {
+fn poses(
+    model: &Model,
+) -> Option<(
+    Rigid3,
+    BTreeMap<scaredc::domain::types::FrameIndex, Rigid3>,
+    u32,
+)> {
     let mut kf = None;
     let mut frames = BTreeMap::new();
     for im in model.images.values() {
@@ -143,7 +152,10 @@ fn main() -> anyhow::Result<()> {
     };
     let work = PathBuf::from(work);
     let seeds: Vec<u64> = seeds.split(',').map(str::parse).collect::<Result<_, _>>()?;
-    let levels: Vec<f64> = levels.split(',').map(str::parse).collect::<Result<_, _>>()?;
+    let levels: Vec<f64> = levels
+        .split(',')
+        .map(str::parse)
+        .collect::<Result<_, _>>()?;
     std::fs::create_dir_all(&work)?;
     let header = "case\tseed\tattempt\tname\tlevel\tdraw\tregistered\tframes\tpoints\tspread\trobust_sigma\tnoise_floor\texcess_spread\tframe_scale_spread\tfocal_drift\tscale_se\tscale_err_pct\tcentre_rmse_mm\tkinematic_mm";
     let mut rows = vec![header.to_string()];
@@ -179,28 +191,43 @@ fn main() -> anyhow::Result<()> {
                     for draw in 0..NOISE_DRAWS {
                         let err = ScanError::at_level(level);
                         let mut rng = SplitMix64::new(derive(seed, &[k as u64, draw, 77]));
-                        let depth = err.field(exact.width, exact.height, &mut rng).apply(&exact, &image);
+                        let depth = err
+                            .field(exact.width, exact.height, &mut rng)
+                            .apply(&exact, &image);
                         let params = ScaleParams {
                             max_spread: f64::MAX,
                             min_points: 1,
                             ..ScaleParams::default()
                         };
                         let ev = keyframe_evidence(&model, keyframe, &depth, &calib.left, &params);
-                        let (scale_err, rmse) = match recover_scale(&model, keyframe, &depth, &params) {
-                            Ok(r) => {
-                                let est = MetricPoses::from_unscaled(&kf, &cams, r.scale, r.intrinsics);
-                                let acc = evaluate_poses(&est.frame_from_kf(), &truth, &Rigid3::identity())?;
-                                let mut from = vec![camera_centre(&Rigid3::identity())];
-                                let mut to = from.clone();
-                                for (f, p) in &est.frames {
-                                    from.push(camera_centre(&p.frame_from_kf));
-                                    to.push(camera_centre(&truth[f]));
+                        let (scale_err, rmse) =
+                            match recover_scale(&model, keyframe, &depth, &params) {
+                                Ok(r) => {
+                                    let est = MetricPoses::from_unscaled(
+                                        &kf,
+                                        &cams,
+                                        r.scale,
+                                        r.intrinsics,
+                                    );
+                                    let acc = evaluate_poses(
+                                        &est.frame_from_kf(),
+                                        &truth,
+                                        &Rigid3::identity(),
+                                    )?;
+                                    let mut from = vec![camera_centre(&Rigid3::identity())];
+                                    let mut to = from.clone();
+                                    for (f, p) in &est.frames {
+                                        from.push(camera_centre(&p.frame_from_kf));
+                                        to.push(camera_centre(&truth[f]));
+                                    }
+                                    let c = similarity_scale(&from, &to);
+                                    (
+                                        c.map(|c| 100.0 * (1.0 / c - 1.0)),
+                                        acc.errors.map(|e| e.centre_rmse_mm),
+                                    )
                                 }
-                                let c = similarity_scale(&from, &to);
-                                (c.map(|c| 100.0 * (1.0 / c - 1.0)), acc.errors.map(|e| e.centre_rmse_mm))
-                            }
-                            Err(_) => (None, None),
-                        };
+                                Err(_) => (None, None),
+                            };
                         let row = format!(
                             "{case}\t{seed}\t{attempt}\t{name}\t{level}\t{draw}\t{}\t{}\t{}\t{}\t{}\t{}\t{}\t{}\t{}\t{}\t{}\t{}\t{kinematic:.4}",
                             cams.len(),
@@ -228,7 +255,10 @@ fn main() -> anyhow::Result<()> {
 }
 
 fn attempt_name(dir: &Path, seq: SequenceId, attempt: usize) -> String {
-    let reg = dir.join("out").join(seq.rel_dir()).join("colmap/registration.json");
+    let reg = dir
+        .join("out")
+        .join(seq.rel_dir())
+        .join("colmap/registration.json");
     std::fs::read_to_string(reg)
         .ok()
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())

@@ -271,7 +271,10 @@ fn a_no_op_run_rewrites_no_crate_and_touches_nothing() {
         c.extend(b.keys().filter(|k| !a.contains_key(*k)).cloned());
         c
     };
-    assert_eq!(changed(&out_before, &tree_state(&p.path("out"))), Vec::<String>::new());
+    assert_eq!(
+        changed(&out_before, &tree_state(&p.path("out"))),
+        Vec::<String>::new()
+    );
     assert_eq!(
         changed(&cache_before, &tree_state(&p.path("cache"))),
         Vec::<String>::new()
@@ -279,7 +282,10 @@ fn a_no_op_run_rewrites_no_crate_and_touches_nothing() {
     // A change rewrites them, and a removed crate is written again.
     p.edit_pipeline("suffix = \"s1\"", "suffix = \"s2\"");
     p.run();
-    assert_ne!(tree_state(&p.path("out"))["ro-crate-metadata.json"], out_before["ro-crate-metadata.json"]);
+    assert_ne!(
+        tree_state(&p.path("out"))["ro-crate-metadata.json"],
+        out_before["ro-crate-metadata.json"]
+    );
     std::fs::remove_file(&crate_file).unwrap();
     p.run();
     assert!(crate_file.is_file(), "a removed crate is written again");

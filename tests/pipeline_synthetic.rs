@@ -191,9 +191,10 @@ fn depth_accuracy(p: &common::Project, seq: SequenceId, variant: &str) -> DepthM
 
 /// AbsRel of the keyframe's structured-light scan against its true depth.
 fn keyframe_scan_abs_rel(p: &common::Project, seq: SequenceId) -> f64 {
-    let scan = scaredc::domain::scared::read_keyframe_depth(
-        &p.path(&format!("synthetic/dataset/{}/left_depth_map.tiff", seq.rel_dir())),
-    )
+    let scan = scaredc::domain::scared::read_keyframe_depth(&p.path(&format!(
+        "synthetic/dataset/{}/left_depth_map.tiff",
+        seq.rel_dir()
+    )))
     .unwrap();
     let truth = read_depth_exr(&scaredc::domain::synth::true_keyframe_depth_path(
         &gt_root(p),

@@ -253,7 +253,11 @@ fn file_stats(root: &Path) -> Option<BTreeMap<String, (u64, i128)>> {
         .iter()
         .map(|f| {
             let m = std::fs::metadata(root.join(f)).ok()?;
-            let mtime = m.modified().ok()?.duration_since(std::time::UNIX_EPOCH).ok()?;
+            let mtime = m
+                .modified()
+                .ok()?
+                .duration_since(std::time::UNIX_EPOCH)
+                .ok()?;
             Some((f.to_string(), (m.len(), mtime.as_nanos() as i128)))
         })
         .collect()

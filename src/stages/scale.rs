@@ -116,7 +116,10 @@ impl Action for ScaleAction {
         let registration: Registration = read_json(&up(&registration_json(seq))?)?;
         // The gate published this model on the points its filters kept; a
         // scale from other points would not be the scale it judged.
-        if let Some(w) = registration.winner.and_then(|w| registration.attempts.get(w)) {
+        if let Some(w) = registration
+            .winner
+            .and_then(|w| registration.attempts.get(w))
+        {
             let judged = &w.params.gate.points;
             anyhow::ensure!(
                 judged.same_filters(&self.params),

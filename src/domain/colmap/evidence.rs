@@ -133,7 +133,8 @@ pub fn keyframe_evidence(
     let Ok((all, _, k)) = keyframe_samples(model, keyframe, depth, params) else {
         return KeyframeEvidence::default();
     };
-    let focal_drift = Some(((k.fx / calibration.fx - 1.0).abs()).max((k.fy / calibration.fy - 1.0).abs()));
+    let focal_drift =
+        Some(((k.fx / calibration.fx - 1.0).abs()).max((k.fy / calibration.fy - 1.0).abs()));
     let Some((used, _)) = reject_outlier_ratios(&all, params.mad_k) else {
         return KeyframeEvidence {
             focal_drift,
@@ -158,7 +159,8 @@ pub fn keyframe_evidence(
             .collect(),
     );
     let noise_floor = floor_var.map(f64::sqrt);
-    let excess_spread = floor_var.map(|v| NORMAL_90_WIDTH * (robust_sigma.powi(2) - v).max(0.0).sqrt());
+    let excess_spread =
+        floor_var.map(|v| NORMAL_90_WIDTH * (robust_sigma.powi(2) - v).max(0.0).sqrt());
     let (frame_scale_spread, frames_with_scale) = frame_scales(model, keyframe, &used, scale);
     let se = bootstrap_median_std_error(&ratios, params.bootstrap_samples, params.bootstrap_seed);
     KeyframeEvidence {
@@ -186,7 +188,9 @@ fn frame_scales(
     let ratio_of: BTreeMap<u64, f64> = used.iter().map(|s| (s.point_id, s.ratio())).collect();
     let mut per_frame: BTreeMap<u32, Vec<f64>> = BTreeMap::new();
     for (id, r) in &ratio_of {
-        let Some(p) = model.points3d.get(id) else { continue };
+        let Some(p) = model.points3d.get(id) else {
+            continue;
+        };
         let mut images: Vec<u32> = p.track.iter().map(|t| t.image_id).collect();
         images.sort_unstable();
         images.dedup();

@@ -175,11 +175,13 @@ impl Default for GateParams {
 impl GateParams {
     pub fn validate(&self) -> Result<(), String> {
         if self.max_spread.is_some() {
-            return Err("gate.max_spread was replaced by gate.max_excess_spread (the spread \
+            return Err(
+                "gate.max_spread was replaced by gate.max_excess_spread (the spread \
                  with the keyframe scan's own white noise removed; the raw spread grows \
                  with the scan's noise and refused healthy sequences): see docs/GUIDE.md, \
                  section 8"
-                .into());
+                    .into(),
+            );
         }
         if !(self.max_excess_spread > 0.0) {
             return Err("gate.max_excess_spread must be positive".into());
@@ -374,10 +376,18 @@ mod tests {
         }
         let v = g.judge(&figures(30, 0.498, 0.0, 1000));
         assert!(!v.quality);
-        assert!(v.reasons[0].contains("0.4980 beyond the scan's noise"), "{:?}", v.reasons);
+        assert!(
+            v.reasons[0].contains("0.4980 beyond the scan's noise"),
+            "{:?}",
+            v.reasons
+        );
         let v = g.judge(&figures(30, 0.02, 0.047, 1000));
         assert!(!v.quality);
-        assert!(v.reasons[0].contains("focal length 4.7 %"), "{:?}", v.reasons);
+        assert!(
+            v.reasons[0].contains("focal length 4.7 %"),
+            "{:?}",
+            v.reasons
+        );
         // Blur's 54 points are too few, whatever the spread.
         assert!(!g.judge(&figures(30, 0.02, 0.0, 54)).quality);
     }
@@ -401,7 +411,10 @@ mod tests {
         let distorted = judged(&g, 30, 0.5);
         let good = judged(&g, 30, 0.03);
         let better = judged(&g, 29, 0.01);
-        assert_eq!(choose(&[failed.clone(), distorted.clone(), good.clone()], 0.05), Some(2));
+        assert_eq!(
+            choose(&[failed.clone(), distorted.clone(), good.clone()], 0.05),
+            Some(2)
+        );
         assert!(!passed(&distorted) && passed(&good));
         // 29 of 30 frames is within 5 % of 30: the more accurate one wins.
         assert_eq!(choose(&[good.clone(), better.clone()], 0.05), Some(1));

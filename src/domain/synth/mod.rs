@@ -81,11 +81,11 @@ use crate::domain::types::{DepthMap, FrameIndex, Grid, RgbImage, SequenceId, Xyz
 use crate::domain::video::{encode_stacked_video, frame_png_path};
 use anyhow::{Context, bail, ensure};
 pub use cases::HardCase;
-pub use scan_error::ScanError;
 use nalgebra::Matrix4;
 use rayon::prelude::*;
 use render::{RayCamera, Shading, View};
 use rng::{SplitMix64, derive};
+pub use scan_error::ScanError;
 use scene::Scene;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;

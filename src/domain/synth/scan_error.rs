@@ -101,7 +101,7 @@ impl ScanError {
             ("outlier_max_rel", self.outlier_max_rel),
         ];
         for (name, v) in finite_non_negative {
-            if !(v.is_finite() && v >= 0.0 && v < 0.5) {
+            if !(0.0..0.5).contains(&v) {
                 return Err(format!("scan_error.{name} must be in [0, 0.5), not {v}"));
             }
         }
@@ -134,7 +134,11 @@ impl ScanError {
                 let wavelength = w * self.bias_wavelength * rng.range(1.0, 2.5);
                 let angle = rng.range(0.0, std::f64::consts::TAU);
                 let k = std::f64::consts::TAU / wavelength;
-                [k * angle.cos(), k * angle.sin(), rng.range(0.0, std::f64::consts::TAU)]
+                [
+                    k * angle.cos(),
+                    k * angle.sin(),
+                    rng.range(0.0, std::f64::consts::TAU),
+                ]
             })
             .collect();
         ScanField {
@@ -222,7 +226,11 @@ impl ScanField {
 pub fn is_specular(rgb: [u8; 3]) -> bool {
     let max = *rgb.iter().max().unwrap() as f64;
     let min = *rgb.iter().min().unwrap() as f64;
-    let saturation = if max > 0.0 { 255.0 * (max - min) / max } else { 0.0 };
+    let saturation = if max > 0.0 {
+        255.0 * (max - min) / max
+    } else {
+        0.0
+    };
     max > 240.0 && saturation < 40.0
 }
 
@@ -285,7 +293,10 @@ mod tests {
             .map(|s| std(&factors(&e.field(320, 256, &mut SplitMix64::new(s)))))
             .collect();
         let mean = stds.iter().sum::<f64>() / stds.len() as f64;
-        assert!((mean / SCARED_WHITE_REL - 1.0).abs() < 0.3, "mean std {mean}");
+        assert!(
+            (mean / SCARED_WHITE_REL - 1.0).abs() < 0.3,
+            "mean std {mean}"
+        );
         // Smooth: neighbouring pixels differ by far less than the field's size.
         let f = e.field(320, 256, &mut SplitMix64::new(3));
         let a = |u, v| match f.at(u, v, [0, 0, 0]) {
@@ -305,7 +316,10 @@ mod tests {
         let x = factors(&field(e.clone()));
         let out: Vec<f64> = x.iter().copied().filter(|v| *v != 0.0).collect();
         let share = out.len() as f64 / x.len() as f64;
-        assert!((share / e.outlier_fraction - 1.0).abs() < 0.15, "share {share}");
+        assert!(
+            (share / e.outlier_fraction - 1.0).abs() < 0.15,
+            "share {share}"
+        );
         assert!(out.iter().all(|v| (0.03..=0.2).contains(&v.abs())));
         assert!(out.iter().any(|v| *v > 0.0) && out.iter().any(|v| *v < 0.0));
     }

@@ -117,17 +117,25 @@ pub fn keyframe_depth(
     // The scan's error per left pixel (1 = exact; 0 = a hole).
     let factors: Vec<f64> = (0..w * h)
         .into_par_iter()
-        .map(|i| match field.at(i % w, i / w, *left_view.rgb.get(i % w, i / w)) {
-            ScanPixel::Factor(f) => f,
-            ScanPixel::Hole => 0.0,
-        })
+        .map(
+            |i| match field.at(i % w, i / w, *left_view.rgb.get(i % w, i / w)) {
+                ScanPixel::Factor(f) => f,
+                ScanPixel::Hole => 0.0,
+            },
+        )
         .collect();
     let factors = Grid::from_vec(w, h, factors);
     let left = Grid::from_vec(
         w,
         h,
         (exact_left.data.iter().zip(&factors.data))
-            .map(|(p, &f)| if f > 0.0 { p.map(|c| (c as f64 * f) as f32) } else { NAN3 })
+            .map(|(p, &f)| {
+                if f > 0.0 {
+                    p.map(|c| (c as f64 * f) as f32)
+                } else {
+                    NAN3
+                }
+            })
             .collect(),
     );
     let (rw, rh) = (right_cam.intrinsics.width, right_cam.intrinsics.height);
