@@ -105,11 +105,24 @@ fn every_record_names_exactly_declared_files_and_every_declaration_is_used() {
             .keys()
             .map(String::as_str)
             .collect();
-        assert!(
-            inputs.contains(&"dataset_1/keyframe_1/endoscope_calibration.yaml")
-                && inputs.contains(&"dataset_1/keyframe_1/left_depth_map.tiff"),
-            "{depth}: {inputs:?}"
-        );
+        if depth.contains("/original/") {
+            // The original labels are SCARED's own: the shipped scene points
+            // of that frame, and nothing else.
+            assert_eq!(
+                inputs,
+                [
+                    format!("dataset_1/keyframe_1/data/scene_points/scene_points{f:06}.tiff")
+                        .as_str()
+                ],
+                "{depth}"
+            );
+        } else {
+            assert!(
+                inputs.contains(&"dataset_1/keyframe_1/endoscope_calibration.yaml")
+                    && inputs.contains(&"dataset_1/keyframe_1/left_depth_map.tiff"),
+                "{depth}: {inputs:?}"
+            );
+        }
         // The frame image is not what a depth map is made from.
         let upstream: Vec<&str> = own["upstream"]
             .as_array()

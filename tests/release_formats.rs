@@ -41,6 +41,11 @@ fn fixture() -> &'static Fixture {
             "1",
             "--frames",
             "8",
+            // Format checks compare resampled labels pixel by pixel: with
+            // the exact scan, a per-pixel scan noise of 0.7 % cannot pass
+            // for a round-trip error (the noisy scans are pipeline_synthetic's).
+            "--scan-error",
+            "exact",
         ]);
         let run = project.run();
         assert_eq!(run.count("failed"), 0, "{}", run.0);
