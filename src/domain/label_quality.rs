@@ -72,6 +72,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::domain::geometry::{PinholeIntrinsics, Rigid3};
+use crate::domain::scale::SplitMix64;
 use crate::domain::stereo::grey_from_rgb;
 use crate::domain::types::{GreyImage, RgbImage, XyzImage, xyz_is_valid};
 
@@ -531,26 +532,6 @@ pub struct PairedComparison {
     pub corrected_is_worse: bool,
 }
 
-/// SplitMix64 (Steele, Lea & Flood, "Fast splittable pseudorandom number
-/// generators", OOPSLA 2014): the resampling's own generator, so the
-/// interval depends on the seed alone.
-struct SplitMix64(u64);
-
-impl SplitMix64 {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in 0..n (n small: the modulo bias is below 2^-50).
-    fn below(&mut self, n: usize) -> usize {
-        (self.next() % n as u64) as usize
-    }
-}
-
 fn median_of(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
     let n = v.len();
@@ -583,7 +564,8 @@ impl PairedComparison {
         let mut medians: Vec<f64> = (0..p.resamples.max(1))
             .map(|_| {
                 for s in sample.iter_mut() {
-                    *s = diffs[rng.below(n)];
+                    // Modulo: n is a frame count, its bias below 2^-50.
+                    *s = diffs[(rng.next() % n as u64) as usize];
                 }
                 median_of(&mut sample)
             })

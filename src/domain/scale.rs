@@ -531,11 +531,12 @@ pub(crate) fn mad(values: &[f64], centre: f64) -> f64 {
 
 /// SplitMix64 (Steele, Lea and Flood, "Fast splittable pseudorandom number
 /// generators", OOPSLA 2014): tiny, seedable, and the same on every platform,
-/// so the bootstrap is reproducible.
-struct SplitMix64(u64);
+/// so the bootstrap is reproducible. Also the label comparison's
+/// (`label_quality`) resampling generator.
+pub(crate) struct SplitMix64(pub(crate) u64);
 
 impl SplitMix64 {
-    fn next(&mut self) -> u64 {
+    pub(crate) fn next(&mut self) -> u64 {
         self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
         let mut z = self.0;
         z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);

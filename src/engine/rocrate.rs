@@ -306,7 +306,7 @@ pub fn refresh_release_metadata(
     {
         return Ok(false);
     }
-    write_release_metadata(out, cache, pipeline)?;
+    write_files(out, cache, &workflow, &recs)?;
     let files = file_stats(root).context("the release-root files just written are missing")?;
     let stamp = serde_json::to_vec_pretty(&Stamp { fingerprint, files })?;
     write_atomic(&stamp_path, &stamp)?;
@@ -322,9 +322,21 @@ pub fn write_release_metadata(
 ) -> anyhow::Result<ReleaseMetadata> {
     let workflow = std::fs::read(pipeline)
         .with_context(|| format!("cannot read the pipeline file {}", pipeline.display()))?;
-    let (crate_json, sums, preview) = build(out, cache, &workflow)?;
+    let recs = materialised(out, cache)?;
+    write_files(out, cache, &workflow, &recs)
+}
+
+/// [`write_release_metadata`] from the pipeline's bytes and the
+/// materialised records, read once by the caller.
+fn write_files(
+    out: &OutTree,
+    cache: &Cache,
+    workflow: &[u8],
+    recs: &[ActionRecord],
+) -> anyhow::Result<ReleaseMetadata> {
+    let (crate_json, sums, preview) = build(cache, recs, workflow)?;
     let root = out.root();
-    write_atomic(&root.join(WORKFLOW_FILE), &workflow)?;
+    write_atomic(&root.join(WORKFLOW_FILE), workflow)?;
     write_atomic(&root.join(SHA256SUMS), sums.as_bytes())?;
     write_atomic(&root.join(CRATE_PREVIEW), preview.as_bytes())?;
     let mut text = serde_json::to_string_pretty(&crate_json)?;
@@ -376,17 +388,20 @@ struct Tasks<'a> {
 }
 
 /// The crate JSON, the `SHA256SUMS` text and the preview HTML.
-fn build(out: &OutTree, cache: &Cache, workflow: &[u8]) -> anyhow::Result<(Value, String, String)> {
-    let recs = materialised(out, cache)?;
-    let files = release_files(cache, &recs)?;
+fn build(
+    cache: &Cache,
+    recs: &[ActionRecord],
+    workflow: &[u8],
+) -> anyhow::Result<(Value, String, String)> {
+    let files = release_files(cache, recs)?;
     let workflow_file = workflow_file(workflow);
     let (version, commit) = scaredc_build();
     let mut graph = Graph::default();
     add_software(&mut graph, &version, &commit);
-    let tasks = add_tasks(&mut graph, cache, &recs)?;
+    let tasks = add_tasks(&mut graph, cache, recs)?;
     add_params_and_stages(&mut graph, &tasks);
     add_inputs_and_files(&mut graph, &tasks, &files);
-    add_release(&mut graph, &tasks, &files, &workflow_file, &version, &recs);
+    add_release(&mut graph, &tasks, &files, &workflow_file, &version, recs);
     let crate_json = json!({
         "@context": [
             "https://w3id.org/ro/crate/1.1/context",

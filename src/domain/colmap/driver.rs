@@ -26,7 +26,7 @@ use super::{
 };
 use crate::domain::geometry::StereoCalibration;
 use crate::domain::opencv_yaml::read_calibration;
-use crate::domain::scale::{ScaleParams, recover_scale};
+use crate::domain::scale::ScaleParams;
 use crate::domain::scared::read_keyframe_depth;
 use crate::domain::types::{FrameIndex, XyzImage};
 
@@ -335,38 +335,34 @@ impl Attempts<'_, '_> {
     }
 }
 
-/// The gate's figures of a model, from the points the scale stage uses.
+/// The gate's figures of a model, from the points the scale stage uses
+/// (its filters, without its refusal limits: the gate judges them).
 fn figures(chosen: &RegisteredSequence, a: &AttemptInput) -> AttemptFigures {
-    // The scale recovery's own diagnostics, without its refusal limits:
-    // the gate judges them.
     let scale_params = ScaleParams {
         max_spread: f64::MAX,
         min_points: 1,
         ..a.params.gate.points.clone()
     };
-    let diagnostics = match recover_scale(&chosen.model, chosen.keyframe(), a.depth, &scale_params)
-    {
-        Ok(r) => Some(r.diagnostics),
-        Err(e) => e.diagnostics().cloned(),
-    };
     let points = chosen.model.points3d.values();
     let n = chosen.model.points3d.len().max(1) as f64;
     let mean_reprojection_px = points.map(|p| p.error).sum::<f64>() / n;
-    let ratios = diagnostics.as_ref().and_then(|d| d.ratios.as_ref());
+    // The evidence's points, scale and spread are the scale recovery's
+    // (the same samples, MAD rejection and quantiles).
+    let evidence = keyframe_evidence(
+        &chosen.model,
+        chosen.keyframe(),
+        a.depth,
+        &a.calib.left,
+        &scale_params,
+    );
     AttemptFigures {
         registered: chosen.frame_image_ids.len(),
         frames: a.linked.len(),
-        scale_points: diagnostics.as_ref().map_or(0, |d| d.points_used),
-        scale_spread: ratios.map(|r| r.relative_spread),
-        scale: ratios.map(|r| r.scale),
+        scale_points: evidence.points,
+        scale_spread: evidence.spread,
+        scale: evidence.scale,
         mean_reprojection_px,
-        evidence: keyframe_evidence(
-            &chosen.model,
-            chosen.keyframe(),
-            a.depth,
-            &a.calib.left,
-            &scale_params,
-        ),
+        evidence,
     }
 }
 
