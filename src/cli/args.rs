@@ -207,6 +207,11 @@ pub struct SynthArgs {
     /// holes (docs/GUIDE.md, "Synthetic data").
     #[arg(long, default_value = "scared", value_name = "scared|exact|REL")]
     pub scan_error: String,
+    /// Mild tissue deformation: a breathing bulge about 25 mm wide that rises and falls
+    /// by up to MM along the view, one breath per 4 s (off by default: SCARED's tissue is
+    /// cadaveric; docs/GUIDE.md, "Synthetic data").
+    #[arg(long, value_name = "MM")]
+    pub breathing: Option<f64>,
 }
 
 #[derive(Args, Debug)]

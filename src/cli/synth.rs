@@ -8,7 +8,9 @@ use std::process::ExitCode;
 use anyhow::Context;
 
 use super::args::SynthArgs;
-use crate::domain::synth::{CONFIG_FILE, HardCase, ScanError, SynthConfig, TRUTH_DIR, generate};
+use crate::domain::synth::{
+    Breathing, CONFIG_FILE, HardCase, ScanError, SynthConfig, TRUTH_DIR, generate,
+};
 use crate::domain::types::SequenceId;
 
 pub fn synth(a: &SynthArgs) -> anyhow::Result<ExitCode> {
@@ -20,6 +22,7 @@ pub fn synth(a: &SynthArgs) -> anyhow::Result<ExitCode> {
         scale: a.scale,
         unpacked: a.unpacked,
         scan_error: parse_scan_error(&a.scan_error)?,
+        breathing: a.breathing.map(Breathing::with_amplitude),
         ..SynthConfig::default()
     };
     cfg.cases = parse_cases(&a.cases, &cfg.sequences())?;

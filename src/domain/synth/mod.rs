@@ -116,6 +116,11 @@ pub struct SynthConfig {
     pub scan_error: ScanError,
     /// Video frame rate (frame_data timestamps follow it).
     pub fps: u32,
+    /// Mild tissue deformation (off by default: SCARED's tissue is
+    /// cadaveric). Left out of the JSON when off, so configs without it keep
+    /// their bytes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub breathing: Option<Breathing>,
     /// Hard cases by sequence (`dataset_N/keyframe_M`), see [`cases`].
     /// Left out of the JSON when empty, so configs without cases keep their
     /// bytes (the recorded `synth_config.json` is compared by `synth`).
@@ -138,9 +143,55 @@ impl Default for SynthConfig {
             noise_sigma: 1.5,
             scan_error: ScanError::default(),
             fps: 25,
+            breathing: None,
             cases: BTreeMap::new(),
         }
     }
+}
+
+/// Breathing-like deformation of the tissue ([`scene::Bulge`]): a bulge
+/// about 25 mm wide near the keyframe's view, rising and falling along z
+/// as `amplitude_mm * sin(2 pi t / period_s + phase)`, with a random phase
+/// per sequence. The keyframe is at t = 0 and frame k at k / fps.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Breathing {
+    /// Peak displacement (mm).
+    pub amplitude_mm: f64,
+    /// One breath (s); 4 s is 15 breaths a minute, a ventilator's rate.
+    pub period_s: f64,
+}
+
+impl Breathing {
+    /// Width (sigma, mm) of the bulge.
+    const SIGMA_MM: f64 = 25.0;
+
+    /// A bulge of `amplitude_mm` with the default period.
+    pub fn with_amplitude(amplitude_mm: f64) -> Self {
+        Breathing {
+            amplitude_mm,
+            period_s: 4.0,
+        }
+    }
+
+    fn validate(&self) -> anyhow::Result<()> {
+        ensure!(
+            self.amplitude_mm.is_finite() && (0.0..=5.0).contains(&self.amplitude_mm),
+            "synth breathing amplitude must be in [0, 5] mm, not {}",
+            self.amplitude_mm
+        );
+        ensure!(
+            self.period_s.is_finite() && self.period_s > 0.0,
+            "synth breathing period must be positive, not {}",
+            self.period_s
+        );
+        Ok(())
+    }
+}
+
+/// The bulge's height at `t_s` seconds, for a sequence whose phase is `phase`.
+fn heave_at(b: &Breathing, phase: f64, t_s: f64) -> f64 {
+    b.amplitude_mm * (std::f64::consts::TAU * t_s / b.period_s + phase).sin()
 }
 
 impl SynthConfig {
@@ -179,6 +230,9 @@ impl SynthConfig {
         self.scan_error
             .validate()
             .map_err(|e| anyhow::anyhow!("synth config: {e}"))?;
+        if let Some(b) = &self.breathing {
+            b.validate()?;
+        }
         let sequences = self.sequences();
         for name in self.cases.keys() {
             let seq = SequenceId::parse(name).filter(|s| s.rel_dir() == *name);
@@ -415,6 +469,8 @@ const STREAM_HOLES: u64 = 4;
 const STREAM_NOISE: u64 = 5;
 /// A hard case's own randomness (see [`cases`]).
 const STREAM_CASE: u64 = 6;
+/// Where the breathing bulge sits and its phase.
+const STREAM_BREATHING: u64 = 7;
 /// The keyframe's slot in the noise stream (frames use their index).
 const KEYFRAME_SLOT: u64 = u64::MAX;
 
@@ -542,8 +598,20 @@ struct SequenceSetup {
     case: Option<HardCase>,
     /// The camera motion after the case (`cfg.motion` without one).
     motion: MotionConfig,
+    /// The tissue at rest ([`Self::scene_at`] gives it at a moment).
     scene: Scene,
     traj: trajectory::Trajectory,
+    /// The breathing's phase (radians), when it breathes.
+    phase: f64,
+}
+
+/// The tissue of `scene` at `t_s` seconds after the keyframe: itself when
+/// the config has no breathing.
+fn scene_at(cfg: &SynthConfig, scene: &Scene, phase: f64, t_s: f64) -> Scene {
+    match &cfg.breathing {
+        Some(b) => scene.at_heave(heave_at(b, phase, t_s)),
+        None => scene.clone(),
+    }
 }
 
 /// The RNG stream of `purpose` for `seq`.
@@ -575,12 +643,26 @@ fn sequence_setup(cfg: &SynthConfig, seq: SequenceId) -> anyhow::Result<Sequence
     if let Some(c) = case {
         c.prepare(&mut scene, &mut traj, &mut stream(cfg, seq, STREAM_CASE));
     }
+    let mut phase = 0.0;
+    if cfg.breathing.is_some() {
+        // Near where the keyframe looks: its camera centre's xy (the tissue
+        // lies along +z), within a few millimetres.
+        let mut rng = stream(cfg, seq, STREAM_BREATHING);
+        let c = camera_centre(&traj.keyframe_cam_from_world);
+        scene.bulge = Some(scene::Bulge {
+            centre: nalgebra::Vector2::new(c.x + rng.range(-8.0, 8.0), c.y + rng.range(-8.0, 8.0)),
+            sigma_mm: Breathing::SIGMA_MM,
+            heave_mm: 0.0,
+        });
+        phase = rng.range(0.0, std::f64::consts::TAU);
+    }
     Ok(SequenceSetup {
         rig,
         case,
         motion,
         scene,
         traj,
+        phase,
     })
 }
 
@@ -725,6 +807,7 @@ fn generate_sequence(
         motion,
         scene,
         traj,
+        phase,
     } = sequence_setup(cfg, seq)?;
     let stream = |purpose: u64| stream(cfg, seq, purpose);
     let noise_key = |slot: u64| noise_key(cfg, seq, slot);
@@ -737,7 +820,9 @@ fn generate_sequence(
     }
 
     let kf = traj.keyframe_cam_from_world;
-    let (kf_views, [kf_left, kf_right]) = write_keyframe(cfg, seq, &rig, &scene, &kf, data_root)?;
+    let kf_scene = scene_at(cfg, &scene, phase, 0.0);
+    let (kf_views, [kf_left, kf_right]) =
+        write_keyframe(cfg, seq, &rig, &kf_scene, &kf, data_root)?;
     let valid = kf_left.data.iter().filter(|p| p[2].is_finite()).count();
 
     // The video frames.
@@ -749,6 +834,8 @@ fn generate_sequence(
         .map(|i| -> anyhow::Result<FrameResult> {
             let index = FrameIndex(i);
             let truth = traj.frames_cam_from_world[i as usize];
+            // The blur case's sub-frames share their frame's moment.
+            let scene = scene_at(cfg, &scene, phase, i as f64 / cfg.fps as f64);
             let setup = (&rig, case, &motion, &scene, &traj);
             let views = render_frame(cfg, seq, setup, i, noise_key(i as u64))?;
             write_rgb_png(
@@ -1292,6 +1379,61 @@ mod tests {
         assert_eq!(with.case_of(SequenceId::new(1, 1)), None);
         let bad = toml::from_str::<SynthConfig>("[cases]\n\"dataset_1/keyframe_2\" = \"glossy\"\n");
         assert!(bad.is_err());
+    }
+
+    /// `--breathing`: the true depth follows the bulge (by up to its
+    /// amplitude, differently per frame); the keyframe scan is of the tissue
+    /// at the keyframe's moment; off by default, and left out of the JSON then.
+    #[test]
+    fn breathing_moves_the_true_depth_by_its_amplitude_and_is_off_by_default() {
+        let amplitude = 0.5;
+        let cfg = SynthConfig {
+            // Half a breath over the 5 frames (0.16 s), so heights differ.
+            breathing: Some(Breathing {
+                amplitude_mm: amplitude,
+                period_s: 0.32,
+            }),
+            ..tiny_config(7)
+        };
+        let rigid = shared();
+        let moving = generate_tiny(&cfg);
+        let mut largest = Vec::new();
+        for k in 0..5 {
+            let path = |g: &Generated| true_depth_path(&g.truth, SEQ, FrameIndex(k));
+            let (a, b) = (
+                read_depth_exr(&path(rigid)).unwrap(),
+                read_depth_exr(&path(&moving)).unwrap(),
+            );
+            let mut moved: Vec<f64> = (a.data.iter().zip(&b.data))
+                .filter(|(x, y)| **x > 0.0 && **y > 0.0)
+                .map(|(x, y)| (y - x).abs() as f64)
+                .collect();
+            moved.sort_by(f64::total_cmp);
+            // A z shift moves the depth of a view at incidence theta by about
+            // shift / cos(theta), and without bound at fold walls and
+            // silhouettes: the 99th percentile stays within 1.3x.
+            let moved = moved[moved.len() * 99 / 100];
+            assert!(moved <= 1.3 * amplitude, "frame {k}: moved {moved} mm");
+            largest.push(moved);
+        }
+        let (lo, hi) = largest
+            .iter()
+            .fold((f64::MAX, 0.0f64), |(l, h), &m| (l.min(m), h.max(m)));
+        assert!(hi > 0.5 * amplitude, "the tissue hardly moved: {largest:?}");
+        assert!(
+            hi - lo > 0.1 * amplitude,
+            "every frame moved alike: {largest:?}"
+        );
+        let json = serde_json::to_string(&SynthConfig::default()).unwrap();
+        assert!(!json.contains("breathing"), "{json}");
+        let text = serde_json::to_string(&cfg).unwrap();
+        assert_eq!(serde_json::from_str::<SynthConfig>(&text).unwrap(), cfg);
+        let bad = SynthConfig {
+            breathing: Some(Breathing::with_amplitude(f64::NAN)),
+            ..tiny_config(7)
+        };
+        let err = generate(&bad, &tempfile::tempdir().unwrap().path().join("d")).unwrap_err();
+        assert!(err.to_string().contains("breathing amplitude"), "{err}");
     }
 
     #[test]

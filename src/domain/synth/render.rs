@@ -160,7 +160,6 @@ pub fn cast(scene: &Scene, origin: &Vector3<f64>, dir: &Vector3<f64>) -> Option<
 
 /// First intersection of the ray with the tissue surface alone.
 fn cast_tissue(scene: &Scene, origin: &Vector3<f64>, dir: &Vector3<f64>) -> Option<Hit> {
-    let s = &scene.surface;
     if dir.z <= 0.0 {
         return None;
     }
@@ -168,10 +167,10 @@ fn cast_tissue(scene: &Scene, origin: &Vector3<f64>, dir: &Vector3<f64>) -> Opti
     let dxy_norm = dxy.norm();
     let gap = |t: f64| {
         let p = origin + dir * t;
-        let h = s.sample(Vector2::new(p.x, p.y));
+        let h = scene.height(Vector2::new(p.x, p.y));
         (p.z - h.z, dir.z - h.grad.dot(&dxy), p)
     };
-    let mut t = ((s.z_min - origin.z) / dir.z).max(0.0);
+    let mut t = ((scene.z_min() - origin.z) / dir.z).max(0.0);
     let (mut g, mut dg, mut p) = gap(t);
     if g >= 0.0 {
         // Origin under the surface: the camera is inside the tissue.
@@ -188,7 +187,7 @@ fn cast_tissue(scene: &Scene, origin: &Vector3<f64>, dir: &Vector3<f64>) -> Opti
         }
         // Two safe steps, both kept within the tile neighbourhood where the
         // bounds hold: by the slope bound, and straight to the lowest height.
-        let b = s.bounds(Vector2::new(p.x, p.y));
+        let b = scene.bounds(Vector2::new(p.x, p.y));
         let by_slope = -g / (dir.z + b.slope as f64 * dxy_norm);
         let by_height = (b.z_min as f64 - p.z) / dir.z;
         let safe = by_slope.max(by_height).min(max_xy_step).max(MIN_STEP_MM);
@@ -246,7 +245,7 @@ fn illinois(
 
 fn finish(scene: &Scene, origin: &Vector3<f64>, dir: &Vector3<f64>, t: f64) -> Hit {
     let p = origin + dir * t;
-    let h = scene.surface.sample(Vector2::new(p.x, p.y));
+    let h = scene.height(Vector2::new(p.x, p.y));
     // The surface z = f(x, y) seen from below: the camera-side normal.
     let normal = Vector3::new(h.grad.x, h.grad.y, -1.0).normalize();
     Hit {
@@ -582,13 +581,53 @@ mod tests {
         assert!((sub.x - 10.25).abs() < 1e-9 && (sub.y - 20.75).abs() < 1e-9);
     }
 
+    /// The default scene with a breathing bulge under the test rays, 3 mm
+    /// high (ten times the mild option, so its slope matters to the marcher).
+    fn breathing_scene() -> Scene {
+        let mut s = scene();
+        s.bulge = Some(crate::domain::synth::scene::Bulge {
+            centre: Vector2::new(2.0, -3.0),
+            sigma_mm: 25.0,
+            heave_mm: 0.0,
+        });
+        s.at_heave(-3.0)
+    }
+
     #[test]
     fn cast_finds_the_first_crossing_of_the_surface() {
-        let scene = scene();
-        let s = &scene.surface;
+        cast_finds_the_first_crossing_of(&scene());
+    }
+
+    /// The ray marcher's safe steps hold on a deformed surface too (the
+    /// bulge widens the tile bounds, `Scene::bounds`).
+    #[test]
+    fn cast_finds_the_first_crossing_of_a_breathing_surface() {
+        cast_finds_the_first_crossing_of(&breathing_scene());
+    }
+
+    #[test]
+    fn a_bulge_moves_the_tissue_at_its_peak_by_its_heave() {
+        let rigid = scene();
+        let breathing = breathing_scene();
+        let (o, d) = (Vector3::new(2.0, -3.0, 0.0), Vector3::new(0.0, 0.0, 1.0));
+        let (a, b) = (
+            cast(&rigid, &o, &d).unwrap(),
+            cast(&breathing, &o, &d).unwrap(),
+        );
+        assert!((b.point.z - a.point.z + 3.0).abs() < 1e-4, "{a:?} {b:?}");
+        // Far from the bulge (8 sigma) the tissue has not moved.
+        let o = Vector3::new(202.0, -3.0, 0.0);
+        let (a, b) = (
+            cast(&rigid, &o, &d).unwrap(),
+            cast(&breathing, &o, &d).unwrap(),
+        );
+        assert!((b.point.z - a.point.z).abs() < 1e-4, "{a:?} {b:?}");
+    }
+
+    fn cast_finds_the_first_crossing_of(scene: &Scene) {
         let gap = |o: &Vector3<f64>, d: &Vector3<f64>, t: f64| {
             let p = o + d * t;
-            p.z - s.sample(Vector2::new(p.x, p.y)).z
+            p.z - scene.height(Vector2::new(p.x, p.y)).z
         };
         let mut rng = SplitMix64::new(4);
         let mut grazing = 0;
@@ -599,11 +638,11 @@ mod tests {
                 rng.range(0.0, 5.0),
             );
             let d = Vector3::new(rng.range(-0.7, 0.7), rng.range(-0.6, 0.6), 1.0);
-            let hit = cast(&scene, &o, &d).expect("every forward ray meets the tissue");
+            let hit = cast(scene, &o, &d).expect("every forward ray meets the tissue");
             assert!(gap(&o, &d, hit.t).abs() < 1e-4, "not on the surface");
             // Brute force: no crossing before the reported one.
             let step = 0.01;
-            let mut t = (s.z_min - o.z) / d.z;
+            let mut t = (scene.z_min() - o.z) / d.z;
             while t < hit.t - step {
                 assert!(
                     gap(&o, &d, t) < 0.0,

@@ -21,7 +21,7 @@ use super::rng::{SplitMix64, mix64};
 use image::ImageFormat;
 use nalgebra::{Matrix2, Vector2, Vector3};
 use rayon::prelude::*;
-use std::sync::OnceLock;
+use std::sync::{Arc, OnceLock};
 
 /// Control-grid spacing (mm): fine enough for the 1 mm wide fold walls.
 const SPACING_MM: f64 = 0.25;
@@ -595,9 +595,13 @@ impl TextureMapping {
     }
 }
 
-/// Everything the renderer needs about one sequence's tissue.
+/// Everything the renderer needs about one sequence's tissue, at one moment
+/// (see [`Scene::at_heave`]: a deforming scene is one `Scene` per frame,
+/// sharing the surface).
+#[derive(Clone)]
 pub struct Scene {
-    pub surface: Surface,
+    /// The tissue at rest.
+    pub surface: Arc<Surface>,
     pub texture: &'static Texture,
     pub mapping: TextureMapping,
     /// Seed of the wet-patch pattern.
@@ -608,6 +612,42 @@ pub struct Scene {
     /// An instrument shaft between the camera and the tissue (the
     /// `occluder` hard case).
     pub instrument: Option<Instrument>,
+    /// Breathing: a smooth bulge added to the surface at rest (none by
+    /// default: the tissue is rigid).
+    pub bulge: Option<Bulge>,
+}
+
+/// Mild tissue deformation, as breathing moves abdominal tissue under a
+/// still endoscope: a Gaussian bulge of the surface along z, whose height
+/// (`heave_mm`) changes from frame to frame while its shape stays. Real
+/// SCARED sequences move by a fraction of a millimetre this way
+/// (`../reference/real-data-figures.md`: "motion"); the scan and the frames
+/// then see different tissue, which no rigid model can explain.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Bulge {
+    /// World xy of the bulge's peak.
+    pub centre: Vector2<f64>,
+    /// Its Gaussian width (mm).
+    pub sigma_mm: f64,
+    /// The peak's displacement along +z (away from the camera) at this moment (mm).
+    pub heave_mm: f64,
+}
+
+impl Bulge {
+    /// Displacement along z and its gradient at world `p`.
+    #[inline]
+    fn at(&self, p: Vector2<f64>) -> (f64, Vector2<f64>) {
+        let d = p - self.centre;
+        let s2 = self.sigma_mm * self.sigma_mm;
+        let z = self.heave_mm * (-0.5 * d.norm_squared() / s2).exp();
+        (z, -d * (z / s2))
+    }
+
+    /// Upper bound of the displacement's slope: |heave| e^(-1/2) / sigma, at
+    /// one sigma from the centre.
+    fn max_slope(&self) -> f64 {
+        self.heave_mm.abs() * (-0.5f64).exp() / self.sigma_mm
+    }
 }
 
 /// What a hard case may change in how the tissue reflects light.
@@ -732,13 +772,52 @@ impl Scene {
         let surface = Surface::random(rng);
         let mapping = TextureMapping::random(rng, texture);
         Scene {
-            surface,
+            surface: Arc::new(surface),
             texture,
             mapping,
             wet_key: rng.next_u64(),
             appearance: Appearance::default(),
             instrument: None,
+            bulge: None,
         }
+    }
+
+    /// The same scene with its bulge (if any) at height `heave_mm`: cheap
+    /// (the surface is shared), so a deforming sequence makes one per frame.
+    pub fn at_heave(&self, heave_mm: f64) -> Scene {
+        let mut s = self.clone();
+        if let Some(b) = &mut s.bulge {
+            b.heave_mm = heave_mm;
+        }
+        s
+    }
+
+    /// Height and gradient of the tissue as it is now (rest surface plus bulge).
+    #[inline]
+    pub fn height(&self, p: Vector2<f64>) -> HeightSample {
+        let mut h = self.surface.sample(p);
+        if let Some(b) = &self.bulge {
+            let (z, g) = b.at(p);
+            h.z += z;
+            h.grad += g;
+        }
+        h
+    }
+
+    /// [`Surface::bounds`] widened by the bulge's largest slope and depth.
+    #[inline]
+    pub fn bounds(&self, p: Vector2<f64>) -> TileBounds {
+        let mut b = self.surface.bounds(p);
+        if let Some(bulge) = &self.bulge {
+            b.slope += bulge.max_slope() as f32;
+            b.z_min -= bulge.heave_mm.abs() as f32;
+        }
+        b
+    }
+
+    /// Lowest height of the tissue anywhere.
+    pub fn z_min(&self) -> f64 {
+        self.surface.z_min - self.bulge.map_or(0.0, |b| b.heave_mm.abs())
     }
 
     /// How wet (glossy) the tissue is at world `p`, in [0, 1]: smooth value
