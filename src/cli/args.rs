@@ -105,6 +105,10 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Check a stereo calibration on one unrectified pair: rectified row offset (dy) of
+    /// matched corners, disparity and depth, and with --depth the scan's scale against the
+    /// stereo depth. Exit 0 pass, 1 fail (with the figures and the reason), 2 bad input.
+    CheckCalibration(CheckCalibrationArgs),
     /// Internal: run one task and commit it to the cache (used by cluster jobs).
     #[command(hide = true)]
     ExecTask {
@@ -229,6 +233,36 @@ pub struct StereoArgs {
     /// Matching resolution in (0, 1]. Default: at most 640 px wide.
     #[arg(long)]
     pub scale: Option<f64>,
+}
+
+#[derive(Args, Debug)]
+pub struct CheckCalibrationArgs {
+    /// The rig: an `endoscope_calibration.yaml` or a SCARED `frame_data%06d.json` (its
+    /// `camera-calibration`), chosen by the `.json` extension.
+    #[arg(long)]
+    pub calibration: PathBuf,
+    /// Left image (PNG, unrectified, as SCARED stores it).
+    #[arg(long)]
+    pub left: PathBuf,
+    /// Right image (PNG, unrectified, same size).
+    #[arg(long)]
+    pub right: PathBuf,
+    /// The keyframe's structured-light depth (`left_depth_map.tiff`, XYZ in the left
+    /// camera): also checks its scale against the stereo depth.
+    #[arg(long)]
+    pub depth: Option<PathBuf>,
+    /// Print the figures, limits and verdict as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+    /// Largest median |dy| in px at 1280 px width, scaled with the width (default 2).
+    #[arg(long, value_name = "PX")]
+    pub max_abs_dy: Option<f64>,
+    /// Largest scan vs stereo scale difference in percent (default 5).
+    #[arg(long, value_name = "PERCENT")]
+    pub max_scale_error: Option<f64>,
+    /// Also write every match (u, v, disparity, dy, score, depth_mm) to this CSV file.
+    #[arg(long, value_name = "FILE")]
+    pub matches: Option<PathBuf>,
 }
 
 #[cfg(test)]

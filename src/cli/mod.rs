@@ -8,6 +8,7 @@
 //! ([`output::emit`]).
 
 mod args;
+mod check_calibration;
 mod commands;
 mod output;
 mod stereo;
@@ -47,6 +48,7 @@ fn dispatch(cli: &Cli) -> anyhow::Result<ExitCode> {
         Command::Synth(a) => synth::synth(a),
         Command::Stereo(a) => stereo::stereo(a),
         Command::EvalDisparity { pred, gt, json } => stereo::eval_disparity(pred, gt, *json),
+        Command::CheckCalibration(a) => check_calibration::check_calibration_cmd(a),
         Command::ExecTask { task, key } => commands::exec_task(g, task, key),
     }
 }

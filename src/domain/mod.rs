@@ -45,6 +45,7 @@ pub mod stereo_release;
 pub mod stereo_release_build;
 pub mod keyframe_release;
 pub mod stereo;
+pub mod witness;
 pub mod metrics;
 pub mod eval;
 pub mod report;

@@ -1,0 +1,140 @@
+//! The calibration check: does a rig's calibration row-align its own
+//! images, and does it give the scan's scale?
+//!
+//! Two independent symptoms of a calibration that does not describe the
+//! rig that took the images (issue 24: a public dataset-4 calibration is
+//! about 1 degree and 1 mm off the others):
+//! - **rows**: Bouguet rectification with a wrong R or T leaves matching
+//!   points on different rows. A rotation about the baseline shifts every
+//!   row by about f theta (19 px per degree at SCARED's 1280 x 1024), one
+//!   about the optical axis by theta (x - cx), a wrong T_y by d T_y / B. The
+//!   test is on the median |dy| of the matches.
+//! - **scale**: a wrong baseline length, or a rotation about the vertical
+//!   axis (a disparity offset of f theta), scales or warps Z = f B / d; the
+//!   structured-light scan of the keyframe, when there is one, must then
+//!   disagree with the stereo depth. The test is on |ln(scan / stereo)|.
+//!
+//! Both limits come from measurements (the real dataset-8 pair with its own
+//! and with a perturbed calibration, healthy and perturbed synthetic
+//! sequences over seeds): `docs/witness.md` has the table and the margins.
+//! The dy limit is stated for SCARED's 1280 px width and scales with the
+//! image width (dy from a rotation scales with the focal length, which
+//! scales with the width).
+
+use super::{Agreement, WitnessFrame};
+use serde::{Deserialize, Serialize};
+
+/// SCARED's image width, at which [`CalibrationThresholds`]' dy limit is stated.
+pub const SCARED_WIDTH: f64 = 1280.0;
+
+/// The check's limits.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationThresholds {
+    /// Fewer matches than this and the check fails: the pair cannot testify
+    /// (too little texture, or rows so far off that nothing matched).
+    pub min_matches: usize,
+    /// Largest median |dy| (px at 1280 px width, scaled with the width).
+    pub max_median_abs_dy_px: f64,
+    /// Largest |ln(scan / stereo)| of the median ratio.
+    pub max_abs_log_ratio: f64,
+    /// Fewer scan samples than this and the scale test fails.
+    pub min_scan_samples: usize,
+}
+
+impl Default for CalibrationThresholds {
+    /// The measured defaults (module doc): 2 px of median |dy| at 1280 px,
+    /// 5 % of scale, 50 matches and samples.
+    fn default() -> Self {
+        CalibrationThresholds {
+            min_matches: 50,
+            max_median_abs_dy_px: 2.0,
+            max_abs_log_ratio: 0.05,
+            min_scan_samples: 50,
+        }
+    }
+}
+
+impl CalibrationThresholds {
+    /// The dy limit for an image `width` px wide.
+    pub fn dy_limit_px(&self, width: u32) -> f64 {
+        self.max_median_abs_dy_px * width as f64 / SCARED_WIDTH
+    }
+}
+
+/// The check's outcome, with the figures it was decided on.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationVerdict {
+    pub passed: bool,
+    /// The dy limit applied at this image size (px).
+    pub dy_limit_px: f64,
+    /// The scan's ratio limits applied, [exp(-m), exp(m)].
+    pub ratio_limits: (f64, f64),
+    /// Why it failed, one sentence per failed test, with the figures;
+    /// empty when it passed.
+    pub reasons: Vec<String>,
+}
+
+/// What is known of the scan's scale for the check.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ScanEvidence<'a> {
+    /// No scan for this pair (a video frame): the scale test is not made.
+    None,
+    /// A scan, and its agreement with the stereo depth ([`super::label_agreement`]);
+    /// `None` when no match had a scan sample, which fails the scale test.
+    Scan(Option<&'a Agreement>),
+}
+
+/// Checks a rig on one witnessed pair and, when there is one, the agreement
+/// of its structured-light scan with the stereo depth.
+pub fn check_calibration(
+    frame: &WitnessFrame,
+    scan: ScanEvidence,
+    t: &CalibrationThresholds,
+) -> CalibrationVerdict {
+    let s = &frame.summary;
+    let dy_limit_px = t.dy_limit_px(frame.rig.size.0);
+    let mut reasons = Vec::new();
+    if s.matches < t.min_matches {
+        reasons.push(format!(
+            "only {} of {} corners matched (at least {} needed): too little texture, or the \
+             calibration leaves the rows so far apart that nothing matched within +-{} px",
+            s.matches, s.corners, t.min_matches, frame.params.max_dy
+        ));
+    } else if let Some(abs_dy) = s.median_abs_dy.filter(|v| *v > dy_limit_px) {
+        reasons.push(format!(
+            "median |dy| {abs_dy:.2} px exceeds {dy_limit_px:.2} px (median dy {:+.2} px over {} \
+             matches): the calibration does not row-align this pair",
+            s.median_dy.unwrap_or(f64::NAN),
+            s.matches
+        ));
+    }
+    match scan {
+        ScanEvidence::None => {}
+        ScanEvidence::Scan(a) if a.is_none_or(|a| a.count < t.min_scan_samples) => {
+            reasons.push(format!(
+                "only {} matches have a scan depth (at least {} needed) to compare scales",
+                a.map_or(0, |a| a.count),
+                t.min_scan_samples
+            ));
+        }
+        ScanEvidence::Scan(Some(a)) if a.abs_log_ratio() > t.max_abs_log_ratio => {
+            reasons.push(format!(
+                "scan / stereo depth {:.4} +- {:.4} is outside [{:.4}, {:.4}] ({} samples, \
+                 spread {:.1} %): the calibration's scale disagrees with the scan",
+                a.median_ratio,
+                a.median_ratio_se,
+                (-t.max_abs_log_ratio).exp(),
+                t.max_abs_log_ratio.exp(),
+                a.count,
+                100.0 * a.log_spread
+            ));
+        }
+        ScanEvidence::Scan(_) => {}
+    }
+    CalibrationVerdict {
+        passed: reasons.is_empty(),
+        dy_limit_px,
+        ratio_limits: ((-t.max_abs_log_ratio).exp(), t.max_abs_log_ratio.exp()),
+        reasons,
+    }
+}
