@@ -7,7 +7,8 @@ REQUEST: {"K1", "D1", "K2", "D2", "R", "T", "size": [w, h],
           "left": png, "right": png (unrectified, undistorted by nothing),
           "ratio": Lowe's ratio (0.75 if absent)}
 ANSWER:  {"opencv": version, "focal_px", "baseline_mm", "matches",
-          "median_dy", "median_abs_dy", "median_disparity", "median_depth_mm"}
+          "median_dy", "median_abs_dy", "median_disparity", "median_depth_mm",
+          "points": [[u_left, v_left, disparity, dy], ...] sorted}
 
 What it does is what the issue's reference figure was made with: Bouguet
 rectification by cv2.stereoRectify (CALIB_ZERO_DISPARITY, alpha 0),
@@ -66,6 +67,8 @@ def main():
         "median_abs_dy": float(np.median(np.abs(dy))),
         "median_disparity": float(np.median(disp[front])),
         "median_depth_mm": float(np.median(focal * baseline / disp[front])),
+        "points": sorted([float(a), float(b), float(c), float(d)]
+                         for a, b, c, d in zip(pl[:, 0], pl[:, 1], disp, dy)),
     }, sys.stdout)
 
 

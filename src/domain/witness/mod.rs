@@ -328,3 +328,245 @@ pub fn read_rig(path: &Path, width: u32, height: u32) -> Result<StereoCalibratio
         crate::domain::opencv_yaml::read_calibration(path, width, height)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::domain::raster_io::read_depth_exr;
+    use crate::domain::rectify::RectifyScaling;
+    use crate::domain::scared::read_keyframe_depth;
+    use crate::domain::synth::{SynthConfig, generate};
+    use std::path::PathBuf;
+
+    fn fixture(name: &str) -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fixtures/scared")
+            .join(name)
+    }
+
+    fn alpha0() -> RectifyOptions {
+        RectifyOptions {
+            scaling: RectifyScaling::Alpha(0.0),
+            ..RectifyOptions::default()
+        }
+    }
+
+    /// OpenCV's SIFT figures on the same pair (tests/opencv/witness_reference.py).
+    fn opencv_reference(calib: &StereoCalibration, dir: &Path) -> serde_json::Value {
+        let rows = |m: &Matrix3<f64>| -> Vec<Vec<f64>> {
+            (0..3)
+                .map(|i| (0..3).map(|j| m[(i, j)]).collect())
+                .collect()
+        };
+        let request = serde_json::json!({
+            "K1": rows(&calib.left.matrix()), "D1": calib.left_distortion.to_array(),
+            "K2": rows(&calib.right.matrix()), "D2": calib.right_distortion.to_array(),
+            "R": rows(&calib.right_from_left.rotation_matrix()),
+            "T": calib.right_from_left.translation().as_slice(),
+            "size": [calib.left.width, calib.left.height],
+            "left": fixture("frame_data000000_left.png"),
+            "right": fixture("frame_data000000_right.png"),
+        });
+        let req = dir.join("request.json");
+        std::fs::write(&req, serde_json::to_vec(&request).unwrap()).unwrap();
+        let script = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/tests/opencv/witness_reference.py"
+        );
+        let out = std::process::Command::new("python3")
+            .arg(script)
+            .arg(&req)
+            .output()
+            .expect("python3 (with opencv-python-headless, numpy) must be installed");
+        assert!(
+            out.status.success(),
+            "opencv reference failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice(&out.stdout).unwrap()
+    }
+
+    /// Median of the per-cell medians over the 32-px cells both point sets
+    /// occupy: a median disparity over the same parts of the image.
+    fn cell_matched_medians(a: &[(f64, f64, f64)], b: &[(f64, f64, f64)]) -> (f64, f64, usize) {
+        use std::collections::BTreeMap;
+        let cells = |pts: &[(f64, f64, f64)]| {
+            let mut m: BTreeMap<(i64, i64), Vec<f64>> = BTreeMap::new();
+            for &(u, v, d) in pts {
+                m.entry(((u / 32.0) as i64, (v / 32.0) as i64))
+                    .or_default()
+                    .push(d);
+            }
+            m.into_iter()
+                .map(|(k, mut v)| (k, robust::median(&mut v).unwrap()))
+                .collect::<BTreeMap<_, _>>()
+        };
+        let (ca, cb) = (cells(a), cells(b));
+        let common: Vec<_> = ca.keys().filter(|k| cb.contains_key(k)).collect();
+        let mut ma: Vec<f64> = common.iter().map(|k| ca[k]).collect();
+        let mut mb: Vec<f64> = common.iter().map(|k| cb[k]).collect();
+        (
+            robust::median(&mut ma).unwrap(),
+            robust::median(&mut mb).unwrap(),
+            common.len(),
+        )
+    }
+
+    /// The real dataset-8 pair with its own calibration, against OpenCV
+    /// (stereoRectify alpha 0, SIFT, ratio 0.75) on the same pair: the match
+    /// count within an order of magnitude, the median dy and |dy| within
+    /// 0.2 px, and the disparity within 0.2 px where both measured the same
+    /// point (keypoint within 2 px of a corner) and within 2 px over the
+    /// image cells both cover. The whole-set median disparities differ by
+    /// more (SIFT's keypoints crowd the lower, nearer half of this frame;
+    /// the witness takes one corner per cell), which is printed, not tested.
+    #[test]
+    fn real_pair_agrees_with_opencv_sift() {
+        let calib = read_rig(&fixture("frame_data000000.json"), 1280, 1024).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let cv = opencv_reference(&calib, dir.path());
+        let load = |n: &str| crate::domain::raster_io::read_rgb_png(&fixture(n)).unwrap();
+        let witness = StereoWitness::new(&calib, &alpha0()).unwrap();
+        let frame = witness
+            .measure(
+                &load("frame_data000000_left.png"),
+                &load("frame_data000000_right.png"),
+            )
+            .unwrap();
+        let s = frame.summary;
+        let f = |k: &str| cv[k].as_f64().unwrap();
+        println!(
+            "witness {s:?}\nopencv {} matches, median dy {:+.3}, |dy| {:.3}, disparity {:.2}",
+            cv["matches"],
+            f("median_dy"),
+            f("median_abs_dy"),
+            f("median_disparity")
+        );
+        assert!((frame.rig.focal_px - f("focal_px")).abs() < 1e-6);
+        assert!((frame.rig.baseline_mm - f("baseline_mm")).abs() < 1e-9);
+        let n_cv = f("matches");
+        assert!(
+            s.matches >= 300
+                && (s.matches as f64) > n_cv / 10.0
+                && (s.matches as f64) < n_cv * 10.0,
+            "{} matches vs opencv's {n_cv}",
+            s.matches
+        );
+        assert!((s.median_dy.unwrap() - f("median_dy")).abs() < 0.2, "{s:?}");
+        assert!(
+            (s.median_abs_dy.unwrap() - f("median_abs_dy")).abs() < 0.2,
+            "{s:?}"
+        );
+        // SIFT's plausible matches (|dy| < 3 px, in front).
+        let sift: Vec<[f64; 4]> = serde_json::from_value::<Vec<[f64; 4]>>(cv["points"].clone())
+            .unwrap()
+            .into_iter()
+            .filter(|p| p[3].abs() < 3.0 && p[2] > 0.0)
+            .collect();
+        let (mut dd, mut ddy) = (Vec::new(), Vec::new());
+        for m in &frame.matches {
+            let near = sift
+                .iter()
+                .filter(|p| (p[0] - m.u).hypot(p[1] - m.v) < 2.0)
+                .min_by(|a, b| {
+                    let da = (a[0] - m.u).hypot(a[1] - m.v);
+                    da.total_cmp(&(b[0] - m.u).hypot(b[1] - m.v))
+                });
+            if let Some(p) = near {
+                dd.push(m.disparity - p[2]);
+                ddy.push(m.dy - p[3]);
+            }
+        }
+        let n_pairs = dd.len();
+        let (med_dd, med_ddy) = (
+            robust::median(&mut dd).unwrap(),
+            robust::median(&mut ddy).unwrap(),
+        );
+        let mut abs_dd: Vec<f64> = dd.iter().map(|v| v.abs()).collect();
+        let med_abs_dd = robust::median(&mut abs_dd).unwrap();
+        println!(
+            "co-located with SIFT: {n_pairs} points, disparity difference median {med_dd:+.3} (|.| {med_abs_dd:.3}), dy difference {med_ddy:+.3} px"
+        );
+        assert!(n_pairs >= 50, "{n_pairs} co-located points");
+        assert!(med_dd.abs() < 0.2 && med_abs_dd < 0.5 && med_ddy.abs() < 0.1);
+        let ours: Vec<_> = frame
+            .matches
+            .iter()
+            .map(|m| (m.u, m.v, m.disparity))
+            .collect();
+        let theirs: Vec<_> = sift.iter().map(|p| (p[0], p[1], p[2])).collect();
+        let (a, b, cells) = cell_matched_medians(&ours, &theirs);
+        println!(
+            "median disparity: whole sets {:.2} vs {:.2}; over {cells} common cells {a:.2} vs {b:.2}",
+            s.median_disparity.unwrap(),
+            f("median_disparity")
+        );
+        assert!(
+            cells >= 100 && (a - b).abs() < 2.0,
+            "{a} vs {b} over {cells} cells"
+        );
+        // Deterministic: a second run gives the same matches.
+        let again = witness
+            .measure(
+                &load("frame_data000000_left.png"),
+                &load("frame_data000000_right.png"),
+            )
+            .unwrap();
+        assert_eq!(again, frame);
+    }
+
+    /// A synthetic keyframe rendered from its rig (dataset 8's calibration at
+    /// 320 x 256, SCARED-like scan noise): the stereo depth agrees with the
+    /// exact depth to well under 1 %, the scan passes the calibration check,
+    /// and a label scaled by 1.03 is measured as 1.03 within its error.
+    #[test]
+    fn synthetic_keyframe_scale_and_a_scaled_label() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = SynthConfig {
+            seed: 11,
+            datasets: vec![8],
+            keyframes: 1,
+            frames: 2,
+            ..SynthConfig::default()
+        };
+        generate(&cfg, &dir.path().join("dataset")).unwrap();
+        let seq = dir.path().join("dataset/dataset_8/keyframe_1");
+        let left = crate::domain::raster_io::read_rgb_png(&seq.join("Left_Image.png")).unwrap();
+        let right = crate::domain::raster_io::read_rgb_png(&seq.join("Right_Image.png")).unwrap();
+        let calib = read_rig(
+            &seq.join("endoscope_calibration.yaml"),
+            left.width,
+            left.height,
+        )
+        .unwrap();
+        // The pipeline's rectification (alpha -1), not the CLI's.
+        let witness = StereoWitness::new(&calib, &RectifyOptions::default()).unwrap();
+        let frame = witness.measure(&left, &right).unwrap();
+        let truth = read_depth_exr(&seq.join("ground_truth/depth/keyframe.exr")).unwrap();
+        let exact = label_agreement(&frame, LabelGrid::Left(&truth)).unwrap();
+        let scan_xyz = read_keyframe_depth(&seq.join("left_depth_map.tiff")).unwrap();
+        let scan = label_agreement(&frame, LabelGrid::LeftXyz(&scan_xyz)).unwrap();
+        println!("{:?}\nexact {exact:?}\nscan {scan:?}", frame.summary);
+        assert!(frame.summary.matches > 500, "{:?}", frame.summary);
+        assert!(
+            exact.count > 500 && (exact.median_ratio - 1.0).abs() < 0.005,
+            "{exact:?}"
+        );
+        let verdict = check_calibration(
+            &frame,
+            ScanEvidence::Scan(Some(&scan)),
+            &CalibrationThresholds::default(),
+        );
+        assert!(verdict.passed, "{verdict:?}");
+        let mut scaled = truth.clone();
+        scaled.data.iter_mut().for_each(|z| *z *= 1.03);
+        let a = label_agreement(&frame, LabelGrid::Left(&scaled)).unwrap();
+        println!("label x 1.03: {a:?}");
+        // Within 3 standard errors plus the stereo's own bias bound (0.5 %).
+        assert!(
+            (a.median_ratio - 1.03).abs() < 3.0 * a.median_ratio_se + 0.005,
+            "{a:?}"
+        );
+        assert!(a.median_ratio - 3.0 * a.median_ratio_se > 1.015, "{a:?}");
+    }
+}
