@@ -254,10 +254,11 @@ pub struct CheckCalibrationArgs {
     /// Print the figures, limits and verdict as one JSON object.
     #[arg(long)]
     pub json: bool,
-    /// Largest median |dy| in px at 1280 px width, scaled with the width (default 2).
+    /// Largest median |dy| in px at 1280 px width, scaled with the width (default 1.5).
     #[arg(long, value_name = "PX")]
     pub max_abs_dy: Option<f64>,
-    /// Largest scan vs stereo scale difference in percent (default 5).
+    /// Largest scan vs stereo scale difference in percent: the ratio within [1/(1+p), 1+p]
+    /// (default 5).
     #[arg(long, value_name = "PERCENT")]
     pub max_scale_error: Option<f64>,
     /// Also write every match (u, v, disparity, dy, score, depth_mm) to this CSV file.

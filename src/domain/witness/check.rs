@@ -35,20 +35,33 @@ pub struct CalibrationThresholds {
     pub min_matches: usize,
     /// Largest median |dy| (px at 1280 px width, scaled with the width).
     pub max_median_abs_dy_px: f64,
-    /// Largest |ln(scan / stereo)| of the median ratio.
+    /// Largest |ln(scan / stereo)| of the median ratio (ln 1.05: 5 %).
     pub max_abs_log_ratio: f64,
     /// Fewer scan samples than this and the scale test fails.
     pub min_scan_samples: usize,
 }
 
 impl Default for CalibrationThresholds {
-    /// The measured defaults (module doc): 2 px of median |dy| at 1280 px,
-    /// 5 % of scale, 50 matches and samples.
+    /// The measured defaults (`docs/witness.md`): median |dy| at most 1.5 px
+    /// at 1280 px width and the scan within 5 % of the stereo scale, on at
+    /// least 50 matches and 50 scan samples.
+    /// - 1.5 px sits between the real dataset-8 pair's genuine 0.98 px (its
+    ///   calibration is one the paper used: it must pass, at 0.66 of the
+    ///   limit) and the least that the dataset-4-like perturbation left on
+    ///   that pair over 40 random rotation axes (2.41 px, 1.6 x the limit).
+    ///   Healthy synthetic keyframes stay under 0.14 px (at 1280).
+    /// - 5 %: healthy synthetic scans (SCARED-like bias and noise) agree to
+    ///   0.9 % at worst over 30 keyframes; the perturbed ones that the dy
+    ///   test lets through are 13 % off or more. Real scan-versus-stereo
+    ///   agreement is looser than synthetic (the SCARED-C paper's
+    ///   FoundationStereo-versus-scan AbsRel is 1-3.5 %), hence the room.
+    /// - 50: below that a median is a handful of points; a healthy frame
+    ///   gives 700-1,000 matches at both sizes.
     fn default() -> Self {
         CalibrationThresholds {
             min_matches: 50,
-            max_median_abs_dy_px: 2.0,
-            max_abs_log_ratio: 0.05,
+            max_median_abs_dy_px: 1.5,
+            max_abs_log_ratio: 1.05f64.ln(),
             min_scan_samples: 50,
         }
     }

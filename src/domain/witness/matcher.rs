@@ -74,11 +74,13 @@ impl WitnessParams {
     ///   about the baseline moves rows (f x 0.0175 ~ 19 px);
     /// - one Shi-Tomasi corner per W/40-px cell (40 x 32 cells), 5x5 tensor;
     ///   quality 0.01 of the 99th-percentile score (OpenCV's default
-    ///   qualityLevel); speculars luma >= 250 within 2 px (coarse-equivalent);
-    /// - ZNCC >= 0.8 and uniqueness 0.7: chosen on the real pair and the
-    ///   synthetic sequences as the values that keep hundreds of matches
-    ///   while the dy spread stays near its noise floor (the measurements
-    ///   are in the module doc of [`super`]).
+    ///   qualityLevel); no specular pixel (luma >= 250) within 2 coarse px;
+    /// - ZNCC >= 0.8 and uniqueness 0.7: conventional values (0.7 is close
+    ///   to Lowe's 0.75 ratio), not tuned: on the real dataset-8 pair they
+    ///   keep 838 of 1,133 corners with a dy spread of 0.44 px, on the
+    ///   synthetic keyframes 700-980 with 0.04 px; the match count is far
+    ///   above what the medians need, and a false match that slips through
+    ///   moves a median by nothing (`docs/witness.md`).
     pub fn for_width(width: u32) -> WitnessParams {
         let c = ((width as f64 / 320.0).round() as u32).max(1);
         let w = width as i32;
