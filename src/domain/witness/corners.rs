@@ -69,6 +69,22 @@ pub fn min_eigenvalue(img: &GreyImage, half: u32) -> Vec<f32> {
                 out[x] = [gx * gx, gx * gy, gy * gy];
             }
         });
+    // Box sums over (2r + 1)^2, separably: along each row, then down each
+    // column of the row sums.
+    let mut rows = vec![[0f32; 3]; w * h];
+    rows.par_chunks_mut(w)
+        .zip(tensor.par_chunks(w))
+        .for_each(|(out, t)| {
+            for x in r..w.saturating_sub(r) {
+                let mut s = [0f32; 3];
+                for v in &t[x - r..=x + r] {
+                    s[0] += v[0];
+                    s[1] += v[1];
+                    s[2] += v[2];
+                }
+                out[x] = s;
+            }
+        });
     let mut score = vec![0f32; w * h];
     let lo = r + 1;
     score
@@ -84,10 +100,11 @@ pub fn min_eigenvalue(img: &GreyImage, half: u32) -> Vec<f32> {
                 .take(w.saturating_sub(2 * lo))
             {
                 let mut s = [0f32; 3];
-                for t in (y - r..=y + r).flat_map(|yy| &tensor[yy * w + x - r..=yy * w + x + r]) {
-                    s[0] += t[0];
-                    s[1] += t[1];
-                    s[2] += t[2];
+                for yy in y - r..=y + r {
+                    let v = rows[yy * w + x];
+                    s[0] += v[0];
+                    s[1] += v[1];
+                    s[2] += v[2];
                 }
                 let (a, b, c) = (s[0], s[1], s[2]);
                 // Smaller root of l^2 - (a + c) l + (a c - b^2).
@@ -102,12 +119,12 @@ pub fn min_eigenvalue(img: &GreyImage, half: u32) -> Vec<f32> {
 pub fn detect_corners(img: &GreyImage, p: &CornerParams) -> Vec<Corner> {
     let (w, h) = (img.width, img.height);
     let score = min_eigenvalue(img, p.tensor_half);
-    let mut sorted: Vec<f32> = score.iter().copied().filter(|&s| s > 0.0).collect();
-    if sorted.is_empty() {
+    let mut positive: Vec<f32> = score.iter().copied().filter(|&s| s > 0.0).collect();
+    if positive.is_empty() {
         return Vec::new();
     }
-    sorted.sort_by(f32::total_cmp);
-    let p99 = sorted[(sorted.len() - 1) * 99 / 100];
+    let k = (positive.len() - 1) * 99 / 100;
+    let p99 = *positive.select_nth_unstable_by(k, f32::total_cmp).1;
     let floor = (p.quality * p99 as f64) as f32;
     let margin = p.margin.max(p.tensor_half + 1);
     let cells_x = w.div_ceil(p.cell);

@@ -29,6 +29,7 @@ pub mod agreement;
 pub mod check;
 pub mod corners;
 pub mod matcher;
+pub mod pair_check;
 pub mod refine;
 pub mod robust;
 pub mod zncc;
@@ -38,6 +39,7 @@ use std::path::Path;
 pub use agreement::{Agreement, LabelGrid, label_agreement};
 pub use check::{CalibrationThresholds, CalibrationVerdict, ScanEvidence, check_calibration};
 pub use matcher::{RejectCounts, WitnessParams};
+pub use pair_check::{PairCheck, PairCheckError, check_pair_files};
 
 use crate::domain::format_error::FormatError;
 use crate::domain::geometry::{Distortion, PinholeIntrinsics, StereoCalibration};
