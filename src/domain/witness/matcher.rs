@@ -388,6 +388,18 @@ fn sub_pixel(
     score: f32,
 ) -> Outcome {
     let (x, y) = (corner.x as i32, corner.y as i32);
+    // Both windows of the refinement (one pixel of slack for its shift)
+    // inside the valid regions: rectification's black border is no texture.
+    let (l0, l1) = (
+        centre_range(&pyr.roi_left, 1, p.fine_half),
+        centre_range(&pyr.roi_right, 1, p.fine_half + 2),
+    );
+    let within = |(x0, y0, x1, y1): (i32, i32, i32, i32), x: i32, y: i32| {
+        x >= x0 && x < x1 && y >= y0 && y < y1
+    };
+    if !within(l0, x, y) || !within(l1, xr, yr) {
+        return Outcome::Rejected(Reason::NoWindow);
+    }
     match refine_match(
         &pyr.fine_left,
         &pyr.fine_right,
@@ -517,15 +529,17 @@ pub(crate) mod tests {
         }
     }
 
-    /// Beyond the vertical band nothing is matched (the check then fails on
-    /// the match count, never on a dy cut off at the band's edge).
+    /// Rows 11 px apart, beyond the +-8 px band at 320 px: the true match is
+    /// never found. Most corners are rejected (weak, ambiguous, or at the
+    /// band's edge); the few chance matches left scatter over the band, so
+    /// their median |dy| is pixels, far beyond any healthy figure: a check
+    /// fails either on the count or on dy, never passes on a cut-off dy.
     #[test]
-    fn offsets_beyond_the_band_give_no_matches() {
+    fn offsets_beyond_the_band_give_few_scattered_matches() {
         let (m, rej) = run(320, 256, 12.0, 11.0);
-        let mut v: Vec<(f64, f64, f64)> = m.iter().map(|m| (m.dy, m.disparity, m.score)).collect();
-        v.sort_by(|a, b| a.0.total_cmp(&b.0));
-        eprintln!("{v:?}");
-        assert!(m.len() < 10, "{} matches, rejected {rej:?}", m.len());
-        assert!(rej.search_limit + rej.weak + rej.ambiguous > 300, "{rej:?}");
+        let total = m.len() + rej.no_window + rej.weak + rej.ambiguous + rej.search_limit;
+        assert!(m.len() * 10 < total, "{} matches, rejected {rej:?}", m.len());
+        let abs_dy = median(m.iter().map(|m| m.dy.abs()).collect());
+        assert!(abs_dy > 1.0, "median |dy| {abs_dy} of {} chance matches", m.len());
     }
 }

@@ -87,7 +87,7 @@ pub fn refine_match(
         py += step[1];
         gain += step[2];
         offset += step[3];
-        if px.abs() > 1.0 || py.abs() > 1.0 || !(gain > 0.0) {
+        if px.abs() > 1.0 || py.abs() > 1.0 || gain.is_nan() || gain <= 0.0 {
             return None;
         }
         if step[0].abs() < 1e-3 && step[1].abs() < 1e-3 {
