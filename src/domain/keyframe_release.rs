@@ -33,18 +33,18 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
-use super::files::write_json;
-use super::opencv_yaml::read_calibration;
-use super::raster_io::{read_rgb_png, write_rgb_png};
-use super::rectify::{RectifyOptions, StereoRectifier};
-use super::release::{
+use crate::domain::files::write_json;
+use crate::domain::opencv_yaml::read_calibration;
+use crate::domain::raster_io::{read_rgb_png, write_rgb_png};
+use crate::domain::rectify::{RectifyOptions, StereoRectifier};
+use crate::domain::release::{
     write_intrinsics_yaml_commented, write_release_depth, write_release_scene_points,
 };
-use super::scared::read_keyframe_depth;
-use super::stereo_release::{
+use crate::domain::scared::read_keyframe_depth;
+use crate::domain::stereo_release::{
     labels_from_points_on_grid, write_float_tiff_deflate, write_mask_png, write_rectification_yaml,
 };
-use super::types::{Grid, xyz_is_valid};
+use crate::domain::types::{Grid, xyz_is_valid};
 
 /// The comment at the top of the keyframe's `intrinsics.yaml`.
 pub const KEYFRAME_INTRINSICS_COMMENT: [&str; 3] = [

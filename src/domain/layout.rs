@@ -8,9 +8,9 @@
 
 use std::path::{Path, PathBuf};
 
-use super::paths::rel;
-use super::scared::{FrameDataSource, SequenceFiles};
-use super::types::SequenceId;
+use crate::domain::paths::rel;
+use crate::domain::scared::{FrameDataSource, SequenceFiles};
+use crate::domain::types::SequenceId;
 
 #[derive(Debug, thiserror::Error)]
 pub enum LayoutError {

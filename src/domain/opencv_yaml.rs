@@ -18,8 +18,8 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::{Matrix3, Matrix4};
 
-use super::format_error::{FormatError, FormatErrorKind, write_atomically};
-use super::geometry::{Distortion, PinholeIntrinsics, Rigid3, StereoCalibration};
+use crate::domain::format_error::{FormatError, FormatErrorKind, write_atomically};
+use crate::domain::geometry::{Distortion, PinholeIntrinsics, Rigid3, StereoCalibration};
 
 /// How far from orthonormal a stored rotation may be: SCARED stores its
 /// calibration rotations as 32-bit floats (|R^T R - I| ~ 1e-7).

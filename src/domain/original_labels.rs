@@ -28,9 +28,9 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::format_error::{FormatError, FormatErrorKind};
-use super::scared::{FrameDataSource, PerFrameKind, read_scene_points_bytes};
-use super::types::{DepthMap, FrameIndex, XyzImage, xyz_is_valid};
+use crate::domain::format_error::{FormatError, FormatErrorKind};
+use crate::domain::scared::{FrameDataSource, PerFrameKind, read_scene_points_bytes};
+use crate::domain::types::{DepthMap, FrameIndex, XyzImage, xyz_is_valid};
 
 /// The `reproject` param `original_labels`: which labels the release's
 /// `original/` variant holds.
@@ -309,7 +309,7 @@ fn missing_message(missing: &[FrameIndex], expected: usize) -> String {
 
 /// The dataset-relative name of a shipped source in messages.
 pub fn shipped_name(root: &Path, source: &FrameDataSource) -> String {
-    super::paths::rel(root, source.path())
+    crate::domain::paths::rel(root, source.path())
 }
 
 #[cfg(test)]

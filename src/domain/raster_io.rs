@@ -21,8 +21,8 @@ use tiff::ColorType;
 use tiff::decoder::{Decoder, DecodingResult};
 use tiff::encoder::{Compression, DeflateLevel, TiffEncoder, colortype};
 
-use super::format_error::{FormatError, FormatErrorKind, write_atomically};
-use super::types::{DepthMap, Grid, RgbImage, XyzImage};
+use crate::domain::format_error::{FormatError, FormatErrorKind, write_atomically};
+use crate::domain::types::{DepthMap, Grid, RgbImage, XyzImage};
 
 fn tiff_error(path: &Path, e: tiff::TiffError) -> FormatError {
     match e {

@@ -17,13 +17,13 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use super::format_error::{FormatError, FormatErrorKind, write_atomically};
-use super::geometry::{Distortion, PinholeIntrinsics};
-use super::label_quality::PairedComparison;
-use super::opencv_yaml::{FileStorage, distortion_from, pinhole_from_row_major, row_major3};
-use super::original_labels::OriginalLabels;
-use super::raster_io::{write_depth_exr, write_xyz_tiff_deflate};
-use super::types::{DepthMap, FrameIndex, Grid, XyzImage, xyz_is_valid};
+use crate::domain::format_error::{FormatError, FormatErrorKind, write_atomically};
+use crate::domain::geometry::{Distortion, PinholeIntrinsics};
+use crate::domain::label_quality::PairedComparison;
+use crate::domain::opencv_yaml::{FileStorage, distortion_from, pinhole_from_row_major, row_major3};
+use crate::domain::original_labels::OriginalLabels;
+use crate::domain::raster_io::{write_depth_exr, write_xyz_tiff_deflate};
+use crate::domain::types::{DepthMap, FrameIndex, Grid, XyzImage, xyz_is_valid};
 
 /// The paths of one sequence's release files.
 #[derive(Clone, Debug, PartialEq, Eq)]

@@ -32,27 +32,27 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
-use super::colmap::FrameExclusion;
-use super::geometry::{PinholeIntrinsics, Rigid3};
-use super::label_quality::{
+use crate::domain::colmap::FrameExclusion;
+use crate::domain::geometry::{PinholeIntrinsics, Rigid3};
+use crate::domain::label_quality::{
     ComparisonParams, LabelScorer, PairedComparison, ScoreParams, score_frame_points,
 };
-use super::opencv_yaml::read_calibration;
-use super::original_labels::{
+use crate::domain::opencv_yaml::read_calibration;
+use crate::domain::original_labels::{
     DepthDifference, KinematicVsShipped, OriginalLabels, OriginalLabelsParam, OriginalSource,
     depth_difference, for_each_shipped,
 };
-use super::overlay::{OverlayParams, kinematic_vs_corrected};
-use super::raster_io::{read_depth_exr, read_rgb_png, read_xyz_tiff, write_rgb_png};
-use super::release::{
+use crate::domain::overlay::{OverlayParams, kinematic_vs_corrected};
+use crate::domain::raster_io::{read_depth_exr, read_rgb_png, read_xyz_tiff, write_rgb_png};
+use crate::domain::release::{
     FrameLog, LabelQuality, ReleasePaths, write_intrinsics_yaml, write_release_depth,
     write_release_scene_points,
 };
-use super::reproject::{EdgeThreshold, FrameJob, ReprojectParams, Reprojection, Reprojector};
-use super::scale::MetricPoses;
-use super::scared::{FrameData, FrameDataSource, read_keyframe_depth, write_frame_data};
-use super::types::Grid;
-use super::types::{DepthMap, FrameIndex, XyzImage};
+use crate::domain::reproject::{EdgeThreshold, FrameJob, ReprojectParams, Reprojection, Reprojector};
+use crate::domain::scale::MetricPoses;
+use crate::domain::scared::{FrameData, FrameDataSource, read_keyframe_depth, write_frame_data};
+use crate::domain::types::Grid;
+use crate::domain::types::{DepthMap, FrameIndex, XyzImage};
 
 /// Which pinhole the depth is projected with.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -317,7 +317,7 @@ pub fn build_release(
     let record = LabelQualityRecord::new(&quality, &dropped, &refusal, &original, &comparison);
     let record_path = out.label_quality();
     std::fs::create_dir_all(record_path.parent().context("dir")?)?;
-    super::files::write_json(&record_path, &record)?;
+    crate::domain::files::write_json(&record_path, &record)?;
     if let Some(reason) = refusal {
         // Nothing that looks like a release stays: the shipped pass wrote
         // the original labels already.
@@ -432,7 +432,7 @@ struct Shipped<'a> {
     size: (u32, u32),
     labels: &'a Labels<'a>,
     reprojector: &'a Reprojector,
-    kf_image: &'a super::types::RgbImage,
+    kf_image: &'a crate::domain::types::RgbImage,
 }
 
 impl Shipped<'_> {
@@ -746,7 +746,7 @@ pub struct Labels<'a> {
 /// compared by local ZNCC), to 4 decimals.
 pub fn score_labels(
     labels: &Labels,
-    kf_image: &super::types::RgbImage,
+    kf_image: &crate::domain::types::RgbImage,
     params: &ScoreParams,
     kinematic_original: bool,
     frame_image: &impl Fn(FrameIndex) -> anyhow::Result<PathBuf>,

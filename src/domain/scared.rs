@@ -14,14 +14,14 @@ use std::path::{Path, PathBuf};
 use nalgebra::Matrix4;
 use serde_json::{Value, json};
 
-use super::format_error::{FormatError, FormatErrorKind, write_atomically};
-use super::geometry::{Distortion, PinholeIntrinsics, Rigid3, StereoCalibration};
-use super::opencv_yaml::{
+use crate::domain::format_error::{FormatError, FormatErrorKind, write_atomically};
+use crate::domain::geometry::{Distortion, PinholeIntrinsics, Rigid3, StereoCalibration};
+use crate::domain::opencv_yaml::{
     ROTATION_TOLERANCE, check_shape, distortion_from, pinhole_from_row_major, rigid_from_parts,
     row_major3,
 };
-use super::raster_io::{read_xyz_tiff, read_xyz_tiff_bytes, write_xyz_tiff};
-use super::types::{FrameIndex, Grid, XyzImage, xyz_is_valid};
+use crate::domain::raster_io::{read_xyz_tiff, read_xyz_tiff_bytes, write_xyz_tiff};
+use crate::domain::types::{FrameIndex, Grid, XyzImage, xyz_is_valid};
 
 /// One `frame_data%06d.json`.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -15,15 +15,15 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use rayon::prelude::*;
 
-use super::opencv_yaml::read_calibration;
-use super::raster_io::{read_rgb_png, read_xyz_tiff, write_rgb_png};
-use super::rectify::{RectifyOptions, StereoRectifier};
-use super::release::{FrameLog, read_intrinsics_yaml};
-use super::stereo_release::{
+use crate::domain::opencv_yaml::read_calibration;
+use crate::domain::raster_io::{read_rgb_png, read_xyz_tiff, write_rgb_png};
+use crate::domain::rectify::{RectifyOptions, StereoRectifier};
+use crate::domain::release::{FrameLog, read_intrinsics_yaml};
+use crate::domain::stereo_release::{
     FrameCoverage, StereoPaths, StereoSummary, labels_from_scene_points, write_float_tiff_deflate,
     write_mask_png, write_rectification_yaml,
 };
-use super::types::FrameIndex;
+use crate::domain::types::FrameIndex;
 
 /// What the stereo release is made from, resolved to files.
 pub struct StereoSources {

@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use super::types::SequenceId;
+use crate::domain::types::SequenceId;
 
 /// The reserved directory inside a sequence that holds its ground truth.
 pub const TRUTH_DIR: &str = "ground_truth";

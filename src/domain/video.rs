@@ -18,9 +18,9 @@ use std::process::Command;
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
-use super::format_error::{FormatError, FormatErrorKind};
-use super::scared::{FrameDataSource, PerFrameKind};
-use super::types::FrameIndex;
+use crate::domain::format_error::{FormatError, FormatErrorKind};
+use crate::domain::scared::{FrameDataSource, PerFrameKind};
+use crate::domain::types::FrameIndex;
 
 /// `SEQ/frames/frames.json`: what downstream stages need to know about the frames.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
