@@ -19,9 +19,9 @@ use scaredc::domain::colmap::{
     KEYFRAME_IMAGE_NAME, MaxImageSize, Model, Point2D, Point3D, TrackElement, frame_image_name,
     plan_colmap, select_model,
 };
-use scaredc::domain::geometry::PinholeIntrinsics;
-use scaredc::domain::scale::{ScaleParams, recover_scale};
-use scaredc::domain::types::{FrameIndex, XyzImage};
+use scaredc::domain::core::geometry::PinholeIntrinsics;
+use scaredc::domain::core::types::{FrameIndex, XyzImage};
+use scaredc::domain::scale::recover::{ScaleParams, recover_scale};
 
 const IMAGES: u32 = 500;
 const KEYPOINTS: usize = 4000;

@@ -49,11 +49,11 @@ use std::time::Instant;
 use scaredc::domain::colmap::{
     GlobalAdjustment, global_adjustment_lines, global_adjustments_from_log,
 };
-use scaredc::domain::geometry::{Rigid3, camera_centre};
-use scaredc::domain::pose_eval::{evaluate_poses, similarity_scale};
-use scaredc::domain::scale::MetricPoses;
+use scaredc::domain::core::geometry::{Rigid3, camera_centre};
+use scaredc::domain::core::types::SequenceId;
+use scaredc::domain::eval::poses::{evaluate_poses, similarity_scale};
+use scaredc::domain::scale::recover::MetricPoses;
 use scaredc::domain::synth::read_ground_truth_poses;
-use scaredc::domain::types::SequenceId;
 use scaredc::engine::cache::Cache;
 use scaredc::engine::child::wait_measured;
 use scaredc::engine::record::ActionRecord;

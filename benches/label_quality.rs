@@ -1,4 +1,4 @@
-//! Per-frame label score (`domain::label_quality`): ms per 1280x1024 frame on
+//! Per-frame label score (`domain::reproject::label_quality`): ms per 1280x1024 frame on
 //! a rayon pool of 1 thread and of 2 threads, for a few strides.
 //!
 //! Run with `cargo bench --bench label_quality`. The keyframe is a fully valid
@@ -12,9 +12,9 @@ use std::time::{Duration, Instant};
 
 use nalgebra::{UnitQuaternion, Vector3};
 use rayon::ThreadPoolBuilder;
-use scaredc::domain::geometry::{PinholeIntrinsics, Rigid3};
-use scaredc::domain::label_quality::{LabelScorer, ScoreParams};
-use scaredc::domain::types::{Grid, RgbImage, XyzImage};
+use scaredc::domain::core::geometry::{PinholeIntrinsics, Rigid3};
+use scaredc::domain::core::types::{Grid, RgbImage, XyzImage};
+use scaredc::domain::reproject::label_quality::{LabelScorer, ScoreParams};
 
 const ROUNDS: usize = 10;
 

@@ -16,9 +16,9 @@ use std::time::{Duration, Instant};
 
 use nalgebra::{UnitQuaternion, Vector3};
 use rayon::ThreadPoolBuilder;
-use scaredc::domain::geometry::{PinholeIntrinsics, Rigid3};
-use scaredc::domain::reproject::{FrameJob, ReprojectParams, Reprojector};
-use scaredc::domain::types::{FrameIndex, Grid, XyzImage};
+use scaredc::domain::core::geometry::{PinholeIntrinsics, Rigid3};
+use scaredc::domain::core::types::{FrameIndex, Grid, XyzImage};
+use scaredc::domain::reproject::reprojector::{FrameJob, ReprojectParams, Reprojector};
 
 const FRAMES: u32 = 24;
 const ROUNDS: usize = 15;

@@ -4,8 +4,8 @@
 //! Run with `cargo bench --bench sgm`; prints the median wall time of 5 runs
 //! (after one warm-up) per setting, in ms per pair.
 
-use scaredc::domain::stereo::sgm::{SgmParams, sgm_disparity};
-use scaredc::domain::types::{GreyImage, Grid};
+use scaredc::domain::core::types::{GreyImage, Grid};
+use scaredc::domain::matcher::sgm::{SgmParams, sgm_disparity};
 use std::time::Instant;
 
 /// Smoothed pseudo-random texture, and the same texture seen with a

@@ -23,16 +23,16 @@ use std::process::Command;
 use anyhow::{Context, bail};
 use scaredc::domain::colmap::evidence::keyframe_evidence;
 use scaredc::domain::colmap::{ImageRole, Model, parse_image_name};
-use scaredc::domain::geometry::{Rigid3, camera_centre};
-use scaredc::domain::opencv_yaml::read_calibration;
-use scaredc::domain::pose_eval::{evaluate_poses, similarity_scale};
-use scaredc::domain::raster_io::read_rgb_png;
-use scaredc::domain::scale::{MetricPoses, ScaleParams, recover_scale};
-use scaredc::domain::scared::read_keyframe_depth;
+use scaredc::domain::core::geometry::{Rigid3, camera_centre};
+use scaredc::domain::core::types::SequenceId;
+use scaredc::domain::dataset::scared::read_keyframe_depth;
+use scaredc::domain::eval::poses::{evaluate_poses, similarity_scale};
+use scaredc::domain::formats::opencv_yaml::read_calibration;
+use scaredc::domain::formats::rasters::read_rgb_png;
+use scaredc::domain::scale::recover::{MetricPoses, ScaleParams, recover_scale};
 use scaredc::domain::synth::ScanError;
 use scaredc::domain::synth::read_ground_truth_poses;
 use scaredc::domain::synth::rng::{SplitMix64, derive};
-use scaredc::domain::types::SequenceId;
 
 /// keyframe -> case (keyframe 1 is healthy).
 const CASES: [(u32, &str); 7] = [
@@ -122,7 +122,7 @@ fn poses(
     model: &Model,
 ) -> Option<(
     Rigid3,
-    BTreeMap<scaredc::domain::types::FrameIndex, Rigid3>,
+    BTreeMap<scaredc::domain::core::types::FrameIndex, Rigid3>,
     u32,
 )> {
     let mut kf = None;
@@ -270,9 +270,9 @@ fn attempt_name(dir: &Path, seq: SequenceId, attempt: usize) -> String {
 /// Centre RMSE of SCARED's kinematic poses against the truth.
 fn kinematic_rmse(
     seq_dir: &Path,
-    truth: &BTreeMap<scaredc::domain::types::FrameIndex, Rigid3>,
+    truth: &BTreeMap<scaredc::domain::core::types::FrameIndex, Rigid3>,
 ) -> anyhow::Result<f64> {
-    let files = scaredc::domain::scared::SequenceFiles::locate(seq_dir)?;
+    let files = scaredc::domain::dataset::scared::SequenceFiles::locate(seq_dir)?;
     let (w, h) = files.image_size()?;
     let kin: BTreeMap<_, _> = files
         .frame_data

@@ -1,7 +1,7 @@
 //! Pose and scale accuracy of a COLMAP model folder against a synthetic
 //! sequence's truth, through the pipeline's own readers: the model is chosen
 //! as the colmap stage chooses it (`domain::colmap::select_model`), scaled
-//! as the scale stage scales it (`domain::scale::recover_scale`, SCARED-C
+//! as the scale stage scales it (`domain::scale::recover::recover_scale`, SCARED-C
 //! eq. 1) and compared as the `full_sequence` bench compares it. For hand
 //! runs of COLMAP (parameter studies) outside the pipeline.
 //!
@@ -13,12 +13,12 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use scaredc::domain::colmap::select_model;
-use scaredc::domain::geometry::{Rigid3, camera_centre};
-use scaredc::domain::pose_eval::{evaluate_poses, similarity_scale};
-use scaredc::domain::scale::{MetricPoses, ScaleParams, recover_scale};
-use scaredc::domain::scared::read_keyframe_depth;
+use scaredc::domain::core::geometry::{Rigid3, camera_centre};
+use scaredc::domain::core::types::SequenceId;
+use scaredc::domain::dataset::scared::read_keyframe_depth;
+use scaredc::domain::eval::poses::{evaluate_poses, similarity_scale};
+use scaredc::domain::scale::recover::{MetricPoses, ScaleParams, recover_scale};
 use scaredc::domain::synth::read_ground_truth_poses;
-use scaredc::domain::types::SequenceId;
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();

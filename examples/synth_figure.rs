@@ -6,13 +6,13 @@
 //! `cargo run --release --example synth_figure [out.png]` (needs ffmpeg).
 
 use anyhow::Context;
-use scaredc::domain::raster_io::{read_depth_exr, read_rgb_png, write_rgb_png};
-use scaredc::domain::scared::{
+use scaredc::domain::core::types::{FrameIndex, Grid, RgbImage, SequenceId, xyz_is_valid};
+use scaredc::domain::dataset::scared::{
     PerFrameKind, SequenceFiles, read_keyframe_depth, read_scene_points,
 };
+use scaredc::domain::formats::rasters::{read_depth_exr, read_rgb_png, write_rgb_png};
+use scaredc::domain::frames::video::{extract_stereo_frames, frame_png_path, probe_video};
 use scaredc::domain::synth::{SynthConfig, generate, true_depth_path};
-use scaredc::domain::types::{FrameIndex, Grid, RgbImage, SequenceId, xyz_is_valid};
-use scaredc::domain::video::{extract_stereo_frames, frame_png_path, probe_video};
 
 /// A perceptually ordered ramp (dark blue -> teal -> yellow), t in [0, 1].
 fn ramp(t: f32) -> [u8; 3] {

@@ -19,11 +19,11 @@ mod common;
 use std::path::Path;
 use std::process::Command;
 
-use scaredc::domain::geometry::Rigid3;
-use scaredc::domain::pose_eval::evaluate_poses;
-use scaredc::domain::scale::MetricPoses;
+use scaredc::domain::core::geometry::Rigid3;
+use scaredc::domain::core::types::SequenceId;
+use scaredc::domain::eval::poses::evaluate_poses;
+use scaredc::domain::scale::recover::MetricPoses;
 use scaredc::domain::synth::read_ground_truth_poses;
-use scaredc::domain::types::SequenceId;
 use serde_json::Value;
 
 /// keyframe -> case; keyframe 7 is a healthy sequence.

@@ -6,11 +6,11 @@
 
 mod common;
 
-use scaredc::domain::geometry::Rigid3;
-use scaredc::domain::pose_eval::evaluate_poses;
-use scaredc::domain::scale::MetricPoses;
+use scaredc::domain::core::geometry::Rigid3;
+use scaredc::domain::core::types::{FrameIndex, SequenceId};
+use scaredc::domain::eval::poses::evaluate_poses;
+use scaredc::domain::scale::recover::MetricPoses;
 use scaredc::domain::synth::read_ground_truth_poses;
-use scaredc::domain::types::{FrameIndex, SequenceId};
 use serde_json::Value;
 
 /// The SCARED stages with `colmap_params` (and the octave of

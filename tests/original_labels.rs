@@ -1,5 +1,5 @@
 //! The original labels as SCARED ships them (`data/scene_points.tar.gz`,
-//! `domain::original_labels`), through the real binary with real ffmpeg and
+//! `domain::reproject::original_labels`), through the real binary with real ffmpeg and
 //! COLMAP: a sequence that ships them gets them as its `original/` labels
 //! with the kinematic reprojection's distance from them recorded; one that
 //! ships none gets the reprojection, named as the fallback; a truncated
@@ -99,8 +99,8 @@ fn truncated_scene_points_archive_fails_only_its_sequence() {
         .into_iter()
         .find(|p| p.ends_with("scene_points000003.tiff"))
         .expect("member");
-    let (left, _) = scaredc::domain::scared::read_scene_points(&member).unwrap();
-    let ours = scaredc::domain::raster_io::read_xyz_tiff(
+    let (left, _) = scaredc::domain::dataset::scared::read_scene_points(&member).unwrap();
+    let ours = scaredc::domain::formats::rasters::read_xyz_tiff(
         &p.path("out/dataset_1/keyframe_1/original/scene_points/scene_points000003.tiff"),
     )
     .unwrap();

@@ -58,7 +58,7 @@ fn each_bad_input_fails_only_its_sequence_with_a_clear_error() {
         });
     }
     let _ = std::fs::remove_file(&mp4);
-    let st = scaredc::domain::video::encode_stacked_video(&frames, &mp4, 25)
+    let st = scaredc::domain::frames::video::encode_stacked_video(&frames, &mp4, 25)
         .status()
         .unwrap();
     assert!(st.success());

@@ -19,14 +19,14 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::OnceLock;
 
-use scaredc::domain::geometry::{Rigid3, camera_centre};
-use scaredc::domain::metrics::{DepthAccumulator, DepthMetrics};
-use scaredc::domain::pose_eval::{evaluate_poses, similarity_scale};
-use scaredc::domain::raster_io::read_depth_exr;
-use scaredc::domain::release::FrameLog;
-use scaredc::domain::scale::MetricPoses;
+use scaredc::domain::core::geometry::{Rigid3, camera_centre};
+use scaredc::domain::core::types::{FrameIndex, SequenceId};
+use scaredc::domain::eval::metrics::{DepthAccumulator, DepthMetrics};
+use scaredc::domain::eval::poses::{evaluate_poses, similarity_scale};
+use scaredc::domain::formats::rasters::read_depth_exr;
+use scaredc::domain::reproject::release::FrameLog;
+use scaredc::domain::scale::recover::MetricPoses;
 use scaredc::domain::synth::{read_ground_truth_poses, true_depth_path};
-use scaredc::domain::types::{FrameIndex, SequenceId};
 
 struct Fixture {
     project: common::Project,
@@ -191,7 +191,7 @@ fn depth_accuracy(p: &common::Project, seq: SequenceId, variant: &str) -> DepthM
 
 /// AbsRel of the keyframe's structured-light scan against its true depth.
 fn keyframe_scan_abs_rel(p: &common::Project, seq: SequenceId) -> f64 {
-    let scan = scaredc::domain::scared::read_keyframe_depth(&p.path(&format!(
+    let scan = scaredc::domain::dataset::scared::read_keyframe_depth(&p.path(&format!(
         "synthetic/dataset/{}/left_depth_map.tiff",
         seq.rel_dir()
     )))

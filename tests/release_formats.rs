@@ -12,11 +12,11 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
 
-use scaredc::domain::geometry::Rigid3;
-use scaredc::domain::scale::MetricPoses;
-use scaredc::domain::split::RELEASE_CSV_COLUMNS;
-use scaredc::domain::trajectory::read_tum;
-use scaredc::domain::types::{FrameIndex, SequenceId};
+use scaredc::domain::core::geometry::Rigid3;
+use scaredc::domain::core::types::{FrameIndex, SequenceId};
+use scaredc::domain::formats::tum::read_tum;
+use scaredc::domain::scale::recover::MetricPoses;
+use scaredc::domain::split::assign::RELEASE_CSV_COLUMNS;
 
 struct Fixture {
     project: common::Project,

@@ -7,8 +7,8 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use scaredc::domain::release::{write_release_depth, write_release_scene_points};
-use scaredc::domain::types::Grid;
+use scaredc::domain::core::types::Grid;
+use scaredc::domain::reproject::release::{write_release_depth, write_release_scene_points};
 
 /// A deterministic spread of float32 values (several magnitudes, exact
 /// bit patterns that a lossy or half-float path would change).

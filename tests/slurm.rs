@@ -422,7 +422,7 @@ fn translations(poses: &Value) -> BTreeMap<u64, [f64; 3]> {
 
 /// (pixels valid in both, median |difference| in mm over them, pixels valid in either).
 fn depth_difference(a: &Path, b: &Path) -> (usize, f32, usize) {
-    let read = |p: &Path| scaredc::domain::raster_io::read_depth_exr(p).unwrap();
+    let read = |p: &Path| scaredc::domain::formats::rasters::read_depth_exr(p).unwrap();
     let (a, b) = (read(a), read(b));
     assert_eq!((a.width, a.height), (b.width, b.height));
     let valid = |z: f32| z.is_finite() && z > 0.0;

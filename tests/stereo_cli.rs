@@ -4,9 +4,9 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use scaredc::domain::disparity::{read_disparity, write_disparity};
-use scaredc::domain::raster_io::write_rgb_png;
-use scaredc::domain::types::Grid;
+use scaredc::domain::core::types::Grid;
+use scaredc::domain::formats::disparity_files::{read_disparity, write_disparity};
+use scaredc::domain::formats::rasters::write_rgb_png;
 
 fn scaredc(dir: &Path, args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_scaredc"))

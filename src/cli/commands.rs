@@ -10,19 +10,20 @@ use serde_json::json;
 use super::args::{DagFormat, ExecutorArg, Global, ProvFormat, RunArgs};
 use super::output::{emit, json_line};
 use super::{load_config, open_session};
-use crate::domain::types::SequenceId;
+use crate::domain::core::types::SequenceId;
 use crate::engine::cache::Cache;
 use crate::engine::config::ExecutorKind;
+use crate::engine::dir_lock::DirLock;
 use crate::engine::executor::LocalExecutor;
 use crate::engine::hash::{ContentHash, StatCache};
-use crate::engine::lock::DirLock;
 use crate::engine::maintenance;
 use crate::engine::provenance;
 use crate::engine::rocrate;
-use crate::engine::scheduler::{self, RunOptions, Status};
+use crate::engine::scheduler::{self, RunOptions};
 use crate::engine::session::{Session, Wording};
 use crate::engine::slurm::SlurmExecutor;
 use crate::engine::task::{TaskId, first_line};
+use crate::engine::walk::Status;
 
 fn failure_code(failed: bool) -> ExitCode {
     if failed {
@@ -218,10 +219,11 @@ pub fn explain(g: &Global, task: &str, as_json: bool) -> anyhow::Result<ExitCode
             (kind, spec.group.as_deref().and_then(SequenceId::parse))
         {
             let path = session.out_path(&crate::stages::colmap::registration_json(&seq));
-            if let Ok(reg) =
-                crate::stages::sequence::read_json::<crate::stages::colmap::Registration>(&path)
+            if let Ok(reg) = crate::domain::core::json::read_json::<
+                crate::domain::colmap::driver::Registration,
+            >(&path)
             {
-                outcome.extend(crate::stages::colmap::describe_attempts(&reg));
+                outcome.extend(crate::domain::colmap::driver::describe_attempts(&reg));
             }
         }
         // For a release: where its original labels came from and how the
@@ -230,8 +232,8 @@ pub fn explain(g: &Global, task: &str, as_json: bool) -> anyhow::Result<ExitCode
             (kind, spec.group.as_deref().and_then(SequenceId::parse))
         {
             let path = session.out_path(&crate::stages::reproject::frame_log_path(&seq));
-            if let Ok(log) = crate::domain::release::FrameLog::read(&path) {
-                outcome.extend(crate::domain::release_build::describe_labels(&log));
+            if let Ok(log) = crate::domain::reproject::release::FrameLog::read(&path) {
+                outcome.extend(crate::domain::reproject::build::describe_labels(&log));
             }
         }
     }

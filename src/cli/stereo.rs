@@ -9,11 +9,12 @@ use anyhow::Context;
 
 use super::args::StereoArgs;
 use super::output::{emit, json_line};
-use crate::domain::disparity::{DisparityFormat, write_disparity};
-use crate::domain::metrics::evaluate_disparity_files;
-use crate::domain::stereo::sgm::sgm_disparity;
-use crate::domain::stereo::{grey_from_rgb, read_png_rgb};
-use crate::stages::eval::SgmOptions;
+use crate::domain::core::luma::grey_from_rgb;
+use crate::domain::eval::SgmOptions;
+use crate::domain::eval::metrics::evaluate_disparity_files;
+use crate::domain::formats::disparity_files::{DisparityFormat, write_disparity};
+use crate::domain::matcher::read_png_rgb;
+use crate::domain::matcher::sgm::sgm_disparity;
 
 pub fn stereo(a: &StereoArgs) -> anyhow::Result<ExitCode> {
     // Refuse a bad output name before the matching work.

@@ -8,8 +8,9 @@ use std::process::ExitCode;
 use anyhow::Context;
 
 use super::args::SynthArgs;
-use crate::domain::synth::{CONFIG_FILE, HardCase, ScanError, SynthConfig, TRUTH_DIR, generate};
-use crate::domain::types::SequenceId;
+use crate::domain::core::types::SequenceId;
+use crate::domain::dataset::truth::TRUTH_DIR;
+use crate::domain::synth::{CONFIG_FILE, HardCase, ScanError, SynthConfig, generate};
 
 pub fn synth(a: &SynthArgs) -> anyhow::Result<ExitCode> {
     let mut cfg = SynthConfig {

@@ -2,7 +2,7 @@
 //! on the split, converting formats, ...): the dataset files an input glob
 //! names, which placeholders a command may use, and their values when it
 //! runs. Generic (no SCARED, no cache): the stage hands in the task's
-//! resolved paths; expansion and quoting are [`crate::domain::template`]'s.
+//! resolved paths; expansion and quoting are [`crate::domain::core::template`]'s.
 //!
 //! ```toml
 //! [stages.copy]
@@ -33,7 +33,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 
-use crate::domain::template::{expand, shell_quote, shell_quote_all};
+use crate::domain::core::template::{expand, shell_quote, shell_quote_all};
 
 /// The placeholders without a `.NAME` part.
 const PLAIN: [&str; 7] = [

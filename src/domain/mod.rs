@@ -1,51 +1,37 @@
 //! SCARED-specific science and formats. Nothing here knows about the cache,
 //! task keys or the scheduler.
 //!
-//! Reading order: shared types and geometry; file formats; the synthetic
-//! dataset; then the science in pipeline order (COLMAP and scale, pose
-//! evaluation, reprojection, label quality, split, overlays, rectification,
-//! disparity, the stereo release, stereo, metrics, stereo evaluation and its tables).
+//! One folder per pipeline step, named as its stage in `src/stages/`
+//! (`stages/X.rs` plans the step, `domain/X/` does it), each with one entry
+//! point, `domain::X::run`, the function its stage calls. Below the steps
+//! sit what several of them share. In pipeline order:
+//! - [`core`]: small value types, geometry, numeric helpers, shell
+//!   templates, JSON files; imports nothing else of `domain`.
+//! - [`formats`]: file formats (OpenCV YAML, rasters, disparity files, TUM
+//!   trajectories) and their error type.
+//! - [`dataset`]: the SCARED dataset that comes in: its per-sequence files,
+//!   which sequences a root holds, and the ground truth that travels with a
+//!   synthetic one.
+//! - [`synth`]: synthetic SCARED datasets with ground truth (`scaredc synth`).
+//! - Steps: [`frames`], [`colmap`], [`scale`], [`reproject`] (which also
+//!   owns the SCARED-C release layout every later step reads), [`stereo`],
+//!   [`keyframe`], [`split`], [`eval`], [`report`], and the user
+//!   [`command`] stage's templates.
+//! - [`matcher`]: the stereo matchers (built-in SGM, external models) that
+//!   `eval` and `scaredc stereo` run; not the stereo release ([`stereo`]).
 
-pub mod types;
-pub mod paths;
-pub mod template;
-pub mod command;
-pub mod geometry;
-pub mod format_error;
-pub mod files;
-pub mod opencv_yaml;
-pub mod raster_io;
-pub mod scared;
-pub mod video;
-pub mod release;
-pub mod layout;
-pub mod truth;
+pub mod core;
+pub mod formats;
+pub mod dataset;
 pub mod synth;
+pub mod frames;
 pub mod colmap;
 pub mod scale;
-pub mod trajectory;
-pub mod scale_publish;
-pub mod pose_eval;
 pub mod reproject;
-pub mod label_quality;
-pub mod original_labels;
-pub mod split;
-pub mod split_files;
-pub mod overlay;
-pub mod release_build;
-pub mod luma;
-pub mod numeric;
-pub mod remap;
-pub mod rectify;
-#[cfg(test)]
-pub mod alignment;
-pub mod disparity_io;
-pub mod disparity;
-pub mod stereo_release;
-pub mod stereo_release_build;
-pub mod keyframe_release;
 pub mod stereo;
-pub mod metrics;
+pub mod keyframe;
+pub mod split;
+pub mod matcher;
 pub mod eval;
 pub mod report;
-pub mod report_html;
+pub mod command;

@@ -1,12 +1,12 @@
 //! Executors: where a task that must run actually runs. The scheduler
 //! decides what runs when; an executor only runs a task to completion and
-//! commits it (through [`super::exec::execute_and_commit`], directly or in a
+//! commits it (through [`super::commit::execute_and_commit`], directly or in a
 //! `scaredc exec-task` process). Executors never compute hashes or decide
 //! hits: the driver reads the committed result back from the cache. Every
 //! execution holds its task's lock ([`TaskLock`]). The SLURM executor is in
 //! `super::slurm` (which depends on this file, not the other way round).
 
-use super::exec::execute_and_commit;
+use super::commit::execute_and_commit;
 use super::hash::ContentHash;
 use super::key::TaskKey;
 use super::session::Session;

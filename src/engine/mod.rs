@@ -3,8 +3,8 @@
 //! Reading order: [`task`] (the contract with stages), [`config`]
 //! (`pipeline.toml`), [`graph`], [`hash`] and [`key`] (what a result depends
 //! on), [`record`], [`cache`] and [`outtree`] (what a result is, where results live), [`session`] (hit or
-//! miss, and why), [`exec`], [`task_lock`], [`executor`], [`walk`] and [`scheduler`] (running misses),
-//! [`slurm`] (the cluster executor), [`provenance`], [`lock`], [`tools`],
+//! miss, and why), [`commit`], [`task_lock`], [`executor`], [`walk`] and [`scheduler`] (running misses),
+//! [`slurm`] (the cluster executor), [`provenance`], [`dir_lock`], [`tools`],
 //! [`maintenance`] (gc, verify, clean), [`rocrate`] (release-level metadata).
 
 pub mod task;
@@ -17,14 +17,14 @@ pub mod record;
 pub mod cache;
 pub mod outtree;
 pub mod session;
-pub mod exec;
+pub mod commit;
 pub mod task_lock;
 pub mod executor;
 pub mod walk;
 pub mod scheduler;
 pub mod slurm;
 pub mod provenance;
-pub mod lock;
+pub mod dir_lock;
 pub mod tools;
 pub mod maintenance;
 pub mod rocrate;

@@ -565,7 +565,7 @@ mod tests {
         fn execute(&self, job: &Job<'_>) -> anyhow::Result<()> {
             self.ran.lock().unwrap().push(job.spec.id.to_string());
             let ws = self.session.workspace();
-            super::super::exec::execute_and_commit(
+            super::super::commit::execute_and_commit(
                 ws,
                 job.spec,
                 job.key,

@@ -11,12 +11,12 @@ use anyhow::Context;
 use rayon::prelude::*;
 
 use super::cache::Cache;
+use super::commit::{Workspace, execute_and_commit};
 use super::config::PipelineConfig;
-use super::exec::{Workspace, execute_and_commit};
+use super::dir_lock::DirLock;
 use super::graph::{SealedGraph, TaskGraph};
 use super::hash::{ContentHash, StatCache};
 use super::key::{SCHEMA_SALT, TaskKey, manifest_hash};
-use super::lock::DirLock;
 use super::outtree::{FailureState, OutTree};
 use super::record::ActionRecord;
 use super::task::{

@@ -10,7 +10,7 @@
 //! a holder outside SLURM on another host cannot be checked, and is refused
 //! with the lock's path.
 //!
-//! Breaking is remove-then-create, as for `engine::lock::DirLock`: two
+//! Breaking is remove-then-create, as for `engine::dir_lock::DirLock`: two
 //! executions breaking the same stale lock at the same moment could both
 //! proceed. The driver's journal makes that case (two live jobs for one
 //! task, one of them unjournaled) rare to begin with.
@@ -23,7 +23,7 @@ use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
 use super::cache::Cache;
-use super::lock::pid_alive;
+use super::dir_lock::pid_alive;
 use super::slurm::queue::{self, JobId};
 use super::task::TaskId;
 use crate::util::hostname;

@@ -11,8 +11,8 @@ use serde::{Deserialize, Serialize};
 
 use super::{PlanContext, StageKind, kinds};
 use crate::domain::command::{RunEnv, UserCommand, glob_inputs};
-use crate::domain::template::sh_command;
-use crate::domain::types::SequenceId;
+use crate::domain::core::template::sh_command;
+use crate::domain::core::types::SequenceId;
 use crate::engine::config::StageDecl;
 use crate::engine::key::{LOG_DIR, is_log};
 use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec};

@@ -16,16 +16,16 @@ use anyhow::Context;
 use super::frames::{FrameList, frames_json, left_frame, right_frame};
 use super::reproject::{frame_log_path, original_scene_points_path, scene_points_path};
 
-use super::sequence::{PlanFailure, log_path, params_json, read_json, stage_dir};
+use super::common::{PlanFailure, log_path, params_json, read_json, stage_dir};
 use super::{PlanContext, StageKind, kinds};
 use crate::domain::eval::{FrameFile, JobModel, SequenceIo, SequencePaths, evaluate_sequence};
 // The model and metrics types are the domain's; re-exported where the
 // stage's params and outputs have always been named.
+use crate::domain::core::types::{FrameIndex, SequenceId};
 pub use crate::domain::eval::{
     BuiltinModel, DepthVsTrue, EvalParams, ExternalModel, ModelParam, SequenceMetrics,
     SequencePlan, SgmOptions, TruthParam, Variant, VariantMetrics, pooled_pixels,
 };
-use crate::domain::types::{FrameIndex, SequenceId};
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, ResolvedParam, TaskContext, TaskId, TaskSpec};
 
@@ -217,14 +217,16 @@ impl SequenceIo for Io<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::domain::core::geometry::{Distortion, PinholeIntrinsics, Rigid3, StereoCalibration};
+    use crate::domain::core::types::{Grid, RgbImage, XyzImage};
     use crate::domain::eval::params::tests::parse;
-    use crate::domain::geometry::{Distortion, PinholeIntrinsics, Rigid3, StereoCalibration};
-    use crate::domain::opencv_yaml::write_calibration;
-    use crate::domain::raster_io::{read_rgb_png, write_depth_exr, write_rgb_png, write_xyz_tiff};
-    use crate::domain::release::FrameLog;
-    use crate::domain::stereo::sgm::tests::plane_pair;
+    use crate::domain::formats::opencv_yaml::write_calibration;
+    use crate::domain::formats::rasters::{
+        read_rgb_png, write_depth_exr, write_rgb_png, write_xyz_tiff,
+    };
+    use crate::domain::matcher::sgm::tests::plane_pair;
+    use crate::domain::reproject::release::FrameLog;
     use crate::domain::synth::true_depth_path;
-    use crate::domain::types::{Grid, RgbImage, XyzImage};
     use crate::engine::task::{OutputFile, OutputManifest};
     use nalgebra::Vector3;
 
@@ -328,7 +330,7 @@ mod tests {
                 )
                 .unwrap();
             }
-            crate::domain::truth::write_binding(&data, seq).unwrap();
+            crate::domain::dataset::truth::write_binding(&data, seq).unwrap();
             let list = FrameList {
                 width: W,
                 height: H,

@@ -12,16 +12,16 @@ use std::sync::Arc;
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
-use super::sequence::{
+use super::common::{
     Located, PlanFailure, RelSource, log_path, params_json, rel, stage_dir, write_json,
 };
 use super::{PlanContext, StageKind, kinds};
-use crate::domain::types::{FrameIndex, SequenceId};
-use crate::domain::video::extract_sequence;
+use crate::domain::core::types::{FrameIndex, SequenceId};
+use crate::domain::frames::video::extract_sequence;
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, TaskContext, TaskSpec};
 
-pub use crate::domain::video::FrameList;
+pub use crate::domain::frames::video::FrameList;
 
 pub struct FramesStage;
 

@@ -1,5 +1,5 @@
 //! The `keyframe` stage: every sequence's keyframe pair with its
-//! structured-light depth, below `SEQ/keyframe/` (`domain::keyframe_release`
+//! structured-light depth, below `SEQ/keyframe/` (`domain::keyframe::release`
 //! writes it). It depends only on the dataset's keyframe files
 //! (`Left_Image.png`, `Right_Image.png`, `left_depth_map.tiff`,
 //! `endoscope_calibration.yaml`), never on a pose, so a sequence whose
@@ -9,13 +9,13 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::common::{Located, action_for, params_json, rel};
 use super::reproject::path_str;
-use super::sequence::{Located, action_for, params_json, rel};
 use super::{PlanContext, StageKind, kinds};
-use crate::domain::keyframe_release::{
+use crate::domain::core::types::SequenceId;
+use crate::domain::keyframe::release::{
     KeyframeInput, KeyframePaths, KeyframeSources, build_keyframe_release,
 };
-use crate::domain::types::SequenceId;
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, TaskContext, TaskSpec, UsedRef};
 

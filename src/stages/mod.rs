@@ -6,7 +6,7 @@
 //! stages it comes after through [`PlanContext`]. To add a kind, implement
 //! [`StageKind`] and add one line to [`registry`].
 
-pub mod sequence;
+pub mod common;
 pub mod command;
 pub mod frames;
 pub mod colmap;
@@ -17,7 +17,7 @@ pub mod keyframe;
 pub mod split;
 pub mod eval;
 pub mod report;
-pub mod report_page;
+pub mod report_inputs;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -26,8 +26,8 @@ use std::sync::Arc;
 use anyhow::Context;
 use serde::de::DeserializeOwned;
 
-use crate::domain::layout::{discover_sequences, no_sequences_message};
-use crate::domain::types::SequenceId;
+use crate::domain::core::types::SequenceId;
+use crate::domain::dataset::layout::{discover_sequences, no_sequences_message};
 use crate::engine::config::{PipelineConfig, StageDecl};
 use crate::engine::task::{Action, TaskId, TaskSpec};
 

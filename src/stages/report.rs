@@ -10,11 +10,11 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
-use super::report_page::SequenceTasks;
-use super::sequence::params_json;
+use super::common::params_json;
+use super::report_inputs::SequenceTasks;
 use super::{PlanContext, StageKind, kinds};
+use crate::domain::core::types::SequenceId;
 use crate::domain::report::{ReportJob, write_report};
-use crate::domain::types::SequenceId;
 use crate::engine::config::StageDecl;
 use crate::engine::rocrate::{CRATE_PREVIEW, preview_anchor};
 use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec};

@@ -2,9 +2,9 @@
 //! frame through the corrected poses (the release under `SEQ/`), the original
 //! labels (`SEQ/original/`: SCARED's shipped scene points, or where none ship
 //! the keyframe depth through SCARED's kinematic poses, the fallback;
-//! `domain::original_labels`), with overlays, or the sequence refused when a
+//! `domain::reproject::original_labels`), with overlays, or the sequence refused when a
 //! paired test finds its corrected labels clearly worse (SCARED-C §2.2, last
-//! paragraph; the writing is `domain::release_build`). Which source the
+//! paragraph; the writing is `domain::reproject::build`). Which source the
 //! original labels come from is resolved at plan time (the `auto` param
 //! `original_labels`, in the key and shown by `explain`), and the shipped
 //! files are inputs of the task. Every output's provenance names exactly
@@ -14,17 +14,19 @@ use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
 use super::colmap::{Registration, registration_json};
+use super::common::{Located, RelSource, action_for, params_json, read_json, rel};
 use super::frames::{FrameList, frames_json, left_frame};
 use super::scale::poses_json;
-use super::sequence::{Located, RelSource, action_for, params_json, read_json, rel};
 use super::{PlanContext, StageKind, kinds};
-use crate::domain::original_labels::{OriginalLabelsParam, OriginalSource, shipped_name};
-pub use crate::domain::release_build::IntrinsicsSource;
-use crate::domain::release_build::{
+use crate::domain::core::types::{FrameIndex, SequenceId};
+pub use crate::domain::reproject::build::IntrinsicsSource;
+use crate::domain::reproject::build::{
     OriginalChoice, ReleaseInput, ReleaseOptions, ReleaseOutcome, ReleaseSources, ReleaseUses,
     SequenceLayout, build_release,
 };
-use crate::domain::types::{FrameIndex, SequenceId};
+use crate::domain::reproject::original_labels::{
+    OriginalLabelsParam, OriginalSource, shipped_name,
+};
 use crate::engine::config::StageDecl;
 use crate::engine::task::ResolvedParam;
 use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec, UsedRef};

@@ -3,7 +3,7 @@
 //! D_hat) at the sparse points the keyframe sees, with the filters of
 //! [`ScaleParams`]), then metric poses (eq. 2) relative to the keyframe.
 //!
-//! The work is `domain::scale_publish`. Outputs `SEQ/scale/scale.json` (the
+//! The work is `domain::scale::publish`. Outputs `SEQ/scale/scale.json` (the
 //! scale and its diagnostics), `SEQ/scale/poses.json` (per frame
 //! `cam_from_world` and `frame_from_kf`, mm), `SEQ/poses/colmap/*.bin` (the
 //! winning model scaled to mm) and the TUM trajectories of the corrected
@@ -12,18 +12,18 @@
 use anyhow::Context;
 
 use super::colmap::{Registration, model_dir, registration_json};
-use super::sequence::{
+use super::common::{
     Located, RelSource, action_for, params_json, read_json, rel, stage_dir, write_json,
 };
 use super::{PlanContext, StageKind, kinds};
 use crate::domain::colmap::driver::MODEL_FILES;
-use crate::domain::scale::ScaleParams;
-use crate::domain::scale_publish::{ScaleInput, publish_scale};
-use crate::domain::types::SequenceId;
+use crate::domain::core::types::SequenceId;
+use crate::domain::scale::publish::{ScaleInput, publish_scale};
+use crate::domain::scale::recover::ScaleParams;
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec, UsedRef};
 
-pub use crate::domain::scale::ScaleRecord;
+pub use crate::domain::scale::recover::ScaleRecord;
 
 pub struct ScaleStage;
 

@@ -2,7 +2,7 @@
 //! (SCARED-C appendix, Table "Suggested train and validation split"), one
 //! task over every sequence's registered frames; the lists, the counts, the
 //! CSVs of every frame's files (the stereo release's too, with a `stereo`
-//! stage in `after`) and `splits/report.json` are `domain::split_files`.
+//! stage in `after`) and `splits/report.json` are `domain::split::files`.
 //! With a stereo stage, a sequence whose stereo task did not complete is
 //! left out of every list and reported, so the lists always name the same
 //! frames. With a `keyframe` stage in `after`, every sequence's keyframe is
@@ -12,15 +12,15 @@
 
 use std::sync::Arc;
 
+use super::common::params_json;
 use super::report::Cause;
 use super::reproject::{depth_path, frame_log_path, rgb_frame_path, scene_points_path};
-use super::sequence::params_json;
 use super::{PlanContext, StageKind, kinds};
 use super::{keyframe, stereo};
-use crate::domain::release::ReleasePaths;
-use crate::domain::split::{FrameKind, ReleaseRow, SplitParams};
-use crate::domain::split_files::{KeyframeSource, SplitSource, VideoSource, write_split};
-use crate::domain::types::{FrameIndex, SequenceId};
+use crate::domain::core::types::{FrameIndex, SequenceId};
+use crate::domain::reproject::release::ReleasePaths;
+use crate::domain::split::assign::{FrameKind, ReleaseRow, SplitParams};
+use crate::domain::split::files::{KeyframeSource, SplitSource, VideoSource, write_split};
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec};
 

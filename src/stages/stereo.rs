@@ -1,20 +1,20 @@
 //! The `stereo` stage: the stereo release of one sequence below
 //! `SEQ/stereo/` (rectified pairs, float disparity and depth, validity
 //! masks, `rectification.yaml`, `stereo.json`), written by
-//! `domain::stereo_release_build` for every frame `reproject` published. A
+//! `domain::stereo::build` for every frame `reproject` published. A
 //! refused or failed `reproject` skips the sequence (the engine does that).
 
 use serde::{Deserialize, Serialize};
 
+use super::common::{Located, action_for, params_json, read_json, rel};
 use super::frames::{FrameList, frames_json, left_frame, right_frame};
 use super::reproject::{frame_log_path, intrinsics_path, path_str, scene_points_path};
-use super::sequence::{Located, action_for, params_json, read_json, rel};
 use super::{PlanContext, StageKind, kinds};
-use crate::domain::stereo_release::StereoPaths;
-use crate::domain::stereo_release_build::{
+use crate::domain::core::types::{FrameIndex, SequenceId};
+use crate::domain::stereo::build::{
     StereoFrameFiles, StereoInput, StereoSources, build_stereo_release,
 };
-use crate::domain::types::{FrameIndex, SequenceId};
+use crate::domain::stereo::release::StereoPaths;
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec, UsedRef};
 

@@ -228,11 +228,14 @@ after = ["eval", "scale", "reproject"]
 /// SCARED's kinematic `frame_from_kf` of every frame of `seq` in a dataset.
 pub fn kinematic_poses(
     dataset: &Path,
-    seq: scaredc::domain::types::SequenceId,
-) -> std::collections::BTreeMap<scaredc::domain::types::FrameIndex, scaredc::domain::geometry::Rigid3>
-{
+    seq: scaredc::domain::core::types::SequenceId,
+) -> std::collections::BTreeMap<
+    scaredc::domain::core::types::FrameIndex,
+    scaredc::domain::core::geometry::Rigid3,
+> {
     let files =
-        scaredc::domain::scared::SequenceFiles::locate(&dataset.join(seq.rel_dir())).unwrap();
+        scaredc::domain::dataset::scared::SequenceFiles::locate(&dataset.join(seq.rel_dir()))
+            .unwrap();
     let (w, h) = files.image_size().unwrap();
     files
         .frame_data

@@ -23,8 +23,8 @@ use serde::{Deserialize, Serialize};
 
 use super::ladder::MatcherChoice;
 use super::{ColmapError, KEYFRAME_IMAGE_NAME, frame_image_name};
-use crate::domain::geometry::PinholeIntrinsics;
-use crate::domain::types::FrameIndex;
+use crate::domain::core::geometry::PinholeIntrinsics;
+use crate::domain::core::types::FrameIndex;
 
 /// The installed COLMAP's version, as `colmap -h` reports it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]

@@ -24,11 +24,11 @@ use super::{
     ColmapParams, ColmapVersion, ColmapWorkspace, FrameExclusion, RegisteredSequence,
     feature_counts_from_log, plan_colmap, select_model,
 };
-use crate::domain::geometry::StereoCalibration;
-use crate::domain::opencv_yaml::read_calibration;
-use crate::domain::scale::ScaleParams;
-use crate::domain::scared::read_keyframe_depth;
-use crate::domain::types::{FrameIndex, XyzImage};
+use crate::domain::core::geometry::StereoCalibration;
+use crate::domain::core::types::{FrameIndex, XyzImage};
+use crate::domain::dataset::scared::read_keyframe_depth;
+use crate::domain::formats::opencv_yaml::read_calibration;
+use crate::domain::scale::recover::ScaleParams;
 
 /// The files of a published COLMAP model.
 pub const MODEL_FILES: [&str; 3] = ["cameras.bin", "images.bin", "points3D.bin"];

@@ -32,12 +32,12 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 
 use crate::domain::colmap::{Image, ImageRole, Model, parse_image_name};
-use crate::domain::geometry::PinholeIntrinsics;
-use crate::domain::scale::{
+use crate::domain::core::geometry::PinholeIntrinsics;
+use crate::domain::core::types::{XyzImage, xyz_is_valid};
+use crate::domain::scale::recover::{
     KeyframeSample, ScaleParams, bootstrap_median_std_error, keyframe_samples, mad, quantile,
     reject_outlier_ratios,
 };
-use crate::domain::types::{XyzImage, xyz_is_valid};
 
 /// Half width of the plane-fit window of the noise floor (5x5).
 const FLOOR_HALF_WINDOW: i64 = 2;

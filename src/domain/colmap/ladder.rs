@@ -150,7 +150,7 @@ pub struct GateParams {
     /// The point filters of the scale recovery (its limits are not used
     /// here): the gate judges the points the `scale` stage will use, and
     /// that stage checks that its filters are these.
-    pub points: crate::domain::scale::ScaleParams,
+    pub points: crate::domain::scale::recover::ScaleParams,
     /// Replaced by `max_excess_spread`: the raw spread grows with the
     /// scan's noise. Kept only to say so when a pipeline sets it.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -166,7 +166,7 @@ impl Default for GateParams {
             max_mean_reprojection_px: 2.0,
             min_registered_fraction: 0.8,
             coverage_tolerance: 0.05,
-            points: crate::domain::scale::ScaleParams::default(),
+            points: crate::domain::scale::recover::ScaleParams::default(),
             max_spread: None,
         }
     }

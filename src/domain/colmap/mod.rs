@@ -10,7 +10,7 @@
 //!    through the engine;
 //! 4. [`feature_counts_from_log`] on the feature extractor's log and
 //!    [`select_model`] on the workspace's `sparse/` folder;
-//! 5. scale recovery on the result ([`crate::domain::scale`]).
+//! 5. scale recovery on the result ([`crate::domain::scale::recover`]).
 //!
 //! Images are named `frame%06d.png` (SCARED's 0-based frame index) and
 //! `keyframe.png`, and database/model images are always joined back to
@@ -39,8 +39,8 @@ pub use cli::{
 };
 pub use model::{Camera, CameraModel, Image, Model, ModelError, Point2D, Point3D, TrackElement};
 
-use crate::domain::geometry::Rigid3;
-use crate::domain::types::FrameIndex;
+use crate::domain::core::geometry::Rigid3;
+use crate::domain::core::types::FrameIndex;
 
 /// The keyframe's image name inside COLMAP's image folder.
 pub const KEYFRAME_IMAGE_NAME: &str = "keyframe.png";
@@ -293,8 +293,8 @@ pub fn select_model(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::domain::scale::{MetricPoses, ScaleParams, recover_scale};
-    use crate::domain::types::XyzImage;
+    use crate::domain::core::types::XyzImage;
+    use crate::domain::scale::recover::{MetricPoses, ScaleParams, recover_scale};
     use testdata::{CropPath, crop_path_views, fixture_model};
 
     #[test]
@@ -522,7 +522,7 @@ mod tests {
         let mut worst = 0.0f64;
         for (f, pose) in &poses.frames {
             let true_centre = views.centre_offset_mm(f.0 as usize);
-            let est_centre = crate::domain::geometry::camera_centre(&pose.frame_from_kf);
+            let est_centre = crate::domain::core::geometry::camera_centre(&pose.frame_from_kf);
             let err = (est_centre - true_centre).norm() / views.path_length_mm();
             worst = worst.max(err);
             assert!(

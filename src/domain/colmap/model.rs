@@ -29,7 +29,7 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use crate::domain::geometry::{PinholeIntrinsics, Rigid3};
+use crate::domain::core::geometry::{PinholeIntrinsics, Rigid3};
 
 /// Why a model file could not be read or written.
 #[derive(Debug, thiserror::Error)]

@@ -12,8 +12,8 @@ use std::sync::OnceLock;
 use nalgebra::Vector3;
 
 use super::model::Model;
-use crate::domain::geometry::PinholeIntrinsics;
-use crate::domain::types::FrameIndex;
+use crate::domain::core::geometry::PinholeIntrinsics;
+use crate::domain::core::types::FrameIndex;
 
 pub fn fixture_model() -> Model {
     Model::read_binary(

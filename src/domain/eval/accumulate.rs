@@ -2,7 +2,7 @@
 //! prediction's disparity and depth against that ground truth; with true
 //! depth, the reprojected depth maps against it. Frames whose ground truth
 //! covers less than `min_coverage` of the image are listed and excluded
-//! (`domain::metrics`).
+//! (`domain::eval::metrics`).
 
 use std::collections::BTreeMap;
 
@@ -10,7 +10,7 @@ use anyhow::Context;
 
 use super::pair::PairOutcome;
 use super::{DepthVsTrue, Variant, VariantMetrics, pooled_pixels};
-use crate::domain::metrics::{DepthAccumulator, DisparityAccumulator};
+use crate::domain::eval::metrics::{DepthAccumulator, DisparityAccumulator};
 
 /// The accumulators of one sequence, one pair per expected variant.
 pub struct SequenceAccumulators {

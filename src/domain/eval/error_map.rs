@@ -6,10 +6,10 @@
 
 use std::collections::BTreeSet;
 
-use crate::domain::luma::luma;
-use crate::domain::metrics::is_valid_pair;
-use crate::domain::overlay::{OverlayError, side_by_side, turbo};
-use crate::domain::types::{FrameIndex, Grid, RgbImage};
+use crate::domain::core::luma::luma;
+use crate::domain::core::types::{FrameIndex, Grid, RgbImage};
+use crate::domain::eval::metrics::is_valid_pair;
+use crate::domain::reproject::overlay::{OverlayError, side_by_side, turbo};
 
 /// `n` of `frames` spread evenly, first and last included (the middle one
 /// for `n = 1`).

@@ -7,9 +7,11 @@
 //! - [`pair`]: one pair: its files, its rectification, the prediction (the
 //!   built-in matcher, or an external model's output read back), its ground
 //!   truths ([`Variant`]) and, for a few frames, its error map;
+//! - [`metrics`]: disparity and depth errors of one frame and over frames
+//!   (EPE, Bad-n, D1; AbsRel, RMSE, delta);
 //! - [`accumulate`]: the pairs' contributions added in pair order (so sums
 //!   are deterministic) into pooled and mean-of-frames summaries
-//!   (`domain::metrics`);
+//!   ([`metrics`]);
 //! - [`error_map`]: the |disparity error| panels and which frames get them;
 //! - [`sgm_options`]: the built-in matcher's overrides, resolved from the
 //!   image width;
@@ -19,12 +21,16 @@
 //!   scoring, `metrics.json` and the error maps), the `eval` stage's one call.
 //!
 //! Here too: the schema of a sequence's `metrics.json` ([`SequenceMetrics`]),
-//! which the report's tables (`domain::report`) read back.
+//! which the report's tables (`domain::report`) read back; and [`poses`],
+//! estimated metric poses scored against synthetic ground truth (for tests,
+//! benchmarks and examples: no stage runs it).
 
 pub mod accumulate;
 pub mod error_map;
+pub mod metrics;
 pub mod pair;
 pub mod params;
+pub mod poses;
 pub mod sequence;
 pub mod sgm_options;
 
@@ -34,10 +40,10 @@ use anyhow::Context;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::domain::metrics::{DepthMetrics, DisparityMetrics, Summary};
-use crate::domain::rectify::Rectification;
-use crate::domain::stereo::sgm::SgmParams;
-use crate::domain::types::{FrameIndex, RgbImage, SequenceId};
+use crate::domain::core::types::{FrameIndex, RgbImage, SequenceId};
+use crate::domain::eval::metrics::{DepthMetrics, DisparityMetrics, Summary};
+use crate::domain::matcher::sgm::SgmParams;
+use crate::domain::stereo::rectify::Rectification;
 
 pub use accumulate::SequenceAccumulators;
 pub use pair::{PairEvaluator, PairFiles, PairId, PairOutcome, Predictor, TruthFiles};
@@ -62,7 +68,7 @@ pub enum ModelParam {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum BuiltinModel {
-    /// [`crate::domain::stereo::sgm`].
+    /// [`crate::domain::matcher::sgm`].
     Sgm,
 }
 

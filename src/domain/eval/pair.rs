@@ -2,9 +2,9 @@
 //! `Left_Image.png`/`Right_Image.png` or a video frame's extracted pair.
 //!
 //! Both images are rectified with the sequence's calibration (Bouguet, as
-//! OpenCV, see `domain::rectify`). Ground-truth disparity comes from each
+//! OpenCV, see `domain::stereo::rectify`). Ground-truth disparity comes from each
 //! label's 3-D points projected through the rectification
-//! (`domain::disparity`); depth from the predicted disparity uses the
+//! (`domain::stereo::disparity`); depth from the predicted disparity uses the
 //! rectified focal length and baseline of P2. The true depth of synthetic
 //! data is turned into points through the distorted camera it was rendered
 //! with (each pixel centre's exact undistorted ray), and the reprojected
@@ -18,18 +18,18 @@ use rayon::prelude::*;
 
 use super::Variant;
 use super::error_map::error_map;
-use crate::domain::disparity::{
+use crate::domain::core::geometry::StereoCalibration;
+use crate::domain::core::luma::grey_from_rgb;
+use crate::domain::core::types::{DepthMap, FrameIndex, Grid, RgbImage, XyzImage, xyz_is_valid};
+use crate::domain::dataset::scared::read_keyframe_depth;
+use crate::domain::formats::rasters::{read_depth_exr, read_rgb_png, read_xyz_tiff};
+use crate::domain::matcher::external::{ExternalPair, MANIFEST, read_outputs, write_job};
+use crate::domain::matcher::sgm::{SgmParams, sgm_disparity};
+use crate::domain::stereo::disparity::{
     GroundTruth, depth_from_disparity, ground_truth_from_points, ground_truth_from_xyz,
 };
-use crate::domain::geometry::StereoCalibration;
-use crate::domain::luma::grey_from_rgb;
-use crate::domain::raster_io::{read_depth_exr, read_rgb_png, read_xyz_tiff};
-use crate::domain::rectify::StereoRectifier;
-use crate::domain::scared::read_keyframe_depth;
-use crate::domain::stereo::external::{ExternalPair, MANIFEST, read_outputs, write_job};
-use crate::domain::stereo::sgm::{SgmParams, sgm_disparity};
+use crate::domain::stereo::rectify::StereoRectifier;
 use crate::domain::synth::render::RayCamera;
-use crate::domain::types::{DepthMap, FrameIndex, Grid, RgbImage, XyzImage, xyz_is_valid};
 
 /// A stereo pair: the keyframe's or a video frame's.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

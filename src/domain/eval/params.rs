@@ -12,11 +12,11 @@ use anyhow::{bail, ensure};
 use serde::{Deserialize, Serialize};
 
 use super::{BuiltinModel, EvalSettings, JobModel, ModelParam, SgmOptions, true_depth_files};
-use crate::domain::layout::Located;
-use crate::domain::metrics::DEFAULT_MIN_COVERAGE;
-use crate::domain::paths::{rel, rel_or_up};
-use crate::domain::stereo::external::check_command;
-use crate::domain::types::{FrameIndex, SequenceId};
+use crate::domain::core::paths::{rel, rel_or_up};
+use crate::domain::core::types::{FrameIndex, SequenceId};
+use crate::domain::dataset::layout::Located;
+use crate::domain::eval::metrics::DEFAULT_MIN_COVERAGE;
+use crate::domain::matcher::external::check_command;
 
 /// `[stages.eval.params]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -32,7 +32,7 @@ pub struct EvalParams {
     /// |disparity error| shown at the red end of the error maps.
     pub error_map_max_px: f32,
     /// `"auto"`: score against the sequence's own ground truth when the
-    /// dataset carries one (synthetic data; `domain::truth`), adding the
+    /// dataset carries one (synthetic data; `domain::dataset::truth`), adding the
     /// `true` variant; `"off"`: never.
     pub truth: TruthParam,
     /// Removed: truth is a property of the dataset, not of the pipeline.
@@ -171,7 +171,7 @@ impl EvalParams {
             m => m,
         };
         let true_depth: Option<BTreeMap<FrameIndex, String>> = match self.truth {
-            TruthParam::Auto if crate::domain::truth::locate(root, seq)?.is_some() => {
+            TruthParam::Auto if crate::domain::dataset::truth::locate(root, seq)?.is_some() => {
                 let found = true_depth_files(root, seq)?;
                 Some(found.into_iter().map(|(f, p)| (f, rel(root, &p))).collect())
             }

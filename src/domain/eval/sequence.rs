@@ -1,7 +1,7 @@
 //! One sequence's evaluation end to end (SCARED-C §3.1, Tables 1 and 4):
 //! the registered frames (the reprojection's frame log), every pair's
 //! files, the prediction (the built-in matcher, or an external model run
-//! once over every rectified pair, `domain::stereo::external`), the
+//! once over every rectified pair, `domain::matcher::external`), the
 //! per-pair scoring in pair order ([`evaluate_pairs`]) and the outputs:
 //! `metrics.json` ([`SequenceMetrics`]) and the error maps.
 //!
@@ -22,15 +22,15 @@ use super::{
     ModelParam, PairEvaluator, PairFiles, PairId, Predictor, RectificationInfo,
     SequenceAccumulators, SequenceMetrics, SgmOptions, TruthFiles, evaluate_pairs,
 };
-use crate::domain::files::write_json;
-use crate::domain::opencv_yaml::read_calibration;
-use crate::domain::raster_io::write_rgb_png;
-use crate::domain::rectify::{RectifyOptions, StereoRectifier};
-use crate::domain::release::FrameLog;
-use crate::domain::stereo::external::{command_script, job_dir};
+use crate::domain::core::json::write_json;
+use crate::domain::core::template::sh_command;
+use crate::domain::core::types::{FrameIndex, SequenceId};
+use crate::domain::formats::opencv_yaml::read_calibration;
+use crate::domain::formats::rasters::write_rgb_png;
+use crate::domain::matcher::external::{command_script, job_dir};
+use crate::domain::reproject::release::FrameLog;
+use crate::domain::stereo::rectify::{RectifyOptions, StereoRectifier};
 use crate::domain::synth::true_depth_path;
-use crate::domain::template::sh_command;
-use crate::domain::types::{FrameIndex, SequenceId};
 
 /// How one sequence is evaluated (known at plan time).
 #[derive(Clone, Debug)]
@@ -221,7 +221,7 @@ fn pair_files(
 }
 
 /// The true depth files of `seq` (its ground truth bound, see
-/// `domain::truth`), by frame.
+/// `domain::dataset::truth`), by frame.
 pub fn true_depth_files(
     root: &Path,
     seq: SequenceId,

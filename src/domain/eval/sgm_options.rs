@@ -1,11 +1,11 @@
 //! The `eval` stage's overrides of the built-in matcher's params
 //! ([`SgmOptions`]) and their `auto` resolution from the image width, beside
-//! the matcher's own [`SgmParams`] (Hirschmüller 2008, `domain::stereo::sgm`).
+//! the matcher's own [`SgmParams`] (Hirschmüller 2008, `domain::matcher::sgm`).
 
 use anyhow::ensure;
 use serde::{Deserialize, Serialize};
 
-use crate::domain::stereo::sgm::SgmParams;
+use crate::domain::matcher::sgm::SgmParams;
 
 /// Overrides of the built-in matcher's params; an unset one follows the
 /// image width (see [`SgmOptions::resolve`]) or [`SgmParams::default`].

@@ -2,8 +2,9 @@
 //! stages: the paper's stereo tables ([`tables`]) and the release summary
 //! ([`summary`]), as JSON rows, CSV and Markdown; the files the `report`
 //! stage writes ([`outputs`]) from what it resolved of each sequence
-//! ([`sources`]).
+//! ([`sources`]), and the HTML page ([`html`]).
 
+pub mod html;
 pub mod outputs;
 pub mod sources;
 pub mod summary;

@@ -1,7 +1,7 @@
 //! The `report` stage's outputs, from what it resolved of each sequence
 //! ([`SequenceSources`]): the paper's stereo tables (Tables 1 and 4, as
 //! JSON, CSV and Markdown, in the eval stage's directory), the HTML page
-//! (`domain::report_html::page`) and the release summary
+//! (`domain::report::html::page`) and the release summary
 //! (`summary.{md,json}`).
 
 use std::path::Path;
@@ -16,12 +16,12 @@ use super::{
     model_names, per_keyframe_json, per_keyframe_md, per_keyframe_rows, rows_csv, summary_md,
     with_mean_rows,
 };
+use crate::domain::core::json::{read_json, write_json, write_text};
+use crate::domain::core::types::SequenceId;
 use crate::domain::eval::SequenceMetrics;
-use crate::domain::files::{read_json, write_json, write_text};
-use crate::domain::keyframe_release::KeyframeSummary;
-use crate::domain::release::FrameLog;
-use crate::domain::scale::ScaleDiagnostics;
-use crate::domain::types::SequenceId;
+use crate::domain::keyframe::release::KeyframeSummary;
+use crate::domain::reproject::release::FrameLog;
+use crate::domain::scale::recover::ScaleDiagnostics;
 
 pub const SUMMARY_JSON: &str = "summary.json";
 pub const SUMMARY_MD: &str = "summary.md";
@@ -100,8 +100,8 @@ pub fn write_report(
     write_text(&out.join(format!("{dir}/per_keyframe.csv")), csv)?;
     let md = per_keyframe_md(&with_means, &models, &excluded_frames(&metrics));
     write_text(&out.join(format!("{dir}/per_keyframe.md")), md)?;
-    crate::domain::report_html::page::write_page(
-        &crate::domain::report_html::page::PageJob {
+    crate::domain::report::html::page::write_page(
+        &crate::domain::report::html::page::PageJob {
             out,
             dir: job.page_dir,
             eval: dir,
@@ -290,9 +290,9 @@ fn label_comparison_summary(log: &FrameLog) -> Option<LabelComparisonSummary> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::domain::core::types::FrameIndex;
     use crate::domain::eval::{DepthVsTrue, Variant};
     use crate::domain::report::tables::tests::{A, sequence, variant};
-    use crate::domain::types::FrameIndex;
 
     #[test]
     fn summary_lists_incomplete_sequences_and_depth_accuracy() {

@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use super::Cause;
-use crate::domain::types::{FrameIndex, SequenceId};
+use crate::domain::core::types::{FrameIndex, SequenceId};
 
 /// One upstream task of a sequence, as the report sees it.
 #[derive(Clone, Debug)]

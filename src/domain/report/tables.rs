@@ -13,9 +13,9 @@ use std::fmt::Write as _;
 
 use serde::{Deserialize, Serialize};
 
+use crate::domain::core::types::SequenceId;
+use crate::domain::eval::metrics::{DepthMetrics, DisparityMetrics};
 use crate::domain::eval::{ModelParam, SequenceMetrics, Variant, VariantMetrics, pooled_pixels};
-use crate::domain::metrics::{DepthMetrics, DisparityMetrics};
-use crate::domain::types::SequenceId;
 
 /// One row of the headline and per-keyframe tables (`null` metrics where
 /// nothing was evaluated).
@@ -459,9 +459,9 @@ pub fn per_keyframe_md(rows: &[TableRow], models: &[String], excluded: &Excluded
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
+    use crate::domain::core::types::Grid;
+    use crate::domain::eval::metrics::{DepthAccumulator, DisparityAccumulator};
     use crate::domain::eval::{BuiltinModel, RectificationInfo};
-    use crate::domain::metrics::{DepthAccumulator, DisparityAccumulator};
-    use crate::domain::types::Grid;
 
     fn grid(v: &[f32]) -> Grid<f32> {
         Grid::from_vec(v.len() as u32, 1, v.to_vec())

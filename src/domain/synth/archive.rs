@@ -1,7 +1,7 @@
 //! Deterministic `.tar.gz` packing of a directory of per-frame files, as
 //! SCARED ships `frame_data.tar.gz` and `scene_points.tar.gz`.
 //!
-//! STAND-IN: the formats module (`domain::scared`) reads these archives but
+//! STAND-IN: the formats module (`domain::dataset::scared`) reads these archives but
 //! has no writer; this is the synthetic generator's own, kept here until one
 //! exists there. Determinism: members sorted by name, fixed mtime (0), owner
 //! (0:0, no names) and mode (0644); gzip header mtime 0 (flate2's default).
@@ -51,8 +51,8 @@ pub fn write_tar_gz(dir: &Path, out: &Path) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::domain::scared::{FrameDataSource, PerFrameKind};
-    use crate::domain::types::FrameIndex;
+    use crate::domain::core::types::FrameIndex;
+    use crate::domain::dataset::scared::{FrameDataSource, PerFrameKind};
 
     #[test]
     fn archive_is_reproducible_and_readable_by_the_scared_reader() {

@@ -19,7 +19,7 @@
 //! unrectified and need Bouguet rectification), and D1, D2, R are dataset 8's
 //! (R is a ~0.064 degree rotation about y). This is plausible, not real.
 
-use crate::domain::geometry::{Distortion, PinholeIntrinsics, Rigid3, StereoCalibration};
+use crate::domain::core::geometry::{Distortion, PinholeIntrinsics, Rigid3, StereoCalibration};
 use anyhow::bail;
 use nalgebra::{Matrix3, Matrix4, Vector3};
 

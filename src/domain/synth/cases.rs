@@ -30,7 +30,7 @@ use super::render::cast;
 use super::rng::SplitMix64;
 use super::scene::{Albedo, Appearance, Gloss, Instrument, Scene};
 use super::trajectory::{MotionConfig, Trajectory};
-use crate::domain::geometry::camera_centre;
+use crate::domain::core::geometry::camera_centre;
 
 /// A failure mode of endoscopic SfM that a synthetic sequence can be given.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
@@ -246,15 +246,15 @@ impl FromStr for HardCase {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::domain::raster_io::{read_depth_exr, read_rgb_png};
-    use crate::domain::scared::read_keyframe_depth;
+    use crate::domain::core::types::{DepthMap, FrameIndex, RgbImage, SequenceId};
+    use crate::domain::dataset::scared::read_keyframe_depth;
+    use crate::domain::formats::rasters::{read_depth_exr, read_rgb_png};
+    use crate::domain::frames::video::{extract_stereo_frames, frame_png_path, probe_video};
     use crate::domain::synth::render::{RayCamera, View};
     use crate::domain::synth::{
         KEYFRAME_SLOT, SynthConfig, SynthSummary, generate, noise_key, read_ground_truth_poses,
         sequence_setup, true_depth_path, true_keyframe_depth_path,
     };
-    use crate::domain::types::{DepthMap, FrameIndex, RgbImage, SequenceId};
-    use crate::domain::video::{extract_stereo_frames, frame_png_path, probe_video};
     use std::collections::BTreeMap;
     use std::path::{Path, PathBuf};
     use std::sync::OnceLock;
@@ -369,7 +369,7 @@ mod tests {
     }
 
     fn truth_is_bound(root: &Path, seq: SequenceId) {
-        let dir = crate::domain::truth::locate(root, seq)
+        let dir = crate::domain::dataset::truth::locate(root, seq)
             .unwrap_or_else(|e| panic!("{seq}: {e}"))
             .unwrap_or_else(|| panic!("{seq}: no ground truth"));
         assert!(dir.join(crate::domain::synth::POSES_FILE).is_file());

@@ -36,7 +36,7 @@
 //! The truth travels with the dataset, inside each sequence directory, so it
 //! can never be attached to another dataset's sequences: `truth.json` binds it
 //! by content (blake3) to the sequence's files, checked before use
-//! ([`crate::domain::truth`]).
+//! ([`crate::domain::dataset::truth`]).
 //! ```text
 //! <dataset_root>/synth_config.json           the SynthConfig used
 //! <dataset_root>/synth_summary.json          the SynthSummary returned
@@ -71,14 +71,14 @@ pub mod splat;
 pub mod structured_light;
 pub mod trajectory;
 
-use crate::domain::geometry::{Rigid3, StereoCalibration, camera_centre};
-use crate::domain::opencv_yaml::write_calibration;
-use crate::domain::raster_io::{write_depth_exr, write_rgb_png, write_xyz_tiff};
-use crate::domain::scared::{
+use crate::domain::core::geometry::{Rigid3, StereoCalibration, camera_centre};
+use crate::domain::core::types::{DepthMap, FrameIndex, Grid, RgbImage, SequenceId, XyzImage};
+use crate::domain::dataset::scared::{
     FrameData, PerFrameKind, write_frame_data, write_scene_points_stacked,
 };
-use crate::domain::types::{DepthMap, FrameIndex, Grid, RgbImage, SequenceId, XyzImage};
-use crate::domain::video::{encode_stacked_video, frame_png_path};
+use crate::domain::formats::opencv_yaml::write_calibration;
+use crate::domain::formats::rasters::{write_depth_exr, write_rgb_png, write_xyz_tiff};
+use crate::domain::frames::video::{encode_stacked_video, frame_png_path};
 use anyhow::{Context, bail, ensure};
 pub use cases::HardCase;
 use nalgebra::Matrix4;
@@ -289,7 +289,7 @@ pub fn read_ground_truth_poses(
         .collect()
 }
 
-pub use crate::domain::truth::TRUTH_DIR;
+pub use crate::domain::dataset::truth::TRUTH_DIR;
 pub const POSES_FILE: &str = "cam_from_world.json";
 pub const DEPTH_DIR: &str = "depth";
 pub const DRIFT_FILE: &str = "drift.json";
@@ -804,7 +804,7 @@ fn generate_sequence(
             frames: frames.into_iter().map(|f| f.drift).collect(),
         },
     )?;
-    crate::domain::truth::write_binding(&seq_dir, seq)?;
+    crate::domain::dataset::truth::write_binding(&seq_dir, seq)?;
     let (first, last) = (
         traj.frames_cam_from_world[0],
         traj.frames_cam_from_world[cfg.frames as usize - 1],
@@ -828,11 +828,11 @@ fn generate_sequence(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::domain::opencv_yaml::read_calibration;
-    use crate::domain::raster_io::{read_depth_exr, read_rgb_png};
-    use crate::domain::scared::{SequenceFiles, read_keyframe_depth, read_scene_points};
-    use crate::domain::types::xyz_is_valid;
-    use crate::domain::video::{extract_stereo_frames, probe_video};
+    use crate::domain::core::types::xyz_is_valid;
+    use crate::domain::dataset::scared::{SequenceFiles, read_keyframe_depth, read_scene_points};
+    use crate::domain::formats::opencv_yaml::read_calibration;
+    use crate::domain::formats::rasters::{read_depth_exr, read_rgb_png};
+    use crate::domain::frames::video::{extract_stereo_frames, probe_video};
     use nalgebra::Vector3;
     use std::sync::OnceLock;
 

@@ -22,8 +22,8 @@
 
 use super::rng::hash_gaussian;
 use super::scene::{Albedo, Gloss, Scene, Surface};
-use crate::domain::geometry::{Distortion, PinholeIntrinsics, Rigid3};
-use crate::domain::types::{DepthMap, Grid, RgbImage};
+use crate::domain::core::geometry::{Distortion, PinholeIntrinsics, Rigid3};
+use crate::domain::core::types::{DepthMap, Grid, RgbImage};
 use nalgebra::{Vector2, Vector3};
 use rayon::prelude::*;
 
@@ -657,6 +657,6 @@ mod tests {
     }
 
     fn camera_centre_of(cam_from_world: &Rigid3) -> Vector3<f64> {
-        crate::domain::geometry::camera_centre(cam_from_world)
+        crate::domain::core::geometry::camera_centre(cam_from_world)
     }
 }

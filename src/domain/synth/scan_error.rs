@@ -28,7 +28,7 @@
 //! the seed, so the same config gives the same bytes.
 
 use super::rng::{SplitMix64, hash_gaussian, mix64};
-use crate::domain::types::{Grid, RgbImage, XyzImage};
+use crate::domain::core::types::{Grid, RgbImage, XyzImage};
 use serde::{Deserialize, Serialize};
 
 /// The error model (see the module docs for the figures).

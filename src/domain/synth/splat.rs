@@ -6,11 +6,11 @@
 //! distortion, rounded to the nearest pixel and kept if it is the nearest
 //! point seen there. Deliberately simple (no hole filling): it reproduces
 //! what the original dataset ships, not the production reprojection of
-//! SCARED-C in `domain/reproject.rs`.
+//! SCARED-C in `domain/reproject/reprojector.rs`.
 
 use super::render::RayCamera;
-use crate::domain::geometry::Rigid3;
-use crate::domain::types::{Grid, XyzImage, xyz_is_valid};
+use crate::domain::core::geometry::Rigid3;
+use crate::domain::core::types::{Grid, XyzImage, xyz_is_valid};
 use nalgebra::Vector3;
 
 /// `points` (in the source camera, invalid = NaN or 0) seen from a camera
@@ -35,7 +35,7 @@ pub fn splat(points: &XyzImage, dst_from_src: &Rigid3, dst: &RayCamera) -> XyzIm
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::domain::geometry::{Distortion, PinholeIntrinsics};
+    use crate::domain::core::geometry::{Distortion, PinholeIntrinsics};
     use nalgebra::UnitQuaternion;
 
     fn camera() -> RayCamera {

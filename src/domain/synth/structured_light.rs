@@ -20,8 +20,8 @@ use super::render::{RayCamera, View, cast};
 use super::rng::SplitMix64;
 use super::scan_error::{ScanError, ScanPixel};
 use super::scene::Scene;
-use crate::domain::geometry::Rigid3;
-use crate::domain::types::{Grid, XyzImage};
+use crate::domain::core::geometry::Rigid3;
+use crate::domain::core::types::{Grid, XyzImage};
 use nalgebra::{Vector2, Vector3};
 use rayon::prelude::*;
 

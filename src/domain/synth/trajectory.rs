@@ -13,7 +13,7 @@
 //! per-frame jitter. This is the error that misaligns SCARED's propagated depth.
 
 use super::rng::SplitMix64;
-use crate::domain::geometry::Rigid3;
+use crate::domain::core::geometry::Rigid3;
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -208,7 +208,7 @@ pub fn kinematic_errors(rng: &mut SplitMix64, frames: u32, drift: &DriftConfig) 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::domain::geometry::camera_centre;
+    use crate::domain::core::geometry::camera_centre;
 
     #[test]
     fn trajectory_has_the_configured_size_and_is_smooth() {

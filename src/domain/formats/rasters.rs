@@ -1,0 +1,597 @@
+//! Raster file io: float32 TIFF (3-channel XYZ and single-channel, e.g.
+//! SCARED's `left_depth_map.tiff` / `scene_points%06d.tiff` and disparity),
+//! single-channel float32 OpenEXR depth (`depth%06d.exr`, channel `Y`), and
+//! 8-bit PNG.
+//!
+//! Readers are strict about what they accept (sample type, channel count,
+//! size) and name the file and the problem otherwise; they never convert
+//! invalid-pixel conventions (that is the caller's job, see `scared.rs`).
+//! Writers are atomic (temp file + rename). TIFFs are written contiguous
+//! (chunky) RGB/grey float32, as OpenCV and tifffile write them, so every
+//! common reader opens them: uncompressed, or Deflate without a predictor
+//! ([`write_xyz_tiff_deflate`], the release's scene points). EXR uses ZIP
+//! compression (lossless, compact for depth maps with large invalid areas).
+
+use std::io::{BufReader, Write};
+use std::path::Path;
+
+use exr::prelude as exrs;
+use exr::prelude::traits::{ReadChannels as _, ReadLayers as _, WritableImage as _};
+use tiff::ColorType;
+use tiff::decoder::{Decoder, DecodingResult};
+use tiff::encoder::{Compression, DeflateLevel, TiffEncoder, colortype};
+
+use crate::domain::core::types::{DepthMap, Grid, RgbImage, XyzImage};
+use crate::domain::formats::error::{FormatError, FormatErrorKind, write_atomically};
+
+fn tiff_error(path: &Path, e: tiff::TiffError) -> FormatError {
+    match e {
+        tiff::TiffError::IoError(io) => FormatError::io(path, io),
+        e => FormatError::new(path, FormatErrorKind::Tiff(e)),
+    }
+}
+
+fn describe_tiff_color(c: ColorType) -> (usize, String) {
+    let n = c.num_samples() as usize;
+    (n, format!("{c:?}"))
+}
+
+/// Decodes the first image of a float32 TIFF with `channels` samples per
+/// pixel: (width, height, interleaved samples).
+fn read_f32_tiff(path: &Path, channels: usize) -> Result<(u32, u32, Vec<f32>), FormatError> {
+    let file = std::fs::File::open(path).map_err(|e| FormatError::io(path, e))?;
+    read_f32_tiff_from(path, BufReader::new(file), channels)
+}
+
+/// [`read_f32_tiff`] from any seekable reader; `path` names it in errors.
+fn read_f32_tiff_from<R: std::io::Read + std::io::Seek>(
+    path: &Path,
+    reader: R,
+    channels: usize,
+) -> Result<(u32, u32, Vec<f32>), FormatError> {
+    let mut dec = Decoder::new(reader).map_err(|e| tiff_error(path, e))?;
+    let (w, h) = dec.dimensions().map_err(|e| tiff_error(path, e))?;
+    let color = dec.colortype().map_err(|e| tiff_error(path, e))?;
+    let (n, name) = describe_tiff_color(color);
+    if n != channels {
+        return Err(FormatError::new(
+            path,
+            FormatErrorKind::WrongChannels {
+                expected: format!("{channels} ({w}x{h} float32)"),
+                found: n,
+            },
+        ));
+    }
+    let planar = dec
+        .find_tag_unsigned::<u16>(tiff::tags::Tag::PlanarConfiguration)
+        .map_err(|e| tiff_error(path, e))?;
+    if channels > 1 && planar == Some(2) {
+        return Err(FormatError::invalid(
+            path,
+            "planar (separate-plane) tiff is not supported; expected interleaved samples",
+        ));
+    }
+    let samples = match dec.read_image().map_err(|e| tiff_error(path, e))? {
+        DecodingResult::F32(v) => v,
+        other => {
+            return Err(FormatError::new(
+                path,
+                FormatErrorKind::WrongSampleType {
+                    expected: "float32".to_string(),
+                    found: decoding_name(&other, &name),
+                },
+            ));
+        }
+    };
+    let expected = w as usize * h as usize * channels;
+    if samples.len() != expected {
+        return Err(FormatError::new(
+            path,
+            FormatErrorKind::Truncated(format!("{} of {expected} samples", samples.len())),
+        ));
+    }
+    Ok((w, h, samples))
+}
+
+fn decoding_name(d: &DecodingResult, color: &str) -> String {
+    let t = match d {
+        DecodingResult::U8(_) => "uint8",
+        DecodingResult::U16(_) => "uint16",
+        DecodingResult::U32(_) => "uint32",
+        DecodingResult::U64(_) => "uint64",
+        DecodingResult::F16(_) => "float16",
+        DecodingResult::F32(_) => "float32",
+        DecodingResult::F64(_) => "float64",
+        DecodingResult::I8(_) => "int8",
+        DecodingResult::I16(_) => "int16",
+        DecodingResult::I32(_) => "int32",
+        DecodingResult::I64(_) => "int64",
+    };
+    format!("{t} ({color})")
+}
+
+/// A float32 H x W x 3 TIFF, channels in file order.
+pub fn read_xyz_tiff(path: &Path) -> Result<XyzImage, FormatError> {
+    let (w, h, s) = read_f32_tiff(path, 3)?;
+    let data = s.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
+    Ok(Grid::from_vec(w, h, data))
+}
+
+/// A float32 H x W x 3 TIFF held in memory (a member read out of an
+/// archive); `name` is what errors call it (the archive path and member).
+pub fn read_xyz_tiff_bytes(name: &Path, bytes: &[u8]) -> Result<XyzImage, FormatError> {
+    let (w, h, s) = read_f32_tiff_from(name, std::io::Cursor::new(bytes), 3)?;
+    let data = s.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
+    Ok(Grid::from_vec(w, h, data))
+}
+
+/// Writes a float32 H x W x 3 TIFF (photometric RGB, as OpenCV writes CV_32FC3),
+/// uncompressed, as SCARED's own files are.
+pub fn write_xyz_tiff(path: &Path, img: &XyzImage) -> Result<(), FormatError> {
+    write_xyz_tiff_with(path, img, Compression::Uncompressed)
+}
+
+/// Writes a float32 H x W x 3 TIFF like [`write_xyz_tiff`], Deflate-compressed
+/// (lossless, TIFF compression 8, no predictor). About 29 % smaller for a
+/// 1280x1024 frame of scene points (15.7 MB to 11.2 MB). The floating-point
+/// predictor would halve it again, but the `tiff` crate cannot write it and
+/// tifffile (so imageio) cannot read it without the optional `imagecodecs`.
+/// libtiff (OpenCV), tifffile and imageio read plain Deflate out of the box.
+pub fn write_xyz_tiff_deflate(path: &Path, img: &XyzImage) -> Result<(), FormatError> {
+    // Level "fast": within 0.3 % of level 6 on scene points, at 2/3 the time.
+    write_xyz_tiff_with(path, img, Compression::Deflate(DeflateLevel::Fast))
+}
+
+fn write_xyz_tiff_with(
+    path: &Path,
+    img: &XyzImage,
+    compression: Compression,
+) -> Result<(), FormatError> {
+    let flat: Vec<f32> = img.data.iter().flatten().copied().collect();
+    write_atomically(path, |w| {
+        let mut enc = TiffEncoder::new(w)
+            .map_err(|e| tiff_error(path, e))?
+            .with_compression(compression);
+        enc.write_image::<colortype::RGB32Float>(img.width, img.height, &flat)
+            .map_err(|e| tiff_error(path, e))
+    })
+}
+
+/// A single-channel float32 TIFF (disparity, depth).
+pub fn read_float_tiff(path: &Path) -> Result<Grid<f32>, FormatError> {
+    let (w, h, s) = read_f32_tiff(path, 1)?;
+    Ok(Grid::from_vec(w, h, s))
+}
+
+pub fn write_float_tiff(path: &Path, img: &Grid<f32>) -> Result<(), FormatError> {
+    write_atomically(path, |w| {
+        let mut enc = TiffEncoder::new(w).map_err(|e| tiff_error(path, e))?;
+        enc.write_image::<colortype::Gray32Float>(img.width, img.height, &img.data)
+            .map_err(|e| tiff_error(path, e))
+    })
+}
+
+fn exr_error(path: &Path, e: exr::error::Error) -> FormatError {
+    match e {
+        exr::error::Error::Io(io) => FormatError::io(path, io),
+        e => FormatError::new(path, FormatErrorKind::Exr(e)),
+    }
+}
+
+/// The name of the depth channel in SCARED-C's EXR files. `Y` (luminance)
+/// is the one single-channel name every common reader maps to a grey image:
+/// OpenCV (`cv2.imread(.., IMREAD_ANYDEPTH)`) and imageio return all zeros,
+/// without an error, for a lone `Z` (the OpenEXR name for depth).
+pub const EXR_DEPTH_CHANNEL: &str = "Y";
+
+/// The channel name of depth EXRs written before the switch to `Y`; still read.
+pub const EXR_LEGACY_DEPTH_CHANNEL: &str = "Z";
+
+/// A depth map from the float32 channel `Y` (or, in older files, `Z`) of the
+/// first layer of an EXR.
+pub fn read_depth_exr(path: &Path) -> Result<DepthMap, FormatError> {
+    let image = exrs::read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .all_channels()
+        .first_valid_layer()
+        .all_attributes()
+        .from_file(path)
+        .map_err(|e| exr_error(path, e))?;
+    let layer = &image.layer_data;
+    let (w, h) = (layer.size.width(), layer.size.height());
+    let channels = &layer.channel_data.list;
+    let named = |name: &str| channels.iter().find(|c| c.name.to_string() == name);
+    let channel = named(EXR_DEPTH_CHANNEL)
+        .or_else(|| named(EXR_LEGACY_DEPTH_CHANNEL))
+        .ok_or_else(|| {
+            let names: Vec<String> = channels.iter().map(|c| c.name.to_string()).collect();
+            FormatError::new(
+                path,
+                FormatErrorKind::MissingKey(format!(
+                    "channel {EXR_DEPTH_CHANNEL} or {EXR_LEGACY_DEPTH_CHANNEL} (found {names:?})"
+                )),
+            )
+        })?;
+    let data = match &channel.sample_data {
+        exrs::FlatSamples::F32(v) => v.clone(),
+        exrs::FlatSamples::F16(_) => return Err(wrong_exr_type(path, "float16")),
+        exrs::FlatSamples::U32(_) => return Err(wrong_exr_type(path, "uint32")),
+    };
+    Ok(Grid::from_vec(w as u32, h as u32, data))
+}
+
+fn wrong_exr_type(path: &Path, found: &str) -> FormatError {
+    FormatError::new(
+        path,
+        FormatErrorKind::WrongSampleType {
+            expected: format!("float32 channel {EXR_DEPTH_CHANNEL}"),
+            found: found.to_string(),
+        },
+    )
+}
+
+/// Writes a single-channel float32 EXR with channel `Y`, ZIP-compressed
+/// (lossless).
+pub fn write_depth_exr(path: &Path, d: &DepthMap) -> Result<(), FormatError> {
+    let channel = exrs::AnyChannel::new(EXR_DEPTH_CHANNEL, exrs::FlatSamples::F32(d.data.clone()));
+    let layer = exrs::Layer::new(
+        (d.width as usize, d.height as usize),
+        exrs::LayerAttributes::default(),
+        exrs::Encoding::SMALL_LOSSLESS,
+        exrs::AnyChannels::sort(exrs::SmallVec::from_vec(vec![channel])),
+    );
+    let image = exrs::Image::from_layer(layer);
+    write_atomically(path, |w| {
+        // exr needs `Seek`; write to memory, then to the temp file.
+        let mut buf = std::io::Cursor::new(Vec::new());
+        image
+            .write()
+            .to_buffered(&mut buf)
+            .map_err(|e| exr_error(path, e))?;
+        w.write_all(buf.get_ref())
+            .map_err(|e| FormatError::io(path, e))
+    })
+}
+
+fn png_error(path: &Path, e: image::ImageError) -> FormatError {
+    match e {
+        image::ImageError::IoError(io) => FormatError::io(path, io),
+        e => FormatError::new(path, FormatErrorKind::Png(e)),
+    }
+}
+
+/// An 8-bit PNG as RGB: RGB as is, RGBA without its alpha (SCARED's keyframe
+/// images are RGBA with alpha 255), grey (with or without alpha) replicated.
+pub fn read_rgb_png(path: &Path) -> Result<RgbImage, FormatError> {
+    let reader = image::ImageReader::open(path).map_err(|e| FormatError::io(path, e))?;
+    let reader = reader
+        .with_guessed_format()
+        .map_err(|e| FormatError::io(path, e))?;
+    let img = reader.decode().map_err(|e| png_error(path, e))?;
+    let (w, h) = (img.width(), img.height());
+    let data: Vec<[u8; 3]> = match img {
+        image::DynamicImage::ImageRgb8(b) => b.pixels().map(|p| p.0).collect(),
+        image::DynamicImage::ImageRgba8(b) => {
+            b.pixels().map(|p| [p.0[0], p.0[1], p.0[2]]).collect()
+        }
+        image::DynamicImage::ImageLuma8(b) => b.pixels().map(|p| [p.0[0]; 3]).collect(),
+        image::DynamicImage::ImageLumaA8(b) => b.pixels().map(|p| [p.0[0]; 3]).collect(),
+        other => {
+            return Err(FormatError::new(
+                path,
+                FormatErrorKind::WrongSampleType {
+                    expected: "8-bit rgb, rgba or grey".to_string(),
+                    found: format!("{:?}", other.color()),
+                },
+            ));
+        }
+    };
+    Ok(Grid::from_vec(w, h, data))
+}
+
+/// Writes an 8-bit RGB PNG (fast deflate: frames are written by the thousand).
+pub fn write_rgb_png(path: &Path, img: &RgbImage) -> Result<(), FormatError> {
+    use image::ImageEncoder;
+    let flat: Vec<u8> = img.data.iter().flatten().copied().collect();
+    write_atomically(path, |w| {
+        let enc = image::codecs::png::PngEncoder::new_with_quality(
+            w,
+            image::codecs::png::CompressionType::Fast,
+            image::codecs::png::FilterType::Adaptive,
+        );
+        enc.write_image(&flat, img.width, img.height, image::ExtendedColorType::Rgb8)
+            .map_err(|e| png_error(path, e))
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fixture(name: &str) -> std::path::PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fixtures/scared")
+            .join(name)
+    }
+
+    fn xyz(w: u32, h: u32) -> XyzImage {
+        let data = (0..w * h)
+            .map(|i| [i as f32 * 0.5 - 3.0, -(i as f32) * 0.25, 40.0 + i as f32])
+            .collect();
+        let mut g = Grid::from_vec(w, h, data);
+        g.data[1] = [f32::NAN; 3];
+        g.data[2] = [0.0; 3];
+        g
+    }
+
+    fn same_bits(a: &[f32], b: &[f32]) -> bool {
+        a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+    }
+
+    #[test]
+    fn xyz_tiff_round_trips_exactly() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("left_depth_map.tiff");
+        let img = xyz(7, 5);
+        write_xyz_tiff(&p, &img).unwrap();
+        let back = read_xyz_tiff(&p).unwrap();
+        assert_eq!((back.width, back.height), (7, 5));
+        let flat = |g: &XyzImage| g.data.iter().flatten().copied().collect::<Vec<f32>>();
+        assert!(same_bits(&flat(&back), &flat(&img)));
+    }
+
+    #[test]
+    fn deflate_xyz_tiff_round_trips_exactly_and_is_smaller() {
+        let dir = tempfile::tempdir().unwrap();
+        let (plain, packed) = (
+            dir.path().join("plain.tiff"),
+            dir.path().join("packed.tiff"),
+        );
+        // A smooth surface with an invalid (zero) border, as scene points are.
+        let mut img = xyz(64, 48);
+        for (i, p) in img.data.iter_mut().enumerate() {
+            if i % 64 < 8 {
+                *p = [0.0; 3];
+            }
+        }
+        write_xyz_tiff(&plain, &img).unwrap();
+        write_xyz_tiff_deflate(&packed, &img).unwrap();
+        let back = read_xyz_tiff(&packed).unwrap();
+        let flat = |g: &XyzImage| g.data.iter().flatten().copied().collect::<Vec<f32>>();
+        assert!(same_bits(&flat(&back), &flat(&img)));
+        let size = |p: &Path| std::fs::metadata(p).unwrap().len();
+        assert!(
+            size(&packed) < size(&plain),
+            "{} vs {}",
+            size(&packed),
+            size(&plain)
+        );
+        let mut dec = Decoder::new(std::fs::File::open(&packed).unwrap()).unwrap();
+        assert_eq!(
+            dec.find_tag_unsigned::<u16>(tiff::tags::Tag::Compression)
+                .unwrap(),
+            Some(8),
+            "adobe deflate"
+        );
+    }
+
+    #[test]
+    fn float_tiff_round_trips_exactly() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("disp.tiff");
+        let img = Grid::from_vec(
+            3,
+            2,
+            vec![0.0, -1.5, f32::NAN, 1e-30, 250.25, f32::INFINITY],
+        );
+        write_float_tiff(&p, &img).unwrap();
+        let back = read_float_tiff(&p).unwrap();
+        assert_eq!((back.width, back.height), (3, 2));
+        assert!(same_bits(&back.data, &img.data));
+    }
+
+    #[test]
+    fn wrong_channel_count_is_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("grey.tiff");
+        write_float_tiff(&p, &Grid::filled(4, 4, 1.0)).unwrap();
+        let e = read_xyz_tiff(&p).unwrap_err();
+        assert!(
+            matches!(e.kind, FormatErrorKind::WrongChannels { found: 1, .. }),
+            "{e}"
+        );
+        assert!(
+            e.to_string().contains("grey.tiff") && e.to_string().contains("expected 3"),
+            "{e}"
+        );
+        let p3 = dir.path().join("xyz.tiff");
+        write_xyz_tiff(&p3, &xyz(4, 4)).unwrap();
+        assert!(matches!(
+            read_float_tiff(&p3).unwrap_err().kind,
+            FormatErrorKind::WrongChannels { found: 3, .. }
+        ));
+    }
+
+    #[test]
+    fn wrong_sample_type_is_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("u16.tiff");
+        let f = std::fs::File::create(&p).unwrap();
+        let mut enc = TiffEncoder::new(f).unwrap();
+        enc.write_image::<colortype::RGB16>(2, 2, &[1u16; 12])
+            .unwrap();
+        let e = read_xyz_tiff(&p).unwrap_err();
+        assert!(
+            matches!(e.kind, FormatErrorKind::WrongSampleType { .. }),
+            "{e}"
+        );
+        assert!(e.to_string().contains("uint16"), "{e}");
+    }
+
+    #[test]
+    fn truncated_tiff_is_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("scene_points000003.tiff");
+        write_xyz_tiff(&p, &xyz(64, 32)).unwrap();
+        let bytes = std::fs::read(&p).unwrap();
+        // Pixel data first, directory last: cut in the middle of the data,
+        // then cut the header.
+        for keep in [bytes.len() / 2, 5] {
+            std::fs::write(&p, &bytes[..keep]).unwrap();
+            let e = read_xyz_tiff(&p).unwrap_err();
+            assert!(e.to_string().starts_with(&p.display().to_string()), "{e}");
+            assert!(
+                matches!(
+                    e.kind,
+                    FormatErrorKind::Truncated(_) | FormatErrorKind::Tiff(_)
+                ),
+                "keep {keep}: {e}"
+            );
+        }
+        std::fs::write(&p, &bytes[..bytes.len() - 40]).unwrap();
+        assert!(read_xyz_tiff(&p).is_err(), "cut directory must not decode");
+    }
+
+    #[test]
+    fn depth_exr_round_trips_exactly() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("depth000000.exr");
+        let d = Grid::from_vec(
+            5,
+            3,
+            (0..15)
+                .map(|i| {
+                    if i % 4 == 0 {
+                        0.0
+                    } else {
+                        30.0 + i as f32 / 7.0
+                    }
+                })
+                .collect(),
+        );
+        write_depth_exr(&p, &d).unwrap();
+        let back = read_depth_exr(&p).unwrap();
+        assert_eq!((back.width, back.height), (5, 3));
+        assert!(same_bits(&back.data, &d.data));
+    }
+
+    fn single_channel_names(p: &Path) -> Vec<String> {
+        let meta = exr::meta::MetaData::read_from_file(p, false).unwrap();
+        meta.headers[0]
+            .channels
+            .list
+            .iter()
+            .map(|c| c.name.to_string())
+            .collect()
+    }
+
+    #[test]
+    fn depth_exr_is_written_as_one_zip_compressed_y_channel() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("depth000001.exr");
+        write_depth_exr(&p, &Grid::filled(4, 3, 12.5)).unwrap();
+        assert_eq!(single_channel_names(&p), vec!["Y".to_string()]);
+        let meta = exr::meta::MetaData::read_from_file(&p, false).unwrap();
+        assert_eq!(
+            meta.headers[0].compression,
+            exr::compression::Compression::ZIP16
+        );
+    }
+
+    #[test]
+    fn legacy_z_channel_depth_exr_is_still_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("old.exr");
+        let values = vec![0.0f32, 31.25, 0.0, 40.5];
+        let ch = exrs::AnyChannel::new("Z", exrs::FlatSamples::F32(values.clone()));
+        let layer = exrs::Layer::new(
+            (2, 2),
+            exrs::LayerAttributes::default(),
+            exrs::Encoding::SMALL_LOSSLESS,
+            exrs::AnyChannels::sort(exrs::SmallVec::from_vec(vec![ch])),
+        );
+        exrs::Image::from_layer(layer).write().to_file(&p).unwrap();
+        assert_eq!(single_channel_names(&p), vec!["Z".to_string()]);
+        let back = read_depth_exr(&p).unwrap();
+        assert!(same_bits(&back.data, &values));
+    }
+
+    #[test]
+    fn exr_without_y_or_z_or_with_half_floats_is_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("rgb.exr");
+        exrs::write_rgb_file(&p, 2, 2, |_, _| (0.5f32, 0.5f32, 0.5f32)).unwrap();
+        let e = read_depth_exr(&p).unwrap_err();
+        assert!(
+            e.to_string().contains("channel Y or Z") && e.to_string().contains("rgb.exr"),
+            "{e}"
+        );
+        let p = dir.path().join("half.exr");
+        let ch = exrs::AnyChannel::new(
+            "Y",
+            exrs::FlatSamples::F16(vec![exrs::f16::from_f32(1.0); 4]),
+        );
+        let layer = exrs::Layer::new(
+            (2, 2),
+            exrs::LayerAttributes::default(),
+            exrs::Encoding::UNCOMPRESSED,
+            exrs::AnyChannels::sort(exrs::SmallVec::from_vec(vec![ch])),
+        );
+        exrs::Image::from_layer(layer).write().to_file(&p).unwrap();
+        assert!(matches!(
+            read_depth_exr(&p).unwrap_err().kind,
+            FormatErrorKind::WrongSampleType { .. }
+        ));
+    }
+
+    #[test]
+    fn reads_real_rgba_keyframe_png_dropping_alpha() {
+        let img = read_rgb_png(&fixture("Left_Image.png")).unwrap();
+        assert_eq!((img.width, img.height), (1280, 1024));
+        // Against the image crate's own RGBA decode: the colour is unchanged.
+        let rgba = image::open(fixture("Left_Image.png")).unwrap().into_rgba8();
+        let p = rgba.get_pixel(640, 512).0;
+        assert_eq!(*img.get(640, 512), [p[0], p[1], p[2]]);
+        assert!(
+            img.data.iter().any(|p| p[0] != p[1]),
+            "colour image read as grey"
+        );
+    }
+
+    #[test]
+    fn real_rgb_frame_png_round_trips_exactly() {
+        let img = read_rgb_png(&fixture("frame_data000000_left.png")).unwrap();
+        assert_eq!((img.width, img.height), (1280, 1024));
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("frame000000.png");
+        write_rgb_png(&p, &img).unwrap();
+        assert_eq!(read_rgb_png(&p).unwrap(), img);
+    }
+
+    #[test]
+    fn grey_png_is_replicated_and_16_bit_rejected() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("g.png");
+        image::GrayImage::from_raw(2, 1, vec![7, 200])
+            .unwrap()
+            .save(&p)
+            .unwrap();
+        assert_eq!(read_rgb_png(&p).unwrap().data, vec![[7; 3], [200; 3]]);
+        let p = dir.path().join("g16.png");
+        image::ImageBuffer::<image::Luma<u16>, _>::from_raw(1, 1, vec![1000u16])
+            .unwrap()
+            .save(&p)
+            .unwrap();
+        let e = read_rgb_png(&p).unwrap_err();
+        assert!(
+            matches!(e.kind, FormatErrorKind::WrongSampleType { .. }),
+            "{e}"
+        );
+        let p = dir.path().join("missing.png");
+        assert!(matches!(
+            read_rgb_png(&p).unwrap_err().kind,
+            FormatErrorKind::Missing
+        ));
+    }
+}

@@ -1,0 +1,1133 @@
+//! Writing one sequence's SCARED-C release: the keyframe's structured-light
+//! depth pushed into every registered frame (SCARED-C §2.2, last
+//! paragraph), in two variants produced side by side so they can be
+//! compared:
+//! - **corrected**: through the recovered metric poses (`domain::scale::recover`),
+//!   in the release layout directly under `SEQ/` (`rgb_frames/`,
+//!   `scene_points/`, `depth/`, `frame_data/` with the corrected
+//!   `camera-pose`, `intrinsics.yaml`, `frame_log.json`);
+//! - **original**: SCARED's own labels under `SEQ/original/`: the left half
+//!   of the sequence's shipped `data/scene_points` (`domain::reproject::original_labels`,
+//!   every frame it ships), and how far our reprojection through SCARED's
+//!   kinematic `camera-pose` is from them; for a sequence that ships none,
+//!   that kinematic reprojection itself, named as the fallback it is
+//!   (`frame_log.json` `original_labels.source`).
+//!
+//! Plus `SEQ/overlays/overlay%06d.png` for a few frames: the image with the
+//! kinematic (left) and corrected (right) depth blended on top.
+//!
+//! Every label is scored first (`domain::reproject::label_quality`): the scores go into
+//! the frame log, a frame whose corrected label scores clearly below its
+//! original one is excluded (`label_worse_than_original`), and when a paired
+//! bootstrap test finds clear evidence that the corrected labels are worse
+//! ([`PairedComparison`]) the sequence is refused and nothing that looks like
+//! a release is kept; `SEQ/label_quality.json` (the scores, the interval and
+//! the decision) is written either way. [`build_release`] returns, with what it published, what
+//! each output was made from ([`ReleaseInput`]), so the caller can record
+//! exact provenance without knowing the layout.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use serde::{Deserialize, Serialize};
+
+use crate::domain::colmap::FrameExclusion;
+use crate::domain::core::geometry::{PinholeIntrinsics, Rigid3};
+use crate::domain::core::types::Grid;
+use crate::domain::core::types::{DepthMap, FrameIndex, XyzImage};
+use crate::domain::dataset::scared::{
+    FrameData, FrameDataSource, read_keyframe_depth, write_frame_data,
+};
+use crate::domain::formats::opencv_yaml::read_calibration;
+use crate::domain::formats::rasters::{read_depth_exr, read_rgb_png, read_xyz_tiff, write_rgb_png};
+use crate::domain::reproject::label_quality::{
+    ComparisonParams, LabelScorer, PairedComparison, ScoreParams, score_frame_points,
+};
+use crate::domain::reproject::original_labels::{
+    DepthDifference, KinematicVsShipped, OriginalLabels, OriginalLabelsParam, OriginalSource,
+    depth_difference, for_each_shipped,
+};
+use crate::domain::reproject::overlay::{OverlayParams, kinematic_vs_corrected};
+use crate::domain::reproject::release::{
+    FrameLog, LabelQuality, ReleasePaths, write_intrinsics_yaml, write_release_depth,
+    write_release_scene_points,
+};
+use crate::domain::reproject::reprojector::{
+    EdgeThreshold, FrameJob, ReprojectParams, Reprojection, Reprojector,
+};
+use crate::domain::scale::recover::MetricPoses;
+
+/// Which pinhole the depth is projected with.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum IntrinsicsSource {
+    /// The dataset's own calibration (M1): the camera the images were taken with.
+    #[default]
+    Calibration,
+    /// COLMAP's bundle-adjusted camera (what the poses were estimated with).
+    Colmap,
+}
+
+/// A sequence's release below its directory `SEQ/` (relative to the out
+/// tree, or absolute).
+pub struct SequenceLayout {
+    root: PathBuf,
+}
+
+impl SequenceLayout {
+    pub fn new(sequence_dir: &Path) -> Self {
+        SequenceLayout {
+            root: sequence_dir.to_path_buf(),
+        }
+    }
+
+    /// The corrected labels: the release proper.
+    pub fn corrected(&self) -> ReleasePaths {
+        ReleasePaths::new(&self.root)
+    }
+
+    /// The original labels, `SEQ/original/`.
+    pub fn original(&self) -> ReleasePaths {
+        ReleasePaths::new(&self.root.join("original"))
+    }
+
+    pub fn overlay(&self, f: FrameIndex) -> PathBuf {
+        self.root
+            .join("overlays")
+            .join(format!("overlay{}.png", f.padded()))
+    }
+
+    /// The label scores, the paired comparison and its decision (published
+    /// for a refused sequence too: the evidence).
+    pub fn label_quality(&self) -> PathBuf {
+        self.root.join("label_quality.json")
+    }
+}
+
+/// How the release is made: the `reproject` stage's `[params]` (its fields
+/// are the keys, serialised as they are here).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ReleaseOptions {
+    /// Close holes of up to this many pixels inside a surface (0: holes stay invalid).
+    pub fill: u32,
+    /// A hole next to a depth jump above this stays a hole.
+    pub edge: EdgeThreshold,
+    pub min_depth_mm: f32,
+    pub max_depth_mm: f32,
+    pub intrinsics: IntrinsicsSource,
+    /// Overlay PNGs for this many frames (first, evenly spaced, last).
+    pub overlays: u32,
+    /// The per-frame photometric label score (`domain::reproject::label_quality`).
+    pub score: ScoreParams,
+    /// Frames whose corrected label scores below this are excluded (reason
+    /// `label_quality`); `None` keeps every registered frame. The score
+    /// falls with the distance from the keyframe even for true poses, so a
+    /// fixed threshold is a blunt tool: off by default.
+    pub min_label_score: Option<f64>,
+    /// Refuse the sequence when its corrected labels score clearly worse
+    /// than its original ones (the paired test of `label_comparison`): the
+    /// correction would make the labels worse, and the tool never publishes
+    /// that.
+    pub refuse_worse_than_kinematic: bool,
+    /// The paired test, and the margin that excludes a single frame.
+    pub label_comparison: ComparisonParams,
+    /// Which labels `original/` holds (`auto`: SCARED's shipped scene points
+    /// where the sequence has them, else the kinematic reprojection).
+    pub original_labels: OriginalLabelsParam,
+    /// Write `original/depth/`. Off leaves it out of the release: it is
+    /// exactly the Z channel of `original/scene_points/` (which the eval
+    /// reads), about a quarter of a 1280x1024 frame's bytes
+    /// (docs/GUIDE.md, "Full scale"). On by default: the published layout.
+    pub original_depth: bool,
+}
+
+impl Default for ReleaseOptions {
+    fn default() -> Self {
+        let r = ReprojectParams::default();
+        ReleaseOptions {
+            fill: r.fill,
+            edge: r.edge,
+            min_depth_mm: r.min_depth_mm,
+            max_depth_mm: r.max_depth_mm,
+            intrinsics: IntrinsicsSource::default(),
+            overlays: 3,
+            score: ScoreParams::default(),
+            min_label_score: None,
+            refuse_worse_than_kinematic: true,
+            label_comparison: ComparisonParams::default(),
+            original_labels: OriginalLabelsParam::default(),
+            original_depth: true,
+        }
+    }
+}
+
+impl ReleaseOptions {
+    /// The [`Reprojector`]'s share of the options.
+    pub fn reproject(&self) -> ReprojectParams {
+        ReprojectParams {
+            fill: self.fill,
+            edge: self.edge,
+            min_depth_mm: self.min_depth_mm,
+            max_depth_mm: self.max_depth_mm,
+        }
+    }
+}
+
+/// What the release is made from, resolved to files.
+pub struct ReleaseSources<'a> {
+    /// `frames.json`: the frame size and every extracted frame.
+    pub size: (u32, u32),
+    pub frames: &'a [FrameIndex],
+    /// The frames the registration excluded, with why.
+    pub excluded: &'a [FrameExclusion],
+    /// `poses.json` of the scale stage.
+    pub poses: PathBuf,
+    pub calibration: PathBuf,
+    /// The sequence's kinematic `frame_data`.
+    pub frame_data: FrameDataSource,
+    pub keyframe_depth: PathBuf,
+    /// The keyframe image, warped through the labels for their score.
+    pub keyframe_image: PathBuf,
+    /// Where the original labels come from.
+    pub original: OriginalChoice,
+}
+
+/// The original labels' source as resolved for the sequence.
+pub struct OriginalChoice {
+    /// SCARED's shipped scene points, with their dataset-relative name;
+    /// `None`: the kinematic reprojection (the fallback).
+    pub shipped: Option<(FrameDataSource, String)>,
+    /// Why (`OriginalSource::resolve`).
+    pub because: String,
+}
+
+/// One thing an output was made from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ReleaseInput {
+    /// `frames.json` (the frame size the calibration is scaled to).
+    FrameList,
+    /// The registration record (the frames it excluded).
+    Registration,
+    /// The metric poses (and COLMAP's camera) of the scale stage.
+    Poses,
+    KeyframeDepth,
+    KeyframeImage,
+    Calibration,
+    /// The extracted left frame image.
+    FrameImage(FrameIndex),
+    /// The frame's kinematic `frame_data`.
+    KinematicPose(FrameIndex),
+    /// The frame's shipped `scene_points%06d.tiff`.
+    ShippedScenePoints(FrameIndex),
+}
+
+/// Each output (path relative to the out tree) with what it was made from.
+pub type ReleaseUses = Vec<(PathBuf, Vec<ReleaseInput>)>;
+
+#[derive(Debug)]
+pub enum ReleaseOutcome {
+    Published {
+        /// The frames with corrected labels.
+        frames: Vec<FrameIndex>,
+        overlays: Vec<FrameIndex>,
+        uses: ReleaseUses,
+    },
+    Refused {
+        reason: String,
+    },
+}
+
+/// Writes the release of the sequence `sequence_dir` (relative) into
+/// `out_dir`; `frame_image` is where frame `f`'s extracted left image is.
+pub fn build_release(
+    out_dir: &Path,
+    sequence_dir: &Path,
+    src: &ReleaseSources,
+    opts: &ReleaseOptions,
+    frame_image: impl Fn(FrameIndex) -> anyhow::Result<PathBuf>,
+) -> anyhow::Result<ReleaseOutcome> {
+    let (w, h) = src.size;
+    let poses = MetricPoses::read_json(&src.poses)?;
+    let calib = read_calibration(&src.calibration, w, h)?;
+    let kinematic: BTreeMap<FrameIndex, FrameData> = src
+        .frame_data
+        .read_all_frame_data(w, h)?
+        .into_iter()
+        .collect();
+    let kf_xyz = read_keyframe_depth(&src.keyframe_depth)?;
+    let reprojector = Reprojector::new(&kf_xyz, opts.reproject())
+        .with_context(|| format!("reprojecting {}", src.keyframe_depth.display()))?;
+    let intrinsics: PinholeIntrinsics = match opts.intrinsics {
+        IntrinsicsSource::Calibration => calib.left,
+        IntrinsicsSource::Colmap => poses.intrinsics,
+    };
+
+    // Label quality first: it may exclude frames, or refuse the sequence
+    // before anything that looks like a release is kept.
+    let kf_image = read_rgb_png(&src.keyframe_image)?;
+    let labels = Labels {
+        frames: src.frames,
+        kf_xyz: &kf_xyz,
+        poses: &poses,
+        kinematic: &kinematic,
+        k: &intrinsics,
+    };
+    let out = SequenceLayout::new(&out_dir.join(sequence_dir));
+    let shipped = match &src.original.shipped {
+        Some((source, name)) => {
+            let pass = Shipped {
+                source,
+                name,
+                size: src.size,
+                labels: &labels,
+                reprojector: &reprojector,
+                kf_image: &kf_image,
+            };
+            Some(pass.run(&out, opts, &frame_image)?)
+        }
+        None => None,
+    };
+    let mut quality = score_labels(
+        &labels,
+        &kf_image,
+        &opts.score,
+        shipped.is_none(),
+        &frame_image,
+    )?;
+    if let Some(s) = &shipped {
+        for (f, q) in quality.iter_mut() {
+            q.original = s.scores.get(f).copied();
+        }
+    }
+    let original = original_labels(src, &shipped, &kinematic);
+    let evidence = SequenceLayout::new(sequence_dir).label_quality();
+    let comparison = compare_labels(&quality, &opts.label_comparison);
+    let refusal = match &comparison {
+        Some(c) if opts.refuse_worse_than_kinematic && c.corrected_is_worse => {
+            Some(refusal_reason(c, &evidence))
+        }
+        _ => None,
+    };
+    let mut poses = poses;
+    let mut dropped = Vec::new();
+    if refusal.is_none() {
+        dropped = frames_to_drop(&quality, opts);
+        for (f, _) in &dropped {
+            poses.frames.remove(f);
+        }
+    }
+    let record = LabelQualityRecord::new(&quality, &dropped, &refusal, &original, &comparison);
+    let record_path = out.label_quality();
+    std::fs::create_dir_all(record_path.parent().context("dir")?)?;
+    crate::domain::core::json::write_json(&record_path, &record)?;
+    if let Some(reason) = refusal {
+        // Nothing that looks like a release stays: the shipped pass wrote
+        // the original labels already.
+        remove_dir_if_present(out.original().root())?;
+        return Ok(ReleaseOutcome::Refused { reason });
+    }
+
+    write_labels(
+        &out,
+        &reprojector,
+        &poses,
+        &kinematic,
+        &intrinsics,
+        opts,
+        shipped.is_none(),
+    )?;
+    // Release frame images, corrected frame_data, intrinsics, frame log.
+    let mut log = frame_log(src.frames, &poses, &dropped, &quality, src.excluded)?;
+    log.original_labels = Some(original);
+    log.label_comparison = comparison;
+    write_frames(&out.corrected(), &poses, &kinematic, &frame_image)?;
+    let corrected = out.corrected();
+    write_intrinsics_yaml(&corrected.intrinsics(), &intrinsics, &calib.left_distortion)?;
+    log.write(&corrected.frame_log())?;
+    let overlays = write_overlays(&out, &poses, opts, &frame_image)?;
+    let frames: Vec<FrameIndex> = poses.frames.keys().copied().collect();
+    let originals = match &shipped {
+        Some(s) => OriginalFrames::Shipped(s.frames.clone()),
+        None => OriginalFrames::Kinematic(kinematic.keys().copied().collect()),
+    };
+    let uses = release_uses(sequence_dir, &frames, &originals, &overlays, opts);
+    Ok(ReleaseOutcome::Published {
+        frames,
+        overlays,
+        uses,
+    })
+}
+
+fn remove_dir_if_present(dir: &Path) -> anyhow::Result<()> {
+    if dir.exists() {
+        std::fs::remove_dir_all(dir).with_context(|| format!("removing {}", dir.display()))?;
+    }
+    Ok(())
+}
+
+/// `SEQ/label_quality.json`: every scored frame, the paired comparison and
+/// the decision.
+#[derive(Serialize)]
+struct LabelQualityRecord {
+    decision: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    reason: Option<String>,
+    original_labels: OriginalLabels,
+    comparison: Option<PairedComparison>,
+    frames: Vec<FrameLabelQuality>,
+}
+
+impl LabelQualityRecord {
+    fn new(
+        quality: &BTreeMap<FrameIndex, LabelQuality>,
+        dropped: &[(FrameIndex, String)],
+        refusal: &Option<String>,
+        original: &OriginalLabels,
+        comparison: &Option<PairedComparison>,
+    ) -> Self {
+        let decision = if refusal.is_some() {
+            "refused"
+        } else {
+            "published"
+        };
+        LabelQualityRecord {
+            decision: decision.to_string(),
+            reason: refusal.clone(),
+            original_labels: original.clone(),
+            comparison: comparison.clone(),
+            frames: quality
+                .iter()
+                .map(|(f, q)| FrameLabelQuality {
+                    frame: *f,
+                    corrected: q.corrected,
+                    original: q.original,
+                    excluded: dropped.iter().find(|(d, _)| d == f).map(|(_, r)| r.clone()),
+                })
+                .collect(),
+        }
+    }
+}
+
+#[derive(Serialize)]
+struct FrameLabelQuality {
+    frame: FrameIndex,
+    corrected: Option<f64>,
+    original: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    excluded: Option<String>,
+}
+
+/// What the shipped pass found.
+struct ShippedLabels {
+    /// Frames written to `original/`.
+    frames: Vec<FrameIndex>,
+    /// The original label score of every registered frame that has one.
+    scores: BTreeMap<FrameIndex, f64>,
+    /// The kinematic reprojection's distance from the shipped label.
+    differences: Vec<(FrameIndex, DepthDifference)>,
+}
+
+/// One pass over SCARED's shipped scene points.
+struct Shipped<'a> {
+    source: &'a FrameDataSource,
+    name: &'a str,
+    size: (u32, u32),
+    labels: &'a Labels<'a>,
+    reprojector: &'a Reprojector,
+    kf_image: &'a crate::domain::core::types::RgbImage,
+}
+
+impl Shipped<'_> {
+    /// Streams the archive once: every shipped frame's left points written
+    /// to `original/`, compared with the kinematic reprojection of that
+    /// frame, and (a registered frame) scored photometrically through the
+    /// kinematic pose SCARED made them with.
+    fn run(
+        &self,
+        out: &SequenceLayout,
+        opts: &ReleaseOptions,
+        frame_image: &impl Fn(FrameIndex) -> anyhow::Result<PathBuf>,
+    ) -> anyhow::Result<ShippedLabels> {
+        let orig = out.original();
+        let dir = |p: PathBuf| -> anyhow::Result<()> {
+            Ok(std::fs::create_dir_all(p.parent().context("dir")?)?)
+        };
+        dir(orig.scene_points(FrameIndex(0)))?;
+        if opts.original_depth {
+            dir(orig.depth(FrameIndex(0)))?;
+        }
+        let l = self.labels;
+        let expected: Vec<FrameIndex> = l.kinematic.keys().copied().collect();
+        let mut found = ShippedLabels {
+            frames: Vec::new(),
+            scores: BTreeMap::new(),
+            differences: Vec::new(),
+        };
+        let frames = for_each_shipped(self.source, self.size, &expected, |f, left| {
+            write_release_scene_points(&orig.scene_points(f), &left)?;
+            if opts.original_depth {
+                let z = Grid::from_vec(
+                    left.width,
+                    left.height,
+                    left.data.iter().map(|p| p[2]).collect(),
+                );
+                write_release_depth(&orig.depth(f), &z)?;
+            }
+            let Some(kin) = l.kinematic.get(&f) else {
+                return Ok(());
+            };
+            let ours = self.reprojector.reproject(&kin.frame_from_kf, l.k);
+            found
+                .differences
+                .push((f, depth_difference(&ours.depth, &left)));
+            if l.poses.frames.contains_key(&f) && l.frames.contains(&f) {
+                let img = read_rgb_png(&frame_image(f)?)?;
+                let kf_from_frame = kin.frame_from_kf.inverse();
+                let s = score_frame_points(
+                    &img,
+                    &left,
+                    self.kf_image,
+                    &kf_from_frame,
+                    l.k,
+                    &opts.score,
+                );
+                if let Some(s) = s {
+                    found.scores.insert(f, (s.zncc * 1e4).round() / 1e4);
+                }
+            }
+            Ok::<(), anyhow::Error>(())
+        })
+        .with_context(|| format!("reading the shipped scene points {}", self.name))?;
+        found.frames = frames;
+        Ok(found)
+    }
+}
+
+/// `frame_log.json`'s `original_labels`.
+fn original_labels(
+    src: &ReleaseSources,
+    shipped: &Option<ShippedLabels>,
+    kinematic: &BTreeMap<FrameIndex, FrameData>,
+) -> OriginalLabels {
+    match (shipped, &src.original.shipped) {
+        (Some(s), Some((_, name))) => OriginalLabels {
+            source: OriginalSource::ShippedScenePoints,
+            from: Some(name.clone()),
+            because: src.original.because.clone(),
+            frames: s.frames.len(),
+            kinematic_vs_shipped: Some(KinematicVsShipped::of(&s.differences)),
+        },
+        _ => OriginalLabels {
+            source: OriginalSource::KinematicReprojectionFallback,
+            from: None,
+            because: src.original.because.clone(),
+            frames: kinematic.len(),
+            kinematic_vs_shipped: None,
+        },
+    }
+}
+
+/// What `explain` says about a release's labels: the original labels'
+/// source (and its distance from the kinematic reprojection), the paired
+/// comparison and the frames it excluded.
+pub fn describe_labels(log: &FrameLog) -> Vec<String> {
+    let mut lines = Vec::new();
+    if let Some(o) = &log.original_labels {
+        let from = o
+            .from
+            .as_deref()
+            .map(|f| format!(" ({f})"))
+            .unwrap_or_default();
+        lines.push(format!(
+            "original labels: {}{from}, {} frames: {}",
+            o.source.name(),
+            o.frames,
+            o.because
+        ));
+        if let Some(k) = &o.kinematic_vs_shipped {
+            lines.push(k.describe());
+        }
+    }
+    if let Some(c) = &log.label_comparison {
+        lines.push(format!(
+            "label score corrected - original: median {:.4}, {:.0} % interval [{:.4}, {:.4}] over {} frames (refused only below -{})",
+            c.median_difference,
+            c.confidence * 100.0,
+            c.interval[0],
+            c.interval[1],
+            c.frames,
+            c.margin
+        ));
+    }
+    let worse = log
+        .excluded()
+        .iter()
+        .filter(|(_, r)| r.starts_with("label_worse_than_original"))
+        .count();
+    if worse > 0 {
+        lines.push(format!(
+            "{worse} frames excluded: corrected label clearly worse than the original"
+        ));
+    }
+    lines
+}
+
+/// The paired comparison over the frames scored both ways.
+pub fn compare_labels(
+    q: &BTreeMap<FrameIndex, LabelQuality>,
+    params: &ComparisonParams,
+) -> Option<PairedComparison> {
+    let pairs: Vec<(f64, f64)> = q
+        .values()
+        .filter_map(|q| Some((q.corrected?, q.original?)))
+        .collect();
+    PairedComparison::of(&pairs, params)
+}
+
+/// The frames left out for their label score, with the reason the frame log
+/// records: below `min_label_score` (`label_quality`), or clearly worse
+/// than the original label (`label_worse_than_original`, with both scores).
+pub fn frames_to_drop(
+    quality: &BTreeMap<FrameIndex, LabelQuality>,
+    opts: &ReleaseOptions,
+) -> Vec<(FrameIndex, String)> {
+    let c = &opts.label_comparison;
+    quality
+        .iter()
+        .filter_map(|(f, q)| {
+            if let Some(min) = opts.min_label_score
+                && q.corrected.is_none_or(|s| s < min)
+            {
+                return Some((*f, "label_quality".to_string()));
+            }
+            let (cor, orig) = (q.corrected?, q.original?);
+            c.frame_is_worse(cor, orig).then(|| {
+                let why = format!(
+                    "label_worse_than_original: corrected label score {cor:.4} < original {orig:.4} - frame_margin {}",
+                    c.frame_margin
+                );
+                (*f, why)
+            })
+        })
+        .collect()
+}
+
+/// The corrected labels of the frames with a metric pose and, with
+/// `kinematic_original` (the fallback), the original ones of the frames with
+/// a kinematic pose.
+fn write_labels(
+    out: &SequenceLayout,
+    reprojector: &Reprojector,
+    poses: &MetricPoses,
+    kinematic: &BTreeMap<FrameIndex, FrameData>,
+    intrinsics: &PinholeIntrinsics,
+    opts: &ReleaseOptions,
+    kinematic_original: bool,
+) -> anyhow::Result<()> {
+    let corrected = out.corrected();
+    corrected.create_dirs()?;
+    let orig = out.original();
+    if kinematic_original {
+        if opts.original_depth {
+            std::fs::create_dir_all(orig.depth(FrameIndex(0)).parent().context("dir")?)?;
+        }
+        std::fs::create_dir_all(orig.scene_points(FrameIndex(0)).parent().context("dir")?)?;
+    }
+    let job = |(f, frame_from_kf): (&FrameIndex, Rigid3)| FrameJob {
+        frame: *f,
+        frame_from_kf,
+        intrinsics: *intrinsics,
+    };
+    let corrected_jobs: Vec<FrameJob> = poses
+        .frames
+        .iter()
+        .map(|(f, p)| job((f, p.frame_from_kf)))
+        .collect();
+    let original_jobs: Vec<FrameJob> = kinematic
+        .iter()
+        .filter(|_| kinematic_original)
+        .map(|(f, fd)| job((f, fd.frame_from_kf)))
+        .collect();
+    reprojector.reproject_each(&corrected_jobs, |f, r| write_frame(&corrected, f, r, true))?;
+    let with_depth = opts.original_depth;
+    reprojector.reproject_each(&original_jobs, |f, r| write_frame(&orig, f, r, with_depth))?;
+    Ok(())
+}
+
+fn write_frame(
+    paths: &ReleasePaths,
+    f: FrameIndex,
+    r: &Reprojection,
+    with_depth: bool,
+) -> anyhow::Result<()> {
+    if with_depth {
+        write_release_depth(&paths.depth(f), &r.depth)?;
+    }
+    write_release_scene_points(&paths.scene_points(f), &r.xyz)?;
+    Ok(())
+}
+
+/// Every published frame's image (a hard link where the file system allows)
+/// and its `frame_data` with the corrected pose.
+fn write_frames(
+    corrected: &ReleasePaths,
+    poses: &MetricPoses,
+    kinematic: &BTreeMap<FrameIndex, FrameData>,
+    frame_image: &impl Fn(FrameIndex) -> anyhow::Result<PathBuf>,
+) -> anyhow::Result<()> {
+    for (f, pose) in &poses.frames {
+        let src = frame_image(*f)?;
+        let dst = corrected.rgb_frame(*f);
+        if std::fs::hard_link(&src, &dst).is_err() {
+            std::fs::copy(&src, &dst).with_context(|| format!("copying {}", src.display()))?;
+        }
+        let k = kinematic
+            .get(f)
+            .with_context(|| format!("frame {f} has no frame_data"))?;
+        let fd = FrameData {
+            calibration: k.calibration,
+            frame_from_kf: pose.frame_from_kf,
+            timestamp_us: k.timestamp_us,
+        };
+        write_frame_data(&corrected.frame_data(*f), &fd)?;
+    }
+    Ok(())
+}
+
+/// The release's frame log: every frame with a corrected pose registered,
+/// those dropped for their label score (with the reason) and those the
+/// registration excluded (by its reason's kind) excluded, every scored frame
+/// with its label quality.
+pub fn frame_log(
+    frames: &[FrameIndex],
+    poses: &MetricPoses,
+    dropped: &[(FrameIndex, String)],
+    quality: &BTreeMap<FrameIndex, LabelQuality>,
+    excluded: &[FrameExclusion],
+) -> anyhow::Result<FrameLog> {
+    let mut log = FrameLog::new();
+    for f in frames {
+        if poses.frames.contains_key(f) {
+            log.register(*f)
+                .map_err(|c| anyhow::anyhow!("frame {} logged twice", c.0))?;
+        }
+    }
+    for (f, reason) in dropped {
+        log.exclude(*f, reason)
+            .map_err(|c| anyhow::anyhow!("frame {} logged twice", c.0))?;
+    }
+    for (f, q) in quality {
+        log.set_quality(*f, *q);
+    }
+    for ex in excluded {
+        let reason = serde_json::to_value(&ex.reason)?;
+        let reason = reason
+            .get("kind")
+            .and_then(|k| k.as_str())
+            .unwrap_or("excluded")
+            .to_string();
+        log.exclude(ex.frame, &reason)
+            .map_err(|c| anyhow::anyhow!("frame {} logged twice", c.0))?;
+    }
+    Ok(log)
+}
+
+/// What the labels of a sequence are made of.
+pub struct Labels<'a> {
+    /// The extracted frames (only these are scored).
+    pub frames: &'a [FrameIndex],
+    pub kf_xyz: &'a XyzImage,
+    pub poses: &'a MetricPoses,
+    pub kinematic: &'a BTreeMap<FrameIndex, FrameData>,
+    pub k: &'a PinholeIntrinsics,
+}
+
+/// The photometric score of every registered frame's corrected label and,
+/// with `kinematic_original`, of its kinematic reprojection (the keyframe
+/// image warped through the label's depth and pose into the frame,
+/// compared by local ZNCC), to 4 decimals.
+pub fn score_labels(
+    labels: &Labels,
+    kf_image: &crate::domain::core::types::RgbImage,
+    params: &ScoreParams,
+    kinematic_original: bool,
+    frame_image: &impl Fn(FrameIndex) -> anyhow::Result<PathBuf>,
+) -> anyhow::Result<BTreeMap<FrameIndex, LabelQuality>> {
+    let Some(scorer) = LabelScorer::new(kf_image, labels.kf_xyz, params) else {
+        return Ok(BTreeMap::new());
+    };
+    let frames: Vec<(FrameIndex, PathBuf)> = labels
+        .poses
+        .frames
+        .keys()
+        .filter(|f| labels.frames.contains(f))
+        .map(|f| Ok((*f, frame_image(*f)?)))
+        .collect::<anyhow::Result<_>>()?;
+    use rayon::prelude::*;
+    let scored: Vec<(FrameIndex, LabelQuality)> = frames
+        .par_iter()
+        .map(|(f, path)| {
+            let img = read_rgb_png(path)?;
+            let score = |pose: Option<&Rigid3>| {
+                pose.and_then(|p| scorer.score(&img, p, labels.k))
+                    .map(|s| (s.zncc * 1e4).round() / 1e4)
+            };
+            let q = LabelQuality {
+                corrected: score(labels.poses.frames.get(f).map(|p| &p.frame_from_kf)),
+                original: score(
+                    labels
+                        .kinematic
+                        .get(f)
+                        .filter(|_| kinematic_original)
+                        .map(|d| &d.frame_from_kf),
+                ),
+            };
+            Ok((*f, q))
+        })
+        .collect::<anyhow::Result<_>>()?;
+    Ok(scored.into_iter().collect())
+}
+
+/// The refusal of labels clearly worse than the original ones, with the
+/// figures; `evidence` is where the scores are published.
+pub fn refusal_reason(c: &PairedComparison, evidence: &Path) -> String {
+    format!(
+        "corrected labels are photometrically worse than the original ones: median per-frame difference of the label score {:.4}, {:.0} % interval [{:.4}, {:.4}] below -{} (local ZNCC, 1 = perfect; medians {:.4} vs {:.4}), worse on {} of {} frames; see {}",
+        c.median_difference,
+        c.confidence * 100.0,
+        c.interval[0],
+        c.interval[1],
+        c.margin,
+        c.corrected_median,
+        c.original_median,
+        c.worse_frames,
+        c.frames,
+        evidence.display()
+    )
+}
+
+/// The overlays of the first, evenly spaced and last published frames
+/// (those whose two depth maps both read back); the frames written.
+fn write_overlays(
+    out: &SequenceLayout,
+    poses: &MetricPoses,
+    opts: &ReleaseOptions,
+    frame_image: &impl Fn(FrameIndex) -> anyhow::Result<PathBuf>,
+) -> anyhow::Result<Vec<FrameIndex>> {
+    let frames: Vec<FrameIndex> = poses.frames.keys().copied().collect();
+    let n = (opts.overlays as usize).min(frames.len());
+    let mut written = Vec::new();
+    if n == 0 {
+        return Ok(written);
+    }
+    let picks: Vec<FrameIndex> = (0..n)
+        .map(|i| {
+            frames[if n == 1 {
+                0
+            } else {
+                i * (frames.len() - 1) / (n - 1)
+            }]
+        })
+        .collect();
+    let (corrected, orig) = (out.corrected(), out.original());
+    for f in picks {
+        let rgb = read_rgb_png(&frame_image(f)?)?;
+        let read = |p: PathBuf| -> anyhow::Result<DepthMap> { Ok(read_depth_exr(&p)?) };
+        // Without `original/depth/`, its Z channel is the same map.
+        let kin = if opts.original_depth {
+            read(orig.depth(f))
+        } else {
+            read_xyz_tiff(&orig.scene_points(f))
+                .map(|xyz| {
+                    DepthMap::from_vec(
+                        xyz.width,
+                        xyz.height,
+                        xyz.data.iter().map(|p| p[2]).collect(),
+                    )
+                })
+                .map_err(anyhow::Error::from)
+        };
+        let (Ok(kin), Ok(cor)) = (kin, read(corrected.depth(f))) else {
+            continue;
+        };
+        if let Some(img) = kinematic_vs_corrected(&rgb, &kin, &cor, &OverlayParams::default())? {
+            let p = out.overlay(f);
+            std::fs::create_dir_all(p.parent().context("dir")?)?;
+            write_rgb_png(&p, &img)?;
+            written.push(f);
+        }
+    }
+    Ok(written)
+}
+
+/// The frames with an original label, by where it came from.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum OriginalFrames {
+    /// Those the dataset ships scene points for.
+    Shipped(Vec<FrameIndex>),
+    /// The kinematic reprojection of those with a kinematic pose.
+    Kinematic(Vec<FrameIndex>),
+}
+
+/// What every output of a published release was made from, exactly: a
+/// depth map (or scene-point file) the keyframe depth, its pose (the metric
+/// poses, or that frame's kinematic `frame_data`) and the pinhole (M1 of the
+/// calibration at the frames' size, or COLMAP's camera in the poses); a
+/// shipped original label its scene-point file.
+pub fn release_uses(
+    sequence_dir: &Path,
+    frames: &[FrameIndex],
+    originals: &OriginalFrames,
+    overlays: &[FrameIndex],
+    opts: &ReleaseOptions,
+) -> ReleaseUses {
+    use ReleaseInput::*;
+    let layout = SequenceLayout::new(sequence_dir);
+    let (release, orig) = (layout.corrected(), layout.original());
+    let pinhole = match opts.intrinsics {
+        IntrinsicsSource::Calibration => vec![Calibration, FrameList],
+        IntrinsicsSource::Colmap => vec![Poses],
+    };
+    let with = |mut used: Vec<ReleaseInput>, more: &[ReleaseInput]| {
+        used.extend_from_slice(more);
+        used
+    };
+    let corrected = with(vec![KeyframeDepth, Poses], &pinhole);
+    let original = |f: FrameIndex| match originals {
+        OriginalFrames::Shipped(_) => vec![ShippedScenePoints(f)],
+        OriginalFrames::Kinematic(_) => with(vec![KeyframeDepth, KinematicPose(f)], &pinhole),
+    };
+    let (OriginalFrames::Shipped(original_frames) | OriginalFrames::Kinematic(original_frames)) =
+        originals;
+    let mut notes: ReleaseUses = Vec::new();
+    for &f in frames {
+        notes.push((release.depth(f), corrected.clone()));
+        notes.push((release.scene_points(f), corrected.clone()));
+        notes.push((release.rgb_frame(f), vec![FrameImage(f)]));
+        notes.push((release.frame_data(f), vec![Poses, KinematicPose(f)]));
+    }
+    for &f in original_frames {
+        if opts.original_depth {
+            notes.push((orig.depth(f), original(f)));
+        }
+        notes.push((orig.scene_points(f), original(f)));
+    }
+    for &f in overlays {
+        let used = with(with(vec![FrameImage(f)], &corrected), &original(f));
+        notes.push((layout.overlay(f), used));
+    }
+    notes.push((release.intrinsics(), with(pinhole.clone(), &[Calibration]))); // D1
+    // The frame log also holds the label scores: the keyframe image
+    // warped through both labels into every registered frame.
+    let mut log_uses = with(
+        vec![FrameList, Registration, Poses, KeyframeDepth, KeyframeImage],
+        &pinhole,
+    );
+    for &f in frames {
+        log_uses.extend([FrameImage(f), KinematicPose(f)]);
+    }
+    // The shipped labels' scores, and their distance from the kinematic
+    // reprojection of every frame.
+    if let OriginalFrames::Shipped(shipped) = originals {
+        log_uses.extend(shipped.iter().map(|&f| ShippedScenePoints(f)));
+    }
+    notes.push((layout.label_quality(), log_uses.clone()));
+    notes.push((release.frame_log(), log_uses));
+    notes
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::domain::colmap::ExclusionReason;
+    use crate::domain::reproject::release::FrameStatus;
+    use crate::domain::scale::recover::FramePose;
+
+    fn poses(frames: &[u32]) -> MetricPoses {
+        let k = PinholeIntrinsics {
+            width: 8,
+            height: 6,
+            fx: 10.0,
+            fy: 10.0,
+            cx: 4.0,
+            cy: 3.0,
+        };
+        let pose = FramePose {
+            cam_from_world: Rigid3::identity(),
+            frame_from_kf: Rigid3::identity(),
+        };
+        MetricPoses {
+            scale: 1.0,
+            intrinsics: k,
+            keyframe_cam_from_world: Rigid3::identity(),
+            frames: frames.iter().map(|&f| (FrameIndex(f), pose)).collect(),
+        }
+    }
+
+    #[test]
+    fn the_layout_is_the_release_layout_below_the_sequence() {
+        let l = SequenceLayout::new(Path::new("dataset_2/keyframe_1"));
+        let s = |p: PathBuf| p.to_string_lossy().into_owned();
+        assert_eq!(
+            s(l.overlay(FrameIndex(7))),
+            "dataset_2/keyframe_1/overlays/overlay000007.png"
+        );
+        assert_eq!(
+            s(l.original().scene_points(FrameIndex(3))),
+            "dataset_2/keyframe_1/original/scene_points/scene_points000003.tiff"
+        );
+        assert_eq!(
+            s(l.corrected().frame_log()),
+            "dataset_2/keyframe_1/frame_log.json"
+        );
+    }
+
+    #[test]
+    fn the_frame_log_registers_posed_frames_and_excludes_by_reason_kind() {
+        let frames: Vec<FrameIndex> = (0..5).map(FrameIndex).collect();
+        let excluded = [FrameExclusion {
+            frame: FrameIndex(4),
+            reason: ExclusionReason::NotRegistered,
+        }];
+        let log = frame_log(
+            &frames,
+            &poses(&[0, 1, 3]),
+            &[(FrameIndex(2), "label_quality".to_string())],
+            &BTreeMap::new(),
+            &excluded,
+        )
+        .unwrap();
+        assert_eq!(
+            log.registered(),
+            vec![FrameIndex(0), FrameIndex(1), FrameIndex(3)]
+        );
+        let reason = |f| match log.status(FrameIndex(f)) {
+            Some(FrameStatus::Excluded(reason)) => reason.clone(),
+            other => panic!("frame {f}: {other:?}"),
+        };
+        assert_eq!(reason(2), "label_quality");
+        assert_eq!(reason(4), "not_registered");
+        // A frame excluded twice is an error, not a silent overwrite.
+        let twice = frame_log(
+            &frames,
+            &poses(&[0]),
+            &[(FrameIndex(0), "label_quality".to_string())],
+            &BTreeMap::new(),
+            &[],
+        );
+        assert!(twice.unwrap_err().to_string().contains("logged twice"));
+    }
+
+    #[test]
+    fn each_output_names_its_own_pose_and_pinhole() {
+        let seq = Path::new("dataset_1/keyframe_1");
+        let mut opts = ReleaseOptions::default();
+        let f = FrameIndex(5);
+        let kin = OriginalFrames::Kinematic(vec![f, FrameIndex(6)]);
+        let uses = release_uses(seq, &[f], &kin, &[f], &opts);
+        let l = SequenceLayout::new(seq);
+        let of = |uses: &ReleaseUses, p: PathBuf| {
+            uses.iter().find(|(q, _)| *q == p).expect("noted").1.clone()
+        };
+        use ReleaseInput::*;
+        let pinhole = [Calibration, FrameList];
+        assert_eq!(
+            of(&uses, l.corrected().depth(f)),
+            [&[KeyframeDepth, Poses][..], &pinhole].concat()
+        );
+        assert_eq!(
+            of(&uses, l.original().depth(FrameIndex(6))),
+            [&[KeyframeDepth, KinematicPose(FrameIndex(6))][..], &pinhole].concat()
+        );
+        assert_eq!(of(&uses, l.corrected().rgb_frame(f)), vec![FrameImage(f)]);
+        assert!(of(&uses, l.overlay(f)).contains(&KinematicPose(f)));
+        assert!(of(&uses, l.corrected().frame_log()).contains(&Registration));
+        // COLMAP's camera comes with the poses; no original depth, none noted.
+        opts.intrinsics = IntrinsicsSource::Colmap;
+        opts.original_depth = false;
+        let uses = release_uses(seq, &[f], &OriginalFrames::Kinematic(vec![f]), &[], &opts);
+        assert_eq!(
+            of(&uses, l.corrected().scene_points(f)),
+            vec![KeyframeDepth, Poses, Poses]
+        );
+        assert!(!uses.iter().any(|(p, _)| *p == l.original().depth(f)));
+        assert_eq!(
+            of(&uses, l.corrected().intrinsics()),
+            vec![Poses, Calibration]
+        );
+        // Shipped original labels: each file from its own shipped file.
+        let shipped = OriginalFrames::Shipped(vec![f, FrameIndex(9)]);
+        let uses = release_uses(seq, &[f], &shipped, &[f], &opts);
+        assert_eq!(
+            of(&uses, l.original().scene_points(FrameIndex(9))),
+            vec![ShippedScenePoints(FrameIndex(9))]
+        );
+        let log = of(&uses, l.corrected().frame_log());
+        assert!(log.contains(&ShippedScenePoints(FrameIndex(9))), "{log:?}");
+        assert_eq!(of(&uses, l.label_quality()), log);
+        assert!(of(&uses, l.overlay(f)).contains(&ShippedScenePoints(f)));
+    }
+
+    fn quality(pairs: &[(Option<f64>, Option<f64>)]) -> BTreeMap<FrameIndex, LabelQuality> {
+        pairs
+            .iter()
+            .enumerate()
+            .map(|(i, &(corrected, original))| {
+                (
+                    FrameIndex(i as u32),
+                    LabelQuality {
+                        corrected,
+                        original,
+                    },
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn frames_clearly_worse_than_the_original_are_dropped_with_both_scores() {
+        let q = quality(&[
+            (Some(0.9), Some(0.3)),
+            (Some(0.4), Some(0.7)), // worse by 0.3 > 0.25
+            (Some(0.5), Some(0.7)), // worse by 0.2: kept
+            (None, Some(0.9)),
+            (Some(0.2), None),
+        ]);
+        let mut opts = ReleaseOptions::default();
+        let dropped = frames_to_drop(&q, &opts);
+        assert_eq!(dropped.len(), 1, "{dropped:?}");
+        assert_eq!(dropped[0].0, FrameIndex(1));
+        assert!(
+            dropped[0].1.starts_with(
+                "label_worse_than_original: corrected label score 0.4000 < original 0.7000"
+            ),
+            "{}",
+            dropped[0].1
+        );
+        opts.min_label_score = Some(0.45);
+        let dropped: Vec<FrameIndex> = frames_to_drop(&q, &opts).into_iter().map(|d| d.0).collect();
+        assert_eq!(dropped, [1, 3, 4].map(FrameIndex));
+    }
+
+    #[test]
+    fn the_refusal_names_the_interval_and_the_evidence() {
+        let evidence = SequenceLayout::new(Path::new("dataset_2/keyframe_1")).label_quality();
+        let q = quality(&[(Some(0.5), Some(0.9)); 6]);
+        let c = compare_labels(&q, &ComparisonParams::default()).unwrap();
+        assert!(c.corrected_is_worse, "{c:?}");
+        let r = refusal_reason(&c, &evidence);
+        assert!(r.contains("difference of the label score -0.4000"), "{r}");
+        assert!(
+            r.contains("95 % interval [-0.4000, -0.4000] below -0.02"),
+            "{r}"
+        );
+        assert!(r.contains("worse on 6 of 6 frames"), "{r}");
+        assert!(r.contains("dataset_2/keyframe_1/label_quality.json"), "{r}");
+        // Nothing scored both ways: no evidence either way.
+        assert!(
+            compare_labels(&quality(&[(Some(0.1), None)]), &ComparisonParams::default()).is_none()
+        );
+    }
+}
