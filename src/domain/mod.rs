@@ -35,3 +35,6 @@ pub mod matcher;
 pub mod eval;
 pub mod report;
 pub mod command;
+
+#[cfg(test)]
+pub(crate) mod test_support;

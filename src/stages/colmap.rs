@@ -25,8 +25,8 @@ use super::common::{Located, action_for, params_json, read_json, rel, stage_dir,
 use super::frames::{FrameList, frames_json, left_frame};
 use super::{PlanContext, StageKind, kinds};
 use crate::domain::colmap::ColmapParams;
-use crate::domain::colmap::cli::{Auto, MAP_SUBSET_FROM_FRAMES, MAP_SUBSET_STRIDE};
 use crate::domain::colmap::driver::{LadderInput, drive_ladder};
+use crate::domain::colmap::params::{Auto, MAP_SUBSET_FROM_FRAMES, MAP_SUBSET_STRIDE};
 use crate::domain::core::types::SequenceId;
 use crate::engine::config::StageDecl;
 use crate::engine::key::LOG_DIR;

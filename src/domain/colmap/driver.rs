@@ -1,6 +1,6 @@
 //! Driving the registration ladder for one sequence (SCARED-C §2.1): real
 //! COLMAP on the left frames plus the keyframe image, one attempt per
-//! configuration of [`super::ladder`] (through [`super::cli::attempts`]),
+//! configuration of [`super::ladder`] (through [`super::attempts`]),
 //! each judged by the gate on the keyframe's structured-light depth, until
 //! one passes; then the winner's model is published, or the sequence is
 //! refused with every attempt's figures.
@@ -16,10 +16,10 @@ use std::process::Command;
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
-use super::cli::attempts;
-use super::cli::registrator_step;
+use super::attempts::attempts;
 use super::evidence::keyframe_evidence;
 use super::ladder::{AttemptFigures, AttemptOutcome, choose, passed};
+use super::plan::registrator_step;
 use super::{
     ColmapParams, ColmapVersion, ColmapWorkspace, FrameExclusion, RegisteredSequence,
     feature_counts_from_log, plan_colmap, select_model,

@@ -17,11 +17,16 @@
 //! frames by name: COLMAP's image ids follow neither file order nor frame
 //! order (extraction is multi-threaded).
 
-pub mod cli;
+pub mod attempts;
 pub mod driver;
 pub mod evidence;
 pub mod ladder;
+pub mod logs;
 pub mod model;
+pub mod params;
+pub mod plan;
+pub mod version;
+pub mod workspace;
 
 #[cfg(test)]
 mod testdata;
@@ -31,13 +36,15 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-pub use cli::{
-    ColmapParams, ColmapPlan, ColmapStep, ColmapVersion, ColmapWorkspace, FirstOctave,
-    GlobalAdjustment, KeyframePairs, Matcher, MaxImageSize, OptionPrefix, StepTiming,
-    feature_counts_from_log, global_adjustment_lines, global_adjustments_from_log, keyframe_pairs,
-    log_tail, plan_colmap, run_plan,
+pub use logs::{
+    GlobalAdjustment, feature_counts_from_log, global_adjustment_lines,
+    global_adjustments_from_log, log_tail,
 };
 pub use model::{Camera, CameraModel, Image, Model, ModelError, Point2D, Point3D, TrackElement};
+pub use params::{ColmapParams, FirstOctave, KeyframePairs, Matcher, MaxImageSize};
+pub use plan::{ColmapPlan, ColmapStep, StepTiming, keyframe_pairs, plan_colmap, run_plan};
+pub use version::{ColmapVersion, OptionPrefix};
+pub use workspace::ColmapWorkspace;
 
 use crate::domain::core::geometry::Rigid3;
 use crate::domain::core::types::FrameIndex;
@@ -467,12 +474,12 @@ mod tests {
     /// unobservable, so they are held at the (true) seed.
     fn crop_params() -> ColmapParams {
         ColmapParams {
-            overlap: super::cli::Auto::Value(5),
+            overlap: super::params::Auto::Value(5),
             refine_focal: false,
             refine_principal_point: false,
             threads: 2,
             min_registered: 8,
-            max_num_features: super::cli::Auto::Value(1024),
+            max_num_features: super::params::Auto::Value(1024),
             first_octave: FirstOctave::Value(0),
             max_image_size: MaxImageSize::Value(3200),
             ..Default::default()
