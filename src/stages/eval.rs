@@ -219,14 +219,14 @@ mod tests {
     use super::*;
     use crate::domain::core::geometry::{Distortion, PinholeIntrinsics, Rigid3, StereoCalibration};
     use crate::domain::core::types::{Grid, RgbImage, XyzImage};
-    use crate::domain::eval::params::tests::parse;
     use crate::domain::formats::opencv_yaml::write_calibration;
     use crate::domain::formats::rasters::{
         read_rgb_png, write_depth_exr, write_rgb_png, write_xyz_tiff,
     };
-    use crate::domain::matcher::sgm::tests::plane_pair;
     use crate::domain::reproject::release::FrameLog;
     use crate::domain::synth::true_depth_path;
+    use crate::domain::test_support::parse_eval_params;
+    use crate::domain::test_support::plane_pair;
     use crate::engine::task::{OutputFile, OutputManifest};
     use nalgebra::Vector3;
 
@@ -372,7 +372,7 @@ mod tests {
         /// Plans the eval task as the stage would (with `params` as TOML)
         /// and runs it; returns its staging dir and metrics.
         fn run(&self, params: &str, staging: &str) -> (PathBuf, SequenceMetrics) {
-            let params = parse(params).unwrap();
+            let params = parse_eval_params(params).unwrap();
             let root = self.dir.path().join("data");
             let model = params.resolve_model(&root, self.dir.path()).unwrap();
             let (action, inputs, _) = plan_sequence(
@@ -493,7 +493,7 @@ mod tests {
             .join("endoscope_calibration.yaml");
         let text = std::fs::read_to_string(&calib).unwrap();
         std::fs::write(&calib, text + "\n").unwrap();
-        let params = parse("sgm = { max_disp = 32 }").unwrap();
+        let params = parse_eval_params("sgm = { max_disp = 32 }").unwrap();
         let root = fx.dir.path().join("data");
         let model = params.resolve_model(&root, fx.dir.path()).unwrap();
         let err = plan_sequence(
@@ -516,7 +516,7 @@ mod tests {
 
     #[test]
     fn old_ground_truth_param_is_refused_with_the_way_out() {
-        let err = parse("ground_truth = \"data/synthetic/ground_truth\"")
+        let err = parse_eval_params("ground_truth = \"data/synthetic/ground_truth\"")
             .and_then(|p| p.validate().map(|()| p))
             .unwrap_err();
         assert!(format!("{err:#}").contains("truth = \"auto\""), "{err:#}");

@@ -907,7 +907,7 @@ mod tests {
     fn reads_depth_written_by_opencv() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("left_depth_map.tiff");
-        crate::domain::formats::opencv_yaml::tests::run_python_cv2(
+        crate::domain::test_support::run_python_cv2(
             r#"
 import sys, cv2, numpy as np
 ys, xs = np.mgrid[0:6, 0:8].astype(np.float32)
@@ -957,7 +957,7 @@ assert cv2.imwrite(sys.argv[1], a)
         std::fs::create_dir_all(&data).unwrap();
         crate::domain::formats::opencv_yaml::write_calibration(
             &seq.join("endoscope_calibration.yaml"),
-            &crate::domain::formats::opencv_yaml::tests::dataset8(),
+            &crate::domain::test_support::dataset8_calibration(),
         )
         .unwrap();
         let png = crate::domain::core::types::Grid::filled(64, 48, [1u8, 2, 3]);

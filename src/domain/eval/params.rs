@@ -200,22 +200,16 @@ impl EvalParams {
 }
 
 #[cfg(test)]
-pub(crate) mod tests {
+mod tests {
     use super::*;
-
-    /// The params as the pipeline file gives them, validated.
-    pub(crate) fn parse(text: &str) -> anyhow::Result<EvalParams> {
-        let p: EvalParams = toml::from_str(text)?;
-        p.validate()?;
-        Ok(p)
-    }
+    use crate::domain::test_support::parse_eval_params;
 
     #[test]
     fn params_take_the_builtin_or_an_external_model() {
-        assert_eq!(parse("").unwrap(), EvalParams::default());
-        let p = parse("model = \"sgm\"\nsgm = { max_disp = 96 }").unwrap();
+        assert_eq!(parse_eval_params("").unwrap(), EvalParams::default());
+        let p = parse_eval_params("model = \"sgm\"\nsgm = { max_disp = 96 }").unwrap();
         assert_eq!(p.sgm.max_disp, Some(96));
-        let p = parse(
+        let p = parse_eval_params(
             "model = { command = \"run {manifest} --ckpt {weights}\", version = \"fs-1\", weights = \"w.pth\" }",
         )
         .unwrap();
@@ -235,7 +229,7 @@ pub(crate) mod tests {
 
     #[test]
     fn params_reject_bad_models_and_values() {
-        let err = |text: &str| format!("{:#}", parse(text).unwrap_err());
+        let err = |text: &str| format!("{:#}", parse_eval_params(text).unwrap_err());
         assert!(err("model = \"raft\"").contains("`model` is \"sgm\" or a table"));
         assert!(err("modle = \"sgm\"").contains("unknown field"));
         let ext = |cmd: &str, extra: &str| {
@@ -255,7 +249,7 @@ pub(crate) mod tests {
     fn resolve_model_refuses_missing_weights_and_names_them_relative_to_the_root() {
         let dir = tempfile::tempdir().unwrap();
         let (root, pipeline) = (dir.path().join("dataset"), dir.path().to_path_buf());
-        let p = parse("model = { command = \"net {manifest} {weights}\", version = \"1\", weights = \"w.pth\" }").unwrap();
+        let p = parse_eval_params("model = { command = \"net {manifest} {weights}\", version = \"1\", weights = \"w.pth\" }").unwrap();
         let err = format!("{:#}", p.resolve_model(&root, &pipeline).unwrap_err());
         assert!(
             err.contains("weights file") && err.contains("w.pth does not exist"),

@@ -721,54 +721,9 @@ pub fn write_calibration(path: &Path, calib: &StereoCalibration) -> Result<(), F
 }
 
 #[cfg(test)]
-pub(crate) mod tests {
+mod tests {
     use super::*;
-    use nalgebra::{UnitQuaternion, Vector3};
-
-    /// Dataset 8's calibration, from the real `frame_data000000.json`.
-    pub(crate) fn dataset8() -> StereoCalibration {
-        let left = PinholeIntrinsics {
-            width: 1280,
-            height: 1024,
-            fx: 1024.0877685546875,
-            fy: 1023.894775390625,
-            cx: 601.8067016601562,
-            cy: 508.1316833496094,
-        };
-        let right = PinholeIntrinsics {
-            fx: 1024.1983642578125,
-            fy: 1023.9874877929688,
-            cx: 696.7504272460938,
-            cy: 507.4942626953125,
-            ..left
-        };
-        StereoCalibration {
-            left,
-            left_distortion: Distortion::from_slice(&[
-                -0.0025225754361599684,
-                0.004385657142847776,
-                0.0,
-                0.0,
-                9.215007594320923e-05,
-            ]),
-            right,
-            right_distortion: Distortion::from_slice(&[
-                -0.0032630646601319313,
-                0.005700086709111929,
-                0.0,
-                0.0,
-                7.573228504043072e-05,
-            ]),
-            right_from_left: Rigid3::from_rotation_translation(
-                UnitQuaternion::from_euler_angles(4.654e-5, -0.0011114, 1.26e-6),
-                Vector3::new(
-                    -4.348184585571289,
-                    0.02836030162870884,
-                    -0.0009009637287817895,
-                ),
-            ),
-        }
-    }
+    use crate::domain::test_support::{dataset8_calibration, run_python_cv2};
 
     /// Written the way OpenCV 3/4 writes a stereo calibration.
     const OPENCV_STYLE: &str = "%YAML:1.0
@@ -961,7 +916,7 @@ count: 7
     fn calibration_round_trips_exactly() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("endoscope_calibration.yaml");
-        let c = dataset8();
+        let c = dataset8_calibration();
         write_calibration(&p, &c).unwrap();
         let text = std::fs::read_to_string(&p).unwrap();
         assert!(text.starts_with("%YAML:1.0\n"));
@@ -1032,31 +987,13 @@ count: 7
         );
     }
 
-    /// Runs a python3 script (which imports cv2) with `arg` as `sys.argv[1]`
-    /// and returns its stdout; panics if python3 or cv2 is missing (CI
-    /// installs them: a missing OpenCV must fail the test, not skip it).
-    pub(crate) fn run_python_cv2(script: &str, arg: &Path) -> String {
-        let out = std::process::Command::new("python3")
-            .arg("-c")
-            .arg(script)
-            .arg(arg)
-            .output()
-            .expect("python3 must be installed");
-        assert!(
-            out.status.success(),
-            "python3/cv2 failed: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        String::from_utf8(out.stdout).expect("utf-8 output")
-    }
-
     /// OpenCV itself must be able to read what we write (python3 + cv2; the
     /// test fails if either is missing: CI installs them).
     #[test]
     fn written_yaml_is_readable_by_opencv() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("endoscope_calibration.yaml");
-        let c = dataset8();
+        let c = dataset8_calibration();
         write_calibration(&p, &c).unwrap();
         let mut fs = FileStorage::read(&p).unwrap();
         fs.set_int("width", 1280);

@@ -299,10 +299,11 @@ pub fn extract_stereo_frames(
 }
 
 #[cfg(test)]
-pub(crate) mod tests {
+mod tests {
     use super::*;
     use crate::domain::core::types::{Grid, RgbImage};
     use crate::domain::formats::rasters::{read_rgb_png, write_rgb_png};
+    use crate::domain::test_support::run_to_success;
 
     #[test]
     fn a_sequence_without_video_lists_no_frames_and_runs_nothing() {
@@ -338,20 +339,9 @@ pub(crate) mod tests {
         );
     }
 
-    pub(crate) fn run(mut c: Command) {
-        let out = c
-            .output()
-            .unwrap_or_else(|e| panic!("cannot run {c:?}: {e}"));
-        assert!(
-            out.status.success(),
-            "{c:?} failed: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-    }
-
     /// A stacked frame: left half a colour gradient with a frame-dependent
     /// offset, right half a different one.
-    pub(crate) fn stacked_frame(w: u32, eye_h: u32, k: u32) -> RgbImage {
+    fn stacked_frame(w: u32, eye_h: u32, k: u32) -> RgbImage {
         let data = (0..2 * eye_h)
             .flat_map(|y| {
                 (0..w).map(move |x| {
@@ -376,7 +366,7 @@ pub(crate) mod tests {
             write_rgb_png(&frame_png_path(&frames, FrameIndex(k as u32)), img).unwrap();
         }
         let mp4 = dir.path().join("rgb.mp4");
-        run(encode_stacked_video(&frames, &mp4, 25));
+        run_to_success(encode_stacked_video(&frames, &mp4, 25));
         let decoded = dir.path().join("decoded");
         std::fs::create_dir(&decoded).unwrap();
         let mut c = ffmpeg();
@@ -384,7 +374,7 @@ pub(crate) mod tests {
             .arg(&mp4)
             .args(["-start_number", "0", "-pix_fmt", "rgb24"])
             .arg(decoded.join(FRAME_PATTERN));
-        run(c);
+        run_to_success(c);
         for (k, img) in imgs.iter().enumerate() {
             assert_eq!(
                 &read_rgb_png(&frame_png_path(&decoded, FrameIndex(k as u32))).unwrap(),
@@ -408,7 +398,7 @@ pub(crate) mod tests {
         ])
         .args(["-pix_fmt", "yuv420p"])
         .arg(&p);
-        run(c);
+        run_to_success(c);
         p
     }
 
@@ -484,7 +474,7 @@ pub(crate) mod tests {
             "libx264rgb",
         ])
         .arg(&odd);
-        run(c);
+        run_to_success(c);
         assert!(matches!(
             probe_video(&odd).unwrap_err().kind,
             FormatErrorKind::WrongShape { .. }
@@ -521,13 +511,13 @@ pub(crate) mod tests {
             .unwrap();
         }
         let mp4 = dir.path().join("rgb.mp4");
-        run(encode_stacked_video(&stacked, &mp4, 10));
+        run_to_success(encode_stacked_video(&stacked, &mp4, 10));
         let info = probe_video(&mp4).unwrap();
         assert_eq!(info.frames(), 3);
         let (left, right) = (dir.path().join("left"), dir.path().join("right"));
         std::fs::create_dir(&left).unwrap();
         std::fs::create_dir(&right).unwrap();
-        run(extract_stereo_frames(&mp4, &info, &left, &right));
+        run_to_success(extract_stereo_frames(&mp4, &info, &left, &right));
         for k in 0..3u32 {
             let l = read_rgb_png(&frame_png_path(&left, FrameIndex(k))).unwrap();
             let r = read_rgb_png(&frame_png_path(&right, FrameIndex(k))).unwrap();
@@ -551,8 +541,8 @@ pub(crate) mod tests {
 
 #[cfg(test)]
 mod percent_regression {
-    use super::tests::run;
     use super::*;
+    use crate::domain::test_support::run_to_success;
 
     /// The engine once staged outputs under `frames%2Fdataset_1...`, and
     /// ffmpeg read the `%2F` as a pattern conversion ("Cannot write more
@@ -572,13 +562,13 @@ mod percent_regression {
         ])
         .args(["-pix_fmt", "yuv420p"])
         .arg(&mp4);
-        run(c);
+        run_to_success(c);
         let info = probe_video(&mp4).unwrap();
         let base = dir.path().join("frames%2Fdataset_1%06d");
         let (left, right) = (base.join("left"), base.join("right"));
         std::fs::create_dir_all(&left).unwrap();
         std::fs::create_dir_all(&right).unwrap();
-        run(extract_stereo_frames(&mp4, &info, &left, &right));
+        run_to_success(extract_stereo_frames(&mp4, &info, &left, &right));
         for k in 0..3 {
             assert!(frame_png_path(&left, FrameIndex(k)).is_file(), "left {k}");
             assert!(frame_png_path(&right, FrameIndex(k)).is_file(), "right {k}");

@@ -87,7 +87,7 @@ mod tests {
         )
         .unwrap();
         // Disparity 8..20 px: depth 40..100 mm.
-        let (l, r, mut truth) = sgm::tests::plane_pair(160, 120, 0.05, 0.03, 8.0);
+        let (l, r, mut truth) = crate::domain::test_support::plane_pair(160, 120, 0.05, 0.03, 8.0);
         // As ground_truth_from_points: no truth where the match falls off the right image.
         for (i, d) in truth.data.iter_mut().enumerate() {
             if ((i % 160) as f32) - *d < -0.5 {
@@ -124,7 +124,7 @@ mod tests {
 
     #[test]
     fn match_png_pair_writes_pfm_disparity() {
-        let (l, r, truth) = sgm::tests::plane_pair(96, 64, 0.0, 0.0, 6.0);
+        let (l, r, truth) = crate::domain::test_support::plane_pair(96, 64, 0.0, 0.0, 6.0);
         let dir = tempfile::tempdir().unwrap();
         let save = |g: &GreyImage, name: &str| {
             let p = dir.path().join(name);

@@ -543,76 +543,9 @@ fn upsample_disparity(small: &Grid<f32>, w: u32, h: u32) -> Grid<f32> {
 }
 
 #[cfg(test)]
-pub(crate) mod tests {
+mod tests {
     use super::*;
-
-    /// Smooth random texture: a sum of random-phase sinusoids at several
-    /// scales, continuous so it can be sampled at subpixel positions.
-    pub(crate) struct Texture {
-        waves: Vec<(f64, f64, f64, f64)>,
-    }
-
-    impl Texture {
-        pub(crate) fn new(seed: u64) -> Texture {
-            let mut s = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            let mut rnd = move || {
-                s = s
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                (s >> 11) as f64 / (1u64 << 53) as f64
-            };
-            let waves = (0..40)
-                .map(|i| {
-                    let f = 0.05 + 0.6 * (i as f64 / 40.0) * rnd();
-                    let a = rnd() * std::f64::consts::TAU;
-                    (
-                        f * a.cos(),
-                        f * a.sin(),
-                        rnd() * std::f64::consts::TAU,
-                        1.0 / (1.0 + 4.0 * f),
-                    )
-                })
-                .collect();
-            Texture { waves }
-        }
-
-        pub(crate) fn at(&self, x: f64, y: f64) -> f32 {
-            let v: f64 = self
-                .waves
-                .iter()
-                .map(|&(fx, fy, ph, a)| a * (fx * x + fy * y + ph).sin())
-                .sum();
-            (128.0 + 25.0 * v).clamp(0.0, 255.0) as f32
-        }
-    }
-
-    /// A rectified pair of a textured slanted plane with disparity
-    /// `d(x, y) = a x + b y + c` (no occlusions): the right image at x_r shows
-    /// the left pixel x with x - d(x, y) = x_r.
-    pub(crate) fn plane_pair(
-        w: u32,
-        h: u32,
-        a: f64,
-        b: f64,
-        c: f64,
-    ) -> (GreyImage, GreyImage, Grid<f32>) {
-        let tex = Texture::new(7);
-        let mut l = Grid::filled(w, h, 0f32);
-        let mut r = l.clone();
-        let mut d = l.clone();
-        for y in 0..h {
-            for x in 0..w {
-                let (xf, yf) = (x as f64, y as f64);
-                *l.get_mut(x, y) = tex.at(xf, yf);
-                *d.get_mut(x, y) = (a * xf + b * yf + c) as f32;
-                let xl = (xf + b * yf + c) / (1.0 - a);
-                *r.get_mut(x, y) = tex.at(xl, yf);
-            }
-        }
-        (l, r, d)
-    }
+    use crate::domain::test_support::plane_pair;
 
     #[test]
     fn census_bits_mark_darker_neighbours() {

@@ -292,7 +292,7 @@ mod tests {
     use super::*;
     use crate::domain::core::types::FrameIndex;
     use crate::domain::eval::{DepthVsTrue, Variant};
-    use crate::domain::report::tables::tests::{A, sequence, variant};
+    use crate::domain::test_support::{FRAMES_A, sequence_metrics, variant_metrics};
 
     #[test]
     fn summary_lists_incomplete_sequences_and_depth_accuracy() {
@@ -305,11 +305,11 @@ mod tests {
             reproject_stage: true,
             keyframe_stage: false,
         };
-        let mut full = sequence(
+        let mut full = sequence_metrics(
             "dataset_1/keyframe_1",
-            vec![(Variant::Corrected, variant(&A))],
+            vec![(Variant::Corrected, variant_metrics(&FRAMES_A))],
         );
-        let truth = variant(&A);
+        let truth = variant_metrics(&FRAMES_A);
         full.depth_vs_true.insert(
             Variant::Corrected,
             DepthVsTrue {

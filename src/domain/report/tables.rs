@@ -457,65 +457,14 @@ pub fn per_keyframe_md(rows: &[TableRow], models: &[String], excluded: &Excluded
 }
 
 #[cfg(test)]
-pub(crate) mod tests {
+mod tests {
     use super::*;
-    use crate::domain::core::types::Grid;
     use crate::domain::eval::metrics::{DepthAccumulator, DisparityAccumulator};
-    use crate::domain::eval::{BuiltinModel, RectificationInfo};
+    use crate::domain::test_support::{
+        FRAMES_A, MetricsFrame, feed_frames, sequence_metrics, variant_metrics,
+    };
 
-    fn grid(v: &[f32]) -> Grid<f32> {
-        Grid::from_vec(v.len() as u32, 1, v.to_vec())
-    }
-
-    pub(crate) type Frame<'a> = (&'a [f32], &'a [f32]);
-
-    /// Feeds frames (prediction, ground truth) to `acc`s; the same values
-    /// serve as disparity (px) and depth (mm).
-    fn feed(d: &mut DisparityAccumulator, z: &mut DepthAccumulator, frames: &[Frame], tag: &str) {
-        for (i, (p, g)) in frames.iter().enumerate() {
-            let name = format!("{tag}{i}");
-            d.add_frame(&name, &grid(p), &grid(g)).unwrap();
-            z.add_frame(&name, &grid(p), &grid(g)).unwrap();
-        }
-    }
-
-    pub(crate) fn variant(frames: &[Frame]) -> VariantMetrics {
-        let (mut d, mut z) = (DisparityAccumulator::new(0.5), DepthAccumulator::new(0.5));
-        feed(&mut d, &mut z, frames, "f");
-        let disparity = d.summary();
-        VariantMetrics {
-            pixels: pooled_pixels(&disparity),
-            disparity,
-            depth: z.summary(),
-        }
-    }
-
-    pub(crate) fn sequence(
-        name: &str,
-        variants: Vec<(Variant, VariantMetrics)>,
-    ) -> SequenceMetrics {
-        SequenceMetrics {
-            sequence: name.to_string(),
-            model: ModelParam::Builtin(BuiltinModel::Sgm),
-            sgm: None,
-            rectification: RectificationInfo {
-                width: 4,
-                height: 1,
-                focal_px: 100.0,
-                baseline_mm: 5.0,
-            },
-            min_coverage: 0.5,
-            frames: Vec::new(),
-            variants: variants.into_iter().collect(),
-            depth_vs_true: BTreeMap::new(),
-        }
-    }
-
-    pub(crate) const A: [Frame; 2] = [
-        (&[11.0, 12.0, 10.0, 30.0], &[10.0, 10.0, 10.0, 20.0]),
-        (&[5.0, 5.0, 0.0, 0.0], &[4.0, 9.0, 1.0, 0.0]),
-    ];
-    const B: [Frame; 2] = [
+    const B: [MetricsFrame; 2] = [
         (&[20.0, 21.0, 22.0, 23.0], &[20.0, 20.0, 20.0, 20.0]),
         // Coverage 1/4 < 0.5: excluded everywhere.
         (&[50.0, 0.0, 0.0, 0.0], &[1.0, 0.0, 0.0, 0.0]),
@@ -528,19 +477,19 @@ pub(crate) mod tests {
     #[test]
     fn pooled_rows_equal_pooling_every_pixel_at_once() {
         let seqs = [
-            sequence(
+            sequence_metrics(
                 "dataset_1/keyframe_1",
-                vec![(Variant::Corrected, variant(&A))],
+                vec![(Variant::Corrected, variant_metrics(&FRAMES_A))],
             ),
-            sequence(
+            sequence_metrics(
                 "dataset_1/keyframe_2",
-                vec![(Variant::Corrected, variant(&B))],
+                vec![(Variant::Corrected, variant_metrics(&B))],
             ),
         ];
         let refs: Vec<&SequenceMetrics> = seqs.iter().collect();
         let (mut d, mut z) = (DisparityAccumulator::new(0.5), DepthAccumulator::new(0.5));
-        feed(&mut d, &mut z, &A, "a");
-        feed(&mut d, &mut z, &B, "b");
+        feed_frames(&mut d, &mut z, &FRAMES_A, "a");
+        feed_frames(&mut d, &mut z, &B, "b");
         let (all_d, all_z) = (d.summary(), z.summary());
 
         let pooled = &headline_rows(&refs, Combine::Pooled)[1];
@@ -568,9 +517,9 @@ pub(crate) mod tests {
 
     #[test]
     fn headline_rows_are_the_papers_three_plus_true_with_ground_truth() {
-        let only_kf = [sequence(
+        let only_kf = [sequence_metrics(
             "dataset_1/keyframe_1",
-            vec![(Variant::Keyframes, variant(&A))],
+            vec![(Variant::Keyframes, variant_metrics(&FRAMES_A))],
         )];
         let refs: Vec<&SequenceMetrics> = only_kf.iter().collect();
         let rows = headline_rows(&refs, Combine::Pooled);
@@ -578,9 +527,9 @@ pub(crate) mod tests {
         assert_eq!(names, ["original", "corrected", "keyframes"]);
         // A variant no sequence has: null metrics, zero pixels.
         assert_eq!((rows[0].epe, rows[0].pixels, rows[0].frames), (None, 0, 0));
-        let with_truth = [sequence(
+        let with_truth = [sequence_metrics(
             "dataset_1/keyframe_1",
-            vec![(Variant::True, variant(&A))],
+            vec![(Variant::True, variant_metrics(&FRAMES_A))],
         )];
         let refs: Vec<&SequenceMetrics> = with_truth.iter().collect();
         assert_eq!(headline_rows(&refs, Combine::Pooled).len(), 4);
@@ -589,9 +538,9 @@ pub(crate) mod tests {
     /// The lead's end-to-end test reads `headline.json` with exactly these keys.
     #[test]
     fn headline_json_rows_have_the_published_schema() {
-        let seqs = [sequence(
+        let seqs = [sequence_metrics(
             "dataset_1/keyframe_1",
-            vec![(Variant::Corrected, variant(&A))],
+            vec![(Variant::Corrected, variant_metrics(&FRAMES_A))],
         )];
         let refs: Vec<&SequenceMetrics> = seqs.iter().collect();
         let json = serde_json::to_value(Table {
@@ -631,13 +580,13 @@ pub(crate) mod tests {
     #[test]
     fn per_keyframe_tables_sort_sequences_and_add_mean_rows() {
         let seqs = [
-            sequence(
+            sequence_metrics(
                 "dataset_10/keyframe_1",
-                vec![(Variant::Corrected, variant(&A))],
+                vec![(Variant::Corrected, variant_metrics(&FRAMES_A))],
             ),
-            sequence(
+            sequence_metrics(
                 "dataset_9/keyframe_2",
-                vec![(Variant::Corrected, variant(&B))],
+                vec![(Variant::Corrected, variant_metrics(&B))],
             ),
         ];
         let refs: Vec<&SequenceMetrics> = seqs.iter().collect();

@@ -1087,7 +1087,9 @@ mod tests {
             let (l, r) = (dir.path().join("l"), dir.path().join("r"));
             std::fs::create_dir(&l).unwrap();
             std::fs::create_dir(&r).unwrap();
-            crate::domain::frames::video::tests::run(extract_stereo_frames(video, &info, &l, &r));
+            crate::domain::test_support::run_to_success(extract_stereo_frames(
+                video, &info, &l, &r,
+            ));
             let frames = (0..cfg.frames)
                 .map(|i| read_rgb_png(&frame_png_path(&l, FrameIndex(i))).unwrap())
                 .collect();

@@ -357,8 +357,8 @@ pub fn read_intrinsics_yaml(path: &Path) -> Result<(PinholeIntrinsics, Distortio
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::domain::formats::opencv_yaml::tests::run_python_cv2;
     use crate::domain::formats::rasters::{read_depth_exr, read_xyz_tiff};
+    use crate::domain::test_support::run_python_cv2;
 
     #[test]
     fn release_paths_are_zero_based_scared_c_names() {

@@ -212,7 +212,7 @@ mod tests {
     /// The measurement itself: a known subpixel vertical shift is recovered.
     #[test]
     fn vertical_offset_measures_a_known_shift() {
-        let tex = crate::domain::matcher::sgm::tests::Texture::new(5);
+        let tex = crate::domain::test_support::Texture::new(5);
         let (w, h) = (200, 160);
         let left = Grid::from_vec(
             w,

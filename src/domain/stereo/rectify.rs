@@ -1118,7 +1118,7 @@ mod tests {
     /// Renders a textured plane `n . x_in_left = dist` through a distorted
     /// camera whose pose is `cam_from_left`: exact ground truth for a rig.
     fn render_plane(k: &PinholeIntrinsics, d: &Distortion, cam_from_left: &Rigid3) -> GreyImage {
-        let tex = crate::domain::matcher::sgm::tests::Texture::new(3);
+        let tex = crate::domain::test_support::Texture::new(3);
         let n = Vector3::new(0.15, -0.1, 1.0).normalize();
         let dist = 50.0;
         // Texture axes in the plane, scaled to ~1 texture unit per pixel at 50 mm.

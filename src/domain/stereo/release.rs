@@ -383,9 +383,9 @@ pub fn project_rectified(rect: &Rectification, x_in_rect: &Vector3<f64>) -> ((f6
 mod tests {
     use super::*;
     use crate::domain::core::geometry::{Rigid3, StereoCalibration};
-    use crate::domain::formats::opencv_yaml::tests::run_python_cv2;
     use crate::domain::formats::rasters::read_float_tiff;
     use crate::domain::stereo::rectify::{RectifyOptions, stereo_rectify};
+    use crate::domain::test_support::run_python_cv2;
     use nalgebra::{Rotation3, UnitQuaternion};
 
     fn pinhole(w: u32, h: u32) -> PinholeIntrinsics {
