@@ -24,8 +24,9 @@ use anyhow::Context;
 use super::common::{Located, action_for, params_json, read_json, rel, stage_dir, write_json};
 use super::frames::{FrameList, frames_json, left_frame};
 use super::{PlanContext, StageKind, kinds};
+use crate::domain::colmap;
 use crate::domain::colmap::ColmapParams;
-use crate::domain::colmap::driver::{LadderInput, drive_ladder};
+use crate::domain::colmap::driver::LadderInput;
 use crate::domain::colmap::params::{Auto, MAP_SUBSET_FROM_FRAMES, MAP_SUBSET_STRIDE};
 use crate::domain::core::types::SequenceId;
 use crate::engine::config::StageDecl;
@@ -172,7 +173,7 @@ impl Action for ColmapAction {
             out_dir: ctx.out_dir().to_path_buf(),
             label: self.seq.to_string(),
         };
-        let run = drive_ladder(&input, &mut |cmd, log| ctx.run_command(cmd, log))?;
+        let run = colmap::run(&input, &mut |cmd, log| ctx.run_command(cmd, log))?;
         // Wall time goes to the logs, not into registration.json: outputs
         // must be a function of the key, logs are exempt (invariant 2).
         let timings_log = format!("{}/ladder_timings.json", input.log_dir);

@@ -18,7 +18,8 @@ use super::reproject::{frame_log_path, original_scene_points_path, scene_points_
 
 use super::common::{PlanFailure, log_path, params_json, read_json, stage_dir};
 use super::{PlanContext, StageKind, kinds};
-use crate::domain::eval::{FrameFile, JobModel, SequenceIo, SequencePaths, evaluate_sequence};
+use crate::domain::eval;
+use crate::domain::eval::{FrameFile, JobModel, SequenceIo, SequencePaths};
 // The model and metrics types are the domain's; re-exported where the
 // stage's params and outputs have always been named.
 use crate::domain::core::types::{FrameIndex, SequenceId};
@@ -174,7 +175,7 @@ impl Action for EvalAction {
             threads: ctx.threads(),
             metrics: ctx.out_dir().join(metrics_json(&self.stage, seq)),
         };
-        evaluate_sequence(&self.plan.settings, &paths, &mut Io { action: self, ctx })?;
+        eval::run(&self.plan.settings, &paths, &mut Io { action: self, ctx })?;
         Ok(())
     }
 }

@@ -17,7 +17,7 @@ use super::common::{
 };
 use super::{PlanContext, StageKind, kinds};
 use crate::domain::core::types::{FrameIndex, SequenceId};
-use crate::domain::frames::video::extract_sequence;
+use crate::domain::frames;
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, TaskContext, TaskSpec};
 
@@ -109,7 +109,7 @@ impl Action for FramesAction {
         let (left, right) = (eye("left"), eye("right"));
         let video = video.as_deref().map(|v| (v, frame_data));
         let log = log_path(kinds::FRAMES, &self.seq);
-        let list = extract_sequence(size, video, &left, &right, |cmd| ctx.run_command(cmd, &log))?;
+        let list = frames::run(size, video, &left, &right, |cmd| ctx.run_command(cmd, &log))?;
         write_json(ctx, &frames_json(&self.seq), &list)
     }
 }

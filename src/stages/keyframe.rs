@@ -13,9 +13,8 @@ use super::common::{Located, action_for, params_json, rel};
 use super::reproject::path_str;
 use super::{PlanContext, StageKind, kinds};
 use crate::domain::core::types::SequenceId;
-use crate::domain::keyframe::release::{
-    KeyframeInput, KeyframePaths, KeyframeSources, build_keyframe_release,
-};
+use crate::domain::keyframe;
+use crate::domain::keyframe::release::{KeyframeInput, KeyframePaths, KeyframeSources};
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, TaskContext, TaskSpec, UsedRef};
 
@@ -149,7 +148,7 @@ impl Action for KeyframeAction {
             left_depth: ctx.input_path(&self.left_depth)?,
         };
         let seq_dir = std::path::PathBuf::from(self.seq.rel_dir());
-        let release = build_keyframe_release(ctx.out_dir(), &seq_dir, &src)?;
+        let release = keyframe::run(ctx.out_dir(), &seq_dir, &src)?;
         // Each output names exactly the keyframe files it was made from.
         for (out, inputs) in release.uses {
             let used = inputs

@@ -14,7 +14,8 @@ use super::common::params_json;
 use super::report_inputs::SequenceTasks;
 use super::{PlanContext, StageKind, kinds};
 use crate::domain::core::types::SequenceId;
-use crate::domain::report::{ReportJob, write_report};
+use crate::domain::report;
+use crate::domain::report::ReportJob;
 use crate::engine::config::StageDecl;
 use crate::engine::rocrate::{CRATE_PREVIEW, preview_anchor};
 use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec};
@@ -177,6 +178,6 @@ impl Action for ReportAction {
             keyframe_stage: self.keyframe_stage,
         };
         let provenance = |rel: &str| format!("{CRATE_PREVIEW}#{}", preview_anchor(rel));
-        write_report(&job, &sources, &provenance)
+        report::run(&job, &sources, &provenance)
     }
 }

@@ -19,10 +19,11 @@ use super::frames::{FrameList, frames_json, left_frame};
 use super::scale::poses_json;
 use super::{PlanContext, StageKind, kinds};
 use crate::domain::core::types::{FrameIndex, SequenceId};
+use crate::domain::reproject;
 pub use crate::domain::reproject::build::IntrinsicsSource;
 use crate::domain::reproject::build::{
     OriginalChoice, ReleaseInput, ReleaseOptions, ReleaseOutcome, ReleaseSources, ReleaseUses,
-    SequenceLayout, build_release,
+    SequenceLayout,
 };
 use crate::domain::reproject::original_labels::{
     OriginalLabelsParam, OriginalSource, shipped_name,
@@ -294,7 +295,7 @@ impl Action for ReprojectAction {
         };
         let frame_image = |f| ctx.upstream_file(&self.deps.frames, &left_frame(seq, f));
         let seq_dir = std::path::PathBuf::from(seq.rel_dir());
-        match build_release(ctx.out_dir(), &seq_dir, &src, &self.params.0, frame_image)? {
+        match reproject::run(ctx.out_dir(), &seq_dir, &src, &self.params.0, frame_image)? {
             ReleaseOutcome::Refused { reason } => ctx.refuse(reason),
             ReleaseOutcome::Published { uses, .. } => self.note_provenance(ctx, uses),
         }

@@ -18,7 +18,8 @@ use super::common::{
 use super::{PlanContext, StageKind, kinds};
 use crate::domain::colmap::driver::MODEL_FILES;
 use crate::domain::core::types::SequenceId;
-use crate::domain::scale::publish::{ScaleInput, publish_scale};
+use crate::domain::scale;
+use crate::domain::scale::publish::ScaleInput;
 use crate::domain::scale::recover::ScaleParams;
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec, UsedRef};
@@ -136,7 +137,7 @@ impl Action for ScaleAction {
             .map(|f| up(&format!("{}/{f}", model_dir(seq))))
             .collect::<anyhow::Result<_>>()?;
         let out = ctx.out_dir();
-        let record = publish_scale(&ScaleInput {
+        let record = scale::run(&ScaleInput {
             model_dir: model_files[0].parent().context("model directory")?,
             registered: &registration.registered,
             depth: ctx.input_path(&self.depth)?,

@@ -19,8 +19,9 @@ use super::{PlanContext, StageKind, kinds};
 use super::{keyframe, stereo};
 use crate::domain::core::types::{FrameIndex, SequenceId};
 use crate::domain::reproject::release::ReleasePaths;
+use crate::domain::split;
 use crate::domain::split::assign::{FrameKind, ReleaseRow, SplitParams};
-use crate::domain::split::files::{KeyframeSource, SplitSource, VideoSource, write_split};
+use crate::domain::split::files::{KeyframeSource, SplitSource, VideoSource};
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec};
 
@@ -110,7 +111,7 @@ impl Action for SplitAction {
     fn run(&self, ctx: &mut TaskContext) -> anyhow::Result<()> {
         let sources = self.sources.iter().map(|s| s.resolve(ctx));
         let sources = sources.collect::<anyhow::Result<Vec<_>>>()?;
-        write_split(ctx.out_dir(), &self.params, &sources)?;
+        split::run(ctx.out_dir(), &self.params, &sources)?;
         Ok(())
     }
 }

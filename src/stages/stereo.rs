@@ -11,9 +11,8 @@ use super::frames::{FrameList, frames_json, left_frame, right_frame};
 use super::reproject::{frame_log_path, intrinsics_path, path_str, scene_points_path};
 use super::{PlanContext, StageKind, kinds};
 use crate::domain::core::types::{FrameIndex, SequenceId};
-use crate::domain::stereo::build::{
-    StereoFrameFiles, StereoInput, StereoSources, build_stereo_release,
-};
+use crate::domain::stereo;
+use crate::domain::stereo::build::{StereoFrameFiles, StereoInput, StereoSources};
 use crate::domain::stereo::release::StereoPaths;
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec, UsedRef};
@@ -125,7 +124,7 @@ impl Action for StereoAction {
             })
         };
         let seq_dir = std::path::PathBuf::from(seq.rel_dir());
-        let release = build_stereo_release(ctx.out_dir(), &seq_dir, &src, frame_files)?;
+        let release = stereo::run(ctx.out_dir(), &seq_dir, &src, frame_files)?;
         // Each output names exactly what it was made from.
         let up = |t: &TaskId, p: String| UsedRef::Upstream(t.clone(), p);
         let used = |i: &StereoInput| match *i {

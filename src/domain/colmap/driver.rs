@@ -101,7 +101,7 @@ pub struct LadderRun {
 /// Runs the ladder; on a winner, copies its model's [`MODEL_FILES`] into
 /// `model_dir`. `run` runs a command with its output logged to an
 /// out-tree-relative path and fails if it fails.
-pub fn drive_ladder(
+pub fn run(
     input: &LadderInput,
     run: &mut dyn FnMut(&mut Command, &str) -> anyhow::Result<()>,
 ) -> anyhow::Result<LadderRun> {
@@ -608,7 +608,7 @@ mod tests {
             label: "x".into(),
         };
         let mut ran = 0;
-        let err = drive_ladder(&input, &mut |_, _| {
+        let err = run(&input, &mut |_, _| {
             ran += 1;
             Ok(())
         })

@@ -1,13 +1,21 @@
-//! COLMAP for one SCARED sequence: how images are named for COLMAP, the
-//! typed failures, and choosing the reconstruction to use when the mapper
-//! made several.
+//! The `colmap` step (SCARED-C §2.1): COLMAP for one SCARED sequence,
+//! registration by a ladder of attempts judged on the keyframe's
+//! structured-light depth. Entry point: [`run`] ([`driver`]), the `colmap`
+//! stage's one call. Its files: the params and their `auto` rules
+//! ([`params`]), the version probe ([`version`]), the workspace
+//! ([`workspace`]), the commands of one attempt ([`plan`]), the ladder and
+//! its gate ([`ladder`], with the attempts' params in [`attempts`] and the
+//! gate's evidence in [`evidence`]), the log parsers ([`logs`]) and the
+//! sparse model files ([`model`]). Here: how images are named for COLMAP,
+//! the typed failures, and choosing the reconstruction to use when the
+//! mapper made several. The scale itself is [`crate::domain::scale`]'s.
 //!
-//! A stage calls, in order:
+//! One attempt, as the driver runs it:
 //! 1. [`ColmapVersion::probe`] (once per run) and [`ColmapParams::validate`];
 //! 2. [`ColmapWorkspace::link_images`] with the sequence's left frames and the
 //!    keyframe's `Left_Image.png`;
 //! 3. [`plan_colmap`], [`ColmapPlan::prepare`], then each step's command
-//!    through the engine;
+//!    through the caller (the stage runs it through the engine);
 //! 4. [`feature_counts_from_log`] on the feature extractor's log and
 //!    [`select_model`] on the workspace's `sparse/` folder;
 //! 5. scale recovery on the result ([`crate::domain::scale::recover`]).
@@ -30,6 +38,8 @@ pub mod workspace;
 
 #[cfg(test)]
 mod testdata;
+
+pub use driver::run;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

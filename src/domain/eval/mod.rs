@@ -1,6 +1,6 @@
-//! Stereo evaluation of one sequence (SCARED-C §3.1, Tables 1 and 4): a
-//! stereo model's disparity of rectified pairs scored against each version
-//! of the ground truth. The model never sees the depth labels, so the better
+//! The `eval` step, stereo evaluation of one sequence (SCARED-C §3.1,
+//! Tables 1 and 4): a stereo model's disparity of rectified pairs scored
+//! against each version of the ground truth. The model never sees the depth labels, so the better
 //! the labels fit the images, the better the scores (the paper's argument
 //! for its corrected depth).
 //!
@@ -18,7 +18,8 @@
 //! - [`params`]: the `eval` stage's params and one sequence planned from
 //!   them (model, dataset-relative inputs, `auto` values);
 //! - [`sequence`]: one sequence end to end (its pairs, the model's run, the
-//!   scoring, `metrics.json` and the error maps), the `eval` stage's one call.
+//!   scoring, `metrics.json` and the error maps): [`run`], the `eval`
+//!   stage's one call.
 //!
 //! Here too: the schema of a sequence's `metrics.json` ([`SequenceMetrics`]),
 //! which the report's tables (`domain::report`) read back; and [`poses`],
@@ -49,8 +50,7 @@ pub use accumulate::SequenceAccumulators;
 pub use pair::{PairEvaluator, PairFiles, PairId, PairOutcome, Predictor, TruthFiles};
 pub use params::{EvalParams, SequencePlan, TruthParam};
 pub use sequence::{
-    EvalSettings, FrameFile, JobModel, SequenceIo, SequencePaths, evaluate_sequence,
-    true_depth_files,
+    EvalSettings, FrameFile, JobModel, SequenceIo, SequencePaths, run, true_depth_files,
 };
 pub use sgm_options::SgmOptions;
 

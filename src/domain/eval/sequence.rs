@@ -100,7 +100,7 @@ pub trait SequenceIo {
 
 /// Evaluates the sequence, writes `metrics.json` and the error maps, and
 /// returns the metrics.
-pub fn evaluate_sequence(
+pub fn run(
     settings: &EvalSettings,
     paths: &SequencePaths,
     io: &mut impl SequenceIo,

@@ -9,7 +9,7 @@
 //! `-start_number 0` explicitly.
 //!
 //! Commands are returned as [`Command`]s, not run, so that the stage runs them
-//! through the engine's logged `run_command` ([`extract_sequence`] takes the
+//! through the engine's logged `run_command` ([`run`] takes the
 //! runner as a closure).
 
 use std::path::{Path, PathBuf};
@@ -34,13 +34,13 @@ pub struct FrameList {
 /// `width` x `height` (the keyframe image's size); with one, both eyes of
 /// every frame extracted to `left`/`right` (`%06d.png`, 0-based) after
 /// checking the frame count against `frame_data` and the eye size against
-/// the keyframe's. `run` runs the ffmpeg command (logged by the caller).
-pub fn extract_sequence(
+/// the keyframe's. `run_command` runs the ffmpeg command (logged by the caller).
+pub fn run(
     (width, height): (u32, u32),
     video: Option<(&Path, Option<FrameDataSource>)>,
     left: &Path,
     right: &Path,
-    run: impl FnOnce(&mut Command) -> anyhow::Result<()>,
+    run_command: impl FnOnce(&mut Command) -> anyhow::Result<()>,
 ) -> anyhow::Result<FrameList> {
     let mut list = FrameList {
         width,
@@ -66,7 +66,7 @@ pub fn extract_sequence(
     }
     std::fs::create_dir_all(left)?;
     std::fs::create_dir_all(right)?;
-    run(&mut extract_stereo_frames(video, &info, left, right))?;
+    run_command(&mut extract_stereo_frames(video, &info, left, right))?;
     // ffmpeg exits 0 on a video cut short; check every frame arrived.
     for f in &indices {
         for dir in [left, right] {
@@ -309,7 +309,7 @@ mod tests {
     fn a_sequence_without_video_lists_no_frames_and_runs_nothing() {
         let dir = tempfile::tempdir().unwrap();
         let (left, right) = (dir.path().join("left"), dir.path().join("right"));
-        let list = extract_sequence((320, 256), None, &left, &right, |_| {
+        let list = run((320, 256), None, &left, &right, |_| {
             panic!("no video, no ffmpeg")
         })
         .unwrap();
@@ -329,7 +329,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let (left, right) = (dir.path().join("left"), dir.path().join("right"));
         let video = test_video(dir.path(), 2);
-        let err = extract_sequence((32, 12), Some((&video, None)), &left, &right, |_| {
+        let err = run((32, 12), Some((&video, None)), &left, &right, |_| {
             panic!("refused before extraction")
         })
         .expect_err("a video needs frame_data");

@@ -24,7 +24,7 @@
 //! The rectified labels therefore sample it through the calibration's
 //! distortion, where the rectified image samples `Left_Image.png`.
 //!
-//! [`build_keyframe_release`] returns, with the summary, what each output
+//! [`run`] returns, with the summary, what each output
 //! was made from ([`KeyframeInput`]), so the caller can record exact
 //! provenance.
 
@@ -190,7 +190,7 @@ fn rounded(x: f64) -> f64 {
 
 /// Writes the keyframe of the sequence `sequence_dir` (relative) into
 /// `out_dir`.
-pub fn build_keyframe_release(
+pub fn run(
     out_dir: &Path,
     sequence_dir: &Path,
     src: &KeyframeSources,
@@ -390,7 +390,7 @@ mod tests {
         let src = keyframe(dir.path(), Distortion::default(), 0.0);
         let out = dir.path().join("out");
         let seq = Path::new("dataset_1/keyframe_5");
-        let release = build_keyframe_release(&out, seq, &src).unwrap();
+        let release = run(&out, seq, &src).unwrap();
         let p = KeyframePaths::new(&out.join(seq));
         assert_eq!(
             p.depth(),
@@ -441,7 +441,7 @@ mod tests {
         let src = keyframe(dir.path(), d, tilt);
         let out = dir.path().join("out");
         let seq = Path::new("dataset_1/keyframe_1");
-        build_keyframe_release(&out, seq, &src).unwrap();
+        run(&out, seq, &src).unwrap();
         let p = KeyframePaths::new(&out.join(seq));
         // Each rectified pixel's depth is where its own ray meets the plane:
         // the label was sampled where the rectified image samples the raw one.
@@ -475,8 +475,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let src = keyframe(dir.path(), Distortion::default(), 0.0);
         write_rgb_png(&src.right_image, &Grid::filled(W / 2, H, [0u8; 3])).unwrap();
-        let err =
-            build_keyframe_release(&dir.path().join("out"), Path::new("s"), &src).unwrap_err();
+        let err = run(&dir.path().join("out"), Path::new("s"), &src).unwrap_err();
         let msg = format!("{err:#}");
         assert!(msg.contains("Right_Image.png is 32x48"), "{msg}");
         assert!(!dir.path().join("out/s/keyframe/left.png").exists());

@@ -1,8 +1,9 @@
-//! The SCARED-C release's reports, rendered from the results of the other
-//! stages: the paper's stereo tables ([`tables`]) and the release summary
+//! The `report` step: the SCARED-C release's reports, rendered from the
+//! results of the other stages: the paper's stereo tables ([`tables`]) and the release summary
 //! ([`summary`]), as JSON rows, CSV and Markdown; the files the `report`
 //! stage writes ([`outputs`]) from what it resolved of each sequence
-//! ([`sources`]), and the HTML page ([`html`]).
+//! ([`sources`]), and the HTML page ([`html`]). Entry point: [`run`]
+//! ([`outputs`]), the `report` stage's one call.
 
 pub mod html;
 pub mod outputs;
@@ -10,7 +11,7 @@ pub mod sources;
 pub mod summary;
 pub mod tables;
 
-pub use outputs::{ReportJob, SUMMARY_JSON, SUMMARY_MD, write_report};
+pub use outputs::{ReportJob, SUMMARY_JSON, SUMMARY_MD, run};
 pub use sources::{
     EvalFiles, ReprojectFiles, SequenceSources, Upstream, UpstreamFile, frame_files,
 };

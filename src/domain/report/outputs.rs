@@ -68,7 +68,7 @@ struct SequenceInputs {
 
 /// Writes the tables, the page and (if asked) the summary.
 /// `provenance(rel)` is the out-tree-relative link to a file's provenance.
-pub fn write_report(
+pub fn run(
     job: &ReportJob,
     sources: &[SequenceSources],
     provenance: &dyn Fn(&str) -> String,

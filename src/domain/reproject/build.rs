@@ -22,7 +22,7 @@
 //! bootstrap test finds clear evidence that the corrected labels are worse
 //! ([`PairedComparison`]) the sequence is refused and nothing that looks like
 //! a release is kept; `SEQ/label_quality.json` (the scores, the interval and
-//! the decision) is written either way. [`build_release`] returns, with what it published, what
+//! the decision) is written either way. [`run`] returns, with what it published, what
 //! each output was made from ([`ReleaseInput`]), so the caller can record
 //! exact provenance without knowing the layout.
 
@@ -241,7 +241,7 @@ pub enum ReleaseOutcome {
 
 /// Writes the release of the sequence `sequence_dir` (relative) into
 /// `out_dir`; `frame_image` is where frame `f`'s extracted left image is.
-pub fn build_release(
+pub fn run(
     out_dir: &Path,
     sequence_dir: &Path,
     src: &ReleaseSources,

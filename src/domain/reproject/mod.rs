@@ -13,6 +13,8 @@
 //!   ground truth, and the paired comparison of corrected and original;
 //! - [`overlay`]: quick-look images of the labels;
 //! - [`build`]: one sequence's release written from all of the above.
+//!
+//! Entry point: [`run`] ([`build`]), the `reproject` stage's one call.
 
 pub mod build;
 pub mod label_quality;
@@ -20,3 +22,5 @@ pub mod original_labels;
 pub mod overlay;
 pub mod release;
 pub mod reprojector;
+
+pub use build::run;

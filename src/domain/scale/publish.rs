@@ -41,7 +41,7 @@ pub struct ScaleInput<'a> {
 /// Recovers the scale and writes poses.json, the metric model and the two
 /// trajectories; returns `scale.json`'s record. A refused recovery is an
 /// error (a bad scale is never published), its diagnostics logged.
-pub fn publish_scale(input: &ScaleInput) -> anyhow::Result<ScaleRecord> {
+pub fn run(input: &ScaleInput) -> anyhow::Result<ScaleRecord> {
     let dir = input.model_dir;
     let model = Model::read_binary(dir)?;
     let depth = read_keyframe_depth(&input.depth)?;
@@ -169,7 +169,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let model_dir = dir.path().join("sparse/0");
         let out = |f: &str| dir.path().join(f);
-        let err = publish_scale(&ScaleInput {
+        let err = run(&ScaleInput {
             model_dir: &model_dir,
             registered: &[],
             depth: out("left_depth_map.tiff"),

@@ -90,7 +90,7 @@ struct IncompleteSequence {
 
 /// Splits the published frames of `sources` and writes the split's files
 /// below `out`; returns the split.
-pub fn write_split(
+pub fn run(
     out: &Path,
     params: &SplitParams,
     sources: &[SplitSource],
@@ -266,7 +266,7 @@ mod tests {
             train: vec![a],
             val: vec![b, c, d],
         };
-        let outcome = write_split(dir.path(), &params, &sources).unwrap();
+        let outcome = run(dir.path(), &params, &sources).unwrap();
         // The refused c and the keyframe-only d are in the split by their keyframes.
         assert!(outcome.missing.is_empty(), "{:?}", outcome.missing);
         let splits = dir.path().join("splits");

@@ -7,7 +7,7 @@
 //! a validity mask; per sequence `rectification.yaml` and `stereo.json` (the
 //! rectified geometry and each frame's label coverage; SCARED-C §3.1).
 //!
-//! [`build_stereo_release`] returns, with the summary, what each output was
+//! [`run`] returns, with the summary, what each output was
 //! made from ([`StereoInput`]), so the caller can record exact provenance.
 
 use std::path::{Path, PathBuf};
@@ -66,7 +66,7 @@ pub struct StereoRelease {
 
 /// Writes the stereo release of the sequence `sequence_dir` (relative) into
 /// `out_dir`; `frame_files` is where frame `f`'s inputs are.
-pub fn build_stereo_release(
+pub fn run(
     out_dir: &Path,
     sequence_dir: &Path,
     src: &StereoSources,

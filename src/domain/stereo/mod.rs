@@ -3,12 +3,14 @@
 //! as float disparity and depth on the rectified grid with a validity mask.
 //! - [`rectify`]: Bouguet's rectification, as OpenCV's `stereoRectify` and
 //!   `initUndistortRectifyMap`, applied by [`remap`]'s bilinear remap;
-//!   checked by [`alignment`] (tests only);
+//!   checked by `alignment` (compiled for tests only);
 //! - [`disparity`]: rectified ground-truth disparity from 3-D points, and
 //!   depth from a predicted disparity (what `eval` scores);
 //! - [`release`]: the stereo release's layout and writers (also used by the
 //!   `keyframe` step for its rectified pair);
 //! - [`build`]: one sequence's stereo release written.
+//!
+//! Entry point: [`run`] ([`build`]), the `stereo` stage's one call.
 //!
 //! The stereo *matchers* that predict a disparity are [`super::matcher`].
 
@@ -19,3 +21,5 @@ pub mod disparity;
 pub mod rectify;
 pub mod release;
 pub mod remap;
+
+pub use build::run;
