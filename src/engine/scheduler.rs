@@ -9,6 +9,7 @@
 //! as `refused`. Failed and skipped tasks leave a marker in the out tree
 //! (`OutTree::set_failure`), cleared when they next succeed.
 
+use super::walk::{Status, TaskOutcome};
 use std::collections::HashMap;
 
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -22,7 +23,6 @@ use super::record::ActionRecord;
 use super::session::{Session, Verdict, Wording};
 use super::task::{IncompleteKind, Incompletes, OutputManifest, TaskId, Upstream};
 use super::walk::{Cause, Runner, Settle, Visit, Visitor, walk};
-pub use super::walk::{Status, TaskOutcome};
 
 #[derive(Clone, Copy, Debug, Default)]
 pub struct RunOptions {

@@ -21,19 +21,21 @@
 
 use anyhow::Context;
 
-use super::common::{Located, action_for, params_json, read_json, rel, stage_dir, write_json};
-use super::frames::{FrameList, frames_json, left_frame};
+use super::common::{action_for, params_json, write_json};
+use super::frames::{frames_json, left_frame};
 use super::{PlanContext, StageKind, kinds};
 use crate::domain::colmap;
 use crate::domain::colmap::ColmapParams;
 use crate::domain::colmap::driver::LadderInput;
 use crate::domain::colmap::params::{Auto, MAP_SUBSET_FROM_FRAMES, MAP_SUBSET_STRIDE};
+use crate::domain::core::json::read_json;
+use crate::domain::core::paths::rel;
 use crate::domain::core::types::SequenceId;
+use crate::domain::dataset::layout::{Located, stage_dir};
+use crate::domain::frames::video::FrameList;
 use crate::engine::config::StageDecl;
 use crate::engine::key::LOG_DIR;
 use crate::engine::task::{Action, ResolvedParam, TaskContext, TaskId, TaskSpec, UsedRef};
-
-pub use crate::domain::colmap::driver::{AttemptRecord, Registration, describe_attempts};
 
 pub struct ColmapStage;
 

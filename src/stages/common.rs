@@ -1,17 +1,17 @@
-//! What the SCARED stages share beyond `domain::{layout, paths, files}`
-//! (re-exported here): dataset sources resolved at run time, logs, and a
-//! task that reports a plan-time problem of one sequence when it runs (so
-//! the other sequences go on).
+//! What every SCARED stage shares (beyond the domain's
+//! `dataset::layout`, `core::paths` and `core::json`, which they import
+//! from there): dataset sources resolved at run time, logs, params as the
+//! key holds them, and a task that reports a plan-time problem of one
+//! sequence when it runs (so the other sequences go on).
 
+use crate::domain::core::paths::rel;
+use crate::domain::dataset::layout::Located;
 use std::path::Path;
 use std::sync::Arc;
 
 use serde::Serialize;
 
-pub use crate::domain::core::json::read_json;
-pub use crate::domain::core::paths::{rel, rel_or_up};
 use crate::domain::core::types::SequenceId;
-pub use crate::domain::dataset::layout::{Located, stage_dir};
 use crate::domain::dataset::scared::FrameDataSource;
 use crate::engine::key::LOG_DIR;
 use crate::engine::task::{Action, TaskContext};

@@ -13,19 +13,18 @@ use std::sync::Arc;
 
 use anyhow::Context;
 
-use super::frames::{FrameList, frames_json, left_frame, right_frame};
+use super::frames::{frames_json, left_frame, right_frame};
 use super::reproject::{frame_log_path, original_scene_points_path, scene_points_path};
+use crate::domain::frames::video::FrameList;
 
-use super::common::{PlanFailure, log_path, params_json, read_json, stage_dir};
+use super::common::{PlanFailure, log_path, params_json};
 use super::{PlanContext, StageKind, kinds};
-use crate::domain::eval;
-use crate::domain::eval::{FrameFile, JobModel, SequenceIo, SequencePaths};
-// The model and metrics types are the domain's; re-exported where the
-// stage's params and outputs have always been named.
+use crate::domain::core::json::read_json;
 use crate::domain::core::types::{FrameIndex, SequenceId};
-pub use crate::domain::eval::{
-    BuiltinModel, DepthVsTrue, EvalParams, ExternalModel, ModelParam, SequenceMetrics,
-    SequencePlan, SgmOptions, TruthParam, Variant, VariantMetrics, pooled_pixels,
+use crate::domain::dataset::layout::stage_dir;
+use crate::domain::eval;
+use crate::domain::eval::{
+    EvalParams, FrameFile, JobModel, SequenceIo, SequencePaths, SequencePlan,
 };
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, ResolvedParam, TaskContext, TaskId, TaskSpec};
@@ -220,6 +219,7 @@ mod tests {
     use super::*;
     use crate::domain::core::geometry::{Distortion, PinholeIntrinsics, Rigid3, StereoCalibration};
     use crate::domain::core::types::{Grid, RgbImage, XyzImage};
+    use crate::domain::eval::{SequenceMetrics, Variant, pooled_pixels};
     use crate::domain::formats::opencv_yaml::write_calibration;
     use crate::domain::formats::rasters::{
         read_rgb_png, write_depth_exr, write_rgb_png, write_xyz_tiff,

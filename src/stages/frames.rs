@@ -12,16 +12,14 @@ use std::sync::Arc;
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
-use super::common::{
-    Located, PlanFailure, RelSource, log_path, params_json, rel, stage_dir, write_json,
-};
+use super::common::{PlanFailure, RelSource, log_path, params_json, write_json};
 use super::{PlanContext, StageKind, kinds};
+use crate::domain::core::paths::rel;
 use crate::domain::core::types::{FrameIndex, SequenceId};
+use crate::domain::dataset::layout::{Located, stage_dir};
 use crate::domain::frames;
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, TaskContext, TaskSpec};
-
-pub use crate::domain::frames::video::FrameList;
 
 pub struct FramesStage;
 

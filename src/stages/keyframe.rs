@@ -9,10 +9,12 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::common::{Located, action_for, params_json, rel};
+use super::common::{action_for, params_json};
 use super::reproject::path_str;
 use super::{PlanContext, StageKind, kinds};
+use crate::domain::core::paths::rel;
 use crate::domain::core::types::SequenceId;
+use crate::domain::dataset::layout::Located;
 use crate::domain::keyframe;
 use crate::domain::keyframe::release::{KeyframeInput, KeyframePaths, KeyframeSources};
 use crate::engine::config::StageDecl;

@@ -15,14 +15,13 @@ use super::report_inputs::SequenceTasks;
 use super::{PlanContext, StageKind, kinds};
 use crate::domain::core::types::SequenceId;
 use crate::domain::report;
-use crate::domain::report::ReportJob;
+use crate::domain::report::{Cause, ReportJob};
 use crate::engine::config::StageDecl;
 use crate::engine::rocrate::{CRATE_PREVIEW, preview_anchor};
 use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec};
 
 // A cause is the domain's (the summary renders it); the stage makes one
 // from the engine's record of an incomplete upstream task.
-pub use crate::domain::report::{Cause, SUMMARY_JSON, SUMMARY_MD};
 
 pub struct ReportStage;
 

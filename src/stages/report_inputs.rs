@@ -13,8 +13,6 @@ use crate::domain::report::{
 };
 use crate::engine::task::{TaskContext, TaskId};
 
-pub use crate::domain::report::html::page::index_html;
-
 /// One sequence's upstream tasks (`None`: the pipeline has none).
 pub struct SequenceTasks {
     pub seq: SequenceId,

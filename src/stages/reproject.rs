@@ -13,14 +13,18 @@
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
-use super::colmap::{Registration, registration_json};
-use super::common::{Located, RelSource, action_for, params_json, read_json, rel};
-use super::frames::{FrameList, frames_json, left_frame};
+use super::colmap::registration_json;
+use super::common::{RelSource, action_for, params_json};
+use super::frames::{frames_json, left_frame};
 use super::scale::poses_json;
 use super::{PlanContext, StageKind, kinds};
+use crate::domain::colmap::driver::Registration;
+use crate::domain::core::json::read_json;
+use crate::domain::core::paths::rel;
 use crate::domain::core::types::{FrameIndex, SequenceId};
+use crate::domain::dataset::layout::Located;
+use crate::domain::frames::video::FrameList;
 use crate::domain::reproject;
-pub use crate::domain::reproject::build::IntrinsicsSource;
 use crate::domain::reproject::build::{
     OriginalChoice, ReleaseInput, ReleaseOptions, ReleaseOutcome, ReleaseSources, ReleaseUses,
     SequenceLayout,

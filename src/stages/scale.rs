@@ -11,20 +11,20 @@
 
 use anyhow::Context;
 
-use super::colmap::{Registration, model_dir, registration_json};
-use super::common::{
-    Located, RelSource, action_for, params_json, read_json, rel, stage_dir, write_json,
-};
+use super::colmap::{model_dir, registration_json};
+use super::common::{RelSource, action_for, params_json, write_json};
 use super::{PlanContext, StageKind, kinds};
 use crate::domain::colmap::driver::MODEL_FILES;
+use crate::domain::colmap::driver::Registration;
+use crate::domain::core::json::read_json;
+use crate::domain::core::paths::rel;
 use crate::domain::core::types::SequenceId;
+use crate::domain::dataset::layout::{Located, stage_dir};
 use crate::domain::scale;
 use crate::domain::scale::publish::ScaleInput;
 use crate::domain::scale::recover::ScaleParams;
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec, UsedRef};
-
-pub use crate::domain::scale::recover::ScaleRecord;
 
 pub struct ScaleStage;
 

@@ -13,11 +13,11 @@
 use std::sync::Arc;
 
 use super::common::params_json;
-use super::report::Cause;
 use super::reproject::{depth_path, frame_log_path, rgb_frame_path, scene_points_path};
 use super::{PlanContext, StageKind, kinds};
 use super::{keyframe, stereo};
 use crate::domain::core::types::{FrameIndex, SequenceId};
+use crate::domain::report::Cause;
 use crate::domain::reproject::release::ReleasePaths;
 use crate::domain::split;
 use crate::domain::split::assign::{FrameKind, ReleaseRow, SplitParams};

@@ -6,11 +6,15 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::common::{Located, action_for, params_json, read_json, rel};
-use super::frames::{FrameList, frames_json, left_frame, right_frame};
+use super::common::{action_for, params_json};
+use super::frames::{frames_json, left_frame, right_frame};
 use super::reproject::{frame_log_path, intrinsics_path, path_str, scene_points_path};
 use super::{PlanContext, StageKind, kinds};
+use crate::domain::core::json::read_json;
+use crate::domain::core::paths::rel;
 use crate::domain::core::types::{FrameIndex, SequenceId};
+use crate::domain::dataset::layout::Located;
+use crate::domain::frames::video::FrameList;
 use crate::domain::stereo;
 use crate::domain::stereo::build::{StereoFrameFiles, StereoInput, StereoSources};
 use crate::domain::stereo::release::StereoPaths;

@@ -1,4 +1,7 @@
-//! Stereo models that turn a rectified pair into a left-image disparity.
+//! Stereo matchers: models that turn a rectified pair into a left-image
+//! disparity, for the `eval` step and `scaredc stereo`. Not a pipeline
+//! step: the `stereo` step, which builds the stereo release, is
+//! [`crate::domain::stereo`].
 //!
 //! Two kinds: [`sgm`], the built-in CPU semi-global matcher, and
 //! [`external`], the protocol by which an external command (e.g. a
@@ -8,12 +11,12 @@
 //!
 //! Also here: the domain side of the "match one pair" utility command
 //! ([`match_png_pair`]). The matchers see grey images made with
-//! [`crate::domain::core::luma`] (re-exported here).
+//! [`crate::domain::core::luma`].
 
 pub mod external;
 pub mod sgm;
 
-pub use crate::domain::core::luma::grey_from_rgb;
+use crate::domain::core::luma::grey_from_rgb;
 use crate::domain::core::types::{Grid, RgbImage};
 use crate::domain::formats::disparity_files::write_pfm;
 use anyhow::Context;

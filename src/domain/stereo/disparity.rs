@@ -18,12 +18,9 @@
 //! the rectified left optical axis, the frame the ground truth's depth is in.
 //!
 //! Disparity files (PFM, float TIFF, EXR) are read and written by
-//! [`crate::domain::formats::disparity_files`], re-exported here.
+//! [`crate::domain::formats::disparity_files`].
 
 use crate::domain::core::types::{DepthMap, Grid, XyzImage, xyz_is_valid};
-pub use crate::domain::formats::disparity_files::{
-    DisparityFormat, DisparityIoError, read_disparity, read_pfm, write_disparity, write_pfm,
-};
 use crate::domain::stereo::rectify::Rectification;
 use nalgebra::{Vector2, Vector3, Vector4};
 

@@ -1,6 +1,6 @@
 //! Bouguet stereo rectification, as OpenCV's `stereoRectify` and
 //! `initUndistortRectifyMap`; [`StereoRectifier`] applies the maps with the
-//! bilinear `remap` of [`crate::domain::stereo::remap`] (re-exported here).
+//! bilinear `remap` of [`crate::domain::stereo::remap`].
 //!
 //! Algorithm: J.-Y. Bouguet's Camera Calibration Toolbox for Matlab
 //! (`rectify_stereo_pair.m`), as ported to OpenCV (`cvStereoRectify` in
@@ -27,7 +27,7 @@
 
 use crate::domain::core::geometry::{Distortion, PinholeIntrinsics, StereoCalibration};
 use crate::domain::core::types::Grid;
-pub use crate::domain::stereo::remap::{RemapPixel, RemapTable, remap_bilinear};
+use crate::domain::stereo::remap::{RemapPixel, RemapTable, remap_bilinear};
 use nalgebra::{Matrix3, Matrix3x4, Matrix4, Vector2, Vector3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};

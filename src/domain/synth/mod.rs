@@ -76,6 +76,7 @@ use crate::domain::core::types::{DepthMap, FrameIndex, Grid, RgbImage, SequenceI
 use crate::domain::dataset::scared::{
     FrameData, PerFrameKind, write_frame_data, write_scene_points_stacked,
 };
+use crate::domain::dataset::truth::TRUTH_DIR;
 use crate::domain::formats::opencv_yaml::write_calibration;
 use crate::domain::formats::rasters::{write_depth_exr, write_rgb_png, write_xyz_tiff};
 use crate::domain::frames::video::{encode_stacked_video, frame_png_path};
@@ -289,7 +290,6 @@ pub fn read_ground_truth_poses(
         .collect()
 }
 
-pub use crate::domain::dataset::truth::TRUTH_DIR;
 pub const POSES_FILE: &str = "cam_from_world.json";
 pub const DEPTH_DIR: &str = "depth";
 pub const DRIFT_FILE: &str = "drift.json";
