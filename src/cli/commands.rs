@@ -233,7 +233,7 @@ pub fn explain(g: &Global, task: &str, as_json: bool) -> anyhow::Result<ExitCode
         {
             let path = session.out_path(&crate::stages::reproject::frame_log_path(&seq));
             if let Ok(log) = crate::domain::reproject::release::FrameLog::read(&path) {
-                outcome.extend(crate::domain::reproject::build::describe_labels(&log));
+                outcome.extend(crate::domain::reproject::label_gate::describe_labels(&log));
             }
         }
     }

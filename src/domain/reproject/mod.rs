@@ -11,12 +11,15 @@
 //!   ones are compared with;
 //! - [`label_quality`]: how well a depth label fits its image, without
 //!   ground truth, and the paired comparison of corrected and original;
+//! - [`label_gate`]: the release's decision from those scores (a sequence
+//!   refused, `label_quality.json`), and what `explain` says of it;
 //! - [`overlay`]: quick-look images of the labels;
 //! - [`build`]: one sequence's release written from all of the above.
 //!
 //! Entry point: [`run`] ([`build`]), the `reproject` stage's one call.
 
 pub mod build;
+pub mod label_gate;
 pub mod label_quality;
 pub mod original_labels;
 pub mod overlay;
