@@ -1,9 +1,11 @@
 //! scaredc: the SCARED-C dataset as a declarative, content-hashed build.
 //!
 //! Modules in reading order:
-//! - [`domain`]: SCARED formats, COLMAP models, geometry, scale recovery,
-//!   reprojection, rectification, stereo, metrics, split, synthetic data.
-//!   Knows nothing of the cache.
+//! - [`domain`]: the SCARED science and formats, one folder per pipeline
+//!   step (`domain::X::run` does what stage X plans), over what the steps
+//!   share (core types and geometry, file formats, the SCARED dataset) and
+//!   beside the stereo matchers and the synthetic data. Knows nothing of the
+//!   cache.
 //! - [`engine`]: pipeline config, task graph, task keys, content-addressed
 //!   cache, provenance, scheduler and executors. Knows nothing of SCARED.
 //! - [`stages`]: the only bridge; turns `pipeline.toml` stages into engine tasks

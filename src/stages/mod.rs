@@ -5,6 +5,12 @@
 //! every stage in `after` order, so a stage can look up the tasks of the
 //! stages it comes after through [`PlanContext`]. To add a kind, implement
 //! [`StageKind`] and add one line to [`registry`].
+//!
+//! Stage `X.rs` plans step X (params, inputs, outputs, provenance); its
+//! task's work is one call, `domain::X::run` (a user `command` stage runs
+//! its shell command itself, filled in by `domain::command`). [`common`]
+//! holds what every stage shares; [`report_inputs`], the report's upstream
+//! files.
 
 pub mod common;
 pub mod command;

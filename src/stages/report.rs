@@ -4,7 +4,7 @@
 //! unless `summary = false`), once over every sequence. What they hold and
 //! how they are written is `domain::report` (see `domain::report::outputs`);
 //! this file holds the params, the planning and the task's upstream files
-//! (`report_page`).
+//! (`report_inputs`).
 
 use std::sync::Arc;
 

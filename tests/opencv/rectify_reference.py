@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""OpenCV reference for scaredc's rectification tests (src/domain/rectify.rs).
+"""OpenCV reference for scaredc's rectification tests (src/domain/stereo/rectify.rs).
 
 Usage: rectify_reference.py REQUEST.json  (prints the answer as JSON on stdout)
 
