@@ -96,7 +96,7 @@ pub struct Attempt {
 /// `init_min_tri_angle` to 2-8 degrees for "no good initial image pair"),
 /// then both. Ordered by cost and by how much each departs from the
 /// calibration.
-pub fn default_ladder() -> Vec<Attempt> {
+pub(super) fn default_ladder() -> Vec<Attempt> {
     let wide = Some(MatcherChoice::Wide);
     vec![
         Attempt {
@@ -310,7 +310,7 @@ pub enum AttemptOutcome {
 /// `coverage_tolerance`) of the most registered frames compete, and the
 /// lowest excess spread wins (the earliest on ties): more frames only
 /// when they are clearly more, else the more accurate model.
-pub fn choose(outcomes: &[AttemptOutcome], coverage_tolerance: f64) -> Option<usize> {
+pub(super) fn choose(outcomes: &[AttemptOutcome], coverage_tolerance: f64) -> Option<usize> {
     let passing: Vec<(usize, &AttemptFigures)> = (outcomes.iter().enumerate())
         .filter_map(|(i, o)| match o {
             AttemptOutcome::Judged { figures, verdict } if verdict.quality => Some((i, figures)),

@@ -23,7 +23,7 @@ pub enum FirstOctave {
 /// centres 0.14-0.24 mm off, octave -1 within 0.15 % and 0.04-0.05 mm
 /// (docs/GUIDE.md); at SCARED's 1280x1024, octave 0 keeps thousands of
 /// features per image at about a third of the cost of -1.
-pub const OCTAVE_UPSAMPLE_BELOW_WIDTH: u32 = 960;
+pub(super) const OCTAVE_UPSAMPLE_BELOW_WIDTH: u32 = 960;
 
 impl FirstOctave {
     /// The octave `auto` means for images `width` px wide.
@@ -87,7 +87,7 @@ pub enum MaxImageSize {
 /// `auto` never downscales below this longest side: under it SIFT already
 /// runs on the upsampled image ([`OCTAVE_UPSAMPLE_BELOW_WIDTH`]) and every
 /// pixel counts.
-pub const MAX_IMAGE_SIZE_FLOOR: u32 = 1280;
+pub(super) const MAX_IMAGE_SIZE_FLOOR: u32 = 1280;
 
 impl MaxImageSize {
     /// The longest side `auto` means for images of `width` x `height`: the
@@ -194,13 +194,13 @@ impl<'de, T: Deserialize<'de>> Deserialize<'de> for Auto<T> {
 /// (4096 features, overlap 10, COLMAP's bundle-adjustment defaults), which
 /// costs under 2 CPU seconds per frame there and was measured more accurate
 /// at 320x256.
-pub const COST_BOUNDED_FROM_WIDTH: u32 = 960;
+pub(super) const COST_BOUNDED_FROM_WIDTH: u32 = 960;
 
 /// The global bundle adjustment's function tolerance from
 /// [`COST_BOUNDED_FROM_WIDTH`]: measured at no loss of accuracy on 1280x1024
 /// sequences of 40 and 101 frames, and what bounds the mapper on a
 /// 1000-frame sweep (docs/GUIDE.md §10, "Long sequences").
-pub const GLOBAL_FUNCTION_TOLERANCE: f64 = 1e-5;
+pub(super) const GLOBAL_FUNCTION_TOLERANCE: f64 = 1e-5;
 
 /// Sequences of at least this many frames are mapped on a subset from
 /// `map_every = "auto"` ([`ColmapParams::resolve_frame_count`]): below it
@@ -209,7 +209,7 @@ pub const GLOBAL_FUNCTION_TOLERANCE: f64 = 1e-5;
 pub const MAP_SUBSET_FROM_FRAMES: usize = 300;
 
 /// `map_every = "auto"` for a sequence of `frames` frames.
-pub fn auto_map_every(frames: usize) -> u32 {
+pub(super) fn auto_map_every(frames: usize) -> u32 {
     if frames >= MAP_SUBSET_FROM_FRAMES {
         MAP_SUBSET_STRIDE
     } else {

@@ -15,7 +15,7 @@ use super::model::Model;
 use crate::domain::core::geometry::PinholeIntrinsics;
 use crate::domain::core::types::FrameIndex;
 
-pub fn fixture_model() -> Model {
+pub(super) fn fixture_model() -> Model {
     Model::read_binary(
         &Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/colmap/sparse/0"),
     )
@@ -85,7 +85,12 @@ fn crop(x: u32, y: u32, black: bool) -> image::RgbImage {
 /// `n` frames stepping 24 px right (and 0/6/12 px down in turn), plus a
 /// keyframe half-way between frames n/2 - 1 and n/2, written as PNGs into
 /// `dir`. Either may be all black.
-pub fn crop_path_views(dir: &Path, n: usize, black_frames: bool, black_keyframe: bool) -> CropPath {
+pub(super) fn crop_path_views(
+    dir: &Path,
+    n: usize,
+    black_frames: bool,
+    black_keyframe: bool,
+) -> CropPath {
     let frame_offsets: Vec<(f64, f64)> = (0..n)
         .map(|i| (20.0 + STEP_PX * i as f64, 100.0 + 6.0 * (i % 3) as f64))
         .collect();

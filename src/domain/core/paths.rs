@@ -14,7 +14,7 @@ pub fn rel(root: &Path, path: &Path) -> String {
 }
 
 /// Lexically normalised absolute path (`.` dropped, `..` folded).
-pub fn normalise(p: &Path) -> PathBuf {
+pub(super) fn normalise(p: &Path) -> PathBuf {
     let mut out = PathBuf::new();
     for c in p.components() {
         match c {

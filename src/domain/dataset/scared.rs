@@ -153,7 +153,7 @@ fn json_kind(v: &Value) -> &'static str {
 
 /// Parses the text of a `frame_data%06d.json`; `path` names it in errors.
 /// `width`/`height` are the eye image size (the JSON does not store it).
-pub fn parse_frame_data(
+pub(super) fn parse_frame_data(
     text: &str,
     path: &Path,
     width: u32,
@@ -219,7 +219,7 @@ fn nested(data: &[f64], cols: usize) -> Value {
 
 /// The JSON text of `fd`, with SCARED's keys and nesting (DL/DR 1x5, KL/KR/R
 /// 3x3, T 3x1, pose 4x4), indented by 4 as SCARED's files are.
-pub fn frame_data_json(fd: &FrameData) -> String {
+pub(super) fn frame_data_json(fd: &FrameData) -> String {
     let c = &fd.calibration;
     let pose: Vec<f64> = fd
         .frame_from_kf

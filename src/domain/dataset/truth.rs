@@ -19,10 +19,10 @@ use crate::domain::core::types::SequenceId;
 /// The reserved directory inside a sequence that holds its ground truth.
 pub const TRUTH_DIR: &str = "ground_truth";
 /// The binding file inside [`TRUTH_DIR`].
-pub const BINDING_FILE: &str = "truth.json";
+pub(super) const BINDING_FILE: &str = "truth.json";
 /// Sequence files (relative to the sequence directory) a binding hashes,
 /// when present.
-pub const BOUND_FILES: [&str; 4] = [
+pub(super) const BOUND_FILES: [&str; 4] = [
     "endoscope_calibration.yaml",
     "Left_Image.png",
     "left_depth_map.tiff",

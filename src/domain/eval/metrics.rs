@@ -34,11 +34,11 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// Default minimum ground-truth coverage of a frame (10 %).
-pub const DEFAULT_MIN_COVERAGE: f64 = 0.10;
+pub(super) const DEFAULT_MIN_COVERAGE: f64 = 0.10;
 
 /// Whether a (prediction, ground truth) pair is evaluated.
 #[inline]
-pub fn is_valid_pair(pred: f32, gt: f32) -> bool {
+pub(super) fn is_valid_pair(pred: f32, gt: f32) -> bool {
     is_valid_gt(gt) && pred.is_finite() && pred > 0.0
 }
 

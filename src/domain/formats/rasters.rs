@@ -163,7 +163,7 @@ pub fn read_float_tiff(path: &Path) -> Result<Grid<f32>, FormatError> {
     Ok(Grid::from_vec(w, h, s))
 }
 
-pub fn write_float_tiff(path: &Path, img: &Grid<f32>) -> Result<(), FormatError> {
+pub(super) fn write_float_tiff(path: &Path, img: &Grid<f32>) -> Result<(), FormatError> {
     write_atomically(path, |w| {
         let mut enc = TiffEncoder::new(w).map_err(|e| tiff_error(path, e))?;
         enc.write_image::<colortype::Gray32Float>(img.width, img.height, &img.data)
@@ -182,10 +182,10 @@ fn exr_error(path: &Path, e: exr::error::Error) -> FormatError {
 /// is the one single-channel name every common reader maps to a grey image:
 /// OpenCV (`cv2.imread(.., IMREAD_ANYDEPTH)`) and imageio return all zeros,
 /// without an error, for a lone `Z` (the OpenEXR name for depth).
-pub const EXR_DEPTH_CHANNEL: &str = "Y";
+pub(super) const EXR_DEPTH_CHANNEL: &str = "Y";
 
 /// The channel name of depth EXRs written before the switch to `Y`; still read.
-pub const EXR_LEGACY_DEPTH_CHANNEL: &str = "Z";
+pub(super) const EXR_LEGACY_DEPTH_CHANNEL: &str = "Z";
 
 /// A depth map from the float32 channel `Y` (or, in older files, `Z`) of the
 /// first layer of an EXR.

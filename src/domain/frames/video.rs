@@ -86,7 +86,7 @@ pub fn run(
 }
 
 /// The image-sequence pattern of input and output frames: `%06d.png`, 0-based.
-pub const FRAME_PATTERN: &str = "%06d.png";
+pub(super) const FRAME_PATTERN: &str = "%06d.png";
 
 /// Path of frame `index` in a directory of `%06d.png` frames.
 pub fn frame_png_path(dir: &Path, index: FrameIndex) -> PathBuf {
@@ -232,7 +232,7 @@ pub fn probe_frame_count(video: &Path) -> Result<u32, FormatError> {
 
 /// Checks that video frame k has `frame_data%06d.json` k for every k, and
 /// nothing else: `frame_data` (sorted) must be exactly 0..video_frames.
-pub fn check_frame_count(
+pub(super) fn check_frame_count(
     video: &Path,
     video_frames: u32,
     frame_data: &[FrameIndex],

@@ -47,7 +47,7 @@ use crate::domain::stereo::release::{
 };
 
 /// The comment at the top of the keyframe's `intrinsics.yaml`.
-pub const KEYFRAME_INTRINSICS_COMMENT: [&str; 3] = [
+pub(super) const KEYFRAME_INTRINSICS_COMMENT: [&str; 3] = [
     "The keyframe's depth and scene points are SCARED's structured-light map on the raw",
     "image's pixels: pixel (u, v) holds the point seen at pixel (u, v) of left.png, which",
     "camera_matrix and distortion_coefficients (the calibration's left camera) describe.",
@@ -273,7 +273,7 @@ pub fn run(
 /// What each output was made from: an image its own file (the rectified
 /// ones the rig too), a label the depth map (the rectified ones the rig
 /// too), the summary all four.
-pub fn keyframe_uses(sequence_dir: &Path) -> Vec<(PathBuf, Vec<KeyframeInput>)> {
+pub(super) fn keyframe_uses(sequence_dir: &Path) -> Vec<(PathBuf, Vec<KeyframeInput>)> {
     use KeyframeInput::*;
     let p = KeyframePaths::new(sequence_dir);
     let mut notes = vec![

@@ -70,7 +70,7 @@ fn check_id(id: &str) -> anyhow::Result<()> {
 }
 
 /// Placeholders of an external model's command.
-pub const PLACEHOLDERS: [&str; 3] = ["manifest", "weights", "threads"];
+pub(super) const PLACEHOLDERS: [&str; 3] = ["manifest", "weights", "threads"];
 
 /// Checks a model command's placeholders: only [`PLACEHOLDERS`], with
 /// `{manifest}` required and `{weights}` only if a weights file is set.
@@ -197,7 +197,7 @@ pub fn write_job(dir: &Path, pairs: &[ExternalPair]) -> anyhow::Result<PathBuf> 
 }
 
 /// Parses a manifest.
-pub fn read_manifest(path: &Path) -> anyhow::Result<Vec<ManifestEntry>> {
+pub(super) fn read_manifest(path: &Path) -> anyhow::Result<Vec<ManifestEntry>> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read manifest {}", path.display()))?;
     text.lines()

@@ -483,7 +483,7 @@ fn original_labels(
 /// The frames left out for their label score, with the reason the frame log
 /// records: below `min_label_score` (`label_quality`), or clearly worse
 /// than the original label (`label_worse_than_original`, with both scores).
-pub fn frames_to_drop(
+pub(super) fn frames_to_drop(
     quality: &BTreeMap<FrameIndex, LabelQuality>,
     opts: &ReleaseOptions,
 ) -> Vec<(FrameIndex, String)> {
@@ -696,7 +696,7 @@ pub enum OriginalFrames {
 /// poses, or that frame's kinematic `frame_data`) and the pinhole (M1 of the
 /// calibration at the frames' size, or COLMAP's camera in the poses); a
 /// shipped original label its scene-point file.
-pub fn release_uses(
+pub(super) fn release_uses(
     sequence_dir: &Path,
     frames: &[FrameIndex],
     originals: &OriginalFrames,

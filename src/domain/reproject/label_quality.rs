@@ -410,7 +410,7 @@ pub fn photometric_score(
 /// ZNCC is symmetric in its two images, so a label scores the same either way
 /// up to the window domain (frame pixels with a point here, keyframe pixels
 /// with a point there). `None` as [`LabelScorer::score`].
-pub fn score_frame_points(
+pub(super) fn score_frame_points(
     frame_image: &RgbImage,
     frame_points: &XyzImage,
     kf_image: &RgbImage,

@@ -248,7 +248,7 @@ impl KinematicVsShipped {
 /// read. Every frame of `expected` (those with `frame_data`) must be there:
 /// an archive cut short at a member boundary still parses as a shorter
 /// archive, so the missing frames are how its truncation shows.
-pub fn for_each_shipped<E: From<FormatError>>(
+pub(super) fn for_each_shipped<E: From<FormatError>>(
     source: &FrameDataSource,
     (width, height): (u32, u32),
     expected: &[FrameIndex],

@@ -121,7 +121,7 @@ pub fn depth_range(depths: &[&DepthMap], percentile: f32) -> Option<DepthRange> 
 
 /// `rgb` with the colour-mapped `depth` blended on top and depth edges drawn;
 /// pixels without depth keep the image.
-pub fn depth_overlay(
+pub(super) fn depth_overlay(
     rgb: &RgbImage,
     depth: &DepthMap,
     range: DepthRange,
@@ -203,7 +203,7 @@ pub fn side_by_side(
 /// The kinematic | corrected comparison of one frame: both depths over the
 /// same image, in one shared colour range. `None` if neither depth has a
 /// valid pixel.
-pub fn kinematic_vs_corrected(
+pub(super) fn kinematic_vs_corrected(
     rgb: &RgbImage,
     kinematic: &DepthMap,
     corrected: &DepthMap,

@@ -136,7 +136,7 @@ pub enum ReprojectError {
 
 /// Largest accepted `fill`: beyond this, "a hole inside a surface" is no
 /// longer a pinhole but missing data that should stay missing.
-pub const MAX_FILL: u32 = 64;
+pub(super) const MAX_FILL: u32 = 64;
 
 /// One frame to render: its pose relative to the keyframe and its camera.
 #[derive(Clone, Copy, Debug, PartialEq)]

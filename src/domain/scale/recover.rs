@@ -160,7 +160,7 @@ pub struct RatioHistogram {
 }
 
 /// Bins of [`RatioHistogram`].
-pub const HISTOGRAM_BINS: usize = 30;
+pub(super) const HISTOGRAM_BINS: usize = 30;
 
 impl RatioHistogram {
     /// `sorted` must be sorted and non-empty.
@@ -288,7 +288,7 @@ fn triangulation_angle_deg(model: &Model, kf_from_world: &Rigid3, point: &Point3
 }
 
 /// Z of `depth` at `uv` (OpenCV convention), as described in the module doc.
-pub fn sample_depth(depth: &XyzImage, uv: &Vector2<f64>) -> DepthSample {
+pub(super) fn sample_depth(depth: &XyzImage, uv: &Vector2<f64>) -> DepthSample {
     let (w, h) = (depth.width as f64, depth.height as f64);
     let (x0, y0) = (uv.x.floor(), uv.y.floor());
     if x0 >= 0.0 && y0 >= 0.0 && x0 + 1.0 < w && y0 + 1.0 < h {

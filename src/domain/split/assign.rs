@@ -163,7 +163,7 @@ impl ReleaseRow {
 
 /// `splits/{train,val}.csv` for `subset`: the header, then the rows of the
 /// sequences `outcome` put in `subset`, by sequence and frame.
-pub fn release_csv(outcome: &SplitOutcome, rows: &[ReleaseRow], subset: Subset) -> String {
+pub(super) fn release_csv(outcome: &SplitOutcome, rows: &[ReleaseRow], subset: Subset) -> String {
     let mut out = RELEASE_CSV_COLUMNS.join(",");
     out.push('\n');
     let mut picked: Vec<&ReleaseRow> = rows
@@ -202,7 +202,7 @@ const fn seq(dataset: u32, keyframe: u32) -> SequenceId {
 }
 
 /// The SCARED-C paper's train sequences (appendix table).
-pub const PAPER_TRAIN: [SequenceId; 12] = [
+pub(super) const PAPER_TRAIN: [SequenceId; 12] = [
     seq(1, 1),
     seq(1, 3),
     seq(2, 2),
@@ -218,7 +218,7 @@ pub const PAPER_TRAIN: [SequenceId; 12] = [
 ];
 
 /// The SCARED-C paper's validation sequences (appendix table).
-pub const PAPER_VAL: [SequenceId; 13] = [
+pub(super) const PAPER_VAL: [SequenceId; 13] = [
     seq(1, 2),
     seq(1, 4),
     seq(1, 5),

@@ -28,7 +28,7 @@ pub struct VerticalOffset {
 /// vertical offsets -4..=4, refined to subpixel by a parabola through the NCC
 /// peak's vertical neighbours. Corners whose best NCC is below 0.9 or whose
 /// peak sits at the edge of the search window are dropped.
-pub fn measure_vertical_offset(
+pub(super) fn measure_vertical_offset(
     left: &GreyImage,
     right: &GreyImage,
     max_disp: u32,

@@ -134,7 +134,10 @@ fn write_summary(path: &Path, summary: &StereoSummary) -> anyhow::Result<()> {
 /// What each output was made from: an image its video frame and the rig; a
 /// label the frame's scene points, their pinhole and the rig; the frame
 /// size comes from `frames.json`.
-pub fn stereo_uses(sequence_dir: &Path, frames: &[FrameIndex]) -> Vec<(PathBuf, Vec<StereoInput>)> {
+pub(super) fn stereo_uses(
+    sequence_dir: &Path,
+    frames: &[FrameIndex],
+) -> Vec<(PathBuf, Vec<StereoInput>)> {
     use StereoInput::*;
     let paths = StereoPaths::new(sequence_dir);
     let with = |mut v: Vec<StereoInput>| {

@@ -571,7 +571,7 @@ pub fn stereo_rectify(
 
 /// OpenCV's `initUndistortRectifyMap`: for each pixel of the new image, undo
 /// P and R to a normalised ray, apply the distortion, project with K.
-pub fn undistort_rectify_map(
+pub(super) fn undistort_rectify_map(
     k: &PinholeIntrinsics,
     d: &Distortion,
     r: &Matrix3<f64>,

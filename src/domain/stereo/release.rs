@@ -43,7 +43,7 @@ use crate::domain::stereo::rectify::{Rectification, undistort_rectify_map};
 
 /// Neighbours whose depths differ by more than this ratio straddle an edge:
 /// interpolating between them would invent a point in mid-air.
-pub const EDGE_RATIO: f64 = 1.05;
+pub(super) const EDGE_RATIO: f64 = 1.05;
 
 /// The stereo labels of one rectified frame.
 #[derive(Clone, Debug, PartialEq)]
@@ -82,7 +82,7 @@ pub enum StereoLabelError {
 
 /// The labels of the rectified left image from the scene points `xyz`
 /// (unrectified left camera, mm, on the grid of `pinhole`, no distortion).
-pub fn labels_from_scene_points(
+pub(super) fn labels_from_scene_points(
     xyz: &XyzImage,
     pinhole: &PinholeIntrinsics,
     rect: &Rectification,

@@ -12,7 +12,7 @@ use std::path::Path;
 
 /// Packs every regular file directly in `dir` into `out` (members named by
 /// file name only, like SCARED's archives).
-pub fn write_tar_gz(dir: &Path, out: &Path) -> anyhow::Result<()> {
+pub(super) fn write_tar_gz(dir: &Path, out: &Path) -> anyhow::Result<()> {
     let mut names: Vec<_> = std::fs::read_dir(dir)
         .with_context(|| format!("cannot list {}", dir.display()))?
         .map(|e| e.map(|e| e.file_name()))

@@ -24,8 +24,8 @@ use anyhow::bail;
 use nalgebra::{Matrix3, Matrix4, Vector3};
 
 /// SCARED's full image size.
-pub const SCARED_WIDTH: u32 = 1280;
-pub const SCARED_HEIGHT: u32 = 1024;
+pub(super) const SCARED_WIDTH: u32 = 1280;
+pub(super) const SCARED_HEIGHT: u32 = 1024;
 
 /// Published left intrinsics (fx, fy, cx, cy) and T (mm) of one dataset group.
 struct Published {

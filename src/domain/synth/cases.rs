@@ -51,16 +51,16 @@ pub enum HardCase {
 }
 
 /// `short_sweep`: camera travel (mm) and the largest rotation (degrees).
-pub const SHORT_SWEEP_TRAVEL_MM: f64 = 8.0;
-pub const SHORT_SWEEP_MAX_ROTATION_DEG: f64 = 1.5;
+pub(super) const SHORT_SWEEP_TRAVEL_MM: f64 = 8.0;
+pub(super) const SHORT_SWEEP_MAX_ROTATION_DEG: f64 = 1.5;
 /// `short_sweep`: depth of the tissue on the middle frame's optical axis (mm).
-pub const SHORT_SWEEP_STANDOFF_MM: f64 = 100.0;
+pub(super) const SHORT_SWEEP_STANDOFF_MM: f64 = 100.0;
 /// `low_texture`: what is left of the texture's contrast.
-pub const LOW_TEXTURE_CONTRAST: f32 = 0.15;
+pub(super) const LOW_TEXTURE_CONTRAST: f32 = 0.15;
 /// `blur`: how much faster the camera moves than configured.
-pub const BLUR_SPEEDUP: f64 = 2.5;
+pub(super) const BLUR_SPEEDUP: f64 = 2.5;
 /// `blur`: exposure time as a fraction of the frame interval.
-pub const BLUR_EXPOSURE: f64 = 1.0;
+pub(super) const BLUR_EXPOSURE: f64 = 1.0;
 /// `blur`: sub-frame renders are at most this far apart in the image (px),
 /// so the blur is smooth rather than a few ghost copies.
 const BLUR_SUBFRAME_PX: f64 = 1.0;

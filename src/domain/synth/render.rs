@@ -341,7 +341,7 @@ pub struct Radiance {
 }
 
 /// The sensor: adds `shading`'s noise to `colours`, rounds and clips to 8 bits.
-pub fn expose(colours: &[[f64; 3]], width: u32, height: u32, shading: &Shading) -> RgbImage {
+pub(super) fn expose(colours: &[[f64; 3]], width: u32, height: u32, shading: &Shading) -> RgbImage {
     let rgb = colours
         .par_iter()
         .enumerate()
@@ -357,7 +357,7 @@ pub fn expose(colours: &[[f64; 3]], width: u32, height: u32, shading: &Shading) 
 
 /// Renders `camera` at pose `cam_from_world` up to the sensor (`shading`'s
 /// light only; its noise is [`expose`]'s).
-pub fn render_radiance(
+pub(super) fn render_radiance(
     scene: &Scene,
     camera: &RayCamera,
     cam_from_world: &Rigid3,

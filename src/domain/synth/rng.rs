@@ -12,7 +12,7 @@ use nalgebra::Vector3;
 
 /// The SplitMix64 output function (a strong 64-bit finaliser).
 #[inline]
-pub fn mix64(mut z: u64) -> u64 {
+pub(super) fn mix64(mut z: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
     z ^ (z >> 31)
@@ -80,7 +80,7 @@ impl SplitMix64 {
 /// bounded at about 3.5 sigma, which is what sensor noise looks like after
 /// clipping anyway).
 #[inline]
-pub fn hash_gaussian(key: u64, index: u64) -> f64 {
+pub(super) fn hash_gaussian(key: u64, index: u64) -> f64 {
     let h = mix64(key ^ mix64(index));
     let sum: u64 = (0..4).map(|i| (h >> (16 * i)) & 0xffff).sum();
     // Each term is uniform on [0, 65535]: mean 32767.5, variance 65536^2 / 12.

@@ -46,7 +46,7 @@ pub struct ScanError {
 }
 
 /// Real SCARED's white noise: 0.45 mm at 65 mm.
-pub const SCARED_WHITE_REL: f64 = 0.45 / 65.0;
+pub(super) const SCARED_WHITE_REL: f64 = 0.45 / 65.0;
 
 impl Default for ScanError {
     /// SCARED's scan error (module docs).
@@ -223,7 +223,7 @@ impl ScanField {
 }
 
 /// Near-white: HSV value above 240 and saturation below 40 (0-255 scales).
-pub fn is_specular(rgb: [u8; 3]) -> bool {
+pub(super) fn is_specular(rgb: [u8; 3]) -> bool {
     let max = *rgb.iter().max().unwrap() as f64;
     let min = *rgb.iter().min().unwrap() as f64;
     let saturation = if max > 0.0 {

@@ -39,7 +39,7 @@ const Z_HALF_RANGE_MM: f64 = 38.0;
 
 /// Size of one level-0 texel on the tissue (mm): 1280 texels span 115 mm, so
 /// a full-resolution SCARED camera at 80 mm sees about one texel per pixel.
-pub const TEXEL_MM: f64 = 0.09;
+pub(super) const TEXEL_MM: f64 = 0.09;
 
 /// A smooth step of height `amplitude` across a slightly bent line, fading out
 /// along the line: a tissue lobe lying over deeper tissue.
@@ -488,7 +488,7 @@ const SEAM_BLEND_TEXELS: f64 = 96.0;
 /// The shared tissue texture: a 2x2 mosaic of the real SCARED keyframe image
 /// and video frame, the bottom row mirrored upside down (so one view never
 /// contains the same unmirrored patch twice), tiles cross-faded at the seams.
-pub fn tissue_texture() -> &'static Texture {
+pub(super) fn tissue_texture() -> &'static Texture {
     static TEXTURE: OnceLock<Texture> = OnceLock::new();
     TEXTURE.get_or_init(|| {
         let a = decode_png(include_bytes!(concat!(

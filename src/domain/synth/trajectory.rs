@@ -177,7 +177,11 @@ pub fn random_trajectory(rng: &mut SplitMix64, frames: u32, motion: &MotionConfi
 }
 
 /// The kinematic error `kinematic_cam_from_true_cam` of each of `frames` frames.
-pub fn kinematic_errors(rng: &mut SplitMix64, frames: u32, drift: &DriftConfig) -> Vec<Rigid3> {
+pub(super) fn kinematic_errors(
+    rng: &mut SplitMix64,
+    frames: u32,
+    drift: &DriftConfig,
+) -> Vec<Rigid3> {
     let drift_axis = rng.unit_vector();
     let drift_dir = rng.unit_vector();
     (0..frames)

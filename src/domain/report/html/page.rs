@@ -21,7 +21,7 @@ use crate::domain::reproject::release::FrameLog;
 const THUMB_WIDTH: u32 = 240;
 
 /// The page of report stage `dir`, out-tree-relative.
-pub fn index_html(dir: &str) -> String {
+pub(super) fn index_html(dir: &str) -> String {
     format!("{dir}/index.html")
 }
 
