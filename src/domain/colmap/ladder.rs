@@ -64,6 +64,10 @@
 //! with every attempt's figures: its video frames are never published (its
 //! keyframe is: it needs no pose).
 
+// Checks are negated comparisons (`!(x > 0.0)`, `!(x <= limit)`) so that a
+// NaN fails them, which `x <= 0.0` or `x > limit` would let pass.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use serde::{Deserialize, Serialize};
 
 /// The matcher of a ladder step.
@@ -293,6 +297,9 @@ impl GateParams {
 }
 
 /// What happened to one attempt.
+// A handful per sequence: boxing the figures would save nothing worth the
+// indirection.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "outcome", rename_all = "snake_case")]
 pub enum AttemptOutcome {

@@ -766,6 +766,8 @@ count: 7
 ";
 
     #[test]
+    // The literals are the digits the file holds, as OpenCV wrote them.
+    #[allow(clippy::excessive_precision)]
     fn parses_opencv_written_calibration() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("endoscope_calibration.yaml");

@@ -23,6 +23,10 @@
 //! valid; otherwise no depth. Bilinear across a depth edge blends foreground
 //! and background; such ratios are the outliers the MAD test removes.
 
+// Checks are negated comparisons (`!(x > 0.0)`, `!(x <= limit)`) so that a
+// NaN fails them, which `x <= 0.0` or `x > limit` would let pass.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
