@@ -190,7 +190,7 @@ pub fn glob_inputs(
 
 /// Files below `root/base` matching `pattern` (relative to `root/base`), as
 /// `/`-separated paths relative to `root`, sorted.
-pub(super) fn glob_files(root: &Path, base: &str, pattern: &str) -> anyhow::Result<Vec<String>> {
+pub fn glob_files(root: &Path, base: &str, pattern: &str) -> anyhow::Result<Vec<String>> {
     let matcher = globset::GlobBuilder::new(pattern)
         .literal_separator(true)
         .build()?

@@ -100,7 +100,7 @@ pub struct Attempt {
 /// `init_min_tri_angle` to 2-8 degrees for "no good initial image pair"),
 /// then both. Ordered by cost and by how much each departs from the
 /// calibration.
-pub(super) fn default_ladder() -> Vec<Attempt> {
+pub fn default_ladder() -> Vec<Attempt> {
     let wide = Some(MatcherChoice::Wide);
     vec![
         Attempt {

@@ -194,13 +194,13 @@ impl<'de, T: Deserialize<'de>> Deserialize<'de> for Auto<T> {
 /// (4096 features, overlap 10, COLMAP's bundle-adjustment defaults), which
 /// costs under 2 CPU seconds per frame there and was measured more accurate
 /// at 320x256.
-pub(super) const COST_BOUNDED_FROM_WIDTH: u32 = 960;
+pub const COST_BOUNDED_FROM_WIDTH: u32 = 960;
 
 /// The global bundle adjustment's function tolerance from
 /// [`COST_BOUNDED_FROM_WIDTH`]: measured at no loss of accuracy on 1280x1024
 /// sequences of 40 and 101 frames, and what bounds the mapper on a
 /// 1000-frame sweep (docs/GUIDE.md §10, "Long sequences").
-pub(super) const GLOBAL_FUNCTION_TOLERANCE: f64 = 1e-5;
+pub const GLOBAL_FUNCTION_TOLERANCE: f64 = 1e-5;
 
 /// Sequences of at least this many frames are mapped on a subset from
 /// `map_every = "auto"` ([`ColmapParams::resolve_frame_count`]): below it

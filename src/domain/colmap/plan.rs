@@ -217,7 +217,7 @@ fn colmap_command(program: &Path, name: &str, workspace: &ColmapWorkspace) -> Co
 /// `image_registrator`, absolute pose from the 2D-3D matches and its
 /// refinement per image, no bundle adjustment and no new points, so the
 /// mapped frames' poses and the points stay as mapped.
-pub(super) fn registrator_step(
+pub fn registrator_step(
     program: &Path,
     params: &ColmapParams,
     workspace: &ColmapWorkspace,

@@ -22,7 +22,7 @@ pub const TRUTH_DIR: &str = "ground_truth";
 pub(super) const BINDING_FILE: &str = "truth.json";
 /// Sequence files (relative to the sequence directory) a binding hashes,
 /// when present.
-pub(super) const BOUND_FILES: [&str; 4] = [
+pub const BOUND_FILES: [&str; 4] = [
     "endoscope_calibration.yaml",
     "Left_Image.png",
     "left_depth_map.tiff",

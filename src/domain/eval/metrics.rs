@@ -34,7 +34,7 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// Default minimum ground-truth coverage of a frame (10 %).
-pub(super) const DEFAULT_MIN_COVERAGE: f64 = 0.10;
+pub const DEFAULT_MIN_COVERAGE: f64 = 0.10;
 
 /// Whether a (prediction, ground truth) pair is evaluated.
 #[inline]

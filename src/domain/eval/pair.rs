@@ -233,7 +233,7 @@ impl<'a> PairEvaluator<'a> {
 /// model, and returns the manifest listing them all (the one the command
 /// gets). Each pair gets its own subdirectory and manifest, so that its
 /// output can later be read back alone ([`Predictor::External`]).
-pub(super) fn write_external_job(
+pub fn write_external_job(
     job: &Path,
     pairs: &[PairFiles],
     rectifier: &StereoRectifier,

@@ -26,7 +26,7 @@ pub struct TumPose {
 }
 
 /// What the header comment says about the poses.
-pub(super) const TUM_HEADER: &str = "# timestamp tx ty tz qx qy qz qw: camera-to-world, world = the keyframe's left camera (OpenCV axes: x right, y down, z forward), mm; timestamp = frame_data timestamp in s";
+pub const TUM_HEADER: &str = "# timestamp tx ty tz qx qy qz qw: camera-to-world, world = the keyframe's left camera (OpenCV axes: x right, y down, z forward), mm; timestamp = frame_data timestamp in s";
 
 fn seconds(us: i64) -> String {
     let sign = if us < 0 { "-" } else { "" };
@@ -36,7 +36,7 @@ fn seconds(us: i64) -> String {
 
 /// The file's text: `comment` (one `#` line), [`TUM_HEADER`], then the poses
 /// in the given order.
-pub(super) fn tum_text(comment: &str, poses: &[TumPose]) -> String {
+pub fn tum_text(comment: &str, poses: &[TumPose]) -> String {
     let mut out = format!("# {comment}\n{TUM_HEADER}\n");
     for p in poses {
         let t = p.world_from_cam.translation();

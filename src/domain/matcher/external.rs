@@ -70,7 +70,7 @@ fn check_id(id: &str) -> anyhow::Result<()> {
 }
 
 /// Placeholders of an external model's command.
-pub(super) const PLACEHOLDERS: [&str; 3] = ["manifest", "weights", "threads"];
+pub const PLACEHOLDERS: [&str; 3] = ["manifest", "weights", "threads"];
 
 /// Checks a model command's placeholders: only [`PLACEHOLDERS`], with
 /// `{manifest}` required and `{weights}` only if a weights file is set.

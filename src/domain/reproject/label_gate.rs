@@ -89,7 +89,7 @@ pub struct Labels<'a> {
 /// with `kinematic_original`, of its kinematic reprojection (the keyframe
 /// image warped through the label's depth and pose into the frame,
 /// compared by local ZNCC), to 4 decimals.
-pub(super) fn score_labels(
+pub fn score_labels(
     labels: &Labels,
     kf_image: &RgbImage,
     params: &ScoreParams,
@@ -132,7 +132,7 @@ pub(super) fn score_labels(
 }
 
 /// The paired comparison over the frames scored both ways.
-pub(super) fn compare_labels(
+pub fn compare_labels(
     q: &BTreeMap<FrameIndex, LabelQuality>,
     params: &ComparisonParams,
 ) -> Option<PairedComparison> {

@@ -303,7 +303,7 @@ const CONVENTION: &str = "opencv: the centre of the top-left pixel is at (0, 0)"
 
 /// The comment at the top of `intrinsics.yaml`: how the labels relate to
 /// the camera (the images are raw, distorted video; the labels are not).
-pub(super) const INTRINSICS_COMMENT: [&str; 3] = [
+pub const INTRINSICS_COMMENT: [&str; 3] = [
     "The depth and scene-point labels were projected with camera_matrix alone, without",
     "distortion: label pixel (u, v) holds the point on the ray K^-1 (u, v, 1). The RGB",
     "frames are the raw (distorted) video; distortion_coefficients describe them.",
@@ -312,7 +312,7 @@ pub(super) const INTRINSICS_COMMENT: [&str; 3] = [
 /// Writes `intrinsics.yaml`: image size, 3x3 camera matrix and 1x5
 /// distortion (k1 k2 p1 p2 k3), in OpenCV's pixel convention, readable with
 /// `cv2.FileStorage`, with [`INTRINSICS_COMMENT`] on top.
-pub(super) fn write_intrinsics_yaml(
+pub fn write_intrinsics_yaml(
     path: &Path,
     camera: &PinholeIntrinsics,
     distortion: &Distortion,

@@ -43,7 +43,7 @@ use crate::domain::stereo::rectify::{Rectification, undistort_rectify_map};
 
 /// Neighbours whose depths differ by more than this ratio straddle an edge:
 /// interpolating between them would invent a point in mid-air.
-pub(super) const EDGE_RATIO: f64 = 1.05;
+pub const EDGE_RATIO: f64 = 1.05;
 
 /// The stereo labels of one rectified frame.
 #[derive(Clone, Debug, PartialEq)]

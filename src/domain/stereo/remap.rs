@@ -55,7 +55,7 @@ impl RemapPixel for [u8; 3] {
 /// BORDER_CONSTANT)` with float maps. Sample positions are used exactly, as
 /// OpenCV 4.11+/5.x does (older OpenCV snapped them to 1/32 pixel, which
 /// changes 8-bit results by a grey level or two at sharp edges).
-pub(super) fn remap_bilinear<T: RemapPixel>(src: &Grid<T>, map: &RemapTable) -> Grid<T> {
+pub fn remap_bilinear<T: RemapPixel>(src: &Grid<T>, map: &RemapTable) -> Grid<T> {
     let (sw, sh) = (src.width as i64, src.height as i64);
     let fetch = |x: i64, y: i64| {
         if x < 0 || y < 0 || x >= sw || y >= sh {

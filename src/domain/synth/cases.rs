@@ -56,7 +56,7 @@ pub(super) const SHORT_SWEEP_MAX_ROTATION_DEG: f64 = 1.5;
 /// `short_sweep`: depth of the tissue on the middle frame's optical axis (mm).
 pub(super) const SHORT_SWEEP_STANDOFF_MM: f64 = 100.0;
 /// `low_texture`: what is left of the texture's contrast.
-pub(super) const LOW_TEXTURE_CONTRAST: f32 = 0.15;
+pub const LOW_TEXTURE_CONTRAST: f32 = 0.15;
 /// `blur`: how much faster the camera moves than configured.
 pub(super) const BLUR_SPEEDUP: f64 = 2.5;
 /// `blur`: exposure time as a fraction of the frame interval.

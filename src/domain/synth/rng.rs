@@ -80,7 +80,7 @@ impl SplitMix64 {
 /// bounded at about 3.5 sigma, which is what sensor noise looks like after
 /// clipping anyway).
 #[inline]
-pub(super) fn hash_gaussian(key: u64, index: u64) -> f64 {
+pub fn hash_gaussian(key: u64, index: u64) -> f64 {
     let h = mix64(key ^ mix64(index));
     let sum: u64 = (0..4).map(|i| (h >> (16 * i)) & 0xffff).sum();
     // Each term is uniform on [0, 65535]: mean 32767.5, variance 65536^2 / 12.

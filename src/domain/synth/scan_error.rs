@@ -223,7 +223,7 @@ impl ScanField {
 }
 
 /// Near-white: HSV value above 240 and saturation below 40 (0-255 scales).
-pub(super) fn is_specular(rgb: [u8; 3]) -> bool {
+pub fn is_specular(rgb: [u8; 3]) -> bool {
     let max = *rgb.iter().max().unwrap() as f64;
     let min = *rgb.iter().min().unwrap() as f64;
     let saturation = if max > 0.0 {
