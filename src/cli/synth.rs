@@ -10,7 +10,7 @@ use anyhow::Context;
 use super::args::SynthArgs;
 use crate::domain::core::types::SequenceId;
 use crate::domain::dataset::truth::TRUTH_DIR;
-use crate::domain::synth::{CONFIG_FILE, HardCase, ScanError, SynthConfig, generate};
+use crate::domain::synth::{Breathing, CONFIG_FILE, HardCase, ScanError, SynthConfig, generate};
 
 pub fn synth(a: &SynthArgs) -> anyhow::Result<ExitCode> {
     let mut cfg = SynthConfig {
@@ -21,6 +21,7 @@ pub fn synth(a: &SynthArgs) -> anyhow::Result<ExitCode> {
         scale: a.scale,
         unpacked: a.unpacked,
         scan_error: parse_scan_error(&a.scan_error)?,
+        breathing: a.breathing.map(Breathing::with_amplitude),
         ..SynthConfig::default()
     };
     cfg.cases = parse_cases(&a.cases, &cfg.sequences())?;

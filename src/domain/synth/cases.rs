@@ -251,9 +251,10 @@ mod tests {
     use crate::domain::formats::rasters::{read_depth_exr, read_rgb_png};
     use crate::domain::frames::video::{extract_stereo_frames, frame_png_path, probe_video};
     use crate::domain::synth::render::{RayCamera, View};
+    use crate::domain::synth::sequence::{KEYFRAME_SLOT, noise_key, sequence_setup};
     use crate::domain::synth::{
-        KEYFRAME_SLOT, SynthConfig, SynthSummary, generate, noise_key, read_ground_truth_poses,
-        sequence_setup, true_depth_path, true_keyframe_depth_path,
+        SynthConfig, SynthSummary, generate, read_ground_truth_poses, true_depth_path,
+        true_keyframe_depth_path,
     };
     use std::collections::BTreeMap;
     use std::path::{Path, PathBuf};
