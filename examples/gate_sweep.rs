@@ -178,7 +178,9 @@ fn main() -> anyhow::Result<()> {
             let log_dir = dir.join("out/logs/colmap").join(seq.rel_dir());
             for attempt in 0..8 {
                 let model_dir = log_dir.join(format!("attempt_{attempt}/model"));
-                if !model_dir.is_dir() {
+                // A failed attempt has a log but no model (its `model/` may
+                // exist, empty).
+                if !model_dir.join("cameras.bin").is_file() {
                     continue;
                 }
                 let model = Model::read_binary(&model_dir)?;
