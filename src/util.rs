@@ -143,3 +143,18 @@ mod tests {
         assert!(!dir.path().join("no").exists());
     }
 }
+
+/// `s` quoted for a POSIX shell: as it is when it is made of characters no
+/// shell treats specially, else in single quotes. The one quoting rule of
+/// the crate: the `command` stage's templates, an external stereo model's
+/// command and the SLURM job scripts all go through it.
+pub fn shell_quote(s: &str) -> String {
+    if !s.is_empty()
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || "/._-+=:,@".contains(c))
+    {
+        s.to_string()
+    } else {
+        format!("'{}'", s.replace('\'', r"'\''"))
+    }
+}

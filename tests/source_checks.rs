@@ -111,3 +111,54 @@ fn check_fn_length_finds_a_long_function_but_not_in_tests() {
     assert!(out.contains("allowed:  123 src/lib.rs:2 long"), "{out}");
     assert_eq!(run("check-fn-length", &["--max", "130", &src]).0, 0);
 }
+
+#[test]
+fn production_code_keeps_the_layer_rule() {
+    let (code, out) = run("check-layers", &[&src()]);
+    assert_eq!(code, 0, "{out}");
+    assert!(out.starts_with("layers hold ("), "{out}");
+}
+
+#[test]
+fn check_layers_finds_a_planted_violation() {
+    let lib = "//! c\npub mod engine;\npub mod domain;\npub mod cli;\n";
+    let domain_mod = "//! d\npub mod core;\npub mod scale;\n";
+    let files = |engine: &str, cli: &str| {
+        tree(&[
+            ("lib.rs", lib),
+            ("engine/mod.rs", engine),
+            ("domain/mod.rs", domain_mod),
+            ("domain/core.rs", "//! t\npub struct SequenceId;\n"),
+            ("domain/scale.rs", "//! s\npub fn run() {}\n"),
+            ("cli/mod.rs", cli),
+        ])
+    };
+    let clean_cli = "//! c\nuse crate::domain::core::SequenceId;\npub fn f(_: SequenceId) {}\n";
+    // The engine naming a SCARED module breaks the rule.
+    let (_dir, src) = files(
+        "//! e\npub fn f() { crate::domain::scale::run() }\n",
+        clean_cli,
+    );
+    let (code, out) = run("check-layers", &[&src]);
+    assert_eq!(code, 1, "{out}");
+    assert!(
+        out.contains("- engine/mod.rs -> domain/scale.rs: engine may not import domain"),
+        "{out}"
+    );
+    // The cli reaching a step's science around its stage breaks it; its
+    // listed direct uses (the value types) do not.
+    let (_dir, src) = files(
+        "//! e\npub fn f() {}\n",
+        "//! c\nuse crate::domain::core::SequenceId;\npub fn f() { crate::domain::scale::run() }\n",
+    );
+    let (code, out) = run("check-layers", &[&src]);
+    assert_eq!(code, 1, "{out}");
+    assert!(
+        out.contains("- cli/mod.rs -> domain/scale.rs: cli may not import domain"),
+        "{out}"
+    );
+    assert!(!out.contains("domain/core.rs"), "{out}");
+    let (_dir, src) = files("//! e\npub fn f() {}\n", clean_cli);
+    let (code, out) = run("check-layers", &[&src]);
+    assert_eq!(code, 0, "{out}");
+}

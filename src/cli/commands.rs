@@ -14,7 +14,7 @@ use crate::domain::core::types::SequenceId;
 use crate::engine::cache::Cache;
 use crate::engine::config::ExecutorKind;
 use crate::engine::dir_lock::DirLock;
-use crate::engine::executor::LocalExecutor;
+use crate::engine::executor::{LocalExecutor, WorkerCommand};
 use crate::engine::hash::{ContentHash, StatCache};
 use crate::engine::maintenance;
 use crate::engine::provenance;
@@ -61,7 +61,7 @@ pub fn run(g: &Global, a: &RunArgs) -> anyhow::Result<ExitCode> {
             scheduler::run(&session, &executor, opts)?
         }
         ExecutorKind::Slurm => {
-            let executor = SlurmExecutor::new(&session)?;
+            let executor = SlurmExecutor::new(&session, worker_command(&session)?)?;
             let r = scheduler::run(&session, &executor, opts)?;
             eprintln!("{}", executor.finish()?.summary());
             r
@@ -580,4 +580,37 @@ pub fn exec_task(g: &Global, task: &str, key: &str) -> anyhow::Result<ExitCode> 
             Ok(ExitCode::from(1))
         }
     }
+}
+
+/// What a SLURM job runs: this very binary, told the same pipeline and roots
+/// (absolute: the job starts elsewhere), `exec-task TASK --key HASH`.
+fn worker_command(session: &Session) -> anyhow::Result<WorkerCommand> {
+    let config = session.config();
+    let exe = std::env::current_exe().context("cannot locate the scaredc binary")?;
+    let pipeline = std::path::absolute(&config.path)
+        .with_context(|| format!("cannot resolve {}", config.path.display()))?;
+    let prefix: Vec<String> = [
+        exe.as_path(),
+        Path::new("-p"),
+        &pipeline,
+        Path::new("--dataset"),
+        &config.dataset,
+        Path::new("--out"),
+        &config.out,
+        Path::new("--cache"),
+        &config.cache,
+    ]
+    .iter()
+    .map(|p| p.to_string_lossy().into_owned())
+    .collect();
+    Ok(WorkerCommand::new(move |task, key| {
+        let mut argv = prefix.clone();
+        argv.extend([
+            "exec-task".to_string(),
+            task.as_str().to_string(),
+            "--key".to_string(),
+            key.to_hex(),
+        ]);
+        argv
+    }))
 }

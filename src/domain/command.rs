@@ -33,7 +33,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 
-use crate::domain::core::template::{expand, shell_quote, shell_quote_all};
+use crate::domain::core::template::{expand, shell_quote_all};
+use crate::util::shell_quote;
 
 /// The placeholders without a `.NAME` part.
 const PLAIN: [&str; 7] = [

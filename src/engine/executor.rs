@@ -10,8 +10,26 @@ use super::commit::execute_and_commit;
 use super::hash::ContentHash;
 use super::key::TaskKey;
 use super::session::Session;
-use super::task::{Incompletes, Resources, TaskSpec, Upstream};
+use super::task::{Incompletes, Resources, TaskId, TaskSpec, Upstream};
 use super::task_lock::TaskLock;
+
+/// How another process runs one task (a SLURM job, say): the argv for a
+/// task and the key the driver computed. The caller builds it, since only
+/// the program on top knows its own command line (scaredc's is
+/// `scaredc -p … --dataset … --out … --cache … exec-task TASK --key HASH`);
+/// the engine only asks it for one task's argv.
+pub struct WorkerCommand(Box<dyn Fn(&TaskId, ContentHash) -> Vec<String> + Send + Sync>);
+
+impl WorkerCommand {
+    pub fn new(argv: impl Fn(&TaskId, ContentHash) -> Vec<String> + Send + Sync + 'static) -> Self {
+        WorkerCommand(Box::new(argv))
+    }
+
+    /// The argv that runs `task` under `key`.
+    pub fn argv(&self, task: &TaskId, key: ContentHash) -> Vec<String> {
+        (self.0)(task, key)
+    }
+}
 
 /// One task to run, with the key the driver computed for it.
 pub struct Job<'a> {

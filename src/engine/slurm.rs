@@ -1,6 +1,7 @@
 //! The SLURM executor: each task that must run becomes one `sbatch` job
-//! running `scaredc exec-task <task> --key <hash>` (this very binary, with
-//! absolute pipeline, dataset, out and cache paths) on a filesystem shared by
+//! running the caller's [`WorkerCommand`] for it (for scaredc: `scaredc
+//! exec-task <task> --key <hash>`, this very binary with absolute pipeline,
+//! dataset, out and cache paths; the CLI builds it) on a filesystem shared by
 //! the driver and the nodes. The driver keeps scheduling as for local runs
 //! (hit or miss, early cutoff, failures stop only dependents); only
 //! `execute` differs.
@@ -35,11 +36,12 @@ use anyhow::Context;
 
 use super::cache::escape_id;
 use super::config::ExecutorConfig;
-use super::executor::{Executor, Job};
+use super::executor::{Executor, Job, WorkerCommand};
 use super::hash::ContentHash;
 use super::provenance::rfc3339;
 use super::session::Session;
 use super::task::{Resources, TaskId};
+use crate::util::shell_quote;
 use journal::{Journal, Submission};
 use queue::{JobId, JobStatus, Watcher};
 
@@ -74,8 +76,8 @@ impl SlurmStats {
 pub struct SlurmExecutor<'a> {
     session: &'a Session,
     settings: ExecutorConfig,
-    /// `scaredc -p … --dataset … --out … --cache …`, absolute.
-    invocation: Vec<String>,
+    /// The argv of a job (the caller's `exec-task` command).
+    worker: WorkerCommand,
     journal: Journal,
     logs: PathBuf,
     watcher: Watcher,
@@ -85,34 +87,17 @@ pub struct SlurmExecutor<'a> {
 impl<'a> SlurmExecutor<'a> {
     /// Checks that SLURM is reachable, and forgets journal entries of jobs
     /// that have ended (their results, if any, are in the cache).
-    pub fn new(session: &'a Session) -> anyhow::Result<Self> {
+    pub fn new(session: &'a Session, worker: WorkerCommand) -> anyhow::Result<Self> {
         let version = queue::probe()?;
         tracing::info!("slurm: {version}");
         let config = session.config();
-        let exe = std::env::current_exe().context("cannot locate the scaredc binary")?;
-        let pipeline = std::path::absolute(&config.path)
-            .with_context(|| format!("cannot resolve {}", config.path.display()))?;
-        let invocation = [
-            exe.as_path(),
-            Path::new("-p"),
-            &pipeline,
-            Path::new("--dataset"),
-            &config.dataset,
-            Path::new("--out"),
-            &config.out,
-            Path::new("--cache"),
-            &config.cache,
-        ]
-        .iter()
-        .map(|p| p.to_string_lossy().into_owned())
-        .collect();
         let logs = session.cache().root().join("slurm").join("logs");
         std::fs::create_dir_all(&logs)
             .with_context(|| format!("cannot create {}", logs.display()))?;
         let executor = SlurmExecutor {
             session,
             settings: config.executor.clone(),
-            invocation,
+            worker,
             journal: Journal::open(session.cache())?,
             logs,
             watcher: Watcher::new(Box::new(queue::squeue)),
@@ -181,7 +166,7 @@ impl<'a> SlurmExecutor<'a> {
             &log_pattern,
             self.session.cache().root(),
         );
-        let script = job_script(&self.invocation, id, job.key_hash);
+        let script = job_script(&self.worker.argv(id, job.key_hash));
         let start = Instant::now();
         let job_id =
             queue::sbatch(&args, &script).with_context(|| format!("cannot submit task {id}"))?;
@@ -327,20 +312,10 @@ fn sbatch_args(
     a
 }
 
-/// The batch script: `exec` so that SLURM's signals reach scaredc.
-fn job_script(invocation: &[String], task: &TaskId, key: ContentHash) -> String {
-    let mut argv: Vec<String> = invocation.iter().map(|s| sh_quote(s)).collect();
-    argv.extend([
-        "exec-task".to_string(),
-        sh_quote(task.as_str()),
-        "--key".to_string(),
-        key.to_hex(),
-    ]);
-    format!("#!/bin/sh\nexec {}\n", argv.join(" "))
-}
-
-fn sh_quote(s: &str) -> String {
-    format!("'{}'", s.replace('\'', r"'\''"))
+/// The batch script: `exec` so that SLURM's signals reach the worker.
+fn job_script(argv: &[String]) -> String {
+    let words: Vec<String> = argv.iter().map(|s| shell_quote(s)).collect();
+    format!("#!/bin/sh\nexec {}\n", words.join(" "))
 }
 
 fn log_tail(log: &Path) -> String {
@@ -406,11 +381,19 @@ mod tests {
     #[test]
     fn the_job_script_quotes_every_argument_for_sh() {
         let key = ContentHash::of_bytes(b"k");
-        let s = job_script(
-            &["/opt/it's here/scaredc".to_string(), "-p".to_string()],
-            &TaskId("a/b c".into()),
-            key,
-        );
+        let worker = WorkerCommand::new(|task, key| {
+            [
+                "/opt/it's here/scaredc",
+                "-p",
+                "exec-task",
+                task.as_str(),
+                "--key",
+                &key.to_hex(),
+            ]
+            .map(str::to_string)
+            .to_vec()
+        });
+        let s = job_script(&worker.argv(&TaskId("a/b c".into()), key));
         let out = std::process::Command::new("sh")
             .arg("-c")
             .arg(format!(

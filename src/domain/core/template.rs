@@ -30,24 +30,11 @@ pub fn expand(
     Ok(out)
 }
 
-/// `s` as one `sh` word: unchanged if made of safe characters, else in
-/// single quotes (a `'` inside becomes `'\''`).
-pub fn shell_quote(s: &str) -> String {
-    if !s.is_empty()
-        && s.chars()
-            .all(|c| c.is_ascii_alphanumeric() || "/._-+=:,@".contains(c))
-    {
-        s.to_string()
-    } else {
-        format!("'{}'", s.replace('\'', r"'\''"))
-    }
-}
-
 /// Every item shell-quoted, space-separated (a list placeholder's value).
 pub fn shell_quote_all<S: AsRef<str>>(items: impl IntoIterator<Item = S>) -> String {
     items
         .into_iter()
-        .map(|s| shell_quote(s.as_ref()))
+        .map(|s| crate::util::shell_quote(s.as_ref()))
         .collect::<Vec<_>>()
         .join(" ")
 }
@@ -73,6 +60,7 @@ mod tests {
 
     #[test]
     fn shell_quote_protects_spaces_and_quotes() {
+        use crate::util::shell_quote;
         assert_eq!(shell_quote("/a/b.png"), "/a/b.png");
         assert_eq!(shell_quote("it's here"), r"'it'\''s here'");
         assert_eq!(shell_quote_all(["a b", "c"]), "'a b' c");

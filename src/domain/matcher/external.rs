@@ -26,9 +26,10 @@
 //! All files scaredc writes here are written to temporary names and renamed
 //! into place.
 
-use crate::domain::core::template::{expand, shell_quote};
+use crate::domain::core::template::expand;
 use crate::domain::core::types::{Grid, RgbImage};
 use crate::domain::formats::disparity_files::read_disparity;
+use crate::util::shell_quote;
 use anyhow::{Context, bail, ensure};
 use serde::{Deserialize, Serialize};
 use std::io::Write as _;
