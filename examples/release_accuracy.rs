@@ -11,11 +11,11 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use scaredc::domain::geometry::{Rigid3, camera_centre};
-use scaredc::domain::layout::discover_sequences;
-use scaredc::domain::pose_eval::{evaluate_poses, similarity_scale};
-use scaredc::domain::scale::MetricPoses;
-use scaredc::domain::scared::SequenceFiles;
+use scaredc::domain::core::geometry::{Rigid3, camera_centre};
+use scaredc::domain::dataset::layout::discover_sequences;
+use scaredc::domain::dataset::scared::SequenceFiles;
+use scaredc::domain::eval::poses::{evaluate_poses, similarity_scale};
+use scaredc::domain::scale::recover::MetricPoses;
 use scaredc::domain::synth::read_ground_truth_poses;
 
 fn main() -> anyhow::Result<()> {
@@ -81,8 +81,8 @@ fn registration_status(dir: &Path) -> String {
 /// The kinematic frame_from_kf of every frame, from the frame_data files.
 fn kinematic_poses(
     root: &Path,
-    seq: scaredc::domain::types::SequenceId,
-) -> anyhow::Result<std::collections::BTreeMap<scaredc::domain::types::FrameIndex, Rigid3>> {
+    seq: scaredc::domain::core::types::SequenceId,
+) -> anyhow::Result<std::collections::BTreeMap<scaredc::domain::core::types::FrameIndex, Rigid3>> {
     let files = SequenceFiles::locate(&root.join(seq.rel_dir()))?;
     let (w, h) = files.image_size()?;
     Ok(files

@@ -11,8 +11,8 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::Context;
-use scaredc::domain::raster_io::read_rgb_png;
-use scaredc::domain::rectify::{RectifyOptions, RectifyScaling};
+use scaredc::domain::formats::rasters::read_rgb_png;
+use scaredc::domain::stereo::rectify::{RectifyOptions, RectifyScaling};
 use scaredc::domain::witness::corners::detect_corners;
 use scaredc::domain::witness::matcher::{PairPyramid, match_corners};
 use scaredc::domain::witness::{StereoWitness, read_rig};

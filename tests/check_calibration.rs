@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use nalgebra::{Unit, UnitQuaternion, Vector3};
-use scaredc::domain::geometry::Rigid3;
-use scaredc::domain::opencv_yaml::{read_calibration, write_calibration};
+use scaredc::domain::core::geometry::Rigid3;
+use scaredc::domain::formats::opencv_yaml::{read_calibration, write_calibration};
 
 fn scaredc(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_scaredc"))

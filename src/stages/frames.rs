@@ -12,16 +12,14 @@ use std::sync::Arc;
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
-use super::sequence::{
-    Located, PlanFailure, RelSource, log_path, params_json, rel, stage_dir, write_json,
-};
+use super::common::{PlanFailure, RelSource, log_path, params_json, write_json};
 use super::{PlanContext, StageKind, kinds};
-use crate::domain::types::{FrameIndex, SequenceId};
-use crate::domain::video::extract_sequence;
+use crate::domain::core::paths::rel;
+use crate::domain::core::types::{FrameIndex, SequenceId};
+use crate::domain::dataset::layout::{Located, stage_dir};
+use crate::domain::frames;
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, TaskContext, TaskSpec};
-
-pub use crate::domain::video::FrameList;
 
 pub struct FramesStage;
 
@@ -109,7 +107,7 @@ impl Action for FramesAction {
         let (left, right) = (eye("left"), eye("right"));
         let video = video.as_deref().map(|v| (v, frame_data));
         let log = log_path(kinds::FRAMES, &self.seq);
-        let list = extract_sequence(size, video, &left, &right, |cmd| ctx.run_command(cmd, &log))?;
+        let list = frames::run(size, video, &left, &right, |cmd| ctx.run_command(cmd, &log))?;
         write_json(ctx, &frames_json(&self.seq), &list)
     }
 }

@@ -2,9 +2,9 @@
 //! frame through the corrected poses (the release under `SEQ/`), the original
 //! labels (`SEQ/original/`: SCARED's shipped scene points, or where none ship
 //! the keyframe depth through SCARED's kinematic poses, the fallback;
-//! `domain::original_labels`), with overlays, or the sequence refused when a
+//! `domain::reproject::original_labels`), with overlays, or the sequence refused when a
 //! paired test finds its corrected labels clearly worse (SCARED-C §2.2, last
-//! paragraph; the writing is `domain::release_build`). Which source the
+//! paragraph; the writing is `domain::reproject::build`). Which source the
 //! original labels come from is resolved at plan time (the `auto` param
 //! `original_labels`, in the key and shown by `explain`), and the shipped
 //! files are inputs of the task. Every output's provenance names exactly
@@ -13,18 +13,25 @@
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
-use super::colmap::{Registration, registration_json};
-use super::frames::{FrameList, frames_json, left_frame};
+use super::colmap::registration_json;
+use super::common::{RelSource, action_for, params_json};
+use super::frames::{frames_json, left_frame};
 use super::scale::poses_json;
-use super::sequence::{Located, RelSource, action_for, params_json, read_json, rel};
 use super::{PlanContext, StageKind, kinds};
-use crate::domain::original_labels::{OriginalLabelsParam, OriginalSource, shipped_name};
-pub use crate::domain::release_build::IntrinsicsSource;
-use crate::domain::release_build::{
+use crate::domain::colmap::driver::Registration;
+use crate::domain::core::json::read_json;
+use crate::domain::core::paths::rel;
+use crate::domain::core::types::{FrameIndex, SequenceId};
+use crate::domain::dataset::layout::Located;
+use crate::domain::frames::video::FrameList;
+use crate::domain::reproject;
+use crate::domain::reproject::build::{
     OriginalChoice, ReleaseInput, ReleaseOptions, ReleaseOutcome, ReleaseSources, ReleaseUses,
-    SequenceLayout, build_release,
+    SequenceLayout,
 };
-use crate::domain::types::{FrameIndex, SequenceId};
+use crate::domain::reproject::original_labels::{
+    OriginalLabelsParam, OriginalSource, shipped_name,
+};
 use crate::engine::config::StageDecl;
 use crate::engine::task::ResolvedParam;
 use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec, UsedRef};
@@ -292,7 +299,7 @@ impl Action for ReprojectAction {
         };
         let frame_image = |f| ctx.upstream_file(&self.deps.frames, &left_frame(seq, f));
         let seq_dir = std::path::PathBuf::from(seq.rel_dir());
-        match build_release(ctx.out_dir(), &seq_dir, &src, &self.params.0, frame_image)? {
+        match reproject::run(ctx.out_dir(), &seq_dir, &src, &self.params.0, frame_image)? {
             ReleaseOutcome::Refused { reason } => ctx.refuse(reason),
             ReleaseOutcome::Published { uses, .. } => self.note_provenance(ctx, uses),
         }

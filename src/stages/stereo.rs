@@ -1,20 +1,23 @@
 //! The `stereo` stage: the stereo release of one sequence below
 //! `SEQ/stereo/` (rectified pairs, float disparity and depth, validity
 //! masks, `rectification.yaml`, `stereo.json`), written by
-//! `domain::stereo_release_build` for every frame `reproject` published. A
+//! `domain::stereo::build` for every frame `reproject` published. A
 //! refused or failed `reproject` skips the sequence (the engine does that).
 
 use serde::{Deserialize, Serialize};
 
-use super::frames::{FrameList, frames_json, left_frame, right_frame};
+use super::common::{action_for, params_json};
+use super::frames::{frames_json, left_frame, right_frame};
 use super::reproject::{frame_log_path, intrinsics_path, path_str, scene_points_path};
-use super::sequence::{Located, action_for, params_json, read_json, rel};
 use super::{PlanContext, StageKind, kinds};
-use crate::domain::stereo_release::StereoPaths;
-use crate::domain::stereo_release_build::{
-    StereoFrameFiles, StereoInput, StereoSources, build_stereo_release,
-};
-use crate::domain::types::{FrameIndex, SequenceId};
+use crate::domain::core::json::read_json;
+use crate::domain::core::paths::rel;
+use crate::domain::core::types::{FrameIndex, SequenceId};
+use crate::domain::dataset::layout::Located;
+use crate::domain::frames::video::FrameList;
+use crate::domain::stereo;
+use crate::domain::stereo::build::{StereoFrameFiles, StereoInput, StereoSources};
+use crate::domain::stereo::release::StereoPaths;
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec, UsedRef};
 
@@ -125,7 +128,7 @@ impl Action for StereoAction {
             })
         };
         let seq_dir = std::path::PathBuf::from(seq.rel_dir());
-        let release = build_stereo_release(ctx.out_dir(), &seq_dir, &src, frame_files)?;
+        let release = stereo::run(ctx.out_dir(), &seq_dir, &src, frame_files)?;
         // Each output names exactly what it was made from.
         let up = |t: &TaskId, p: String| UsedRef::Upstream(t.clone(), p);
         let used = |i: &StereoInput| match *i {

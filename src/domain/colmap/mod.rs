@@ -1,46 +1,63 @@
-//! COLMAP for one SCARED sequence: how images are named for COLMAP, the
-//! typed failures, and choosing the reconstruction to use when the mapper
-//! made several.
+//! The `colmap` step (SCARED-C §2.1): COLMAP for one SCARED sequence,
+//! registration by a ladder of attempts judged on the keyframe's
+//! structured-light depth. Entry point: [`run`] ([`driver`]), the `colmap`
+//! stage's one call. Its files: the params and their `auto` rules
+//! ([`params`]), the version probe ([`version`]), the workspace
+//! ([`workspace`]), the commands of one attempt ([`plan`]), the ladder and
+//! its gate ([`ladder`], with the attempts' params in [`attempts`] and the
+//! gate's evidence in [`evidence`]), the log parsers ([`logs`]) and the
+//! sparse model files ([`model`]). Here: how images are named for COLMAP,
+//! the typed failures, and choosing the reconstruction to use when the
+//! mapper made several. The scale itself is [`crate::domain::scale`]'s.
 //!
-//! A stage calls, in order:
+//! One attempt, as the driver runs it:
 //! 1. [`ColmapVersion::probe`] (once per run) and [`ColmapParams::validate`];
 //! 2. [`ColmapWorkspace::link_images`] with the sequence's left frames and the
 //!    keyframe's `Left_Image.png`;
 //! 3. [`plan_colmap`], [`ColmapPlan::prepare`], then each step's command
-//!    through the engine;
+//!    through the caller (the stage runs it through the engine);
 //! 4. [`feature_counts_from_log`] on the feature extractor's log and
 //!    [`select_model`] on the workspace's `sparse/` folder;
-//! 5. scale recovery on the result ([`crate::domain::scale`]).
+//! 5. scale recovery on the result ([`crate::domain::scale::recover`]).
 //!
 //! Images are named `frame%06d.png` (SCARED's 0-based frame index) and
 //! `keyframe.png`, and database/model images are always joined back to
 //! frames by name: COLMAP's image ids follow neither file order nor frame
 //! order (extraction is multi-threaded).
 
-pub mod cli;
+pub mod attempts;
 pub mod driver;
 pub mod evidence;
 pub mod ladder;
+pub mod logs;
 pub mod model;
+pub mod params;
+pub mod plan;
+pub mod version;
+pub mod workspace;
 
 #[cfg(test)]
 mod testdata;
+
+pub use driver::run;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-pub use cli::{
-    ColmapParams, ColmapPlan, ColmapStep, ColmapVersion, ColmapWorkspace, FirstOctave,
-    GlobalAdjustment, KeyframePairs, Matcher, MaxImageSize, OptionPrefix, StepTiming,
-    feature_counts_from_log, global_adjustment_lines, global_adjustments_from_log, keyframe_pairs,
-    log_tail, plan_colmap, run_plan,
+pub use logs::{
+    GlobalAdjustment, feature_counts_from_log, global_adjustment_lines,
+    global_adjustments_from_log, log_tail,
 };
 pub use model::{Camera, CameraModel, Image, Model, ModelError, Point2D, Point3D, TrackElement};
+pub use params::{ColmapParams, FirstOctave, KeyframePairs, Matcher, MaxImageSize};
+pub use plan::{ColmapPlan, ColmapStep, StepTiming, keyframe_pairs, plan_colmap, run_plan};
+pub use version::{ColmapVersion, OptionPrefix};
+pub use workspace::ColmapWorkspace;
 
-use crate::domain::geometry::Rigid3;
-use crate::domain::types::FrameIndex;
+use crate::domain::core::geometry::Rigid3;
+use crate::domain::core::types::FrameIndex;
 
 /// The keyframe's image name inside COLMAP's image folder.
 pub const KEYFRAME_IMAGE_NAME: &str = "keyframe.png";
@@ -293,8 +310,8 @@ pub fn select_model(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::domain::scale::{MetricPoses, ScaleParams, recover_scale};
-    use crate::domain::types::XyzImage;
+    use crate::domain::core::types::XyzImage;
+    use crate::domain::scale::recover::{MetricPoses, ScaleParams, recover_scale};
     use testdata::{CropPath, crop_path_views, fixture_model};
 
     #[test]
@@ -467,12 +484,12 @@ mod tests {
     /// unobservable, so they are held at the (true) seed.
     fn crop_params() -> ColmapParams {
         ColmapParams {
-            overlap: super::cli::Auto::Value(5),
+            overlap: super::params::Auto::Value(5),
             refine_focal: false,
             refine_principal_point: false,
             threads: 2,
             min_registered: 8,
-            max_num_features: super::cli::Auto::Value(1024),
+            max_num_features: super::params::Auto::Value(1024),
             first_octave: FirstOctave::Value(0),
             max_image_size: MaxImageSize::Value(3200),
             ..Default::default()
@@ -522,7 +539,7 @@ mod tests {
         let mut worst = 0.0f64;
         for (f, pose) in &poses.frames {
             let true_centre = views.centre_offset_mm(f.0 as usize);
-            let est_centre = crate::domain::geometry::camera_centre(&pose.frame_from_kf);
+            let est_centre = crate::domain::core::geometry::camera_centre(&pose.frame_from_kf);
             let err = (est_centre - true_centre).norm() / views.path_length_mm();
             worst = worst.max(err);
             assert!(

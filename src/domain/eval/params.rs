@@ -12,11 +12,11 @@ use anyhow::{bail, ensure};
 use serde::{Deserialize, Serialize};
 
 use super::{BuiltinModel, EvalSettings, JobModel, ModelParam, SgmOptions, true_depth_files};
-use crate::domain::layout::Located;
-use crate::domain::metrics::DEFAULT_MIN_COVERAGE;
-use crate::domain::paths::{rel, rel_or_up};
-use crate::domain::stereo::external::check_command;
-use crate::domain::types::{FrameIndex, SequenceId};
+use crate::domain::core::paths::{rel, rel_or_up};
+use crate::domain::core::types::{FrameIndex, SequenceId};
+use crate::domain::dataset::layout::Located;
+use crate::domain::eval::metrics::DEFAULT_MIN_COVERAGE;
+use crate::domain::matcher::external::check_command;
 
 /// `[stages.eval.params]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -32,7 +32,7 @@ pub struct EvalParams {
     /// |disparity error| shown at the red end of the error maps.
     pub error_map_max_px: f32,
     /// `"auto"`: score against the sequence's own ground truth when the
-    /// dataset carries one (synthetic data; `domain::truth`), adding the
+    /// dataset carries one (synthetic data; `domain::dataset::truth`), adding the
     /// `true` variant; `"off"`: never.
     pub truth: TruthParam,
     /// Removed: truth is a property of the dataset, not of the pipeline.
@@ -171,7 +171,7 @@ impl EvalParams {
             m => m,
         };
         let true_depth: Option<BTreeMap<FrameIndex, String>> = match self.truth {
-            TruthParam::Auto if crate::domain::truth::locate(root, seq)?.is_some() => {
+            TruthParam::Auto if crate::domain::dataset::truth::locate(root, seq)?.is_some() => {
                 let found = true_depth_files(root, seq)?;
                 Some(found.into_iter().map(|(f, p)| (f, rel(root, &p))).collect())
             }
@@ -200,22 +200,16 @@ impl EvalParams {
 }
 
 #[cfg(test)]
-pub(crate) mod tests {
+mod tests {
     use super::*;
-
-    /// The params as the pipeline file gives them, validated.
-    pub(crate) fn parse(text: &str) -> anyhow::Result<EvalParams> {
-        let p: EvalParams = toml::from_str(text)?;
-        p.validate()?;
-        Ok(p)
-    }
+    use crate::domain::test_support::parse_eval_params;
 
     #[test]
     fn params_take_the_builtin_or_an_external_model() {
-        assert_eq!(parse("").unwrap(), EvalParams::default());
-        let p = parse("model = \"sgm\"\nsgm = { max_disp = 96 }").unwrap();
+        assert_eq!(parse_eval_params("").unwrap(), EvalParams::default());
+        let p = parse_eval_params("model = \"sgm\"\nsgm = { max_disp = 96 }").unwrap();
         assert_eq!(p.sgm.max_disp, Some(96));
-        let p = parse(
+        let p = parse_eval_params(
             "model = { command = \"run {manifest} --ckpt {weights}\", version = \"fs-1\", weights = \"w.pth\" }",
         )
         .unwrap();
@@ -235,7 +229,7 @@ pub(crate) mod tests {
 
     #[test]
     fn params_reject_bad_models_and_values() {
-        let err = |text: &str| format!("{:#}", parse(text).unwrap_err());
+        let err = |text: &str| format!("{:#}", parse_eval_params(text).unwrap_err());
         assert!(err("model = \"raft\"").contains("`model` is \"sgm\" or a table"));
         assert!(err("modle = \"sgm\"").contains("unknown field"));
         let ext = |cmd: &str, extra: &str| {
@@ -255,7 +249,7 @@ pub(crate) mod tests {
     fn resolve_model_refuses_missing_weights_and_names_them_relative_to_the_root() {
         let dir = tempfile::tempdir().unwrap();
         let (root, pipeline) = (dir.path().join("dataset"), dir.path().to_path_buf());
-        let p = parse("model = { command = \"net {manifest} {weights}\", version = \"1\", weights = \"w.pth\" }").unwrap();
+        let p = parse_eval_params("model = { command = \"net {manifest} {weights}\", version = \"1\", weights = \"w.pth\" }").unwrap();
         let err = format!("{:#}", p.resolve_model(&root, &pipeline).unwrap_err());
         assert!(
             err.contains("weights file") && err.contains("w.pth does not exist"),

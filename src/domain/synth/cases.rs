@@ -30,7 +30,7 @@ use super::render::cast;
 use super::rng::SplitMix64;
 use super::scene::{Albedo, Appearance, Gloss, Instrument, Scene};
 use super::trajectory::{MotionConfig, Trajectory};
-use crate::domain::geometry::camera_centre;
+use crate::domain::core::geometry::camera_centre;
 
 /// A failure mode of endoscopic SfM that a synthetic sequence can be given.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
@@ -51,16 +51,16 @@ pub enum HardCase {
 }
 
 /// `short_sweep`: camera travel (mm) and the largest rotation (degrees).
-pub const SHORT_SWEEP_TRAVEL_MM: f64 = 8.0;
-pub const SHORT_SWEEP_MAX_ROTATION_DEG: f64 = 1.5;
+pub(super) const SHORT_SWEEP_TRAVEL_MM: f64 = 8.0;
+pub(super) const SHORT_SWEEP_MAX_ROTATION_DEG: f64 = 1.5;
 /// `short_sweep`: depth of the tissue on the middle frame's optical axis (mm).
-pub const SHORT_SWEEP_STANDOFF_MM: f64 = 100.0;
+pub(super) const SHORT_SWEEP_STANDOFF_MM: f64 = 100.0;
 /// `low_texture`: what is left of the texture's contrast.
 pub const LOW_TEXTURE_CONTRAST: f32 = 0.15;
 /// `blur`: how much faster the camera moves than configured.
-pub const BLUR_SPEEDUP: f64 = 2.5;
+pub(super) const BLUR_SPEEDUP: f64 = 2.5;
 /// `blur`: exposure time as a fraction of the frame interval.
-pub const BLUR_EXPOSURE: f64 = 1.0;
+pub(super) const BLUR_EXPOSURE: f64 = 1.0;
 /// `blur`: sub-frame renders are at most this far apart in the image (px),
 /// so the blur is smooth rather than a few ghost copies.
 const BLUR_SUBFRAME_PX: f64 = 1.0;
@@ -246,15 +246,16 @@ impl FromStr for HardCase {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::domain::raster_io::{read_depth_exr, read_rgb_png};
-    use crate::domain::scared::read_keyframe_depth;
+    use crate::domain::core::types::{DepthMap, FrameIndex, RgbImage, SequenceId};
+    use crate::domain::dataset::scared::read_keyframe_depth;
+    use crate::domain::formats::rasters::{read_depth_exr, read_rgb_png};
+    use crate::domain::frames::video::{extract_stereo_frames, frame_png_path, probe_video};
     use crate::domain::synth::render::{RayCamera, View};
+    use crate::domain::synth::sequence::{KEYFRAME_SLOT, noise_key, sequence_setup};
     use crate::domain::synth::{
-        KEYFRAME_SLOT, SynthConfig, SynthSummary, generate, noise_key, read_ground_truth_poses,
-        sequence_setup, true_depth_path, true_keyframe_depth_path,
+        SynthConfig, SynthSummary, generate, read_ground_truth_poses, true_depth_path,
+        true_keyframe_depth_path,
     };
-    use crate::domain::types::{DepthMap, FrameIndex, RgbImage, SequenceId};
-    use crate::domain::video::{extract_stereo_frames, frame_png_path, probe_video};
     use std::collections::BTreeMap;
     use std::path::{Path, PathBuf};
     use std::sync::OnceLock;
@@ -369,7 +370,7 @@ mod tests {
     }
 
     fn truth_is_bound(root: &Path, seq: SequenceId) {
-        let dir = crate::domain::truth::locate(root, seq)
+        let dir = crate::domain::dataset::truth::locate(root, seq)
             .unwrap_or_else(|e| panic!("{seq}: {e}"))
             .unwrap_or_else(|| panic!("{seq}: no ground truth"));
         assert!(dir.join(crate::domain::synth::POSES_FILE).is_file());

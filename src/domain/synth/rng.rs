@@ -12,7 +12,7 @@ use nalgebra::Vector3;
 
 /// The SplitMix64 output function (a strong 64-bit finaliser).
 #[inline]
-pub fn mix64(mut z: u64) -> u64 {
+pub(super) fn mix64(mut z: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
     z ^ (z >> 31)

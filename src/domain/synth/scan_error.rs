@@ -28,7 +28,7 @@
 //! the seed, so the same config gives the same bytes.
 
 use super::rng::{SplitMix64, hash_gaussian, mix64};
-use crate::domain::types::{Grid, RgbImage, XyzImage};
+use crate::domain::core::types::{Grid, RgbImage, XyzImage};
 use serde::{Deserialize, Serialize};
 
 /// The error model (see the module docs for the figures).
@@ -46,7 +46,7 @@ pub struct ScanError {
 }
 
 /// Real SCARED's white noise: 0.45 mm at 65 mm.
-pub const SCARED_WHITE_REL: f64 = 0.45 / 65.0;
+pub(super) const SCARED_WHITE_REL: f64 = 0.45 / 65.0;
 
 impl Default for ScanError {
     /// SCARED's scan error (module docs).

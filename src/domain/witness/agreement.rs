@@ -23,7 +23,7 @@
 
 use super::WitnessFrame;
 use super::robust::{median, median_standard_error, sigma_mad};
-use crate::domain::types::{DepthMap, Grid, XyzImage};
+use crate::domain::core::types::{DepthMap, Grid, XyzImage};
 use serde::{Deserialize, Serialize};
 
 /// A depth label and the image grid it is on.
@@ -35,7 +35,7 @@ pub enum LabelGrid<'a> {
     /// that of scaredc's depth labels; 0 or non-finite = none.
     Left(&'a DepthMap),
     /// XYZ (mm) in the unrectified left camera, as SCARED's
-    /// `left_depth_map.tiff` ([`crate::domain::scared::read_keyframe_depth`]);
+    /// `left_depth_map.tiff` ([`crate::domain::dataset::scared::read_keyframe_depth`]);
     /// NaN or all-zero = none.
     LeftXyz(&'a XyzImage),
 }

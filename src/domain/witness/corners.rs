@@ -14,7 +14,7 @@
 //! over the frame. Specular highlights are skipped (near-saturated pixels):
 //! they move with the viewpoint, so their "matches" are not surface points.
 
-use crate::domain::types::GreyImage;
+use crate::domain::core::types::GreyImage;
 use rayon::prelude::*;
 
 /// Corner detection settings (see [`super::WitnessParams`] for the values
@@ -165,7 +165,7 @@ fn near_specular(img: &GreyImage, x: u32, y: u32, p: &CornerParams) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::domain::types::Grid;
+    use crate::domain::core::types::Grid;
 
     fn params() -> CornerParams {
         CornerParams {

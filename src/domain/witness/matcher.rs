@@ -31,8 +31,8 @@
 use super::corners::{Corner, CornerParams};
 use super::refine::refine_match;
 use super::zncc::{Plane, Surface, Template};
-use crate::domain::rectify::PixelRect;
-use crate::domain::types::{GreyImage, Grid};
+use crate::domain::core::types::{GreyImage, Grid};
+use crate::domain::stereo::rectify::PixelRect;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -451,40 +451,10 @@ pub fn full_rect(w: u32, h: u32) -> PixelRect {
 }
 
 #[cfg(test)]
-pub(crate) mod tests {
+mod tests {
     use super::*;
+    use crate::domain::test_support::value_noise as texture;
     use crate::domain::witness::corners::detect_corners;
-
-    fn lattice(ix: i64, iy: i64, octave: u64) -> f64 {
-        let mut z = (ix as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15)
-            ^ (iy as u64).wrapping_mul(0xc2b2_ae3d_27d4_eb4f)
-            ^ octave.wrapping_mul(0x1656_67b1_9e37_79f9);
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-    }
-
-    /// Broadband random texture defined at any real position: value noise
-    /// (hashed lattice values, smoothstep-interpolated) summed over lattice
-    /// spacings of 3 to 24 px, the kind of non-repeating detail tissue has.
-    pub(crate) fn texture(x: f64, y: f64) -> f32 {
-        let mut v = 0.0;
-        for (octave, (cell, amp)) in [(3.0, 30.0), (6.0, 40.0), (12.0, 40.0), (24.0, 30.0)]
-            .into_iter()
-            .enumerate()
-        {
-            let (gx, gy) = (x / cell, y / cell);
-            let (fx, fy) = (gx.floor(), gy.floor());
-            let s = |t: f64| t * t * (3.0 - 2.0 * t);
-            let (ax, ay) = (s(gx - fx), s(gy - fy));
-            let (ix, iy) = (fx as i64, fy as i64);
-            let l = |dx: i64, dy: i64| lattice(ix + dx, iy + dy, octave as u64);
-            let top = l(0, 0) + ax * (l(1, 0) - l(0, 0));
-            let bottom = l(0, 1) + ax * (l(1, 1) - l(0, 1));
-            v += amp * (top + ay * (bottom - top));
-        }
-        (120.0 + v) as f32
-    }
 
     /// A right image that is the left shifted by `d` px left and `dy` down:
     /// right(x, y) = left(x + d, y - dy).
@@ -538,8 +508,16 @@ pub(crate) mod tests {
     fn offsets_beyond_the_band_give_few_scattered_matches() {
         let (m, rej) = run(320, 256, 12.0, 11.0);
         let total = m.len() + rej.no_window + rej.weak + rej.ambiguous + rej.search_limit;
-        assert!(m.len() * 10 < total, "{} matches, rejected {rej:?}", m.len());
+        assert!(
+            m.len() * 10 < total,
+            "{} matches, rejected {rej:?}",
+            m.len()
+        );
         let abs_dy = median(m.iter().map(|m| m.dy.abs()).collect());
-        assert!(abs_dy > 1.0, "median |dy| {abs_dy} of {} chance matches", m.len());
+        assert!(
+            abs_dy > 1.0,
+            "median |dy| {abs_dy} of {} chance matches",
+            m.len()
+        );
     }
 }

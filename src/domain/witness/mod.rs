@@ -2,7 +2,7 @@
 //! independent of the structured-light scan and of COLMAP (issue 24).
 //!
 //! Every SCARED frame is a calibrated stereo pair. Rectified with its
-//! calibration (Bouguet, [`crate::domain::rectify`]), a healthy pair has
+//! calibration (Bouguet, [`crate::domain::stereo::rectify`]), a healthy pair has
 //! matching points on the same row, and a match's disparity d gives depth
 //! Z = f B / d with the rectified focal length f and baseline B. So the
 //! pair itself testifies to two things that nothing else in scaredc sees:
@@ -41,13 +41,12 @@ pub use check::{CalibrationThresholds, CalibrationVerdict, ScanEvidence, check_c
 pub use matcher::{RejectCounts, WitnessParams};
 pub use pair_check::{PairCheck, PairCheckError, check_pair_files};
 
-use crate::domain::format_error::FormatError;
-use crate::domain::geometry::{Distortion, PinholeIntrinsics, StereoCalibration};
-use crate::domain::luma::grey_from_rgb;
-use crate::domain::rectify::{
-    PixelRect, RectifyError, RectifyOptions, StereoRectifier, remap_bilinear,
-};
-use crate::domain::types::{GreyImage, RgbImage};
+use crate::domain::core::geometry::{Distortion, PinholeIntrinsics, StereoCalibration};
+use crate::domain::core::luma::grey_from_rgb;
+use crate::domain::core::types::{GreyImage, RgbImage};
+use crate::domain::formats::error::FormatError;
+use crate::domain::stereo::rectify::{PixelRect, RectifyError, RectifyOptions, StereoRectifier};
+use crate::domain::stereo::remap::remap_bilinear;
 use matcher::{PairPyramid, match_corners};
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -325,18 +324,18 @@ pub fn read_rig(path: &Path, width: u32, height: u32) -> Result<StereoCalibratio
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("json"));
     if is_json {
-        Ok(crate::domain::scared::read_frame_data(path, width, height)?.calibration)
+        Ok(crate::domain::dataset::scared::read_frame_data(path, width, height)?.calibration)
     } else {
-        crate::domain::opencv_yaml::read_calibration(path, width, height)
+        crate::domain::formats::opencv_yaml::read_calibration(path, width, height)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::domain::raster_io::read_depth_exr;
-    use crate::domain::rectify::RectifyScaling;
-    use crate::domain::scared::read_keyframe_depth;
+    use crate::domain::dataset::scared::read_keyframe_depth;
+    use crate::domain::formats::rasters::read_depth_exr;
+    use crate::domain::stereo::rectify::RectifyScaling;
     use crate::domain::synth::{SynthConfig, generate};
     use std::path::PathBuf;
 
@@ -427,7 +426,7 @@ mod tests {
         let calib = read_rig(&fixture("frame_data000000.json"), 1280, 1024).unwrap();
         let dir = tempfile::tempdir().unwrap();
         let cv = opencv_reference(&calib, dir.path());
-        let load = |n: &str| crate::domain::raster_io::read_rgb_png(&fixture(n)).unwrap();
+        let load = |n: &str| crate::domain::formats::rasters::read_rgb_png(&fixture(n)).unwrap();
         let witness = StereoWitness::new(&calib, &alpha0()).unwrap();
         let frame = witness
             .measure(
@@ -533,8 +532,10 @@ mod tests {
         };
         generate(&cfg, &dir.path().join("dataset")).unwrap();
         let seq = dir.path().join("dataset/dataset_8/keyframe_1");
-        let left = crate::domain::raster_io::read_rgb_png(&seq.join("Left_Image.png")).unwrap();
-        let right = crate::domain::raster_io::read_rgb_png(&seq.join("Right_Image.png")).unwrap();
+        let left =
+            crate::domain::formats::rasters::read_rgb_png(&seq.join("Left_Image.png")).unwrap();
+        let right =
+            crate::domain::formats::rasters::read_rgb_png(&seq.join("Right_Image.png")).unwrap();
         let calib = read_rig(
             &seq.join("endoscope_calibration.yaml"),
             left.width,

@@ -14,10 +14,10 @@ use super::{
     Agreement, CalibrationThresholds, CalibrationVerdict, LabelGrid, ScanEvidence, StereoWitness,
     WitnessError, WitnessFrame, WitnessSummary, check_calibration, label_agreement, read_rig,
 };
-use crate::domain::format_error::FormatError;
-use crate::domain::raster_io::read_rgb_png;
-use crate::domain::rectify::{RectifyOptions, RectifyScaling};
-use crate::domain::scared::read_keyframe_depth;
+use crate::domain::dataset::scared::read_keyframe_depth;
+use crate::domain::formats::error::FormatError;
+use crate::domain::formats::rasters::read_rgb_png;
+use crate::domain::stereo::rectify::{RectifyOptions, RectifyScaling};
 
 /// OpenCV's `alpha` of the check's rectification (module doc).
 pub const CHECK_ALPHA: f64 = 0.0;

@@ -100,8 +100,8 @@ pub fn refine_match(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::domain::types::Grid;
-    use crate::domain::witness::matcher::tests::texture;
+    use crate::domain::core::types::Grid;
+    use crate::domain::test_support::value_noise as texture;
 
     /// A sub-pixel shift under a gain and offset is recovered to 0.02 px
     /// from the integer start nearest to it, for shifts across the pixel

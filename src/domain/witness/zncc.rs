@@ -15,8 +15,8 @@
 //! every disparity and vertical offset is then cheap enough (see the
 //! witness's module doc for the timings).
 
-use crate::domain::numeric::parabola_vertex;
-use crate::domain::types::GreyImage;
+use crate::domain::core::numeric::parabola_vertex;
+use crate::domain::core::types::GreyImage;
 
 /// A grey image with summed-area tables of its values and squared values
 /// (f64: 1280 x 1024 x 255^2 overflows f32's exact range).
@@ -289,7 +289,7 @@ pub fn quadratic_vertex(n: &[[f32; 3]; 3]) -> (f64, f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::domain::types::Grid;
+    use crate::domain::core::types::Grid;
 
     fn texture(x: f64, y: f64) -> f32 {
         let v = (0.31 * x + 0.17 * y).sin()
