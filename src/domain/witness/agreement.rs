@@ -136,3 +136,164 @@ pub fn label_agreement(frame: &WitnessFrame, label: LabelGrid) -> Option<Agreeme
         median_ratio_se: ratio * median_standard_error(spread, logs.len()),
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::domain::core::geometry::{Distortion, PinholeIntrinsics, Rigid3, StereoCalibration};
+    use crate::domain::stereo::rectify::RectifyOptions;
+    use crate::domain::witness::matcher::{RawMatch, RejectCounts};
+    use crate::domain::witness::{StereoWitness, frame_from_matches};
+    use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+
+    /// A rig whose cameras are 3 degrees apart (so rectification rotates
+    /// the left camera by about 1.5 degrees, tens of pixels), no distortion,
+    /// and a slanted plane Z = 80 + 0.2 X in the left camera: the matches
+    /// such a pair would give, and the plane's depth on both grids.
+    struct Scene {
+        frame: WitnessFrame,
+        left_depth: DepthMap,
+        rect_depth: DepthMap,
+    }
+
+    fn z_on_plane(ray: Vector3<f64>) -> f64 {
+        // P = t ray with P.z = 80 + 0.2 P.x.
+        80.0 * ray.z / (ray.z - 0.2 * ray.x)
+    }
+
+    fn scene() -> Scene {
+        let k = PinholeIntrinsics {
+            width: 320,
+            height: 256,
+            fx: 260.0,
+            fy: 260.0,
+            cx: 160.0,
+            cy: 128.0,
+        };
+        let calib = StereoCalibration {
+            left: k,
+            left_distortion: Distortion::default(),
+            right: PinholeIntrinsics { cx: 170.0, ..k },
+            right_distortion: Distortion::default(),
+            right_from_left: Rigid3::from_rotation_translation(
+                UnitQuaternion::from_euler_angles(0.0, 3f64.to_radians(), 0.0),
+                Vector3::new(-4.2, 0.0, 0.0),
+            ),
+        };
+        let w = StereoWitness::new(&calib, &RectifyOptions::default()).unwrap();
+        let rig = *w.rig();
+        let r1 = Matrix3::from_fn(|i, j| rig.rect_left_from_left[i][j]);
+        let raw: Vec<RawMatch> = (0..12)
+            .flat_map(|j| (0..16).map(move |i| (20 + 18 * i, 20 + 18 * j)))
+            .map(|(x, y)| {
+                let ray_rect = Vector3::new(
+                    (x as f64 - rig.cx) / rig.focal_px,
+                    (y as f64 - rig.cy) / rig.focal_px,
+                    1.0,
+                );
+                let ray_left = r1.transpose() * ray_rect;
+                let p = ray_left * (z_on_plane(ray_left) / ray_left.z);
+                let z_rect = (r1 * p).z;
+                RawMatch {
+                    x,
+                    y,
+                    disparity: rig.focal_px * rig.baseline_mm / z_rect + rig.disparity_offset,
+                    dy: 0.0,
+                    score: 1.0,
+                }
+            })
+            .collect();
+        let frame = frame_from_matches(&rig, w.params(), raw.len(), &raw, RejectCounts::default());
+        let left_depth = Grid::from_vec(
+            k.width,
+            k.height,
+            (0..k.width * k.height)
+                .map(|i| {
+                    let ray = Vector3::new(
+                        ((i % k.width) as f64 - k.cx) / k.fx,
+                        ((i / k.width) as f64 - k.cy) / k.fy,
+                        1.0,
+                    );
+                    z_on_plane(ray) as f32
+                })
+                .collect(),
+        );
+        let (rw, rh) = rig.size;
+        let rect_depth = Grid::from_vec(
+            rw,
+            rh,
+            (0..rw * rh)
+                .map(|i| {
+                    let ray_rect = Vector3::new(
+                        ((i % rw) as f64 - rig.cx) / rig.focal_px,
+                        ((i / rw) as f64 - rig.cy) / rig.focal_px,
+                        1.0,
+                    );
+                    let ray_left = r1.transpose() * ray_rect;
+                    let p = ray_left * (z_on_plane(ray_left) / ray_left.z);
+                    (r1 * p).z as f32
+                })
+                .collect(),
+        );
+        Scene {
+            frame,
+            left_depth,
+            rect_depth,
+        }
+    }
+
+    /// The true depth on either grid agrees to 1e-4; 2 % more is read as
+    /// 1.02; holes are skipped, not blended. Reading the unrectified label
+    /// at the rectified pixel instead (no R1^T, no re-projection) would be
+    /// off by the plane's slant over ~20 px, several tenths of a percent.
+    #[test]
+    fn true_depth_agrees_on_both_grids_and_a_scale_is_read_back() {
+        let s = scene();
+        let n = s.frame.matches.len();
+        for label in [
+            LabelGrid::Left(&s.left_depth),
+            LabelGrid::Rectified(&s.rect_depth),
+        ] {
+            let a = label_agreement(&s.frame, label).unwrap();
+            assert_eq!(a.count, n);
+            assert!((a.median_ratio - 1.0).abs() < 1e-4, "{label:?}: {a:?}");
+            assert!(a.log_spread < 1e-4 && a.median_ratio_se < 1e-4, "{a:?}");
+        }
+        let mut scaled = s.left_depth.clone();
+        scaled.data.iter_mut().for_each(|z| *z *= 1.02);
+        let a = label_agreement(&s.frame, LabelGrid::Left(&scaled)).unwrap();
+        assert!((a.median_ratio - 1.02).abs() < 1e-4, "{a:?}");
+        // The naive reading, for contrast: the unrectified map at (u, v).
+        let mut naive: Vec<f64> = s
+            .frame
+            .matches
+            .iter()
+            .map(|m| *s.left_depth.get(m.u as u32, m.v as u32) as f64 / m.depth_mm.unwrap())
+            .collect();
+        let naive = crate::domain::witness::robust::median(&mut naive).unwrap();
+        assert!((naive - 1.0).abs() > 2e-3, "naive ratio {naive}");
+        // XYZ with NaN holes: the matches next to a hole drop out.
+        let xyz: XyzImage = Grid::from_vec(
+            s.left_depth.width,
+            s.left_depth.height,
+            s.left_depth
+                .data
+                .iter()
+                .enumerate()
+                .map(|(i, &z)| {
+                    if (i as u32 % s.left_depth.width) < 160 {
+                        [f32::NAN; 3]
+                    } else {
+                        [0.0, 0.0, z]
+                    }
+                })
+                .collect(),
+        );
+        let a = label_agreement(&s.frame, LabelGrid::LeftXyz(&xyz)).unwrap();
+        assert!(a.count > n / 4 && a.count < 3 * n / 4, "{} of {n}", a.count);
+        assert!((a.median_ratio - 1.0).abs() < 1e-4, "{a:?}");
+        let ratios = label_ratios(&s.frame, LabelGrid::LeftXyz(&xyz));
+        assert_eq!(ratios.len(), n);
+        assert!(ratios.iter().any(Option::is_none));
+    }
+}
