@@ -33,12 +33,12 @@ if [[ ${SCAREDC_SETUP_PYTHON:-1} == 1 ]]; then
     log "installing opencv-python-headless==$OPENCV (with OpenEXR) and numpy (pip)"
     python3 -m pip install -q "opencv-python-headless==$OPENCV" numpy
   fi
-  # The other readers the release is tested with (tests/release_readers.rs).
+  # The other readers the release is tested with (tests/it/release/readers.rs).
   if ! python3 -c 'import OpenEXR, imageio, tifffile' >/dev/null 2>&1; then
     log "installing OpenEXR, imageio and tifffile (pip)"
     python3 -m pip install -q OpenEXR imageio tifffile
   fi
-  # pycolmap opens the release's metric COLMAP model (tests/release_formats.rs);
+  # pycolmap opens the release's metric COLMAP model (tests/it/release/formats.rs);
   # pinned: 4.2.1 has Python 3.11 wheels and reads COLMAP 3.x binary models.
   # wheel lets the test `pip install --no-build-isolation ./python` without an index.
   PYCOLMAP=4.2.1
@@ -46,7 +46,7 @@ if [[ ${SCAREDC_SETUP_PYTHON:-1} == 1 ]]; then
     log "installing pycolmap==$PYCOLMAP, wheel and pillow (pip)"
     python3 -m pip install -q "pycolmap==$PYCOLMAP" wheel pillow
   fi
-  # The report's browser test (tests/release_report.rs) and the RO-Crate's
+  # The report's browser test (tests/it/release/report.rs) and the RO-Crate's
   # validator and reader, pinned: a validator release can change its checks.
   # (selenium 4.38: later releases need a newer certifi than the index has.)
   SELENIUM=4.38.0 ROC_VALIDATOR=0.13.0 ROCRATE=0.16.0

@@ -920,7 +920,7 @@ mod tests {
         std::fs::write(&req_path, serde_json::to_vec(request).unwrap()).unwrap();
         let script = concat!(
             env!("CARGO_MANIFEST_DIR"),
-            "/tests/opencv/rectify_reference.py"
+            "/tests/python/rectify_reference.py"
         );
         let out = std::process::Command::new("python3")
             .arg(script)

@@ -9,7 +9,7 @@
 //! Jobs are counted from `squeue` itself (each job's comment names its
 //! cache), not from what the driver says it did.
 
-mod common;
+use crate::support;
 
 use std::collections::BTreeMap;
 use std::os::unix::process::CommandExt;
@@ -17,7 +17,7 @@ use std::path::Path;
 use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
-use common::{CHAIN, Project, Run, hash_of};
+use crate::support::{CHAIN, Project, Run, hash_of};
 use serde_json::Value;
 
 /// `run --json --executor slurm`, asserting the exit status; (summary, stderr).
@@ -169,7 +169,7 @@ fn a_failed_slurm_job_is_reported_with_its_log_and_stops_only_its_dependents() {
     let (r, _) = slurm_run(&p, false);
     assert_eq!(
         r.ids("failed"),
-        common::strs(&["a/dataset_1/keyframe_1", "huge"])
+        support::strs(&["a/dataset_1/keyframe_1", "huge"])
     );
     let huge = r.reason("huge");
     assert!(
@@ -178,11 +178,11 @@ fn a_failed_slurm_job_is_reported_with_its_log_and_stops_only_its_dependents() {
     );
     assert_eq!(
         r.ids("skipped"),
-        common::strs(&["b/dataset_1/keyframe_1", "c"])
+        support::strs(&["b/dataset_1/keyframe_1", "c"])
     );
     assert_eq!(
         r.executed(),
-        common::strs(&["a/dataset_1/keyframe_2", "b/dataset_1/keyframe_2"])
+        support::strs(&["a/dataset_1/keyframe_2", "b/dataset_1/keyframe_2"])
     );
     let reason = r.reason("a/dataset_1/keyframe_1");
     assert!(
@@ -455,20 +455,10 @@ fn depth_difference(a: &Path, b: &Path) -> (usize, f32, usize) {
 /// difference under 0.5 mm on at least 90% of their valid pixels.
 #[test]
 fn synthetic_pipeline_on_slurm_matches_local_exactly_where_deterministic() {
-    let p = Project::new(SYNTH_PIPELINE, &[]);
-    p.ok(&[
-        "synth",
-        "--out",
-        "gen",
-        "--datasets",
-        "1",
-        "--keyframes",
-        "1",
-        "--frames",
-        "10",
-        "--scale",
-        "0.25",
-    ]);
+    let p = Project::synth(
+        SYNTH_PIPELINE,
+        support::Synth::new("1", 1, 10).out("gen").scale("0.25"),
+    );
     p.ok(&["run", "--out", "out-local", "--cache", "cache-local"]);
     let (r, _) = slurm_run(&p, true);
     assert_eq!(r.count("executed"), 4, "{:?}", r.0);

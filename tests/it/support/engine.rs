@@ -1,7 +1,7 @@
-//! Shared harness for the engine's integration tests: a temp project dir with
-//! a `pipeline.toml` and a dataset, and the real `scaredc` binary run in it.
-
-#![allow(dead_code)] // each test binary uses a different subset
+//! The engine's harness: a temp project dir with a `pipeline.toml` and a
+//! dataset, the real `scaredc` binary run in it, and its `run --json`
+//! summary. Knows nothing of SCARED: the SCARED pipeline and the synthetic
+//! datasets are `support::scared`'s.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -164,82 +164,4 @@ pub fn hash_of(path: &Path) -> String {
 
 pub fn strs(v: &[&str]) -> Vec<String> {
     v.iter().map(|s| s.to_string()).collect()
-}
-
-/// The SCARED stages on `synthetic/dataset` (frames, colmap with the
-/// calibration held fixed, scale, reproject), with `colmap_params` added to
-/// `[stages.colmap.params]` and `tail` (more stages) appended.
-pub fn scared_pipeline(colmap_params: &str, tail: &str) -> String {
-    format!(
-        r#"
-[pipeline]
-dataset = "synthetic/dataset"
-
-[stages.frames]
-kind = "frames"
-
-[stages.colmap]
-kind = "colmap"
-after = ["frames"]
-threads = 2
-[stages.colmap.params]
-refine_focal = false
-refine_principal_point = false
-{colmap_params}
-
-[stages.scale]
-kind = "scale"
-after = ["colmap"]
-
-[stages.reproject]
-kind = "reproject"
-after = ["scale"]
-{tail}
-"#
-    )
-}
-
-/// The stereo release and the split (CSV lists naming its files), as in
-/// the repo's pipeline.toml.
-pub const RELEASE_STAGES: &str = r#"
-[stages.stereo]
-kind = "stereo"
-after = ["frames", "reproject"]
-
-[stages.split]
-kind = "split"
-after = ["reproject", "stereo"]
-"#;
-
-/// The stereo evaluation and report stages, scoring against the synthetic
-/// ground truth.
-pub const EVAL_STAGES: &str = r#"
-[stages.eval]
-kind = "eval"
-after = ["frames", "reproject"]
-[stages.eval.params]
-truth = "auto"
-
-[stages.report]
-kind = "report"
-after = ["eval", "scale", "reproject"]
-"#;
-
-/// SCARED's kinematic `frame_from_kf` of every frame of `seq` in a dataset.
-pub fn kinematic_poses(
-    dataset: &Path,
-    seq: scaredc::domain::types::SequenceId,
-) -> std::collections::BTreeMap<scaredc::domain::types::FrameIndex, scaredc::domain::geometry::Rigid3>
-{
-    let files =
-        scaredc::domain::scared::SequenceFiles::locate(&dataset.join(seq.rel_dir())).unwrap();
-    let (w, h) = files.image_size().unwrap();
-    files
-        .frame_data
-        .expect("frame_data")
-        .read_all_frame_data(w, h)
-        .unwrap()
-        .into_iter()
-        .map(|(f, fd)| (f, fd.frame_from_kf))
-        .collect()
 }

@@ -10,7 +10,7 @@
 //! `scripts/setup.sh`; a missing one fails the test saying so.
 //! `SCAREDC_SCREENSHOT=path.png` also saves a screenshot of the page.
 
-mod common;
+use crate::support;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -19,7 +19,7 @@ use std::sync::OnceLock;
 use serde_json::Value;
 
 struct Fixture {
-    project: common::Project,
+    project: support::Project,
     run: Value,
 }
 
@@ -27,34 +27,22 @@ struct Fixture {
 fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
-        let pipeline = std::fs::read_to_string(repo().join("pipeline.toml")).unwrap();
-        let project = common::Project::new(&pipeline, &[]);
-        project.ok(&[
-            "synth",
-            "--out",
-            "data/synthetic",
-            "--datasets",
-            "1,6",
-            "--keyframes",
-            "1",
-            "--frames",
-            "12",
-            "--case",
-            "dataset_6/keyframe_1=textureless",
-        ]);
+        let pipeline = std::fs::read_to_string(support::repo().join("pipeline.toml")).unwrap();
+        let project = support::Project::synth(
+            &pipeline,
+            support::Synth::new("1,6", 1, 12)
+                .out("data/synthetic")
+                .case("dataset_6/keyframe_1=textureless"),
+        );
         let out = project.output(&["run", "--json", "-j", "2"]);
         let run: Value = serde_json::from_slice(&out.stdout).expect("run --json prints JSON");
         Fixture { project, run }
     })
 }
 
-fn repo() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
 fn python(script: &str, args: &[&Path]) -> String {
     let out = Command::new("python3")
-        .arg(repo().join("tests/scripts").join(script))
+        .arg(support::python_checker(script))
         .args(args)
         .output()
         .unwrap_or_else(|e| panic!("cannot run python3 ({e}): run scripts/setup.sh"));

@@ -2,9 +2,7 @@
 //! errors that name the root, the override and its line, logs that exist,
 //! and a `status` that says a task failed and why.
 
-mod common;
-
-use common::{CHAIN, Project};
+use crate::support::{CHAIN, Project};
 use serde_json::Value;
 
 fn stderr(o: &std::process::Output) -> String {

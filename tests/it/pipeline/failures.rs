@@ -2,7 +2,7 @@
 //! problem, the other sequences finish, the exit status says something
 //! failed, and nothing half-written looks complete. Real ffmpeg and COLMAP.
 
-mod common;
+use crate::support;
 
 use std::path::Path;
 
@@ -14,21 +14,12 @@ fn write_png(path: &Path, w: u32, h: u32, f: impl Fn(u32, u32) -> [u8; 3]) {
 
 #[test]
 fn each_bad_input_fails_only_its_sequence_with_a_clear_error() {
-    let p = common::Project::new(&common::scared_pipeline("min_registered = 4", ""), &[]);
-    p.ok(&[
-        "synth",
-        "--out",
-        "synthetic",
-        "--datasets",
-        "1,2,3,6,7,8",
-        "--keyframes",
-        "1",
-        "--frames",
-        "8",
-        "--scale",
-        "0.25",
-        "--unpacked",
-    ]);
+    let p = support::Project::synth(
+        &support::scared_pipeline("min_registered = 4", ""),
+        support::Synth::new("1,2,3,6,7,8", 1, 8)
+            .scale("0.25")
+            .unpacked(),
+    );
     let seq = |d: u32| p.path(&format!("synthetic/dataset/dataset_{d}/keyframe_1"));
     // 2: malformed calibration YAML.
     let yaml = seq(2).join("endoscope_calibration.yaml");
@@ -69,7 +60,7 @@ fn each_bad_input_fails_only_its_sequence_with_a_clear_error() {
         Some(1),
         "a failed task makes the exit status 1"
     );
-    let run = common::Run(serde_json::from_slice(&out.stdout).unwrap());
+    let run = support::Run(serde_json::from_slice(&out.stdout).unwrap());
     let reason = |id: &str| {
         let r = run.reason(id);
         println!("{id}: {r}\n");

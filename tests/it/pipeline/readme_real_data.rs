@@ -3,7 +3,7 @@
 //! another directory, without ground truth, from another working directory.
 //! Real ffmpeg and COLMAP.
 
-mod common;
+use crate::support;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -30,33 +30,15 @@ struct Replay {
 }
 
 impl Replay {
-    /// A synthetic dataset of `keyframes` sequences of dataset 1, its truth removed.
-    fn new(extra_synth_args: &[&str], keyframes: u32) -> Self {
+    /// A synthetic dataset of `keyframes` sequences of dataset 1 with the
+    /// hard `cases` (`--case` values), its truth removed.
+    fn new(keyframes: u32, cases: &[&str]) -> Self {
         let tmp = tempfile::tempdir().unwrap();
-        let gen_dir = tmp.path().join("gen");
-        let kf = keyframes.to_string();
-        let mut args = vec![
-            "synth",
-            "--out",
-            gen_dir.to_str().unwrap(),
-            "--datasets",
-            "1",
-            "--keyframes",
-            &kf,
-            "--frames",
-            "16",
-        ];
-        args.extend_from_slice(extra_synth_args);
-        let out = Command::new(env!("CARGO_BIN_EXE_scaredc"))
-            .args(&args)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
+        let synth = (cases.iter()).fold(
+            support::Synth::new("1", keyframes, 16).out("gen"),
+            |s, c| s.case(c),
         );
-        let dataset = gen_dir.join("dataset");
+        let dataset = synth.generate(tmp.path());
         // A real dataset has no truth.
         for k in 1..=keyframes {
             let truth = dataset.join(format!("dataset_1/keyframe_{k}/ground_truth"));
@@ -133,7 +115,7 @@ fn text(o: &std::process::Output) -> String {
 
 #[test]
 fn readme_real_data_command_builds_a_complete_release_without_truth() {
-    let r = Replay::new(&[], 2);
+    let r = Replay::new(2, &[]);
     let out = r.scaredc(&r.args());
     assert!(out.status.success(), "{}", text(&out));
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -218,7 +200,7 @@ fn readme_real_data_command_builds_a_complete_release_without_truth() {
 
 #[test]
 fn a_textureless_sequence_among_good_ones_is_refused_alone_and_listed() {
-    let r = Replay::new(&["--case", "dataset_1/keyframe_3=textureless"], 3);
+    let r = Replay::new(3, &["dataset_1/keyframe_3=textureless"]);
     let out = r.scaredc(&r.args());
     // The release is incomplete, and the exit status says so.
     assert_eq!(out.status.code(), Some(1), "{}", text(&out));

@@ -6,31 +6,21 @@
 //! archive fails its own sequence with an error naming the file, and the
 //! other sequences are published.
 
-mod common;
+use crate::support;
 
 use serde_json::Value;
 
-fn json(p: &common::Project, rel: &str) -> Value {
+fn json(p: &support::Project, rel: &str) -> Value {
     serde_json::from_str(&p.read(rel)).unwrap_or_else(|e| panic!("{rel}: {e}"))
 }
 
 #[test]
 fn truncated_scene_points_archive_fails_only_its_sequence() {
-    let tail = format!("{}{}", common::RELEASE_STAGES, common::EVAL_STAGES);
-    let p = common::Project::new(&common::scared_pipeline("min_registered = 4", &tail), &[]);
-    p.ok(&[
-        "synth",
-        "--out",
-        "synthetic",
-        "--datasets",
-        "1,2,6",
-        "--keyframes",
-        "1",
-        "--frames",
-        "8",
-        "--scale",
-        "0.25",
-    ]);
+    let tail = format!("{}{}", support::RELEASE_STAGES, support::EVAL_STAGES);
+    let p = support::Project::synth(
+        &support::scared_pipeline("min_registered = 4", &tail),
+        support::Synth::new("1,2,6", 1, 8).scale("0.25"),
+    );
     let seq = |d: u32| p.path(&format!("synthetic/dataset/dataset_{d}/keyframe_1"));
     // 2: its scene points cut to half (a download that stopped).
     let tar = seq(2).join("data/scene_points.tar.gz");
@@ -46,7 +36,7 @@ fn truncated_scene_points_archive_fails_only_its_sequence() {
         Some(1),
         "a failed task makes the exit status 1"
     );
-    let run = common::Run(serde_json::from_slice(&out.stdout).unwrap());
+    let run = support::Run(serde_json::from_slice(&out.stdout).unwrap());
     let r = run.reason("reproject/dataset_2/keyframe_1");
     println!("reproject/dataset_2/keyframe_1: {r}");
     assert!(

@@ -2,28 +2,17 @@
 //! the dataset's config, keep `synth` idempotent, and bad values are errors
 //! that name the flag value. Tiny sizes, no COLMAP.
 
-mod common;
+use crate::support;
 
-const SYNTH: [&str; 9] = [
-    "synth",
-    "--out",
-    "hard",
-    "--datasets",
-    "6",
-    "--keyframes",
-    "2",
-    "--scale",
-    "0.0625",
-];
-
-fn synth(p: &common::Project, extra: &[&str]) -> std::process::Output {
-    let args: Vec<&str> = SYNTH
-        .iter()
-        .copied()
-        .chain(["--frames", "2"])
-        .chain(extra.iter().copied())
-        .collect();
-    p.output(&args)
+/// `synth` of dataset 6's two sequences, 2 frames at 1/16 of SCARED's
+/// size, into `hard/`, with a `--case` per value of `cases`.
+fn synth(p: &support::Project, cases: &[&str]) -> std::process::Output {
+    let synth = (cases.iter()).fold(
+        support::Synth::new("6", 2, 2).out("hard").scale("0.0625"),
+        |s, c| s.case(c),
+    );
+    let args = synth.args();
+    p.output(&args.iter().map(String::as_str).collect::<Vec<_>>())
 }
 
 fn stderr(o: &std::process::Output) -> String {
@@ -32,9 +21,8 @@ fn stderr(o: &std::process::Output) -> String {
 
 #[test]
 fn case_flags_are_recorded_and_synth_stays_idempotent() {
-    let p = common::Project::new("", &[]);
-    let case = ["--case", "dataset_6/keyframe_2=textureless"];
-    let first = synth(&p, &case);
+    let p = support::Project::new("", &[]);
+    let first = synth(&p, &["dataset_6/keyframe_2=textureless"]);
     assert!(first.status.success(), "{}", stderr(&first));
     let config: serde_json::Value =
         serde_json::from_str(&p.read("hard/dataset/synth_config.json")).unwrap();
@@ -55,14 +43,14 @@ fn case_flags_are_recorded_and_synth_stays_idempotent() {
         vec![&serde_json::Value::Null, &serde_json::json!("textureless")]
     );
     // The same cases (in another spelling): up to date.
-    let again = synth(&p, &["--case", "6_2=textureless"]);
+    let again = synth(&p, &["6_2=textureless"]);
     assert!(
         again.status.success() && stderr(&again).contains("up to date"),
         "{}",
         stderr(&again)
     );
     // Without the case, or with another one: a different config.
-    for other in [&[][..], &["--case", "dataset_6/keyframe_1=textureless"][..]] {
+    for other in [&[][..], &["dataset_6/keyframe_1=textureless"][..]] {
         let o = synth(&p, other);
         assert!(
             !o.status.success() && stderr(&o).contains("different config"),
@@ -79,7 +67,7 @@ fn case_flags_are_recorded_and_synth_stays_idempotent() {
 
 #[test]
 fn bad_case_flags_are_errors_naming_the_value() {
-    let p = common::Project::new("", &[]);
+    let p = support::Project::new("", &[]);
     for (value, expected) in [
         (
             "dataset_9/keyframe_1=textureless",
@@ -90,7 +78,7 @@ fn bad_case_flags_are_errors_naming_the_value() {
             "--case dataset_6/keyframe_1=glossy: unknown hard case 'glossy' (known: textureless, short_sweep, low_texture, specular, blur, occluder)",
         ),
     ] {
-        let o = synth(&p, &["--case", value]);
+        let o = synth(&p, &[value]);
         assert!(!o.status.success(), "{value} was accepted");
         assert!(stderr(&o).contains(expected), "{value}: {}", stderr(&o));
         assert!(

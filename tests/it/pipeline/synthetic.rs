@@ -10,7 +10,7 @@
 //! same way and clearly worse; and the stereo check of the paper: a stereo
 //! model agrees better with the corrected depth than with the original.
 
-mod common;
+use crate::support;
 
 /// As pipeline.toml: at 320x256, SIFT octave 0 biases the scale by ~+0.65 %.
 const OCTAVE: &str = "first_octave = -1";
@@ -29,26 +29,17 @@ use scaredc::domain::synth::{read_ground_truth_poses, true_depth_path};
 use scaredc::domain::types::{FrameIndex, SequenceId};
 
 struct Fixture {
-    project: common::Project,
-    run: common::Run,
+    project: support::Project,
+    run: support::Run,
 }
 
 fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
-        let project =
-            common::Project::new(&common::scared_pipeline(OCTAVE, common::EVAL_STAGES), &[]);
-        project.ok(&[
-            "synth",
-            "--out",
-            "synthetic",
-            "--datasets",
-            "1,6",
-            "--keyframes",
-            "1",
-            "--frames",
-            "20",
-        ]);
+        let project = support::Project::synth(
+            &support::scared_pipeline(OCTAVE, support::EVAL_STAGES),
+            support::Synth::new("1,6", 1, 20),
+        );
         let run = project.run();
         Fixture { project, run }
     })
@@ -58,11 +49,11 @@ fn sequences() -> Vec<SequenceId> {
     vec![SequenceId::new(1, 1), SequenceId::new(6, 1)]
 }
 
-fn gt_root(p: &common::Project) -> PathBuf {
+fn gt_root(p: &support::Project) -> PathBuf {
     p.path("synthetic/dataset")
 }
 
-fn poses(p: &common::Project, seq: SequenceId) -> MetricPoses {
+fn poses(p: &support::Project, seq: SequenceId) -> MetricPoses {
     MetricPoses::read_json(&p.path(&format!("out/{}/scale/poses.json", seq.rel_dir()))).unwrap()
 }
 
@@ -122,11 +113,11 @@ fn poses_match_ground_truth_within_half_a_millimetre() {
 
 /// Centre and rotation RMSE of SCARED's kinematic poses, measured the same way.
 fn kinematic_accuracy(
-    p: &common::Project,
+    p: &support::Project,
     seq: SequenceId,
     truth: &BTreeMap<FrameIndex, Rigid3>,
 ) -> (f64, f64) {
-    let kin = common::kinematic_poses(&p.path("synthetic/dataset"), seq);
+    let kin = support::kinematic_poses(&p.path("synthetic/dataset"), seq);
     let e = evaluate_poses(&kin, truth, &Rigid3::identity())
         .unwrap()
         .errors
@@ -170,7 +161,7 @@ fn scale_is_within_one_percent() {
     }
 }
 
-fn depth_accuracy(p: &common::Project, seq: SequenceId, variant: &str) -> DepthMetrics {
+fn depth_accuracy(p: &support::Project, seq: SequenceId, variant: &str) -> DepthMetrics {
     let log = FrameLog::read(&p.path(&format!("out/{}/frame_log.json", seq.rel_dir()))).unwrap();
     let mut acc = DepthAccumulator::new(0.0);
     for f in log.registered() {
@@ -190,7 +181,7 @@ fn depth_accuracy(p: &common::Project, seq: SequenceId, variant: &str) -> DepthM
 }
 
 /// AbsRel of the keyframe's structured-light scan against its true depth.
-fn keyframe_scan_abs_rel(p: &common::Project, seq: SequenceId) -> f64 {
+fn keyframe_scan_abs_rel(p: &support::Project, seq: SequenceId) -> f64 {
     let scan = scaredc::domain::scared::read_keyframe_depth(&p.path(&format!(
         "synthetic/dataset/{}/left_depth_map.tiff",
         seq.rel_dir()

@@ -12,9 +12,9 @@
 //! - textureless: refused, no video frame published, its keyframe in the split.
 //!
 //! The figures printed are the ones the guide quotes
-//! (`cargo test --test hard_cases -- --nocapture`).
+//! (`cargo test --test it hard_cases -- --nocapture`).
 
-mod common;
+use crate::support;
 
 use std::path::Path;
 use std::process::Command;
@@ -62,39 +62,13 @@ fn json(p: &Path) -> Value {
 #[test]
 fn every_hard_case_has_its_expected_outcome_on_noisy_scans_over_two_seeds() {
     let tmp = tempfile::tempdir().unwrap();
-    let gen_dir = tmp.path().join("gen");
-    let mut args: Vec<String> = [
-        "synth",
-        "--out",
-        gen_dir.to_str().unwrap(),
-        "--datasets",
-        "1,2",
-        "--keyframes",
-        "7",
-        "--frames",
-        "16",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
+    let mut synth = support::Synth::new("1,2", 7, 16).out("gen");
     for d in DATASETS {
         for (k, case) in CASES.iter().filter(|c| c.1 != "healthy") {
-            args.extend([
-                "--case".to_string(),
-                format!("dataset_{d}/keyframe_{k}={case}"),
-            ]);
+            synth = synth.case(&format!("dataset_{d}/keyframe_{k}={case}"));
         }
     }
-    let out = Command::new(env!("CARGO_BIN_EXE_scaredc"))
-        .args(&args)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let dataset = gen_dir.join("dataset");
+    let dataset = synth.generate(tmp.path());
     let release = tmp.path().join("release");
     let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
     let run = Command::new(env!("CARGO_BIN_EXE_scaredc"))
@@ -214,7 +188,7 @@ fn every_hard_case_has_its_expected_outcome_on_noisy_scans_over_two_seeds() {
             let acc = evaluate_poses(&est, &truth, &Rigid3::identity()).unwrap();
             let e = acc.errors.expect("registered frames");
             let kin = evaluate_poses(
-                &common::kinematic_poses(&dataset, seq),
+                &support::kinematic_poses(&dataset, seq),
                 &truth,
                 &Rigid3::identity(),
             )

@@ -1,12 +1,12 @@
 //! Crash safety, locking, cache integrity, provenance and config errors,
 //! through the CLI on `command` stages.
 
-mod common;
+use crate::support;
 
 use std::os::unix::process::CommandExt;
 use std::time::{Duration, Instant};
 
-use common::{CHAIN, Project, hash_of};
+use crate::support::{CHAIN, Project, hash_of};
 
 /// One slow task per sequence (each ~0.4 s) on one core.
 const SLOW: &str = r#"
@@ -152,7 +152,7 @@ fn a_corrupt_cache_object_is_reported_by_verify_and_never_served() {
     // not be linked back: the task reruns.
     p.ok(&["clean"]);
     let r = p.run();
-    assert_eq!(r.executed(), common::strs(&["a/dataset_1/keyframe_1"]));
+    assert_eq!(r.executed(), support::strs(&["a/dataset_1/keyframe_1"]));
     assert!(
         r.reason("a/dataset_1/keyframe_1").contains("corrupt"),
         "{}",
@@ -164,7 +164,7 @@ fn a_corrupt_cache_object_is_reported_by_verify_and_never_served() {
     // Without a clean: the out-tree hardlink changed with the object.
     corrupt_object_of(&p, "out/a/dataset_2/keyframe_1/a.txt");
     let r = p.run();
-    assert_eq!(r.executed(), common::strs(&["a/dataset_2/keyframe_1"]));
+    assert_eq!(r.executed(), support::strs(&["a/dataset_2/keyframe_1"]));
     assert_eq!(p.read("out/a/dataset_2/keyframe_1/a.txt"), "seq 2 1\nt1\n");
     assert!(p.ok(&["verify"]).contains("0 corrupt, 0 missing"));
 }

@@ -2,7 +2,7 @@
 //! reruns reprojection and what follows, while COLMAP and scale stay cached,
 //! and `status` names the param. Real ffmpeg and COLMAP.
 
-mod common;
+use crate::support;
 
 const SPLIT: &str = r#"
 [stages.reproject.params]
@@ -15,18 +15,10 @@ after = ["reproject"]
 
 #[test]
 fn changing_reproject_fill_reruns_only_reprojection_and_what_follows() {
-    let p = common::Project::new(&common::scared_pipeline("min_registered = 4", SPLIT), &[]);
-    p.ok(&[
-        "synth",
-        "--out",
-        "synthetic",
-        "--datasets",
-        "1",
-        "--keyframes",
-        "1",
-        "--frames",
-        "8",
-    ]);
+    let p = support::Project::synth(
+        &support::scared_pipeline("min_registered = 4", SPLIT),
+        support::Synth::new("1", 1, 8),
+    );
     let first = p.run();
     assert_eq!(
         first.count("failed"),
@@ -117,18 +109,10 @@ fn changing_reproject_fill_reruns_only_reprojection_and_what_follows() {
 
 #[test]
 fn depth_map_provenance_names_its_inputs() {
-    let p = common::Project::new(&common::scared_pipeline("min_registered = 4", SPLIT), &[]);
-    p.ok(&[
-        "synth",
-        "--out",
-        "synthetic",
-        "--datasets",
-        "6",
-        "--keyframes",
-        "1",
-        "--frames",
-        "8",
-    ]);
+    let p = support::Project::synth(
+        &support::scared_pipeline("min_registered = 4", SPLIT),
+        support::Synth::new("6", 1, 8),
+    );
     assert_eq!(p.run().count("failed"), 0);
     let prov = p.ok(&[
         "provenance",
@@ -159,7 +143,7 @@ fn depth_map_provenance_names_its_inputs() {
         ]
     );
     let hash =
-        common::hash_of(&p.path("synthetic/dataset/dataset_6/keyframe_1/left_depth_map.tiff"));
+        support::hash_of(&p.path("synthetic/dataset/dataset_6/keyframe_1/left_depth_map.tiff"));
     assert_eq!(
         own["inputs"]["dataset_6/keyframe_1/left_depth_map.tiff"],
         hash.as_str()

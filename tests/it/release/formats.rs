@@ -1,12 +1,12 @@
 //! The release in the formats researchers load, built once on a small
 //! synthetic sequence with the repo's release stages (real ffmpeg, COLMAP):
 //! the stereo release (rectified, disparity sign, depth = f B / d against
-//! the published depth, YAML and TIFF readers: `tests/readers/read_stereo.py`),
+//! the published depth, YAML and TIFF readers: `tests/python/read_stereo.py`),
 //! the split CSVs, the metric COLMAP model in pycolmap, the TUM
 //! trajectories, and the Python loader pip-installed into a temp dir
-//! (`tests/loader/test_loader.py` and the guide's example, run verbatim).
+//! (`tests/python/test_loader.py` and the guide's example, run verbatim).
 
-mod common;
+use crate::support;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -19,7 +19,7 @@ use scaredc::domain::trajectory::read_tum;
 use scaredc::domain::types::{FrameIndex, SequenceId};
 
 struct Fixture {
-    project: common::Project,
+    project: support::Project,
 }
 
 const SEQ: &str = "dataset_1/keyframe_1";
@@ -27,26 +27,13 @@ const SEQ: &str = "dataset_1/keyframe_1";
 fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
-        let project = common::Project::new(
-            &common::scared_pipeline("min_registered = 4", common::RELEASE_STAGES),
-            &[],
-        );
-        project.ok(&[
-            "synth",
-            "--out",
-            "synthetic",
-            "--datasets",
-            "1",
-            "--keyframes",
-            "1",
-            "--frames",
-            "8",
+        let project = support::Project::synth(
+            &support::scared_pipeline("min_registered = 4", support::RELEASE_STAGES),
             // Format checks compare resampled labels pixel by pixel: with
             // the exact scan, a per-pixel scan noise of 0.7 % cannot pass
-            // for a round-trip error (the noisy scans are pipeline_synthetic's).
-            "--scan-error",
-            "exact",
-        ]);
+            // for a round-trip error (the noisy scans are pipeline::synthetic's).
+            support::Synth::new("1", 1, 8).scan_error("exact"),
+        );
         let run = project.run();
         assert_eq!(run.count("failed"), 0, "{}", run.0);
         assert_eq!(run.count("skipped"), 0, "{}", run.0);
@@ -54,8 +41,9 @@ fn fixture() -> &'static Fixture {
     })
 }
 
+/// Runs the checker `script` of `tests/python/`, asserting success; its stdout.
 fn python(script: &str, args: &[&str], env: &[(&str, &Path)], cwd: &Path) -> String {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(script);
+    let path = support::python_checker(script);
     let mut c = Command::new("python3");
     c.arg(&path).args(args).current_dir(cwd);
     for (k, v) in env {
@@ -74,7 +62,7 @@ fn python(script: &str, args: &[&str], env: &[(&str, &Path)], cwd: &Path) -> Str
     stdout
 }
 
-fn csv_rows(p: &common::Project, split: &str) -> Vec<Vec<String>> {
+fn csv_rows(p: &support::Project, split: &str) -> Vec<Vec<String>> {
     p.read(&format!("out/splits/{split}.csv"))
         .lines()
         .map(|l| l.split(',').map(String::from).collect())
@@ -117,12 +105,7 @@ fn stereo_release_is_rectified_and_its_disparity_gives_the_published_depth() {
     args.push(SEQ.into());
     args.extend(frames);
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
-    let out = python(
-        "tests/readers/read_stereo.py",
-        &args,
-        &[],
-        f.project.dir.path(),
-    );
+    let out = python("read_stereo.py", &args, &[], f.project.dir.path());
     println!("{out}");
     assert!(out.ends_with("ok\n"), "{out}");
 }
@@ -133,7 +116,7 @@ fn metric_colmap_model_opens_in_pycolmap_with_the_poses_camera_centres() {
     let model = f.project.path(&format!("out/{SEQ}/poses/colmap"));
     let poses = f.project.path(&format!("out/{SEQ}/scale/poses.json"));
     let out = python(
-        "tests/readers/read_colmap_metric.py",
+        "read_colmap_metric.py",
         &[&model.to_string_lossy(), &poses.to_string_lossy()],
         &[],
         f.project.dir.path(),
@@ -160,7 +143,7 @@ fn tum_trajectories_are_camera_to_world_in_the_keyframe_camera() {
         let e: Rigid3 = *kf_from_frame * p.frame_from_kf;
         assert!(e.translation().norm() < 1e-9 && e.angle_deg() < 1e-7);
     }
-    let kinematic = common::kinematic_poses(&f.project.path("synthetic/dataset"), seq);
+    let kinematic = support::kinematic_poses(&f.project.path("synthetic/dataset"), seq);
     let tum = read_tum(
         &f.project
             .path(&format!("out/{SEQ}/poses/trajectory_kinematic.txt")),
@@ -239,7 +222,7 @@ fn python_loader_installs_with_pip_and_reads_the_release() {
     let site: PathBuf = target.path().to_path_buf();
     let root = f.project.path("out");
     let out = python(
-        "tests/loader/test_loader.py",
+        "test_loader.py",
         &[&root.to_string_lossy(), &site.to_string_lossy()],
         &[("PYTHONPATH", &site)],
         f.project.dir.path(),

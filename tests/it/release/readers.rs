@@ -1,7 +1,7 @@
 //! The release's rasters open, with the values scaredc wrote, in the readers
 //! researchers load them with: depth EXRs in OpenEXR, OpenCV and imageio,
 //! scene-point TIFFs in OpenCV, imageio and tifffile
-//! (`tests/readers/read_rasters.py`, real Python packages installed by
+//! (`tests/python/read_rasters.py`, real Python packages installed by
 //! `scripts/setup.sh`; a missing one fails the test, it is never skipped).
 
 use std::path::{Path, PathBuf};
@@ -31,7 +31,7 @@ fn write_f32(path: &Path, v: &[f32]) {
 }
 
 fn read_rasters(args: &[String]) -> String {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/readers/read_rasters.py");
+    let script = crate::support::python_checker("read_rasters.py");
     let out = Command::new("python3")
         .arg(&script)
         .args(args)

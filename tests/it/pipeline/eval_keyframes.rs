@@ -3,30 +3,22 @@
 //! no reprojection, so only the keyframe pair is evaluated, and the report
 //! says what the sequence lacks instead of dropping it.
 
-mod common;
+use crate::support;
 
 use serde_json::Value;
 
-fn keyframe_only_project() -> common::Project {
-    let p = common::Project::new(&common::scared_pipeline("", common::EVAL_STAGES), &[]);
-    p.ok(&[
-        "synth",
-        "--out",
-        "synthetic",
-        "--datasets",
-        "1",
-        "--keyframes",
-        "1",
-        "--frames",
-        "2",
-    ]);
+fn keyframe_only_project() -> support::Project {
+    let p = support::Project::synth(
+        &support::scared_pipeline("", support::EVAL_STAGES),
+        support::Synth::new("1", 1, 2),
+    );
     // No video, and so no truth either: its binding names the video.
     std::fs::remove_dir_all(p.path("synthetic/dataset/dataset_1/keyframe_1/data")).unwrap();
     std::fs::remove_dir_all(p.path("synthetic/dataset/dataset_1/keyframe_1/ground_truth")).unwrap();
     p
 }
 
-fn json(p: &common::Project, rel: &str) -> Value {
+fn json(p: &support::Project, rel: &str) -> Value {
     serde_json::from_str(&p.read(rel)).unwrap()
 }
 

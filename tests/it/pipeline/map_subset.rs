@@ -4,7 +4,7 @@
 //! the synthetic tests demand of mapping every frame. `auto` maps a subset
 //! only from 300 frames, so the test sets it on a short sequence.
 
-mod common;
+use crate::support;
 
 use scaredc::domain::geometry::Rigid3;
 use scaredc::domain::pose_eval::evaluate_poses;
@@ -15,22 +15,9 @@ use serde_json::Value;
 
 /// The SCARED stages with `colmap_params` (and the octave of
 /// pipeline.toml at 320x256) over one synthetic sequence of `frames` frames.
-fn project(colmap_params: &str, frames: u32) -> common::Project {
-    let pipeline = common::scared_pipeline(&format!("first_octave = -1\n{colmap_params}"), "");
-    let p = common::Project::new(&pipeline, &[]);
-    let frames = frames.to_string();
-    p.ok(&[
-        "synth",
-        "--out",
-        "synthetic",
-        "--datasets",
-        "1",
-        "--keyframes",
-        "1",
-        "--frames",
-        &frames,
-    ]);
-    p
+fn project(colmap_params: &str, frames: u32) -> support::Project {
+    let pipeline = support::scared_pipeline(&format!("first_octave = -1\n{colmap_params}"), "");
+    support::Project::synth(&pipeline, support::Synth::new("1", 1, frames))
 }
 
 #[test]
@@ -67,7 +54,7 @@ fn a_mapped_subset_registers_every_frame_as_accurately_as_mapping_all() {
     assert_eq!(reg["attempts"][0]["params"]["map_every"], 3);
 
     // As accurate as the synthetic tests ask of mapping every frame
-    // (tests/pipeline_synthetic.rs: centres within 0.5 mm, in practice
+    // (pipeline::synthetic: centres within 0.5 mm, in practice
     // about 0.04 mm at 320x256), and far better than the kinematic poses.
     let dataset = p.path("synthetic/dataset");
     let est = MetricPoses::read_json(&p.path(&format!("{dir}/scale/poses.json"))).unwrap();
@@ -77,7 +64,7 @@ fn a_mapped_subset_registers_every_frame_as_accurately_as_mapping_all() {
         .errors
         .unwrap();
     let kin = evaluate_poses(
-        &common::kinematic_poses(&dataset, seq),
+        &support::kinematic_poses(&dataset, seq),
         &truth,
         &Rigid3::identity(),
     )
@@ -118,7 +105,7 @@ fn a_map_every_beyond_the_resolved_overlap_fails_the_sequence_naming_both() {
     let p = project("map_every = 11", 6);
     let out = p.output(&["run", "--json", "-j", "2"]);
     assert!(!out.status.success(), "the run must fail");
-    let run = common::Run(serde_json::from_slice(&out.stdout).expect("run --json"));
+    let run = support::Run(serde_json::from_slice(&out.stdout).expect("run --json"));
     assert_eq!(run.count("failed"), 1, "{:#}", run.0);
     let reason = run.reason("colmap/dataset_1/keyframe_1");
     assert!(

@@ -1,9 +1,9 @@
 //! Incremental rebuild semantics through the CLI, on `command` stages: what
 //! reruns after which change, and what `status` says about it.
 
-mod common;
+use crate::support;
 
-use common::{CHAIN, Project, strs};
+use crate::support::{CHAIN, Project, strs};
 
 const SEQS: &[(u32, u32)] = &[(1, 1), (1, 2), (2, 1)];
 
@@ -172,7 +172,7 @@ fn a_failure_stops_only_its_dependents_and_the_run_exits_non_zero() {
     );
     let out = p.output(&["run", "--json"]);
     assert_eq!(out.status.code(), Some(1));
-    let r = common::Run(serde_json::from_slice(&out.stdout).unwrap());
+    let r = support::Run(serde_json::from_slice(&out.stdout).unwrap());
     assert_eq!(r.ids("failed"), strs(&["a/dataset_1/keyframe_2"]));
     assert_eq!(r.ids("skipped"), strs(&["b/dataset_1/keyframe_2", "c"]));
     assert_eq!(r.executed().len(), 4, "the other sequences went on");

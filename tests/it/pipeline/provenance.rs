@@ -5,7 +5,7 @@
 //! and the records answer the audit question exactly (a depth map names the
 //! calibration it was projected with, COLMAP's model never the right frames).
 
-mod common;
+use crate::support;
 
 use std::collections::BTreeSet;
 
@@ -15,22 +15,10 @@ use scaredc::engine::provenance::file_provenance;
 
 #[test]
 fn every_record_names_exactly_declared_files_and_every_declaration_is_used() {
-    let p = common::Project::new(
-        &common::scared_pipeline("min_registered = 4", common::RELEASE_STAGES),
-        &[],
+    let p = support::Project::synth(
+        &support::scared_pipeline("min_registered = 4", support::RELEASE_STAGES),
+        support::Synth::new("1", 1, 8).unpacked(),
     );
-    p.ok(&[
-        "synth",
-        "--out",
-        "synthetic",
-        "--datasets",
-        "1",
-        "--keyframes",
-        "1",
-        "--frames",
-        "8",
-        "--unpacked",
-    ]);
     let run = p.run();
     assert_eq!(run.count("failed"), 0, "{}", run.0);
 

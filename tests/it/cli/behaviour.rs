@@ -3,12 +3,10 @@
 //! normal exit status, and `verify`, `gc` and `clean` print stable JSON
 //! objects with `--json`.
 
-mod common;
-
 use std::io::{BufRead, BufReader};
 use std::process::Stdio;
 
-use common::{CHAIN, Project, hash_of};
+use crate::support::{CHAIN, Project, hash_of};
 use serde_json::Value;
 
 /// One task over many inputs: `explain` and `provenance` print a line per

@@ -5,7 +5,7 @@
 //! it), is counted by the summary and evaluated; the refused sequence
 //! publishes no video frame. Real ffmpeg and COLMAP.
 
-mod common;
+use crate::support;
 
 use std::path::Path;
 use std::process::Command;
@@ -41,12 +41,12 @@ kind = "report"
 after = ["eval", "scale", "reproject", "colmap", "keyframe"]
 "#;
 
-fn json(p: &common::Project, rel: &str) -> Value {
+fn json(p: &support::Project, rel: &str) -> Value {
     serde_json::from_str(&p.read(rel)).unwrap()
 }
 
 /// The split CSV's rows as maps from column to value.
-fn csv(p: &common::Project, split: &str) -> Vec<std::collections::BTreeMap<String, String>> {
+fn csv(p: &support::Project, split: &str) -> Vec<std::collections::BTreeMap<String, String>> {
     let text = p.read(&format!("out/splits/{split}.csv"));
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
@@ -65,27 +65,17 @@ fn csv(p: &common::Project, split: &str) -> Vec<std::collections::BTreeMap<Strin
 
 #[test]
 fn every_keyframe_is_published_split_counted_and_evaluated() {
-    let p = common::Project::new(&common::scared_pipeline("", STAGES), &[]);
-    p.ok(&[
-        "synth",
-        "--out",
-        "synthetic",
-        "--datasets",
-        "1",
-        "--keyframes",
-        "3",
-        "--frames",
-        "12",
-        "--case",
-        &format!("{REFUSED}=textureless"),
-    ]);
+    let p = support::Project::synth(
+        &support::scared_pipeline("", STAGES),
+        support::Synth::new("1", 3, 12).case(&format!("{REFUSED}=textureless")),
+    );
     // No video (and so no truth: its binding names the video).
     let seq = p.path(&format!("synthetic/dataset/{KEYFRAME_ONLY}"));
     std::fs::remove_dir_all(seq.join("data")).unwrap();
     std::fs::remove_dir_all(seq.join("ground_truth")).unwrap();
 
     let out = p.output(&["run", "--json", "-j", "2"]);
-    let run = common::Run(serde_json::from_slice(&out.stdout).unwrap());
+    let run = support::Run(serde_json::from_slice(&out.stdout).unwrap());
     assert_eq!(out.status.code(), Some(1), "the refusal makes the status 1");
     assert_eq!(
         run.ids("refused"),
@@ -266,7 +256,7 @@ fn every_keyframe_is_published_split_counted_and_evaluated() {
     // The Python loader reads the keyframe rows (identity pose, no scores).
     let python = Path::new(env!("CARGO_MANIFEST_DIR")).join("python");
     let loader = Command::new("python3")
-        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/loader/test_loader.py"))
+        .arg(support::python_checker("test_loader.py"))
         .args([p.path("out"), python.clone()])
         .env("PYTHONPATH", &python)
         .output()
@@ -281,6 +271,6 @@ fn every_keyframe_is_published_split_counted_and_evaluated() {
 
     // Nothing changed: nothing reruns.
     let again = p.output(&["run", "--json", "-j", "2"]);
-    let again = common::Run(serde_json::from_slice(&again.stdout).unwrap());
+    let again = support::Run(serde_json::from_slice(&again.stdout).unwrap());
     assert!(again.executed().is_empty(), "{:?}", again.executed());
 }

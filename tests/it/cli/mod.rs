@@ -1,0 +1,9 @@
+//! The command line itself, through the real binary, without a pipeline
+//! run on SCARED data: pipes and `--json` output ([`behaviour`]), the
+//! stereo utility commands ([`stereo`]), and `synth`'s flags
+//! ([`synth_cases`]). What a command does to a build is `engine`'s; what
+//! the SCARED stages produce is `pipeline`'s.
+
+mod behaviour;
+mod stereo;
+mod synth_cases;

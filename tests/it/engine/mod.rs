@@ -1,0 +1,12 @@
+//! The build engine through the real binary, on `command` stages (shell
+//! one-liners, no COLMAP, seconds each): what reruns after which change
+//! ([`rebuild`]), crash safety, locks, cache integrity, provenance records
+//! and config errors ([`robustness`]), errors about the dataset and
+//! overrides ([`input_diagnostics`]), and the SLURM executor against the
+//! test cluster ([`slurm`]). A test that needs SCARED data belongs in
+//! `pipeline`.
+
+mod input_diagnostics;
+mod rebuild;
+mod robustness;
+mod slurm;

@@ -1,0 +1,20 @@
+//! The SCARED stages end to end on synthetic SCARED datasets (with ground
+//! truth), real ffmpeg and real COLMAP: accuracy against the truth
+//! ([`synthetic`], [`map_subset`]), the hard cases over two seeds
+//! ([`hard_cases`]), provenance ([`provenance`]), rebuilds ([`rebuild`]),
+//! bad input ([`failures`], [`original_labels`]), keyframes
+//! ([`keyframes_always`], [`eval_keyframes`]) and the README's real-data
+//! command ([`readme_real_data`]). Set up with `Project::synth`; each test
+//! keeps its own dataset (datasets, keyframes, frames and flags), which
+//! its figures depend on. The release's file formats are `release`'s.
+
+mod eval_keyframes;
+mod failures;
+mod hard_cases;
+mod keyframes_always;
+mod map_subset;
+mod original_labels;
+mod provenance;
+mod readme_real_data;
+mod rebuild;
+mod synthetic;
