@@ -5,8 +5,14 @@
 //! every stage in `after` order, so a stage can look up the tasks of the
 //! stages it comes after through [`PlanContext`]. To add a kind, implement
 //! [`StageKind`] and add one line to [`registry`].
+//!
+//! Stage `X.rs` plans step X (params, inputs, outputs, provenance); its
+//! task's work is one call, `domain::X::run` (a user `command` stage runs
+//! its shell command itself, filled in by `domain::command`). [`common`]
+//! holds what every stage shares; [`report_inputs`], the report's upstream
+//! files.
 
-pub mod sequence;
+pub mod common;
 pub mod command;
 pub mod frames;
 pub mod colmap;
@@ -17,7 +23,7 @@ pub mod keyframe;
 pub mod split;
 pub mod eval;
 pub mod report;
-pub mod report_page;
+pub mod report_inputs;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -26,8 +32,8 @@ use std::sync::Arc;
 use anyhow::Context;
 use serde::de::DeserializeOwned;
 
-use crate::domain::layout::{discover_sequences, no_sequences_message};
-use crate::domain::types::SequenceId;
+use crate::domain::core::types::SequenceId;
+use crate::domain::dataset::layout::{discover_sequences, no_sequences_message};
 use crate::engine::config::{PipelineConfig, StageDecl};
 use crate::engine::task::{Action, TaskId, TaskSpec};
 

@@ -4,24 +4,24 @@
 //! unless `summary = false`), once over every sequence. What they hold and
 //! how they are written is `domain::report` (see `domain::report::outputs`);
 //! this file holds the params, the planning and the task's upstream files
-//! (`report_page`).
+//! (`report_inputs`).
 
 use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
-use super::report_page::SequenceTasks;
-use super::sequence::params_json;
+use super::common::params_json;
+use super::report_inputs::SequenceTasks;
 use super::{PlanContext, StageKind, kinds};
-use crate::domain::report::{ReportJob, write_report};
-use crate::domain::types::SequenceId;
+use crate::domain::core::types::SequenceId;
+use crate::domain::report;
+use crate::domain::report::{Cause, ReportJob};
 use crate::engine::config::StageDecl;
 use crate::engine::rocrate::{CRATE_PREVIEW, preview_anchor};
 use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec};
 
 // A cause is the domain's (the summary renders it); the stage makes one
 // from the engine's record of an incomplete upstream task.
-pub use crate::domain::report::{Cause, SUMMARY_JSON, SUMMARY_MD};
 
 pub struct ReportStage;
 
@@ -177,6 +177,6 @@ impl Action for ReportAction {
             keyframe_stage: self.keyframe_stage,
         };
         let provenance = |rel: &str| format!("{CRATE_PREVIEW}#{}", preview_anchor(rel));
-        write_report(&job, &sources, &provenance)
+        report::run(&job, &sources, &provenance)
     }
 }

@@ -2,7 +2,7 @@
 //! (SCARED-C appendix, Table "Suggested train and validation split"), one
 //! task over every sequence's registered frames; the lists, the counts, the
 //! CSVs of every frame's files (the stereo release's too, with a `stereo`
-//! stage in `after`) and `splits/report.json` are `domain::split_files`.
+//! stage in `after`) and `splits/report.json` are `domain::split::files`.
 //! With a stereo stage, a sequence whose stereo task did not complete is
 //! left out of every list and reported, so the lists always name the same
 //! frames. With a `keyframe` stage in `after`, every sequence's keyframe is
@@ -12,15 +12,16 @@
 
 use std::sync::Arc;
 
-use super::report::Cause;
+use super::common::params_json;
 use super::reproject::{depth_path, frame_log_path, rgb_frame_path, scene_points_path};
-use super::sequence::params_json;
 use super::{PlanContext, StageKind, kinds};
 use super::{keyframe, stereo};
-use crate::domain::release::ReleasePaths;
-use crate::domain::split::{FrameKind, ReleaseRow, SplitParams};
-use crate::domain::split_files::{KeyframeSource, SplitSource, VideoSource, write_split};
-use crate::domain::types::{FrameIndex, SequenceId};
+use crate::domain::core::types::{FrameIndex, SequenceId};
+use crate::domain::report::Cause;
+use crate::domain::reproject::release::ReleasePaths;
+use crate::domain::split;
+use crate::domain::split::assign::{FrameKind, ReleaseRow, SplitParams};
+use crate::domain::split::files::{KeyframeSource, SplitSource, VideoSource};
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec};
 
@@ -110,7 +111,7 @@ impl Action for SplitAction {
     fn run(&self, ctx: &mut TaskContext) -> anyhow::Result<()> {
         let sources = self.sources.iter().map(|s| s.resolve(ctx));
         let sources = sources.collect::<anyhow::Result<Vec<_>>>()?;
-        write_split(ctx.out_dir(), &self.params, &sources)?;
+        split::run(ctx.out_dir(), &self.params, &sources)?;
         Ok(())
     }
 }

@@ -64,6 +64,10 @@
 //! with every attempt's figures: its video frames are never published (its
 //! keyframe is: it needs no pose).
 
+// Checks are negated comparisons (`!(x > 0.0)`, `!(x <= limit)`) so that a
+// NaN fails them, which `x <= 0.0` or `x > limit` would let pass.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use serde::{Deserialize, Serialize};
 
 /// The matcher of a ladder step.
@@ -150,7 +154,7 @@ pub struct GateParams {
     /// The point filters of the scale recovery (its limits are not used
     /// here): the gate judges the points the `scale` stage will use, and
     /// that stage checks that its filters are these.
-    pub points: crate::domain::scale::ScaleParams,
+    pub points: crate::domain::scale::recover::ScaleParams,
     /// Replaced by `max_excess_spread`: the raw spread grows with the
     /// scan's noise. Kept only to say so when a pipeline sets it.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -166,7 +170,7 @@ impl Default for GateParams {
             max_mean_reprojection_px: 2.0,
             min_registered_fraction: 0.8,
             coverage_tolerance: 0.05,
-            points: crate::domain::scale::ScaleParams::default(),
+            points: crate::domain::scale::recover::ScaleParams::default(),
             max_spread: None,
         }
     }
@@ -293,6 +297,9 @@ impl GateParams {
 }
 
 /// What happened to one attempt.
+// A handful per sequence: boxing the figures would save nothing worth the
+// indirection.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "outcome", rename_all = "snake_case")]
 pub enum AttemptOutcome {
@@ -310,7 +317,7 @@ pub enum AttemptOutcome {
 /// `coverage_tolerance`) of the most registered frames compete, and the
 /// lowest excess spread wins (the earliest on ties): more frames only
 /// when they are clearly more, else the more accurate model.
-pub fn choose(outcomes: &[AttemptOutcome], coverage_tolerance: f64) -> Option<usize> {
+pub(super) fn choose(outcomes: &[AttemptOutcome], coverage_tolerance: f64) -> Option<usize> {
     let passing: Vec<(usize, &AttemptFigures)> = (outcomes.iter().enumerate())
         .filter_map(|(i, o)| match o {
             AttemptOutcome::Judged { figures, verdict } if verdict.quality => Some((i, figures)),

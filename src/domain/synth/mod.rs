@@ -36,7 +36,7 @@
 //! The truth travels with the dataset, inside each sequence directory, so it
 //! can never be attached to another dataset's sequences: `truth.json` binds it
 //! by content (blake3) to the sequence's files, checked before use
-//! ([`crate::domain::truth`]).
+//! ([`crate::domain::dataset::truth`]).
 //! ```text
 //! <dataset_root>/synth_config.json           the SynthConfig used
 //! <dataset_root>/synth_summary.json          the SynthSummary returned
@@ -59,6 +59,10 @@
 //! lossless video codec). The dataset is written to a temporary directory
 //! beside its root and renamed into place at the end, so a half-written
 //! dataset never looks complete.
+//!
+//! Here: the config, the summary, the ground truth's file names and
+//! readers, and [`generate`]; one sequence's rendering and writing is
+//! `sequence.rs`.
 
 pub mod archive;
 pub mod calibrations;
@@ -67,26 +71,19 @@ pub mod render;
 pub mod rng;
 pub mod scan_error;
 pub mod scene;
+mod sequence;
 pub mod splat;
 pub mod structured_light;
 pub mod trajectory;
 
-use crate::domain::geometry::{Rigid3, StereoCalibration, camera_centre};
-use crate::domain::opencv_yaml::write_calibration;
-use crate::domain::raster_io::{write_depth_exr, write_rgb_png, write_xyz_tiff};
-use crate::domain::scared::{
-    FrameData, PerFrameKind, write_frame_data, write_scene_points_stacked,
-};
-use crate::domain::types::{DepthMap, FrameIndex, Grid, RgbImage, SequenceId, XyzImage};
-use crate::domain::video::{encode_stacked_video, frame_png_path};
-use anyhow::{Context, bail, ensure};
+use crate::domain::core::geometry::{Rigid3, StereoCalibration};
+use crate::domain::core::types::{FrameIndex, SequenceId};
+use crate::domain::dataset::truth::TRUTH_DIR;
+use anyhow::{Context, ensure};
 pub use cases::HardCase;
 use nalgebra::Matrix4;
-use rayon::prelude::*;
-use render::{RayCamera, Shading, View};
-use rng::{SplitMix64, derive};
 pub use scan_error::ScanError;
-use scene::Scene;
+use sequence::generate_sequence;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -116,6 +113,11 @@ pub struct SynthConfig {
     pub scan_error: ScanError,
     /// Video frame rate (frame_data timestamps follow it).
     pub fps: u32,
+    /// Mild tissue deformation (off by default: SCARED's tissue is
+    /// cadaveric). Left out of the JSON when off, so configs without it keep
+    /// their bytes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub breathing: Option<Breathing>,
     /// Hard cases by sequence (`dataset_N/keyframe_M`), see [`cases`].
     /// Left out of the JSON when empty, so configs without cases keep their
     /// bytes (the recorded `synth_config.json` is compared by `synth`).
@@ -138,9 +140,55 @@ impl Default for SynthConfig {
             noise_sigma: 1.5,
             scan_error: ScanError::default(),
             fps: 25,
+            breathing: None,
             cases: BTreeMap::new(),
         }
     }
+}
+
+/// Breathing-like deformation of the tissue ([`scene::Bulge`]): a bulge
+/// about 25 mm wide near the keyframe's view, rising and falling along z
+/// as `amplitude_mm * sin(2 pi t / period_s + phase)`, with a random phase
+/// per sequence. The keyframe is at t = 0 and frame k at k / fps.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Breathing {
+    /// Peak displacement (mm).
+    pub amplitude_mm: f64,
+    /// One breath (s); 4 s is 15 breaths a minute, a ventilator's rate.
+    pub period_s: f64,
+}
+
+impl Breathing {
+    /// Width (sigma, mm) of the bulge.
+    const SIGMA_MM: f64 = 25.0;
+
+    /// A bulge of `amplitude_mm` with the default period.
+    pub fn with_amplitude(amplitude_mm: f64) -> Self {
+        Breathing {
+            amplitude_mm,
+            period_s: 4.0,
+        }
+    }
+
+    fn validate(&self) -> anyhow::Result<()> {
+        ensure!(
+            self.amplitude_mm.is_finite() && (0.0..=5.0).contains(&self.amplitude_mm),
+            "synth breathing amplitude must be in [0, 5] mm, not {}",
+            self.amplitude_mm
+        );
+        ensure!(
+            self.period_s.is_finite() && self.period_s > 0.0,
+            "synth breathing period must be positive, not {}",
+            self.period_s
+        );
+        Ok(())
+    }
+}
+
+/// The bulge's height at `t_s` seconds, for a sequence whose phase is `phase`.
+fn heave_at(b: &Breathing, phase: f64, t_s: f64) -> f64 {
+    b.amplitude_mm * (std::f64::consts::TAU * t_s / b.period_s + phase).sin()
 }
 
 impl SynthConfig {
@@ -179,6 +227,9 @@ impl SynthConfig {
         self.scan_error
             .validate()
             .map_err(|e| anyhow::anyhow!("synth config: {e}"))?;
+        if let Some(b) = &self.breathing {
+            b.validate()?;
+        }
         let sequences = self.sequences();
         for name in self.cases.keys() {
             let seq = SequenceId::parse(name).filter(|s| s.rel_dir() == *name);
@@ -289,7 +340,6 @@ pub fn read_ground_truth_poses(
         .collect()
 }
 
-pub use crate::domain::truth::TRUTH_DIR;
 pub const POSES_FILE: &str = "cam_from_world.json";
 pub const DEPTH_DIR: &str = "depth";
 pub const DRIFT_FILE: &str = "drift.json";
@@ -407,432 +457,17 @@ pub fn generate(cfg: &SynthConfig, dataset_root: &Path) -> anyhow::Result<SynthS
     Ok(summary)
 }
 
-/// RNG stream purposes, mixed into the seed with the sequence id.
-const STREAM_SCENE: u64 = 1;
-const STREAM_TRAJECTORY: u64 = 2;
-const STREAM_DRIFT: u64 = 3;
-const STREAM_HOLES: u64 = 4;
-const STREAM_NOISE: u64 = 5;
-/// A hard case's own randomness (see [`cases`]).
-const STREAM_CASE: u64 = 6;
-/// The keyframe's slot in the noise stream (frames use their index).
-const KEYFRAME_SLOT: u64 = u64::MAX;
-
-/// Microsecond timestamp of frame 0 of `seq` (SCARED's clock is Unix time).
-fn first_timestamp_us(seq: SequenceId) -> i64 {
-    1_566_350_071_557_156 + (seq.dataset as i64 * 10 + seq.keyframe as i64) * 3_600_000_000
-}
-
-/// The rig of one dataset: left and right camera models.
-struct Rig {
-    calibration: StereoCalibration,
-    left: RayCamera,
-    right: RayCamera,
-}
-
-impl Rig {
-    fn new(calibration: StereoCalibration) -> Self {
-        Rig {
-            left: RayCamera::new(calibration.left, calibration.left_distortion),
-            right: RayCamera::new(calibration.right, calibration.right_distortion),
-            calibration,
-        }
-    }
-
-    /// Renders both eyes with the left camera at `cam_from_world`, lit from
-    /// the endoscope tip (midway between the two camera centres).
-    fn render(
-        &self,
-        scene: &Scene,
-        cam_from_world: &Rigid3,
-        noise_key: u64,
-        noise_sigma: f64,
-    ) -> [View; 2] {
-        let right_from_world = self.calibration.right_from_left * *cam_from_world;
-        let light = 0.5 * (camera_centre(cam_from_world) + camera_centre(&right_from_world));
-        let shading = |eye: u64| Shading {
-            light,
-            noise_key: derive(noise_key, &[eye]),
-            noise_sigma,
-        };
-        let (l, r) = rayon::join(
-            || render::render(scene, &self.left, cam_from_world, &shading(0)),
-            || render::render(scene, &self.right, &right_from_world, &shading(1)),
-        );
-        [l, r]
-    }
-
-    /// Both eyes exposed over the left-camera poses `poses` (a moving
-    /// camera during one exposure), the light moving with the tip: the mean
-    /// of the sub-frame radiances, then the sensor's noise once. Depth and
-    /// incidence are those of the middle pose, the frame's own.
-    fn render_exposure(
-        &self,
-        scene: &Scene,
-        poses: &[Rigid3],
-        noise_key: u64,
-        noise_sigma: f64,
-    ) -> [View; 2] {
-        let eye = |e: usize, cam_from_world: &Rigid3| {
-            let right_from_world = self.calibration.right_from_left * *cam_from_world;
-            let light = 0.5 * (camera_centre(cam_from_world) + camera_centre(&right_from_world));
-            let shading = Shading {
-                light,
-                noise_key: derive(noise_key, &[e as u64]),
-                noise_sigma,
-            };
-            let (camera, pose) = match e {
-                0 => (&self.left, *cam_from_world),
-                _ => (&self.right, right_from_world),
-            };
-            (
-                render::render_radiance(scene, camera, &pose, &shading),
-                shading,
-            )
-        };
-        let mid = poses.len() / 2;
-        let view = |e: usize| {
-            let (mut centre, shading) = eye(e, &poses[mid]);
-            let mut sum = centre.rgb.clone();
-            for (_, p) in poses.iter().enumerate().filter(|(j, _)| *j != mid) {
-                for (acc, c) in sum.iter_mut().zip(&eye(e, p).0.rgb) {
-                    (0..3).for_each(|k| acc[k] += c[k]);
-                }
-            }
-            let n = poses.len() as f64;
-            centre.rgb = sum.iter().map(|c| c.map(|x| x / n)).collect();
-            View {
-                rgb: render::expose(
-                    &centre.rgb,
-                    centre.depth.width,
-                    centre.depth.height,
-                    &shading,
-                ),
-                depth: centre.depth,
-                cos_incidence: centre.cos_incidence,
-            }
-        };
-        let (l, r) = rayon::join(|| view(0), || view(1));
-        [l, r]
-    }
-}
-
-fn stacked(left: &RgbImage, right: &RgbImage) -> RgbImage {
-    let data = left.data.iter().chain(&right.data).copied().collect();
-    Grid::from_vec(left.width, left.height + right.height, data)
-}
-
-fn depth_range(d: &DepthMap) -> (f32, f32) {
-    d.data
-        .iter()
-        .filter(|&&z| z > 0.0)
-        .fold((f32::MAX, f32::MIN), |(lo, hi), &z| (lo.min(z), hi.max(z)))
-}
-
-/// What one frame contributes to the summary.
-struct FrameResult {
-    depth: (f32, f32),
-    drift: FrameDrift,
-}
-
-/// What a sequence is rendered from: its rig, tissue and camera path, with
-/// its hard case applied.
-struct SequenceSetup {
-    rig: Rig,
-    case: Option<HardCase>,
-    /// The camera motion after the case (`cfg.motion` without one).
-    motion: MotionConfig,
-    scene: Scene,
-    traj: trajectory::Trajectory,
-}
-
-/// The RNG stream of `purpose` for `seq`.
-fn stream(cfg: &SynthConfig, seq: SequenceId, purpose: u64) -> SplitMix64 {
-    SplitMix64::new(derive(
-        cfg.seed,
-        &[seq.dataset as u64, seq.keyframe as u64, purpose],
-    ))
-}
-
-/// The sensor-noise key of image `slot` (a frame index or [`KEYFRAME_SLOT`]) of `seq`.
-fn noise_key(cfg: &SynthConfig, seq: SequenceId, slot: u64) -> u64 {
-    derive(
-        cfg.seed,
-        &[seq.dataset as u64, seq.keyframe as u64, STREAM_NOISE, slot],
-    )
-}
-
-fn sequence_setup(cfg: &SynthConfig, seq: SequenceId) -> anyhow::Result<SequenceSetup> {
-    let rig = Rig::new(cfg.calibration(seq.dataset)?);
-    let case = cfg.case_of(seq);
-    let motion = case.map_or_else(|| cfg.motion.clone(), |c| c.motion(&cfg.motion));
-    let mut scene = Scene::random(&mut stream(cfg, seq, STREAM_SCENE));
-    let mut traj = trajectory::random_trajectory(
-        &mut stream(cfg, seq, STREAM_TRAJECTORY),
-        cfg.frames,
-        &motion,
-    );
-    if let Some(c) = case {
-        c.prepare(&mut scene, &mut traj, &mut stream(cfg, seq, STREAM_CASE));
-    }
-    Ok(SequenceSetup {
-        rig,
-        case,
-        motion,
-        scene,
-        traj,
-    })
-}
-
-/// The keyframe of `seq`: its rendered pair and structured-light depth
-/// (left, right), written with the calibration into its sequence dir below
-/// `data_root`; its true depth into the ground truth.
-fn write_keyframe(
-    cfg: &SynthConfig,
-    seq: SequenceId,
-    rig: &Rig,
-    scene: &Scene,
-    kf: &Rigid3,
-    data_root: &Path,
-) -> anyhow::Result<([View; 2], [XyzImage; 2])> {
-    let seq_dir = data_root.join(seq.rel_dir());
-    let kf_views = rig.render(
-        scene,
-        kf,
-        noise_key(cfg, seq, KEYFRAME_SLOT),
-        cfg.noise_sigma,
-    );
-    let [kf_left, kf_right] = structured_light::keyframe_depth(
-        scene,
-        [&rig.left, &rig.right],
-        [&kf_views[0], &kf_views[1]],
-        kf,
-        &rig.calibration.right_from_left,
-        &cfg.scan_error,
-        &mut stream(cfg, seq, STREAM_HOLES),
-    );
-    write_calibration(
-        &seq_dir.join("endoscope_calibration.yaml"),
-        &rig.calibration,
-    )?;
-    write_rgb_png(&seq_dir.join("Left_Image.png"), &kf_views[0].rgb)?;
-    write_rgb_png(&seq_dir.join("Right_Image.png"), &kf_views[1].rgb)?;
-    write_xyz_tiff(&seq_dir.join("left_depth_map.tiff"), &kf_left)?;
-    write_xyz_tiff(&seq_dir.join("right_depth_map.tiff"), &kf_right)?;
-    write_depth_exr(
-        &true_keyframe_depth_path(data_root, seq),
-        &kf_views[0].depth,
-    )?;
-    Ok((kf_views, [kf_left, kf_right]))
-}
-
-/// Encodes the extracted frames in `frames_dir` into `video` (removing
-/// them) and, unless `cfg.unpacked`, packs each per-frame dir into a tar.gz.
-fn encode_and_pack(
-    cfg: &SynthConfig,
-    frames_dir: &Path,
-    video: &Path,
-    per_frame: [&Path; 2],
-) -> anyhow::Result<()> {
-    let mut encode = encode_stacked_video(frames_dir, video, cfg.fps);
-    let out = encode
-        .output()
-        .with_context(|| format!("cannot run {encode:?}"))?;
-    if !out.status.success() {
-        bail!(
-            "{encode:?} failed: {}",
-            String::from_utf8_lossy(&out.stderr).trim()
-        );
-    }
-    std::fs::remove_dir_all(frames_dir)
-        .with_context(|| format!("cannot remove {}", frames_dir.display()))?;
-    if !cfg.unpacked {
-        for dir in per_frame {
-            archive::write_tar_gz(dir, &dir.with_extension("tar.gz"))?;
-            std::fs::remove_dir_all(dir)
-                .with_context(|| format!("cannot remove {}", dir.display()))?;
-        }
-    }
-    Ok(())
-}
-
-/// The true poses file of a trajectory.
-fn true_poses(traj: &trajectory::Trajectory) -> PosesFile {
-    PosesFile {
-        keyframe: rows(&traj.keyframe_cam_from_world),
-        frames: traj
-            .frames_cam_from_world
-            .iter()
-            .enumerate()
-            .map(|(i, c)| FramePose {
-                frame: FrameIndex(i as u32),
-                cam_from_world: rows(c),
-            })
-            .collect(),
-    }
-}
-
-/// The largest kinematic drift over `frames`: (translation mm, rotation deg).
-fn max_drift(frames: &[FrameResult]) -> (f64, f64) {
-    frames.iter().fold((0.0, 0.0), |(mm, deg), f| {
-        (
-            f64::max(mm, f.drift.translation_mm),
-            f64::max(deg, f.drift.rotation_deg),
-        )
-    })
-}
-
-/// Video frame `i`'s stereo views: one render at its true pose, or (the
-/// blur case) the mean of the exposure's sub-frames along the sweep.
-fn render_frame(
-    cfg: &SynthConfig,
-    seq: SequenceId,
-    (rig, case, motion, scene, traj): (
-        &Rig,
-        Option<HardCase>,
-        &MotionConfig,
-        &Scene,
-        &trajectory::Trajectory,
-    ),
-    i: u32,
-    noise_key: u64,
-) -> anyhow::Result<[View; 2]> {
-    let truth = traj.frames_cam_from_world[i as usize];
-    Ok(match case {
-        Some(c @ HardCase::Blur) => {
-            let times = c.exposure_times(i, cfg.frames, motion, seq.dataset, cfg.scale)?;
-            // The middle sub-frame is the frame itself, exactly.
-            let mid = times.len() / 2;
-            let poses: Vec<Rigid3> = (times.iter().enumerate())
-                .map(|(j, &t)| if j == mid { truth } else { traj.sweep.at(t) })
-                .collect();
-            rig.render_exposure(scene, &poses, noise_key, cfg.noise_sigma)
-        }
-        _ => rig.render(scene, &truth, noise_key, cfg.noise_sigma),
-    })
-}
-
-fn generate_sequence(
-    cfg: &SynthConfig,
-    seq: SequenceId,
-    data_root: &Path,
-) -> anyhow::Result<SequenceSummary> {
-    let gt_root = data_root;
-    let (seq_dir, gt_dir) = (data_root.join(seq.rel_dir()), truth_dir(data_root, seq));
-    let SequenceSetup {
-        rig,
-        case,
-        motion,
-        scene,
-        traj,
-    } = sequence_setup(cfg, seq)?;
-    let stream = |purpose: u64| stream(cfg, seq, purpose);
-    let noise_key = |slot: u64| noise_key(cfg, seq, slot);
-    let errors = trajectory::kinematic_errors(&mut stream(STREAM_DRIFT), cfg.frames, &cfg.drift);
-    let data_dir = seq_dir.join("data");
-    let [fd_dir, sp_dir, frames_dir] =
-        ["frame_data", "scene_points", ".frames"].map(|d| data_dir.join(d));
-    for d in [&fd_dir, &sp_dir, &frames_dir, &gt_dir.join(DEPTH_DIR)] {
-        create_dir(d)?;
-    }
-
-    let kf = traj.keyframe_cam_from_world;
-    let (kf_views, [kf_left, kf_right]) = write_keyframe(cfg, seq, &rig, &scene, &kf, data_root)?;
-    let valid = kf_left.data.iter().filter(|p| p[2].is_finite()).count();
-
-    // The video frames.
-    let right_from_left = rig.calibration.right_from_left;
-    let left_from_right = right_from_left.inverse();
-    let t0 = first_timestamp_us(seq);
-    let frames: Vec<FrameResult> = (0..cfg.frames)
-        .into_par_iter()
-        .map(|i| -> anyhow::Result<FrameResult> {
-            let index = FrameIndex(i);
-            let truth = traj.frames_cam_from_world[i as usize];
-            let setup = (&rig, case, &motion, &scene, &traj);
-            let views = render_frame(cfg, seq, setup, i, noise_key(i as u64))?;
-            write_rgb_png(
-                &frame_png_path(&frames_dir, index),
-                &stacked(&views[0].rgb, &views[1].rgb),
-            )?;
-            write_depth_exr(&true_depth_path(gt_root, seq, index), &views[0].depth)?;
-            let error = errors[i as usize];
-            let kinematic_frame_from_kf = error * truth * kf.inverse();
-            let fd = FrameData {
-                calibration: rig.calibration,
-                frame_from_kf: kinematic_frame_from_kf,
-                timestamp_us: t0 + (i as i64 * 1_000_000) / cfg.fps as i64,
-            };
-            write_frame_data(&fd_dir.join(PerFrameKind::FrameData.file_name(index)), &fd)?;
-            let left_points: XyzImage = splat::splat(&kf_left, &kinematic_frame_from_kf, &rig.left);
-            let right_points = splat::splat(
-                &kf_right,
-                &(right_from_left * kinematic_frame_from_kf * left_from_right),
-                &rig.right,
-            );
-            write_scene_points_stacked(
-                &sp_dir.join(PerFrameKind::ScenePoints.file_name(index)),
-                &left_points,
-                &right_points,
-            )?;
-            Ok(FrameResult {
-                depth: depth_range(&views[0].depth),
-                drift: FrameDrift {
-                    frame: index,
-                    kinematic_cam_from_true_cam: rows(&error),
-                    translation_mm: error.translation().norm(),
-                    rotation_deg: error.angle_deg(),
-                },
-            })
-        })
-        .collect::<anyhow::Result<_>>()?;
-
-    encode_and_pack(
-        cfg,
-        &frames_dir,
-        &data_dir.join("rgb.mp4"),
-        [&fd_dir, &sp_dir],
-    )?;
-    write_json(&gt_dir.join(POSES_FILE), &true_poses(&traj))?;
-    let (lo, hi) = (frames.iter()).fold(depth_range(&kf_views[0].depth), |(lo, hi), f| {
-        (lo.min(f.depth.0), hi.max(f.depth.1))
-    });
-    let (max_drift_mm, max_drift_deg) = max_drift(&frames);
-    write_json(
-        &gt_dir.join(DRIFT_FILE),
-        &DriftFile {
-            frames: frames.into_iter().map(|f| f.drift).collect(),
-        },
-    )?;
-    crate::domain::truth::write_binding(&seq_dir, seq)?;
-    let (first, last) = (
-        traj.frames_cam_from_world[0],
-        traj.frames_cam_from_world[cfg.frames as usize - 1],
-    );
-    Ok(SequenceSummary {
-        sequence: seq,
-        frames: cfg.frames,
-        width: rig.calibration.left.width,
-        height: rig.calibration.left.height,
-        depth_min_mm: lo,
-        depth_max_mm: hi,
-        keyframe_valid_fraction: valid as f64 / kf_left.data.len() as f64,
-        travel_mm: (camera_centre(&last) - camera_centre(&first)).norm(),
-        rotation_deg: (last * first.inverse()).angle_deg(),
-        max_drift_mm,
-        max_drift_deg,
-        case,
-    })
-}
-
 #[cfg(test)]
 mod tests {
+    use super::render::RayCamera;
     use super::*;
-    use crate::domain::opencv_yaml::read_calibration;
-    use crate::domain::raster_io::{read_depth_exr, read_rgb_png};
-    use crate::domain::scared::{SequenceFiles, read_keyframe_depth, read_scene_points};
-    use crate::domain::types::xyz_is_valid;
-    use crate::domain::video::{extract_stereo_frames, probe_video};
+    use crate::domain::core::types::{RgbImage, XyzImage, xyz_is_valid};
+    use crate::domain::dataset::scared::{
+        PerFrameKind, SequenceFiles, read_keyframe_depth, read_scene_points,
+    };
+    use crate::domain::formats::opencv_yaml::read_calibration;
+    use crate::domain::formats::rasters::{read_depth_exr, read_rgb_png};
+    use crate::domain::frames::video::{extract_stereo_frames, frame_png_path, probe_video};
     use nalgebra::Vector3;
     use std::sync::OnceLock;
 
@@ -1292,6 +927,61 @@ mod tests {
         assert_eq!(with.case_of(SequenceId::new(1, 1)), None);
         let bad = toml::from_str::<SynthConfig>("[cases]\n\"dataset_1/keyframe_2\" = \"glossy\"\n");
         assert!(bad.is_err());
+    }
+
+    /// `--breathing`: the true depth follows the bulge (by up to its
+    /// amplitude, differently per frame); the keyframe scan is of the tissue
+    /// at the keyframe's moment; off by default, and left out of the JSON then.
+    #[test]
+    fn breathing_moves_the_true_depth_by_its_amplitude_and_is_off_by_default() {
+        let amplitude = 0.5;
+        let cfg = SynthConfig {
+            // Half a breath over the 5 frames (0.16 s), so heights differ.
+            breathing: Some(Breathing {
+                amplitude_mm: amplitude,
+                period_s: 0.32,
+            }),
+            ..tiny_config(7)
+        };
+        let rigid = shared();
+        let moving = generate_tiny(&cfg);
+        let mut largest = Vec::new();
+        for k in 0..5 {
+            let path = |g: &Generated| true_depth_path(&g.truth, SEQ, FrameIndex(k));
+            let (a, b) = (
+                read_depth_exr(&path(rigid)).unwrap(),
+                read_depth_exr(&path(&moving)).unwrap(),
+            );
+            let mut moved: Vec<f64> = (a.data.iter().zip(&b.data))
+                .filter(|(x, y)| **x > 0.0 && **y > 0.0)
+                .map(|(x, y)| (y - x).abs() as f64)
+                .collect();
+            moved.sort_by(f64::total_cmp);
+            // A z shift moves the depth of a view at incidence theta by about
+            // shift / cos(theta), and without bound at fold walls and
+            // silhouettes: the 99th percentile stays within 1.3x.
+            let moved = moved[moved.len() * 99 / 100];
+            assert!(moved <= 1.3 * amplitude, "frame {k}: moved {moved} mm");
+            largest.push(moved);
+        }
+        let (lo, hi) = largest
+            .iter()
+            .fold((f64::MAX, 0.0f64), |(l, h), &m| (l.min(m), h.max(m)));
+        assert!(hi > 0.5 * amplitude, "the tissue hardly moved: {largest:?}");
+        assert!(
+            hi - lo > 0.1 * amplitude,
+            "every frame moved alike: {largest:?}"
+        );
+        let json = serde_json::to_string(&SynthConfig::default()).unwrap();
+        assert!(!json.contains("breathing"), "{json}");
+        let text = serde_json::to_string(&cfg).unwrap();
+        assert_eq!(serde_json::from_str::<SynthConfig>(&text).unwrap(), cfg);
+        let bad = SynthConfig {
+            breathing: Some(Breathing::with_amplitude(f64::NAN)),
+            ..tiny_config(7)
+        };
+        let err = generate(&bad, &tempfile::tempdir().unwrap().path().join("d")).unwrap_err();
+        assert!(err.to_string().contains("breathing amplitude"), "{err}");
     }
 
     #[test]

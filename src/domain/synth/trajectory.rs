@@ -13,7 +13,7 @@
 //! per-frame jitter. This is the error that misaligns SCARED's propagated depth.
 
 use super::rng::SplitMix64;
-use crate::domain::geometry::Rigid3;
+use crate::domain::core::geometry::Rigid3;
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -177,7 +177,11 @@ pub fn random_trajectory(rng: &mut SplitMix64, frames: u32, motion: &MotionConfi
 }
 
 /// The kinematic error `kinematic_cam_from_true_cam` of each of `frames` frames.
-pub fn kinematic_errors(rng: &mut SplitMix64, frames: u32, drift: &DriftConfig) -> Vec<Rigid3> {
+pub(super) fn kinematic_errors(
+    rng: &mut SplitMix64,
+    frames: u32,
+    drift: &DriftConfig,
+) -> Vec<Rigid3> {
     let drift_axis = rng.unit_vector();
     let drift_dir = rng.unit_vector();
     (0..frames)
@@ -208,7 +212,7 @@ pub fn kinematic_errors(rng: &mut SplitMix64, frames: u32, drift: &DriftConfig) 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::domain::geometry::camera_centre;
+    use crate::domain::core::geometry::camera_centre;
 
     #[test]
     fn trajectory_has_the_configured_size_and_is_smooth() {
