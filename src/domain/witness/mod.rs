@@ -352,7 +352,7 @@ mod tests {
         }
     }
 
-    /// OpenCV's SIFT figures on the same pair (tests/opencv/witness_reference.py).
+    /// OpenCV's SIFT figures on the same pair (tests/python/witness_reference.py).
     fn opencv_reference(calib: &StereoCalibration, dir: &Path) -> serde_json::Value {
         let rows = |m: &Matrix3<f64>| -> Vec<Vec<f64>> {
             (0..3)
@@ -372,7 +372,7 @@ mod tests {
         std::fs::write(&req, serde_json::to_vec(&request).unwrap()).unwrap();
         let script = concat!(
             env!("CARGO_MANIFEST_DIR"),
-            "/tests/opencv/witness_reference.py"
+            "/tests/python/witness_reference.py"
         );
         let out = std::process::Command::new("python3")
             .arg(script)

@@ -28,7 +28,7 @@ fn text(o: &Output) -> String {
 }
 
 fn fixture(name: &str) -> String {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
+    crate::support::repo()
         .join("tests/fixtures/scared")
         .join(name)
         .to_string_lossy()
@@ -53,7 +53,7 @@ fn perturb(rig: &Rigid3) -> Rigid3 {
 /// The real pair and its own calibration: exit 0, and OpenCV's figures on
 /// the same pair (SIFT, stereoRectify alpha 0: median dy -0.93 px with dy =
 /// y_right - y_left, median |dy| 0.95 px; measured by
-/// tests/opencv/witness_reference.py, checked live by the unit test
+/// tests/python/witness_reference.py, checked live by the unit test
 /// `domain::witness::tests::real_pair_agrees_with_opencv_sift`).
 #[test]
 fn real_pair_passes_with_opencvs_figures() {
