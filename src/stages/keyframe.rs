@@ -5,7 +5,10 @@
 //! `endoscope_calibration.yaml`), never on a pose, so a sequence whose
 //! COLMAP is refused, or that has no video, still publishes its keyframe.
 //! A sequence whose keyframe files cannot be located gets a task that fails
-//! with that error, as every SCARED stage's does.
+//! with that error, as every SCARED stage's does. The keyframe's
+//! `keyframe.json` carries the sequence's calibration check (the pair's own
+//! stereo matches against the rows and the scan; issue 24), which the
+//! `stereo` stage reads when it runs after this one.
 
 use serde::{Deserialize, Serialize};
 
@@ -17,14 +20,19 @@ use crate::domain::core::types::SequenceId;
 use crate::domain::dataset::layout::Located;
 use crate::domain::keyframe;
 use crate::domain::keyframe::release::{KeyframeInput, KeyframePaths, KeyframeSources};
+use crate::domain::witness::CalibrationThresholds;
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, TaskContext, TaskSpec, UsedRef};
 
 pub struct KeyframeStage;
 
+/// The stage's `[params]`: the calibration check's limits
+/// (`calibration_check`, [`CalibrationThresholds`], measured defaults).
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct KeyframeParams {}
+#[serde(default, deny_unknown_fields)]
+pub struct KeyframeParams {
+    pub calibration_check: CalibrationThresholds,
+}
 
 fn paths(seq: &SequenceId) -> KeyframePaths {
     KeyframePaths::new(std::path::Path::new(&seq.rel_dir()))
@@ -81,7 +89,8 @@ impl StageKind for KeyframeStage {
     }
 
     fn version(&self) -> u32 {
-        1
+        // 2: the calibration check in keyframe.json.
+        2
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
@@ -94,6 +103,7 @@ impl StageKind for KeyframeStage {
                 let f = &l.files;
                 let action = KeyframeAction {
                     seq: *seq,
+                    thresholds: params.calibration_check,
                     calibration: rel(root, &f.calibration),
                     left_image: rel(root, &f.left_image),
                     right_image: rel(root, &f.right_image),
@@ -124,6 +134,7 @@ impl StageKind for KeyframeStage {
 
 struct KeyframeAction {
     seq: SequenceId,
+    thresholds: CalibrationThresholds,
     calibration: String,
     left_image: String,
     right_image: String,
@@ -150,7 +161,7 @@ impl Action for KeyframeAction {
             left_depth: ctx.input_path(&self.left_depth)?,
         };
         let seq_dir = std::path::PathBuf::from(self.seq.rel_dir());
-        let release = keyframe::run(ctx.out_dir(), &seq_dir, &src)?;
+        let release = keyframe::run(ctx.out_dir(), &seq_dir, &src, &self.thresholds)?;
         // Each output names exactly the keyframe files it was made from.
         for (out, inputs) in release.uses {
             let used = inputs

@@ -7,15 +7,18 @@
 //! paragraph; the writing is `domain::reproject::build`). Which source the
 //! original labels come from is resolved at plan time (the `auto` param
 //! `original_labels`, in the key and shown by `explain`), and the shipped
-//! files are inputs of the task. Every output's provenance names exactly
-//! what it was made from.
+//! files are inputs of the task. Every registered frame's labels are also
+//! compared with the frame's own stereo depth (`stereo_agreement`, issue
+//! 24), and a frame whose corrected label disagrees beyond the measured
+//! bound is excluded. Every output's provenance names exactly what it was
+//! made from.
 
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
 use super::colmap::registration_json;
 use super::common::{RelSource, action_for, params_json};
-use super::frames::{frames_json, left_frame};
+use super::frames::{frames_json, left_frame, right_frame};
 use super::scale::poses_json;
 use super::{PlanContext, StageKind, kinds};
 use crate::domain::colmap::driver::Registration;
@@ -105,8 +108,9 @@ impl StageKind for ReprojectStage {
         // 5: original/ from SCARED's shipped scene points where they exist,
         // the kinematic reprojection named as the fallback; the paired
         // bootstrap refusal, frames clearly worse than the original
-        // excluded, label_quality.json always.
-        5
+        // excluded, label_quality.json always. 6: every registered frame's
+        // stereo agreement in frame_log.json, disagreeing frames excluded.
+        6
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
@@ -265,6 +269,7 @@ impl ReprojectAction {
             ReleaseInput::KeyframeImage => UsedRef::Input(self.keyframe_image.clone()),
             ReleaseInput::Calibration => UsedRef::Input(self.calibration.clone()),
             ReleaseInput::FrameImage(f) => up(&self.deps.frames, left_frame(seq, f)),
+            ReleaseInput::RightFrameImage(f) => up(&self.deps.frames, right_frame(seq, f)),
             ReleaseInput::KinematicPose(f) => UsedRef::Input(self.frame_data_input(f)),
             ReleaseInput::ShippedScenePoints(f) => UsedRef::Input(self.scene_points_input(f)),
         };
@@ -298,8 +303,10 @@ impl Action for ReprojectAction {
             },
         };
         let frame_image = |f| ctx.upstream_file(&self.deps.frames, &left_frame(seq, f));
+        let right_image = |f| ctx.upstream_file(&self.deps.frames, &right_frame(seq, f));
         let seq_dir = std::path::PathBuf::from(seq.rel_dir());
-        match reproject::run(ctx.out_dir(), &seq_dir, &src, &self.params.0, frame_image)? {
+        let params = &self.params.0;
+        match reproject::run(ctx.out_dir(), &seq_dir, &src, params, frame_image, right_image)? {
             ReleaseOutcome::Refused { reason } => ctx.refuse(reason),
             ReleaseOutcome::Published { uses, .. } => self.note_provenance(ctx, uses),
         }

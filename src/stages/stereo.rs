@@ -3,11 +3,17 @@
 //! masks, `rectification.yaml`, `stereo.json`), written by
 //! `domain::stereo::build` for every frame `reproject` published. A
 //! refused or failed `reproject` skips the sequence (the engine does that).
+//! Run after the `keyframe` stage, it reads the sequence's calibration
+//! check (`keyframe.json`, `domain::witness::check_keyframe`) first and,
+//! with `refuse_bad_calibration` (on by default), refuses a sequence whose
+//! calibration failed it: its rectified pairs and disparity labels would be
+//! wrong (issue 24). The refusal's reason carries the check's figures.
 
 use serde::{Deserialize, Serialize};
 
 use super::common::{action_for, params_json};
 use super::frames::{frames_json, left_frame, right_frame};
+use super::keyframe::summary_path as keyframe_summary;
 use super::reproject::{frame_log_path, intrinsics_path, path_str, scene_points_path};
 use super::{PlanContext, StageKind, kinds};
 use crate::domain::core::json::read_json;
@@ -15,6 +21,7 @@ use crate::domain::core::paths::rel;
 use crate::domain::core::types::{FrameIndex, SequenceId};
 use crate::domain::dataset::layout::Located;
 use crate::domain::frames::video::FrameList;
+use crate::domain::keyframe::release::KeyframeSummary;
 use crate::domain::stereo;
 use crate::domain::stereo::build::{StereoFrameFiles, StereoInput, StereoSources};
 use crate::domain::stereo::release::StereoPaths;
@@ -23,9 +30,23 @@ use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec, UsedRef};
 
 pub struct StereoStage;
 
-#[derive(Clone, Debug, Default, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct StereoParams {}
+/// The stage's `[params]`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StereoParams {
+    /// Refuse a sequence whose calibration check (read from the `keyframe`
+    /// stage, when it is in `after`) failed; off publishes it anyway, the
+    /// check's flag still in the report.
+    pub refuse_bad_calibration: bool,
+}
+
+impl Default for StereoParams {
+    fn default() -> Self {
+        StereoParams {
+            refuse_bad_calibration: true,
+        }
+    }
+}
 
 fn paths(seq: &SequenceId) -> StereoPaths {
     StereoPaths::new(std::path::Path::new(&seq.rel_dir()))
@@ -66,12 +87,14 @@ impl StageKind for StereoStage {
     }
 
     fn version(&self) -> u32 {
-        1
+        // 2: refuses a sequence whose calibration check failed.
+        2
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
         let frames_stage = ctx.after_of_kind(decl, kinds::FRAMES)?.name.clone();
         let reproject_stage = ctx.after_of_kind(decl, kinds::REPROJECT)?.name.clone();
+        let keyframe_stage = ctx.optional_after_of_kind(decl, kinds::KEYFRAME)?;
         let root = ctx.dataset_root();
         let reproject_tasks = ctx.upstream_tasks(&reproject_stage)?;
         let mut tasks = Vec::new();
@@ -82,6 +105,10 @@ impl StageKind for StereoStage {
             }
             let params: StereoParams = ctx.params(decl, Some(seq))?;
             let frames = ctx.upstream_task(&frames_stage, Some(seq))?;
+            let keyframe = match &keyframe_stage {
+                Some(k) => Some(ctx.upstream_task(k, Some(seq))?),
+                None => None,
+            };
             let located = Located::find(root, *seq);
             let (action, inputs) = action_for(&located, |l| {
                 let calibration = rel(root, &l.files.calibration);
@@ -89,6 +116,8 @@ impl StageKind for StereoStage {
                     seq: *seq,
                     frames: frames.clone(),
                     reproject: reproject.clone(),
+                    keyframe: keyframe.clone(),
+                    refuse_bad_calibration: params.refuse_bad_calibration,
                     calibration: calibration.clone(),
                 };
                 Ok((action, vec![calibration]))
@@ -97,6 +126,7 @@ impl StageKind for StereoStage {
             let mut t = ctx.task(decl, self.version(), Some(seq), key, action);
             t.inputs = inputs;
             t.deps = vec![frames, reproject];
+            t.deps.extend(keyframe);
             tasks.push(t);
         }
         Ok(tasks)
@@ -107,12 +137,29 @@ struct StereoAction {
     seq: SequenceId,
     frames: TaskId,
     reproject: TaskId,
+    /// The sequence's keyframe task, whose `keyframe.json` holds the
+    /// calibration check.
+    keyframe: Option<TaskId>,
+    refuse_bad_calibration: bool,
     calibration: String,
 }
 
 impl Action for StereoAction {
     fn run(&self, ctx: &mut TaskContext) -> anyhow::Result<()> {
         let seq = &self.seq;
+        if let (Some(k), true) = (&self.keyframe, self.refuse_bad_calibration) {
+            let summary: KeyframeSummary = read_json(&ctx.upstream_file(k, &keyframe_summary(seq))?)?;
+            let check = &summary.calibration_check;
+            if !check.passed {
+                ctx.refuse(format!(
+                    "the calibration check of the keyframe pair failed ({}): the rectified pairs \
+                     and disparity labels would be wrong; `refuse_bad_calibration = false` \
+                     publishes them anyway",
+                    check.describe()
+                ));
+                return Ok(());
+            }
+        }
         let list: FrameList = read_json(&ctx.upstream_file(&self.frames, &frames_json(seq))?)?;
         let src = StereoSources {
             size: (list.width, list.height),

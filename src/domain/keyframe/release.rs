@@ -14,8 +14,20 @@
 //! stereo/disparity.tiff, stereo/depth.tiff, stereo/mask.png
 //!                                     labels on the rectified left grid
 //! stereo/rectification.yaml           R1 R2 P1 P2 Q, as `SEQ/stereo/`
-//! keyframe.json                       size, valid points, rectified geometry, coverage
+//! keyframe.json                       size, valid points, rectified geometry, coverage,
+//!                                     the calibration check
 //! ```
+//!
+//! The calibration check (issue 24, `domain::witness::check_keyframe`): the
+//! pair's own stereo matches, in the release's rectification, must lie on
+//! the same rows (median |dy|) and give the structured-light map's scale
+//! (scan / stereo depth), or the calibration does not describe the rig that
+//! took the images (Bouguet rectification: Bouguet, Camera Calibration
+//! Toolbox; Z = f B / d: Hartley and Zisserman, Multiple View Geometry,
+//! ch. 11). The keyframe is published either way (its images and map do
+//! not depend on R and T); the record says whether its stereo part, and the
+//! sequence's stereo release, can be trusted. The `stereo` stage refuses a
+//! sequence whose check failed.
 //!
 //! Unlike the video frames' labels (projected with the pinhole alone), the
 //! keyframe's depth and scene points are SCARED's own map, on the raw
@@ -45,6 +57,7 @@ use crate::domain::stereo::rectify::{RectifyOptions, StereoRectifier};
 use crate::domain::stereo::release::{
     labels_from_points_on_grid, write_float_tiff_deflate, write_mask_png, write_rectification_yaml,
 };
+use crate::domain::witness::{CalibrationRecord, CalibrationThresholds, check_keyframe};
 
 /// The comment at the top of the keyframe's `intrinsics.yaml`.
 pub(super) const KEYFRAME_INTRINSICS_COMMENT: [&str; 3] = [
@@ -146,6 +159,8 @@ pub struct KeyframeSummary {
     pub depth_coverage: f64,
     /// The rectified geometry and the rectified labels' coverage.
     pub stereo: KeyframeStereo,
+    /// Does the calibration row-align the pair and give the scan's scale?
+    pub calibration_check: CalibrationRecord,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -189,11 +204,12 @@ fn rounded(x: f64) -> f64 {
 }
 
 /// Writes the keyframe of the sequence `sequence_dir` (relative) into
-/// `out_dir`.
+/// `out_dir`, its calibration checked with `thresholds`.
 pub fn run(
     out_dir: &Path,
     sequence_dir: &Path,
     src: &KeyframeSources,
+    thresholds: &CalibrationThresholds,
 ) -> anyhow::Result<KeyframeRelease> {
     let left = read_rgb_png(&src.left_image)?;
     let right = read_rgb_png(&src.right_image)?;
@@ -225,6 +241,8 @@ pub fn run(
     let rect = &rectifier.rect;
     let labels = labels_from_points_on_grid(&xyz, &calib.left, &calib.left_distortion, rect)
         .with_context(|| format!("{}", src.left_depth.display()))?;
+    let calibration_check = check_keyframe(&calib, &left, &right, &xyz, thresholds)
+        .with_context(|| format!("checking {}", src.calibration.display()))?;
 
     let out = KeyframePaths::new(&out_dir.join(sequence_dir));
     let stereo_dir = out.stereo_left();
@@ -262,6 +280,7 @@ pub fn run(
             baseline_mm: rect.baseline_mm(),
             coverage: rounded(labels.coverage()),
         },
+        calibration_check,
     };
     write_json(&out.summary(), &summary)?;
     Ok(KeyframeRelease {
@@ -390,7 +409,7 @@ mod tests {
         let src = keyframe(dir.path(), Distortion::default(), 0.0);
         let out = dir.path().join("out");
         let seq = Path::new("dataset_1/keyframe_5");
-        let release = run(&out, seq, &src).unwrap();
+        let release = run(&out, seq, &src, &CalibrationThresholds::default()).unwrap();
         let p = KeyframePaths::new(&out.join(seq));
         assert_eq!(
             p.depth(),
@@ -441,7 +460,7 @@ mod tests {
         let src = keyframe(dir.path(), d, tilt);
         let out = dir.path().join("out");
         let seq = Path::new("dataset_1/keyframe_1");
-        run(&out, seq, &src).unwrap();
+        run(&out, seq, &src, &CalibrationThresholds::default()).unwrap();
         let p = KeyframePaths::new(&out.join(seq));
         // Each rectified pixel's depth is where its own ray meets the plane:
         // the label was sampled where the rectified image samples the raw one.
@@ -475,7 +494,13 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let src = keyframe(dir.path(), Distortion::default(), 0.0);
         write_rgb_png(&src.right_image, &Grid::filled(W / 2, H, [0u8; 3])).unwrap();
-        let err = run(&dir.path().join("out"), Path::new("s"), &src).unwrap_err();
+        let err = run(
+            &dir.path().join("out"),
+            Path::new("s"),
+            &src,
+            &CalibrationThresholds::default(),
+        )
+        .unwrap_err();
         let msg = format!("{err:#}");
         assert!(msg.contains("Right_Image.png is 32x48"), "{msg}");
         assert!(!dir.path().join("out/s/keyframe/left.png").exists());

@@ -9,7 +9,7 @@ use std::path::Path;
 use serde::Deserialize;
 
 use super::sources::SequenceSources;
-use super::summary::{LabelComparisonSummary, OriginalLabelsSummary};
+use super::summary::{LabelComparisonSummary, OriginalLabelsSummary, StereoAgreementSummary};
 use super::{
     Cause, Combine, DepthAccuracy, Incomplete, ReleaseSummary, ScaleSummary, SequenceSummary,
     Table, TableRow, Totals, excluded_frames, headline_json, headline_md, headline_rows,
@@ -22,6 +22,7 @@ use crate::domain::eval::SequenceMetrics;
 use crate::domain::keyframe::release::KeyframeSummary;
 use crate::domain::reproject::release::FrameLog;
 use crate::domain::scale::recover::ScaleDiagnostics;
+use crate::domain::witness::CalibrationRecord;
 
 pub const SUMMARY_JSON: &str = "summary.json";
 pub const SUMMARY_MD: &str = "summary.md";
@@ -59,6 +60,8 @@ struct SequenceInputs {
     frame_log: Option<FrameLog>,
     /// Whether its keyframe was published (`None`: no keyframe task).
     keyframe: Option<bool>,
+    /// The keyframe's calibration check.
+    calibration: Option<CalibrationRecord>,
     /// Upstream tasks of this sequence that failed, were skipped or refused.
     causes: Vec<Cause>,
     /// Whether the pipeline has a scale / reproject task for it.
@@ -144,10 +147,11 @@ fn read_sequence(s: &SequenceSources) -> anyhow::Result<SequenceInputs> {
         Some(r) => Some(FrameLog::read(&r.frame_log.path)?),
         None => None,
     };
-    // The summary only counts it, but a published keyframe must be one.
-    if let Some(f) = s.keyframe.done() {
-        let _: KeyframeSummary = read_json(&f.path)?;
-    }
+    // The summary counts it and shows its calibration check.
+    let calibration = match s.keyframe.done() {
+        Some(f) => Some(read_json::<KeyframeSummary>(&f.path)?.calibration_check),
+        None => None,
+    };
     causes.sort();
     causes.dedup();
     Ok(SequenceInputs {
@@ -156,9 +160,39 @@ fn read_sequence(s: &SequenceSources) -> anyhow::Result<SequenceInputs> {
         scale,
         frame_log,
         keyframe: (!s.keyframe.is_absent()).then(|| s.keyframe.done().is_some()),
+        calibration,
         causes,
         has_scale_task: !s.scale.is_absent(),
         has_reproject_task: !s.reproject.is_absent(),
+    })
+}
+
+/// The frames' stereo agreement over the sequence (`None`: not measured).
+fn stereo_agreement_summary(log: &FrameLog) -> Option<StereoAgreementSummary> {
+    let s = &log.stereo_agreement;
+    if s.is_empty() {
+        return None;
+    }
+    let median = |mut v: Vec<f64>| -> Option<f64> {
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        (n > 0).then(|| (v[(n - 1) / 2] + v[n / 2]) / 2.0)
+    };
+    let corrected: Vec<f64> = s.iter().filter_map(|f| f.corrected).map(|a| a.median_ratio).collect();
+    let range = corrected
+        .iter()
+        .fold(None, |r: Option<[f64; 2]>, &x| Some(r.map_or([x, x], |[lo, hi]| [lo.min(x), hi.max(x)])));
+    Some(StereoAgreementSummary {
+        frames: s.len(),
+        corrected_median: median(corrected),
+        corrected_range: range,
+        original_median: median(s.iter().filter_map(|f| f.original).map(|a| a.median_ratio).collect()),
+        corrected_spread: median(s.iter().filter_map(|f| f.corrected).map(|a| a.log_spread).collect()),
+        frames_excluded: log
+            .excluded()
+            .iter()
+            .filter(|(_, r)| r.starts_with("stereo_disagreement"))
+            .count(),
     })
 }
 
@@ -245,6 +279,8 @@ fn release_summary(
                 .collect(),
             original_labels: i.frame_log.as_ref().and_then(original_labels_summary),
             label_comparison: i.frame_log.as_ref().and_then(label_comparison_summary),
+            calibration_check: i.calibration.clone(),
+            stereo_agreement: i.frame_log.as_ref().and_then(stereo_agreement_summary),
         });
     }
     let totals = Totals {
@@ -328,6 +364,7 @@ mod tests {
                 scale: None,
                 frame_log: Some(log),
                 keyframe: None,
+                calibration: None,
                 causes: Vec::new(),
                 has_scale_task: false,
                 has_reproject_task: true,
@@ -338,6 +375,7 @@ mod tests {
                 scale: None,
                 frame_log: Some(FrameLog::new()),
                 keyframe: None,
+                calibration: None,
                 causes: Vec::new(),
                 has_scale_task: false,
                 has_reproject_task: true,
@@ -398,6 +436,7 @@ mod tests {
             scale: None,
             frame_log,
             keyframe,
+            calibration: None,
             causes,
             has_scale_task: true,
             has_reproject_task: true,

@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use super::tables::{TableRow, capitalised, headline_table, models_line};
 use crate::domain::eval::Variant;
+use crate::domain::witness::CalibrationRecord;
 
 /// `summary.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -47,6 +48,26 @@ pub struct SequenceSummary {
     /// The paired label-score comparison, from the frame log.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub label_comparison: Option<LabelComparisonSummary>,
+    /// The calibration check of the keyframe pair, from `keyframe.json`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration_check: Option<CalibrationRecord>,
+    /// The frames' labels against their own stereo depth, from the frame log.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stereo_agreement: Option<StereoAgreementSummary>,
+}
+
+/// Label / stereo depth over a sequence's measured frames: the median and
+/// range over frames of each frame's median ratio, and the frames excluded
+/// for it (`stereo_disagreement`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StereoAgreementSummary {
+    pub frames: usize,
+    pub corrected_median: Option<f64>,
+    pub corrected_range: Option<[f64; 2]>,
+    pub original_median: Option<f64>,
+    /// Median over frames of each frame's relative spread (corrected).
+    pub corrected_spread: Option<f64>,
+    pub frames_excluded: usize,
 }
 
 /// Where a sequence's original labels came from; for SCARED's shipped
@@ -197,6 +218,7 @@ pub fn summary_md(s: &ReleaseSummary, models: &[String]) -> String {
         );
     }
     original_labels_md(&mut out, s);
+    witness_md(&mut out, s);
     out.push_str("\n## Incomplete sequences\n\n");
     if s.incomplete.is_empty() {
         out.push_str("None.\n");
@@ -260,5 +282,62 @@ fn original_labels_md(out: &mut String, s: &ReleaseSummary) {
          label (median over frames of each frame's median). The label score is the photometric \
          ZNCC of `frame_log.json`; a sequence is refused only when the whole interval lies below \
          the margin.\n",
+    );
+}
+
+/// The "Stereo witness" section: per sequence the calibration check of the
+/// keyframe pair (FLAGGED with its reasons) and the frames' label / stereo
+/// depth.
+fn witness_md(out: &mut String, s: &ReleaseSummary) {
+    let rows: Vec<&SequenceSummary> = s
+        .sequences
+        .iter()
+        .filter(|q| q.calibration_check.is_some() || q.stereo_agreement.is_some())
+        .collect();
+    if rows.is_empty() {
+        return;
+    }
+    out.push_str("\n## Stereo witness\n\n");
+    out.push_str("| Sequence | Calibration | Median \\|dy\\| (px) / limit | Scan / stereo | Frames measured | Corrected / stereo: median [min, max] | Spread | Original / stereo | Frames excluded |\n");
+    out.push_str("|---|---|---:|---:|---:|---|---:|---:|---:|\n");
+    for q in &rows {
+        let c = q.calibration_check.as_ref();
+        let a = q.stereo_agreement.as_ref();
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            q.sequence,
+            c.map_or("–", |c| if c.passed { "passed" } else { "FLAGGED" }),
+            c.map_or("–".to_string(), |c| format!(
+                "{} / {:.2}",
+                opt_num(c.median_abs_dy_px, 2),
+                c.dy_limit_px
+            )),
+            opt_num(c.and_then(|c| c.scan.map(|a| a.median_ratio)), 4),
+            a.map_or("–".to_string(), |a| a.frames.to_string()),
+            a.map_or("–".to_string(), |a| format!(
+                "{} [{}, {}]",
+                opt_num(a.corrected_median, 4),
+                opt_num(a.corrected_range.map(|r| r[0]), 4),
+                opt_num(a.corrected_range.map(|r| r[1]), 4)
+            )),
+            opt_num(a.and_then(|a| a.corrected_spread).map(|x| 100.0 * x), 1) + " %",
+            opt_num(a.and_then(|a| a.original_median), 4),
+            a.map_or("–".to_string(), |a| a.frames_excluded.to_string()),
+        );
+    }
+    for q in rows {
+        if let Some(c) = q.calibration_check.as_ref().filter(|c| !c.passed) {
+            let _ = writeln!(out, "\n- {}: calibration {}", q.sequence, c.describe());
+        }
+    }
+    out.push_str(
+        "\nThe stereo witness (issue 24): each calibrated pair's own sparse stereo depth \
+         (rectified ZNCC matches, Z = f B / d), shared with neither the structured light nor \
+         COLMAP. Calibration: the keyframe pair's matches must lie on the same rows (median \
+         |dy| within the limit) and give the scan's scale; a FLAGGED sequence's stereo release \
+         is refused by the `stereo` stage. Corrected / stereo: per frame the median over its \
+         matches of label / stereo depth; a frame outside the bound is excluded \
+         (`stereo_disagreement` in `frame_log.json`).\n",
     );
 }

@@ -56,6 +56,10 @@ use crate::domain::reproject::release::{
     FrameLog, LabelQuality, ReleasePaths, write_intrinsics_yaml, write_release_depth,
     write_release_scene_points,
 };
+use crate::domain::reproject::stereo_agreement::{
+    FrameSources, FrameStereo, OriginalLabel, StereoAgreementParams, StereoFrames, disagreement,
+    measure_frames,
+};
 use crate::domain::reproject::reprojector::{
     EdgeThreshold, FrameJob, ReprojectParams, Reprojection, Reprojector,
 };
@@ -144,6 +148,9 @@ pub struct ReleaseOptions {
     /// reads), about a quarter of a 1280x1024 frame's bytes
     /// (docs/GUIDE.md, "Full scale"). On by default: the published layout.
     pub original_depth: bool,
+    /// Every registered frame's labels against its own stereo depth, and
+    /// the exclusion of those that disagree (`stereo_agreement`).
+    pub stereo_agreement: StereoAgreementParams,
 }
 
 impl Default for ReleaseOptions {
@@ -162,6 +169,7 @@ impl Default for ReleaseOptions {
             label_comparison: ComparisonParams::default(),
             original_labels: OriginalLabelsParam::default(),
             original_depth: true,
+            stereo_agreement: StereoAgreementParams::default(),
         }
     }
 }
@@ -220,6 +228,8 @@ pub enum ReleaseInput {
     Calibration,
     /// The extracted left frame image.
     FrameImage(FrameIndex),
+    /// The extracted right frame image (the stereo agreement).
+    RightFrameImage(FrameIndex),
     /// The frame's kinematic `frame_data`.
     KinematicPose(FrameIndex),
     /// The frame's shipped `scene_points%06d.tiff`.
@@ -243,13 +253,15 @@ pub enum ReleaseOutcome {
 }
 
 /// Writes the release of the sequence `sequence_dir` (relative) into
-/// `out_dir`; `frame_image` is where frame `f`'s extracted left image is.
+/// `out_dir`; `frame_image` is where frame `f`'s extracted left image is,
+/// `right_image` its right one.
 pub fn run(
     out_dir: &Path,
     sequence_dir: &Path,
     src: &ReleaseSources,
     opts: &ReleaseOptions,
     frame_image: impl Fn(FrameIndex) -> anyhow::Result<PathBuf>,
+    right_image: impl Fn(FrameIndex) -> anyhow::Result<PathBuf>,
 ) -> anyhow::Result<ReleaseOutcome> {
     let (w, h) = src.size;
     let poses = MetricPoses::read_json(&src.poses)?;
@@ -313,10 +325,17 @@ pub fn run(
         }
         _ => None,
     };
+    let mut stereo = Vec::new();
+    if refusal.is_none() && opts.stereo_agreement.measure {
+        let images = (&frame_image, &right_image);
+        let with = (&labels, &reprojector, shipped.is_some());
+        stereo = stereo_agreements(&out, &calib, with, images)?;
+    }
     let mut poses = poses;
     let mut dropped = Vec::new();
     if refusal.is_none() {
         dropped = frames_to_drop(&quality, opts);
+        drop_disagreeing(&stereo, &opts.stereo_agreement, &mut dropped);
         for (f, _) in &dropped {
             poses.frames.remove(f);
         }
@@ -345,6 +364,7 @@ pub fn run(
     let mut log = frame_log(src.frames, &poses, &dropped, &quality, src.excluded)?;
     log.original_labels = Some(original);
     log.label_comparison = comparison;
+    log.stereo_agreement = stereo.clone();
     write_frames(&out.corrected(), &poses, &kinematic, &frame_image)?;
     let corrected = out.corrected();
     write_intrinsics_yaml(&corrected.intrinsics(), &intrinsics, &calib.left_distortion)?;
@@ -355,12 +375,93 @@ pub fn run(
         Some(s) => OriginalFrames::Shipped(s.frames.clone()),
         None => OriginalFrames::Kinematic(kinematic.keys().copied().collect()),
     };
-    let uses = release_uses(sequence_dir, &frames, &originals, &overlays, opts);
+    let mut uses = release_uses(sequence_dir, &frames, &originals, &overlays, opts);
+    note_stereo_uses(&mut uses, sequence_dir, &stereo);
     Ok(ReleaseOutcome::Published {
         frames,
         overlays,
         uses,
     })
+}
+
+/// The stereo agreement of every registered frame that was extracted
+/// (`labels`: what the labels are made of, the reprojector, whether the
+/// original labels are the shipped ones written to `out`'s `original/`).
+fn stereo_agreements(
+    out: &SequenceLayout,
+    calib: &crate::domain::core::geometry::StereoCalibration,
+    (labels, reprojector, shipped): (&Labels, &Reprojector, bool),
+    (left, right): (
+        &impl Fn(FrameIndex) -> anyhow::Result<PathBuf>,
+        &impl Fn(FrameIndex) -> anyhow::Result<PathBuf>,
+    ),
+) -> anyhow::Result<Vec<FrameStereo>> {
+    let mut frames = Vec::new();
+    for (f, pose) in &labels.poses.frames {
+        if !labels.frames.contains(f) {
+            continue;
+        }
+        let points = out.original().scene_points(*f);
+        let original = match (shipped, labels.kinematic.get(f)) {
+            (true, _) if points.exists() => OriginalLabel::Shipped,
+            (false, Some(k)) => OriginalLabel::Reprojected(&k.frame_from_kf),
+            _ => OriginalLabel::None,
+        };
+        frames.push(FrameSources {
+            frame: *f,
+            corrected: &pose.frame_from_kf,
+            original,
+            left: left(*f)?,
+            right: right(*f)?,
+            shipped_points: shipped.then_some(points),
+        });
+    }
+    measure_frames(&StereoFrames {
+        calibration: calib,
+        reprojector,
+        intrinsics: labels.k,
+        frames,
+    })
+}
+
+/// Adds the frames whose corrected label disagrees with their stereo depth
+/// to `dropped` (those not dropped already), with the reason.
+fn drop_disagreeing(
+    stereo: &[FrameStereo],
+    params: &StereoAgreementParams,
+    dropped: &mut Vec<(FrameIndex, String)>,
+) {
+    for s in stereo {
+        if dropped.iter().any(|(f, _)| *f == s.frame) {
+            continue;
+        }
+        if let Some(why) = disagreement(s, params) {
+            dropped.push((s.frame, why));
+        }
+    }
+    dropped.sort_by_key(|(f, _)| *f);
+}
+
+/// The frame log (and label_quality.json) also hold the stereo agreement:
+/// every measured frame's pair and the calibration it was rectified with.
+fn note_stereo_uses(uses: &mut ReleaseUses, sequence_dir: &Path, stereo: &[FrameStereo]) {
+    if stereo.is_empty() {
+        return;
+    }
+    let log = SequenceLayout::new(sequence_dir).corrected().frame_log();
+    for (_, used) in uses.iter_mut().filter(|(p, _)| *p == log) {
+        let more = stereo.iter().flat_map(|s| {
+            [
+                ReleaseInput::FrameImage(s.frame),
+                ReleaseInput::RightFrameImage(s.frame),
+            ]
+        });
+        for i in std::iter::once(ReleaseInput::Calibration).chain(more) {
+            if !used.contains(&i) {
+                used.push(i);
+            }
+        }
+    }
 }
 
 fn remove_dir_if_present(dir: &Path) -> anyhow::Result<()> {

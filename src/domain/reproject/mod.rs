@@ -13,6 +13,9 @@
 //!   ground truth, and the paired comparison of corrected and original;
 //! - [`label_gate`]: the release's decision from those scores (a sequence
 //!   refused, `label_quality.json`), and what `explain` says of it;
+//! - [`stereo_agreement`]: every registered frame's labels against the
+//!   frame's own stereo depth (`domain::witness`), and the frames that
+//!   disagree excluded;
 //! - [`overlay`]: quick-look images of the labels;
 //! - [`build`]: one sequence's release written from all of the above.
 //!
@@ -25,5 +28,6 @@ pub mod original_labels;
 pub mod overlay;
 pub mod release;
 pub mod reprojector;
+pub mod stereo_agreement;
 
 pub use build::run;

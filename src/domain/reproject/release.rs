@@ -26,6 +26,7 @@ use crate::domain::formats::opencv_yaml::{
 use crate::domain::formats::rasters::{write_depth_exr, write_xyz_tiff_deflate};
 use crate::domain::reproject::label_quality::PairedComparison;
 use crate::domain::reproject::original_labels::OriginalLabels;
+use crate::domain::reproject::stereo_agreement::FrameStereo;
 
 /// The paths of one sequence's release files.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -134,6 +135,8 @@ pub struct FrameLog {
     pub original_labels: Option<OriginalLabels>,
     /// The paired test of corrected against original label scores.
     pub label_comparison: Option<PairedComparison>,
+    /// Every measured frame's labels against its own stereo depth, by frame.
+    pub stereo_agreement: Vec<FrameStereo>,
 }
 
 /// A frame's label quality without ground truth: the photometric score
@@ -149,7 +152,11 @@ pub struct LabelQuality {
 
 /// The file form: `{"registered": [..], "excluded": [{"frame", "reason"}],
 /// "label_quality": [{"frame", "corrected", "original"}], "original_labels":
-/// {..}, "label_comparison": {..}}` (the last three left out when empty).
+/// {..}, "label_comparison": {..}, "stereo_agreement": [{"frame", "corners",
+/// "matches", "median_abs_dy_px", "corrected", "original"}]}` (the last four
+/// left out when empty; `corrected`/`original` of the stereo agreement are
+/// `{"count", "median_ratio", "log_spread", "median_ratio_se"}`: label /
+/// stereo depth over the frame's matches, `domain::reproject::stereo_agreement`).
 #[derive(Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct FrameLogFile {
@@ -161,6 +168,8 @@ struct FrameLogFile {
     original_labels: Option<OriginalLabels>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     label_comparison: Option<PairedComparison>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    stereo_agreement: Vec<FrameStereo>,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -255,6 +264,7 @@ impl FrameLog {
                 .collect(),
             original_labels: self.original_labels.clone(),
             label_comparison: self.label_comparison.clone(),
+            stereo_agreement: self.stereo_agreement.clone(),
         };
         serde_json::to_string_pretty(&file).expect("frame log serialises")
     }
@@ -289,6 +299,7 @@ impl FrameLog {
         }
         log.original_labels = file.original_labels;
         log.label_comparison = file.label_comparison;
+        log.stereo_agreement = file.stereo_agreement;
         Ok(log)
     }
 }

@@ -19,8 +19,9 @@
 //! | `specular` | broad wet areas under a strong, sharp highlight (Blinn-Phong exponent 300) from the light at the endoscope tip | glare on wet mucosa: saturated blobs that move over the tissue with the light, so they make features and matches that are not on the tissue |
 //! | `blur` | motion 2.5 times faster, each frame the mean of sub-frame renders over a full-frame exposure (noise added once) | fast endoscope motion under a long auto-exposure: blur of about 12 px per frame at 320x256 (dataset 6), blurred corners, poorer localisation; the keyframe is parked, so it stays sharp |
 //! | `occluder` | an instrument shaft (a 5-8 mm capsule, dark grey) held still halfway between the camera and the tissue, entering from the image border to near the centre | a surgical instrument in view: a depth edge of about 40 mm, in the true depth and in the keyframe's structured-light depth too, whose parallax and occlusions punish misalignment |
+//! | `bad_calibration` | the calibration written into `endoscope_calibration.yaml` and every `frame_data` has R rotated by 1 degree about a random axis (the case's stream) and (0.8, 0.35, -0.2) mm added to T; the images, scan and truth are rendered with the true rig | a public dataset-4 calibration, about 1 degree and 1 mm off the others (baseline (-3.32, 0.34, -0.22) mm against about (-4.2, 0, 0)): rectified rows off by pixels, stereo depth off by percent; the calibration check (issue 24) must flag it |
 
-use nalgebra::Vector3;
+use nalgebra::{UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
@@ -30,7 +31,7 @@ use super::render::cast;
 use super::rng::SplitMix64;
 use super::scene::{Albedo, Appearance, Gloss, Instrument, Scene};
 use super::trajectory::{MotionConfig, Trajectory};
-use crate::domain::core::geometry::camera_centre;
+use crate::domain::core::geometry::{Rigid3, StereoCalibration, camera_centre};
 
 /// A failure mode of endoscopic SfM that a synthetic sequence can be given.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
@@ -48,6 +49,8 @@ pub enum HardCase {
     Blur,
     /// An instrument shaft in front of the tissue.
     Occluder,
+    /// The written calibration's R and T off the rig's, as dataset 4's.
+    BadCalibration,
 }
 
 /// `short_sweep`: camera travel (mm) and the largest rotation (degrees).
@@ -71,16 +74,20 @@ const OCCLUDER_DEPTH_FRACTION: f64 = 0.5;
 /// as an instrument entering through a trocar beside the endoscope does.
 const OCCLUDER_TILT_DEG: f64 = 15.0;
 const OCCLUDER_LENGTH_MM: f64 = 120.0;
+/// `bad_calibration`: the written R's error (degrees) and T's (mm).
+pub const BAD_CALIBRATION_ROTATION_DEG: f64 = 1.0;
+pub const BAD_CALIBRATION_TRANSLATION_MM: [f64; 3] = [0.8, 0.35, -0.2];
 
 impl HardCase {
     /// Every case, in documentation order.
-    pub const ALL: [HardCase; 6] = [
+    pub const ALL: [HardCase; 7] = [
         HardCase::Textureless,
         HardCase::ShortSweep,
         HardCase::LowTexture,
         HardCase::Specular,
         HardCase::Blur,
         HardCase::Occluder,
+        HardCase::BadCalibration,
     ];
 
     /// The name used in configs and on the command line.
@@ -92,6 +99,7 @@ impl HardCase {
             HardCase::Specular => "specular",
             HardCase::Blur => "blur",
             HardCase::Occluder => "occluder",
+            HardCase::BadCalibration => "bad_calibration",
         }
     }
 
@@ -113,7 +121,10 @@ impl HardCase {
                 albedo: Albedo::Texture,
                 gloss: Gloss::Glare,
             },
-            HardCase::ShortSweep | HardCase::Blur | HardCase::Occluder => Appearance::default(),
+            HardCase::ShortSweep
+            | HardCase::Blur
+            | HardCase::Occluder
+            | HardCase::BadCalibration => Appearance::default(),
         }
     }
 
@@ -148,6 +159,31 @@ impl HardCase {
             }
             HardCase::Occluder => scene.instrument = place_instrument(scene, traj, rng),
             _ => {}
+        }
+    }
+
+    /// The calibration written into the sequence's files for a rig `rig`:
+    /// the rig's own, or for `bad_calibration` R rotated by
+    /// [`BAD_CALIBRATION_ROTATION_DEG`] about a random axis drawn from `rng`
+    /// (R' = R_delta R) and [`BAD_CALIBRATION_TRANSLATION_MM`] added to T.
+    pub fn written_calibration(
+        self,
+        rig: &StereoCalibration,
+        rng: &mut SplitMix64,
+    ) -> StereoCalibration {
+        if self != HardCase::BadCalibration {
+            return *rig;
+        }
+        let axis = nalgebra::Unit::new_normalize(rng.unit_vector());
+        let delta =
+            UnitQuaternion::from_axis_angle(&axis, BAD_CALIBRATION_ROTATION_DEG.to_radians());
+        let r = &rig.right_from_left;
+        StereoCalibration {
+            right_from_left: Rigid3::from_rotation_translation(
+                delta * r.0.rotation,
+                r.translation() + Vector3::from(BAD_CALIBRATION_TRANSLATION_MM),
+            ),
+            ..*rig
         }
     }
 
@@ -701,6 +737,56 @@ mod tests {
             let d = read_depth_exr(&true_depth_path(&g.root, seq, FrameIndex(i))).unwrap();
             assert!(largest_step(&d) >= 25.0, "frame {i}: {}", largest_step(&d));
         }
+    }
+
+    /// `bad_calibration` writes a calibration 1 degree and
+    /// |(0.8, 0.35, -0.2)| = 0.90 mm off the rig, in the YAML and in every
+    /// frame_data alike, while the images come from the true rig (the
+    /// normal sequence's written calibration is the rig's own).
+    #[test]
+    fn bad_calibration_writes_a_perturbed_rig_and_renders_with_the_true_one() {
+        use crate::domain::formats::opencv_yaml::read_calibration;
+        let g = shared();
+        let seq = seq_of(HardCase::BadCalibration);
+        let truth = g_config_calibration();
+        let dir = g.root.join(seq.rel_dir());
+        let (w, h) = (truth.left.width, truth.left.height);
+        let written = read_calibration(&dir.join("endoscope_calibration.yaml"), w, h).unwrap();
+        let d = written.right_from_left * truth.right_from_left.inverse();
+        let dt = written.right_from_left.translation() - truth.right_from_left.translation();
+        println!("bad_calibration: {:.4} deg, dT {dt:?}", d.angle_deg());
+        assert!((d.angle_deg() - 1.0).abs() < 1e-6, "{}", d.angle_deg());
+        assert!((dt - Vector3::from(BAD_CALIBRATION_TRANSLATION_MM)).norm() < 1e-9);
+        assert_eq!(written.left, truth.left);
+        assert_eq!(written.right, truth.right);
+        let normal_dir = g.root.join(normal().rel_dir());
+        let normal = read_calibration(&normal_dir.join("endoscope_calibration.yaml"), w, h);
+        assert!(
+            (normal.unwrap().right_from_left * truth.right_from_left.inverse()).angle_deg() < 1e-9
+        );
+        // frame_data carries the same written rig.
+        let src = crate::domain::dataset::scared::FrameDataSource::Tar(
+            dir.join("data/frame_data.tar.gz"),
+        );
+        let all = src.read_all_frame_data(w, h).unwrap();
+        let (_, fd) = all.first().unwrap();
+        let e = fd.calibration.right_from_left * written.right_from_left.inverse();
+        assert!(e.angle_deg() < 1e-6 && e.translation().norm() < 1e-6);
+        // The images are the true rig's: the keyframe renders of the case
+        // equal a render of the same scene with the true rig.
+        let kf = read_rgb_png(&dir.join("Left_Image.png")).unwrap();
+        let setup = sequence_setup(&config(), seq).unwrap();
+        let views = setup.rig.render(
+            &setup.scene,
+            &setup.traj.keyframe_cam_from_world,
+            noise_key(&config(), seq, KEYFRAME_SLOT),
+            config().noise_sigma,
+        );
+        assert!(views[0].rgb == kf);
+    }
+
+    fn g_config_calibration() -> crate::domain::core::geometry::StereoCalibration {
+        config().calibration(8).unwrap()
     }
 
     #[test]

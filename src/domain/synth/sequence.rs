@@ -49,7 +49,11 @@ fn first_timestamp_us(seq: SequenceId) -> i64 {
 
 /// The rig of one dataset: left and right camera models.
 pub(super) struct Rig {
+    /// The rig the images, scans and truth are rendered with.
     calibration: StereoCalibration,
+    /// The calibration written into the sequence's files: `calibration`,
+    /// except for the `bad_calibration` case ([`HardCase::written_calibration`]).
+    written: StereoCalibration,
     left: RayCamera,
     right: RayCamera,
 }
@@ -59,6 +63,7 @@ impl Rig {
         Rig {
             left: RayCamera::new(calibration.left, calibration.left_distortion),
             right: RayCamera::new(calibration.right, calibration.right_distortion),
+            written: calibration,
             calibration,
         }
     }
@@ -199,8 +204,14 @@ pub(super) fn noise_key(cfg: &SynthConfig, seq: SequenceId, slot: u64) -> u64 {
 }
 
 pub(super) fn sequence_setup(cfg: &SynthConfig, seq: SequenceId) -> anyhow::Result<SequenceSetup> {
-    let rig = Rig::new(cfg.calibration(seq.dataset)?);
+    let mut rig = Rig::new(cfg.calibration(seq.dataset)?);
     let case = cfg.case_of(seq);
+    if let Some(c) = case {
+        // Its own derivation of the case's stream: `prepare` draws from the
+        // case stream too, and the two must not shift each other.
+        let mut rng = SplitMix64::new(derive(cfg.seed, &[seq.dataset as u64, seq.keyframe as u64, STREAM_CASE, 1]));
+        rig.written = c.written_calibration(&rig.calibration, &mut rng);
+    }
     let motion = case.map_or_else(|| cfg.motion.clone(), |c| c.motion(&cfg.motion));
     let mut scene = Scene::random(&mut stream(cfg, seq, STREAM_SCENE));
     let mut traj = trajectory::random_trajectory(
@@ -261,10 +272,7 @@ fn write_keyframe(
         &cfg.scan_error,
         &mut stream(cfg, seq, STREAM_HOLES),
     );
-    write_calibration(
-        &seq_dir.join("endoscope_calibration.yaml"),
-        &rig.calibration,
-    )?;
+    write_calibration(&seq_dir.join("endoscope_calibration.yaml"), &rig.written)?;
     write_rgb_png(&seq_dir.join("Left_Image.png"), &kf_views[0].rgb)?;
     write_rgb_png(&seq_dir.join("Right_Image.png"), &kf_views[1].rgb)?;
     write_xyz_tiff(&seq_dir.join("left_depth_map.tiff"), &kf_left)?;
@@ -414,7 +422,7 @@ pub(super) fn generate_sequence(
             let error = errors[i as usize];
             let kinematic_frame_from_kf = error * truth * kf.inverse();
             let fd = FrameData {
-                calibration: rig.calibration,
+                calibration: rig.written,
                 frame_from_kf: kinematic_frame_from_kf,
                 timestamp_us: t0 + (i as i64 * 1_000_000) / cfg.fps as i64,
             };

@@ -23,6 +23,7 @@
 
 use super::WitnessFrame;
 use super::robust::{median, median_standard_error, sigma_mad};
+use crate::domain::core::geometry::PinholeIntrinsics;
 use crate::domain::core::types::{DepthMap, Grid, XyzImage};
 use serde::{Deserialize, Serialize};
 
@@ -31,9 +32,15 @@ use serde::{Deserialize, Serialize};
 pub enum LabelGrid<'a> {
     /// Z (mm) on the witness's rectified left grid; 0 or non-finite = none.
     Rectified(&'a DepthMap),
-    /// Z (mm) on the unrectified (distorted) left image: SCARED's frame and
-    /// that of scaredc's depth labels; 0 or non-finite = none.
+    /// Z (mm) on the unrectified (distorted) left image, pixel (u, v) the
+    /// point seen at pixel (u, v) of the raw image (SCARED's convention);
+    /// 0 or non-finite = none.
     Left(&'a DepthMap),
+    /// Z (mm) on a pinhole grid of the left camera: pixel (u, v) holds the
+    /// point on the ray K^-1 (u, v, 1) of the given K, distortion not
+    /// applied. scaredc's reprojected video-frame labels are on this grid
+    /// (their `intrinsics.yaml` says so); 0 or non-finite = none.
+    Pinhole(&'a DepthMap, &'a PinholeIntrinsics),
     /// XYZ (mm) in the unrectified left camera, as SCARED's
     /// `left_depth_map.tiff` ([`crate::domain::dataset::scared::read_keyframe_depth`]);
     /// NaN or all-zero = none.
@@ -97,13 +104,16 @@ pub fn label_ratios(frame: &WitnessFrame, label: LabelGrid) -> Vec<Option<f64>> 
             if p.z <= 0.0 {
                 return None;
             }
-            let (xd, yd) = rig.left_distortion.distort(p.x / p.z, p.y / p.z);
-            let (x, y) = (
-                rig.left.fx * xd + rig.left.cx,
-                rig.left.fy * yd + rig.left.cy,
-            );
+            let (k, (xd, yd)) = match label {
+                LabelGrid::Pinhole(_, k) => (k, (p.x / p.z, p.y / p.z)),
+                _ => (
+                    &rig.left,
+                    rig.left_distortion.distort(p.x / p.z, p.y / p.z),
+                ),
+            };
+            let (x, y) = (k.fx * xd + k.cx, k.fy * yd + k.cy);
             let l = match label {
-                LabelGrid::Left(d) => bilinear(d, x, y, |v| valid_z(*v)),
+                LabelGrid::Left(d) | LabelGrid::Pinhole(d, _) => bilinear(d, x, y, |v| valid_z(*v)),
                 LabelGrid::LeftXyz(xyz) => bilinear(xyz, x, y, |p| {
                     if p.iter().all(|c| c.is_finite()) {
                         valid_z(p[2])

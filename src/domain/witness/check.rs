@@ -21,14 +21,19 @@
 //! image width (dy from a rotation scales with the focal length, which
 //! scales with the width).
 
-use super::{Agreement, WitnessFrame};
+use super::{Agreement, LabelGrid, StereoWitness, WitnessError, WitnessFrame, label_agreement};
+use crate::domain::core::geometry::StereoCalibration;
+use crate::domain::core::types::{RgbImage, XyzImage};
+use crate::domain::stereo::rectify::RectifyOptions;
 use serde::{Deserialize, Serialize};
 
 /// SCARED's image width, at which [`CalibrationThresholds`]' dy limit is stated.
 pub const SCARED_WIDTH: f64 = 1280.0;
 
-/// The check's limits.
+/// The check's limits (the `keyframe` stage's `calibration_check` param:
+/// its fields are the keys).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct CalibrationThresholds {
     /// Fewer matches than this and the check fails: the pair cannot testify
     /// (too little texture, or rows so far off that nothing matched).
@@ -150,4 +155,89 @@ pub fn check_calibration(
         ratio_limits: ((-t.max_abs_log_ratio).exp(), t.max_abs_log_ratio.exp()),
         reasons,
     }
+}
+
+/// A sequence's calibration check as the release records it (the
+/// keyframe's `keyframe.json`, `calibration_check`): the figures, the
+/// limits applied and the verdict, to 6 decimals.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CalibrationRecord {
+    pub passed: bool,
+    pub corners: usize,
+    pub matches: usize,
+    /// Median y_right - y_left of the rectified matches (px).
+    pub median_dy_px: Option<f64>,
+    /// Median |dy| (px): what the row test compares with `dy_limit_px`.
+    pub median_abs_dy_px: Option<f64>,
+    pub dy_limit_px: f64,
+    /// Scan / stereo depth over the matches with a scan sample.
+    pub scan: Option<Agreement>,
+    /// The scan ratio's limits, [exp(-m), exp(m)].
+    pub ratio_limits: (f64, f64),
+    /// One sentence per failed test, with its figures; empty when passed.
+    pub reasons: Vec<String>,
+}
+
+fn round6(x: f64) -> f64 {
+    (x * 1e6).round() / 1e6
+}
+
+impl CalibrationRecord {
+    pub fn new(frame: &WitnessFrame, scan: Option<&Agreement>, t: &CalibrationThresholds) -> Self {
+        let v = check_calibration(frame, ScanEvidence::Scan(scan), t);
+        let s = &frame.summary;
+        CalibrationRecord {
+            passed: v.passed,
+            corners: s.corners,
+            matches: s.matches,
+            median_dy_px: s.median_dy.map(round6),
+            median_abs_dy_px: s.median_abs_dy.map(round6),
+            dy_limit_px: round6(v.dy_limit_px),
+            scan: scan.map(|a| Agreement {
+                count: a.count,
+                median_ratio: round6(a.median_ratio),
+                log_spread: round6(a.log_spread),
+                median_ratio_se: round6(a.median_ratio_se),
+            }),
+            ratio_limits: (round6(v.ratio_limits.0), round6(v.ratio_limits.1)),
+            reasons: v.reasons,
+        }
+    }
+
+    /// One line for a summary: the figures, and why it failed.
+    pub fn describe(&self) -> String {
+        let dy = self
+            .median_abs_dy_px
+            .map_or("-".to_string(), |v| format!("{v:.2}"));
+        let scan = self.scan.as_ref().map_or("no scan samples".to_string(), |a| {
+            format!("scan / stereo {:.4} (spread {:.1} %)", a.median_ratio, 100.0 * a.log_spread)
+        });
+        let figures = format!(
+            "median |dy| {dy} px (limit {:.2}), {scan}, {} matches",
+            self.dy_limit_px, self.matches
+        );
+        if self.passed {
+            format!("passed: {figures}")
+        } else {
+            format!("FLAGGED: {figures}: {}", self.reasons.join("; "))
+        }
+    }
+}
+
+/// The per-sequence calibration check: the keyframe pair witnessed in the
+/// release's rectification (`RectifyOptions::default()`, as the stereo
+/// release), its structured-light map (SCARED's `left_depth_map.tiff`, on
+/// the raw image's pixels) compared with the stereo depth, both tests made.
+pub fn check_keyframe(
+    calib: &StereoCalibration,
+    left: &RgbImage,
+    right: &RgbImage,
+    scan: &XyzImage,
+    t: &CalibrationThresholds,
+) -> Result<CalibrationRecord, WitnessError> {
+    let witness = StereoWitness::new(calib, &RectifyOptions::default())?;
+    let frame = witness.measure(left, right)?;
+    let agreement = label_agreement(&frame, LabelGrid::LeftXyz(scan));
+    Ok(CalibrationRecord::new(&frame, agreement.as_ref(), t))
 }

@@ -37,7 +37,10 @@ pub mod zncc;
 use std::path::Path;
 
 pub use agreement::{Agreement, LabelGrid, label_agreement};
-pub use check::{CalibrationThresholds, CalibrationVerdict, ScanEvidence, check_calibration};
+pub use check::{
+    CalibrationRecord, CalibrationThresholds, CalibrationVerdict, ScanEvidence, check_calibration,
+    check_keyframe,
+};
 pub use matcher::{RejectCounts, WitnessParams};
 pub use pair_check::{PairCheck, PairCheckError, check_pair_files};
 

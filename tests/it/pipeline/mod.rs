@@ -3,11 +3,13 @@
 //! ([`synthetic`], [`map_subset`]), the hard cases over two seeds
 //! ([`hard_cases`]), provenance ([`provenance`]), rebuilds ([`rebuild`]),
 //! bad input ([`failures`], [`original_labels`]), keyframes
-//! ([`keyframes_always`], [`eval_keyframes`]) and the README's real-data
+//! ([`keyframes_always`], [`eval_keyframes`]), the calibration check of
+//! every keyframe ([`calibration_check`]) and the README's real-data
 //! command ([`readme_real_data`]). Set up with `Project::synth`; each test
 //! keeps its own dataset (datasets, keyframes, frames and flags), which
 //! its figures depend on. The release's file formats are `release`'s.
 
+mod calibration_check;
 mod eval_keyframes;
 mod failures;
 mod hard_cases;

@@ -77,6 +77,47 @@ fn the_run_publishes_one_sequence_and_refuses_the_textureless_one() {
     assert!(page.contains("registered <b>12 of 12</b> frames"), "{page}");
 }
 
+/// The stereo witness on the repo's pipeline (issue 24): every registered
+/// frame of the published sequence has its labels' stereo agreement in
+/// `frame_log.json`, the corrected one within the default bound (none
+/// excluded for it: realistic scan error and sensor noise, a real COLMAP
+/// scale); the calibration check passed for the healthy sequence and is in
+/// the summary and on the page beside the photometric score.
+#[test]
+fn every_published_frame_agrees_with_its_stereo_depth_and_the_calibration_passes() {
+    let f = fixture();
+    let log: Value =
+        serde_json::from_str(&f.project.read("out/dataset_1/keyframe_1/frame_log.json")).unwrap();
+    let registered = log["registered"].as_array().unwrap();
+    let stereo = log["stereo_agreement"].as_array().unwrap();
+    assert_eq!(stereo.len(), registered.len(), "{log}");
+    assert!(registered.len() >= 10, "{log}");
+    let bound = 1.015f64.ln();
+    for s in stereo {
+        let c = &s["corrected"];
+        let r = c["median_ratio"].as_f64().unwrap();
+        println!("frame {}: corrected {c}, original {}", s["frame"], s["original"]);
+        assert!(c["count"].as_u64().unwrap() >= 100, "{s}");
+        assert!(r.ln().abs() <= bound, "frame {}: corrected / stereo {r}", s["frame"]);
+        assert!(s["original"]["median_ratio"].as_f64().is_some(), "{s}");
+    }
+    let excluded = log["excluded"].as_array().unwrap();
+    assert!(
+        excluded.iter().all(|e| !e["reason"].as_str().unwrap().starts_with("stereo")),
+        "{log}"
+    );
+    let kf: Value =
+        serde_json::from_str(&f.project.read("out/dataset_1/keyframe_1/keyframe/keyframe.json"))
+            .unwrap();
+    assert_eq!(kf["calibration_check"]["passed"], true, "{kf}");
+    let summary = f.project.read("out/summary.md");
+    assert!(summary.contains("## Stereo witness"), "{summary}");
+    assert!(summary.contains("| dataset_1/keyframe_1 | passed |"), "{summary}");
+    let page = f.project.read("out/report/index.html");
+    assert!(page.contains("Calibration check (keyframe pair"), "{page}");
+    assert!(page.contains("Stereo agreement (label / the frame"), "{page}");
+}
+
 #[test]
 fn the_report_loads_cleanly_in_headless_chromium() {
     let f = fixture();

@@ -56,6 +56,11 @@ impl Synth {
         self.flag("--case", Some(spec))
     }
 
+    /// `--seed SEED`.
+    pub fn seed(self, seed: u64) -> Self {
+        self.flag("--seed", Some(&seed.to_string()))
+    }
+
     /// `--scan-error KIND`, e.g. `exact`.
     pub fn scan_error(self, kind: &str) -> Self {
         self.flag("--scan-error", Some(kind))

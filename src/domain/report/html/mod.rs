@@ -22,6 +22,7 @@ use serde::Deserialize;
 
 use crate::domain::formats::error::FormatError;
 use crate::domain::reproject::release::FrameLog;
+use crate::domain::witness::CalibrationRecord;
 
 /// One row of a stereo table (metrics `None` where nothing was evaluated).
 #[derive(Clone, Debug, PartialEq)]
@@ -142,6 +143,8 @@ pub struct SequenceSection {
     pub registration: Option<(Registration, String)>,
     pub scale: Option<(Scale, String)>,
     pub frame_log: Option<(FrameLog, String)>,
+    /// The calibration check of the keyframe pair, and its `keyframe.json`.
+    pub calibration: Option<(CalibrationRecord, String)>,
     /// EPE of the original and corrected labels, and the metrics file.
     pub epe: Option<(FrameSeries, FrameSeries, String)>,
     pub figures: Vec<Figure>,
@@ -358,6 +361,15 @@ fn sequence(
     for c in &s.causes {
         let _ = write!(h, "<p class=\"bad\">{}</p>", esc(c));
     }
+    if let Some((c, file)) = &s.calibration {
+        let class = if c.passed { "src" } else { "bad" };
+        let _ = write!(
+            h,
+            "<p class=\"{class}\">Calibration check (keyframe pair's stereo matches): {}</p>{}",
+            esc(&c.describe()),
+            link(file)
+        );
+    }
     h.push_str("<div class=\"grid\">");
     registration_panel(h, s, &link);
     scale_panel(h, s, &link);
@@ -459,11 +471,35 @@ fn quality_panel(h: &mut String, s: &SequenceSection, link: Link) {
                 "frame",
                 "score",
             ));
+            stereo_agreement_plot(h, log);
             h.push_str(&link(file));
         }
         None => h.push_str("<p>no frame log</p>"),
     }
     h.push_str("</div>");
+}
+
+/// Beside the photometric score: each frame's label / stereo depth
+/// (median over its matches), corrected and original.
+fn stereo_agreement_plot(h: &mut String, log: &FrameLog) {
+    let s = &log.stereo_agreement;
+    if s.is_empty() {
+        return;
+    }
+    let series = |pick: fn(&crate::domain::reproject::stereo_agreement::FrameStereo) -> Option<f64>| {
+        s.iter()
+            .filter_map(|f| pick(f).map(|y| (f.frame.0 as f64, y)))
+            .collect::<Vec<_>>()
+    };
+    h.push_str("<h3>Stereo agreement (label / the frame's own stereo depth, 1 = agree)</h3>");
+    h.push_str(&svg::lines(
+        &[
+            ("corrected", "#1b7837", series(|f| f.corrected.map(|a| a.median_ratio))),
+            ("original", "#b2182b", series(|f| f.original.map(|a| a.median_ratio))),
+        ],
+        "frame",
+        "label / stereo",
+    ));
 }
 
 /// The stereo EPE per frame, corrected and original.

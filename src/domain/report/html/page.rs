@@ -14,6 +14,7 @@ use anyhow::Context;
 
 use super::{Figure, Report, SequenceSection, TableRow, read_epe, read_view, render, thumbnail};
 use crate::domain::report::sources::{SequenceSources, Upstream, UpstreamFile};
+use crate::domain::keyframe::release::KeyframeSummary;
 use crate::domain::report::{headline_json, per_keyframe_json};
 use crate::domain::reproject::release::FrameLog;
 
@@ -106,6 +107,10 @@ fn section(job: &PageJob, s: &SequenceSources) -> anyhow::Result<SequenceSection
             }
         }
         section.frame_log = Some((log, r.frame_log.rel.clone()));
+    }
+    if let Upstream::Done(k) = &s.keyframe {
+        let summary: KeyframeSummary = crate::domain::core::json::read_json(&k.path)?;
+        section.calibration = Some((summary.calibration_check, k.rel.clone()));
     }
     if let Upstream::Done(e) = &s.eval {
         let path = &e.metrics.path;
