@@ -317,19 +317,12 @@ pub fn run(
         }
     }
     let original = original_labels(src, &shipped, &kinematic);
-    let evidence = SequenceLayout::new(sequence_dir).label_quality();
     let comparison = compare_labels(&quality, &opts.label_comparison);
-    let refusal = match &comparison {
-        Some(c) if opts.refuse_worse_than_kinematic && c.corrected_is_worse => {
-            Some(refusal_reason(c, &evidence))
-        }
-        _ => None,
-    };
+    let refusal = refusal_of(&comparison, opts, sequence_dir);
     let mut stereo = Vec::new();
     if refusal.is_none() && opts.stereo_agreement.measure {
-        let images = (&frame_image, &right_image);
         let with = (&labels, &reprojector, shipped.is_some());
-        stereo = stereo_agreements(&out, &calib, with, images)?;
+        stereo = stereo_agreements(&out, &calib, with, (&frame_image, &right_image))?;
     }
     let mut poses = poses;
     let mut dropped = Vec::new();
@@ -341,9 +334,7 @@ pub fn run(
         }
     }
     let record = LabelQualityRecord::new(&quality, &dropped, &refusal, &original, &comparison);
-    let record_path = out.label_quality();
-    std::fs::create_dir_all(record_path.parent().context("dir")?)?;
-    crate::domain::core::json::write_json(&record_path, &record)?;
+    write_record(&out.label_quality(), &record)?;
     if let Some(reason) = refusal {
         // Nothing that looks like a release stays: the shipped pass wrote
         // the original labels already.
@@ -382,6 +373,28 @@ pub fn run(
         overlays,
         uses,
     })
+}
+
+/// Writes `label_quality.json` (creating its directory).
+fn write_record(path: &Path, record: &LabelQualityRecord) -> anyhow::Result<()> {
+    std::fs::create_dir_all(path.parent().context("dir")?)?;
+    Ok(crate::domain::core::json::write_json(path, record)?)
+}
+
+/// Why the sequence is refused, if it is: its corrected labels score
+/// clearly worse than the original ones and the options refuse that.
+fn refusal_of(
+    comparison: &Option<crate::domain::reproject::label_quality::PairedComparison>,
+    opts: &ReleaseOptions,
+    sequence_dir: &Path,
+) -> Option<String> {
+    let evidence = SequenceLayout::new(sequence_dir).label_quality();
+    match comparison {
+        Some(c) if opts.refuse_worse_than_kinematic && c.corrected_is_worse => {
+            Some(refusal_reason(c, &evidence))
+        }
+        _ => None,
+    }
 }
 
 /// The stereo agreement of every registered frame that was extracted
