@@ -202,7 +202,8 @@ pub struct SynthArgs {
     pub unpacked: bool,
     /// Make one sequence a hard case, as SEQUENCE=CASE (repeatable), e.g.
     /// `--case dataset_6/keyframe_1=textureless`. Cases: textureless,
-    /// short_sweep, low_texture, specular, blur, occluder (docs/GUIDE.md).
+    /// short_sweep, low_texture, specular, blur, occluder, bad_calibration
+    /// (docs/GUIDE.md).
     #[arg(long = "case", value_name = "SEQUENCE=CASE")]
     pub cases: Vec<String>,
     /// The keyframe scan's error: `scared` (real SCARED's white noise 0.69 %, a smooth

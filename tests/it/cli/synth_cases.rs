@@ -75,7 +75,7 @@ fn bad_case_flags_are_errors_naming_the_value() {
         ),
         (
             "dataset_6/keyframe_1=glossy",
-            "--case dataset_6/keyframe_1=glossy: unknown hard case 'glossy' (known: textureless, short_sweep, low_texture, specular, blur, occluder)",
+            "--case dataset_6/keyframe_1=glossy: unknown hard case 'glossy' (known: textureless, short_sweep, low_texture, specular, blur, occluder, bad_calibration)",
         ),
     ] {
         let o = synth(&p, &[value]);
