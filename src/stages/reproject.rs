@@ -9,8 +9,9 @@
 //! `original_labels`, in the key and shown by `explain`), and the shipped
 //! files are inputs of the task. Every registered frame's labels are also
 //! compared with the frame's own stereo depth (`stereo_agreement`, issue
-//! 24), and a frame whose corrected label disagrees beyond the measured
-//! bound is excluded. Every output's provenance names exactly what it was
+//! 24), relative to the keyframe pair's scan / stereo depth (so the keyframe's
+//! right image is an input too), and a frame whose corrected label
+//! disagrees beyond the measured bound is excluded. Every output's provenance names exactly what it was
 //! made from.
 
 use anyhow::Context;
@@ -110,7 +111,10 @@ impl StageKind for ReprojectStage {
         // bootstrap refusal, frames clearly worse than the original
         // excluded, label_quality.json always. 6: every registered frame's
         // stereo agreement in frame_log.json, disagreeing frames excluded.
-        6
+        // 7: the agreement judged relative to the keyframe's scan / stereo
+        // (`stereo_reference`; the keyframe's right image an input), not to
+        // the rig: a v6 frame log's exclusions are not v7's.
+        7
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
@@ -163,6 +167,7 @@ impl StageKind for ReprojectStage {
                     deps: deps.clone(),
                     depth: rel(root, &f.left_depth),
                     keyframe_image: rel(root, &f.left_image),
+                    keyframe_right_image: rel(root, &f.right_image),
                     calibration: rel(root, &f.calibration),
                     frame_data: RelSource::new(root, &frame_data),
                     frame_data_inputs: Located::source_inputs(root, &frame_data),
@@ -171,7 +176,13 @@ impl StageKind for ReprojectStage {
                     params: params.clone(),
                 };
                 let a = &action;
-                let files = [&a.depth, &a.keyframe_image, &a.calibration].into_iter();
+                let files = [
+                    &a.depth,
+                    &a.keyframe_image,
+                    &a.keyframe_right_image,
+                    &a.calibration,
+                ]
+                .into_iter();
                 let shipped = a.scene_points.iter().flat_map(|s| &s.inputs);
                 let inputs = files
                     .chain(&a.frame_data_inputs)
@@ -211,6 +222,8 @@ struct ReprojectAction {
     depth: String,
     /// The keyframe image, warped through the labels for their score.
     keyframe_image: String,
+    /// With the left one and the scan, the stereo agreement's reference.
+    keyframe_right_image: String,
     calibration: String,
     frame_data: RelSource,
     frame_data_inputs: Vec<String>,
@@ -267,6 +280,7 @@ impl ReprojectAction {
             ReleaseInput::Poses => up(&self.deps.scale, poses_json(seq)),
             ReleaseInput::KeyframeDepth => UsedRef::Input(self.depth.clone()),
             ReleaseInput::KeyframeImage => UsedRef::Input(self.keyframe_image.clone()),
+            ReleaseInput::KeyframeRightImage => UsedRef::Input(self.keyframe_right_image.clone()),
             ReleaseInput::Calibration => UsedRef::Input(self.calibration.clone()),
             ReleaseInput::FrameImage(f) => up(&self.deps.frames, left_frame(seq, f)),
             ReleaseInput::RightFrameImage(f) => up(&self.deps.frames, right_frame(seq, f)),
@@ -294,6 +308,7 @@ impl Action for ReprojectAction {
             frame_data: self.frame_data.resolve(ctx)?,
             keyframe_depth: ctx.input_path(&self.depth)?,
             keyframe_image: ctx.input_path(&self.keyframe_image)?,
+            keyframe_right_image: ctx.input_path(&self.keyframe_right_image)?,
             original: OriginalChoice {
                 shipped: match &self.scene_points {
                     Some(s) => Some((s.source.resolve(ctx)?, s.name.clone())),
@@ -306,7 +321,14 @@ impl Action for ReprojectAction {
         let right_image = |f| ctx.upstream_file(&self.deps.frames, &right_frame(seq, f));
         let seq_dir = std::path::PathBuf::from(seq.rel_dir());
         let params = &self.params.0;
-        match reproject::run(ctx.out_dir(), &seq_dir, &src, params, frame_image, right_image)? {
+        match reproject::run(
+            ctx.out_dir(),
+            &seq_dir,
+            &src,
+            params,
+            frame_image,
+            right_image,
+        )? {
             ReleaseOutcome::Refused { reason } => ctx.refuse(reason),
             ReleaseOutcome::Published { uses, .. } => self.note_provenance(ctx, uses),
         }

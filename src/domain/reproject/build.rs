@@ -37,7 +37,7 @@ use serde::{Deserialize, Serialize};
 use crate::domain::colmap::FrameExclusion;
 use crate::domain::core::geometry::{PinholeIntrinsics, Rigid3};
 use crate::domain::core::types::Grid;
-use crate::domain::core::types::{DepthMap, FrameIndex};
+use crate::domain::core::types::{DepthMap, FrameIndex, XyzImage};
 use crate::domain::dataset::scared::{
     FrameData, FrameDataSource, read_keyframe_depth, write_frame_data,
 };
@@ -56,12 +56,12 @@ use crate::domain::reproject::release::{
     FrameLog, LabelQuality, ReleasePaths, write_intrinsics_yaml, write_release_depth,
     write_release_scene_points,
 };
-use crate::domain::reproject::stereo_agreement::{
-    FrameSources, FrameStereo, OriginalLabel, StereoAgreementParams, StereoFrames, disagreement,
-    measure_frames,
-};
 use crate::domain::reproject::reprojector::{
     EdgeThreshold, FrameJob, ReprojectParams, Reprojection, Reprojector,
+};
+use crate::domain::reproject::stereo_agreement::{
+    FrameSources, FrameStereo, KeyframePair, OriginalLabel, StereoAgreementParams, StereoFrames,
+    StereoReference, disagreement, measure_frames, stereo_reference,
 };
 use crate::domain::scale::recover::MetricPoses;
 
@@ -201,6 +201,9 @@ pub struct ReleaseSources<'a> {
     pub keyframe_depth: PathBuf,
     /// The keyframe image, warped through the labels for their score.
     pub keyframe_image: PathBuf,
+    /// The keyframe's right image: with the left one and the scan, the
+    /// stereo agreement's reference.
+    pub keyframe_right_image: PathBuf,
     /// Where the original labels come from.
     pub original: OriginalChoice,
 }
@@ -225,6 +228,8 @@ pub enum ReleaseInput {
     Poses,
     KeyframeDepth,
     KeyframeImage,
+    /// The keyframe's right image (the stereo agreement's reference).
+    KeyframeRightImage,
     Calibration,
     /// The extracted left frame image.
     FrameImage(FrameIndex),
@@ -264,7 +269,7 @@ pub fn run(
     right_image: impl Fn(FrameIndex) -> anyhow::Result<PathBuf>,
 ) -> anyhow::Result<ReleaseOutcome> {
     let (w, h) = src.size;
-    let poses = MetricPoses::read_json(&src.poses)?;
+    let mut poses = MetricPoses::read_json(&src.poses)?;
     let calib = read_calibration(&src.calibration, w, h)?;
     let kinematic: BTreeMap<FrameIndex, FrameData> = src
         .frame_data
@@ -319,16 +324,16 @@ pub fn run(
     let original = original_labels(src, &shipped, &kinematic);
     let comparison = compare_labels(&quality, &opts.label_comparison);
     let refusal = refusal_of(&comparison, opts, sequence_dir);
-    let mut stereo = Vec::new();
-    if refusal.is_none() && opts.stereo_agreement.measure {
-        let with = (&labels, &reprojector, shipped.is_some());
-        stereo = stereo_agreements(&out, &calib, with, (&frame_image, &right_image))?;
-    }
-    let mut poses = poses;
+    let measure = refusal.is_none() && opts.stereo_agreement.measure;
+    let with = (&labels, &reprojector, shipped.is_some(), (src, &kf_xyz));
+    let images = (&frame_image, &right_image);
+    let stereo = measure
+        .then(|| stereo_agreements(&out, &calib, with, images, opts))
+        .transpose()?;
     let mut dropped = Vec::new();
     if refusal.is_none() {
         dropped = frames_to_drop(&quality, opts);
-        drop_disagreeing(&stereo, &opts.stereo_agreement, &mut dropped);
+        drop_disagreeing(stereo.as_ref(), &opts.stereo_agreement, &mut dropped);
         for (f, _) in &dropped {
             poses.frames.remove(f);
         }
@@ -355,7 +360,8 @@ pub fn run(
     let mut log = frame_log(src.frames, &poses, &dropped, &quality, src.excluded)?;
     log.original_labels = Some(original);
     log.label_comparison = comparison;
-    log.stereo_agreement = stereo.clone();
+    log.stereo_reference = stereo.as_ref().map(|s| s.0);
+    log.stereo_agreement = stereo.as_ref().map_or_else(Vec::new, |s| s.1.clone());
     write_frames(&out.corrected(), &poses, &kinematic, &frame_image)?;
     let corrected = out.corrected();
     write_intrinsics_yaml(&corrected.intrinsics(), &intrinsics, &calib.left_distortion)?;
@@ -367,7 +373,7 @@ pub fn run(
         None => OriginalFrames::Kinematic(kinematic.keys().copied().collect()),
     };
     let mut uses = release_uses(sequence_dir, &frames, &originals, &overlays, opts);
-    note_stereo_uses(&mut uses, sequence_dir, &stereo);
+    note_stereo_uses(&mut uses, sequence_dir, stereo.as_ref().map(|s| &s.1[..]));
     Ok(ReleaseOutcome::Published {
         frames,
         overlays,
@@ -399,16 +405,20 @@ fn refusal_of(
 
 /// The stereo agreement of every registered frame that was extracted
 /// (`labels`: what the labels are made of, the reprojector, whether the
-/// original labels are the shipped ones written to `out`'s `original/`).
+/// original labels are the shipped ones written to `out`'s `original/`),
+/// and the sequence's reference it is judged against (the keyframe pair of
+/// `src` with its scan `kf_xyz`, or a fallback).
 fn stereo_agreements(
     out: &SequenceLayout,
     calib: &crate::domain::core::geometry::StereoCalibration,
-    (labels, reprojector, shipped): (&Labels, &Reprojector, bool),
+    with: (&Labels, &Reprojector, bool, (&ReleaseSources, &XyzImage)),
     (left, right): (
         &impl Fn(FrameIndex) -> anyhow::Result<PathBuf>,
         &impl Fn(FrameIndex) -> anyhow::Result<PathBuf>,
     ),
-) -> anyhow::Result<Vec<FrameStereo>> {
+    opts: &ReleaseOptions,
+) -> anyhow::Result<(StereoReference, Vec<FrameStereo>)> {
+    let (labels, reprojector, shipped, (src, kf_xyz)) = with;
     let mut frames = Vec::new();
     for (f, pose) in &labels.poses.frames {
         if !labels.frames.contains(f) {
@@ -429,38 +439,51 @@ fn stereo_agreements(
             shipped_points: shipped.then_some(points),
         });
     }
-    measure_frames(&StereoFrames {
+    let measured = measure_frames(&StereoFrames {
         calibration: calib,
         reprojector,
         intrinsics: labels.k,
+        keyframe: KeyframePair {
+            left: src.keyframe_image.clone(),
+            right: src.keyframe_right_image.clone(),
+            scan: kf_xyz,
+        },
         frames,
-    })
+    })?;
+    let p = &opts.stereo_agreement;
+    let reference = stereo_reference(measured.keyframe, &measured.frames, p);
+    Ok((reference, measured.frames))
 }
 
-/// Adds the frames whose corrected label disagrees with their stereo depth
-/// to `dropped` (those not dropped already), with the reason.
+/// Adds the frames whose corrected label disagrees with their stereo depth,
+/// relative to the sequence's reference, to `dropped` (those not dropped
+/// already), with the reason.
 fn drop_disagreeing(
-    stereo: &[FrameStereo],
+    stereo: Option<&(StereoReference, Vec<FrameStereo>)>,
     params: &StereoAgreementParams,
     dropped: &mut Vec<(FrameIndex, String)>,
 ) {
-    for s in stereo {
+    let Some((reference, frames)) = stereo else {
+        return;
+    };
+    for s in frames {
         if dropped.iter().any(|(f, _)| *f == s.frame) {
             continue;
         }
-        if let Some(why) = disagreement(s, params) {
+        if let Some(why) = disagreement(s, reference, params) {
             dropped.push((s.frame, why));
         }
     }
     dropped.sort_by_key(|(f, _)| *f);
 }
 
-/// The frame log (and label_quality.json) also hold the stereo agreement:
-/// every measured frame's pair and the calibration it was rectified with.
-fn note_stereo_uses(uses: &mut ReleaseUses, sequence_dir: &Path, stereo: &[FrameStereo]) {
-    if stereo.is_empty() {
+/// The frame log also holds the stereo agreement: every measured frame's
+/// pair, the calibration it was rectified with, and the reference's
+/// keyframe pair and scan (measured even when it could not testify).
+fn note_stereo_uses(uses: &mut ReleaseUses, sequence_dir: &Path, stereo: Option<&[FrameStereo]>) {
+    let Some(stereo) = stereo else {
         return;
-    }
+    };
     let log = SequenceLayout::new(sequence_dir).corrected().frame_log();
     for (_, used) in uses.iter_mut().filter(|(p, _)| *p == log) {
         let more = stereo.iter().flat_map(|s| {
@@ -469,7 +492,13 @@ fn note_stereo_uses(uses: &mut ReleaseUses, sequence_dir: &Path, stereo: &[Frame
                 ReleaseInput::RightFrameImage(s.frame),
             ]
         });
-        for i in std::iter::once(ReleaseInput::Calibration).chain(more) {
+        let keyframe = [
+            ReleaseInput::Calibration,
+            ReleaseInput::KeyframeImage,
+            ReleaseInput::KeyframeRightImage,
+            ReleaseInput::KeyframeDepth,
+        ];
+        for i in keyframe.into_iter().chain(more) {
             if !used.contains(&i) {
                 used.push(i);
             }

@@ -26,7 +26,7 @@ use crate::domain::formats::opencv_yaml::{
 use crate::domain::formats::rasters::{write_depth_exr, write_xyz_tiff_deflate};
 use crate::domain::reproject::label_quality::PairedComparison;
 use crate::domain::reproject::original_labels::OriginalLabels;
-use crate::domain::reproject::stereo_agreement::FrameStereo;
+use crate::domain::reproject::stereo_agreement::{FrameStereo, StereoReference};
 
 /// The paths of one sequence's release files.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -137,6 +137,9 @@ pub struct FrameLog {
     pub label_comparison: Option<PairedComparison>,
     /// Every measured frame's labels against its own stereo depth, by frame.
     pub stereo_agreement: Vec<FrameStereo>,
+    /// What those are judged against (the keyframe's scan / stereo, or a
+    /// fallback); `None` when nothing was measured.
+    pub stereo_reference: Option<StereoReference>,
 }
 
 /// A frame's label quality without ground truth: the photometric score
@@ -153,10 +156,12 @@ pub struct LabelQuality {
 /// The file form: `{"registered": [..], "excluded": [{"frame", "reason"}],
 /// "label_quality": [{"frame", "corrected", "original"}], "original_labels":
 /// {..}, "label_comparison": {..}, "stereo_agreement": [{"frame", "corners",
-/// "matches", "median_abs_dy_px", "corrected", "original"}]}` (the last four
-/// left out when empty; `corrected`/`original` of the stereo agreement are
-/// `{"count", "median_ratio", "log_spread", "median_ratio_se"}`: label /
-/// stereo depth over the frame's matches, `domain::reproject::stereo_agreement`).
+/// "matches", "median_abs_dy_px", "corrected", "original"}], "stereo_reference":
+/// {"source", "count", "median_ratio", "log_spread", "median_ratio_se",
+/// "keyframe_samples"}}` (the last five left out when empty; `corrected`/`original`
+/// of the stereo agreement are `{"count", "median_ratio", "log_spread",
+/// "median_ratio_se"}`: label / stereo depth over the frame's matches, judged
+/// relative to the reference, `domain::reproject::stereo_agreement`).
 #[derive(Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct FrameLogFile {
@@ -170,6 +175,8 @@ struct FrameLogFile {
     label_comparison: Option<PairedComparison>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     stereo_agreement: Vec<FrameStereo>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    stereo_reference: Option<StereoReference>,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -265,6 +272,7 @@ impl FrameLog {
             original_labels: self.original_labels.clone(),
             label_comparison: self.label_comparison.clone(),
             stereo_agreement: self.stereo_agreement.clone(),
+            stereo_reference: self.stereo_reference,
         };
         serde_json::to_string_pretty(&file).expect("frame log serialises")
     }
@@ -300,6 +308,7 @@ impl FrameLog {
         log.original_labels = file.original_labels;
         log.label_comparison = file.label_comparison;
         log.stereo_agreement = file.stereo_agreement;
+        log.stereo_reference = file.stereo_reference;
         Ok(log)
     }
 }
