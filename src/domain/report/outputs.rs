@@ -188,6 +188,7 @@ fn stereo_agreement_summary(log: &FrameLog) -> Option<StereoAgreementSummary> {
         corrected_range: range,
         original_median: median(s.iter().filter_map(|f| f.original).map(|a| a.median_ratio).collect()),
         corrected_spread: median(s.iter().filter_map(|f| f.corrected).map(|a| a.log_spread).collect()),
+        reference: log.stereo_reference,
         frames_excluded: log
             .excluded()
             .iter()

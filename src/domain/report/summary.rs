@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use super::tables::{TableRow, capitalised, headline_table, models_line};
 use crate::domain::eval::Variant;
+use crate::domain::reproject::stereo_agreement::StereoReference;
 use crate::domain::witness::CalibrationRecord;
 
 /// `summary.json`.
@@ -67,6 +68,10 @@ pub struct StereoAgreementSummary {
     pub original_median: Option<f64>,
     /// Median over frames of each frame's relative spread (corrected).
     pub corrected_spread: Option<f64>,
+    /// What each frame's ratio was judged against (the keyframe's scan /
+    /// stereo, or a fallback); `None` in a frame log from before it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference: Option<StereoReference>,
     pub frames_excluded: usize,
 }
 
@@ -298,14 +303,14 @@ fn witness_md(out: &mut String, s: &ReleaseSummary) {
         return;
     }
     out.push_str("\n## Stereo witness\n\n");
-    out.push_str("| Sequence | Calibration | Median \\|dy\\| (px) / limit | Scan / stereo | Frames measured | Corrected / stereo: median [min, max] | Spread | Original / stereo | Frames excluded |\n");
-    out.push_str("|---|---|---:|---:|---:|---|---:|---:|---:|\n");
+    out.push_str("| Sequence | Calibration | Median \\|dy\\| (px) / limit | Scan / stereo | Frames measured | Corrected / stereo: median [min, max] | Spread | Reference (source) | Original / stereo | Frames excluded |\n");
+    out.push_str("|---|---|---:|---:|---:|---|---:|---|---:|---:|\n");
     for q in &rows {
         let c = q.calibration_check.as_ref();
         let a = q.stereo_agreement.as_ref();
         let _ = writeln!(
             out,
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             q.sequence,
             c.map_or("–", |c| if c.passed { "passed" } else { "FLAGGED" }),
             c.map_or("–".to_string(), |c| format!(
@@ -322,6 +327,11 @@ fn witness_md(out: &mut String, s: &ReleaseSummary) {
                 opt_num(a.corrected_range.map(|r| r[1]), 4)
             )),
             opt_num(a.and_then(|a| a.corrected_spread).map(|x| 100.0 * x), 1) + " %",
+            a.and_then(|a| a.reference).map_or("–".to_string(), |r| format!(
+                "{:.4} ({})",
+                r.median_ratio,
+                r.source.name()
+            )),
             opt_num(a.and_then(|a| a.original_median), 4),
             a.map_or("–".to_string(), |a| a.frames_excluded.to_string()),
         );
@@ -337,7 +347,10 @@ fn witness_md(out: &mut String, s: &ReleaseSummary) {
          COLMAP. Calibration: the keyframe pair's matches must lie on the same rows (median \
          |dy| within the limit) and give the scan's scale; a FLAGGED sequence's stereo release \
          is refused by the `stereo` stage. Corrected / stereo: per frame the median over its \
-         matches of label / stereo depth; a frame outside the bound is excluded \
+         matches of label / stereo depth, judged against the sequence's reference (the keyframe \
+         scan / stereo through the same rig, so a calibration's common scale error cancels; \
+         `frames`: the frames' median, `rig`: 1.0, when the keyframe cannot testify); a frame \
+         whose ratio over the reference is outside the bound is excluded \
          (`stereo_disagreement` in `frame_log.json`).\n",
     );
 }

@@ -117,6 +117,17 @@ pub enum ReferenceSource {
     Rig,
 }
 
+impl ReferenceSource {
+    /// Its name in `frame_log.json`.
+    pub fn name(self) -> &'static str {
+        match self {
+            ReferenceSource::Keyframe => "keyframe",
+            ReferenceSource::Frames => "frames",
+            ReferenceSource::Rig => "rig",
+        }
+    }
+}
+
 /// The sequence's reference in `frame_log.json` (`stereo_reference`), to 6
 /// decimals: what every frame's ratio is compared with.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

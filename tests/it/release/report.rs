@@ -79,9 +79,10 @@ fn the_run_publishes_one_sequence_and_refuses_the_textureless_one() {
 
 /// The stereo witness on the repo's pipeline (issue 24): every registered
 /// frame of the published sequence has its labels' stereo agreement in
-/// `frame_log.json`, the corrected one within the default bound (none
-/// excluded for it: realistic scan error and sensor noise, a real COLMAP
-/// scale); the calibration check passed for the healthy sequence and is in
+/// `frame_log.json`, the corrected one within the default bound of the
+/// keyframe's reference (`stereo_reference`, in the summary too) and of the
+/// rig (none excluded for it: realistic scan error and sensor noise, a real
+/// COLMAP scale); the calibration check passed for the healthy sequence and is in
 /// the summary and on the page beside the photometric score.
 #[test]
 fn every_published_frame_agrees_with_its_stereo_depth_and_the_calibration_passes() {
@@ -93,12 +94,21 @@ fn every_published_frame_agrees_with_its_stereo_depth_and_the_calibration_passes
     assert_eq!(stereo.len(), registered.len(), "{log}");
     assert!(registered.len() >= 10, "{log}");
     let bound = 1.015f64.ln();
+    // The reference every frame is judged against: the keyframe pair's
+    // scan / stereo (the synthetic rig is true, so it is near 1 too).
+    let reference = &log["stereo_reference"];
+    assert_eq!(reference["source"], "keyframe", "{log}");
+    assert!(reference["count"].as_u64().unwrap() >= 100, "{reference}");
+    let r_kf = reference["median_ratio"].as_f64().unwrap();
+    assert!(r_kf.ln().abs() <= bound, "{reference}");
     for s in stereo {
         let c = &s["corrected"];
         let r = c["median_ratio"].as_f64().unwrap();
         println!("frame {}: corrected {c}, original {}", s["frame"], s["original"]);
         assert!(c["count"].as_u64().unwrap() >= 100, "{s}");
         assert!(r.ln().abs() <= bound, "frame {}: corrected / stereo {r}", s["frame"]);
+        let relative = (r / r_kf).ln().abs();
+        assert!(relative <= bound, "frame {}: {r} against {r_kf}", s["frame"]);
         assert!(s["original"]["median_ratio"].as_f64().is_some(), "{s}");
     }
     let excluded = log["excluded"].as_array().unwrap();
@@ -113,6 +123,7 @@ fn every_published_frame_agrees_with_its_stereo_depth_and_the_calibration_passes
     let summary = f.project.read("out/summary.md");
     assert!(summary.contains("## Stereo witness"), "{summary}");
     assert!(summary.contains("| dataset_1/keyframe_1 | passed |"), "{summary}");
+    assert!(summary.contains(&format!("| {r_kf:.4} (keyframe) |")), "{summary}");
     let page = f.project.read("out/report/index.html");
     assert!(page.contains("Calibration check (keyframe pair"), "{page}");
     assert!(page.contains("Stereo agreement (label / the frame"), "{page}");
