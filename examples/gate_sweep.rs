@@ -178,8 +178,7 @@ fn main() -> anyhow::Result<()> {
             let log_dir = dir.join("out/logs/colmap").join(seq.rel_dir());
             for attempt in 0..8 {
                 let model_dir = log_dir.join(format!("attempt_{attempt}/model"));
-                // A failed attempt has a log but no model (its `model/` may
-                // exist, empty).
+                // A failed attempt has a log but no model.
                 if !model_dir.join("cameras.bin").is_file() {
                     continue;
                 }

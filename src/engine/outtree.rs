@@ -211,11 +211,15 @@ impl OutTree {
             })
     }
 
-    /// Removes outputs of an older result that the new one no longer has.
+    /// Removes outputs of an older result that the new one no longer has,
+    /// and the directories that this leaves empty (up to, not including,
+    /// the tree's root): an empty `model/` left behind looks like a model
+    /// that failed to write.
     pub fn remove_files<'a>(
         &self,
         rels: impl IntoIterator<Item = &'a String>,
     ) -> anyhow::Result<()> {
+        let mut parents = std::collections::BTreeSet::new();
         for rel in rels {
             let p = self.root.join(rel);
             match std::fs::remove_file(&p) {
@@ -224,7 +228,52 @@ impl OutTree {
                 }
                 _ => {}
             }
+            parents.extend(
+                Path::new(rel)
+                    .parent()
+                    .filter(|d| !d.as_os_str().is_empty()),
+            );
+        }
+        // Deepest first, so that a parent emptied by its child goes too;
+        // `remove_dir` refuses a directory that still holds anything.
+        let mut dirs: Vec<&Path> = parents.iter().flat_map(|d| d.ancestors()).collect();
+        dirs.retain(|d| !d.as_os_str().is_empty());
+        dirs.sort_by_key(|d| std::cmp::Reverse(d.components().count()));
+        dirs.dedup();
+        for d in dirs {
+            let _ = std::fs::remove_dir(self.root.join(d));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_failed_attempts_model_dir_is_not_left_empty_by_a_rerun() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = OutTree::new(dir.path());
+        let attempt = dir.path().join("logs/colmap/seq/attempt_0");
+        std::fs::create_dir_all(attempt.join("model")).unwrap();
+        std::fs::write(attempt.join("model/cameras.bin"), b"c").unwrap();
+        std::fs::write(attempt.join("mapper.log"), b"m").unwrap();
+        std::fs::create_dir_all(dir.path().join("other")).unwrap();
+        out.remove_files(&["logs/colmap/seq/attempt_0/model/cameras.bin".to_string()])
+            .unwrap();
+        assert!(
+            !attempt.join("model").exists(),
+            "the emptied model/ is removed"
+        );
+        assert!(
+            attempt.join("mapper.log").is_file(),
+            "a directory still holding a file stays"
+        );
+        assert!(
+            dir.path().join("other").is_dir(),
+            "directories it did not touch stay"
+        );
+        assert!(dir.path().is_dir());
     }
 }

@@ -164,7 +164,6 @@ fn check_layers_finds_a_planted_violation() {
     assert_eq!(code, 0, "{out}");
 }
 
-
 /// What is wrong with the layout of the `tests` folder `tests`: the
 /// integration tests are one binary, `tests/it/main.rs`. A `.rs` file
 /// directly in `tests/` (or a `tests/X/main.rs`) would be a binary of its

@@ -38,23 +38,26 @@
 //! - **coverage (soft)**: at least `min_registered_fraction` of the frames.
 //!
 //! Measured by `examples/gate_sweep` (real COLMAP, 16 frames at 320x256,
-//! seeds 1-2, every ladder attempt, 3 scan-noise draws per level; the
-//! table is in docs/GUIDE.md, section 8):
+//! seeds 1-5, every ladder attempt, 3 scan-noise draws per level; the full
+//! table, per case, is in docs/GUIDE.md, "The gate over five seeds"):
 //!
 //! | models | scan noise 0 / 0.69 % / 1.5 %: excess spread | focal drift | centres (mm) |
 //! |---|---|---|---|
-//! | healthy, short sweep, specular, occluder (intrinsics fixed) | <= 0.020 / 0.047 / 0.087 | 0 | 0.03-0.24 |
-//! | low texture, blur (intrinsics fixed) | 0.010-0.055 / 0.017-0.087 / 0.034-0.118 | 0 | 0.22-1.07 (kinematic 1.53-1.57) |
-//! | any case, refined intrinsics | 0.013-0.159 | 0.024-5.2 | 0.22-88 |
+//! | healthy, short sweep, specular, occluder (intrinsics fixed) | <= 0.021 / 0.062 / 0.122 | 0 | 0.03-0.24 |
+//! | low texture, blur (intrinsics fixed) | 0.010-0.071 / 0.017-0.087 / 0.017-0.118 | 0 | 0.22-0.95 (kinematic 1.5-1.6) |
+//! | any case, refined intrinsics | 0.009-0.160 | 0.008-5.2 | passing: 0.06-0.10 |
 //!
-//! So the limits: 0.15 is 1.7x the worst healthy excess spread at 1.5 %
-//! noise (3.2x at SCARED's 0.69 %), and 3.3x below the distorted short-sweep
-//! model measured earlier on exact scans (0.498, 4.05 mm off); 1.5 % focal
-//! drift is 1.6x below the smallest drift of a refined model (2.4 %, 0.4-0.5
-//! mm off) and leaves room for a calibration off by 1 %. What the keyframe
-//! cannot tell: low-texture and blurred sweeps give 0.2-1.1 mm models whose
-//! evidence overlaps the healthy ones' at real noise; they pass (below the
-//! kinematic error), and the label score is what flags their frames.
+//! So the limits: 0.15 is 1.2x the worst healthy excess spread at 1.5 %
+//! noise (the occluder case, 0.122; 2.4x at SCARED's 0.69 %), and 3.3x
+//! below the distorted short-sweep model measured earlier on exact scans
+//! (0.498, 4.05 mm off). 1.5 % focal drift refuses every refined model but
+//! 6 of 27 short-sweep ones (drift 0.8 %, 0.06-0.10 mm off); the healthy
+//! case's smallest refined drift, 1.7 %, is only 1.1x above the limit, a
+//! thin margin on that side (those models are refused and a fixed-intrinsics
+//! attempt is published instead). What the keyframe cannot tell:
+//! low-texture and blurred sweeps give 0.2-1.0 mm models whose evidence
+//! overlaps the healthy ones' at real noise; they pass (below the kinematic
+//! error), and the label score is what flags their frames.
 //!
 //! Among the attempts that pass quality, those within `coverage_tolerance`
 //! of the most registered frames compete and the lowest excess spread wins

@@ -180,10 +180,13 @@ after = ["eval", "scale", "reproject"]
 pub fn kinematic_poses(
     dataset: &Path,
     seq: scaredc::domain::core::types::SequenceId,
-) -> std::collections::BTreeMap<scaredc::domain::core::types::FrameIndex, scaredc::domain::core::geometry::Rigid3>
-{
+) -> std::collections::BTreeMap<
+    scaredc::domain::core::types::FrameIndex,
+    scaredc::domain::core::geometry::Rigid3,
+> {
     let files =
-        scaredc::domain::dataset::scared::SequenceFiles::locate(&dataset.join(seq.rel_dir())).unwrap();
+        scaredc::domain::dataset::scared::SequenceFiles::locate(&dataset.join(seq.rel_dir()))
+            .unwrap();
     let (w, h) = files.image_size().unwrap();
     files
         .frame_data
