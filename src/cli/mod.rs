@@ -64,7 +64,10 @@ fn load_config(g: &Global) -> anyhow::Result<PipelineConfig> {
 /// Config, plan and stores: what every command but `gc`/`verify` needs.
 fn open_session(g: &Global) -> anyhow::Result<Session> {
     let config = load_config(g)?;
-    let plan = crate::stages::plan(&config)?;
+    let plan = {
+        let _span = tracing::debug_span!("plan").entered();
+        crate::stages::plan(&config)?
+    };
     Session::open(config, plan.tasks, plan.tool_probes)
 }
 
@@ -76,7 +79,11 @@ fn init_tracing(verbose: u8) {
         _ => "debug",
     };
     let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(default));
+    // At debug level the phases of a command (`plan`, `prehash_inputs`,
+    // `walk`, `release_metadata`, ...) print their wall time when they end:
+    // where a no-op run spends its time beyond one stat per file.
     let _ = tracing_subscriber::fmt()
+        .with_span_events(tracing_subscriber::fmt::format::FmtSpan::CLOSE)
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
         .with_target(false)

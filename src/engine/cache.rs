@@ -11,6 +11,8 @@
 //!   pins/<name>.json        key hashes of a pinned run (kept by gc)
 //!   roots/<hash>            out trees that use this cache (their state is kept by gc)
 //!   statcache               (path, size, mtime, inode) -> blake3
+//!   statcache.d/NNNNNNNN    what later runs learnt, until merged into statcache (hash::StatCache)
+//!   sha256, sha256.d/       blake3 -> sha256 of objects, for the release's SHA256SUMS (rocrate)
 //!   lock                    pid and host of the run holding the cache
 //! ```
 
@@ -155,16 +157,28 @@ impl Cache {
     }
 
     pub fn read_action(&self, key: &ContentHash) -> anyhow::Result<Option<ActionRecord>> {
+        match self.read_action_bytes(key)? {
+            Some(bytes) => self.parse_action(key, &bytes).map(Some),
+            None => Ok(None),
+        }
+    }
+
+    /// The action record of `key` as stored, unparsed: what a caller that
+    /// only needs to know whether records changed (the release metadata's
+    /// fingerprint) hashes without paying for the parse.
+    pub fn read_action_bytes(&self, key: &ContentHash) -> anyhow::Result<Option<Vec<u8>>> {
         let p = self.action_path(key);
         match std::fs::read(&p) {
-            Ok(bytes) => {
-                let rec: ActionRecord = serde_json::from_slice(&bytes)
-                    .with_context(|| format!("corrupt action record {}", p.display()))?;
-                Ok(Some(rec))
-            }
+            Ok(bytes) => Ok(Some(bytes)),
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
             Err(e) => Err(e).with_context(|| format!("cannot read {}", p.display())),
         }
+    }
+
+    /// Parses the bytes [`Cache::read_action_bytes`] returned for `key`.
+    pub fn parse_action(&self, key: &ContentHash, bytes: &[u8]) -> anyhow::Result<ActionRecord> {
+        serde_json::from_slice(bytes)
+            .with_context(|| format!("corrupt action record {}", self.action_path(key).display()))
     }
 
     /// Writes an action record atomically. Call only after all its objects

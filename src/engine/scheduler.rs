@@ -85,7 +85,11 @@ pub fn run(
         bars: Progress::new(session, opts.progress),
     };
     let runner = Dispatch { session, executor };
-    let outcomes = walk(session.graph(), &mut visitor, &runner, opts.fail_fast)?;
+    let outcomes = {
+        let _span = tracing::debug_span!("walk").entered();
+        walk(session.graph(), &mut visitor, &runner, opts.fail_fast)?
+    };
+    let _span = tracing::debug_span!("save_stat_cache").entered();
     if let Err(e) = session.stat().save() {
         tracing::warn!("cannot save the stat cache: {e}");
     }

@@ -170,9 +170,15 @@ impl Session {
         tasks: Vec<TaskSpec>,
         tool_probes: BTreeMap<String, Vec<String>>,
     ) -> anyhow::Result<Self> {
-        let graph = TaskGraph::build(tasks)?.seal()?;
+        let graph = {
+            let _span = tracing::debug_span!("seal_graph").entered();
+            TaskGraph::build(tasks)?.seal()?
+        };
         let cache = Cache::open(&config.cache)?;
-        let stat = StatCache::load(&cache.statcache_path());
+        let stat = {
+            let _span = tracing::debug_span!("load_stat_cache").entered();
+            StatCache::load(&cache.statcache_path())
+        };
         let out = OutTree::new(&config.out);
         Ok(Session {
             config,
@@ -264,6 +270,7 @@ impl Session {
     /// stat cache), so later key computations are lookups. Errors surface
     /// when the task's key is computed.
     pub fn prehash_inputs(&self) {
+        let _span = tracing::debug_span!("prehash_inputs").entered();
         let mut paths: Vec<&String> = self.graph.tasks().iter().flat_map(|t| &t.inputs).collect();
         paths.sort_unstable();
         paths.dedup();

@@ -62,7 +62,10 @@ impl StageKind for ReportStage {
         // 4: keyframes in the summary; the summary's original labels
         // (source, kinematic vs shipped) and label comparison; the page's
         // overlays called original.
-        4
+        // 5: a figure's provenance link names its group's anchor in the
+        // crate preview (engine::rocrate::preview_anchor), which lists a
+        // series of per-frame files as one entry.
+        5
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {
