@@ -411,6 +411,12 @@ one_sequence_refresh_seconds={one:.2}",
 }
 
 fn main() {
+    // RUST_LOG=scaredc=debug prints the refresh's phases with their times.
+    let _ = tracing_subscriber::fmt()
+        .with_span_events(tracing_subscriber::fmt::format::FmtSpan::CLOSE)
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
+        .try_init();
     let sizes: Vec<usize> = std::env::var("RELEASE_CRATE_SIZES")
         .unwrap_or_else(|_| "25000,300000".into())
         .split(',')

@@ -5,7 +5,7 @@
 //! it (`lock`, `failure`, `pin_run`, ...) rather than reach into them.
 
 use std::collections::BTreeMap;
-use std::sync::Arc;
+use std::sync::{Arc, RwLock};
 
 use anyhow::Context;
 use rayon::prelude::*;
@@ -32,6 +32,10 @@ pub struct Session {
     out: OutTree,
     stat: StatCache,
     tools: ToolVersions,
+    /// What [`Session::prehash_inputs`] found, per task position and input
+    /// (`None`: not hashed, or its error is left to [`Session::key_for`]):
+    /// each input is stat'ed once per run, not once more per key.
+    prehashed: RwLock<Vec<Vec<Option<ContentHash>>>>,
 }
 
 /// The cache and out-tree locks of a mutating command, released on drop.
@@ -187,6 +191,7 @@ impl Session {
             out,
             stat,
             tools: ToolVersions::new(tool_probes),
+            prehashed: RwLock::new(Vec::new()),
         })
     }
 
@@ -267,16 +272,26 @@ impl Session {
     }
 
     /// Hashes every declared input of every task, in parallel (through the
-    /// stat cache), so later key computations are lookups. Errors surface
-    /// when the task's key is computed.
+    /// stat cache), and keeps the hashes for [`Session::key_for`]: later key
+    /// computations are lookups, with no second stat. The keys of a run are
+    /// of its inputs as they were here. Errors surface when the task's key
+    /// is computed.
     pub fn prehash_inputs(&self) {
         let _span = tracing::debug_span!("prehash_inputs").entered();
-        let mut paths: Vec<&String> = self.graph.tasks().iter().flat_map(|t| &t.inputs).collect();
+        let tasks = self.graph.tasks();
+        let mut paths: Vec<&String> = tasks.iter().flat_map(|t| &t.inputs).collect();
         paths.sort_unstable();
         paths.dedup();
-        paths.par_iter().for_each(|p| {
-            let _ = self.stat.hash(&self.config.dataset.join(p));
-        });
+        let hashes: Vec<Option<ContentHash>> = paths
+            .par_iter()
+            .map(|p| self.stat.hash(&self.config.dataset.join(p)).ok())
+            .collect();
+        let of = |p: &String| paths.binary_search(&p).ok().and_then(|i| hashes[i]);
+        let rows = tasks
+            .iter()
+            .map(|t| t.inputs.iter().map(of).collect())
+            .collect();
+        *self.prehashed.write().expect("prehashed poisoned") = rows;
     }
 
     /// The key of `spec`, given its dependencies' manifests (and, for an
@@ -287,10 +302,16 @@ impl Session {
         upstream: &Upstream,
         incomplete: &Incompletes,
     ) -> anyhow::Result<TaskKey> {
+        let prehashed = self.prehashed.read().expect("prehashed poisoned");
+        let row = self.graph.position(&spec.id).and_then(|i| prehashed.get(i));
         let inputs = spec
             .inputs
             .iter()
-            .map(|rel| {
+            .enumerate()
+            .map(|(j, rel)| {
+                if let Some(h) = row.and_then(|r| r.get(j).copied().flatten()) {
+                    return Ok((rel.clone(), h));
+                }
                 let p = self.config.dataset.join(rel);
                 let h = self
                     .stat
@@ -299,6 +320,7 @@ impl Session {
                 Ok((rel.clone(), h))
             })
             .collect::<anyhow::Result<BTreeMap<_, _>>>()?;
+        drop(prehashed);
         let tools = spec
             .tools
             .iter()

@@ -348,10 +348,11 @@ fn add_files(graph: &mut Graph, release: &Release) -> Vec<String> {
             .or_default()
             .push((pattern.as_str(), members.as_slice()));
     }
-    for (rel, f) in &release.files {
-        if let Part::File(_) = release.outputs.part(rel) {
-            graph.add(file_entity(rel, f));
-            parts.push(rel.to_string());
+    let singles = release.sections.iter().flat_map(|s| s.made.keys());
+    for part in singles {
+        if let Part::File(rel) = part {
+            graph.add(file_entity(rel, &release.files[rel.as_str()]));
+            parts.push(rel.clone());
         }
     }
     for (dir_id, series) in &dirs {

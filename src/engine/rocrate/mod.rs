@@ -129,6 +129,7 @@ fn materialised_bytes(out: &OutTree, cache: &Cache) -> anyhow::Result<Vec<(Conte
 }
 
 fn parse_all(cache: &Cache, raw: &[(ContentHash, Vec<u8>)]) -> anyhow::Result<Vec<ActionRecord>> {
+    let _span = tracing::debug_span!("parse_records").entered();
     raw.iter().map(|(k, b)| cache.parse_action(k, b)).collect()
 }
 
@@ -239,9 +240,16 @@ fn write_files(
     recs: &[ActionRecord],
 ) -> anyhow::Result<ReleaseMetadata> {
     let release = model::Release::build(cache, recs, workflow)?;
-    let crate_json = entities::crate_json(&release);
+    let crate_json = {
+        let _span = tracing::debug_span!("crate_json").entered();
+        entities::crate_json(&release)
+    };
     let (version, commit) = scaredc_build();
-    let preview = preview::render(&release, &version, &commit);
+    let preview = {
+        let _span = tracing::debug_span!("preview").entered();
+        preview::render(&release, &version, &commit)
+    };
+    let _span = tracing::debug_span!("write_release_files").entered();
     let root = out.root();
     write_atomic(&root.join(WORKFLOW_FILE), workflow)?;
     write_atomic(&root.join(SHA256SUMS), release.sha256sums().as_bytes())?;

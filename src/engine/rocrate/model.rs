@@ -54,27 +54,42 @@ impl<'a> Release<'a> {
         workflow: &[u8],
     ) -> anyhow::Result<Self> {
         let files = release_files(cache, recs)?;
+        let _span = tracing::debug_span!("group_parts").entered();
         let outputs = Grouping::new(files.keys().copied());
         let inputs = Grouping::new(
             recs.iter()
                 .flat_map(|r| r.key.inputs.keys().map(String::as_str)),
         );
-        let by_task: BTreeMap<&str, &ActionRecord> =
-            recs.iter().map(|r| (r.key.task.as_str(), r)).collect();
+        let made: Vec<BTreeMap<Part, Vec<&str>>> = recs
+            .iter()
+            .map(|rec| {
+                let mut made: BTreeMap<Part, Vec<&str>> = BTreeMap::new();
+                for p in rec.manifest.keys() {
+                    made.entry(outputs.part(p)).or_default().push(p);
+                }
+                made
+            })
+            .collect();
+        let by_task: BTreeMap<&str, (&ActionRecord, &BTreeMap<Part, Vec<&str>>)> = recs
+            .iter()
+            .zip(&made)
+            .map(|(r, m)| (r.key.task.as_str(), (r, m)))
+            .collect();
         let mut sections = Vec::with_capacity(recs.len());
         for rec in recs {
-            let mut made: BTreeMap<Part, Vec<&str>> = BTreeMap::new();
-            for p in rec.manifest.keys() {
-                made.entry(outputs.part(p)).or_default().push(p);
-            }
             let (inputs, reads) = objects(rec, &by_task, cache, &outputs, &inputs)?;
-            sections.push(Section {
+            sections.push((rec, inputs, reads));
+        }
+        let sections = sections
+            .into_iter()
+            .zip(made)
+            .map(|((rec, inputs, reads), made)| Section {
                 rec,
                 inputs,
                 reads,
                 made,
-            });
-        }
+            })
+            .collect();
         Ok(Release {
             recs,
             files,
@@ -124,7 +139,10 @@ fn release_files<'a>(
         .iter()
         .flat_map(|r| r.manifest.values().map(|f| f.hash))
         .collect();
-    let sha = sha::by_blake3(cache, &blake3s)?;
+    let sha = {
+        let _span = tracing::debug_span!("sha256_memo").entered();
+        sha::by_blake3(cache, &blake3s)?
+    };
     let mut files = BTreeMap::new();
     for r in recs {
         for (p, f) in &r.manifest {
@@ -139,6 +157,12 @@ fn release_files<'a>(
     Ok(files)
 }
 
+fn add_parts(m: &OutputManifest, outputs: &Grouping, reads: &mut BTreeSet<Part>) {
+    for p in m.keys().filter(|p| !is_log(p)) {
+        reads.insert(outputs.part(p));
+    }
+}
+
 type Objects<'a> = (BTreeMap<Part, Vec<&'a str>>, BTreeSet<Part>);
 
 /// What an action read, by part: dataset inputs and upstream outputs
@@ -146,7 +170,7 @@ type Objects<'a> = (BTreeMap<Part, Vec<&'a str>>, BTreeSet<Part>);
 /// every output, else every input and every upstream output.
 fn objects<'a>(
     rec: &'a ActionRecord,
-    by_task: &BTreeMap<&str, &ActionRecord>,
+    by_task: &BTreeMap<&str, (&ActionRecord, &BTreeMap<Part, Vec<&str>>)>,
     cache: &Cache,
     outputs: &Grouping,
     input_groups: &Grouping,
@@ -173,19 +197,19 @@ fn objects<'a>(
         for p in rec.key.inputs.keys() {
             inputs.entry(input_groups.part(p)).or_default().push(p);
         }
-        let mut add = |m: &OutputManifest| {
-            for p in m.keys().filter(|p| !is_log(p)) {
-                reads.insert(outputs.part(p));
-            }
-        };
-        // The materialised record when its key matches, else the cache's
-        // record of the key it ran with.
+        // The materialised record's parts when its key matches, else the
+        // parts of the cache's record of the key it ran with.
         for (t, k) in &rec.upstream_keys {
             match by_task.get(t.as_str()) {
-                Some(u) if u.key_hash == *k => add(&u.manifest),
+                Some((u, made)) if u.key_hash == *k => {
+                    let parts = made
+                        .iter()
+                        .filter(|(_, files)| files.iter().any(|p| !is_log(p)));
+                    reads.extend(parts.map(|(part, _)| part.clone()));
+                }
                 _ => {
                     if let Some(u) = cache.read_action(k)? {
-                        add(&u.manifest);
+                        add_parts(&u.manifest, outputs, &mut reads);
                     }
                 }
             }

@@ -31,10 +31,14 @@ const SEGMENTS: &str = "sha256.d";
 const MAX_SEGMENTS: usize = 32;
 
 pub(super) fn hex(d: &Sha256) -> String {
-    d.iter().fold(String::with_capacity(64), |mut s, b| {
-        let _ = write!(s, "{b:02x}");
-        s
-    })
+    // By table, not `write!` per byte: SHA256SUMS formats 300,000 of them.
+    const DIGITS: &[u8; 16] = b"0123456789abcdef";
+    let mut s = String::with_capacity(64);
+    for b in d {
+        s.push(DIGITS[usize::from(b >> 4)] as char);
+        s.push(DIGITS[usize::from(b & 15)] as char);
+    }
+    s
 }
 
 fn from_hex(s: &str) -> Option<Sha256> {

@@ -1,79 +1,38 @@
-//! Content hashing: the [`ContentHash`] type (blake3), file hashing (chunked
-//! reads, rayon within a chunk, for big files) and the [`StatCache`] that keeps a no-op run from
-//! re-reading unchanged files.
+//! The stat cache: an absolute path -> (size, mtime in ns, inode, blake3),
+//! as git's index and redo/buck keep it: if all three stat fields match,
+//! the file is assumed unchanged. A content change that restores size and
+//! ns mtime on the same inode goes unnoticed; `scaredc verify` re-hashes the
+//! cache objects without the stat cache.
 //!
-//! The stat cache maps an absolute path to (size, mtime in ns, inode, blake3),
-//! as git's index and redo/buck do: if all three stat fields match, the file
-//! is assumed unchanged. A content change that restores size and ns mtime on
-//! the same inode goes unnoticed; `scaredc verify` re-hashes the cache
-//! objects without the stat cache.
+//! On disk: the file (`cache/statcache`, one line per path, sorted by its
+//! bytes) plus segments beside it (`statcache.d/NNNNNNNN`), files of the
+//! same format that each hold what one save learnt; later segments override
+//! earlier lines. A save writes only the entries it has not written yet and
+//! that differ from what was loaded, as a new segment, and nothing at all
+//! when nothing changed: a run that executes one task no longer rewrites
+//! the whole map (7.4 MB for 25,000 inputs and outputs). When the segments
+//! exceed a quarter of the file's lines or [`MAX_SEGMENTS`] files, or after
+//! [`StatCache::prune_missing`], a save writes the file whole and removes
+//! them. Every write is a temp file renamed into place; a crash between
+//! writing the file and removing the segments leaves older lines that
+//! override newer ones, which costs a re-hash, never a wrong hash: every
+//! entry is checked against the file's current stamp.
+//!
+//! Loading is on every command's path (a no-op `run` included), so the
+//! file is read in one piece and its entries point into that text, sorted
+//! for binary search: no allocation per entry.
 
 use std::collections::HashMap;
-use std::fmt;
-use std::io::{BufRead, Write};
+use std::ffi::OsStr;
+use std::io::Write;
+use std::os::unix::ffi::OsStrExt;
 use std::os::unix::fs::MetadataExt;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
-use serde::{Deserialize, Deserializer, Serialize, Serializer};
+use super::{ContentHash, hash_file};
 
-/// A blake3 digest. Serialised as 64 lowercase hex digits.
-#[derive(Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
-pub struct ContentHash([u8; 32]);
-
-impl ContentHash {
-    pub fn of_bytes(bytes: &[u8]) -> Self {
-        ContentHash(*blake3::hash(bytes).as_bytes())
-    }
-
-    pub fn to_hex(&self) -> String {
-        blake3::Hash::from_bytes(self.0).to_hex().to_string()
-    }
-
-    pub fn from_hex(s: &str) -> Option<Self> {
-        blake3::Hash::from_hex(s)
-            .ok()
-            .map(|h| ContentHash(*h.as_bytes()))
-    }
-
-    /// The first 12 hex digits, for humans.
-    pub fn short(&self) -> String {
-        self.to_hex()[..12].to_string()
-    }
-}
-
-impl fmt::Display for ContentHash {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(&self.to_hex())
-    }
-}
-
-impl fmt::Debug for ContentHash {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "ContentHash({})", self.short())
-    }
-}
-
-impl Serialize for ContentHash {
-    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        s.serialize_str(&self.to_hex())
-    }
-}
-
-impl<'de> Deserialize<'de> for ContentHash {
-    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        let s = String::deserialize(d)?;
-        ContentHash::from_hex(&s)
-            .ok_or_else(|| serde::de::Error::custom(format!("not a blake3 hex digest: {s}")))
-    }
-}
-
-/// Hashes a file's content (in bounded memory: [`crate::util::blake3_file`]).
-pub fn hash_file(path: &Path) -> std::io::Result<ContentHash> {
-    Ok(ContentHash(*crate::util::blake3_file(path)?.as_bytes()))
-}
-
-#[derive(Clone, Copy, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 struct Stamp {
     size: u64,
     mtime_ns: i64,
@@ -90,31 +49,190 @@ impl Stamp {
     }
 }
 
-/// Persistent (path, size, mtime, inode) -> blake3 map. Safe to share
-/// between threads: lookups read the loaded map, new entries go to a
-/// mutex-guarded map written on [`StatCache::save`].
-///
-/// On disk: the file (`cache/statcache`) plus segments beside it
-/// (`statcache.d/NNNNNNNN`), each a file of the same format holding what
-/// one save learnt; later segments override earlier lines. A save writes
-/// only the entries it has not written yet and that differ from what was
-/// loaded, as a new segment (nothing at all when nothing changed), so a
-/// run that executes one task does not rewrite the whole map (7.4 MB for
-/// 25,000 outputs). When the segments exceed a quarter of the file's lines
-/// or [`MAX_SEGMENTS`] files, or after [`StatCache::prune_missing`], a save
-/// writes the file whole and removes them. Every write is a temp file
-/// renamed into place; a crash between writing the file and removing the
-/// segments leaves older lines that override newer ones, which costs a
-/// re-hash, never a wrong hash: every entry is checked against the file's
-/// current stamp.
-pub struct StatCache {
-    file: PathBuf,
-    known: HashMap<PathBuf, (Stamp, ContentHash)>,
-    fresh: Mutex<Fresh>,
-    pruned: bool,
+type Entry = (Stamp, ContentHash);
+type Entries = HashMap<PathBuf, Entry>;
+
+const HEADER: &str = "scaredc-statcache 1";
+/// Segments kept before a save writes the file whole.
+const MAX_SEGMENTS: usize = 16;
+
+/// One line of the loaded file: its path as a range of the file's text.
+#[derive(Clone, Copy)]
+struct Line {
+    start: u32,
+    len: u32,
+    entry: Entry,
 }
 
-type Entries = HashMap<PathBuf, (Stamp, ContentHash)>;
+/// What was loaded from disk: the file's lines (sorted by path bytes,
+/// pointing into its text) and the segments' entries, which override them.
+#[derive(Default)]
+struct Loaded {
+    text: Vec<u8>,
+    lines: Vec<Line>,
+    overrides: Entries,
+}
+
+impl Loaded {
+    fn path_of(&self, l: &Line) -> &[u8] {
+        &self.text[l.start as usize..(l.start + l.len) as usize]
+    }
+
+    fn get(&self, path: &Path) -> Option<Entry> {
+        if let Some(e) = self.overrides.get(path) {
+            return Some(*e);
+        }
+        let want = path.as_os_str().as_bytes();
+        self.lines
+            .binary_search_by(|l| self.path_of(l).cmp(want))
+            .ok()
+            .map(|i| self.lines[i].entry)
+    }
+
+    #[cfg(test)]
+    fn len(&self) -> usize {
+        self.lines.len() + self.overrides.len()
+    }
+
+    /// Every entry, the segments' over the file's.
+    fn iter(&self) -> impl Iterator<Item = (&Path, &Entry)> {
+        let base = self.lines.iter().map(|l| {
+            let p = Path::new(OsStr::from_bytes(self.path_of(l)));
+            (p, &l.entry)
+        });
+        base.filter(|(p, _)| !self.overrides.contains_key(*p))
+            .chain(self.overrides.iter().map(|(p, e)| (p.as_path(), e)))
+    }
+}
+
+/// Parses one line: `blake3 \t size \t mtime_ns \t ino \t path` (the path
+/// may hold tabs). Returns the entry and the path's offset in the line.
+fn parse_line(line: &[u8]) -> Option<(Entry, usize)> {
+    let mut fields = line.splitn(5, |b| *b == b'\t');
+    let hash = ContentHash::from_hex(std::str::from_utf8(fields.next()?).ok()?)?;
+    let size = std::str::from_utf8(fields.next()?).ok()?.parse().ok()?;
+    let mtime_ns = std::str::from_utf8(fields.next()?).ok()?.parse().ok()?;
+    let ino = std::str::from_utf8(fields.next()?).ok()?.parse().ok()?;
+    let path = fields.next()?;
+    let offset = line.len() - path.len();
+    Some((
+        (
+            Stamp {
+                size,
+                mtime_ns,
+                ino,
+            },
+            hash,
+        ),
+        offset,
+    ))
+}
+
+/// The lines of a stat-cache file's text after its header; `None` if the
+/// header is not this format's.
+fn body(text: &[u8]) -> Option<(usize, &[u8])> {
+    let rest = text.strip_prefix(HEADER.as_bytes())?.strip_prefix(b"\n")?;
+    Some((HEADER.len() + 1, rest))
+}
+
+/// Loads the file into sorted lines (the last line of a path wins).
+fn load_file(file: &Path) -> Loaded {
+    let text = std::fs::read(file).unwrap_or_default();
+    let mut lines = Vec::new();
+    if let Some((mut at, rest)) = body(&text) {
+        // Offsets are u32: past 4 GB the lines are dropped (re-hashed).
+        for line in rest.split(|b| *b == b'\n') {
+            let start = at;
+            at += line.len() + 1;
+            let Some((entry, offset)) = parse_line(line) else {
+                continue;
+            };
+            let (Ok(start), Ok(len)) = (
+                u32::try_from(start + offset),
+                u32::try_from(line.len() - offset),
+            ) else {
+                break;
+            };
+            lines.push(Line { start, len, entry });
+        }
+    } else if !text.is_empty() {
+        tracing::debug!(
+            "ignoring stat cache {} with an unknown header",
+            file.display()
+        );
+    }
+    let mut loaded = Loaded {
+        text,
+        lines,
+        overrides: HashMap::new(),
+    };
+    let sorted = loaded
+        .lines
+        .windows(2)
+        .all(|w| loaded.path_of(&w[0]) < loaded.path_of(&w[1]));
+    if !sorted {
+        let mut lines = std::mem::take(&mut loaded.lines);
+        lines.sort_by(|a, b| loaded.path_of(a).cmp(loaded.path_of(b)));
+        // Keep the last of equal paths: copy it over the first, drop it.
+        lines.dedup_by(|later, first| {
+            let same = loaded.path_of(later) == loaded.path_of(first);
+            if same {
+                first.entry = later.entry;
+            }
+            same
+        });
+        loaded.lines = lines;
+    }
+    loaded
+}
+
+/// The entries of a (small) segment file; its line count.
+fn load_segment(file: &Path, into: &mut Entries) -> usize {
+    let text = std::fs::read(file).unwrap_or_default();
+    let Some((_, rest)) = body(&text) else {
+        return 0;
+    };
+    let mut n = 0;
+    for line in rest.split(|b| *b == b'\n') {
+        if let Some((entry, offset)) = parse_line(line) {
+            into.insert(PathBuf::from(OsStr::from_bytes(&line[offset..])), entry);
+            n += 1;
+        }
+    }
+    n
+}
+
+/// Writes `entries`, sorted by path bytes, as a stat-cache file (temp +
+/// rename); returns how many lines it wrote.
+fn write_file<'a>(
+    file: &Path,
+    entries: impl Iterator<Item = (&'a Path, &'a Entry)>,
+) -> std::io::Result<usize> {
+    let mut all: Vec<_> = entries.collect();
+    all.sort_by(|a, b| a.0.as_os_str().as_bytes().cmp(b.0.as_os_str().as_bytes()));
+    let mut n = 0;
+    crate::util::write_atomic_with(
+        file,
+        |w| {
+            writeln!(w, "{HEADER}")?;
+            for (path, (s, h)) in all {
+                // Paths with a newline cannot be stored in this line format;
+                // they are simply re-hashed next time.
+                let p = path.as_os_str().as_bytes();
+                if p.contains(&b'\n') {
+                    continue;
+                }
+                write!(w, "{h}\t{}\t{}\t{}\t", s.size, s.mtime_ns, s.ino)?;
+                w.write_all(p)?;
+                w.write_all(b"\n")?;
+                n += 1;
+            }
+            Ok(())
+        },
+        |e| e,
+    )?;
+    Ok(n)
+}
 
 /// What this process learnt, and the on-disk state its saves maintain.
 #[derive(Default)]
@@ -133,73 +251,31 @@ struct Fresh {
     pruned_saved: bool,
 }
 
-const HEADER: &str = "scaredc-statcache 1";
-/// Segments kept before a save writes the file whole.
-const MAX_SEGMENTS: usize = 16;
-
-/// Adds the entries of one stat-cache file to `into`; returns how many
-/// lines it held. A file with another header is ignored.
-fn load_file(file: &Path, into: &mut Entries) -> usize {
-    let Ok(f) = std::fs::File::open(file) else {
-        return 0;
-    };
-    let mut lines = std::io::BufReader::with_capacity(1 << 20, f).lines();
-    if lines.next().and_then(Result::ok).as_deref() != Some(HEADER) {
-        tracing::debug!(
-            "ignoring stat cache {} with an unknown header",
-            file.display()
-        );
-        return 0;
-    }
-    let mut n = 0;
-    for line in lines.map_while(Result::ok) {
-        if let Some((path, entry)) = parse_line(&line) {
-            into.insert(path, entry);
-            n += 1;
-        }
-    }
-    n
-}
-
-/// Writes `entries`, sorted by path, as a stat-cache file (temp + rename).
-fn write_file<'a>(
-    file: &Path,
-    entries: impl Iterator<Item = (&'a PathBuf, &'a (Stamp, ContentHash))>,
-) -> std::io::Result<usize> {
-    let mut all: Vec<_> = entries.collect();
-    all.sort_by(|a, b| a.0.cmp(b.0));
-    let n = all.len();
-    crate::util::write_atomic_with(
-        file,
-        |w| {
-            writeln!(w, "{HEADER}")?;
-            for (path, (s, h)) in all {
-                // Paths with a newline cannot be stored in this line format;
-                // they are simply re-hashed next time.
-                let Some(p) = path.to_str().filter(|p| !p.contains('\n')) else {
-                    continue;
-                };
-                writeln!(w, "{h}\t{}\t{}\t{}\t{p}", s.size, s.mtime_ns, s.ino)?;
-            }
-            Ok(())
-        },
-        |e| e,
-    )?;
-    Ok(n)
+/// Persistent (path, size, mtime, inode) -> blake3 map (see the module
+/// doc). Safe to share between threads: lookups read the loaded map, new
+/// entries go to a mutex-guarded map written on [`StatCache::save`].
+pub struct StatCache {
+    file: PathBuf,
+    known: Loaded,
+    fresh: Mutex<Fresh>,
+    pruned: bool,
 }
 
 impl StatCache {
     /// Loads the cache from `file` and its segments; a missing or
     /// unreadable file is an empty cache.
     pub fn load(file: &Path) -> Self {
-        let mut known = HashMap::new();
-        let file_lines = load_file(file, &mut known);
+        let mut known = load_file(file);
+        let file_lines = known.lines.len();
         let mut segments: Vec<PathBuf> = std::fs::read_dir(segment_dir(file))
             .map(|rd| rd.filter_map(|e| e.ok().map(|e| e.path())).collect())
             .unwrap_or_default();
         segments.retain(|p| segment_index(p).is_some());
         segments.sort();
-        let segment_lines = segments.iter().map(|s| load_file(s, &mut known)).sum();
+        let segment_lines = segments
+            .iter()
+            .map(|s| load_segment(s, &mut known.overrides))
+            .sum();
         StatCache {
             file: file.to_path_buf(),
             known,
@@ -214,10 +290,10 @@ impl StatCache {
     }
 
     /// The newest entry for `path`: learnt by this process, else loaded.
-    fn lookup(&self, path: &Path) -> Option<(Stamp, ContentHash)> {
+    fn lookup(&self, path: &Path) -> Option<Entry> {
         let f = self.fresh.lock().expect("stat cache poisoned");
         let fresh = f.unsaved.get(path).or_else(|| f.saved.get(path)).copied();
-        fresh.or_else(|| self.known.get(path).copied())
+        fresh.or_else(|| self.known.get(path))
     }
 
     /// The content hash of `path`, re-reading the file only if its stat changed.
@@ -232,7 +308,7 @@ impl StatCache {
         let stamp = Stamp::of(&meta);
         // The loaded map first, without the lock: a no-op run finds
         // everything there.
-        if let Some(&(s, h)) = self.known.get(path)
+        if let Some((s, h)) = self.known.get(path)
             && s == stamp
         {
             return Ok(h);
@@ -266,7 +342,7 @@ impl StatCache {
     }
 
     /// Writes what was learnt since the last save: nothing if nothing
-    /// changed, else a new segment, or the whole file (see [`StatCache`]).
+    /// changed, else a new segment, or the whole file (see the module doc).
     pub fn save(&self) -> std::io::Result<()> {
         let mut f = self.fresh.lock().expect("stat cache poisoned");
         let fresh = &mut *f;
@@ -274,8 +350,8 @@ impl StatCache {
             .unsaved
             .drain()
             .filter(|(p, e)| {
-                let current = fresh.saved.get(p).or_else(|| self.known.get(p));
-                current != Some(e)
+                let current = fresh.saved.get(p).copied().or_else(|| self.known.get(p));
+                current != Some(*e)
             })
             .collect();
         let prune = self.pruned && !fresh.pruned_saved;
@@ -286,13 +362,21 @@ impl StatCache {
             || fresh.segments.len() >= MAX_SEGMENTS
             || fresh.segment_lines + new.len() > fresh.file_lines / 4;
         if whole {
-            // Loaded entries overridden by this process's, then the new ones.
+            // Loaded entries not overridden since, this process's saved
+            // ones not overridden by the new, the new.
+            let newer = |p: &Path| fresh.saved.contains_key(p) || new.contains_key(p);
             let all = self
                 .known
                 .iter()
-                .filter(|(p, _)| !fresh.saved.contains_key(*p) && !new.contains_key(*p))
-                .chain(fresh.saved.iter().filter(|(p, _)| !new.contains_key(*p)))
-                .chain(new.iter());
+                .filter(|(p, _)| !newer(p))
+                .chain(
+                    fresh
+                        .saved
+                        .iter()
+                        .filter(|(p, _)| !new.contains_key(*p))
+                        .map(|(p, e)| (p.as_path(), e)),
+                )
+                .chain(new.iter().map(|(p, e)| (p.as_path(), e)));
             fresh.file_lines = write_file(&self.file, all)?;
             for s in fresh.segments.drain(..) {
                 std::fs::remove_file(&s)?;
@@ -308,7 +392,8 @@ impl StatCache {
             let dir = segment_dir(&self.file);
             std::fs::create_dir_all(&dir)?;
             let seg = dir.join(format!("{next:08}"));
-            fresh.segment_lines += write_file(&seg, new.iter())?;
+            let entries = new.iter().map(|(p, e)| (p.as_path(), e));
+            fresh.segment_lines += write_file(&seg, entries)?;
             fresh.segments.push(seg);
         }
         fresh.saved.extend(new);
@@ -318,7 +403,11 @@ impl StatCache {
     /// Drops entries whose file no longer exists (for `gc`); the next save
     /// writes the file whole.
     pub fn prune_missing(&mut self) {
-        self.known.retain(|p, _| p.exists());
+        let known = &mut self.known;
+        let mut lines = std::mem::take(&mut known.lines);
+        lines.retain(|l| Path::new(OsStr::from_bytes(known.path_of(l))).exists());
+        known.lines = lines;
+        known.overrides.retain(|p, _| p.exists());
         let f = self.fresh.get_mut().expect("stat cache poisoned");
         f.saved.retain(|p, _| p.exists());
         f.unsaved.retain(|p, _| p.exists());
@@ -344,50 +433,12 @@ fn segment_index(p: &Path) -> Option<u64> {
     }
 }
 
-fn parse_line(line: &str) -> Option<(PathBuf, (Stamp, ContentHash))> {
-    let mut it = line.splitn(5, '\t');
-    let hash = ContentHash::from_hex(it.next()?)?;
-    let size = it.next()?.parse().ok()?;
-    let mtime_ns = it.next()?.parse().ok()?;
-    let ino = it.next()?.parse().ok()?;
-    let path = PathBuf::from(it.next()?);
-    Some((
-        path,
-        (
-            Stamp {
-                size,
-                mtime_ns,
-                ino,
-            },
-            hash,
-        ),
-    ))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    #[test]
-    fn hex_round_trips() {
-        let h = ContentHash::of_bytes(b"abc");
-        assert_eq!(ContentHash::from_hex(&h.to_hex()), Some(h));
-        assert_eq!(
-            serde_json::to_string(&h).unwrap(),
-            format!("\"{}\"", h.to_hex())
-        );
-    }
-
-    #[test]
-    fn big_files_hash_like_small_ones() {
-        let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("big");
-        // Two full chunks and a partial one.
-        let data: Vec<u8> = (0..(2 * crate::util::HASH_CHUNK + 17))
-            .map(|i| (i % 251) as u8)
-            .collect();
-        std::fs::write(&p, &data).unwrap();
-        assert_eq!(hash_file(&p).unwrap(), ContentHash::of_bytes(&data));
+    fn known(c: &StatCache, p: &Path) -> ContentHash {
+        c.known.get(p).expect("a loaded entry").1
     }
 
     #[test]
@@ -524,7 +575,7 @@ mod tests {
         // The segments hold the newest hashes.
         let c = StatCache::load(&cache_file);
         let want = ContentHash::of_bytes(format!("changed {}", MAX_SEGMENTS - 1).as_bytes());
-        assert_eq!(c.known[&files[MAX_SEGMENTS - 1]].1, want);
+        assert_eq!(known(&c, &files[MAX_SEGMENTS - 1]), want);
         // One more: the segments are merged into the file and removed.
         std::fs::write(&files[99], b"last").unwrap();
         c.hash(&files[99]).unwrap();
@@ -536,8 +587,8 @@ mod tests {
         );
         let c = StatCache::load(&cache_file);
         assert_eq!(c.known.len(), 100);
-        assert_eq!(c.known[&files[MAX_SEGMENTS - 1]].1, want);
-        assert_eq!(c.known[&files[99]].1, ContentHash::of_bytes(b"last"));
+        assert_eq!(known(&c, &files[MAX_SEGMENTS - 1]), want);
+        assert_eq!(known(&c, &files[99]), ContentHash::of_bytes(b"last"));
     }
 
     #[test]
@@ -562,6 +613,25 @@ mod tests {
         );
         let c = StatCache::load(&cache_file);
         assert_eq!(c.known.len(), 99);
-        assert_eq!(c.known[&files[0]].1, ContentHash::of_bytes(b"new"));
+        assert_eq!(known(&c, &files[0]), ContentHash::of_bytes(b"new"));
+    }
+
+    #[test]
+    fn an_unsorted_file_with_a_duplicate_loads_sorted_the_last_line_winning() {
+        let dir = tempfile::tempdir().unwrap();
+        let cache_file = dir.path().join("statcache");
+        let (a, b) = (ContentHash::of_bytes(b"a"), ContentHash::of_bytes(b"b"));
+        let text = format!(
+            "{HEADER}\n{b}\t1\t2\t3\t/z/b\n{a}\t1\t2\t3\t/z/a\nnot a line\n{b}\t1\t2\t3\t/z/a\n"
+        );
+        std::fs::write(&cache_file, text).unwrap();
+        let c = StatCache::load(&cache_file);
+        assert_eq!(c.known.len(), 2);
+        assert_eq!(known(&c, Path::new("/z/a")), b);
+        assert_eq!(known(&c, Path::new("/z/b")), b);
+        assert!(c.known.get(Path::new("/z/c")).is_none());
+        // Another format's file is an empty cache.
+        std::fs::write(&cache_file, "scaredc-statcache 0\n").unwrap();
+        assert_eq!(StatCache::load(&cache_file).known.len(), 0);
     }
 }
