@@ -61,7 +61,9 @@ impl Cache {
         self.root.join("objects").join(&hex[..2]).join(&hex[2..])
     }
 
-    fn action_path(&self, key: &ContentHash) -> PathBuf {
+    /// Where the action record of `key` is stored (written only by
+    /// [`Cache::write_action`], atomically: a rewrite is a new inode).
+    pub fn action_path(&self, key: &ContentHash) -> PathBuf {
         let hex = key.to_hex();
         self.root
             .join("actions")
@@ -157,28 +159,16 @@ impl Cache {
     }
 
     pub fn read_action(&self, key: &ContentHash) -> anyhow::Result<Option<ActionRecord>> {
-        match self.read_action_bytes(key)? {
-            Some(bytes) => self.parse_action(key, &bytes).map(Some),
-            None => Ok(None),
-        }
-    }
-
-    /// The action record of `key` as stored, unparsed: what a caller that
-    /// only needs to know whether records changed (the release metadata's
-    /// fingerprint) hashes without paying for the parse.
-    pub fn read_action_bytes(&self, key: &ContentHash) -> anyhow::Result<Option<Vec<u8>>> {
         let p = self.action_path(key);
         match std::fs::read(&p) {
-            Ok(bytes) => Ok(Some(bytes)),
+            Ok(bytes) => {
+                let rec: ActionRecord = serde_json::from_slice(&bytes)
+                    .with_context(|| format!("corrupt action record {}", p.display()))?;
+                Ok(Some(rec))
+            }
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
             Err(e) => Err(e).with_context(|| format!("cannot read {}", p.display())),
         }
-    }
-
-    /// Parses the bytes [`Cache::read_action_bytes`] returned for `key`.
-    pub fn parse_action(&self, key: &ContentHash, bytes: &[u8]) -> anyhow::Result<ActionRecord> {
-        serde_json::from_slice(bytes)
-            .with_context(|| format!("corrupt action record {}", self.action_path(key).display()))
     }
 
     /// Writes an action record atomically. Call only after all its objects

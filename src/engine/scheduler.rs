@@ -20,7 +20,7 @@ use super::key::TaskKey;
 use super::outtree::FailureState;
 use super::record::ActionRecord;
 use super::session::{Session, Verdict, Wording};
-use super::task::{IncompleteKind, Incompletes, OutputManifest, TaskId, Upstream};
+use super::task::{IncompleteKind, Incompletes, OutputManifest, TaskSpec, Upstream};
 use super::walk::{Cause, Runner, Settle, Visit, Visitor, walk};
 pub use super::walk::{Status, TaskOutcome};
 
@@ -118,8 +118,9 @@ struct TaskVisitor<'a> {
     executor: &'a dyn Executor,
     /// Completed tasks' results (key hash, manifest), by position.
     results: Vec<Option<(ContentHash, OutputManifest)>>,
-    /// Out-tree path -> the task that produced it this run.
-    owners: HashMap<String, TaskId>,
+    /// Out-tree path -> the position of the task that produced it this run
+    /// (a position, not a `TaskId`: no clone per output file).
+    owners: HashMap<String, usize>,
     bars: Progress,
 }
 
@@ -217,7 +218,8 @@ impl TaskVisitor<'_> {
         status: Status,
         reason: String,
     ) -> Settle {
-        let done = claim_outputs(&mut self.owners, record).and_then(|()| match link {
+        let tasks = self.session.tasks();
+        let done = claim_outputs(&mut self.owners, i, record, tasks).and_then(|()| match link {
             Some(files) => self.session.materialise(record, files),
             None => Ok(()),
         });
@@ -260,20 +262,23 @@ impl Runner<Pending> for Dispatch<'_> {
     }
 }
 
-/// Two tasks may not write the same out-tree path.
+/// Two tasks may not write the same out-tree path (`i`: the position of
+/// `record`'s task in `tasks`).
 fn claim_outputs(
-    owners: &mut HashMap<String, TaskId>,
+    owners: &mut HashMap<String, usize>,
+    i: usize,
     record: &ActionRecord,
+    tasks: &[TaskSpec],
 ) -> anyhow::Result<()> {
     for path in record.manifest.keys() {
-        if let Some(other) = owners.get(path)
-            && *other != record.key.task
+        if let Some(&other) = owners.get(path)
+            && other != i
         {
-            anyhow::bail!("output {path} is also produced by task {other}");
+            anyhow::bail!("output {path} is also produced by task {}", tasks[other].id);
         }
     }
     for path in record.manifest.keys() {
-        owners.insert(path.clone(), record.key.task.clone());
+        owners.insert(path.clone(), i);
     }
     Ok(())
 }
@@ -334,7 +339,7 @@ mod tests {
     use super::*;
     use crate::engine::config::{DirOverrides, PipelineConfig};
     use crate::engine::executor::LocalExecutor;
-    use crate::engine::task::{Action, TaskContext, TaskSpec};
+    use crate::engine::task::{Action, TaskContext, TaskId};
     use std::collections::BTreeMap;
     use std::sync::Arc;
     use std::sync::atomic::{AtomicUsize, Ordering};

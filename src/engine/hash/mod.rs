@@ -54,9 +54,21 @@ impl Serialize for ContentHash {
 
 impl<'de> Deserialize<'de> for ContentHash {
     fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        let s = String::deserialize(d)?;
-        ContentHash::from_hex(&s)
-            .ok_or_else(|| serde::de::Error::custom(format!("not a blake3 hex digest: {s}")))
+        // A visitor, not `String::deserialize`: records hold a hash per
+        // output and input, and a no-op run parses every record, so no
+        // allocation per hash.
+        struct Hex;
+        impl serde::de::Visitor<'_> for Hex {
+            type Value = ContentHash;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("a blake3 digest as 64 hex digits")
+            }
+            fn visit_str<E: serde::de::Error>(self, s: &str) -> Result<ContentHash, E> {
+                ContentHash::from_hex(s)
+                    .ok_or_else(|| E::custom(format!("not a blake3 hex digest: {s}")))
+            }
+        }
+        d.deserialize_str(Hex)
     }
 }
 

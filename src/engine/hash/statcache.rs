@@ -19,8 +19,13 @@
 //! entry is checked against the file's current stamp.
 //!
 //! Loading is on every command's path (a no-op `run` included), so the
-//! file is read in one piece and its entries point into that text, sorted
-//! for binary search: no allocation per entry.
+//! file is read in one piece and its lines point into that text, sorted by
+//! path: no allocation per entry, and a line's fields are parsed when it is
+//! looked up (on the threads that stat the files), not at load. Lookups come in path order (sorted
+//! inputs, manifests), so each first tries the line after the previous
+//! one found on its thread before a binary search: one comparison, in
+//! memory just read, instead of a search over the whole map (by path or by
+//! hash: measured, a hash order costs a cache miss per step).
 
 use std::collections::HashMap;
 use std::ffi::OsStr;
@@ -56,12 +61,20 @@ const HEADER: &str = "scaredc-statcache 1";
 /// Segments kept before a save writes the file whole.
 const MAX_SEGMENTS: usize = 16;
 
-/// One line of the loaded file: its path as a range of the file's text.
+/// One line of the loaded file, as offsets into the file's text: where it
+/// starts, where its path starts, the path's length.
 #[derive(Clone, Copy)]
 struct Line {
-    start: u32,
+    line: u32,
+    path: u32,
     len: u32,
-    entry: Entry,
+}
+
+thread_local! {
+    /// The index of the line this thread found last (a hint: checked
+    /// before it is used, so a stale one, or one of another cache, only
+    /// costs the search it would have saved).
+    static LAST: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
 }
 
 /// What was loaded from disk: the file's lines (sorted by path bytes,
@@ -75,7 +88,12 @@ struct Loaded {
 
 impl Loaded {
     fn path_of(&self, l: &Line) -> &[u8] {
-        &self.text[l.start as usize..(l.start + l.len) as usize]
+        &self.text[l.path as usize..(l.path + l.len) as usize]
+    }
+
+    /// The line's entry; `None` if its fields do not parse.
+    fn entry_of(&self, l: &Line) -> Option<Entry> {
+        parse_fields(&self.text[l.line as usize..l.path as usize])
     }
 
     fn get(&self, path: &Path) -> Option<Entry> {
@@ -83,10 +101,21 @@ impl Loaded {
             return Some(*e);
         }
         let want = path.as_os_str().as_bytes();
-        self.lines
+        let last = LAST.get();
+        for i in [last + 1, last] {
+            if let Some(l) = self.lines.get(i)
+                && self.path_of(l) == want
+            {
+                LAST.set(i);
+                return self.entry_of(l);
+            }
+        }
+        let i = self
+            .lines
             .binary_search_by(|l| self.path_of(l).cmp(want))
-            .ok()
-            .map(|i| self.lines[i].entry)
+            .ok()?;
+        LAST.set(i);
+        self.entry_of(&self.lines[i])
     }
 
     #[cfg(test)]
@@ -95,37 +124,46 @@ impl Loaded {
     }
 
     /// Every entry, the segments' over the file's.
-    fn iter(&self) -> impl Iterator<Item = (&Path, &Entry)> {
-        let base = self.lines.iter().map(|l| {
+    fn iter(&self) -> impl Iterator<Item = (&Path, Entry)> {
+        let base = self.lines.iter().filter_map(|l| {
             let p = Path::new(OsStr::from_bytes(self.path_of(l)));
-            (p, &l.entry)
+            Some((p, self.entry_of(l)?))
         });
         base.filter(|(p, _)| !self.overrides.contains_key(*p))
-            .chain(self.overrides.iter().map(|(p, e)| (p.as_path(), e)))
+            .chain(self.overrides.iter().map(|(p, e)| (p.as_path(), *e)))
     }
 }
 
-/// Parses one line: `blake3 \t size \t mtime_ns \t ino \t path` (the path
-/// may hold tabs). Returns the entry and the path's offset in the line.
-fn parse_line(line: &[u8]) -> Option<(Entry, usize)> {
+/// The offset of the path in a line `blake3 \t size \t mtime_ns \t ino
+/// \t path` (the path may hold tabs); `None` if it has fewer fields.
+fn path_offset(line: &[u8]) -> Option<usize> {
     let mut fields = line.splitn(5, |b| *b == b'\t');
-    let hash = ContentHash::from_hex(std::str::from_utf8(fields.next()?).ok()?)?;
-    let size = std::str::from_utf8(fields.next()?).ok()?.parse().ok()?;
-    let mtime_ns = std::str::from_utf8(fields.next()?).ok()?.parse().ok()?;
-    let ino = std::str::from_utf8(fields.next()?).ok()?.parse().ok()?;
-    let path = fields.next()?;
-    let offset = line.len() - path.len();
+    let path = fields.nth(4)?;
+    Some(line.len() - path.len())
+}
+
+/// The entry of a line's fields before its path (`blake3 \t size \t
+/// mtime_ns \t ino \t`).
+fn parse_fields(fields: &[u8]) -> Option<Entry> {
+    let mut f = fields.split(|b| *b == b'\t');
+    let hash = ContentHash::from_hex(std::str::from_utf8(f.next()?).ok()?)?;
+    let size = std::str::from_utf8(f.next()?).ok()?.parse().ok()?;
+    let mtime_ns = std::str::from_utf8(f.next()?).ok()?.parse().ok()?;
+    let ino = std::str::from_utf8(f.next()?).ok()?.parse().ok()?;
     Some((
-        (
-            Stamp {
-                size,
-                mtime_ns,
-                ino,
-            },
-            hash,
-        ),
-        offset,
+        Stamp {
+            size,
+            mtime_ns,
+            ino,
+        },
+        hash,
     ))
+}
+
+/// Parses one line: its entry and the path's offset in it.
+fn parse_line(line: &[u8]) -> Option<(Entry, usize)> {
+    let offset = path_offset(line)?;
+    Some((parse_fields(&line[..offset])?, offset))
 }
 
 /// The lines of a stat-cache file's text after its header; `None` if the
@@ -144,16 +182,21 @@ fn load_file(file: &Path) -> Loaded {
         for line in rest.split(|b| *b == b'\n') {
             let start = at;
             at += line.len() + 1;
-            let Some((entry, offset)) = parse_line(line) else {
+            let Some(offset) = path_offset(line) else {
                 continue;
             };
-            let (Ok(start), Ok(len)) = (
+            let (Ok(line_start), Ok(path), Ok(len)) = (
+                u32::try_from(start),
                 u32::try_from(start + offset),
                 u32::try_from(line.len() - offset),
             ) else {
                 break;
             };
-            lines.push(Line { start, len, entry });
+            lines.push(Line {
+                line: line_start,
+                path,
+                len,
+            });
         }
     } else if !text.is_empty() {
         tracing::debug!(
@@ -171,13 +214,15 @@ fn load_file(file: &Path) -> Loaded {
         .windows(2)
         .all(|w| loaded.path_of(&w[0]) < loaded.path_of(&w[1]));
     if !sorted {
+        // A file of an older scaredc (sorted by path components), or
+        // edited. Stable: equal paths stay in file order, and the last one
+        // is kept (copied over the first, which dedup retains).
         let mut lines = std::mem::take(&mut loaded.lines);
         lines.sort_by(|a, b| loaded.path_of(a).cmp(loaded.path_of(b)));
-        // Keep the last of equal paths: copy it over the first, drop it.
         lines.dedup_by(|later, first| {
             let same = loaded.path_of(later) == loaded.path_of(first);
             if same {
-                first.entry = later.entry;
+                *first = *later;
             }
             same
         });
@@ -206,7 +251,7 @@ fn load_segment(file: &Path, into: &mut Entries) -> usize {
 /// rename); returns how many lines it wrote.
 fn write_file<'a>(
     file: &Path,
-    entries: impl Iterator<Item = (&'a Path, &'a Entry)>,
+    entries: impl Iterator<Item = (&'a Path, Entry)>,
 ) -> std::io::Result<usize> {
     let mut all: Vec<_> = entries.collect();
     all.sort_by(|a, b| a.0.as_os_str().as_bytes().cmp(b.0.as_os_str().as_bytes()));
@@ -374,9 +419,9 @@ impl StatCache {
                         .saved
                         .iter()
                         .filter(|(p, _)| !new.contains_key(*p))
-                        .map(|(p, e)| (p.as_path(), e)),
+                        .map(|(p, e)| (p.as_path(), *e)),
                 )
-                .chain(new.iter().map(|(p, e)| (p.as_path(), e)));
+                .chain(new.iter().map(|(p, e)| (p.as_path(), *e)));
             fresh.file_lines = write_file(&self.file, all)?;
             for s in fresh.segments.drain(..) {
                 std::fs::remove_file(&s)?;
@@ -392,7 +437,7 @@ impl StatCache {
             let dir = segment_dir(&self.file);
             std::fs::create_dir_all(&dir)?;
             let seg = dir.join(format!("{next:08}"));
-            let entries = new.iter().map(|(p, e)| (p.as_path(), e));
+            let entries = new.iter().map(|(p, e)| (p.as_path(), *e));
             fresh.segment_lines += write_file(&seg, entries)?;
             fresh.segments.push(seg);
         }

@@ -115,22 +115,33 @@ fn encoding_format(rel: &str) -> &'static str {
     }
 }
 
-/// The materialised results of `out`, sorted by task id, as stored
-/// (unparsed): (key, record bytes).
-fn materialised_bytes(out: &OutTree, cache: &Cache) -> anyhow::Result<Vec<(ContentHash, Vec<u8>)>> {
+/// The materialised results of `out`, sorted by task id.
+fn materialised(out: &OutTree, cache: &Cache) -> anyhow::Result<Vec<ActionRecord>> {
+    let _span = tracing::debug_span!("parse_records").entered();
     let mut recs = Vec::new();
     for (task, key) in out.states()? {
-        let bytes = cache
-            .read_action_bytes(&key)?
+        let rec = cache
+            .read_action(&key)?
             .with_context(|| format!("the cache holds no result for {task} ({key})"))?;
-        recs.push((key, bytes));
+        recs.push(rec);
     }
     Ok(recs)
 }
 
-fn parse_all(cache: &Cache, raw: &[(ContentHash, Vec<u8>)]) -> anyhow::Result<Vec<ActionRecord>> {
-    let _span = tracing::debug_span!("parse_records").entered();
-    raw.iter().map(|(k, b)| cache.parse_action(k, b)).collect()
+/// Each materialised result's key and the stamp (size, mtime in ns,
+/// inode) of its record file, sorted by task id.
+fn record_stamps(out: &OutTree, cache: &Cache) -> anyhow::Result<Vec<(ContentHash, [i128; 3])>> {
+    use std::os::unix::fs::MetadataExt;
+    let mut stamps = Vec::new();
+    for (task, key) in out.states()? {
+        let p = cache.action_path(&key);
+        let m = std::fs::metadata(&p).with_context(|| {
+            format!("the cache holds no result for {task} ({key}): {}", p.display())
+        })?;
+        let mtime = i128::from(m.mtime()) * 1_000_000_000 + i128::from(m.mtime_nsec());
+        stamps.push((key, [i128::from(m.size()), mtime, i128::from(m.ino())]));
+    }
+    Ok(stamps)
 }
 
 /// Where [`refresh_release_metadata`] records what the release-root files
@@ -162,10 +173,13 @@ fn file_stats(root: &Path) -> Option<BTreeMap<String, (u64, i128)>> {
         .collect()
 }
 
-/// blake3 over this build, the pipeline file and the materialised records
-/// as stored (sorted by task): everything the build reads. The records'
-/// bytes are hashed, not parsed: a no-op run pays one read per task here.
-fn fingerprint(raw: &[(ContentHash, Vec<u8>)], workflow: &[u8]) -> String {
+/// blake3 over this build, the pipeline file and each materialised
+/// result's key and record stamp: what the build reads. A record is
+/// written once per execution, atomically (a rewrite, such as a rerun of a
+/// damaged result, is a new inode and mtime), so its stamp stands for its
+/// bytes as a file's does in the stat cache: a no-op run pays one stat per
+/// task here, not a read of every record.
+fn fingerprint(stamps: &[(ContentHash, [i128; 3])], workflow: &[u8]) -> String {
     let mut h = blake3::Hasher::new();
     let (version, commit) = scaredc_build();
     // "2": the crate's layout (series as datasets); a release written by a
@@ -176,10 +190,11 @@ fn fingerprint(raw: &[(ContentHash, Vec<u8>)], workflow: &[u8]) -> String {
     }
     h.update(&(workflow.len() as u64).to_le_bytes());
     h.update(workflow);
-    for (key, bytes) in raw {
+    for (key, stamp) in stamps {
         h.update(key.to_hex().as_bytes());
-        h.update(&(bytes.len() as u64).to_le_bytes());
-        h.update(bytes);
+        for v in stamp {
+            h.update(&v.to_le_bytes());
+        }
     }
     h.finalize().to_hex().to_string()
 }
@@ -196,8 +211,7 @@ pub fn refresh_release_metadata(
     let _span = tracing::debug_span!("release_metadata").entered();
     let workflow = std::fs::read(pipeline)
         .with_context(|| format!("cannot read the pipeline file {}", pipeline.display()))?;
-    let raw = materialised_bytes(out, cache)?;
-    let fingerprint = fingerprint(&raw, &workflow);
+    let fingerprint = fingerprint(&record_stamps(out, cache)?, &workflow);
     let root = out.root();
     let stamp_path = root.join(super::outtree::STATE_DIR).join(STAMP_FILE);
     let old: Option<Stamp> = std::fs::read(&stamp_path)
@@ -209,8 +223,7 @@ pub fn refresh_release_metadata(
     {
         return Ok(false);
     }
-    let recs = parse_all(cache, &raw)?;
-    drop(raw);
+    let recs = materialised(out, cache)?;
     write_files(out, cache, &workflow, &recs)?;
     let files = file_stats(root).context("the release-root files just written are missing")?;
     let stamp = serde_json::to_vec_pretty(&Stamp { fingerprint, files })?;
@@ -227,7 +240,7 @@ pub fn write_release_metadata(
 ) -> anyhow::Result<ReleaseMetadata> {
     let workflow = std::fs::read(pipeline)
         .with_context(|| format!("cannot read the pipeline file {}", pipeline.display()))?;
-    let recs = parse_all(cache, &materialised_bytes(out, cache)?)?;
+    let recs = materialised(out, cache)?;
     write_files(out, cache, &workflow, &recs)
 }
 
