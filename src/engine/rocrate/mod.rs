@@ -136,7 +136,10 @@ fn record_stamps(out: &OutTree, cache: &Cache) -> anyhow::Result<Vec<(ContentHas
     for (task, key) in out.states()? {
         let p = cache.action_path(&key);
         let m = std::fs::metadata(&p).with_context(|| {
-            format!("the cache holds no result for {task} ({key}): {}", p.display())
+            format!(
+                "the cache holds no result for {task} ({key}): {}",
+                p.display()
+            )
         })?;
         let mtime = i128::from(m.mtime()) * 1_000_000_000 + i128::from(m.mtime_nsec());
         stamps.push((key, [i128::from(m.size()), mtime, i128::from(m.ino())]));
