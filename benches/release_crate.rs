@@ -11,7 +11,7 @@
 //!
 //! `RELEASE_CRATE_SIZES=25000,300000` sets the sizes; with
 //! `RELEASE_CRATE_VALIDATE=1` each crate is also checked by
-//! `tests/scripts/validate_rocrate.py` (roc-validator at REQUIRED, offline),
+//! `tests/python/validate_rocrate.py` (roc-validator at REQUIRED, offline),
 //! and its verdict printed.
 
 use std::collections::BTreeMap;
@@ -340,7 +340,7 @@ fn file_len(p: &Path) -> u64 {
 }
 
 fn validate(t: &Tree) {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/scripts/validate_rocrate.py");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/validate_rocrate.py");
     let http = t.cache.root().join("http");
     let start = Instant::now();
     let out = std::process::Command::new("python3")

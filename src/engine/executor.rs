@@ -1,17 +1,35 @@
 //! Executors: where a task that must run actually runs. The scheduler
 //! decides what runs when; an executor only runs a task to completion and
-//! commits it (through [`super::exec::execute_and_commit`], directly or in a
+//! commits it (through [`super::commit::execute_and_commit`], directly or in a
 //! `scaredc exec-task` process). Executors never compute hashes or decide
 //! hits: the driver reads the committed result back from the cache. Every
 //! execution holds its task's lock ([`TaskLock`]). The SLURM executor is in
 //! `super::slurm` (which depends on this file, not the other way round).
 
-use super::exec::execute_and_commit;
+use super::commit::execute_and_commit;
 use super::hash::ContentHash;
 use super::key::TaskKey;
 use super::session::Session;
-use super::task::{Incompletes, Resources, TaskSpec, Upstream};
+use super::task::{Incompletes, Resources, TaskId, TaskSpec, Upstream};
 use super::task_lock::TaskLock;
+
+/// How another process runs one task (a SLURM job, say): the argv for a
+/// task and the key the driver computed. The caller builds it, since only
+/// the program on top knows its own command line (scaredc's is
+/// `scaredc -p … --dataset … --out … --cache … exec-task TASK --key HASH`);
+/// the engine only asks it for one task's argv.
+pub struct WorkerCommand(Box<dyn Fn(&TaskId, ContentHash) -> Vec<String> + Send + Sync>);
+
+impl WorkerCommand {
+    pub fn new(argv: impl Fn(&TaskId, ContentHash) -> Vec<String> + Send + Sync + 'static) -> Self {
+        WorkerCommand(Box::new(argv))
+    }
+
+    /// The argv that runs `task` under `key`.
+    pub fn argv(&self, task: &TaskId, key: ContentHash) -> Vec<String> {
+        (self.0)(task, key)
+    }
+}
 
 /// One task to run, with the key the driver computed for it.
 pub struct Job<'a> {

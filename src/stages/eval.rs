@@ -13,19 +13,19 @@ use std::sync::Arc;
 
 use anyhow::Context;
 
-use super::frames::{FrameList, frames_json, left_frame, right_frame};
+use super::frames::{frames_json, left_frame, right_frame};
 use super::reproject::{frame_log_path, original_scene_points_path, scene_points_path};
+use crate::domain::frames::video::FrameList;
 
-use super::sequence::{PlanFailure, log_path, params_json, read_json, stage_dir};
+use super::common::{PlanFailure, log_path, params_json};
 use super::{PlanContext, StageKind, kinds};
-use crate::domain::eval::{FrameFile, JobModel, SequenceIo, SequencePaths, evaluate_sequence};
-// The model and metrics types are the domain's; re-exported where the
-// stage's params and outputs have always been named.
-pub use crate::domain::eval::{
-    BuiltinModel, DepthVsTrue, EvalParams, ExternalModel, ModelParam, SequenceMetrics,
-    SequencePlan, SgmOptions, TruthParam, Variant, VariantMetrics, pooled_pixels,
+use crate::domain::core::json::read_json;
+use crate::domain::core::types::{FrameIndex, SequenceId};
+use crate::domain::dataset::layout::stage_dir;
+use crate::domain::eval;
+use crate::domain::eval::{
+    EvalParams, FrameFile, JobModel, SequenceIo, SequencePaths, SequencePlan,
 };
-use crate::domain::types::{FrameIndex, SequenceId};
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, ResolvedParam, TaskContext, TaskId, TaskSpec};
 
@@ -174,7 +174,7 @@ impl Action for EvalAction {
             threads: ctx.threads(),
             metrics: ctx.out_dir().join(metrics_json(&self.stage, seq)),
         };
-        evaluate_sequence(&self.plan.settings, &paths, &mut Io { action: self, ctx })?;
+        eval::run(&self.plan.settings, &paths, &mut Io { action: self, ctx })?;
         Ok(())
     }
 }
@@ -217,14 +217,17 @@ impl SequenceIo for Io<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::domain::eval::params::tests::parse;
-    use crate::domain::geometry::{Distortion, PinholeIntrinsics, Rigid3, StereoCalibration};
-    use crate::domain::opencv_yaml::write_calibration;
-    use crate::domain::raster_io::{read_rgb_png, write_depth_exr, write_rgb_png, write_xyz_tiff};
-    use crate::domain::release::FrameLog;
-    use crate::domain::stereo::sgm::tests::plane_pair;
+    use crate::domain::core::geometry::{Distortion, PinholeIntrinsics, Rigid3, StereoCalibration};
+    use crate::domain::core::types::{Grid, RgbImage, XyzImage};
+    use crate::domain::eval::{SequenceMetrics, Variant, pooled_pixels};
+    use crate::domain::formats::opencv_yaml::write_calibration;
+    use crate::domain::formats::rasters::{
+        read_rgb_png, write_depth_exr, write_rgb_png, write_xyz_tiff,
+    };
+    use crate::domain::reproject::release::FrameLog;
     use crate::domain::synth::true_depth_path;
-    use crate::domain::types::{Grid, RgbImage, XyzImage};
+    use crate::domain::test_support::parse_eval_params;
+    use crate::domain::test_support::plane_pair;
     use crate::engine::task::{OutputFile, OutputManifest};
     use nalgebra::Vector3;
 
@@ -328,7 +331,7 @@ mod tests {
                 )
                 .unwrap();
             }
-            crate::domain::truth::write_binding(&data, seq).unwrap();
+            crate::domain::dataset::truth::write_binding(&data, seq).unwrap();
             let list = FrameList {
                 width: W,
                 height: H,
@@ -370,7 +373,7 @@ mod tests {
         /// Plans the eval task as the stage would (with `params` as TOML)
         /// and runs it; returns its staging dir and metrics.
         fn run(&self, params: &str, staging: &str) -> (PathBuf, SequenceMetrics) {
-            let params = parse(params).unwrap();
+            let params = parse_eval_params(params).unwrap();
             let root = self.dir.path().join("data");
             let model = params.resolve_model(&root, self.dir.path()).unwrap();
             let (action, inputs, _) = plan_sequence(
@@ -491,7 +494,7 @@ mod tests {
             .join("endoscope_calibration.yaml");
         let text = std::fs::read_to_string(&calib).unwrap();
         std::fs::write(&calib, text + "\n").unwrap();
-        let params = parse("sgm = { max_disp = 32 }").unwrap();
+        let params = parse_eval_params("sgm = { max_disp = 32 }").unwrap();
         let root = fx.dir.path().join("data");
         let model = params.resolve_model(&root, fx.dir.path()).unwrap();
         let err = plan_sequence(
@@ -514,7 +517,7 @@ mod tests {
 
     #[test]
     fn old_ground_truth_param_is_refused_with_the_way_out() {
-        let err = parse("ground_truth = \"data/synthetic/ground_truth\"")
+        let err = parse_eval_params("ground_truth = \"data/synthetic/ground_truth\"")
             .and_then(|p| p.validate().map(|()| p))
             .unwrap_err();
         assert!(format!("{err:#}").contains("truth = \"auto\""), "{err:#}");

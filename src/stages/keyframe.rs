@@ -1,5 +1,5 @@
 //! The `keyframe` stage: every sequence's keyframe pair with its
-//! structured-light depth, below `SEQ/keyframe/` (`domain::keyframe_release`
+//! structured-light depth, below `SEQ/keyframe/` (`domain::keyframe::release`
 //! writes it). It depends only on the dataset's keyframe files
 //! (`Left_Image.png`, `Right_Image.png`, `left_depth_map.tiff`,
 //! `endoscope_calibration.yaml`), never on a pose, so a sequence whose
@@ -9,13 +9,14 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::common::{action_for, params_json};
 use super::reproject::path_str;
-use super::sequence::{Located, action_for, params_json, rel};
 use super::{PlanContext, StageKind, kinds};
-use crate::domain::keyframe_release::{
-    KeyframeInput, KeyframePaths, KeyframeSources, build_keyframe_release,
-};
-use crate::domain::types::SequenceId;
+use crate::domain::core::paths::rel;
+use crate::domain::core::types::SequenceId;
+use crate::domain::dataset::layout::Located;
+use crate::domain::keyframe;
+use crate::domain::keyframe::release::{KeyframeInput, KeyframePaths, KeyframeSources};
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, TaskContext, TaskSpec, UsedRef};
 
@@ -149,7 +150,7 @@ impl Action for KeyframeAction {
             left_depth: ctx.input_path(&self.left_depth)?,
         };
         let seq_dir = std::path::PathBuf::from(self.seq.rel_dir());
-        let release = build_keyframe_release(ctx.out_dir(), &seq_dir, &src)?;
+        let release = keyframe::run(ctx.out_dir(), &seq_dir, &src)?;
         // Each output names exactly the keyframe files it was made from.
         for (out, inputs) in release.uses {
             let used = inputs

@@ -3,7 +3,7 @@
 //! D_hat) at the sparse points the keyframe sees, with the filters of
 //! [`ScaleParams`]), then metric poses (eq. 2) relative to the keyframe.
 //!
-//! The work is `domain::scale_publish`. Outputs `SEQ/scale/scale.json` (the
+//! The work is `domain::scale::publish`. Outputs `SEQ/scale/scale.json` (the
 //! scale and its diagnostics), `SEQ/scale/poses.json` (per frame
 //! `cam_from_world` and `frame_from_kf`, mm), `SEQ/poses/colmap/*.bin` (the
 //! winning model scaled to mm) and the TUM trajectories of the corrected
@@ -11,19 +11,20 @@
 
 use anyhow::Context;
 
-use super::colmap::{Registration, model_dir, registration_json};
-use super::sequence::{
-    Located, RelSource, action_for, params_json, read_json, rel, stage_dir, write_json,
-};
+use super::colmap::{model_dir, registration_json};
+use super::common::{RelSource, action_for, params_json, write_json};
 use super::{PlanContext, StageKind, kinds};
 use crate::domain::colmap::driver::MODEL_FILES;
-use crate::domain::scale::ScaleParams;
-use crate::domain::scale_publish::{ScaleInput, publish_scale};
-use crate::domain::types::SequenceId;
+use crate::domain::colmap::driver::Registration;
+use crate::domain::core::json::read_json;
+use crate::domain::core::paths::rel;
+use crate::domain::core::types::SequenceId;
+use crate::domain::dataset::layout::{Located, stage_dir};
+use crate::domain::scale;
+use crate::domain::scale::publish::ScaleInput;
+use crate::domain::scale::recover::ScaleParams;
 use crate::engine::config::StageDecl;
 use crate::engine::task::{Action, TaskContext, TaskId, TaskSpec, UsedRef};
-
-pub use crate::domain::scale::ScaleRecord;
 
 pub struct ScaleStage;
 
@@ -136,7 +137,7 @@ impl Action for ScaleAction {
             .map(|f| up(&format!("{}/{f}", model_dir(seq))))
             .collect::<anyhow::Result<_>>()?;
         let out = ctx.out_dir();
-        let record = publish_scale(&ScaleInput {
+        let record = scale::run(&ScaleInput {
             model_dir: model_files[0].parent().context("model directory")?,
             registered: &registration.registered,
             depth: ctx.input_path(&self.depth)?,

@@ -1,6 +1,6 @@
 //! Driving the registration ladder for one sequence (SCARED-C §2.1): real
 //! COLMAP on the left frames plus the keyframe image, one attempt per
-//! configuration of [`super::ladder`] (through [`super::cli::attempts`]),
+//! configuration of [`super::ladder`] (through [`super::attempts`]),
 //! each judged by the gate on the keyframe's structured-light depth, until
 //! one passes; then the winner's model is published, or the sequence is
 //! refused with every attempt's figures.
@@ -16,19 +16,19 @@ use std::process::Command;
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
-use super::cli::attempts;
-use super::cli::registrator_step;
+use super::attempts::attempts;
 use super::evidence::keyframe_evidence;
 use super::ladder::{AttemptFigures, AttemptOutcome, choose, passed};
+use super::plan::registrator_step;
 use super::{
     ColmapParams, ColmapVersion, ColmapWorkspace, FrameExclusion, RegisteredSequence,
     feature_counts_from_log, plan_colmap, select_model,
 };
-use crate::domain::geometry::StereoCalibration;
-use crate::domain::opencv_yaml::read_calibration;
-use crate::domain::scale::ScaleParams;
-use crate::domain::scared::read_keyframe_depth;
-use crate::domain::types::{FrameIndex, XyzImage};
+use crate::domain::core::geometry::StereoCalibration;
+use crate::domain::core::types::{FrameIndex, XyzImage};
+use crate::domain::dataset::scared::read_keyframe_depth;
+use crate::domain::formats::opencv_yaml::read_calibration;
+use crate::domain::scale::recover::ScaleParams;
 
 /// The files of a published COLMAP model.
 pub const MODEL_FILES: [&str; 3] = ["cameras.bin", "images.bin", "points3D.bin"];
@@ -101,7 +101,7 @@ pub struct LadderRun {
 /// Runs the ladder; on a winner, copies its model's [`MODEL_FILES`] into
 /// `model_dir`. `run` runs a command with its output logged to an
 /// out-tree-relative path and fails if it fails.
-pub fn drive_ladder(
+pub fn run(
     input: &LadderInput,
     run: &mut dyn FnMut(&mut Command, &str) -> anyhow::Result<()>,
 ) -> anyhow::Result<LadderRun> {
@@ -608,7 +608,7 @@ mod tests {
             label: "x".into(),
         };
         let mut ran = 0;
-        let err = drive_ladder(&input, &mut |_, _| {
+        let err = run(&input, &mut |_, _| {
             ran += 1;
             Ok(())
         })

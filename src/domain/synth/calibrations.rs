@@ -19,13 +19,13 @@
 //! unrectified and need Bouguet rectification), and D1, D2, R are dataset 8's
 //! (R is a ~0.064 degree rotation about y). This is plausible, not real.
 
-use crate::domain::geometry::{Distortion, PinholeIntrinsics, Rigid3, StereoCalibration};
+use crate::domain::core::geometry::{Distortion, PinholeIntrinsics, Rigid3, StereoCalibration};
 use anyhow::bail;
 use nalgebra::{Matrix3, Matrix4, Vector3};
 
 /// SCARED's full image size.
-pub const SCARED_WIDTH: u32 = 1280;
-pub const SCARED_HEIGHT: u32 = 1024;
+pub(super) const SCARED_WIDTH: u32 = 1280;
+pub(super) const SCARED_HEIGHT: u32 = 1024;
 
 /// Published left intrinsics (fx, fy, cx, cy) and T (mm) of one dataset group.
 struct Published {

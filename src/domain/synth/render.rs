@@ -22,8 +22,8 @@
 
 use super::rng::hash_gaussian;
 use super::scene::{Albedo, Gloss, Scene, Surface};
-use crate::domain::geometry::{Distortion, PinholeIntrinsics, Rigid3};
-use crate::domain::types::{DepthMap, Grid, RgbImage};
+use crate::domain::core::geometry::{Distortion, PinholeIntrinsics, Rigid3};
+use crate::domain::core::types::{DepthMap, Grid, RgbImage};
 use nalgebra::{Vector2, Vector3};
 use rayon::prelude::*;
 
@@ -340,7 +340,7 @@ pub struct Radiance {
 }
 
 /// The sensor: adds `shading`'s noise to `colours`, rounds and clips to 8 bits.
-pub fn expose(colours: &[[f64; 3]], width: u32, height: u32, shading: &Shading) -> RgbImage {
+pub(super) fn expose(colours: &[[f64; 3]], width: u32, height: u32, shading: &Shading) -> RgbImage {
     let rgb = colours
         .par_iter()
         .enumerate()
@@ -356,7 +356,7 @@ pub fn expose(colours: &[[f64; 3]], width: u32, height: u32, shading: &Shading) 
 
 /// Renders `camera` at pose `cam_from_world` up to the sensor (`shading`'s
 /// light only; its noise is [`expose`]'s).
-pub fn render_radiance(
+pub(super) fn render_radiance(
     scene: &Scene,
     camera: &RayCamera,
     cam_from_world: &Rigid3,
@@ -696,6 +696,6 @@ mod tests {
     }
 
     fn camera_centre_of(cam_from_world: &Rigid3) -> Vector3<f64> {
-        crate::domain::geometry::camera_centre(cam_from_world)
+        crate::domain::core::geometry::camera_centre(cam_from_world)
     }
 }
