@@ -19,6 +19,8 @@
 //!   [`command`] stage's templates.
 //! - [`matcher`]: the stereo matchers (built-in SGM, external models) that
 //!   `eval` and `scaredc stereo` run; not the stereo release ([`stereo`]).
+//! - [`witness`]: sparse metric stereo on one calibrated pair, the second
+//!   witness of scale and calibration (`scaredc check-calibration`).
 
 pub mod core;
 pub mod formats;
@@ -32,6 +34,7 @@ pub mod stereo;
 pub mod keyframe;
 pub mod split;
 pub mod matcher;
+pub mod witness;
 pub mod eval;
 pub mod report;
 pub mod command;

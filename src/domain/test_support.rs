@@ -101,6 +101,37 @@ pub(crate) fn dataset8_calibration() -> StereoCalibration {
 
 // Stereo pairs with known disparity, for the matcher and the rectification.
 
+fn lattice(ix: i64, iy: i64, octave: u64) -> f64 {
+    let mut z = (ix as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15)
+        ^ (iy as u64).wrapping_mul(0xc2b2_ae3d_27d4_eb4f)
+        ^ octave.wrapping_mul(0x1656_67b1_9e37_79f9);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+}
+
+/// Broadband random texture defined at any real position: value noise
+/// (hashed lattice values, smoothstep-interpolated) summed over lattice
+/// spacings of 3 to 24 px, the kind of non-repeating detail tissue has.
+pub(crate) fn value_noise(x: f64, y: f64) -> f32 {
+    let mut v = 0.0;
+    for (octave, (cell, amp)) in [(3.0, 30.0), (6.0, 40.0), (12.0, 40.0), (24.0, 30.0)]
+        .into_iter()
+        .enumerate()
+    {
+        let (gx, gy) = (x / cell, y / cell);
+        let (fx, fy) = (gx.floor(), gy.floor());
+        let s = |t: f64| t * t * (3.0 - 2.0 * t);
+        let (ax, ay) = (s(gx - fx), s(gy - fy));
+        let (ix, iy) = (fx as i64, fy as i64);
+        let l = |dx: i64, dy: i64| lattice(ix + dx, iy + dy, octave as u64);
+        let top = l(0, 0) + ax * (l(1, 0) - l(0, 0));
+        let bottom = l(0, 1) + ax * (l(1, 1) - l(0, 1));
+        v += amp * (top + ay * (bottom - top));
+    }
+    (120.0 + v) as f32
+}
+
 /// Smooth random texture: a sum of random-phase sinusoids at several
 /// scales, continuous so it can be sampled at subpixel positions.
 pub(crate) struct Texture {

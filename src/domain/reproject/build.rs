@@ -56,6 +56,10 @@ use crate::domain::reproject::release::{
     FrameLog, LabelQuality, ReleasePaths, write_intrinsics_yaml, write_release_depth,
     write_release_scene_points,
 };
+use crate::domain::reproject::stereo_agreement::{
+    FrameSources, FrameStereo, OriginalLabel, StereoAgreementParams, StereoFrames, disagreement,
+    measure_frames,
+};
 use crate::domain::reproject::reprojector::{
     EdgeThreshold, FrameJob, ReprojectParams, Reprojection, Reprojector,
 };
@@ -144,6 +148,9 @@ pub struct ReleaseOptions {
     /// reads), about a quarter of a 1280x1024 frame's bytes
     /// (docs/GUIDE.md, "Full scale"). On by default: the published layout.
     pub original_depth: bool,
+    /// Every registered frame's labels against its own stereo depth, and
+    /// the exclusion of those that disagree (`stereo_agreement`).
+    pub stereo_agreement: StereoAgreementParams,
 }
 
 impl Default for ReleaseOptions {
@@ -162,6 +169,7 @@ impl Default for ReleaseOptions {
             label_comparison: ComparisonParams::default(),
             original_labels: OriginalLabelsParam::default(),
             original_depth: true,
+            stereo_agreement: StereoAgreementParams::default(),
         }
     }
 }
@@ -220,6 +228,8 @@ pub enum ReleaseInput {
     Calibration,
     /// The extracted left frame image.
     FrameImage(FrameIndex),
+    /// The extracted right frame image (the stereo agreement).
+    RightFrameImage(FrameIndex),
     /// The frame's kinematic `frame_data`.
     KinematicPose(FrameIndex),
     /// The frame's shipped `scene_points%06d.tiff`.
@@ -243,13 +253,15 @@ pub enum ReleaseOutcome {
 }
 
 /// Writes the release of the sequence `sequence_dir` (relative) into
-/// `out_dir`; `frame_image` is where frame `f`'s extracted left image is.
+/// `out_dir`; `frame_image` is where frame `f`'s extracted left image is,
+/// `right_image` its right one.
 pub fn run(
     out_dir: &Path,
     sequence_dir: &Path,
     src: &ReleaseSources,
     opts: &ReleaseOptions,
     frame_image: impl Fn(FrameIndex) -> anyhow::Result<PathBuf>,
+    right_image: impl Fn(FrameIndex) -> anyhow::Result<PathBuf>,
 ) -> anyhow::Result<ReleaseOutcome> {
     let (w, h) = src.size;
     let poses = MetricPoses::read_json(&src.poses)?;
@@ -305,26 +317,24 @@ pub fn run(
         }
     }
     let original = original_labels(src, &shipped, &kinematic);
-    let evidence = SequenceLayout::new(sequence_dir).label_quality();
     let comparison = compare_labels(&quality, &opts.label_comparison);
-    let refusal = match &comparison {
-        Some(c) if opts.refuse_worse_than_kinematic && c.corrected_is_worse => {
-            Some(refusal_reason(c, &evidence))
-        }
-        _ => None,
-    };
+    let refusal = refusal_of(&comparison, opts, sequence_dir);
+    let mut stereo = Vec::new();
+    if refusal.is_none() && opts.stereo_agreement.measure {
+        let with = (&labels, &reprojector, shipped.is_some());
+        stereo = stereo_agreements(&out, &calib, with, (&frame_image, &right_image))?;
+    }
     let mut poses = poses;
     let mut dropped = Vec::new();
     if refusal.is_none() {
         dropped = frames_to_drop(&quality, opts);
+        drop_disagreeing(&stereo, &opts.stereo_agreement, &mut dropped);
         for (f, _) in &dropped {
             poses.frames.remove(f);
         }
     }
     let record = LabelQualityRecord::new(&quality, &dropped, &refusal, &original, &comparison);
-    let record_path = out.label_quality();
-    std::fs::create_dir_all(record_path.parent().context("dir")?)?;
-    crate::domain::core::json::write_json(&record_path, &record)?;
+    write_record(&out.label_quality(), &record)?;
     if let Some(reason) = refusal {
         // Nothing that looks like a release stays: the shipped pass wrote
         // the original labels already.
@@ -345,6 +355,7 @@ pub fn run(
     let mut log = frame_log(src.frames, &poses, &dropped, &quality, src.excluded)?;
     log.original_labels = Some(original);
     log.label_comparison = comparison;
+    log.stereo_agreement = stereo.clone();
     write_frames(&out.corrected(), &poses, &kinematic, &frame_image)?;
     let corrected = out.corrected();
     write_intrinsics_yaml(&corrected.intrinsics(), &intrinsics, &calib.left_distortion)?;
@@ -355,12 +366,115 @@ pub fn run(
         Some(s) => OriginalFrames::Shipped(s.frames.clone()),
         None => OriginalFrames::Kinematic(kinematic.keys().copied().collect()),
     };
-    let uses = release_uses(sequence_dir, &frames, &originals, &overlays, opts);
+    let mut uses = release_uses(sequence_dir, &frames, &originals, &overlays, opts);
+    note_stereo_uses(&mut uses, sequence_dir, &stereo);
     Ok(ReleaseOutcome::Published {
         frames,
         overlays,
         uses,
     })
+}
+
+/// Writes `label_quality.json` (creating its directory).
+fn write_record(path: &Path, record: &LabelQualityRecord) -> anyhow::Result<()> {
+    std::fs::create_dir_all(path.parent().context("dir")?)?;
+    Ok(crate::domain::core::json::write_json(path, record)?)
+}
+
+/// Why the sequence is refused, if it is: its corrected labels score
+/// clearly worse than the original ones and the options refuse that.
+fn refusal_of(
+    comparison: &Option<crate::domain::reproject::label_quality::PairedComparison>,
+    opts: &ReleaseOptions,
+    sequence_dir: &Path,
+) -> Option<String> {
+    let evidence = SequenceLayout::new(sequence_dir).label_quality();
+    match comparison {
+        Some(c) if opts.refuse_worse_than_kinematic && c.corrected_is_worse => {
+            Some(refusal_reason(c, &evidence))
+        }
+        _ => None,
+    }
+}
+
+/// The stereo agreement of every registered frame that was extracted
+/// (`labels`: what the labels are made of, the reprojector, whether the
+/// original labels are the shipped ones written to `out`'s `original/`).
+fn stereo_agreements(
+    out: &SequenceLayout,
+    calib: &crate::domain::core::geometry::StereoCalibration,
+    (labels, reprojector, shipped): (&Labels, &Reprojector, bool),
+    (left, right): (
+        &impl Fn(FrameIndex) -> anyhow::Result<PathBuf>,
+        &impl Fn(FrameIndex) -> anyhow::Result<PathBuf>,
+    ),
+) -> anyhow::Result<Vec<FrameStereo>> {
+    let mut frames = Vec::new();
+    for (f, pose) in &labels.poses.frames {
+        if !labels.frames.contains(f) {
+            continue;
+        }
+        let points = out.original().scene_points(*f);
+        let original = match (shipped, labels.kinematic.get(f)) {
+            (true, _) if points.exists() => OriginalLabel::Shipped,
+            (false, Some(k)) => OriginalLabel::Reprojected(&k.frame_from_kf),
+            _ => OriginalLabel::None,
+        };
+        frames.push(FrameSources {
+            frame: *f,
+            corrected: &pose.frame_from_kf,
+            original,
+            left: left(*f)?,
+            right: right(*f)?,
+            shipped_points: shipped.then_some(points),
+        });
+    }
+    measure_frames(&StereoFrames {
+        calibration: calib,
+        reprojector,
+        intrinsics: labels.k,
+        frames,
+    })
+}
+
+/// Adds the frames whose corrected label disagrees with their stereo depth
+/// to `dropped` (those not dropped already), with the reason.
+fn drop_disagreeing(
+    stereo: &[FrameStereo],
+    params: &StereoAgreementParams,
+    dropped: &mut Vec<(FrameIndex, String)>,
+) {
+    for s in stereo {
+        if dropped.iter().any(|(f, _)| *f == s.frame) {
+            continue;
+        }
+        if let Some(why) = disagreement(s, params) {
+            dropped.push((s.frame, why));
+        }
+    }
+    dropped.sort_by_key(|(f, _)| *f);
+}
+
+/// The frame log (and label_quality.json) also hold the stereo agreement:
+/// every measured frame's pair and the calibration it was rectified with.
+fn note_stereo_uses(uses: &mut ReleaseUses, sequence_dir: &Path, stereo: &[FrameStereo]) {
+    if stereo.is_empty() {
+        return;
+    }
+    let log = SequenceLayout::new(sequence_dir).corrected().frame_log();
+    for (_, used) in uses.iter_mut().filter(|(p, _)| *p == log) {
+        let more = stereo.iter().flat_map(|s| {
+            [
+                ReleaseInput::FrameImage(s.frame),
+                ReleaseInput::RightFrameImage(s.frame),
+            ]
+        });
+        for i in std::iter::once(ReleaseInput::Calibration).chain(more) {
+            if !used.contains(&i) {
+                used.push(i);
+            }
+        }
+    }
 }
 
 fn remove_dir_if_present(dir: &Path) -> anyhow::Result<()> {
