@@ -11,6 +11,8 @@
 //!   pins/<name>.json        key hashes of a pinned run (kept by gc)
 //!   roots/<hash>            out trees that use this cache (their state is kept by gc)
 //!   statcache               (path, size, mtime, inode) -> blake3
+//!   statcache.d/NNNNNNNN    what later runs learnt, until merged into statcache (hash::StatCache)
+//!   sha256, sha256.d/       blake3 -> sha256 of objects, for the release's SHA256SUMS (rocrate)
 //!   lock                    pid and host of the run holding the cache
 //! ```
 
@@ -59,7 +61,9 @@ impl Cache {
         self.root.join("objects").join(&hex[..2]).join(&hex[2..])
     }
 
-    fn action_path(&self, key: &ContentHash) -> PathBuf {
+    /// Where the action record of `key` is stored (written only by
+    /// [`Cache::write_action`], atomically: a rewrite is a new inode).
+    pub fn action_path(&self, key: &ContentHash) -> PathBuf {
         let hex = key.to_hex();
         self.root
             .join("actions")
