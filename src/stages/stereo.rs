@@ -148,7 +148,8 @@ impl Action for StereoAction {
     fn run(&self, ctx: &mut TaskContext) -> anyhow::Result<()> {
         let seq = &self.seq;
         if let (Some(k), true) = (&self.keyframe, self.refuse_bad_calibration) {
-            let summary: KeyframeSummary = read_json(&ctx.upstream_file(k, &keyframe_summary(seq))?)?;
+            let summary: KeyframeSummary =
+                read_json(&ctx.upstream_file(k, &keyframe_summary(seq))?)?;
             let check = &summary.calibration_check;
             if !check.passed {
                 ctx.refuse(format!(

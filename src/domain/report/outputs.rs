@@ -178,16 +178,30 @@ fn stereo_agreement_summary(log: &FrameLog) -> Option<StereoAgreementSummary> {
         let n = v.len();
         (n > 0).then(|| (v[(n - 1) / 2] + v[n / 2]) / 2.0)
     };
-    let corrected: Vec<f64> = s.iter().filter_map(|f| f.corrected).map(|a| a.median_ratio).collect();
-    let range = corrected
+    let corrected: Vec<f64> = s
         .iter()
-        .fold(None, |r: Option<[f64; 2]>, &x| Some(r.map_or([x, x], |[lo, hi]| [lo.min(x), hi.max(x)])));
+        .filter_map(|f| f.corrected)
+        .map(|a| a.median_ratio)
+        .collect();
+    let range = corrected.iter().fold(None, |r: Option<[f64; 2]>, &x| {
+        Some(r.map_or([x, x], |[lo, hi]| [lo.min(x), hi.max(x)]))
+    });
     Some(StereoAgreementSummary {
         frames: s.len(),
         corrected_median: median(corrected),
         corrected_range: range,
-        original_median: median(s.iter().filter_map(|f| f.original).map(|a| a.median_ratio).collect()),
-        corrected_spread: median(s.iter().filter_map(|f| f.corrected).map(|a| a.log_spread).collect()),
+        original_median: median(
+            s.iter()
+                .filter_map(|f| f.original)
+                .map(|a| a.median_ratio)
+                .collect(),
+        ),
+        corrected_spread: median(
+            s.iter()
+                .filter_map(|f| f.corrected)
+                .map(|a| a.log_spread)
+                .collect(),
+        ),
         reference: log.stereo_reference,
         frames_excluded: log
             .excluded()

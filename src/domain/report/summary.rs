@@ -327,11 +327,12 @@ fn witness_md(out: &mut String, s: &ReleaseSummary) {
                 opt_num(a.corrected_range.map(|r| r[1]), 4)
             )),
             opt_num(a.and_then(|a| a.corrected_spread).map(|x| 100.0 * x), 1) + " %",
-            a.and_then(|a| a.reference).map_or("–".to_string(), |r| format!(
-                "{:.4} ({})",
-                r.median_ratio,
-                r.source.name()
-            )),
+            a.and_then(|a| a.reference)
+                .map_or("–".to_string(), |r| format!(
+                    "{:.4} ({})",
+                    r.median_ratio,
+                    r.source.name()
+                )),
             opt_num(a.and_then(|a| a.original_median), 4),
             a.map_or("–".to_string(), |a| a.frames_excluded.to_string()),
         );

@@ -560,8 +560,14 @@ mod tests {
         let why = disagreement(&frames[2], &reference, &p).unwrap();
         let relative = frames[2].corrected.unwrap().median_ratio / reference.median_ratio;
         let healthy = m.frames[2].corrected.unwrap().median_ratio / reference.median_ratio;
-        assert!((relative / healthy - 1.03).abs() < 0.002, "{relative} {healthy}");
-        assert!(why.contains(&format!("(keyframe scan): relative {relative:.4}")), "{why}");
+        assert!(
+            (relative / healthy - 1.03).abs() < 0.002,
+            "{relative} {healthy}"
+        );
+        assert!(
+            why.contains(&format!("(keyframe scan): relative {relative:.4}")),
+            "{why}"
+        );
         let by_frames = stereo_reference(None, &frames, &p);
         assert_eq!(by_frames.source, ReferenceSource::Frames);
         assert_eq!(excluded(&by_frames), vec![odd]);

@@ -209,7 +209,10 @@ pub(super) fn sequence_setup(cfg: &SynthConfig, seq: SequenceId) -> anyhow::Resu
     if let Some(c) = case {
         // Its own derivation of the case's stream: `prepare` draws from the
         // case stream too, and the two must not shift each other.
-        let mut rng = SplitMix64::new(derive(cfg.seed, &[seq.dataset as u64, seq.keyframe as u64, STREAM_CASE, 1]));
+        let mut rng = SplitMix64::new(derive(
+            cfg.seed,
+            &[seq.dataset as u64, seq.keyframe as u64, STREAM_CASE, 1],
+        ));
         rig.written = c.written_calibration(&rig.calibration, &mut rng);
     }
     let motion = case.map_or_else(|| cfg.motion.clone(), |c| c.motion(&cfg.motion));

@@ -106,10 +106,7 @@ pub fn label_ratios(frame: &WitnessFrame, label: LabelGrid) -> Vec<Option<f64>> 
             }
             let (k, (xd, yd)) = match label {
                 LabelGrid::Pinhole(_, k) => (k, (p.x / p.z, p.y / p.z)),
-                _ => (
-                    &rig.left,
-                    rig.left_distortion.distort(p.x / p.z, p.y / p.z),
-                ),
+                _ => (&rig.left, rig.left_distortion.distort(p.x / p.z, p.y / p.z)),
             };
             let (x, y) = (k.fx * xd + k.cx, k.fy * yd + k.cy);
             let l = match label {

@@ -210,9 +210,16 @@ impl CalibrationRecord {
         let dy = self
             .median_abs_dy_px
             .map_or("-".to_string(), |v| format!("{v:.2}"));
-        let scan = self.scan.as_ref().map_or("no scan samples".to_string(), |a| {
-            format!("scan / stereo {:.4} (spread {:.1} %)", a.median_ratio, 100.0 * a.log_spread)
-        });
+        let scan = self
+            .scan
+            .as_ref()
+            .map_or("no scan samples".to_string(), |a| {
+                format!(
+                    "scan / stereo {:.4} (spread {:.1} %)",
+                    a.median_ratio,
+                    100.0 * a.log_spread
+                )
+            });
         let figures = format!(
             "median |dy| {dy} px (limit {:.2}), {scan}, {} matches",
             self.dy_limit_px, self.matches

@@ -36,7 +36,10 @@ fn bad_calibration_is_flagged_and_no_healthy_sequence_is_over_two_seeds() {
             let healthy = check(&p, &format!("dataset_{d}/keyframe_1"));
             let bad = check(&p, &format!("dataset_{d}/keyframe_2"));
             println!("seed {seed} dataset {d}:\n healthy {healthy}\n bad {bad}");
-            assert_eq!(healthy["passed"], true, "seed {seed} dataset {d}: {healthy}");
+            assert_eq!(
+                healthy["passed"], true,
+                "seed {seed} dataset {d}: {healthy}"
+            );
             assert_eq!(healthy["reasons"], serde_json::json!([]));
             let ratio = healthy["scan"]["median_ratio"].as_f64().unwrap();
             assert!((ratio - 1.0).abs() < 0.02, "healthy scan / stereo {ratio}");
@@ -46,7 +49,10 @@ fn bad_calibration_is_flagged_and_no_healthy_sequence_is_over_two_seeds() {
             assert!(!reasons.is_empty());
             // The reasons carry the figures (|dy| in px, or the ratio).
             let text = reasons[0].as_str().unwrap();
-            assert!(text.contains(" px ") || text.contains("scan / stereo"), "{text}");
+            assert!(
+                text.contains(" px ") || text.contains("scan / stereo"),
+                "{text}"
+            );
         }
     }
 }

@@ -104,29 +104,53 @@ fn every_published_frame_agrees_with_its_stereo_depth_and_the_calibration_passes
     for s in stereo {
         let c = &s["corrected"];
         let r = c["median_ratio"].as_f64().unwrap();
-        println!("frame {}: corrected {c}, original {}", s["frame"], s["original"]);
+        println!(
+            "frame {}: corrected {c}, original {}",
+            s["frame"], s["original"]
+        );
         assert!(c["count"].as_u64().unwrap() >= 100, "{s}");
-        assert!(r.ln().abs() <= bound, "frame {}: corrected / stereo {r}", s["frame"]);
+        assert!(
+            r.ln().abs() <= bound,
+            "frame {}: corrected / stereo {r}",
+            s["frame"]
+        );
         let relative = (r / r_kf).ln().abs();
-        assert!(relative <= bound, "frame {}: {r} against {r_kf}", s["frame"]);
+        assert!(
+            relative <= bound,
+            "frame {}: {r} against {r_kf}",
+            s["frame"]
+        );
         assert!(s["original"]["median_ratio"].as_f64().is_some(), "{s}");
     }
     let excluded = log["excluded"].as_array().unwrap();
     assert!(
-        excluded.iter().all(|e| !e["reason"].as_str().unwrap().starts_with("stereo")),
+        excluded
+            .iter()
+            .all(|e| !e["reason"].as_str().unwrap().starts_with("stereo")),
         "{log}"
     );
-    let kf: Value =
-        serde_json::from_str(&f.project.read("out/dataset_1/keyframe_1/keyframe/keyframe.json"))
-            .unwrap();
+    let kf: Value = serde_json::from_str(
+        &f.project
+            .read("out/dataset_1/keyframe_1/keyframe/keyframe.json"),
+    )
+    .unwrap();
     assert_eq!(kf["calibration_check"]["passed"], true, "{kf}");
     let summary = f.project.read("out/summary.md");
     assert!(summary.contains("## Stereo witness"), "{summary}");
-    assert!(summary.contains("| dataset_1/keyframe_1 | passed |"), "{summary}");
-    assert!(summary.contains(&format!("| {r_kf:.4} (keyframe) |")), "{summary}");
+    assert!(
+        summary.contains("| dataset_1/keyframe_1 | passed |"),
+        "{summary}"
+    );
+    assert!(
+        summary.contains(&format!("| {r_kf:.4} (keyframe) |")),
+        "{summary}"
+    );
     let page = f.project.read("out/report/index.html");
     assert!(page.contains("Calibration check (keyframe pair"), "{page}");
-    assert!(page.contains("Stereo agreement (label / the frame"), "{page}");
+    assert!(
+        page.contains("Stereo agreement (label / the frame"),
+        "{page}"
+    );
 }
 
 #[test]

@@ -486,20 +486,32 @@ fn stereo_agreement_plot(h: &mut String, log: &FrameLog) {
     if s.is_empty() {
         return;
     }
-    let series = |pick: fn(&crate::domain::reproject::stereo_agreement::FrameStereo) -> Option<f64>| {
-        s.iter()
-            .filter_map(|f| pick(f).map(|y| (f.frame.0 as f64, y)))
-            .collect::<Vec<_>>()
-    };
+    let series =
+        |pick: fn(&crate::domain::reproject::stereo_agreement::FrameStereo) -> Option<f64>| {
+            s.iter()
+                .filter_map(|f| pick(f).map(|y| (f.frame.0 as f64, y)))
+                .collect::<Vec<_>>()
+        };
     h.push_str("<h3>Stereo agreement (label / the frame's own stereo depth, 1 = agree; frames are judged against the reference)</h3>");
     let mut lines = vec![
-        ("corrected", "#1b7837", series(|f| f.corrected.map(|a| a.median_ratio))),
-        ("original", "#b2182b", series(|f| f.original.map(|a| a.median_ratio))),
+        (
+            "corrected",
+            "#1b7837",
+            series(|f| f.corrected.map(|a| a.median_ratio)),
+        ),
+        (
+            "original",
+            "#b2182b",
+            series(|f| f.original.map(|a| a.median_ratio)),
+        ),
     ];
     // The sequence's reference as a level line across the measured frames:
     // a rig's common scale error moves it and the frames together.
     if let (Some(r), Some(first), Some(last)) = (log.stereo_reference, s.first(), s.last()) {
-        let level = vec![(first.frame.0 as f64, r.median_ratio), (last.frame.0 as f64, r.median_ratio)];
+        let level = vec![
+            (first.frame.0 as f64, r.median_ratio),
+            (last.frame.0 as f64, r.median_ratio),
+        ];
         lines.push(("reference", "#762a83", level));
     }
     h.push_str(&svg::lines(&lines, "frame", "label / stereo"));

@@ -13,8 +13,8 @@ use std::path::Path;
 use anyhow::Context;
 
 use super::{Figure, Report, SequenceSection, TableRow, read_epe, read_view, render, thumbnail};
-use crate::domain::report::sources::{SequenceSources, Upstream, UpstreamFile};
 use crate::domain::keyframe::release::KeyframeSummary;
+use crate::domain::report::sources::{SequenceSources, Upstream, UpstreamFile};
 use crate::domain::report::{headline_json, per_keyframe_json};
 use crate::domain::reproject::release::FrameLog;
 
