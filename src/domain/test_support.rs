@@ -15,6 +15,20 @@ use crate::domain::eval::{
     VariantMetrics, pooled_pixels,
 };
 
+/// Label scores of frames `0..n`, `(corrected, original)` each.
+pub(crate) fn label_scores(
+    pairs: &[(Option<f64>, Option<f64>)],
+) -> BTreeMap<FrameIndex, crate::domain::reproject::release::LabelQuality> {
+    let score = |&(corrected, original)| crate::domain::reproject::release::LabelQuality {
+        corrected,
+        original,
+    };
+    (0u32..)
+        .map(FrameIndex)
+        .zip(pairs.iter().map(score))
+        .collect()
+}
+
 /// Frames `0..n`.
 pub(crate) fn frame_indices(n: u32) -> Vec<FrameIndex> {
     (0..n).map(FrameIndex).collect()

@@ -907,6 +907,7 @@ mod tests {
     use crate::domain::colmap::ExclusionReason;
     use crate::domain::reproject::release::FrameStatus;
     use crate::domain::scale::recover::FramePose;
+    use crate::domain::test_support::label_scores as quality;
 
     fn poses(frames: &[u32]) -> MetricPoses {
         let k = PinholeIntrinsics {
@@ -1031,22 +1032,6 @@ mod tests {
         assert!(log.contains(&ShippedScenePoints(FrameIndex(9))), "{log:?}");
         assert_eq!(of(&uses, l.label_quality()), log);
         assert!(of(&uses, l.overlay(f)).contains(&ShippedScenePoints(f)));
-    }
-
-    fn quality(pairs: &[(Option<f64>, Option<f64>)]) -> BTreeMap<FrameIndex, LabelQuality> {
-        pairs
-            .iter()
-            .enumerate()
-            .map(|(i, &(corrected, original))| {
-                (
-                    FrameIndex(i as u32),
-                    LabelQuality {
-                        corrected,
-                        original,
-                    },
-                )
-            })
-            .collect()
     }
 
     #[test]

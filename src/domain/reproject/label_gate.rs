@@ -210,22 +210,7 @@ pub fn describe_labels(log: &FrameLog) -> Vec<String> {
 mod tests {
     use super::*;
     use crate::domain::reproject::build::SequenceLayout;
-
-    fn quality(pairs: &[(Option<f64>, Option<f64>)]) -> BTreeMap<FrameIndex, LabelQuality> {
-        pairs
-            .iter()
-            .enumerate()
-            .map(|(i, &(corrected, original))| {
-                (
-                    FrameIndex(i as u32),
-                    LabelQuality {
-                        corrected,
-                        original,
-                    },
-                )
-            })
-            .collect()
-    }
+    use crate::domain::test_support::label_scores as quality;
 
     #[test]
     fn the_refusal_names_the_interval_and_the_evidence() {
