@@ -153,7 +153,7 @@ fn commit(
         let _ = std::fs::remove_file(&dst);
         std::fs::hard_link(t.cache.object_path(&hash), &dst).unwrap();
         let size = content.len() as u64;
-        manifest.insert(rel, OutputFile { hash, size });
+        manifest.insert(rel, OutputFile::published(hash, size));
     }
     let key = TaskKey {
         schema: SCHEMA_SALT.to_string(),

@@ -3,8 +3,9 @@
 A release (the out tree of `scaredc run`) lists its frames in
 `splits/train.csv` and `splits/val.csv` (header `sequence,frame,left,right,
 depth,disparity,mask,rectification,image,release_depth,scene_points,
-frame_data,intrinsics,label_score_corrected,label_score_original,kind`; paths
-relative to the release root). `kind` is `keyframe` for a sequence's
+frame_data,intrinsics,label_score_corrected,label_score_original,kind,
+image_right`; paths relative to the release root; a path the release does
+not publish is empty). `kind` is `keyframe` for a sequence's
 keyframe (SCARED's structured-light pair, below `SEQ/keyframe/`, frame 0,
 no `frame_data`: its pose is the identity) and `video` for a video frame;
 a release from before the column has video rows only. Conventions
@@ -14,6 +15,10 @@ stereo rasters on the rectified left grid; disparity `d = x_left - x_right`
 > 0 in pixels, depth Z along the rectified left axis in mm, `Z = f B / d`
 with the rectified focal length `P1[0,0]` and baseline `-P2[0,3]/P2[0,0]`;
 0 = invalid in disparity and depth, the mask 255 = valid.
+
+A compact release (scaredc's default) has no rectified pair and no stereo
+depth for its video frames: the loader makes them (`derive.py`: OpenCV's
+remap of `image`/`image_right` with `rectification.yaml`, `Z = f B / d`).
 """
 
 import csv
@@ -24,6 +29,8 @@ import re
 import numpy as np
 import tifffile
 from PIL import Image
+
+from .derive import depth_from_disparity, rectify_pair
 
 _MATRIX = re.compile(
     r"^(\w+):\s*!!opencv-matrix\s+rows:\s*(\d+)\s+cols:\s*(\d+)\s+dt:\s*\w\s+data:\s*\[([^\]]*)\]",
@@ -114,7 +121,7 @@ class Dataset:
                 )
         self.rows = [r for r in rows if _kind(r) in kinds]
         for row in self.rows:
-            if not row.get("left"):
+            if not row.get("left") and not row.get("image_right"):
                 raise ValueError(
                     f"{path}: frame {row.get('sequence')} {row.get('frame')} has no stereo "
                     "release (add a `stereo` stage to the pipeline's split `after`)"
@@ -146,13 +153,19 @@ class Dataset:
         rect_from_left = np.eye(4)
         rect_from_left[:3, :3] = rect["R1"]
         disparity = tifffile.imread(self._path(row["disparity"]))
+        left, right = self._pair(row, rect)
+        depth = (
+            tifffile.imread(self._path(row["depth"]))
+            if row.get("depth")
+            else depth_from_disparity(disparity, rect)
+        )
         return {
             "sequence": row["sequence"],
             "frame": int(row["frame"]),
-            "left": np.asarray(Image.open(self._path(row["left"])).convert("RGB")),
-            "right": np.asarray(Image.open(self._path(row["right"])).convert("RGB")),
+            "left": left,
+            "right": right,
             "disparity": disparity,
-            "depth": tifffile.imread(self._path(row["depth"])),
+            "depth": depth,
             "mask": np.asarray(Image.open(self._path(row["mask"]))) > 0,
             "K": rect["P1"][:, :3].copy(),
             "focal_px": float(rect["P1"][0, 0]),
@@ -164,6 +177,14 @@ class Dataset:
             "label_score_original": _score(row.get("label_score_original")),
             "kind": kind,
         }
+
+    def _pair(self, row, rect):
+        """The rectified pair: the release's files, or (a compact release)
+        the unrectified video frames rectified here."""
+        rgb = lambda rel: np.asarray(Image.open(self._path(rel)).convert("RGB"))
+        if row.get("left"):
+            return rgb(row["left"]), rgb(row["right"])
+        return rectify_pair(rgb(row["image"]), rgb(row["image_right"]), rect)
 
     def __iter__(self):
         for i in range(len(self)):

@@ -25,6 +25,7 @@ use super::record::ActionRecord;
 use super::task::TaskId;
 use anyhow::Context;
 
+#[derive(Clone, Debug)]
 pub struct Cache {
     root: PathBuf,
 }

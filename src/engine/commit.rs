@@ -22,7 +22,8 @@ use super::outtree::STATE_DIR;
 use super::provenance::{rfc3339, scaredc_build};
 use super::record::{ActionRecord, RunInfo};
 use super::task::{
-    Incompletes, OutputFile, OutputManifest, TaskContext, TaskSpec, Upstream, UsedRef,
+    CACHE_ONLY_DIR, Incompletes, OutputFile, OutputManifest, TaskContext, TaskSpec, Upstream,
+    UsedRef,
 };
 
 /// Where an execution reads and writes: the cache it commits to, and the
@@ -76,7 +77,8 @@ pub fn execute_and_commit(
         manifests,
     )
     .with_incomplete(incomplete.clone())
-    .with_inputs(spec.inputs.iter().cloned());
+    .with_inputs(spec.inputs.iter().cloned())
+    .with_cache(cache);
     let started = SystemTime::now();
     let result = spec
         .action
@@ -106,23 +108,24 @@ pub fn execute_and_commit(
             }
         };
 
-    let hashed: Vec<(String, PathBuf, ContentHash, u64)> = files
+    let hashed: Vec<(Staged, ContentHash, u64)> = files
         .into_par_iter()
-        .map(|(rel, path)| {
-            let h = hash_file(&path)
-                .with_context(|| format!("cannot hash output {}", path.display()))?;
-            let size = std::fs::metadata(&path)?.len();
-            Ok((rel, path, h, size))
+        .map(|f| {
+            let h = hash_file(&f.path)
+                .with_context(|| format!("cannot hash output {}", f.path.display()))?;
+            let size = std::fs::metadata(&f.path)?.len();
+            Ok((f, h, size))
         })
         .collect::<anyhow::Result<_>>()?;
     let mut manifest = OutputManifest::new();
-    for (rel, path, h, size) in &hashed {
-        cache.store_object(path, h)?;
+    for (f, h, size) in &hashed {
+        cache.store_object(&f.path, h)?;
         manifest.insert(
-            rel.clone(),
+            f.rel.clone(),
             OutputFile {
                 hash: *h,
                 size: *size,
+                cache_only: f.cache_only,
             },
         );
     }
@@ -153,9 +156,51 @@ pub fn execute_and_commit(
     Ok(())
 }
 
-/// Every file below the staging dir as (out-tree-relative `/` path, path),
+/// One file the action left in its staging dir.
+#[derive(Debug)]
+struct Staged {
+    /// Out-tree-relative `/` path (without the cache-only prefix).
+    rel: String,
+    path: PathBuf,
+    /// Written below [`CACHE_ONLY_DIR`].
+    cache_only: bool,
+}
+
+/// Every file below the staging dir, sorted by `rel`; those below
+/// [`CACHE_ONLY_DIR`] are cache-only outputs named without that prefix. A
+/// path both published and cache-only is refused, and so are symlinks and
+/// the engine's own state dir.
+fn collect_outputs(staging: &Path) -> anyhow::Result<Vec<Staged>> {
+    let mut staged: Vec<Staged> = walk_staging(staging)?
+        .into_iter()
+        .map(
+            |(rel, path)| match rel.strip_prefix(&format!("{CACHE_ONLY_DIR}/")) {
+                Some(r) => Staged {
+                    rel: r.to_string(),
+                    path,
+                    cache_only: true,
+                },
+                None => Staged {
+                    rel,
+                    path,
+                    cache_only: false,
+                },
+            },
+        )
+        .collect();
+    staged.sort_by(|a, b| a.rel.cmp(&b.rel));
+    if let Some(w) = staged.windows(2).find(|w| w[0].rel == w[1].rel) {
+        anyhow::bail!(
+            "output {} is written both as a published and as a cache-only output",
+            w[0].rel
+        );
+    }
+    Ok(staged)
+}
+
+/// Every file below the staging dir as (staging-relative `/` path, path),
 /// sorted. Symlinks and the engine's own state dir are refused.
-fn collect_outputs(staging: &Path) -> anyhow::Result<Vec<(String, PathBuf)>> {
+fn walk_staging(staging: &Path) -> anyhow::Result<Vec<(String, PathBuf)>> {
     let mut out = Vec::new();
     let mut dirs = vec![staging.to_path_buf()];
     while let Some(d) = dirs.pop() {
@@ -201,14 +246,11 @@ fn collect_outputs(staging: &Path) -> anyhow::Result<Vec<(String, PathBuf)>> {
 fn check_uses(
     spec: &TaskSpec,
     ctx: &TaskContext,
-    files: &[(String, PathBuf)],
+    files: &[Staged],
     upstream: &Upstream,
 ) -> anyhow::Result<()> {
     for (out, used) in &ctx.uses {
-        if files
-            .binary_search_by(|(r, _)| r.as_str().cmp(out))
-            .is_err()
-        {
+        if files.binary_search_by(|f| f.rel.as_str().cmp(out)).is_err() {
             anyhow::bail!("note_uses names {out}, which the task did not produce");
         }
         for u in used {
@@ -298,6 +340,30 @@ mod tests {
         };
         let none = Incompletes::new();
         execute_and_commit(ws, spec, key, &Upstream::new(), &none)
+    }
+
+    #[test]
+    fn cache_only_outputs_are_named_without_their_prefix_and_flagged() {
+        let dir = tempfile::tempdir().unwrap();
+        let only = dir.path().join(CACHE_ONLY_DIR).join("seq/original");
+        std::fs::create_dir_all(&only).unwrap();
+        std::fs::write(only.join("depth.exr"), "z").unwrap();
+        std::fs::create_dir_all(dir.path().join("seq")).unwrap();
+        std::fs::write(dir.path().join("seq/depth.exr"), "z").unwrap();
+        let staged = collect_outputs(dir.path()).unwrap();
+        let named: Vec<(&str, bool)> = staged
+            .iter()
+            .map(|f| (f.rel.as_str(), f.cache_only))
+            .collect();
+        assert_eq!(
+            named,
+            [("seq/depth.exr", false), ("seq/original/depth.exr", true)]
+        );
+        // The same path both ways would make the out tree and the cache disagree.
+        std::fs::create_dir_all(dir.path().join("seq/original")).unwrap();
+        std::fs::write(dir.path().join("seq/original/depth.exr"), "z").unwrap();
+        let e = format!("{:#}", collect_outputs(dir.path()).unwrap_err());
+        assert!(e.contains("seq/original/depth.exr is written both"), "{e}");
     }
 
     #[test]

@@ -256,10 +256,7 @@ mod tests {
     #[test]
     fn manifest_hash_ignores_logs() {
         use crate::engine::task::OutputFile;
-        let f = |h: &str| OutputFile {
-            hash: ContentHash::of_bytes(h.as_bytes()),
-            size: 1,
-        };
+        let f = |h: &str| OutputFile::published(ContentHash::of_bytes(h.as_bytes()), 1);
         let a = OutputManifest::from([
             ("x/d.tiff".to_string(), f("1")),
             ("logs/x.log".to_string(), f("2")),

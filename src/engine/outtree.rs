@@ -163,6 +163,7 @@ impl OutTree {
     pub fn stale_entries(&self, manifest: &OutputManifest, stat: &StatCache) -> Vec<String> {
         let mut stale: Vec<String> = manifest
             .par_iter()
+            .filter(|(_, f)| !f.cache_only)
             .filter(|(rel, f)| {
                 stat.hash(&self.root.join(rel))
                     .map_or(true, |h| h != f.hash)

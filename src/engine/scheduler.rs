@@ -21,7 +21,7 @@ use super::key::TaskKey;
 use super::outtree::FailureState;
 use super::record::ActionRecord;
 use super::session::{Session, Verdict, Wording};
-use super::task::{IncompleteKind, Incompletes, OutputManifest, TaskSpec, Upstream};
+use super::task::{IncompleteKind, Incompletes, OutputManifest, TaskSpec, Upstream, published};
 use super::walk::{Cause, Runner, Settle, Visit, Visitor, walk};
 
 #[derive(Clone, Copy, Debug, Default)]
@@ -182,7 +182,9 @@ impl Visitor for TaskVisitor<'_> {
         });
         let settled = match record {
             Ok(record) => {
-                let all: Vec<String> = record.manifest.keys().cloned().collect();
+                let all: Vec<String> = published(&record.manifest)
+                    .map(|(p, _)| p.clone())
+                    .collect();
                 let reason = job.reasons.join("; ");
                 self.settle(i, &record, Some(&all), Status::Executed, reason)
             }

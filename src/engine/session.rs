@@ -20,7 +20,7 @@ use super::key::{SCHEMA_SALT, TaskKey, manifest_hash};
 use super::outtree::{FailureState, OutTree};
 use super::record::ActionRecord;
 use super::task::{
-    Incomplete, IncompleteKind, Incompletes, OutputManifest, TaskId, TaskSpec, Upstream,
+    Incomplete, IncompleteKind, Incompletes, OutputManifest, TaskId, TaskSpec, Upstream, published,
 };
 use super::task_lock::TaskLock;
 use super::tools::ToolVersions;
@@ -373,6 +373,16 @@ impl Session {
         let Some(record) = self.cache.read_action(&key_hash)? else {
             return Ok(Verdict::Run(self.reasons(spec, key)));
         };
+        // Downstream tasks read cache-only outputs straight from the cache.
+        if let Some((rel, _)) = record
+            .manifest
+            .iter()
+            .find(|(_, f)| f.cache_only && !self.cache.object_path(&f.hash).is_file())
+        {
+            return Ok(Verdict::Run(vec![format!(
+                "cached result is damaged: the object of cache-only output {rel} is missing"
+            )]));
+        }
         let restore = self.out.stale_entries(&record.manifest, &self.stat);
         // Serve nothing that is not intact: every object about to be linked
         // into the out tree is re-hashed.
@@ -426,10 +436,12 @@ impl Session {
         if let Ok(Some(old)) = self.current(id)
             && old.key_hash != record.key_hash
         {
+            // A path the new result keeps only in the cache (a compact
+            // release after a full one) leaves the tree too.
             self.out.remove_files(
-                old.manifest
-                    .keys()
-                    .filter(|p| !record.manifest.contains_key(*p)),
+                published(&old.manifest)
+                    .map(|(p, _)| p)
+                    .filter(|p| !record.manifest.get(*p).is_some_and(|f| !f.cache_only)),
             )?;
         }
         self.out

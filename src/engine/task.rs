@@ -233,10 +233,40 @@ pub struct OutputFile {
     /// blake3 of the content (serialised as lowercase hex).
     pub hash: ContentHash,
     pub size: u64,
+    /// Kept in the cache for downstream tasks only, never materialised in an
+    /// out tree (written below [`TaskContext::cache_only_dir`]): an
+    /// intermediate that the release leaves out, like the original labels
+    /// the eval stage scores but a compact release does not publish.
+    /// Left out of the serialised form when false, so the records (and the
+    /// manifest hashes downstream keys see) of every task that has none are
+    /// byte-identical to those written before the field existed.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub cache_only: bool,
+}
+
+impl OutputFile {
+    /// A published output: materialised in the out tree.
+    pub fn published(hash: ContentHash, size: u64) -> Self {
+        OutputFile {
+            hash,
+            size,
+            cache_only: false,
+        }
+    }
 }
 
 /// The files a task produced, keyed by out-tree-relative path (sorted).
 pub type OutputManifest = BTreeMap<String, OutputFile>;
+
+/// The entries of `manifest` that are materialised in the out tree (all but
+/// the [`OutputFile::cache_only`] ones).
+pub fn published(manifest: &OutputManifest) -> impl Iterator<Item = (&String, &OutputFile)> {
+    manifest.iter().filter(|(_, f)| !f.cache_only)
+}
+
+/// The staging subdirectory for cache-only outputs: a file written at
+/// `CACHE_ONLY_DIR/<rel>` becomes the cache-only output `<rel>`.
+pub const CACHE_ONLY_DIR: &str = ".cache-only";
 
 /// Something a particular output file was made from (to narrow its
 /// provenance record below "all of the task's inputs").
@@ -278,6 +308,9 @@ pub struct TaskContext {
     pub(crate) uses: BTreeMap<String, Vec<UsedRef>>,
     pub(crate) incomplete: Incompletes,
     pub(crate) refused: Option<String>,
+    /// Where upstream cache-only outputs are read from (`None` outside the
+    /// engine: such a context cannot read them).
+    pub(crate) cache: Option<super::cache::Cache>,
 }
 
 impl TaskContext {
@@ -307,7 +340,14 @@ impl TaskContext {
             uses: BTreeMap::new(),
             incomplete: Incompletes::new(),
             refused: None,
+            cache: None,
         }
+    }
+
+    /// The same context reading upstream cache-only outputs from `cache`.
+    pub fn with_cache(mut self, cache: &super::cache::Cache) -> Self {
+        self.cache = Some(cache.clone());
+        self
     }
 
     /// The same context for an aggregate task, told which upstream tasks did
@@ -406,7 +446,8 @@ impl TaskContext {
     }
 
     /// Absolute path of one output of a declared upstream task (materialised
-    /// in the out tree); anything else is refused.
+    /// in the out tree, or for a cache-only output its object in the cache,
+    /// read-only); anything else is refused.
     pub fn upstream_file(&self, dep: &TaskId, rel: &str) -> anyhow::Result<PathBuf> {
         let Some(manifest) = self.upstream.get(dep) else {
             anyhow::bail!(
@@ -414,13 +455,38 @@ impl TaskContext {
                 self.id
             );
         };
-        if !manifest.contains_key(rel) {
+        let Some(file) = manifest.get(rel) else {
             anyhow::bail!(
                 "task {} read {rel}, which upstream task {dep} did not produce",
                 self.id
             );
+        };
+        if file.cache_only {
+            let Some(cache) = &self.cache else {
+                anyhow::bail!(
+                    "task {} read {rel}, a cache-only output of {dep}, without a cache",
+                    self.id
+                );
+            };
+            return Ok(cache.object_path(&file.hash));
         }
         Ok(self.out_root.join(rel))
+    }
+
+    /// Whether a declared upstream task published `rel` in the out tree (a
+    /// stage listing release files asks: which ones there are depends on
+    /// the upstream's params, a compact or a full release).
+    pub fn upstream_publishes(&self, dep: &TaskId, rel: &str) -> bool {
+        self.upstream
+            .get(dep)
+            .and_then(|m| m.get(rel))
+            .is_some_and(|f| !f.cache_only)
+    }
+
+    /// Where the action writes a cache-only output `rel`: kept in the cache
+    /// for downstream tasks and never materialised ([`OutputFile::cache_only`]).
+    pub fn cache_only_dir(&self) -> PathBuf {
+        self.staging.join(CACHE_ONLY_DIR)
     }
 
     /// Absolute paths of the outputs `keep` accepts (by out-tree-relative
@@ -549,6 +615,7 @@ mod tests {
         manifest.insert(
             "dataset_1/keyframe_1/frames.json".to_string(),
             OutputFile {
+                cache_only: false,
                 hash: ContentHash::of_bytes(b"{}"),
                 size: 2,
             },

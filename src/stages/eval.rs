@@ -347,10 +347,10 @@ mod tests {
                 files
                     .iter()
                     .map(|f| {
-                        let file = OutputFile {
-                            hash: crate::engine::hash::ContentHash::of_bytes(b""),
-                            size: 0,
-                        };
+                        let file = OutputFile::published(
+                            crate::engine::hash::ContentHash::of_bytes(b""),
+                            0,
+                        );
                         (f.clone(), file)
                     })
                     .collect()

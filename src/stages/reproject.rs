@@ -31,7 +31,7 @@ use crate::domain::frames::video::FrameList;
 use crate::domain::reproject;
 use crate::domain::reproject::build::{
     OriginalChoice, ReleaseInput, ReleaseOptions, ReleaseOutcome, ReleaseSources, ReleaseUses,
-    SequenceLayout,
+    SequenceLayout, StagingDirs,
 };
 use crate::domain::reproject::original_labels::{
     OriginalLabelsParam, OriginalSource, shipped_name,
@@ -321,14 +321,12 @@ impl Action for ReprojectAction {
         let right_image = |f| ctx.upstream_file(&self.deps.frames, &right_frame(seq, f));
         let seq_dir = std::path::PathBuf::from(seq.rel_dir());
         let params = &self.params.0;
-        match reproject::run(
-            ctx.out_dir(),
-            &seq_dir,
-            &src,
-            params,
-            frame_image,
-            right_image,
-        )? {
+        let cache_only = ctx.cache_only_dir();
+        let staging = StagingDirs {
+            published: ctx.out_dir(),
+            cache_only: &cache_only,
+        };
+        match reproject::run(staging, &seq_dir, &src, params, frame_image, right_image)? {
             ReleaseOutcome::Refused { reason } => ctx.refuse(reason),
             ReleaseOutcome::Published { uses, .. } => self.note_provenance(ctx, uses),
         }

@@ -13,6 +13,7 @@
 use std::sync::Arc;
 
 use super::common::params_json;
+use super::frames::right_frame;
 use super::reproject::{depth_path, frame_log_path, rgb_frame_path, scene_points_path};
 use super::{PlanContext, StageKind, kinds};
 use super::{keyframe, stereo};
@@ -125,7 +126,7 @@ impl Source {
         self.reproject.iter().chain(&self.stereo)
     }
 
-    fn resolve(&self, ctx: &TaskContext) -> anyhow::Result<SplitSource<'_>> {
+    fn resolve<'a>(&'a self, ctx: &'a TaskContext) -> anyhow::Result<SplitSource<'a>> {
         let seq = self.seq;
         let cause = |t: &TaskId| ctx.incomplete().get(t).map(Cause::of);
         let video = match &self.reproject {
@@ -134,7 +135,18 @@ impl Source {
                 Some(cause) => VideoSource::Incomplete(cause),
                 None => VideoSource::Published {
                     frame_log: ctx.upstream_file(reproject, &frame_log_path(&seq))?,
-                    row: Box::new(move |f| self.row(f)),
+                    row: Box::new(move |f| {
+                        let published =
+                            |p: &str| self.video_tasks().any(|t| ctx.upstream_publishes(t, p));
+                        // The right video frame is the frames stage's (which
+                        // split does not depend on): listed whenever the
+                        // stereo stage, which read it, published the frame.
+                        let right = (self.stereo.is_some()).then(|| right_frame(&seq, f));
+                        ReleaseRow {
+                            image_right: right.unwrap_or_default(),
+                            ..self.row(f).retain_paths(published)
+                        }
+                    }),
                 },
             },
         };
@@ -173,6 +185,7 @@ impl Source {
             intrinsics: keyframe::intrinsics_path(seq),
             label_score_corrected: None,
             label_score_original: None,
+            image_right: String::new(),
         }
     }
 
@@ -206,6 +219,7 @@ impl Source {
             intrinsics: p(release.intrinsics()),
             label_score_corrected: None,
             label_score_original: None,
+            image_right: String::new(),
         }
     }
 }

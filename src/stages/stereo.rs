@@ -22,6 +22,7 @@ use crate::domain::core::types::{FrameIndex, SequenceId};
 use crate::domain::dataset::layout::Located;
 use crate::domain::frames::video::FrameList;
 use crate::domain::keyframe::release::KeyframeSummary;
+use crate::domain::reproject::release::ReleaseProfile;
 use crate::domain::stereo;
 use crate::domain::stereo::build::{StereoFrameFiles, StereoInput, StereoSources};
 use crate::domain::stereo::release::StereoPaths;
@@ -38,12 +39,17 @@ pub struct StereoParams {
     /// stage, when it is in `after`) failed; off publishes it anyway, the
     /// check's flag still in the report.
     pub refuse_bad_calibration: bool,
+    /// What is published: `compact` (the default) leaves out the rectified
+    /// pair and the depth, which follow from the frames, the rectification
+    /// and the disparity; `full` writes them (`domain::stereo::release`).
+    pub profile: ReleaseProfile,
 }
 
 impl Default for StereoParams {
     fn default() -> Self {
         StereoParams {
             refuse_bad_calibration: true,
+            profile: ReleaseProfile::default(),
         }
     }
 }
@@ -118,6 +124,7 @@ impl StageKind for StereoStage {
                     reproject: reproject.clone(),
                     keyframe: keyframe.clone(),
                     refuse_bad_calibration: params.refuse_bad_calibration,
+                    profile: params.profile,
                     calibration: calibration.clone(),
                 };
                 Ok((action, vec![calibration]))
@@ -141,6 +148,7 @@ struct StereoAction {
     /// calibration check.
     keyframe: Option<TaskId>,
     refuse_bad_calibration: bool,
+    profile: ReleaseProfile,
     calibration: String,
 }
 
@@ -176,7 +184,7 @@ impl Action for StereoAction {
             })
         };
         let seq_dir = std::path::PathBuf::from(seq.rel_dir());
-        let release = stereo::run(ctx.out_dir(), &seq_dir, &src, frame_files)?;
+        let release = stereo::run(ctx.out_dir(), &seq_dir, &src, self.profile, frame_files)?;
         // Each output names exactly what it was made from.
         let up = |t: &TaskId, p: String| UsedRef::Upstream(t.clone(), p);
         let used = |i: &StereoInput| match *i {

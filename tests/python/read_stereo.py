@@ -11,6 +11,10 @@ Usage: read_stereo.py RELEASE_ROOT SEQUENCE FRAME [FRAME ...]
   between the rectified images lie on one row (median |dy| < 0.5 px) and
   their x_left - x_right agrees with the ground truth at the left feature;
   the right image sampled at x - d matches the left one, at x + d it does not.
+A compact release (the default profile) has no rectified pair and no
+stereo depth for video frames: they are made as the loader makes them
+(`python/scaredc_data/derive.py`, imported from the repository), so the
+same checks hold for what a user of a compact release reads.
 Prints the figures; exits 1 on a failed check.
 """
 
@@ -22,6 +26,9 @@ os.environ.setdefault("OPENCV_IO_ENABLE_OPENEXR", "1")  # before cv2 is imported
 import cv2
 import numpy as np
 import tifffile
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "..", "python"))
+from scaredc_data import depth_from_disparity, read_rectification, rectify_pair  # noqa: E402
 
 
 def check(cond, what):
@@ -55,7 +62,11 @@ def main():
         d_cv = cv2.imread(dpath, cv2.IMREAD_UNCHANGED)
         check(d_tf.dtype == np.float32 and d_tf.shape == (h, w), f"{dpath}: float32 {h}x{w}")
         check(np.array_equal(d_tf, d_cv), f"{dpath}: tifffile and cv2 agree")
-        depth = tifffile.imread(os.path.join(sd, "depth", f"depth{name}.tiff"))
+        depth_file = os.path.join(sd, "depth", f"depth{name}.tiff")
+        if os.path.exists(depth_file):
+            depth = tifffile.imread(depth_file)
+        else:
+            depth = depth_from_disparity(d_tf, read_rectification(os.path.join(sd, "rectification.yaml")))
         mask = cv2.imread(os.path.join(sd, "mask", f"mask{name}.png"), cv2.IMREAD_UNCHANGED) > 0
         check(np.array_equal(mask, d_tf > 0) and np.array_equal(mask, depth > 0), "mask = valid")
         check(mask.mean() > 0.3, f"{name}: coverage {mask.mean():.3f}")
@@ -79,8 +90,18 @@ def main():
         check(ok.mean() > 0.99, f"{name}: published depth exists where the disparity does")
         check(np.median(rt) < 2e-3 and np.percentile(rt, 95) < 1e-2,
               f"{name}: round trip to the published depth, median rel {np.median(rt):.2e}")
-        left = cv2.imread(os.path.join(sd, "left", f"frame{name}.png"), cv2.IMREAD_GRAYSCALE)
-        right = cv2.imread(os.path.join(sd, "right", f"frame{name}.png"), cv2.IMREAD_GRAYSCALE)
+        left_file = os.path.join(sd, "left", f"frame{name}.png")
+        if os.path.exists(left_file):
+            left = cv2.imread(left_file, cv2.IMREAD_GRAYSCALE)
+            right = cv2.imread(os.path.join(sd, "right", f"frame{name}.png"), cv2.IMREAD_GRAYSCALE)
+        else:
+            raw = lambda p: cv2.cvtColor(cv2.imread(p), cv2.COLOR_BGR2RGB)
+            pair = rectify_pair(
+                raw(os.path.join(root, seq, "rgb_frames", f"frame{name}.png")),
+                raw(os.path.join(root, seq, "frames", "right", f"{name}.png")),
+                read_rectification(os.path.join(sd, "rectification.yaml")),
+            )
+            left, right = (cv2.cvtColor(i, cv2.COLOR_RGB2GRAY) for i in pair)
         check(left.shape == (h, w) and right.shape == (h, w), "image sizes")
         # Photometric: the right image at x - d looks like the left image.
         xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))

@@ -94,11 +94,32 @@ for split in ("train", "val"):
                 "depth": os.path.join(sd, "depth", f"depth{name}.tiff"),
             }
             rect_yaml = os.path.join(sd, "rectification.yaml")
-        for key in ("left", "right"):
-            want = cv2.imread(files[key])[:, :, ::-1]
-            assert s[key].dtype == np.uint8 and np.array_equal(s[key], want), key
+        compact = not os.path.exists(files["left"])
+        if compact:
+            # A compact release: no rectified pair or stereo depth for video
+            # frames (the CSV says so); the loader makes them, as here with
+            # cv2 straight from rectification.yaml and the video frames.
+            assert s["kind"] == "video" and row["left"] == row["depth"] == "", row
+            fs = cv2.FileStorage(rect_yaml, cv2.FILE_STORAGE_READ)
+            size = (int(fs.getNode("image_width").real()), int(fs.getNode("image_height").real()))
+            for key, raw, cam in (("left", row["image"], "1"), ("right", row["image_right"], "2")):
+                m, dist, r, p = (fs.getNode(k + cam).mat() for k in ("M", "D", "R", "P"))
+                mx, my = cv2.initUndistortRectifyMap(m, dist, r, p, size, cv2.CV_32FC1)
+                img = cv2.imread(os.path.join(root, raw))[:, :, ::-1]
+                want = cv2.remap(np.ascontiguousarray(img), mx, my, cv2.INTER_LINEAR)
+                assert s[key].dtype == np.uint8 and np.array_equal(s[key], want), key
+        else:
+            for key in ("left", "right"):
+                want = cv2.imread(files[key])[:, :, ::-1]
+                assert s[key].dtype == np.uint8 and np.array_equal(s[key], want), key
         d = tifffile.imread(files["disparity"])
-        z = tifffile.imread(files["depth"])
+        if compact:
+            fs = cv2.FileStorage(rect_yaml, cv2.FILE_STORAGE_READ)
+            p1, p2 = fs.getNode("P1").mat(), fs.getNode("P2").mat()
+            fb = p1[0, 0] * (-p2[0, 3] / p2[0, 0])
+            z = np.where(d > 0, fb / np.where(d > 0, d, 1).astype(np.float64), 0).astype(np.float32)
+        else:
+            z = tifffile.imread(files["depth"])
         assert s["disparity"].dtype == np.float32 and np.array_equal(s["disparity"], d)
         assert np.array_equal(s["depth"], z)
         assert s["mask"].dtype == bool and np.array_equal(s["mask"], d > 0)

@@ -266,7 +266,7 @@ pub fn run(
     write_float_tiff_deflate(&out.stereo_disparity(), &labels.disparity)?;
     write_float_tiff_deflate(&out.stereo_depth(), &labels.depth)?;
     write_mask_png(&out.stereo_mask(), &labels.mask)?;
-    write_rectification_yaml(&out.rectification(), rect)?;
+    write_rectification_yaml(&out.rectification(), rect, &calib)?;
     let valid_points = xyz.data.iter().filter(|p| xyz_is_valid(p)).count();
     let summary = KeyframeSummary {
         width: w,

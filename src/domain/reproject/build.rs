@@ -53,8 +53,8 @@ use crate::domain::reproject::original_labels::{
 };
 use crate::domain::reproject::overlay::{OverlayParams, kinematic_vs_corrected};
 use crate::domain::reproject::release::{
-    FrameLog, LabelQuality, ReleasePaths, write_intrinsics_yaml, write_release_depth,
-    write_release_scene_points,
+    FrameLog, LabelQuality, ReleasePaths, ReleaseProfile, write_intrinsics_yaml,
+    write_release_depth, write_release_scene_points,
 };
 use crate::domain::reproject::reprojector::{
     EdgeThreshold, FrameJob, ReprojectParams, Reprojection, Reprojector,
@@ -80,23 +80,46 @@ pub enum IntrinsicsSource {
 /// tree, or absolute).
 pub struct SequenceLayout {
     root: PathBuf,
+    /// A compact release's `SEQ/` below the cache-only outputs: where its
+    /// scene points and `original/` go.
+    cache_only: Option<PathBuf>,
 }
 
 impl SequenceLayout {
     pub fn new(sequence_dir: &Path) -> Self {
         SequenceLayout {
             root: sequence_dir.to_path_buf(),
+            cache_only: None,
         }
+    }
+
+    /// The layout of a compact release ([`ReleaseProfile::Compact`]): the
+    /// scene points and `original/` below `sequence_dir`, the same sequence
+    /// directory below the task's cache-only outputs (the same relative
+    /// paths, never published).
+    pub fn with_cache_only(mut self, sequence_dir: &Path) -> Self {
+        self.cache_only = Some(sequence_dir.to_path_buf());
+        self
     }
 
     /// The corrected labels: the release proper.
     pub fn corrected(&self) -> ReleasePaths {
-        ReleasePaths::new(&self.root)
+        let paths = ReleasePaths::new(&self.root);
+        match &self.cache_only {
+            Some(d) => paths.with_scene_points_under(d),
+            None => paths,
+        }
     }
 
     /// The original labels, `SEQ/original/`.
     pub fn original(&self) -> ReleasePaths {
-        ReleasePaths::new(&self.root.join("original"))
+        ReleasePaths::new(
+            &self
+                .cache_only
+                .as_ref()
+                .unwrap_or(&self.root)
+                .join("original"),
+        )
     }
 
     pub fn overlay(&self, f: FrameIndex) -> PathBuf {
@@ -151,6 +174,10 @@ pub struct ReleaseOptions {
     /// Every registered frame's labels against its own stereo depth, and
     /// the exclusion of those that disagree (`stereo_agreement`).
     pub stereo_agreement: StereoAgreementParams,
+    /// What is published ([`ReleaseProfile`]): `compact` keeps the scene
+    /// points and `original/` in the cache only (the eval and stereo stages
+    /// read them there), `full` publishes them.
+    pub profile: ReleaseProfile,
 }
 
 impl Default for ReleaseOptions {
@@ -170,11 +197,19 @@ impl Default for ReleaseOptions {
             original_labels: OriginalLabelsParam::default(),
             original_depth: true,
             stereo_agreement: StereoAgreementParams::default(),
+            profile: ReleaseProfile::default(),
         }
     }
 }
 
 impl ReleaseOptions {
+    /// Whether `original/depth/` is written: a full release's, when
+    /// `original_depth` asks for it (a compact one keeps only what the eval
+    /// reads, `original/scene_points/`, in the cache).
+    pub fn writes_original_depth(&self) -> bool {
+        self.original_depth && self.profile == ReleaseProfile::Full
+    }
+
     /// The [`Reprojector`]'s share of the options.
     pub fn reproject(&self) -> ReprojectParams {
         ReprojectParams {
@@ -257,11 +292,19 @@ pub enum ReleaseOutcome {
     },
 }
 
+/// Where a task writes: published outputs below `published`, cache-only
+/// ones below `cache_only` (the engine's staging dirs).
+#[derive(Clone, Copy, Debug)]
+pub struct StagingDirs<'a> {
+    pub published: &'a Path,
+    pub cache_only: &'a Path,
+}
+
 /// Writes the release of the sequence `sequence_dir` (relative) into
-/// `out_dir`; `frame_image` is where frame `f`'s extracted left image is,
+/// `staging`; `frame_image` is where frame `f`'s extracted left image is,
 /// `right_image` its right one.
 pub fn run(
-    out_dir: &Path,
+    staging: StagingDirs<'_>,
     sequence_dir: &Path,
     src: &ReleaseSources,
     opts: &ReleaseOptions,
@@ -294,7 +337,10 @@ pub fn run(
         kinematic: &kinematic,
         k: &intrinsics,
     };
-    let out = SequenceLayout::new(&out_dir.join(sequence_dir));
+    let mut out = SequenceLayout::new(&staging.published.join(sequence_dir));
+    if opts.profile == ReleaseProfile::Compact {
+        out = out.with_cache_only(&staging.cache_only.join(sequence_dir));
+    }
     let shipped = match &src.original.shipped {
         Some((source, name)) => {
             let pass = Shipped {
@@ -549,7 +595,7 @@ impl Shipped<'_> {
             Ok(std::fs::create_dir_all(p.parent().context("dir")?)?)
         };
         dir(orig.scene_points(FrameIndex(0)))?;
-        if opts.original_depth {
+        if opts.writes_original_depth() {
             dir(orig.depth(FrameIndex(0)))?;
         }
         let l = self.labels;
@@ -561,7 +607,7 @@ impl Shipped<'_> {
         };
         let frames = for_each_shipped(self.source, self.size, &expected, |f, left| {
             write_release_scene_points(&orig.scene_points(f), &left)?;
-            if opts.original_depth {
+            if opts.writes_original_depth() {
                 let z = Grid::from_vec(
                     left.width,
                     left.height,
@@ -667,7 +713,7 @@ fn write_labels(
     corrected.create_dirs()?;
     let orig = out.original();
     if kinematic_original {
-        if opts.original_depth {
+        if opts.writes_original_depth() {
             std::fs::create_dir_all(orig.depth(FrameIndex(0)).parent().context("dir")?)?;
         }
         std::fs::create_dir_all(orig.scene_points(FrameIndex(0)).parent().context("dir")?)?;
@@ -688,7 +734,7 @@ fn write_labels(
         .map(|(f, fd)| job((f, fd.frame_from_kf)))
         .collect();
     reprojector.reproject_each(&corrected_jobs, |f, r| write_frame(&corrected, f, r, true))?;
-    let with_depth = opts.original_depth;
+    let with_depth = opts.writes_original_depth();
     reprojector.reproject_each(&original_jobs, |f, r| write_frame(&orig, f, r, with_depth))?;
     Ok(())
 }
@@ -799,7 +845,7 @@ fn write_overlays(
         let rgb = read_rgb_png(&frame_image(f)?)?;
         let read = |p: PathBuf| -> anyhow::Result<DepthMap> { Ok(read_depth_exr(&p)?) };
         // Without `original/depth/`, its Z channel is the same map.
-        let kin = if opts.original_depth {
+        let kin = if opts.writes_original_depth() {
             read(orig.depth(f))
         } else {
             read_xyz_tiff(&orig.scene_points(f))
@@ -872,7 +918,7 @@ pub(super) fn release_uses(
         notes.push((release.frame_data(f), vec![Poses, KinematicPose(f)]));
     }
     for &f in original_frames {
-        if opts.original_depth {
+        if opts.writes_original_depth() {
             notes.push((orig.depth(f), original(f)));
         }
         notes.push((orig.scene_points(f), original(f)));
@@ -987,7 +1033,10 @@ mod tests {
     #[test]
     fn each_output_names_its_own_pose_and_pinhole() {
         let seq = Path::new("dataset_1/keyframe_1");
-        let mut opts = ReleaseOptions::default();
+        let mut opts = ReleaseOptions {
+            profile: ReleaseProfile::Full,
+            ..ReleaseOptions::default()
+        };
         let f = FrameIndex(5);
         let kin = OriginalFrames::Kinematic(vec![f, FrameIndex(6)]);
         let uses = release_uses(seq, &[f], &kin, &[f], &opts);

@@ -11,6 +11,16 @@
 //! ```
 //!
 //! Frame numbers are SCARED's 0-based video indices throughout.
+//!
+//! The release profile ([`ReleaseProfile`]) decides what is published. `full`
+//! is the layout above plus `original/` (SCARED's or the kinematic labels in
+//! the same formats). `compact`, the default, publishes no file that is
+//! another form of a published one: `scene_points/` is its depth on the
+//! pixel rays (`X = (u - cx)·Z/fx`, `Y = (v - cy)·Z/fy` in float32 with
+//! `f32(1/fx)`, pixel centres at integer `u, v`: bit for bit what the
+//! reprojector wrote, `domain::reproject::reprojector`), and `original/` is
+//! made again from the user's own SCARED files. Both stay in the cache as
+//! cache-only outputs, which the eval and stereo stages read.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -32,13 +42,23 @@ use crate::domain::reproject::stereo_agreement::{FrameStereo, StereoReference};
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct ReleasePaths {
     root: PathBuf,
+    /// Where `scene_points/` goes: `root`, or (a compact release) the same
+    /// relative place below the task's cache-only outputs.
+    scene_points_root: PathBuf,
 }
 
 impl ReleasePaths {
     pub fn new(sequence_dir: &Path) -> Self {
         ReleasePaths {
             root: sequence_dir.to_path_buf(),
+            scene_points_root: sequence_dir.to_path_buf(),
         }
+    }
+
+    /// The same paths with `scene_points/` below `dir` instead of the root.
+    pub fn with_scene_points_under(mut self, dir: &Path) -> Self {
+        self.scene_points_root = dir.to_path_buf();
+        self
     }
 
     pub fn root(&self) -> &Path {
@@ -52,7 +72,7 @@ impl ReleasePaths {
     }
 
     pub fn scene_points(&self, i: FrameIndex) -> PathBuf {
-        self.root
+        self.scene_points_root
             .join("scene_points")
             .join(format!("scene_points{}.tiff", i.padded()))
     }
@@ -79,12 +99,30 @@ impl ReleasePaths {
 
     /// Creates the root and its four per-frame directories.
     pub fn create_dirs(&self) -> Result<(), FormatError> {
-        for d in ["rgb_frames", "scene_points", "depth", "frame_data"] {
-            let p = self.root.join(d);
-            std::fs::create_dir_all(&p).map_err(|e| FormatError::io(&p, e))?;
+        let dirs = ["rgb_frames", "depth", "frame_data"].map(|d| self.root.join(d));
+        for p in dirs
+            .iter()
+            .chain([&self.scene_points_root.join("scene_points")])
+        {
+            std::fs::create_dir_all(p).map_err(|e| FormatError::io(p, e))?;
         }
         Ok(())
     }
+}
+
+/// Which files a release publishes (the `profile` param of the `reproject`
+/// and `stereo` stages).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ReleaseProfile {
+    /// Nothing stored twice in another form: about 15 MB per 1280x1024
+    /// frame (docs/GUIDE.md, "Full scale"); the rest is derived by a
+    /// formula (`python/scaredc_data`) or kept in the cache.
+    #[default]
+    Compact,
+    /// Every file a reader may want: scene points, `original/`, the stereo
+    /// release's depth and rectified pair.
+    Full,
 }
 
 /// Writes release scene points: XYZ float32 TIFF (Deflate, lossless) with

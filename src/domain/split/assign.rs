@@ -42,8 +42,14 @@
 //! `rectification.yaml` (empty when the pipeline has no `stereo` stage),
 //! then the release's unrectified image, depth EXR, scene points,
 //! `frame_data` and `intrinsics.yaml`, the corrected and original label
-//! scores (empty where unscored), and last the row's `kind`: `keyframe` or
-//! `video`. A keyframe row has every stereo field (the keyframe stage
+//! scores (empty where unscored), the row's `kind` (`keyframe` or
+//! `video`), and last `image_right`, the unrectified right video frame
+//! (`SEQ/frames/right/`, with a stereo stage). A path the release does not
+//! publish is empty: a compact release (the default profile,
+//! `domain::reproject::release::ReleaseProfile`) has no `left`, `right`,
+//! `depth` or `scene_points` for a video frame; the loader makes them from
+//! `image`/`image_right`, `rectification.yaml`, `disparity`, `release_depth`
+//! and `intrinsics`. A keyframe row has every stereo field (the keyframe stage
 //! rectifies it), no label scores and no `frame_data` (its pose is the
 //! identity: it is the keyframe). Paths as in the lists; no field needs
 //! quoting.
@@ -96,7 +102,7 @@ pub struct RgbdPair {
 }
 
 /// The header of `splits/{train,val}.csv`.
-pub const RELEASE_CSV_COLUMNS: [&str; 16] = [
+pub const RELEASE_CSV_COLUMNS: [&str; 17] = [
     "sequence",
     "frame",
     "left",
@@ -113,6 +119,7 @@ pub const RELEASE_CSV_COLUMNS: [&str; 16] = [
     "label_score_corrected",
     "label_score_original",
     "kind",
+    "image_right",
 ];
 
 /// One row of `splits/{train,val}.csv`: every file of a published frame
@@ -135,9 +142,37 @@ pub struct ReleaseRow {
     pub intrinsics: String,
     pub label_score_corrected: Option<f64>,
     pub label_score_original: Option<f64>,
+    /// The frames stage's unrectified right video frame (with a stereo
+    /// stage, which reads it; empty for a keyframe row): what a compact
+    /// release's rectified right image is made from.
+    pub image_right: String,
 }
 
 impl ReleaseRow {
+    /// Empties every path the release does not publish (`published` says
+    /// which do): a compact release has no scene points, stereo depth or
+    /// rectified pair, and a row names only files that are there.
+    pub fn retain_paths(mut self, published: impl Fn(&str) -> bool) -> Self {
+        for p in [
+            &mut self.left,
+            &mut self.right,
+            &mut self.depth,
+            &mut self.disparity,
+            &mut self.mask,
+            &mut self.rectification,
+            &mut self.image,
+            &mut self.release_depth,
+            &mut self.scene_points,
+            &mut self.frame_data,
+            &mut self.intrinsics,
+        ] {
+            if !p.is_empty() && !published(p) {
+                p.clear();
+            }
+        }
+        self
+    }
+
     fn fields(&self) -> Vec<String> {
         let score = |s: Option<f64>| s.map(|v| v.to_string()).unwrap_or_default();
         vec![
@@ -157,6 +192,7 @@ impl ReleaseRow {
             score(self.label_score_corrected),
             score(self.label_score_original),
             self.kind.to_string(),
+            self.image_right.clone(),
         ]
     }
 }

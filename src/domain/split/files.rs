@@ -194,6 +194,7 @@ mod tests {
             intrinsics: "intrinsics.yaml".to_string(),
             label_score_corrected: None,
             label_score_original: None,
+            image_right: String::new(),
         }
     }
 
@@ -279,7 +280,7 @@ mod tests {
         let val_csv = std::fs::read_to_string(splits.join("val.csv")).unwrap();
         let lines: Vec<&str> = val_csv.lines().collect();
         assert!(
-            lines[0].ends_with(",label_score_original,kind"),
+            lines[0].ends_with(",label_score_original,kind,image_right"),
             "{}",
             lines[0]
         );
@@ -290,7 +291,7 @@ mod tests {
             lines[1]
         );
         assert!(
-            lines[1].ends_with(",intrinsics.yaml,0.5,,video"),
+            lines[1].ends_with(",intrinsics.yaml,0.5,,video,"),
             "{}",
             lines[1]
         );
@@ -299,7 +300,7 @@ mod tests {
                 line.starts_with(&format!("{},000000,", seq.rel_dir())),
                 "{line}"
             );
-            assert!(line.ends_with(",keyframe"), "{line}");
+            assert!(line.ends_with(",keyframe,"), "{line}");
         }
         let report: serde_json::Value =
             crate::domain::core::json::read_json(&splits.join("report.json")).unwrap();

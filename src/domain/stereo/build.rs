@@ -10,6 +10,7 @@
 //! [`run`] returns, with the summary, what each output was
 //! made from ([`StereoInput`]), so the caller can record exact provenance.
 
+use crate::domain::reproject::release::ReleaseProfile;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
@@ -70,8 +71,10 @@ pub fn run(
     out_dir: &Path,
     sequence_dir: &Path,
     src: &StereoSources,
+    profile: ReleaseProfile,
     frame_files: impl Fn(FrameIndex) -> anyhow::Result<StereoFrameFiles>,
 ) -> anyhow::Result<StereoRelease> {
+    let full = profile == ReleaseProfile::Full;
     let log = FrameLog::read(&src.frame_log)?;
     let (pinhole, _) = read_intrinsics_yaml(&src.intrinsics)?;
     let calib = read_calibration(&src.calibration, src.size.0, src.size.1)?;
@@ -85,21 +88,25 @@ pub fn run(
         .collect::<anyhow::Result<_>>()?;
 
     let out = StereoPaths::new(&out_dir.join(sequence_dir));
-    out.create_dirs()?;
-    write_rectification_yaml(&out.rectification(), rect)?;
+    out.create_dirs(profile)?;
+    write_rectification_yaml(&out.rectification(), rect, &calib)?;
     let mut frames: Vec<FrameCoverage> = files
         .par_iter()
         .map(|(f, ff)| -> anyhow::Result<FrameCoverage> {
             let f = *f;
-            let (left, right) =
-                rectifier.rectify_pair(&read_rgb_png(&ff.left)?, &read_rgb_png(&ff.right)?);
-            write_rgb_png(&out.left(f), &left)?;
-            write_rgb_png(&out.right(f), &right)?;
+            if full {
+                let (left, right) =
+                    rectifier.rectify_pair(&read_rgb_png(&ff.left)?, &read_rgb_png(&ff.right)?);
+                write_rgb_png(&out.left(f), &left)?;
+                write_rgb_png(&out.right(f), &right)?;
+            }
             let xyz = read_xyz_tiff(&ff.scene_points)?;
             let labels = labels_from_scene_points(&xyz, &pinhole, rect)
                 .with_context(|| format!("{}", ff.scene_points.display()))?;
             write_float_tiff_deflate(&out.disparity(f), &labels.disparity)?;
-            write_float_tiff_deflate(&out.depth(f), &labels.depth)?;
+            if full {
+                write_float_tiff_deflate(&out.depth(f), &labels.depth)?;
+            }
             write_mask_png(&out.mask(f), &labels.mask)?;
             Ok(FrameCoverage {
                 frame: f,
@@ -116,7 +123,7 @@ pub fn run(
         frames,
     };
     write_summary(&out.summary(), &summary)?;
-    let uses = stereo_uses(sequence_dir, &registered);
+    let uses = stereo_uses(sequence_dir, &registered, profile);
     Ok(StereoRelease { summary, uses })
 }
 
@@ -137,7 +144,9 @@ fn write_summary(path: &Path, summary: &StereoSummary) -> anyhow::Result<()> {
 pub(super) fn stereo_uses(
     sequence_dir: &Path,
     frames: &[FrameIndex],
+    profile: ReleaseProfile,
 ) -> Vec<(PathBuf, Vec<StereoInput>)> {
+    let full = profile == ReleaseProfile::Full;
     use StereoInput::*;
     let paths = StereoPaths::new(sequence_dir);
     let with = |mut v: Vec<StereoInput>| {
@@ -147,10 +156,16 @@ pub(super) fn stereo_uses(
     let mut notes = vec![(paths.rectification(), with(vec![]))];
     let mut summary = with(vec![FrameLog, Intrinsics]);
     for &f in frames {
-        notes.push((paths.left(f), with(vec![LeftFrame(f)])));
-        notes.push((paths.right(f), with(vec![RightFrame(f)])));
+        if full {
+            notes.push((paths.left(f), with(vec![LeftFrame(f)])));
+            notes.push((paths.right(f), with(vec![RightFrame(f)])));
+        }
         let labels = with(vec![ScenePoints(f), Intrinsics]);
-        for p in [paths.disparity(f), paths.depth(f), paths.mask(f)] {
+        let depth = full.then(|| paths.depth(f));
+        for p in [Some(paths.disparity(f)), depth, Some(paths.mask(f))]
+            .into_iter()
+            .flatten()
+        {
             notes.push((p, labels.clone()));
         }
         summary.push(ScenePoints(f));
@@ -166,7 +181,11 @@ mod tests {
     #[test]
     fn every_stereo_output_names_the_rig_and_its_own_frame() {
         let seq = Path::new("dataset_1/keyframe_2");
-        let uses = stereo_uses(seq, &[FrameIndex(0), FrameIndex(3)]);
+        let frames = [FrameIndex(0), FrameIndex(3)];
+        let compact = stereo_uses(seq, &frames, ReleaseProfile::Compact);
+        // Rectification, disparity and mask per frame, the summary.
+        assert_eq!(compact.len(), 1 + 2 * 2 + 1);
+        let uses = stereo_uses(seq, &frames, ReleaseProfile::Full);
         // Rectification, five files per frame, the summary.
         assert_eq!(uses.len(), 1 + 2 * 5 + 1);
         let of = |p: PathBuf| &uses.iter().find(|(q, _)| *q == p).expect("noted").1;

@@ -3,6 +3,13 @@
 //! mask, and per sequence the rectification (R1 R2 P1 P2 Q, image size) as
 //! OpenCV FileStorage YAML.
 //!
+//! A compact release ([`ReleaseProfile::Compact`], the default) publishes
+//! the disparity, the mask and the rectification only. The depth is
+//! `f_rect·B/d` of the disparity (0 where it is 0), and the rectified pair is
+//! `cv2.initUndistortRectifyMap` + `cv2.remap` of the frames stage's video
+//! frames with `rectification.yaml`'s R1/P1 and R2/P2 and the calibration
+//! (`python/scaredc_data` does both).
+//!
 //! Rectification is Bouguet's, as OpenCV's `stereoRectify` with its default
 //! call (`CALIB_ZERO_DISPARITY`, `alpha = -1`; `domain::stereo::rectify`), from the
 //! sequence's `endoscope_calibration.yaml`: the images are remapped through
@@ -29,13 +36,14 @@
 //! The mask is not occlusion-aware: a surface point hidden from the right
 //! camera keeps its disparity (as KITTI's "occ" maps).
 
+use crate::domain::reproject::release::ReleaseProfile;
 use std::path::{Path, PathBuf};
 
 use nalgebra::{SMatrix, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 use tiff::encoder::{Compression, DeflateLevel, TiffEncoder, colortype};
 
-use crate::domain::core::geometry::{Distortion, PinholeIntrinsics};
+use crate::domain::core::geometry::{Distortion, PinholeIntrinsics, StereoCalibration};
 use crate::domain::core::types::{DepthMap, FrameIndex, Grid, XyzImage, xyz_is_valid};
 use crate::domain::formats::error::{FormatError, FormatErrorKind, write_atomically};
 use crate::domain::formats::opencv_yaml::FileStorage;
@@ -237,8 +245,12 @@ impl StereoPaths {
     }
 
     /// Creates the five per-frame directories.
-    pub fn create_dirs(&self) -> Result<(), FormatError> {
-        for d in ["left", "right", "disparity", "depth", "mask"] {
+    pub fn create_dirs(&self, profile: ReleaseProfile) -> Result<(), FormatError> {
+        let dirs: &[&str] = match profile {
+            ReleaseProfile::Full => &["left", "right", "disparity", "depth", "mask"],
+            ReleaseProfile::Compact => &["disparity", "mask"],
+        };
+        for d in dirs {
             let p = self.root.join(d);
             std::fs::create_dir_all(&p).map_err(|e| FormatError::io(&p, e))?;
         }
@@ -290,7 +302,11 @@ const KEYS: [&str; 5] = ["R1", "R2", "P1", "P2", "Q"];
 /// Writes `rectification.yaml`: `image_width`, `image_height`, R1 R2 (3x3),
 /// P1 P2 (3x4), Q (4x4) as OpenCV's `stereoRectify` returns them, plus the
 /// rectified `focal_px` and `baseline_mm`, readable with `cv2.FileStorage`.
-pub fn write_rectification_yaml(path: &Path, rect: &Rectification) -> Result<(), FormatError> {
+pub fn write_rectification_yaml(
+    path: &Path,
+    rect: &Rectification,
+    calib: &StereoCalibration,
+) -> Result<(), FormatError> {
     let mut fs = FileStorage::new();
     for c in [
         "Rectification of this sequence's endoscope_calibration.yaml (Bouguet, as OpenCV's",
@@ -299,6 +315,9 @@ pub fn write_rectification_yaml(path: &Path, rect: &Rectification) -> Result<(),
         "points into the rectified left/right camera; P1/P2 project rectified left camera",
         "points (mm). Disparity d = x_left - x_right > 0; depth Z = focal_px * baseline_mm / d,",
         "with the rectified focal length P1[0,0] and baseline -P2[0,3] / P2[0,0] (mm).",
+        "M1 D1 / M2 D2: the left / right camera and distortion at this image size (OpenCV's",
+        "5 coefficients), so initUndistortRectifyMap(M1, D1, R1, P1) + remap of a video frame",
+        "gives the rectified image (how a compact release's reader makes the rectified pair).",
     ] {
         fs.add_comment(c);
     }
@@ -309,6 +328,10 @@ pub fn write_rectification_yaml(path: &Path, rect: &Rectification) -> Result<(),
     fs.set_matrix("P1", 3, 4, &row_major(&rect.p1));
     fs.set_matrix("P2", 3, 4, &row_major(&rect.p2));
     fs.set_matrix("Q", 4, 4, &row_major(&rect.q));
+    fs.set_matrix("M1", 3, 3, &row_major(&calib.left.matrix()));
+    fs.set_matrix("D1", 1, 5, &calib.left_distortion.to_array());
+    fs.set_matrix("M2", 3, 3, &row_major(&calib.right.matrix()));
+    fs.set_matrix("D2", 1, 5, &calib.right_distortion.to_array());
     fs.set_real("focal_px", rect.focal_px());
     fs.set_real("baseline_mm", rect.baseline_mm());
     fs.write(path)
@@ -527,7 +550,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("rectification.yaml");
         let rect = stereo_rectify(&rig(), &RectifyOptions::default()).unwrap();
-        write_rectification_yaml(&p, &rect).unwrap();
+        write_rectification_yaml(&p, &rect, &rig()).unwrap();
         let back = read_rectification_yaml(&p).unwrap();
         assert_eq!(back.size, (80, 64));
         assert_eq!(back.matrices[3][3], rect.p2[(0, 3)]);

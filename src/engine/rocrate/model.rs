@@ -11,7 +11,7 @@ use super::super::cache::Cache;
 use super::super::hash::ContentHash;
 use super::super::key::is_log;
 use super::super::record::ActionRecord;
-use super::super::task::{OutputManifest, UsedRef};
+use super::super::task::{OutputManifest, UsedRef, published};
 use super::WORKFLOW_FILE;
 use super::parts::{Grouping, Part};
 use super::sha::{self, Sha256};
@@ -64,7 +64,7 @@ impl<'a> Release<'a> {
             .iter()
             .map(|rec| {
                 let mut made: BTreeMap<Part, Vec<&str>> = BTreeMap::new();
-                for p in rec.manifest.keys() {
+                for (p, _) in published(&rec.manifest) {
                     made.entry(outputs.part(p)).or_default().push(p);
                 }
                 made
@@ -137,7 +137,7 @@ fn release_files<'a>(
 ) -> anyhow::Result<BTreeMap<&'a str, ReleaseFile>> {
     let blake3s: BTreeSet<ContentHash> = recs
         .iter()
-        .flat_map(|r| r.manifest.values().map(|f| f.hash))
+        .flat_map(|r| published(&r.manifest).map(|(_, f)| f.hash))
         .collect();
     let sha = {
         let _span = tracing::debug_span!("sha256_memo").entered();
@@ -145,7 +145,7 @@ fn release_files<'a>(
     };
     let mut files = BTreeMap::new();
     for r in recs {
-        for (p, f) in &r.manifest {
+        for (p, f) in published(&r.manifest) {
             let file = ReleaseFile {
                 blake3: f.hash,
                 sha256: sha[&f.hash],
@@ -158,7 +158,7 @@ fn release_files<'a>(
 }
 
 fn add_parts(m: &OutputManifest, outputs: &Grouping, reads: &mut BTreeSet<Part>) {
-    for p in m.keys().filter(|p| !is_log(p)) {
+    for (p, _) in published(m).filter(|(p, _)| !is_log(p)) {
         reads.insert(outputs.part(p));
     }
 }
@@ -177,7 +177,7 @@ fn objects<'a>(
 ) -> anyhow::Result<Objects<'a>> {
     let mut inputs: BTreeMap<Part, Vec<&'a str>> = BTreeMap::new();
     let mut reads = BTreeSet::new();
-    let narrowed_all = rec.manifest.keys().all(|p| rec.uses.contains_key(p));
+    let narrowed_all = published(&rec.manifest).all(|(p, _)| rec.uses.contains_key(p));
     if narrowed_all {
         let mut used_inputs = BTreeSet::new();
         for u in rec.uses.values().flatten() {
@@ -185,6 +185,13 @@ fn objects<'a>(
                 UsedRef::Input(p) => {
                     used_inputs.insert(p.as_str());
                 }
+                // A cache-only upstream output is no part of the release:
+                // the crate describes what it ships.
+                UsedRef::Upstream(t, p)
+                    if by_task
+                        .get(t.as_str())
+                        .and_then(|(u, _)| u.manifest.get(p))
+                        .is_some_and(|f| f.cache_only) => {}
                 UsedRef::Upstream(_, p) => {
                     reads.insert(outputs.part(p));
                 }

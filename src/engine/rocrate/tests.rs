@@ -46,7 +46,7 @@ fn commit(
         std::fs::create_dir_all(dst.parent().unwrap()).unwrap();
         std::fs::write(&dst, content).unwrap();
         let size = content.len() as u64;
-        manifest.insert(rel.clone(), OutputFile { hash, size });
+        manifest.insert(rel.clone(), OutputFile::published(hash, size));
     }
     let key = TaskKey {
         schema: SCHEMA_SALT.to_string(),

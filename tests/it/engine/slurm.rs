@@ -370,6 +370,7 @@ kind = "reproject"
 after = ["scale"]
 [stages.reproject.params]
 fill = 0
+profile = "full"
 "#;
 
 const SEQ: &str = "dataset_1/keyframe_1";

@@ -16,7 +16,12 @@ fn json(p: &support::Project, rel: &str) -> Value {
 
 #[test]
 fn truncated_scene_points_archive_fails_only_its_sequence() {
-    let tail = format!("{}{}", support::RELEASE_STAGES, support::EVAL_STAGES);
+    let tail = format!(
+        "{}{}{}",
+        support::FULL_REPROJECT,
+        support::RELEASE_STAGES,
+        support::EVAL_STAGES
+    );
     let p = support::Project::synth(
         &support::scared_pipeline("min_registered = 4", &tail),
         support::Synth::new("1,2,6", 1, 8).scale("0.25"),

@@ -16,7 +16,10 @@ use scaredc::engine::provenance::file_provenance;
 #[test]
 fn every_record_names_exactly_declared_files_and_every_declaration_is_used() {
     let p = support::Project::synth(
-        &support::scared_pipeline("min_registered = 4", support::RELEASE_STAGES),
+        &support::scared_pipeline(
+            "min_registered = 4",
+            &format!("{}{}", support::FULL_REPROJECT, support::RELEASE_STAGES),
+        ),
         support::Synth::new("1", 1, 8).unpacked(),
     );
     let run = p.run();

@@ -7,6 +7,7 @@ use crate::support;
 const SPLIT: &str = r#"
 [stages.reproject.params]
 fill = 0
+profile = "full"
 
 [stages.split]
 kind = "split"
@@ -105,6 +106,21 @@ fn changing_reproject_fill_reruns_only_reprojection_and_what_follows() {
             }
         }
     }
+
+    // Regression (the compact release): a path the new result keeps in the
+    // cache only must leave the out tree, not stay as the full result's file
+    // looking current; the split then names no scene points.
+    let depths = files("depth");
+    p.edit_pipeline("profile = \"full\"", "profile = \"compact\"");
+    let run = p.run();
+    assert_eq!(run.count("failed"), 0, "{}", run.0);
+    assert_eq!(files("scene_points"), 0, "{:?}", names("scene_points"));
+    assert!(!seq.join("original").exists(), "original/ is cache-only");
+    assert_eq!(files("depth"), depths, "the depth maps stay");
+    let csv = p.read("out/splits/train.csv");
+    assert!(csv.lines().count() > 2, "{csv}");
+    assert!(!csv.contains("scene_points"), "{csv}");
+    p.ok(&["verify"]);
 }
 
 #[test]

@@ -5,6 +5,10 @@
 //! the split CSVs, the metric COLMAP model in pycolmap, the TUM
 //! trajectories, and the Python loader pip-installed into a temp dir
 //! (`tests/python/test_loader.py` and the guide's example, run verbatim).
+//! The release is the default, compact one (`out/`); the same pipeline with
+//! `profile = "full"` builds `out-full/` from the same cache, and
+//! `tests/python/compare_profiles.py` checks that what the compact one
+//! leaves out is what the loader makes from what it keeps.
 
 use crate::support;
 
@@ -37,6 +41,29 @@ fn fixture() -> &'static Fixture {
         let run = project.run();
         assert_eq!(run.count("failed"), 0, "{}", run.0);
         assert_eq!(run.count("skipped"), 0, "{}", run.0);
+        // The full twin: only the release stages run again (their profile
+        // is a param), COLMAP and the scale are cache hits.
+        let full = project.read("pipeline.toml")
+            + "\n[stages.reproject.params]\nprofile = \"full\"\n"
+            + "\n[stages.stereo.params]\nprofile = \"full\"\n";
+        project.write("pipeline-full.toml", &full);
+        let twin = project.ok(&[
+            "-p",
+            "pipeline-full.toml",
+            "run",
+            "--out",
+            "out-full",
+            "--json",
+            "-j",
+            "2",
+        ]);
+        let twin = support::Run(serde_json::from_str(&twin).unwrap());
+        assert_eq!(twin.count("failed"), 0, "{}", twin.0);
+        assert!(
+            twin.executed().iter().all(|t| !t.starts_with("colmap/")),
+            "{}",
+            twin.0
+        );
         Fixture { project }
     })
 }
@@ -80,8 +107,15 @@ fn split_csv_lists_every_file_of_each_frame_with_a_header() {
     for r in &rows[1..] {
         assert_eq!(r.len(), RELEASE_CSV_COLUMNS.len());
         assert_eq!(r[0], SEQ);
-        // Every path names a file of the release (the scores are numbers).
-        for (col, v) in RELEASE_CSV_COLUMNS.iter().zip(r).skip(2).take(11) {
+        // Every path names a file of the release (the scores are numbers),
+        // but those a compact release makes from the others: empty.
+        let derived = ["left", "right", "depth", "scene_points"];
+        let paths = RELEASE_CSV_COLUMNS.iter().zip(r).skip(2).take(11);
+        for (col, v) in paths.chain([(&RELEASE_CSV_COLUMNS[16], &r[16])]) {
+            if derived.contains(col) {
+                assert_eq!(v, "", "{col}: a compact release has none");
+                continue;
+            }
             assert!(
                 f.project.path(&format!("out/{v}")).is_file(),
                 "{col} = {v} is not a release file"
@@ -92,6 +126,48 @@ fn split_csv_lists_every_file_of_each_frame_with_a_header() {
     }
     // dataset_1/keyframe_1 is a training sequence of the paper's split.
     assert_eq!(csv_rows(&f.project, "val").len(), 1, "val: the header only");
+}
+
+#[test]
+fn compact_release_leaves_out_only_what_the_loader_makes_from_what_it_keeps() {
+    let f = fixture();
+    let frames: Vec<String> = csv_rows(&f.project, "train")[1..]
+        .iter()
+        .map(|r| r[1].clone())
+        .collect();
+    let mut args = vec![
+        f.project.path("out").to_string_lossy().into_owned(),
+        f.project.path("out-full").to_string_lossy().into_owned(),
+        SEQ.into(),
+    ];
+    args.extend(frames);
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let out = python("compare_profiles.py", &args, &[], f.project.dir.path());
+    println!("{out}");
+    assert!(out.ends_with("ok\n"), "{out}");
+    // And the compact tree is the smaller by those files: at least the
+    // scene points (12 bytes a pixel before compression) went.
+    let size = |root: &str| {
+        let mut total = 0u64;
+        let mut stack = vec![f.project.path(root)];
+        while let Some(d) = stack.pop() {
+            for e in std::fs::read_dir(&d).unwrap().flatten() {
+                let t = e.file_type().unwrap();
+                if t.is_dir() {
+                    stack.push(e.path());
+                } else if t.is_file() {
+                    total += e.metadata().unwrap().len();
+                }
+            }
+        }
+        total
+    };
+    let (compact, full) = (
+        size(&format!("out/{SEQ}")),
+        size(&format!("out-full/{SEQ}")),
+    );
+    println!("sequence tree: compact {compact} B, full {full} B");
+    assert!(compact * 2 < full, "compact {compact} B vs full {full} B");
 }
 
 #[test]

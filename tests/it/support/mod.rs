@@ -10,7 +10,9 @@ pub mod engine;
 pub mod scared;
 
 pub use engine::{CHAIN, Project, Run, hash_of, strs};
-pub use scared::{EVAL_STAGES, RELEASE_STAGES, Synth, kinematic_poses, scared_pipeline};
+pub use scared::{
+    EVAL_STAGES, FULL_REPROJECT, RELEASE_STAGES, Synth, kinematic_poses, scared_pipeline,
+};
 
 /// The repository (the crate's manifest directory).
 pub fn repo() -> &'static Path {

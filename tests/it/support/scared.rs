@@ -155,6 +155,14 @@ after = ["scale"]
     )
 }
 
+/// `[stages.reproject.params]` of a full release (`profile = "full"`: the
+/// scene points and `original/` published), for tests of those files; put it
+/// first in a `tail` of [`scared_pipeline`].
+pub const FULL_REPROJECT: &str = r#"
+[stages.reproject.params]
+profile = "full"
+"#;
+
 /// The stereo release and the split (CSV lists naming its files), as in
 /// the repo's pipeline.toml.
 pub const RELEASE_STAGES: &str = r#"
