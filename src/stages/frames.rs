@@ -46,7 +46,8 @@ impl StageKind for FramesStage {
     }
 
     fn version(&self) -> u32 {
-        1
+        // 2: PNGs written with `-pred mixed` (smaller, the same pixels).
+        2
     }
 
     fn plan(&self, decl: &StageDecl, ctx: &PlanContext) -> anyhow::Result<Vec<TaskSpec>> {

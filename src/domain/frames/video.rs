@@ -269,7 +269,11 @@ pub(super) fn check_frame_count(
 ///
 /// `-fps_mode passthrough` stops ffmpeg from duplicating or dropping frames
 /// to fit a constant rate, which would break the frame k <-> frame_data k
-/// pairing. The directories must exist.
+/// pairing. `-pred mixed` picks PNG's row filter per row (ffmpeg's default
+/// is none): lossless, and a real SCARED frame (the dataset-8 sample's right
+/// image) went from 3.39 to 2.03 MB; these files are the release's
+/// `rgb_frames/` and the right frames a compact release ships. The
+/// directories must exist.
 pub fn extract_stereo_frames(
     video: &Path,
     info: &VideoInfo,
@@ -292,6 +296,8 @@ pub fn extract_stereo_frames(
             "0",
             "-pix_fmt",
             "rgb24",
+            "-pred",
+            "mixed",
         ])
         .arg(sequence_pattern(dir));
     }

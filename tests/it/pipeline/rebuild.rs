@@ -119,7 +119,7 @@ fn changing_reproject_fill_reruns_only_reprojection_and_what_follows() {
     assert_eq!(files("depth"), depths, "the depth maps stay");
     let csv = p.read("out/splits/train.csv");
     assert!(csv.lines().count() > 2, "{csv}");
-    assert!(!csv.contains("scene_points"), "{csv}");
+    assert!(!csv.contains("scene_points/"), "{csv}");
     p.ok(&["verify"]);
 }
 

@@ -20,10 +20,11 @@ use std::path::PathBuf;
 use std::sync::OnceLock;
 
 use scaredc::domain::core::geometry::{Rigid3, camera_centre};
+use scaredc::domain::core::types::Grid;
 use scaredc::domain::core::types::{FrameIndex, SequenceId};
 use scaredc::domain::eval::metrics::{DepthAccumulator, DepthMetrics};
 use scaredc::domain::eval::poses::{evaluate_poses, similarity_scale};
-use scaredc::domain::formats::rasters::read_depth_exr;
+use scaredc::domain::formats::rasters::{read_depth_exr, read_xyz_tiff};
 use scaredc::domain::reproject::release::FrameLog;
 use scaredc::domain::scale::recover::MetricPoses;
 use scaredc::domain::synth::{read_ground_truth_poses, true_depth_path};
@@ -165,15 +166,29 @@ fn depth_accuracy(p: &support::Project, seq: SequenceId, variant: &str) -> Depth
     let log = FrameLog::read(&p.path(&format!("out/{}/frame_log.json", seq.rel_dir()))).unwrap();
     let mut acc = DepthAccumulator::new(0.0);
     for f in log.registered() {
-        let rel = match variant {
-            "corrected" => format!("out/{}/depth/depth{}.exr", seq.rel_dir(), f.padded()),
-            _ => format!(
-                "out/{}/original/depth/depth{}.exr",
-                seq.rel_dir(),
-                f.padded()
-            ),
+        let pred = match variant {
+            "corrected" => {
+                let rel = format!("out/{}/depth/depth{}.exr", seq.rel_dir(), f.padded());
+                read_depth_exr(&p.path(&rel)).unwrap()
+            }
+            // The repo's pipeline makes a compact release: the original
+            // labels are cache-only (what the eval reads), scene points only.
+            _ => {
+                let rel = format!(
+                    "{}/original/scene_points/scene_points{}.tiff",
+                    seq.rel_dir(),
+                    f.padded()
+                );
+                let xyz =
+                    read_xyz_tiff(&p.task_output(&format!("reproject/{}", seq.rel_dir()), &rel))
+                        .unwrap();
+                Grid::from_vec(
+                    xyz.width,
+                    xyz.height,
+                    xyz.data.iter().map(|q| q[2]).collect(),
+                )
+            }
         };
-        let pred = read_depth_exr(&p.path(&rel)).unwrap();
         let gt = read_depth_exr(&true_depth_path(&gt_root(p), seq, f)).unwrap();
         acc.add_frame(&f.padded(), &pred, &gt).unwrap();
     }

@@ -85,6 +85,28 @@ impl Project {
         self.write("pipeline.toml", &text.replacen(from, to, 1));
     }
 
+    /// Where output `rel` of `task` (as materialised in `out/`) is stored:
+    /// the out-tree file, or for a cache-only output (a compact release's
+    /// scene points and `original/`) its object in `cache/`, which is what
+    /// downstream tasks read.
+    pub fn task_output(&self, task: &str, rel: &str) -> PathBuf {
+        use scaredc::engine::{cache::Cache, outtree::OutTree, task::TaskId};
+        let key = OutTree::new(&self.path("out"))
+            .state(&TaskId(task.to_string()))
+            .unwrap_or_else(|| panic!("{task} has no result in out/"));
+        let cache = Cache::open(&self.path("cache")).unwrap();
+        let record = cache.read_action(&key).unwrap().expect("its record");
+        let file = record
+            .manifest
+            .get(rel)
+            .unwrap_or_else(|| panic!("{task} has no output {rel}"));
+        if file.cache_only {
+            cache.object_path(&file.hash)
+        } else {
+            self.path(&format!("out/{rel}"))
+        }
+    }
+
     pub fn cmd(&self, args: &[&str]) -> Command {
         let mut c = Command::new(env!("CARGO_BIN_EXE_scaredc"));
         c.args(args)
