@@ -3,7 +3,8 @@
 # and for the test suite OpenCV's Python bindings with OpenEXR (the rectification reference and a
 # release reader), OpenEXR, imageio and tifffile (release readers), pycolmap (the metric COLMAP
 # model's reader), wheel (pip-installing the Python loader offline), Chromium with its driver and
-# selenium (the report opened in a real browser), roc-validator and rocrate (the release's RO-Crate). Idempotent and quick when
+# selenium (the report opened in a real browser), roc-validator and rocrate (the release's RO-Crate),
+# Hugging Face datasets and pyarrow (the HF export loaded as its users load it). Idempotent and quick when
 # everything is present. SLURM is installed and started by start-slurm.sh.
 set -euo pipefail
 log() { echo "[setup] $*" >&2; }
@@ -53,6 +54,13 @@ if [[ ${SCAREDC_SETUP_PYTHON:-1} == 1 ]]; then
   if ! python3 -c "import sys, selenium, rocrate_validator, rocrate, importlib.metadata as m; sys.exit(selenium.__version__ != '$SELENIUM' or m.version('roc-validator') != '$ROC_VALIDATOR' or m.version('rocrate') != '$ROCRATE')" >/dev/null 2>&1; then
     log "installing selenium==$SELENIUM roc-validator==$ROC_VALIDATOR rocrate==$ROCRATE (pip)"
     python3 -m pip install -q "selenium==$SELENIUM" "roc-validator==$ROC_VALIDATOR" "rocrate==$ROCRATE"
+  fi
+  # The HF export is loaded with `datasets` offline (tests/it/release/export.rs);
+  # pinned: the WebDataset builder and the card's YAML features are its behaviour.
+  DATASETS=5.2.0 PYARROW=26.0.1
+  if ! python3 -c "import sys, datasets, pyarrow; sys.exit(datasets.__version__ != '$DATASETS' or pyarrow.__version__ != '$PYARROW')" >/dev/null 2>&1; then
+    log "installing datasets==$DATASETS pyarrow==$PYARROW (pip)"
+    python3 -m pip install -q "datasets==$DATASETS" "pyarrow==$PYARROW"
   fi
 fi
 log "colmap: $(colmap -h 2>&1 | head -1)"

@@ -90,6 +90,11 @@ pub enum Command {
     Verify(JsonArg),
     /// Remove the materialised outputs (the cache keeps them).
     Clean(JsonArg),
+    /// Export the release (the out tree) into DIR in a layout other code reads: `monodepth`
+    /// (the SCARED loaders of AF-SfMLearner, EndoDAC, Monodepth2-derived code) or `hf`
+    /// (a folder `datasets.load_dataset(DIR)` opens). A re-export of an unchanged release
+    /// writes nothing.
+    Export(ExportArgs),
     /// Generate the synthetic SCARED-format dataset (with ground truth).
     Synth(SynthArgs),
     /// Disparity of one rectified PNG pair by the built-in matcher (SGM).
@@ -174,6 +179,45 @@ pub enum ProvFormat {
     ProvJson,
     /// The release's Workflow Run RO-Crate (PATH: the out tree); also written to it.
     RoCrate,
+}
+
+#[derive(Args, Debug)]
+pub struct ExportArgs {
+    /// The export's directory (created; an earlier export there is replaced).
+    pub dir: PathBuf,
+    /// The layout.
+    #[arg(long, value_enum)]
+    pub format: ExportFormatArg,
+    /// Which depth labels: the release's corrected ones, or SCARED's original ones
+    /// (the release's `original/depth/`).
+    #[arg(long, value_enum, default_value_t = LabelsArg::Corrected)]
+    pub labels: LabelsArg,
+    /// monodepth: the split's folder name, `splits/NAME/`.
+    #[arg(long, default_value = "endovis")]
+    pub split_name: String,
+    /// hf: a shard closes before it passes this many bytes.
+    #[arg(long, default_value_t = 1_000_000_000)]
+    pub max_shard_bytes: u64,
+    /// hf: ... or this many samples.
+    #[arg(long, default_value_t = 1000)]
+    pub max_shard_samples: usize,
+    /// Print the outcome as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ExportFormatArg {
+    /// datasetN/keyframeM/image_02/data/..., splits/NAME/*_files.txt, gt_depths.npz.
+    Monodepth,
+    /// WebDataset tar shards and a dataset card for Hugging Face `datasets`.
+    Hf,
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LabelsArg {
+    Corrected,
+    Original,
 }
 
 #[derive(Args, Debug)]

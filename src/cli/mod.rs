@@ -10,6 +10,7 @@
 mod args;
 mod check_calibration;
 mod commands;
+mod export;
 mod output;
 mod stereo;
 mod synth;
@@ -45,6 +46,7 @@ fn dispatch(cli: &Cli) -> anyhow::Result<ExitCode> {
         Command::Gc { dry_run, json } => commands::gc(g, *dry_run, *json),
         Command::Verify(a) => commands::verify(g, a.json),
         Command::Clean(a) => commands::clean(g, a.json),
+        Command::Export(a) => export::export(g, a),
         Command::Synth(a) => synth::synth(a),
         Command::Stereo(a) => stereo::stereo(a),
         Command::EvalDisparity { pred, gt, json } => stereo::eval_disparity(pred, gt, *json),

@@ -38,6 +38,7 @@ pub mod witness;
 pub mod eval;
 pub mod report;
 pub mod command;
+pub mod export;
 
 #[cfg(test)]
 pub(crate) mod test_support;

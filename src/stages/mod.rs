@@ -24,6 +24,7 @@ pub mod split;
 pub mod eval;
 pub mod report;
 pub mod report_inputs;
+pub mod export;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;

@@ -6,7 +6,8 @@ usage: python3 check_report.py INDEX_HTML [SCREENSHOT_PNG]
 Checks: no console errors; every <img> loaded with a non-zero natural size;
 every <table> has a header and at least one data row; every link that is not
 absolute resolves to an existing file, and its #fragment to an element of
-that page. Prints a JSON summary; exits non-zero with the problems listed."""
+that page; no two figure boxes (the panels of a sequence's grid, each grown to
+hold what is drawn inside it, and the thumbnails) overlap. Prints a JSON summary; exits non-zero with the problems listed."""
 import json
 import os
 import sys
@@ -91,6 +92,26 @@ def main():
                 problems.append(f"link {href}: no element #{u.fragment} in {path}")
                 continue
             checked += 1
+        # No two figure boxes overlap: each panel of a sequence's grid, grown
+        # to hold everything drawn inside it (a table or plot that overflows
+        # its panel runs under the next one), against every other panel.
+        boxes = driver.execute_script("""
+            return Array.from(document.querySelectorAll('.grid > div, figure')).map(p => {
+                let r = p.getBoundingClientRect();
+                let b = [r.left, r.top, r.right, r.bottom];
+                for (const c of p.querySelectorAll('*')) {
+                    const q = c.getBoundingClientRect();
+                    if (q.width === 0 || q.height === 0) continue;
+                    b = [Math.min(b[0], q.left), Math.min(b[1], q.top), Math.max(b[2], q.right), Math.max(b[3], q.bottom)];
+                }
+                return [(p.querySelector('h3, figcaption') || p).textContent.slice(0, 40)].concat(b);
+            })""")
+        for i, a in enumerate(boxes):
+            for b in boxes[i + 1:]:
+                w = min(a[3], b[3]) - max(a[1], b[1])
+                h = min(a[4], b[4]) - max(a[2], b[2])
+                if w > 1 and h > 1:
+                    problems.append(f"figure boxes overlap: {a[0]!r} and {b[0]!r} ({w:.0f} x {h:.0f} px)")
         width = driver.execute_script("return document.documentElement.scrollWidth")
         if width > 1280:
             problems.append(f"the page is {width} px wide at a 1280 px window")
@@ -100,6 +121,7 @@ def main():
             driver.save_screenshot(screenshot)
         print(json.dumps({
             "images": len(imgs), "tables": [t[0] for t in tables], "links_checked": checked,
+            "boxes_checked": len(boxes),
             "console_messages": len(logs), "console_errors": len(errors), "scroll_width": width,
             "screenshot": screenshot,
         }))

@@ -251,6 +251,11 @@ fn release_summary(
 ) -> ReleaseSummary {
     let mut sequences = Vec::new();
     let mut incomplete = Vec::new();
+    // A dataset with its own ground truth is synthetic (real SCARED has
+    // none): none of its sequences is SCARED's, whatever their names.
+    let synthetic = inputs
+        .iter()
+        .any(|i| i.metrics.iter().any(|m| !m.depth_vs_true.is_empty()));
     for i in inputs {
         let missing = missing(job, i);
         let registered = i.frame_log.as_ref().map(|l| l.registered().len());
@@ -261,8 +266,11 @@ fn release_summary(
                 causes: i.causes.clone(),
             });
         }
+        let (paper_frames, paper_note) = super::summary::paper_count(i.seq, synthetic);
         sequences.push(SequenceSummary {
             sequence: i.seq.rel_dir(),
+            paper_frames,
+            paper_note,
             frames_registered: registered,
             keyframes: i.keyframe.map(usize::from),
             frames_total: i

@@ -40,6 +40,14 @@ pub struct SequenceSummary {
     pub keyframes: Option<usize>,
     /// Registered plus excluded frames.
     pub frames_total: Option<usize>,
+    /// The SCARED-C paper's frames of this sequence (its appendix table,
+    /// `domain::split::assign::PAPER_FRAMES`), beside this run's
+    /// [`SequenceSummary::published`]; `None` with [`SequenceSummary::paper_note`]
+    /// saying why (a synthetic sequence, one the table lacks).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub paper_frames: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub paper_note: Option<String>,
     pub scale: Option<ScaleSummary>,
     /// `original` and `corrected` depth maps against the true depth.
     pub depth_vs_true: BTreeMap<Variant, DepthAccuracy>,
@@ -163,6 +171,42 @@ fn opt_num(v: Option<f64>, decimals: usize) -> String {
         .unwrap_or_else(|| "–".to_string())
 }
 
+impl SequenceSummary {
+    /// Frames published, counted as the paper's table counts them: the
+    /// video frames, or 1 for a sequence with its keyframe alone.
+    pub fn published(&self) -> usize {
+        match self.frames_registered {
+            Some(n) if n > 0 => n,
+            _ => self.keyframes.unwrap_or(0),
+        }
+    }
+
+    /// The paper's count, or the note in its place.
+    pub fn paper_text(&self) -> String {
+        match (self.paper_frames, &self.paper_note) {
+            (Some(n), _) => n.to_string(),
+            (None, Some(note)) => note.clone(),
+            (None, None) => "–".to_string(),
+        }
+    }
+}
+
+/// The paper's count of `seq` for the summary: `(frames, note)`. A
+/// sequence of a `synthetic` dataset (one that carries its own ground
+/// truth, which real SCARED does not) is no SCARED sequence, whatever its name.
+pub fn paper_count(
+    seq: crate::domain::core::types::SequenceId,
+    synthetic: bool,
+) -> (Option<usize>, Option<String>) {
+    if synthetic {
+        return (None, Some("not a SCARED sequence (synthetic)".to_string()));
+    }
+    match crate::domain::split::assign::paper_frames(seq) {
+        Some(n) => (Some(n), None),
+        None => (None, Some("not in the paper's table".to_string())),
+    }
+}
+
 /// `summary.md`: the release summary.
 pub fn summary_md(s: &ReleaseSummary, models: &[String]) -> String {
     let truth: Vec<Variant> = [Variant::Original, Variant::Corrected]
@@ -170,7 +214,7 @@ pub fn summary_md(s: &ReleaseSummary, models: &[String]) -> String {
         .filter(|v| s.sequences.iter().any(|q| q.depth_vs_true.contains_key(v)))
         .collect();
     let mut out = String::from("# SCARED-C release summary\n\n## Sequences\n\n");
-    out.push_str("| Sequence | Frames (registered / total) | Keyframe | Scale | Points used | Relative spread | Bootstrap s.e. |");
+    out.push_str("| Sequence | Frames (registered / total) | Keyframe | Published (as the paper counts) | SCARED-C paper | Scale | Points used | Relative spread | Bootstrap s.e. |");
     for v in &truth {
         let _ = write!(
             out,
@@ -179,7 +223,7 @@ pub fn summary_md(s: &ReleaseSummary, models: &[String]) -> String {
             capitalised(*v)
         );
     }
-    out.push_str("\n|---|---:|---:|---:|---:|---:|---:|");
+    out.push_str("\n|---|---:|---:|---:|---:|---:|---:|---:|---:|");
     out.push_str(&"---:|---:|".repeat(truth.len()));
     out.push('\n');
     for q in &s.sequences {
@@ -190,10 +234,12 @@ pub fn summary_md(s: &ReleaseSummary, models: &[String]) -> String {
         let scale = q.scale.as_ref();
         let _ = write!(
             out,
-            "| {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             q.sequence,
             frames,
             q.keyframes.map_or("–".to_string(), |k| k.to_string()),
+            q.published(),
+            q.paper_text(),
             opt_num(scale.map(|s| s.scale), 5),
             scale.map_or("–".to_string(), |s| s.points_used.to_string()),
             opt_num(scale.and_then(|s| s.relative_spread), 3),
@@ -354,4 +400,52 @@ fn witness_md(out: &mut String, s: &ReleaseSummary) {
          whose ratio over the reference is outside the bound is excluded \
          (`stereo_disagreement` in `frame_log.json`).\n",
     );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::domain::core::types::SequenceId;
+
+    #[test]
+    fn the_papers_frame_count_stands_beside_ours_or_says_why_not() {
+        let s = SequenceId::new(1, 1);
+        assert_eq!(paper_count(s, false), (Some(197), None));
+        assert_eq!(
+            paper_count(s, true),
+            (None, Some("not a SCARED sequence (synthetic)".to_string()))
+        );
+        let (n, note) = paper_count(SequenceId::new(4, 2), false);
+        assert_eq!(
+            (n, note.as_deref()),
+            (None, Some("not in the paper's table"))
+        );
+        let q = SequenceSummary {
+            sequence: s.rel_dir(),
+            frames_registered: Some(0),
+            keyframes: Some(1),
+            frames_total: Some(12),
+            paper_frames: Some(197),
+            paper_note: None,
+            scale: None,
+            depth_vs_true: BTreeMap::new(),
+            original_labels: None,
+            label_comparison: None,
+            calibration_check: None,
+            stereo_agreement: None,
+        };
+        // A sequence with its keyframe alone counts 1, as the paper counts.
+        assert_eq!((q.published(), q.paper_text()), (1, "197".to_string()));
+        let summary = ReleaseSummary {
+            sequences: vec![q],
+            totals: Totals::default(),
+            incomplete: vec![],
+            stereo: vec![],
+        };
+        let md = summary_md(&summary, &[]);
+        assert!(
+            md.contains("| dataset_1/keyframe_1 | 0 / 12 | 1 | 1 | 197 |"),
+            "{md}"
+        );
+    }
 }

@@ -234,6 +234,46 @@ pub(super) const PAPER_VAL: [SequenceId; 13] = [
     seq(7, 5),
 ];
 
+/// The SCARED-C paper's frames per sequence (Han et al., SCARED-C, appendix
+/// table "Suggested train and validation split": 12,330 train + 4,805
+/// validation = 17,135), as data so that a run's counts can stand beside
+/// them (the release summary and the report). Keyframe-only sequences count 1.
+pub const PAPER_FRAMES: [(SequenceId, usize); 25] = [
+    (seq(1, 1), 197),
+    (seq(1, 3), 471),
+    (seq(2, 2), 1033),
+    (seq(2, 4), 2114),
+    (seq(3, 1), 329),
+    (seq(3, 2), 1597),
+    (seq(3, 3), 448),
+    (seq(6, 1), 637),
+    (seq(6, 2), 1087),
+    (seq(6, 3), 1573),
+    (seq(7, 1), 647),
+    (seq(7, 4), 2197),
+    (seq(1, 2), 280),
+    (seq(1, 4), 1),
+    (seq(1, 5), 1),
+    (seq(2, 1), 11),
+    (seq(2, 3), 1102),
+    (seq(2, 5), 1),
+    (seq(3, 4), 834),
+    (seq(3, 5), 1),
+    (seq(6, 4), 1360),
+    (seq(6, 5), 1),
+    (seq(7, 2), 628),
+    (seq(7, 3), 584),
+    (seq(7, 5), 1),
+];
+
+/// The paper's frame count of `seq` (`None`: not in its table).
+pub fn paper_frames(seq: SequenceId) -> Option<usize> {
+    PAPER_FRAMES
+        .iter()
+        .find(|(s, _)| *s == seq)
+        .map(|(_, n)| *n)
+}
+
 /// Which split file a sequence's pairs go to.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Subset {
@@ -685,6 +725,17 @@ mod tests {
 
     fn lines_of(txt: &str) -> Vec<&str> {
         txt.lines().collect()
+    }
+
+    #[test]
+    fn the_papers_frame_table_sums_to_its_totals() {
+        let train: usize = PAPER_TRAIN.iter().map(|s| paper_frames(*s).unwrap()).sum();
+        let val: usize = PAPER_VAL.iter().map(|s| paper_frames(*s).unwrap()).sum();
+        assert_eq!((train, val, train + val), (12_330, 4_805, 17_135));
+        for ((d, k), n) in PAPER_COUNTS {
+            assert_eq!(paper_frames(SequenceId::new(d, k)), Some(n));
+        }
+        assert_eq!(paper_frames(SequenceId::new(4, 1)), None);
     }
 
     #[test]

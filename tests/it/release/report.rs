@@ -75,6 +75,30 @@ fn the_run_publishes_one_sequence_and_refuses_the_textureless_one() {
         page.contains("dataset_6/keyframe_1</a></td><td>colmap refused: no registration passed")
     );
     assert!(page.contains("registered <b>12 of 12</b> frames"), "{page}");
+    // The paper's frame counts beside ours: the synthetic sequences are none
+    // of SCARED's, whatever their names (they carry their own ground truth).
+    assert!(
+        page.contains("published <b>12</b> frames (as the SCARED-C paper counts them); the paper's table: <b>not a SCARED sequence (synthetic)</b>"),
+        "{page}"
+    );
+    let summary = f.project.read("out/summary.md");
+    assert!(
+        summary.contains("| Published (as the paper counts) | SCARED-C paper |"),
+        "{summary}"
+    );
+    let json: Value = serde_json::from_str(&f.project.read("out/summary.json")).unwrap();
+    let good = &json["sequences"][0];
+    assert_eq!(good["sequence"], "dataset_1/keyframe_1", "{json}");
+    assert_eq!(
+        good["paper_note"], "not a SCARED sequence (synthetic)",
+        "{json}"
+    );
+    assert!(good["paper_frames"].is_null(), "{json}");
+    // The refused one too (it has no frame with ground truth, the dataset does).
+    assert_eq!(
+        json["sequences"][1]["paper_note"], "not a SCARED sequence (synthetic)",
+        "{json}"
+    );
 }
 
 /// The stereo witness on the repo's pipeline (issue 24): every registered
@@ -172,6 +196,9 @@ fn the_report_loads_cleanly_in_headless_chromium() {
         "{summary}"
     );
     assert_eq!(summary["console_errors"], 0);
+    // The figure boxes were measured (the overlap check is in check_report.py):
+    // the published sequence's four panels, the refused one's, the thumbnails.
+    assert!(summary["boxes_checked"].as_u64().unwrap() >= 8, "{summary}");
     if let Some(s) = shot {
         assert!(
             std::fs::metadata(&s).unwrap().len() > 10_000,

@@ -150,6 +150,9 @@ pub struct SequenceSection {
     pub figures: Vec<Figure>,
     /// Why it is incomplete: one line per failed or refused task.
     pub causes: Vec<String>,
+    /// Frames published (as the paper counts them) and the SCARED-C
+    /// paper's count or why there is none (`summary::paper_count`).
+    pub counts: Option<(usize, String)>,
 }
 
 /// The whole page.
@@ -216,7 +219,7 @@ fn pct(v: Option<f64>) -> String {
 const CSS: &str = "body{font:14px/1.45 system-ui,sans-serif;color:#222;max-width:1240px;margin:0 auto;padding:0 16px}\
 h1{font-size:24px}h2{font-size:19px;border-top:2px solid #ccc;padding-top:8px;margin-top:28px}h3{font-size:15px;margin:14px 0 4px}\
 table{border-collapse:collapse;margin:6px 0;font-size:13px}th,td{border:1px solid #ccc;padding:2px 7px}td.n{text-align:right;font-variant-numeric:tabular-nums}\
-th{background:#f2f2f2}.grid{display:flex;flex-wrap:wrap;gap:16px;align-items:flex-start}.grid>div{flex:1 1 380px;min-width:0}\
+th{background:#f2f2f2}td{overflow-wrap:anywhere}.grid{display:flex;flex-wrap:wrap;gap:16px;align-items:flex-start}.grid>div{flex:1 1 380px;min-width:0}\
 svg{max-width:100%;height:auto}.strip{display:flex;flex-wrap:wrap;gap:8px}figure{margin:0;font-size:12px}figure img{display:block;border:1px solid #ccc}\
 .bad{color:#a00}.src{font-size:12px;color:#555}nav a{margin-right:10px}\
 @media print{body{max-width:none;font-size:11px}nav{display:none}h2{break-before:page}.grid>div,figure,table{break-inside:avoid}a{color:inherit;text-decoration:none}}";
@@ -361,6 +364,13 @@ fn sequence(
     for c in &s.causes {
         let _ = write!(h, "<p class=\"bad\">{}</p>", esc(c));
     }
+    if let Some((published, paper)) = &s.counts {
+        let _ = write!(
+            h,
+            "<p>published <b>{published}</b> frames (as the SCARED-C paper counts them); the paper's table: <b>{}</b></p>",
+            esc(paper)
+        );
+    }
     if let Some((c, file)) = &s.calibration {
         let class = if c.passed { "src" } else { "bad" };
         let _ = write!(
@@ -371,7 +381,7 @@ fn sequence(
         );
     }
     h.push_str("<div class=\"grid\">");
-    registration_panel(h, s, &link);
+    registration_panel(h, s, &link, href);
     scale_panel(h, s, &link);
     quality_panel(h, s, &link);
     epe_panel(h, s, &link);
@@ -384,7 +394,7 @@ fn sequence(
 type Link<'a> = &'a dyn Fn(&str) -> String;
 
 /// The attempts of the registration and which won.
-fn registration_panel(h: &mut String, s: &SequenceSection, link: Link) {
+fn registration_panel(h: &mut String, s: &SequenceSection, link: Link, href: Link) {
     h.push_str("<div><h3>Registration</h3>");
     match &s.registration {
         Some((reg, file)) => {
@@ -400,11 +410,17 @@ fn registration_panel(h: &mut String, s: &SequenceSection, link: Link) {
             );
             for (i, a) in reg.attempts.iter().enumerate() {
                 let mark = if Some(i) == reg.winner { " ✔" } else { "" };
+                let text = outcome_text(&a.outcome);
+                let shown = truncated(&text, MAX_OUTCOME_CHARS);
+                let log = log_of(&a.outcome).map_or(String::new(), |l| {
+                    format!(" <a href=\"{}\">log</a>", esc(&href(&l)))
+                });
                 let _ = write!(
                     h,
-                    "<tr><td class=\"n\">{i}</td><td>{}{mark}</td><td>{}</td></tr>",
+                    "<tr><td class=\"n\">{i}</td><td>{}{mark}</td><td title=\"{}\">{}{log}</td></tr>",
                     esc(&a.name),
-                    esc(&outcome_text(&a.outcome))
+                    esc(&text),
+                    esc(&shown)
                 );
             }
             h.push_str("</table>");
@@ -598,6 +614,30 @@ fn figure_strip(
     }
 }
 
+/// An attempt's outcome is cut here in the table (a failed first attempt's
+/// "no good initial image pair" reason ran under the scale histogram at
+/// 1280 px); the cell's title and `registration.json`, linked under the
+/// table, hold the whole text.
+const MAX_OUTCOME_CHARS: usize = 90;
+
+/// The log a failed attempt's reason names (`... (log logs/colmap/SEQ/attempt_K/mapper.log): ...`).
+fn log_of(o: &serde_json::Value) -> Option<String> {
+    let reason = o["reason"].as_str()?;
+    let (_, rest) = reason.split_once("(log ")?;
+    let (path, _) = rest.split_once(')')?;
+    path.starts_with("logs/").then(|| path.to_string())
+}
+
+/// `text` cut to `max` characters, with "…" when it was longer.
+fn truncated(text: &str, max: usize) -> String {
+    if text.chars().count() <= max {
+        return text.to_string();
+    }
+    let mut t: String = text.chars().take(max - 1).collect();
+    t.push('…');
+    t
+}
+
 /// One line for an attempt's outcome in `registration.json`.
 fn outcome_text(o: &serde_json::Value) -> String {
     match o["outcome"].as_str() {
@@ -642,6 +682,18 @@ fn outcome_text(o: &serde_json::Value) -> String {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn long_outcomes_are_cut_with_an_ellipsis() {
+        let long = "failed: no good initial image pair found, ".repeat(5);
+        let t = truncated(&long, MAX_OUTCOME_CHARS);
+        assert_eq!(t.chars().count(), MAX_OUTCOME_CHARS);
+        assert!(t.ends_with('…') && long.starts_with(t.trim_end_matches('…')));
+        assert_eq!(truncated("short", MAX_OUTCOME_CHARS), "short");
+        let o = serde_json::json!({"outcome": "failed", "reason": "colmap exited with status 1 (log logs/colmap/d/a_0/mapper.log):\nmore"});
+        assert_eq!(log_of(&o).as_deref(), Some("logs/colmap/d/a_0/mapper.log"));
+        assert_eq!(log_of(&serde_json::json!({"reason": "no log"})), None);
+    }
+
     use super::*;
 
     fn row(variant: &str) -> TableRow {

@@ -46,9 +46,20 @@ pub fn write_page(
     sources: &[SequenceSources],
     provenance: &dyn Fn(&str) -> String,
 ) -> anyhow::Result<()> {
+    // A dataset that carries its own ground truth is synthetic (real SCARED
+    // has none): none of its sequences is SCARED's, refused ones included.
+    let mut synthetic = false;
+    for s in sources {
+        if let Upstream::Done(e) = &s.eval {
+            let v: serde_json::Value = read_view(&e.metrics.path)?;
+            synthetic |= v["depth_vs_true"]
+                .as_object()
+                .is_some_and(|m| !m.is_empty());
+        }
+    }
     let mut sequences = Vec::new();
     for s in sources {
-        sequences.push(section(job, s)?);
+        sequences.push(section(job, s, synthetic)?);
     }
     let report = Report {
         title: "SCARED-C release report".to_string(),
@@ -84,7 +95,7 @@ fn causes(s: &SequenceSources) -> Vec<String> {
     causes
 }
 
-fn section(job: &PageJob, s: &SequenceSources) -> anyhow::Result<SequenceSection> {
+fn section(job: &PageJob, s: &SequenceSources, synthetic: bool) -> anyhow::Result<SequenceSection> {
     let (dir, seq) = (job.dir, s.seq.rel_dir());
     let mut section = SequenceSection {
         sequence: seq.clone(),
@@ -122,6 +133,14 @@ fn section(job: &PageJob, s: &SequenceSources) -> anyhow::Result<SequenceSection
             section.figures.push(figure(job, m, thumb, caption)?);
         }
     }
+    let video = section
+        .frame_log
+        .as_ref()
+        .map_or(0, |(l, _)| l.registered().len());
+    let keyframe = usize::from(matches!(s.keyframe, Upstream::Done(_)));
+    let (paper, note) = crate::domain::report::summary::paper_count(s.seq, synthetic);
+    let paper = paper.map_or_else(|| note.unwrap_or_default(), |n| n.to_string());
+    section.counts = Some((if video > 0 { video } else { keyframe }, paper));
     Ok(section)
 }
 
