@@ -16,6 +16,7 @@
 //! Nothing else of the release is read: not `scene_points/` (the exports
 //! derive X and Y from Z), not the stereo release.
 
+use std::collections::btree_map::Entry;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
@@ -113,10 +114,10 @@ pub fn read_release(root: &Path, labels: Labels) -> Result<ReleaseFrames, Export
         for row in read_csv(&csv)? {
             let frame = export_frame(root, &csv, &row, subset, labels)?;
             if frame.kind == FrameKind::Video {
-                if !logs.contains_key(&frame.sequence) {
+                if let Entry::Vacant(e) = logs.entry(frame.sequence) {
                     let seq_dir = root.join(frame.sequence.rel_dir());
                     let log = FrameLog::read(&ReleasePaths::new(&seq_dir).frame_log())?;
-                    logs.insert(frame.sequence, log.registered().into_iter().collect());
+                    e.insert(log.registered().into_iter().collect());
                 }
                 let registered = &logs[&frame.sequence];
                 if !registered.contains(&frame.frame) {
