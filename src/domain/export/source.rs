@@ -111,6 +111,14 @@ pub fn read_release(root: &Path, labels: Labels) -> Result<ReleaseFrames, Export
     let mut logs: BTreeMap<SequenceId, BTreeSet<FrameIndex>> = BTreeMap::new();
     for subset in [Subset::Train, Subset::Val] {
         let csv = root.join("splits").join(format!("{subset}.csv"));
+        if !csv.is_file() {
+            return Err(ExportError::Missing {
+                path: csv,
+                hint:
+                    " (an export follows the release's split: its pipeline needs a `split` stage)"
+                        .into(),
+            });
+        }
         for row in read_csv(&csv)? {
             let frame = export_frame(root, &csv, &row, subset, labels)?;
             if frame.kind == FrameKind::Video {
