@@ -143,7 +143,9 @@ pub fn read_release(root: &Path, labels: Labels) -> Result<ReleaseFrames, Export
         let mut needed = vec![(&f.left, ""), (&f.intrinsics, "")];
         let hint = match labels {
             Labels::Original if f.kind == FrameKind::Video => {
-                " (the release keeps no original/depth/: built with `original_depth = false`?)"
+                " (the release publishes no original/depth/: a compact release (the default \
+                 `profile`) keeps the original labels in the cache only; build with \
+                 `profile = \"full\"` in [stages.reproject.params], and `original_depth` on)"
             }
             _ => "",
         };

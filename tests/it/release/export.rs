@@ -43,7 +43,12 @@ fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
         let project = support::Project::synth(
-            &support::scared_pipeline("min_registered = 4", STAGES),
+            // Full: `--labels original` exports `original/depth/`, which a
+            // compact release does not publish.
+            &support::scared_pipeline(
+                "min_registered = 4",
+                &format!("{}{}", support::FULL_REPROJECT, STAGES),
+            ),
             support::Synth::new("1", 3, 5)
                 .scan_error("exact")
                 .case(&format!("{REFUSED}=textureless")),
