@@ -58,8 +58,12 @@ impl Cache {
     }
 
     pub fn object_path(&self, hash: &ContentHash) -> PathBuf {
-        let hex = hash.to_hex();
-        self.root.join("objects").join(&hex[..2]).join(&hex[2..])
+        super::hash::object_path(&self.objects_dir(), hash)
+    }
+
+    /// `objects/`: the output files by blake3.
+    pub fn objects_dir(&self) -> PathBuf {
+        self.root.join("objects")
     }
 
     /// Where the action record of `key` is stored (written only by

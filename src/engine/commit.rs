@@ -78,7 +78,7 @@ pub fn execute_and_commit(
     )
     .with_incomplete(incomplete.clone())
     .with_inputs(spec.inputs.iter().cloned())
-    .with_cache(cache);
+    .with_objects(cache.objects_dir());
     let started = SystemTime::now();
     let result = spec
         .action

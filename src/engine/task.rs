@@ -308,9 +308,9 @@ pub struct TaskContext {
     pub(crate) uses: BTreeMap<String, Vec<UsedRef>>,
     pub(crate) incomplete: Incompletes,
     pub(crate) refused: Option<String>,
-    /// Where upstream cache-only outputs are read from (`None` outside the
-    /// engine: such a context cannot read them).
-    pub(crate) cache: Option<super::cache::Cache>,
+    /// The cache's `objects/`, where upstream cache-only outputs are read
+    /// from (`None` outside the engine: such a context cannot read them).
+    pub(crate) objects: Option<PathBuf>,
 }
 
 impl TaskContext {
@@ -340,13 +340,14 @@ impl TaskContext {
             uses: BTreeMap::new(),
             incomplete: Incompletes::new(),
             refused: None,
-            cache: None,
+            objects: None,
         }
     }
 
-    /// The same context reading upstream cache-only outputs from `cache`.
-    pub fn with_cache(mut self, cache: &super::cache::Cache) -> Self {
-        self.cache = Some(cache.clone());
+    /// The same context reading upstream cache-only outputs from a cache's
+    /// `objects/` dir.
+    pub fn with_objects(mut self, objects: PathBuf) -> Self {
+        self.objects = Some(objects);
         self
     }
 
@@ -462,13 +463,13 @@ impl TaskContext {
             );
         };
         if file.cache_only {
-            let Some(cache) = &self.cache else {
+            let Some(objects) = &self.objects else {
                 anyhow::bail!(
                     "task {} read {rel}, a cache-only output of {dep}, without a cache",
                     self.id
                 );
             };
-            return Ok(cache.object_path(&file.hash));
+            return Ok(super::hash::object_path(objects, &file.hash));
         }
         Ok(self.out_root.join(rel))
     }

@@ -300,6 +300,18 @@ pub struct StagingDirs<'a> {
     pub cache_only: &'a Path,
 }
 
+impl StagingDirs<'_> {
+    /// The layout of sequence `sequence_dir` (relative) in these dirs: a
+    /// compact release's scene points and `original/` cache-only.
+    fn layout(&self, sequence_dir: &Path, profile: ReleaseProfile) -> SequenceLayout {
+        let out = SequenceLayout::new(&self.published.join(sequence_dir));
+        match profile {
+            ReleaseProfile::Compact => out.with_cache_only(&self.cache_only.join(sequence_dir)),
+            ReleaseProfile::Full => out,
+        }
+    }
+}
+
 /// Writes the release of the sequence `sequence_dir` (relative) into
 /// `staging`; `frame_image` is where frame `f`'s extracted left image is,
 /// `right_image` its right one.
@@ -337,10 +349,7 @@ pub fn run(
         kinematic: &kinematic,
         k: &intrinsics,
     };
-    let mut out = SequenceLayout::new(&staging.published.join(sequence_dir));
-    if opts.profile == ReleaseProfile::Compact {
-        out = out.with_cache_only(&staging.cache_only.join(sequence_dir));
-    }
+    let out = staging.layout(sequence_dir, opts.profile);
     let shipped = match &src.original.shipped {
         Some((source, name)) => {
             let pass = Shipped {

@@ -73,6 +73,14 @@ impl<'de> Deserialize<'de> for ContentHash {
 }
 
 /// Hashes a file's content (in bounded memory: [`crate::util::blake3_file`]).
+/// Where the object `hash` is in a cache's `objects/` dir: `ab/cdef…` by
+/// its hex (the cache's layout, here so that a task context can name an
+/// object without importing the cache).
+pub fn object_path(objects: &Path, hash: &ContentHash) -> std::path::PathBuf {
+    let hex = hash.to_hex();
+    objects.join(&hex[..2]).join(&hex[2..])
+}
+
 pub fn hash_file(path: &Path) -> std::io::Result<ContentHash> {
     Ok(ContentHash(*crate::util::blake3_file(path)?.as_bytes()))
 }
