@@ -144,6 +144,39 @@ mod tests {
     }
 }
 
+/// Whether an I/O error says the storage is full: no space left on the
+/// device (ENOSPC), the quota exceeded (EDQUOT) or the file size limit
+/// reached (EFBIG, `ulimit -f`).
+pub fn is_storage_full(e: &std::io::Error) -> bool {
+    matches!(
+        e.raw_os_error(),
+        Some(libc::ENOSPC) | Some(libc::EDQUOT) | Some(libc::EFBIG)
+    )
+}
+
+/// What a storage-full error means for the run, said once at the end of
+/// its message.
+pub const STORAGE_FULL_HINT: &str = "the disk or the quota is full: nothing half-written was \
+     kept or committed; free space (or raise the quota) and run again";
+
+/// [`STORAGE_FULL_HINT`] if an error (its chain of sources) or a command's
+/// output quoted in its message (`text`) says the storage is full.
+pub fn storage_full_hint<'a>(
+    mut chain: impl Iterator<Item = &'a (dyn std::error::Error + 'static)>,
+    text: &str,
+) -> Option<&'static str> {
+    let said = [
+        "No space left on device",
+        "Disk quota exceeded",
+        "File too large",
+    ];
+    let full = chain.any(|e| {
+        e.downcast_ref::<std::io::Error>()
+            .is_some_and(is_storage_full)
+    }) || said.iter().any(|s| text.contains(s));
+    full.then_some(STORAGE_FULL_HINT)
+}
+
 /// `s` quoted for a POSIX shell: as it is when it is made of characters no
 /// shell treats specially, else in single quotes. The one quoting rule of
 /// the crate: the `command` stage's templates, an external stereo model's

@@ -13,9 +13,10 @@ use super::{load_config, open_session};
 use crate::domain::core::types::SequenceId;
 use crate::engine::cache::Cache;
 use crate::engine::config::ExecutorKind;
-use crate::engine::dir_lock::DirLock;
+use crate::engine::dir_lock::{DirLock, SharedLock};
 use crate::engine::executor::{LocalExecutor, WorkerCommand};
 use crate::engine::hash::{ContentHash, StatCache};
+use crate::engine::interrupt;
 use crate::engine::maintenance;
 use crate::engine::provenance;
 use crate::engine::rocrate;
@@ -38,6 +39,8 @@ pub fn run(g: &Global, a: &RunArgs) -> anyhow::Result<ExitCode> {
     if a.dry_run {
         return dry_run(&session, a.json);
     }
+    // A SIGTERM (SLURM, scancel), SIGINT or SIGHUP stops the run cleanly.
+    interrupt::install().context("cannot install the signal handlers")?;
     let _locks = session.lock()?;
     // Keep-going is the default: other sequences should not wait on one bad one.
     let opts = RunOptions {
@@ -71,8 +74,13 @@ pub fn run(g: &Global, a: &RunArgs) -> anyhow::Result<ExitCode> {
     session
         .write_release_metadata(&g.pipeline)
         .context("writing the release's RO-Crate")?;
-    // Refused, failed or skipped: the release is incomplete, and scripts must see it.
-    let code = failure_code(!summary.ok());
+    // Refused, failed or skipped: the release is incomplete, and scripts must
+    // see it; interrupted: the shell's status for the signal.
+    let signal = interrupt::received();
+    let code = match signal {
+        Some(sig) => ExitCode::from(sig.exit_code()),
+        None => failure_code(!summary.ok()),
+    };
     let code = emit(code, |out| {
         if a.json {
             return json_line(out, &summary);
@@ -84,6 +92,7 @@ pub fn run(g: &Global, a: &RunArgs) -> anyhow::Result<ExitCode> {
                 Status::Refused => writeln!(out, "REFUSED  {}: {}", t.id, t.reason)?,
                 Status::Failed => writeln!(out, "FAILED   {}: {}", t.id, t.reason)?,
                 Status::Skipped => writeln!(out, "skipped  {}: {}", t.id, t.reason)?,
+                Status::Interrupted => writeln!(out, "INTERRUPTED {}: {}", t.id, t.reason)?,
             }
         }
         writeln!(
@@ -91,6 +100,14 @@ pub fn run(g: &Global, a: &RunArgs) -> anyhow::Result<ExitCode> {
             "{} executed, {} cached, {} refused, {} failed, {} skipped",
             summary.executed, summary.cached, summary.refused, summary.failed, summary.skipped
         )?;
+        if let Some(sig) = signal {
+            writeln!(
+                out,
+                "interrupted by {sig}: {} tasks did not complete and nothing of them was committed; \
+                 run the same command again to finish",
+                summary.interrupted
+            )?;
+        }
         Ok(())
     })?;
     if let Some(name) = &a.pin {
@@ -459,7 +476,7 @@ fn out_relative(out_root: &Path, path: &Path) -> anyhow::Result<String> {
 pub fn gc(g: &Global, dry_run: bool, as_json: bool) -> anyhow::Result<ExitCode> {
     let config = load_config(g)?;
     let cache = Cache::open(&config.cache)?;
-    let _lock = DirLock::acquire(&cache.lock_path())?;
+    let _lock = DirLock::acquire_cache(cache.root())?;
     let mut stat = StatCache::load(&cache.statcache_path());
     let r = maintenance::gc(&cache, &mut stat, dry_run)?;
     emit(ExitCode::SUCCESS, |out| {
@@ -551,9 +568,10 @@ pub fn clean(g: &Global, as_json: bool) -> anyhow::Result<ExitCode> {
     let config = load_config(g)?;
     let cache = Cache::open(&config.cache)?;
     let out = crate::engine::outtree::OutTree::new(&config.out);
+    // clean only reads the cache: runs on other out trees may go on.
     let _locks = (
-        DirLock::acquire(&cache.lock_path())?,
         DirLock::acquire(&out.lock_path())?,
+        SharedLock::acquire(cache.root())?,
     );
     let n = maintenance::clean(&cache, &out)?;
     emit(ExitCode::SUCCESS, |w| {
@@ -573,11 +591,16 @@ pub fn exec_task(g: &Global, task: &str, key: &str) -> anyhow::Result<ExitCode> 
     let key = ContentHash::from_hex(key)
         .ok_or_else(|| anyhow::anyhow!("--key {key} is not a blake3 hex digest"))?;
     let id = TaskId(task.to_string());
+    // `scancel` and the time limit send SIGTERM: stop the children, remove
+    // the scratch dirs, release the task lock.
+    interrupt::install().context("cannot install the signal handlers")?;
     match session.exec_task(&id, key) {
         Ok(()) => Ok(ExitCode::SUCCESS),
         Err(e) => {
-            eprintln!("error: {e:#}");
-            Ok(ExitCode::from(1))
+            eprintln!("error: {}", crate::engine::scheduler::failure_message(&e));
+            Ok(ExitCode::from(
+                interrupt::received().map_or(1, |s| s.exit_code()),
+            ))
         }
     }
 }

@@ -28,7 +28,7 @@ pub fn main() -> ExitCode {
     match dispatch(&cli) {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", crate::engine::scheduler::failure_message(&e));
             ExitCode::from(2)
         }
     }

@@ -21,6 +21,8 @@
 //!   `eval` and `scaredc stereo` run; not the stereo release ([`stereo`]).
 //! - [`witness`]: sparse metric stereo on one calibrated pair, the second
 //!   witness of scale and calibration (`scaredc check-calibration`).
+//! - [`fuzz`]: every reader of an untrusted file as one call on bytes, for
+//!   the fuzz runs (the tests' bounded one and `cargo fuzz`).
 
 pub mod core;
 pub mod formats;
@@ -38,6 +40,7 @@ pub mod witness;
 pub mod eval;
 pub mod report;
 pub mod command;
+pub mod fuzz;
 
 #[cfg(test)]
 pub(crate) mod test_support;

@@ -29,9 +29,31 @@ pub struct Cache {
     root: PathBuf,
 }
 
+/// If `root` is a setgid directory (a cache shared by a group), clears the
+/// group bits of this process's umask, so that every file and directory it
+/// creates (records, objects' dirs, locks, staging dirs, and the out tree's
+/// files) is group-writable as with `umask 002`: another member of the
+/// group can then remove a stale lock, clear a staging dir or `gc`, whatever
+/// umask the user's shell has. Returns whether it did.
+pub fn share_with_group(root: &Path) -> bool {
+    let setgid = std::fs::metadata(root).is_ok_and(|m| m.permissions().mode() & 0o2000 != 0);
+    if setgid {
+        // SAFETY: umask(2) cannot fail; read and set back with the group bits cleared.
+        unsafe {
+            let old = libc::umask(0o022);
+            libc::umask(old & !0o070);
+        }
+    }
+    setgid
+}
+
 impl Cache {
-    /// Opens (creating if needed) the store at `root`.
+    /// Opens (creating if needed) the store at `root`. A cache directory
+    /// with the setgid bit is shared by its group (docs/GUIDE.md, section
+    /// 7): this process then creates what it creates group-writable (see
+    /// [`share_with_group`]).
     pub fn open(root: &Path) -> anyhow::Result<Self> {
+        share_with_group(root);
         for sub in [
             "objects", "actions", "tmp", "failed", "pins", "roots", "locks",
         ] {
@@ -149,6 +171,24 @@ impl Cache {
     /// Re-hashes an object; `Ok(false)` if it is missing or corrupt.
     pub fn object_is_intact(&self, hash: &ContentHash) -> bool {
         hash_file(&self.object_path(hash)).is_ok_and(|h| h == *hash)
+    }
+
+    /// An object this process may not read (its permission was removed,
+    /// or another user's umask kept it private): the error naming it.
+    /// Such an object is neither served nor removed as damaged: it may be
+    /// whole, and another user's.
+    pub fn unreadable_object(&self, hash: &ContentHash) -> Option<anyhow::Error> {
+        let p = self.object_path(hash);
+        match std::fs::File::open(&p) {
+            Err(e) if e.kind() == std::io::ErrorKind::PermissionDenied => {
+                Some(anyhow::Error::new(e).context(format!(
+                    "cannot read the cache object {}: restore its read permission \
+                     (`chmod a+r`, or the group's) and run again",
+                    p.display()
+                )))
+            }
+            _ => None,
+        }
     }
 
     /// Moves a corrupt object out of the way so it is never served again.

@@ -4,11 +4,19 @@
 //! `run_command` records it per command (so COLMAP's steps have their CPU
 //! time in the action record), and `benches/full_sequence.rs` measures its
 //! `scaredc run` children with it.
+//!
+//! [`stopped`] tells a command stopped from outside (a signal the data
+//! cannot cause, or the run's own interruption) from one that failed: the
+//! former is a [`CommandStopped`] error, which no caller may judge as the
+//! command's verdict on its input (the COLMAP ladder does not try its next
+//! attempt on it).
 
 use std::process::{Child, ExitStatus};
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
+
+use super::interrupt::{self, Signal};
 
 /// What one finished child process cost, in integers so records compare
 /// exactly (milliseconds, KiB).
@@ -69,6 +77,72 @@ pub fn wait_measured(child: Child, started: Instant) -> std::io::Result<(ExitSta
     Ok((ExitStatus::from_raw(status), usage))
 }
 
+/// A command that did not fail on its input but was stopped from outside:
+/// killed by SIGKILL (the out-of-memory killer, a job's memory limit),
+/// SIGTERM, SIGINT, SIGHUP, SIGQUIT, SIGXCPU or SIGXFSZ, or stopped because
+/// this process was interrupted. Nothing of its task is committed; the task
+/// reruns next time.
+#[derive(Debug, thiserror::Error)]
+pub enum CommandStopped {
+    #[error("{program} was not started: the run was interrupted by {signal}")]
+    NotStarted { program: String, signal: Signal },
+    #[error("{program} {how}: {why} (log {log}):\n{tail}")]
+    Stopped {
+        program: String,
+        /// `was killed by SIGKILL (signal 9)`, `exited with status 255`.
+        how: String,
+        why: String,
+        log: String,
+        tail: String,
+    },
+}
+
+/// Signals that come from outside the command, never from its input.
+const FROM_OUTSIDE: [i32; 7] = [
+    libc::SIGKILL,
+    libc::SIGTERM,
+    libc::SIGINT,
+    libc::SIGHUP,
+    libc::SIGQUIT,
+    libc::SIGXCPU,
+    libc::SIGXFSZ,
+];
+
+/// How a failed command ended, in words: `exited with status 3` or `was
+/// killed by SIGSEGV (signal 11)`.
+pub fn how_it_ended(status: ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (status.code(), status.signal()) {
+        (Some(c), _) => format!("exited with status {c}"),
+        (None, Some(s)) => format!("was killed by {} (signal {s})", interrupt::signal_name(s)),
+        (None, None) => "ended abnormally".to_string(),
+    }
+}
+
+/// The error of a command that ended with `status` (not a success), if it
+/// was stopped from outside rather than failing; `log` and `tail` as the
+/// failure message gives them.
+pub fn stopped(program: &str, status: ExitStatus, log: &str, tail: &str) -> Option<CommandStopped> {
+    use std::os::unix::process::ExitStatusExt;
+    let why = if let Some(sig) = interrupt::received() {
+        format!("the run was interrupted by {sig}")
+    } else {
+        match status.signal() {
+            Some(libc::SIGKILL) => "killed from outside, as the out-of-memory killer or a job's memory limit does; the task reruns next time".to_string(),
+            Some(libc::SIGXFSZ) => "the file size limit (ulimit -f) was reached".to_string(),
+            Some(s) if FROM_OUTSIDE.contains(&s) => "a signal from outside the command; the task reruns next time".to_string(),
+            _ => return None,
+        }
+    };
+    Some(CommandStopped::Stopped {
+        program: program.to_string(),
+        how: how_it_ended(status),
+        why,
+        log: log.to_string(),
+        tail: tail.to_string(),
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -90,6 +164,33 @@ mod tests {
         assert!(usage.cpu_s() > 0.01, "{usage:?}");
         assert!(usage.wall_s() >= usage.cpu_s() * 0.5, "{usage:?}");
         assert!(usage.peak_rss_mb() > 0.1, "{usage:?}");
+    }
+
+    #[test]
+    fn a_child_killed_by_sigkill_is_stopped_not_failed() {
+        let child = Command::new("sh")
+            .args(["-c", "kill -9 $$"])
+            .spawn()
+            .unwrap();
+        let (status, _) = wait_measured(child, Instant::now()).unwrap();
+        assert_eq!(how_it_ended(status), "was killed by SIGKILL (signal 9)");
+        let e = stopped("colmap", status, "logs/x.log", "tail")
+            .unwrap()
+            .to_string();
+        assert!(e.starts_with("colmap was killed by SIGKILL (signal 9): killed from outside, as the out-of-memory killer"), "{e}");
+        let child = Command::new("sh")
+            .args(["-c", "kill -SEGV $$"])
+            .spawn()
+            .unwrap();
+        let (status, _) = wait_measured(child, Instant::now()).unwrap();
+        assert!(
+            stopped("colmap", status, "l", "t").is_none(),
+            "a crash is a failure"
+        );
+        let child = Command::new("sh").args(["-c", "exit 3"]).spawn().unwrap();
+        let (status, _) = wait_measured(child, Instant::now()).unwrap();
+        assert!(stopped("colmap", status, "l", "t").is_none());
+        assert_eq!(how_it_ended(status), "exited with status 3");
     }
 
     #[test]

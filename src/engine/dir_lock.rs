@@ -1,5 +1,8 @@
-//! An exclusive lock on a directory (the cache and the out tree), held by a
-//! run for its whole duration.
+//! The run-wide locks: an exclusive lock on a directory ([`DirLock`]: the
+//! out tree a run writes, the cache `gc` and `clean` prune), and a run's
+//! shared hold on a cache ([`SharedLock`]), so that several runs (several
+//! users of a group, several out trees) use one cache at once while each
+//! task is locked on its own (`task_lock`).
 //!
 //! The lock is a file created with `O_EXCL` holding `pid host`. A second run
 //! is refused with a message naming the holder. A lock whose pid is gone on
@@ -18,6 +21,8 @@ use crate::util::hostname;
 #[derive(Debug)]
 pub struct DirLock {
     path: PathBuf,
+    /// Removed by a forced exit after a signal too (`interrupt`).
+    _leftover: super::interrupt::Leftover,
 }
 
 impl DirLock {
@@ -36,10 +41,16 @@ impl DirLock {
                 .open(path)
             {
                 Ok(mut f) => {
-                    f.write_all(me.as_bytes())
-                        .with_context(|| format!("cannot write lock {}", path.display()))?;
+                    // An empty lock left by a failed write (a full disk)
+                    // would refuse every later run: remove it.
+                    if let Err(e) = f.write_all(me.as_bytes()) {
+                        let _ = std::fs::remove_file(path);
+                        return Err(e)
+                            .with_context(|| format!("cannot write lock {}", path.display()));
+                    }
                     return Ok(DirLock {
                         path: path.to_path_buf(),
+                        _leftover: super::interrupt::remove_on_forced_exit(path.to_path_buf()),
                     });
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
@@ -76,6 +87,115 @@ impl DirLock {
     }
 }
 
+/// Where runs register their shared hold on a cache (`cache/runs/`).
+pub fn runs_dir(cache_root: &Path) -> PathBuf {
+    cache_root.join("runs")
+}
+
+/// `pid host` of a lock or registration file, if it parses.
+fn holder(path: &Path) -> Option<(i32, String)> {
+    let text = std::fs::read_to_string(path).ok()?;
+    let mut parts = text.split_whitespace();
+    let pid = parts.next()?.parse().ok()?;
+    Some((pid, parts.next().unwrap_or("").to_string()))
+}
+
+/// Whether the holder in `path` is gone: a dead pid on this host. A file
+/// that does not parse is being written (or was left by a full disk) and
+/// counts as live; one from another host cannot be checked and counts as live.
+fn holder_is_gone(path: &Path) -> bool {
+    holder(path).is_some_and(|(pid, host)| host == hostname() && !pid_alive(pid))
+}
+
+impl DirLock {
+    /// The exclusive lock of a cache (`gc`, `clean`): taken only while no
+    /// run holds the cache ([`SharedLock`]); a registration of a dead run on
+    /// this host is removed.
+    pub fn acquire_cache(cache_root: &Path) -> anyhow::Result<DirLock> {
+        let lock = DirLock::acquire(&cache_root.join("lock"))?;
+        // The lock is taken first, then the runs are looked at; a run
+        // registers first, then looks at the lock: one of the two sees the
+        // other.
+        for e in std::fs::read_dir(runs_dir(cache_root))
+            .into_iter()
+            .flatten()
+            .flatten()
+        {
+            let p = e.path();
+            if holder_is_gone(&p) {
+                tracing::warn!("removing the registration {} of a dead run", p.display());
+                let _ = std::fs::remove_file(&p);
+                continue;
+            }
+            let who = holder(&p).map_or("a run".to_string(), |(pid, host)| {
+                format!("pid {pid} on {host}")
+            });
+            anyhow::bail!(
+                "a scaredc run ({who}) is using the cache {} ({}); wait for it to finish",
+                cache_root.display(),
+                p.display()
+            );
+        }
+        Ok(lock)
+    }
+}
+
+/// A run's shared hold on a cache: the file `cache/runs/HOST.PID` (holding
+/// `pid host`), removed when dropped. Any number of runs may hold a cache
+/// at once; none while `gc` or `clean` holds its exclusive lock
+/// ([`DirLock::acquire_cache`]), and those wait for no run.
+#[derive(Debug)]
+pub struct SharedLock {
+    path: PathBuf,
+    _leftover: super::interrupt::Leftover,
+}
+
+impl SharedLock {
+    pub fn acquire(cache_root: &Path) -> anyhow::Result<SharedLock> {
+        let dir = runs_dir(cache_root);
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("cannot create {}", dir.display()))?;
+        let path = dir.join(format!("{}.{}", hostname(), std::process::id()));
+        crate::util::write_atomic(
+            &path,
+            format!("{} {}\n", std::process::id(), hostname()).as_bytes(),
+        )
+        .with_context(|| format!("cannot write {}", path.display()))?;
+        let me = SharedLock {
+            _leftover: super::interrupt::remove_on_forced_exit(path.clone()),
+            path,
+        };
+        // Registrations of runs killed on this host are garbage.
+        for e in std::fs::read_dir(&dir).into_iter().flatten().flatten() {
+            if e.path() != me.path && holder_is_gone(&e.path()) {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+        let lock = cache_root.join("lock");
+        if lock.exists() {
+            if holder_is_gone(&lock) {
+                tracing::warn!("breaking stale lock {} of a dead process", lock.display());
+                let _ = std::fs::remove_file(&lock);
+            } else {
+                let who = holder(&lock).map_or("gc or clean".to_string(), |(pid, host)| {
+                    format!("pid {pid} on {host}")
+                });
+                anyhow::bail!(
+                    "another scaredc command ({who}: gc or clean) holds the lock {}; wait for it to finish",
+                    lock.display()
+                );
+            }
+        }
+        Ok(me)
+    }
+}
+
+impl Drop for SharedLock {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
 impl Drop for DirLock {
     fn drop(&mut self) {
         let _ = std::fs::remove_file(&self.path);
@@ -102,6 +222,37 @@ mod tests {
         assert!(e.contains("another scaredc run"), "{e}");
         drop(l);
         assert!(DirLock::acquire(&p).is_ok());
+    }
+
+    #[test]
+    fn runs_share_a_cache_and_gc_waits_for_none_of_them() {
+        let dir = tempfile::tempdir().unwrap();
+        let cache = dir.path();
+        let a = SharedLock::acquire(cache).unwrap();
+        let b = SharedLock::acquire(cache);
+        assert!(b.is_ok(), "two holds of one process share the file: {b:?}");
+        let e = DirLock::acquire_cache(cache).unwrap_err().to_string();
+        assert!(e.contains("is using the cache"), "{e}");
+        assert!(!cache.join("lock").exists(), "the refused gc left its lock");
+        drop((a, b));
+        let gc = DirLock::acquire_cache(cache).unwrap();
+        let e = SharedLock::acquire(cache).unwrap_err().to_string();
+        assert!(
+            e.contains("gc or clean") && e.contains("holds the lock"),
+            "{e}"
+        );
+        assert_eq!(std::fs::read_dir(runs_dir(cache)).unwrap().count(), 0);
+        drop(gc);
+        // A dead run's registration does not stop gc.
+        let mut child = std::process::Command::new("true").spawn().unwrap();
+        let dead = child.id();
+        child.wait().unwrap();
+        std::fs::write(
+            runs_dir(cache).join("x"),
+            format!("{dead} {}\n", hostname()),
+        )
+        .unwrap();
+        assert!(DirLock::acquire_cache(cache).is_ok());
     }
 
     #[test]

@@ -4,11 +4,12 @@
 //! (`pipeline.toml`), [`graph`], [`hash`] and [`key`] (what a result depends
 //! on), [`record`], [`cache`] and [`outtree`] (what a result is, where results live), [`session`] (hit or
 //! miss, and why), [`commit`], [`task_lock`], [`executor`], [`walk`] and [`scheduler`] (running misses),
-//! [`slurm`] (the cluster executor), [`provenance`], [`dir_lock`], [`tools`],
+//! [`slurm`] (the cluster executor), [`provenance`], [`dir_lock`], [`interrupt`] (signals), [`tools`],
 //! [`maintenance`] (gc, verify, clean), [`rocrate`] (release-level metadata).
 
 pub mod task;
 pub mod child;
+pub mod interrupt;
 pub mod config;
 pub mod graph;
 pub mod hash;

@@ -38,6 +38,11 @@ pub struct RunSummary {
     pub refused: usize,
     pub failed: usize,
     pub skipped: usize,
+    /// Tasks running or not started when a signal interrupted the run.
+    pub interrupted: usize,
+    /// The signal that interrupted the run (`SIGTERM`), if one did.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub interrupted_by: Option<String>,
     pub tasks: Vec<TaskOutcome>,
 }
 
@@ -50,13 +55,15 @@ impl RunSummary {
             refused: count(Status::Refused),
             failed: count(Status::Failed),
             skipped: count(Status::Skipped),
+            interrupted: count(Status::Interrupted),
+            interrupted_by: super::interrupt::received().map(|s| s.name().to_string()),
             tasks,
         }
     }
 
     /// Whether every task ended executed or cached, without a refusal.
     pub fn ok(&self) -> bool {
-        self.failed == 0 && self.skipped == 0 && self.refused == 0
+        self.failed == 0 && self.skipped == 0 && self.refused == 0 && self.interrupted == 0
     }
 }
 
@@ -139,7 +146,7 @@ impl Visitor for TaskVisitor<'_> {
                 Ok((key, kh, v))
             });
         let settled = match decided {
-            Err(e) => Settle::Failed(format!("{e:#}")),
+            Err(e) => Settle::Failed(failure_message(&e)),
             Ok((key, key_hash, Verdict::Run(reasons))) => {
                 let cost = self.executor.cost(&spec.resources);
                 let job = Pending {
@@ -186,7 +193,7 @@ impl Visitor for TaskVisitor<'_> {
                 let reason = job.reasons.join("; ");
                 self.settle(i, &record, Some(&all), Status::Executed, reason)
             }
-            Err(e) => Settle::Failed(format!("{e:#}")),
+            Err(e) => Settle::Failed(failure_message(&e)),
         };
         self.bars.inc(&self.session.tasks()[i].stage);
         settled
@@ -224,7 +231,7 @@ impl TaskVisitor<'_> {
             None => Ok(()),
         });
         if let Err(e) = done {
-            return Settle::Failed(format!("{e:#}"));
+            return Settle::Failed(failure_message(&e));
         }
         let spec = &self.session.tasks()[i];
         if let Err(e) = self.session.out().clear_failure(&spec.id) {
@@ -249,6 +256,10 @@ impl Runner<Pending> for Dispatch<'_> {
         self.executor.capacity()
     }
 
+    fn interrupted(&self) -> Option<String> {
+        super::interrupt::received().map(|s| s.name().to_string())
+    }
+
     fn run(&self, p: &Pending) -> anyhow::Result<()> {
         let spec = &self.session.tasks()[p.index];
         tracing::info!("running {} ({})", spec.id, p.reasons.join("; "));
@@ -259,6 +270,16 @@ impl Runner<Pending> for Dispatch<'_> {
             upstream: &p.upstream,
             incomplete: &p.incomplete,
         })
+    }
+}
+
+/// A task's error in full (`{:#}`), ending with what a full disk or quota
+/// means when the error says so.
+pub fn failure_message(e: &anyhow::Error) -> String {
+    let text = format!("{e:#}");
+    match crate::util::storage_full_hint(e.chain(), &text) {
+        Some(hint) => format!("{text} ({hint})"),
+        None => text,
     }
 }
 

@@ -13,7 +13,7 @@ use rayon::prelude::*;
 use super::cache::Cache;
 use super::commit::{Workspace, execute_and_commit};
 use super::config::PipelineConfig;
-use super::dir_lock::DirLock;
+use super::dir_lock::{DirLock, SharedLock};
 use super::graph::{SealedGraph, TaskGraph};
 use super::hash::{ContentHash, StatCache};
 use super::key::{SCHEMA_SALT, TaskKey, manifest_hash};
@@ -40,8 +40,9 @@ pub struct Session {
 
 /// The cache and out-tree locks of a mutating command, released on drop.
 pub struct RunLocks {
-    _cache: DirLock,
     _out: DirLock,
+    /// Shared: other runs (other out trees) may use the cache at once.
+    _cache: SharedLock,
 }
 
 /// Whether a task must run.
@@ -239,8 +240,8 @@ impl Session {
     /// Locks the cache and the out tree for a mutating command (`run`).
     pub fn lock(&self) -> anyhow::Result<RunLocks> {
         Ok(RunLocks {
-            _cache: DirLock::acquire(&self.cache.lock_path())?,
             _out: DirLock::acquire(&self.out.lock_path())?,
+            _cache: SharedLock::acquire(self.cache.root())?,
         })
     }
 
@@ -374,6 +375,11 @@ impl Session {
             return Ok(Verdict::Run(self.reasons(spec, key)));
         };
         let restore = self.out.stale_entries(&record.manifest, &self.stat);
+        if let Some(e) = (restore.iter())
+            .find_map(|rel| self.cache.unreadable_object(&record.manifest[rel].hash))
+        {
+            return Err(e);
+        }
         // Serve nothing that is not intact: every object about to be linked
         // into the out tree is re-hashed.
         let broken: Vec<&String> = restore

@@ -278,6 +278,9 @@ pub struct TaskContext {
     pub(crate) uses: BTreeMap<String, Vec<UsedRef>>,
     pub(crate) incomplete: Incompletes,
     pub(crate) refused: Option<String>,
+    /// Scratch dirs handed out by [`TaskContext::scratch_dir`], removed
+    /// with the context (or by a forced exit, `interrupt`).
+    scratch: Vec<(tempfile::TempDir, super::interrupt::Leftover)>,
 }
 
 impl TaskContext {
@@ -307,7 +310,26 @@ impl TaskContext {
             uses: BTreeMap::new(),
             incomplete: Incompletes::new(),
             refused: None,
+            scratch: Vec::new(),
         }
+    }
+
+    /// A fresh scratch dir `scaredc-NAME-XXXXXX` in the temp folder, for
+    /// working files that are not outputs (COLMAP's images and database).
+    /// It is removed when the task ends, whether it succeeded, failed or was
+    /// interrupted; a forced exit after a signal removes it too.
+    pub fn scratch_dir(&mut self, name: &str) -> anyhow::Result<PathBuf> {
+        use anyhow::Context;
+        let dir = tempfile::Builder::new()
+            .prefix(&format!("scaredc-{name}-"))
+            .tempdir()
+            .with_context(|| {
+                format!("cannot create a scratch dir for {name} in the temp folder")
+            })?;
+        let path = dir.path().to_path_buf();
+        let leftover = super::interrupt::remove_on_forced_exit(path.clone());
+        self.scratch.push((dir, leftover));
+        Ok(path)
     }
 
     /// The same context for an aggregate task, told which upstream tasks did
@@ -490,16 +512,23 @@ impl TaskContext {
             use std::io::Write;
             writeln!(log_file, "$ {}", argv.join(" "))?;
         }
+        if let Some(signal) = super::interrupt::received() {
+            let program = argv[0].clone();
+            return Err(super::child::CommandStopped::NotStarted { program, signal }.into());
+        }
         let out = log_file.try_clone()?;
         let started = std::time::Instant::now();
+        super::interrupt::prepare_child(cmd);
         let child = cmd
             .stdin(Stdio::null())
             .stdout(Stdio::from(out))
             .stderr(Stdio::from(log_file))
             .spawn()
             .with_context(|| format!("cannot start {}", argv[0]))?;
+        let registered = super::interrupt::Children::register(&child);
         let (status, usage) = super::child::wait_measured(child, started)
             .with_context(|| format!("waiting for {}", argv[0]))?;
+        drop(registered);
         self.commands.push(CommandRecord {
             argv: argv.clone(),
             env,
@@ -511,15 +540,12 @@ impl TaskContext {
             let text = std::fs::read_to_string(&log_path).unwrap_or_default();
             let tail: Vec<&str> = text.lines().rev().take(15).collect();
             let tail: Vec<&str> = tail.into_iter().rev().collect();
-            anyhow::bail!(
-                "{} exited with {} (log {}):\n{}",
-                argv[0],
-                status
-                    .code()
-                    .map_or("a signal".to_string(), |c| format!("status {c}")),
-                log,
-                tail.join("\n")
-            );
+            let tail = tail.join("\n");
+            if let Some(e) = super::child::stopped(&argv[0], status, log, &tail) {
+                return Err(e.into());
+            }
+            let how = super::child::how_it_ended(status);
+            anyhow::bail!("{} {how} (log {log}):\n{tail}", argv[0]);
         }
         Ok(())
     }

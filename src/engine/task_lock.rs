@@ -73,6 +73,8 @@ const RECHECK: Duration = Duration::from_secs(1);
 #[derive(Debug)]
 pub struct TaskLock {
     path: PathBuf,
+    /// Removed by a forced exit after a signal too (`interrupt`).
+    _leftover: super::interrupt::Leftover,
 }
 
 impl TaskLock {
@@ -88,9 +90,16 @@ impl TaskLock {
                 .open(&path)
             {
                 Ok(mut f) => {
-                    f.write_all(&serde_json::to_vec(&me).expect("holder serialises"))
-                        .with_context(|| format!("cannot write lock {}", path.display()))?;
-                    return Ok(TaskLock { path });
+                    // An empty lock (a full disk) would hold up the next
+                    // execution until it is judged stale: remove it.
+                    let holder = serde_json::to_vec(&me).expect("holder serialises");
+                    if let Err(e) = f.write_all(&holder) {
+                        let _ = std::fs::remove_file(&path);
+                        return Err(e)
+                            .with_context(|| format!("cannot write lock {}", path.display()));
+                    }
+                    let _leftover = super::interrupt::remove_on_forced_exit(path.clone());
+                    return Ok(TaskLock { path, _leftover });
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
                 Err(e) => {

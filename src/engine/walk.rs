@@ -14,6 +14,11 @@
 //!   told which did not complete.
 //! - With `fail_fast`, nothing new is visited after the first failure;
 //!   whatever did not settle is skipped.
+//! - Once the runner reports an interruption ([`Runner::interrupted`]: a
+//!   SIGTERM, say), nothing new is visited either; the running tasks end
+//!   (their commands are stopped), and those that did not complete, like
+//!   those never started, are `interrupted`: no failure, no skipped
+//!   dependents, nothing committed, they simply run next time.
 
 use std::collections::hash_map::Entry;
 use std::collections::{HashMap, VecDeque};
@@ -34,6 +39,8 @@ pub enum Status {
     Refused,
     Failed,
     Skipped,
+    /// Running or not started when the run was interrupted (a signal).
+    Interrupted,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -77,6 +84,11 @@ pub enum Settle {
     Failed(String),
 }
 
+/// Why a task stopped by an interruption did not complete.
+fn interrupted_reason(why: &str, error: &str) -> String {
+    format!("interrupted ({why}) while running: {}", first_line(error))
+}
+
 /// What the visitor makes of a ready task.
 pub enum Visit<J> {
     /// Settled without running (a cache hit, or an error deciding).
@@ -107,6 +119,12 @@ pub trait Runner<J>: Sync {
     fn capacity(&self) -> u32;
 
     fn run(&self, job: &J) -> anyhow::Result<()>;
+
+    /// Why the run must stop now (`Some("SIGTERM")`), if it must: nothing
+    /// new starts, and running jobs that fail are interrupted, not failed.
+    fn interrupted(&self) -> Option<String> {
+        None
+    }
 }
 
 /// Walks `graph`, every task once, and returns how each ended (by position).
@@ -125,6 +143,7 @@ pub fn walk<V: Visitor>(
         waiting: (0..n).map(|i| graph.deps(i).len()).collect(),
         ready: VecDeque::new(),
         stopped: false,
+        interrupted: None,
     };
     board.ready = (0..n).filter(|&i| board.waiting[i] == 0).collect();
     let capacity = runner.capacity().max(1);
@@ -139,6 +158,10 @@ pub fn walk<V: Visitor>(
 
     pool.in_place_scope(|scope| {
         loop {
+            if board.interrupted.is_none() {
+                board.interrupted = runner.interrupted();
+                board.stopped |= board.interrupted.is_some();
+            }
             // Settle or start ready tasks, in order.
             while let Some(&i) = board.ready.front() {
                 if board.stopped {
@@ -176,22 +199,39 @@ pub fn walk<V: Visitor>(
             let (job, cost) = pending.remove(&i).expect("running tasks are pending");
             running -= 1;
             running_cost -= cost;
+            if board.interrupted.is_none() {
+                board.interrupted = runner.interrupted();
+                board.stopped |= board.interrupted.is_some();
+            }
+            if let (Some(why), Err(e)) = (&board.interrupted, &r) {
+                let reason = interrupted_reason(why, &format!("{e:#}"));
+                let spec = &graph.tasks()[i];
+                board.outcomes[i] = Some(TaskOutcome::new(spec, Status::Interrupted, reason));
+                continue;
+            }
             let s = visitor.ran(i, &job, r);
             board.settle(visitor, i, s);
         }
     });
 
-    // Whatever did not settle was stopped by --fail-fast (failures skip
-    // their dependents as they happen).
+    // Whatever did not settle was stopped by an interruption or by
+    // --fail-fast (failures skip their dependents as they happen).
     let tasks = graph.tasks();
+    let interrupted = board.interrupted.clone();
     Ok(board
         .outcomes
         .into_iter()
         .enumerate()
         .map(|(i, o)| {
-            o.unwrap_or_else(|| {
-                let reason = "run stopped after a failure (--fail-fast)".to_string();
-                TaskOutcome::new(&tasks[i], Status::Skipped, reason)
+            o.unwrap_or_else(|| match &interrupted {
+                Some(why) => {
+                    let reason = format!("not started: the run was interrupted ({why})");
+                    TaskOutcome::new(&tasks[i], Status::Interrupted, reason)
+                }
+                None => {
+                    let reason = "run stopped after a failure (--fail-fast)".to_string();
+                    TaskOutcome::new(&tasks[i], Status::Skipped, reason)
+                }
             })
         })
         .collect())
@@ -208,6 +248,8 @@ struct Board<'a> {
     waiting: Vec<usize>,
     ready: VecDeque<usize>,
     stopped: bool,
+    /// Why the run was interrupted, once it was ([`Runner::interrupted`]).
+    interrupted: Option<String>,
 }
 
 impl Board<'_> {
@@ -478,6 +520,62 @@ mod tests {
             anyhow::ensure!(!fail, "{id} broke");
             Ok(())
         }
+    }
+
+    /// A runner whose failing job stands for a command stopped by a
+    /// signal: from its end on, the runner reports the interruption.
+    struct Interrupting {
+        inner: FakeRunner,
+        hit: std::sync::atomic::AtomicBool,
+    }
+
+    impl Runner<(String, bool)> for Interrupting {
+        fn capacity(&self) -> u32 {
+            self.inner.capacity
+        }
+
+        fn run(&self, job: &(String, bool)) -> anyhow::Result<()> {
+            let r = self.inner.run(job);
+            if job.1 {
+                self.hit.store(true, std::sync::atomic::Ordering::SeqCst);
+            }
+            r
+        }
+
+        fn interrupted(&self) -> Option<String> {
+            let hit = self.hit.load(std::sync::atomic::Ordering::SeqCst);
+            hit.then(|| "SIGTERM".to_string())
+        }
+    }
+
+    #[test]
+    fn an_interruption_starts_nothing_new_and_fails_nothing() {
+        let g = graph(&[
+            ("a", &[], false),
+            ("b", &[], false),
+            ("c", &["b"], false),
+            ("r", &["a", "b"], true),
+        ]);
+        let mut v = Fake::new(&g, &[("a", Plan::RunAndFail(1))]);
+        let r = Interrupting {
+            inner: FakeRunner::new(2, &[]),
+            hit: Default::default(),
+        };
+        let out = walk(&g, &mut v, &r, false).unwrap();
+        assert_eq!(
+            status(&out, "a"),
+            (
+                Status::Interrupted,
+                "interrupted (SIGTERM) while running: a broke".into()
+            )
+        );
+        assert_eq!(status(&out, "b").0, Status::Executed, "it ran to its end");
+        for t in ["c", "r"] {
+            let want = "not started: the run was interrupted (SIGTERM)";
+            assert_eq!(status(&out, t), (Status::Interrupted, want.into()));
+        }
+        assert!(!v.visited.contains(&"c".to_string()), "{:?}", v.visited);
+        assert!(v.markers.is_empty(), "no failure marker: {:?}", v.markers);
     }
 
     fn status(outcomes: &[TaskOutcome], id: &str) -> (Status, String) {

@@ -26,13 +26,14 @@ use super::frames::{frames_json, left_frame};
 use super::{PlanContext, StageKind, kinds};
 use crate::domain::colmap;
 use crate::domain::colmap::ColmapParams;
-use crate::domain::colmap::driver::LadderInput;
+use crate::domain::colmap::driver::{LadderInput, StepStopped};
 use crate::domain::colmap::params::{Auto, MAP_SUBSET_FROM_FRAMES, MAP_SUBSET_STRIDE};
 use crate::domain::core::json::read_json;
 use crate::domain::core::paths::rel;
 use crate::domain::core::types::SequenceId;
 use crate::domain::dataset::layout::{Located, stage_dir};
 use crate::domain::frames::video::FrameList;
+use crate::engine::child::CommandStopped;
 use crate::engine::config::StageDecl;
 use crate::engine::key::LOG_DIR;
 use crate::engine::task::{Action, ResolvedParam, TaskContext, TaskId, TaskSpec, UsedRef};
@@ -174,8 +175,12 @@ impl Action for ColmapAction {
             model_dir: model_dir(&self.seq),
             out_dir: ctx.out_dir().to_path_buf(),
             label: self.seq.to_string(),
+            // Removed with the task however it ends (interrupted too).
+            scratch: ctx.scratch_dir("colmap")?,
         };
-        let run = colmap::run(&input, &mut |cmd, log| ctx.run_command(cmd, log))?;
+        let run = colmap::run(&input, &mut |cmd, log| {
+            ctx.run_command(cmd, log).map_err(stopped_step)
+        })?;
         // Wall time goes to the logs, not into registration.json: outputs
         // must be a function of the key, logs are exempt (invariant 2).
         let timings_log = format!("{}/ladder_timings.json", input.log_dir);
@@ -187,6 +192,16 @@ impl Action for ColmapAction {
             ctx.refuse(reason);
         }
         Ok(())
+    }
+}
+
+/// A command stopped from outside (the OOM killer's SIGKILL, the run
+/// interrupted) is no attempt's verdict: the ladder must stop on it.
+fn stopped_step(e: anyhow::Error) -> anyhow::Error {
+    if e.is::<CommandStopped>() {
+        StepStopped(e).into()
+    } else {
+        e
     }
 }
 

@@ -13,6 +13,7 @@
 //!   hard cases, keyframes, original labels, the README's command;
 //! - [`release`]: the published release as its readers see it: formats,
 //!   rasters in Python readers, the HTML report and the RO-Crate;
+//! - [`fuzz`]: a bounded fuzz run of every reader of an untrusted file;
 //! - [`source_checks`]: checks of the repository's own source and layout.
 //!
 //! Shared set-up is in [`support`] (a temp project and the binary run in it;
@@ -29,6 +30,7 @@
 
 mod cli;
 mod engine;
+mod fuzz;
 mod pipeline;
 mod release;
 mod source_checks;

@@ -82,7 +82,19 @@ pub struct LadderInput<'a> {
     pub out_dir: PathBuf,
     /// The sequence, for log messages.
     pub label: String,
+    /// An empty folder for the COLMAP workspace (linked images, database,
+    /// models): not an output. The caller removes it, however the ladder ends.
+    pub scratch: PathBuf,
 }
+
+/// A COLMAP step stopped from outside rather than failing on its input
+/// (killed by the out-of-memory killer, the run interrupted): the caller's
+/// runner wraps such an error in it. The ladder judges no attempt on it and
+/// tries no further attempt: the task fails (and reruns next time) instead
+/// of the sequence being refused for what its data never caused.
+#[derive(Debug, thiserror::Error)]
+#[error("{0:#}")]
+pub struct StepStopped(pub anyhow::Error);
 
 /// What the ladder did.
 pub struct LadderRun {
@@ -109,11 +121,7 @@ pub fn run(
     let depth = read_keyframe_depth(&input.keyframe_depth)?;
     let program = Path::new("colmap");
     let version = ColmapVersion::probe(program)?;
-    let scratch = tempfile::Builder::new()
-        .prefix("scaredc-colmap-")
-        .tempdir()
-        .context("creating a scratch directory for colmap")?;
-    let ws = ColmapWorkspace::new(scratch.path());
+    let ws = ColmapWorkspace::new(&input.scratch);
     let linked = ws.link_images(&input.frames, &input.keyframe_image, &calib.left)?;
     // `map_every = "auto"` depends on the frame count, known only now.
     let mut base = input.params.clone();
@@ -141,6 +149,15 @@ pub fn run(
             log_dir: &format!("{}/attempt_{k}", input.log_dir),
             first: k == 0,
         });
+        if let Err(e) = &result
+            && e.is::<StepStopped>()
+        {
+            let e = result.err().expect("an error");
+            return Err(e.context(format!(
+                "{}: attempt {k} ({name}) was stopped; no attempt is judged on a stopped step",
+                input.label
+            )));
+        }
         let (outcome, model) = judge(&base, result);
         tracing::info!("{}: attempt {k} ({name}): {outcome:?}", input.label);
         // Every attempt's model stays with its logs (not in the release), so
@@ -269,6 +286,16 @@ fn judge(
 }
 
 impl Attempts<'_, '_> {
+    /// Runs one COLMAP step through the caller's runner, logging to `log`;
+    /// a stopped step stays a [`StepStopped`], now naming the step.
+    fn step(&mut self, name: &str, cmd: &mut Command, log: &str) -> anyhow::Result<()> {
+        self.logs.push(log.to_string());
+        (self.run)(cmd, log).map_err(|e| match e.downcast::<StepStopped>() {
+            Ok(StepStopped(e)) => StepStopped(e.context(format!("COLMAP's {name} step"))).into(),
+            Err(e) => e,
+        })
+    }
+
     /// Runs one configuration (feature extraction only on the first; the
     /// registrator after the mapper when it mapped a subset) and measures
     /// its model for the gate.
@@ -287,8 +314,7 @@ impl Attempts<'_, '_> {
                 continue;
             }
             let log = format!("{}/{}.log", a.log_dir, step.name);
-            self.logs.push(log.clone());
-            (self.run)(&mut step.command, &log)?;
+            self.step(step.name, &mut step.command, &log)?;
             if step.name == "feature_extractor" {
                 self.extractor_log = std::fs::read_to_string(self.input.out_dir.join(&log))?;
             }
@@ -313,8 +339,7 @@ impl Attempts<'_, '_> {
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
             let mut step = registrator_step(a.program, a.params, a.ws, &chosen.model_dir);
             let log = format!("{}/{}.log", a.log_dir, step.name);
-            self.logs.push(log.clone());
-            (self.run)(&mut step.command, &log)?;
+            self.step(step.name, &mut step.command, &log)?;
             let models_found = chosen.models_found;
             chosen = select_model(
                 &a.ws.registered_dir(),
@@ -606,6 +631,7 @@ mod tests {
             model_dir: "x/colmap/sparse/0".into(),
             out_dir: dir.path().to_path_buf(),
             label: "x".into(),
+            scratch: dir.path().join("ws"),
         };
         let mut ran = 0;
         let err = run(&input, &mut |_, _| {

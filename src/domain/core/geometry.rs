@@ -34,6 +34,8 @@ pub enum RigidError {
     NotOrthonormal(f64),
     #[error("rotation block has determinant {0:.6}, expected +1")]
     Reflection(f64),
+    #[error("it holds a non-finite value ({0})")]
+    NotFinite(f64),
 }
 
 impl Rigid3 {
@@ -68,6 +70,12 @@ impl Rigid3 {
     /// Accepts a matrix whose rotation block is orthonormal to `tol`
     /// (SCARED's poses are stored as float and drift from exact orthonormality).
     pub fn from_matrix4(m: &Matrix4<f64>, tol: f64) -> Result<Self, RigidError> {
+        // Before any arithmetic: with a NaN or an infinity the orthonormality
+        // test passes (NaN compares false) and the rotation's iterative
+        // extraction never converges (a hang found by the fuzz run).
+        if let Some(v) = m.iter().find(|v| !v.is_finite()) {
+            return Err(RigidError::NotFinite(*v));
+        }
         let bottom = m.fixed_view::<1, 4>(3, 0);
         if (bottom - nalgebra::RowVector4::new(0.0, 0.0, 0.0, 1.0))
             .abs()

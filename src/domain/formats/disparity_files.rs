@@ -106,7 +106,10 @@ pub fn read_pfm(path: &Path) -> Result<Grid<f32>, DisparityIoError> {
         return Err(bad("scale must be non-zero"));
     }
     let (w, h) = (w as usize, h as usize);
-    let raster = &bytes[pos + 1..];
+    // A file ending right after the scale has no separator byte at all.
+    let raster = bytes
+        .get(pos + 1..)
+        .ok_or_else(|| bad("truncated: the header ends the file"))?;
     if raster.len() != w * h * 4 {
         return Err(bad(&format!(
             "expected {} raster bytes, found {}",
@@ -179,6 +182,17 @@ pub fn write_disparity(path: &Path, img: &Grid<f32>) -> Result<(), DisparityIoEr
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Regression (found by the fuzz run, `tests/it/fuzz.rs`): a PFM cut
+    /// right after its scale token indexed past the end of the file.
+    #[test]
+    fn a_pfm_ending_right_after_its_scale_is_an_error_not_a_panic() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("d.pfm");
+        std::fs::write(&p, b"Pf\n3 2\n-1.0").unwrap();
+        let e = read_pfm(&p).unwrap_err().to_string();
+        assert!(e.contains("d.pfm") && e.contains("truncated"), "{e}");
+    }
 
     #[test]
     fn pfm_round_trips_bottom_up_little_endian() {

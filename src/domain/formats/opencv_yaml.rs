@@ -597,6 +597,12 @@ pub fn pinhole_from_row_major(
     width: u32,
     height: u32,
 ) -> Result<PinholeIntrinsics, FormatError> {
+    if let Some(v) = k.iter().find(|v| !v.is_finite()) {
+        return Err(FormatError::invalid(
+            path,
+            format!("`{key}` holds a non-finite value ({v}): {k:?}"),
+        ));
+    }
     let ok = k.len() == 9
         && k[1] == 0.0
         && k[3] == 0.0
@@ -642,7 +648,14 @@ fn camera(
 }
 
 fn distortion(fs: &FileStorage, key: &str) -> Result<Distortion, FormatError> {
-    Ok(distortion_from(&fs.vector(key, 5)?))
+    let d = fs.vector(key, 5)?;
+    if let Some(v) = d.iter().find(|v| !v.is_finite()) {
+        return Err(FormatError::invalid(
+            &fs.path,
+            format!("`{key}` holds a non-finite value ({v}): {d:?}"),
+        ));
+    }
+    Ok(distortion_from(&d))
 }
 
 /// The rigid transform with row-major rotation `r` and translation `t`
@@ -987,6 +1000,36 @@ count: 7
                 ..fs
             }
         );
+    }
+
+    /// Regression (found by the fuzz run, `tests/it/fuzz.rs`): an infinite
+    /// rotation entry (`1e309`) passed the orthonormality test (NaN
+    /// compares false) and hung the rotation's iterative extraction; a NaN
+    /// principal point or distortion went through to COLMAP.
+    #[test]
+    fn a_calibration_with_an_infinite_or_nan_entry_is_an_error_not_a_hang() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("endoscope_calibration.yaml");
+        let c = dataset8_calibration();
+        write_calibration(&p, &c).unwrap();
+        let good = std::fs::read_to_string(&p).unwrap();
+        // The first value of matrix `key` replaced by `to`.
+        let edit = |key: &str, to: &str| {
+            let at = good.find(&format!("{key}: !!opencv-matrix")).unwrap();
+            let data = at + good[at..].find("data: [ ").unwrap() + "data: [ ".len();
+            let end = data + good[data..].find([',', ' ']).unwrap();
+            let mut text = good.clone();
+            text.replace_range(data..end, to);
+            text
+        };
+        for (key, bad) in [("R", "1e309"), ("M1", ".nan"), ("D2", ".inf")] {
+            std::fs::write(&p, edit(key, bad)).unwrap();
+            let e = read_calibration(&p, 1280, 1024).unwrap_err().to_string();
+            assert!(
+                e.contains("endoscope_calibration.yaml") && e.contains("non-finite"),
+                "{key} = {bad}: {e}"
+            );
+        }
     }
 
     /// OpenCV itself must be able to read what we write (python3 + cv2; the

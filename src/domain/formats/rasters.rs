@@ -40,17 +40,108 @@ fn describe_tiff_color(c: ColorType) -> (usize, String) {
 /// pixel: (width, height, interleaved samples).
 fn read_f32_tiff(path: &Path, channels: usize) -> Result<(u32, u32, Vec<f32>), FormatError> {
     let file = std::fs::File::open(path).map_err(|e| FormatError::io(path, e))?;
-    read_f32_tiff_from(path, BufReader::new(file), channels)
+    let len = file.metadata().map_err(|e| FormatError::io(path, e))?.len();
+    read_f32_tiff_from(path, BufReader::new(file), len, channels)
+}
+
+/// Checks that no entry of the first IFD claims more values than the file
+/// (`len` bytes) can hold, then rewinds. The `tiff` crate reserves a tag's
+/// values by its count before reading them, with limits that cannot be set
+/// before its first IFD is read: a 400-byte file made it reserve 256 MB
+/// (found by the fuzz run, `tests/it/fuzz.rs`).
+fn check_tiff_counts<R: std::io::Read + std::io::Seek>(
+    path: &Path,
+    r: &mut R,
+    len: u64,
+) -> Result<(), FormatError> {
+    use std::io::SeekFrom;
+    let io = |e| FormatError::io(path, e);
+    let mut head = [0u8; 16];
+    let n = r.read(&mut head).map_err(io)?;
+    let little = match &head[..2.min(n)] {
+        b"II" => true,
+        b"MM" => false,
+        _ => return r.seek(SeekFrom::Start(0)).map(drop).map_err(io), // the crate says what is wrong
+    };
+    let u = |b: &[u8]| -> u64 {
+        let v = b.iter().rev().fold(0u64, |a, &x| a << 8 | x as u64);
+        if little {
+            v
+        } else {
+            b.iter().fold(0u64, |a, &x| a << 8 | x as u64)
+        }
+    };
+    let big = n >= 4 && u(&head[2..4]) == 43;
+    let (ifd, count_len, entry_len) = match (big, n) {
+        (false, 8..) => (u(&head[4..8]), 2, 12),
+        (true, 16..) => (u(&head[8..16]), 8, 20),
+        _ => return r.seek(SeekFrom::Start(0)).map(drop).map_err(io),
+    };
+    let too_big = |what: String| FormatError::new(path, FormatErrorKind::Truncated(what));
+    if ifd.saturating_add(count_len) > len {
+        return Err(too_big(format!(
+            "the first IFD at {ifd} lies beyond the file's {len} bytes"
+        )));
+    }
+    r.seek(SeekFrom::Start(ifd)).map_err(io)?;
+    let mut buf = [0u8; 20];
+    r.read_exact(&mut buf[..count_len as usize]).map_err(io)?;
+    let entries = u(&buf[..count_len as usize]);
+    if entries.saturating_mul(entry_len) > len {
+        return Err(too_big(format!(
+            "the IFD claims {entries} entries, more than the file's {len} bytes hold"
+        )));
+    }
+    for _ in 0..entries {
+        r.read_exact(&mut buf[..entry_len as usize]).map_err(io)?;
+        let (tag, kind) = (u(&buf[0..2]), u(&buf[2..4]));
+        let count = if big { u(&buf[4..12]) } else { u(&buf[4..8]) };
+        let size = match kind {
+            3 | 8 => 2,
+            4 | 9 | 11 | 13 => 4,
+            5 | 10 | 12 | 16..=18 => 8,
+            _ => 1,
+        };
+        if count.saturating_mul(size) > len {
+            return Err(too_big(format!(
+                "tag {tag} claims {count} values, more than the file's {len} bytes hold"
+            )));
+        }
+    }
+    r.seek(SeekFrom::Start(0)).map(drop).map_err(io)
 }
 
 /// [`read_f32_tiff`] from any seekable reader; `path` names it in errors.
 fn read_f32_tiff_from<R: std::io::Read + std::io::Seek>(
     path: &Path,
     reader: R,
+    len: u64,
     channels: usize,
 ) -> Result<(u32, u32, Vec<f32>), FormatError> {
-    let mut dec = Decoder::new(reader).map_err(|e| tiff_error(path, e))?;
+    // What the file can hold decides what may be allocated, not its header
+    // (a 400-byte file claimed 256 MB, the crate's own limit: the fuzz run).
+    let most = len.saturating_mul(MAX_EXPANSION);
+    let mut limits = tiff::decoder::Limits::default();
+    limits.decoding_buffer_size = usize::try_from(most).unwrap_or(usize::MAX);
+    limits.intermediate_buffer_size = limits
+        .intermediate_buffer_size
+        .min(limits.decoding_buffer_size);
+    let mut reader = reader;
+    check_tiff_counts(path, &mut reader, len)?;
+    let mut dec = Decoder::new(reader)
+        .map_err(|e| tiff_error(path, e))?
+        .with_limits(limits);
     let (w, h) = dec.dimensions().map_err(|e| tiff_error(path, e))?;
+    let claimed = w as u64 * h as u64 * channels as u64 * 4;
+    if claimed > most {
+        return Err(FormatError::new(
+            path,
+            FormatErrorKind::WrongShape {
+                expected: format!("at most {MAX_EXPANSION} times the file's {len} bytes of pixels"),
+                found: format!("a {w}x{h} image of {channels} float32 samples a pixel"),
+            },
+        ));
+    }
     let color = dec.colortype().map_err(|e| tiff_error(path, e))?;
     let (n, name) = describe_tiff_color(color);
     if n != channels {
@@ -120,7 +211,8 @@ pub fn read_xyz_tiff(path: &Path) -> Result<XyzImage, FormatError> {
 /// A float32 H x W x 3 TIFF held in memory (a member read out of an
 /// archive); `name` is what errors call it (the archive path and member).
 pub fn read_xyz_tiff_bytes(name: &Path, bytes: &[u8]) -> Result<XyzImage, FormatError> {
-    let (w, h, s) = read_f32_tiff_from(name, std::io::Cursor::new(bytes), 3)?;
+    let len = bytes.len() as u64;
+    let (w, h, s) = read_f32_tiff_from(name, std::io::Cursor::new(bytes), len, 3)?;
     let data = s.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
     Ok(Grid::from_vec(w, h, data))
 }
@@ -190,6 +282,7 @@ pub(super) const EXR_LEGACY_DEPTH_CHANNEL: &str = "Z";
 /// A depth map from the float32 channel `Y` (or, in older files, `Z`) of the
 /// first layer of an EXR.
 pub fn read_depth_exr(path: &Path) -> Result<DepthMap, FormatError> {
+    check_exr_size(path)?;
     let image = exrs::read()
         .no_deep_data()
         .largest_resolution_level()
@@ -219,6 +312,47 @@ pub fn read_depth_exr(path: &Path) -> Result<DepthMap, FormatError> {
         exrs::FlatSamples::U32(_) => return Err(wrong_exr_type(path, "uint32")),
     };
     Ok(Grid::from_vec(w as u32, h as u32, data))
+}
+
+/// How many times its size a file may decode to (EXR, TIFF): deflate's
+/// (ZIP) limit is about 1032, and SCARED-C's depth EXRs are ZIP. A header claiming more is
+/// refused before the decoder allocates what it claims.
+const MAX_EXPANSION: u64 = 2048;
+/// Small files may always decode to this much (a constant image compresses
+/// beyond any ratio).
+const DECODE_FLOOR: u64 = 64 << 20;
+
+/// Refuses an EXR whose header claims more pixel bytes than the file could
+/// hold (the `exr` crate allocates what the header says: a mutated
+/// 2 KB file asked for 9 GB, found by the fuzz run, `tests/it/fuzz.rs`).
+fn check_exr_size(path: &Path) -> Result<(), FormatError> {
+    let len = std::fs::metadata(path)
+        .map_err(|e| FormatError::io(path, e))?
+        .len();
+    let meta = exr::meta::MetaData::read_from_file(path, false).map_err(|e| exr_error(path, e))?;
+    for h in &meta.headers {
+        let bytes_per_pixel: u64 = (h.channels.list.iter())
+            .map(|c| c.sample_type.bytes_per_sample() as u64)
+            .sum();
+        let claimed = (h.layer_size.0 as u64)
+            .checked_mul(h.layer_size.1 as u64)
+            .and_then(|a| a.checked_mul(bytes_per_pixel));
+        if claimed.is_none_or(|c| c > DECODE_FLOOR.max(len.saturating_mul(MAX_EXPANSION))) {
+            return Err(FormatError::new(
+                path,
+                FormatErrorKind::WrongShape {
+                    expected: format!(
+                        "at most {MAX_EXPANSION} times the file's {len} bytes of pixels"
+                    ),
+                    found: format!(
+                        "a {}x{} layer of {bytes_per_pixel} bytes a pixel",
+                        h.layer_size.0, h.layer_size.1
+                    ),
+                },
+            ));
+        }
+    }
+    Ok(())
 }
 
 fn wrong_exr_type(path: &Path, found: &str) -> FormatError {
@@ -308,6 +442,69 @@ pub fn write_rgb_png(path: &Path, img: &RgbImage) -> Result<(), FormatError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Regression (found by the fuzz run): a tag claiming more values than
+    /// the file holds made the `tiff` crate reserve up to 256 MB.
+    #[test]
+    fn a_tiff_tag_claiming_more_values_than_the_file_is_refused_before_allocating() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("d.tiff");
+        write_float_tiff(&p, &Grid::from_vec(4, 3, vec![1.0; 12])).unwrap();
+        let mut bytes = std::fs::read(&p).unwrap();
+        let ifd = u32::from_le_bytes(bytes[4..8].try_into().unwrap()) as usize;
+        // The first entry's count set to 40 million.
+        bytes[ifd + 2 + 4..ifd + 2 + 8].copy_from_slice(&40_000_000u32.to_le_bytes());
+        std::fs::write(&p, &bytes).unwrap();
+        let e = read_float_tiff(&p).unwrap_err().to_string();
+        assert!(
+            e.contains("d.tiff") && e.contains("claims 40000000 values"),
+            "{e}"
+        );
+    }
+
+    /// Regression (found by the fuzz run): a float TIFF whose header claims
+    /// a huge image made the decoder allocate up to its own 256 MB limit.
+    #[test]
+    fn a_tiff_claiming_a_huge_image_is_refused_before_allocating() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("d.tiff");
+        write_float_tiff(&p, &Grid::from_vec(4, 3, vec![1.0; 12])).unwrap();
+        let mut bytes = std::fs::read(&p).unwrap();
+        // The IFD's ImageWidth (256) and ImageLength (257) entries set huge.
+        let ifd = u32::from_le_bytes(bytes[4..8].try_into().unwrap()) as usize;
+        let n = u16::from_le_bytes(bytes[ifd..ifd + 2].try_into().unwrap()) as usize;
+        for e in (0..n).map(|k| ifd + 2 + 12 * k) {
+            let tag = u16::from_le_bytes(bytes[e..e + 2].try_into().unwrap());
+            if tag == 256 || tag == 257 {
+                bytes[e + 2..e + 4].copy_from_slice(&4u16.to_le_bytes()); // LONG
+                bytes[e + 8..e + 12].copy_from_slice(&5000u32.to_le_bytes());
+            }
+        }
+        std::fs::write(&p, &bytes).unwrap();
+        let e = read_float_tiff(&p).unwrap_err().to_string();
+        assert!(e.contains("d.tiff") && e.contains("5000x5000"), "{e}");
+    }
+
+    /// Regression (found by the fuzz run): a depth EXR whose header claims a
+    /// huge layer made the decoder allocate 9 GB before reading a pixel.
+    #[test]
+    fn an_exr_claiming_a_huge_layer_is_refused_before_allocating() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("depth.exr");
+        write_depth_exr(&p, &Grid::from_vec(4, 3, vec![1.0; 12])).unwrap();
+        let mut bytes = std::fs::read(&p).unwrap();
+        // dataWindow (box2i: xMin yMin xMax yMax) set to 0..=99999 square.
+        let at = bytes.windows(10).position(|w| w == b"dataWindow").unwrap();
+        let value = at + b"dataWindow\0box2i\0".len() + 4;
+        bytes[value + 8..value + 12].copy_from_slice(&99_999i32.to_le_bytes());
+        bytes[value + 12..value + 16].copy_from_slice(&99_999i32.to_le_bytes());
+        std::fs::write(&p, &bytes).unwrap();
+        let e = read_depth_exr(&p).unwrap_err().to_string();
+        assert!(
+            e.contains("depth.exr") && e.contains("100000x100000"),
+            "{e}"
+        );
+    }
 
     fn fixture(name: &str) -> std::path::PathBuf {
         Path::new(env!("CARGO_MANIFEST_DIR"))

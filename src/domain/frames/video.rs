@@ -19,7 +19,7 @@ use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
 use crate::domain::core::types::FrameIndex;
-use crate::domain::dataset::scared::{FrameDataSource, PerFrameKind};
+use crate::domain::dataset::scared::FrameDataSource;
 use crate::domain::formats::error::{FormatError, FormatErrorKind};
 
 /// `SEQ/frames/frames.json`: what downstream stages need to know about the frames.
@@ -33,8 +33,8 @@ pub struct FrameList {
 /// A sequence's frames: without a video (`None`), an empty list of
 /// `width` x `height` (the keyframe image's size); with one, both eyes of
 /// every frame extracted to `left`/`right` (`%06d.png`, 0-based) after
-/// checking the frame count against `frame_data` and the eye size against
-/// the keyframe's. `run_command` runs the ffmpeg command (logged by the caller).
+/// parsing every `frame_data`, checking their count against the video's
+/// and the eye size against the keyframe's. `run_command` runs the ffmpeg command (logged by the caller).
 pub fn run(
     (width, height): (u32, u32),
     video: Option<(&Path, Option<FrameDataSource>)>,
@@ -52,7 +52,12 @@ pub fn run(
     };
     let info = probe_video(video)?;
     let source = frame_data.context("a video needs frame_data")?;
-    let indices = source.indices(PerFrameKind::FrameData)?;
+    // Every frame_data is parsed now (one pass over a tar), so a garbled
+    // one (a 3x4 pose, a missing key) fails this sequence here, naming the
+    // file, rather than after COLMAP has run on it.
+    let indices: Vec<FrameIndex> = (source.read_all_frame_data(width, height)?.iter())
+        .map(|(i, _)| *i)
+        .collect();
     check_frame_count(video, info.frames(), &indices)?;
     if info.eye_size() != (width, height) {
         anyhow::bail!(

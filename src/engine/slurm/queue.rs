@@ -270,6 +270,15 @@ impl Watcher {
                 }
                 _ => {}
             }
+            // The driver was told to stop: the job is left to run (its
+            // journal entry stays, so the next run re-attaches to it).
+            if let Some(sig) = crate::engine::interrupt::received() {
+                st.jobs.remove(&id);
+                anyhow::bail!(
+                    "the driver was interrupted by {sig}; slurm job {id} keeps running \
+                     (the next run re-attaches to it; `scancel {id}` stops it)"
+                );
+            }
             if let Some(since) = st.failing_since
                 && since.elapsed() > GIVE_UP_AFTER
             {

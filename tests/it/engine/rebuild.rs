@@ -234,9 +234,10 @@ fn tree_state(root: &std::path::Path) -> std::collections::BTreeMap<String, (u64
                 continue;
             }
             let mut mtime = m.mtime() as i128 * 1_000_000_000 + m.mtime_nsec() as i128;
-            // The run lock is created and removed in out/.scaredc: its
-            // directory's mtime moves; every file in it must not.
-            if rel == ".scaredc" {
+            // The run lock is created and removed in out/.scaredc, the
+            // run's registration in cache/runs: their directories' mtimes
+            // move; every file in them must not.
+            if rel == ".scaredc" || rel == "runs" {
                 mtime = 0;
             }
             out.insert(rel, (m.ino(), mtime, m.len()));

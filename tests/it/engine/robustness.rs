@@ -65,8 +65,8 @@ fn kill_dash_nine_mid_run_then_rerun_redoes_only_unfinished_tasks() {
         "kill landed mid-run ({actions} records)"
     );
     assert!(
-        p.path("cache/lock").exists(),
-        "the killed run left its lock behind"
+        p.path("out/.scaredc/lock").exists() && count_files(&p.path("cache/runs")) == 1,
+        "the killed run left its locks behind"
     );
 
     let r = p.run();
@@ -113,7 +113,7 @@ fn a_second_concurrent_run_is_refused_and_a_stale_lock_is_broken() {
         .stdout(std::process::Stdio::null())
         .spawn()
         .unwrap();
-    wait_for("the lock", || p.path("cache/lock").exists());
+    wait_for("the lock", || p.path("out/.scaredc/lock").exists());
     let second = p.output(&["run"]);
     assert_eq!(second.status.code(), Some(2));
     let err = String::from_utf8_lossy(&second.stderr);
@@ -123,12 +123,12 @@ fn a_second_concurrent_run_is_refused_and_a_stale_lock_is_broken() {
     );
 
     kill_group(&mut child);
-    assert!(p.path("cache/lock").exists());
+    assert!(p.path("out/.scaredc/lock").exists());
     let r = p.run();
     assert_eq!(r.count("failed"), 0);
     assert!(
-        !p.path("cache/lock").exists(),
-        "the lock is released at the end of a run"
+        !p.path("out/.scaredc/lock").exists() && count_files(&p.path("cache/runs")) == 0,
+        "the locks are released at the end of a run"
     );
 }
 

@@ -2,7 +2,8 @@
 //! truth), real ffmpeg and real COLMAP: accuracy against the truth
 //! ([`synthetic`], [`map_subset`]), the hard cases over two seeds
 //! ([`hard_cases`]), provenance ([`provenance`]), rebuilds ([`rebuild`]),
-//! bad input ([`failures`], [`original_labels`]), keyframes
+//! bad input ([`failures`], [`original_labels`]), faults (a COLMAP child
+//! killed, SIGTERM and SIGINT to the driver: [`faults`]), keyframes
 //! ([`keyframes_always`], [`eval_keyframes`]), the calibration check of
 //! every keyframe ([`calibration_check`]) and the README's real-data
 //! command ([`readme_real_data`]). Set up with `Project::synth`; each test
@@ -12,6 +13,7 @@
 mod calibration_check;
 mod eval_keyframes;
 mod failures;
+mod faults;
 mod hard_cases;
 mod keyframes_always;
 mod map_subset;
