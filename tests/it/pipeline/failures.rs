@@ -137,3 +137,173 @@ fn each_bad_input_fails_only_its_sequence_with_a_clear_error() {
         serde_json::to_string_pretty(&run.0).unwrap()
     );
 }
+
+/// `dir/NAME.tar.gz` rewritten with `edit` applied to every member (name,
+/// bytes) -> new bytes.
+fn rewrite_tar_gz(path: &Path, mut edit: impl FnMut(&str, Vec<u8>) -> Vec<u8>) {
+    use std::io::Read;
+    let gz = std::fs::read(path).unwrap();
+    let mut archive = tar::Archive::new(flate2::read::GzDecoder::new(&gz[..]));
+    let mut out = tar::Builder::new(Vec::new());
+    for entry in archive.entries().unwrap() {
+        let mut entry = entry.unwrap();
+        let name = entry.path().unwrap().to_string_lossy().into_owned();
+        let mut bytes = Vec::new();
+        entry.read_to_end(&mut bytes).unwrap();
+        let bytes = edit(&name, bytes);
+        let mut h = entry.header().clone();
+        h.set_size(bytes.len() as u64);
+        h.set_cksum();
+        out.append_data(&mut h, &name, &bytes[..]).unwrap();
+    }
+    let tar = out.into_inner().unwrap();
+    let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+    std::io::Write::write_all(&mut e, &tar).unwrap();
+    let _ = std::fs::remove_file(path);
+    std::fs::write(path, e.finish().unwrap()).unwrap();
+}
+
+/// Keeps the first `keep` of `n` bytes of a file (rewritten, not in place:
+/// dataset files may be hardlinks).
+fn cut(path: &Path, keep: impl Fn(usize) -> usize) {
+    let bytes = std::fs::read(path).unwrap();
+    let _ = std::fs::remove_file(path);
+    std::fs::write(path, &bytes[..keep(bytes.len())]).unwrap();
+}
+
+/// The count field of the IFD entry `tag` of a little-endian TIFF set to `count`.
+fn set_tiff_count(path: &Path, tag: u16, count: impl Fn(u32) -> u32) {
+    let mut b = std::fs::read(path).unwrap();
+    assert_eq!(&b[..2], b"II", "a little-endian TIFF");
+    let ifd = u32::from_le_bytes(b[4..8].try_into().unwrap()) as usize;
+    let n = u16::from_le_bytes(b[ifd..ifd + 2].try_into().unwrap()) as usize;
+    let e = (0..n)
+        .map(|k| ifd + 2 + 12 * k)
+        .find(|&e| u16::from_le_bytes(b[e..e + 2].try_into().unwrap()) == tag)
+        .expect("the tag is in the IFD");
+    let old = u32::from_le_bytes(b[e + 4..e + 8].try_into().unwrap());
+    b[e + 4..e + 8].copy_from_slice(&count(old).to_le_bytes());
+    let _ = std::fs::remove_file(path);
+    std::fs::write(path, &b).unwrap();
+}
+
+/// The bad-input corpus of a download gone wrong, one kind per sequence,
+/// made from the synthetic dataset (the cases `each_bad_input...` above
+/// does not cover): a truncated video, a cut frame_data archive, a TIFF
+/// with a wrong strip count, a calibration with a NaN and one missing a
+/// key, a 3x4 pose, a cut scene_points archive. Each fails only its own
+/// chain with an error naming the file and the problem; the good
+/// sequence's release is complete; the exit status is 1.
+#[test]
+fn a_corpus_of_truncated_and_garbled_inputs_fails_each_sequence_alone_naming_the_file() {
+    let p = support::Project::synth(
+        &support::scared_pipeline("min_registered = 4", ""),
+        support::Synth::new("1,2,3,4,5,6,7,8", 1, 8),
+    );
+    let seq = |d: u32| p.path(&format!("synthetic/dataset/dataset_{d}/keyframe_1"));
+    cut(&seq(2).join("data/rgb.mp4"), |n| n / 2);
+    cut(&seq(3).join("data/frame_data.tar.gz"), |n| n * 2 / 3);
+    set_tiff_count(&seq(4).join("left_depth_map.tiff"), 279, |c| c / 2);
+    let yaml = |d: u32, edit: &dyn Fn(&str) -> String| {
+        let path = seq(d).join("endoscope_calibration.yaml");
+        let text = std::fs::read_to_string(&path).unwrap();
+        let _ = std::fs::remove_file(&path);
+        std::fs::write(&path, edit(&text)).unwrap();
+    };
+    // 5: M1's first value (fx) a NaN.
+    yaml(5, &|t| {
+        let at = t.find("M1:").unwrap();
+        let data = at + t[at..].find("data: [").unwrap() + "data: [".len();
+        let end = data + t[data..].find(',').unwrap();
+        format!("{} .Nan{}", &t[..data], &t[end..])
+    });
+    // 6: D2 (the right camera's distortion) left out.
+    yaml(6, &|t| {
+        let at = t.find("D2:").unwrap();
+        let next = at + 3 + t[at + 3..].find(|c: char| c.is_ascii_uppercase()).unwrap();
+        let line_start = t[..next].rfind('\n').unwrap() + 1;
+        format!("{}{}", &t[..at], &t[line_start..])
+    });
+    // 7: frame 3's camera-pose with three rows.
+    rewrite_tar_gz(&seq(7).join("data/frame_data.tar.gz"), |name, bytes| {
+        if !name.ends_with("frame_data000003.json") {
+            return bytes;
+        }
+        let mut v: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
+        v["camera-pose"].as_array_mut().unwrap().pop();
+        serde_json::to_vec(&v).unwrap()
+    });
+    cut(&seq(8).join("data/scene_points.tar.gz"), |n| n / 2);
+
+    let out = p.output(&["run", "--json", "-j", "2"]);
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run = support::Run(serde_json::from_slice(&out.stdout).unwrap());
+    let failed = run.ids("failed");
+    let reason = |id: &str| {
+        let r = run.reason(id);
+        println!("{id}: {r}\n");
+        r
+    };
+    let expect = |id: &str, words: &[&str]| {
+        assert!(
+            failed.contains(&id.to_string()),
+            "{id} did not fail: {failed:?}"
+        );
+        let r = reason(id);
+        for w in words {
+            assert!(r.contains(w), "{id}: no `{w}` in: {r}");
+        }
+    };
+    expect(
+        "frames/dataset_2/keyframe_1",
+        &["dataset_2/keyframe_1/data/rgb.mp4"],
+    );
+    expect(
+        "frames/dataset_3/keyframe_1",
+        &["dataset_3/keyframe_1/data/frame_data.tar.gz"],
+    );
+    expect(
+        "colmap/dataset_4/keyframe_1",
+        &["dataset_4/keyframe_1/left_depth_map.tiff"],
+    );
+    expect(
+        "colmap/dataset_5/keyframe_1",
+        &[
+            "dataset_5/keyframe_1/endoscope_calibration.yaml",
+            "non-finite",
+            "M1",
+        ],
+    );
+    expect(
+        "colmap/dataset_6/keyframe_1",
+        &[
+            "dataset_6/keyframe_1/endoscope_calibration.yaml",
+            "missing key `D2`",
+        ],
+    );
+    expect(
+        "frames/dataset_7/keyframe_1",
+        &["frame_data000003.json", "camera-pose", "3x4"],
+    );
+    expect(
+        "reproject/dataset_8/keyframe_1",
+        &["dataset_8/keyframe_1/data/scene_points.tar.gz"],
+    );
+    assert_eq!(failed.len(), 7, "{failed:?}");
+    // The good sequence's release is whole; no bad one has a frame log.
+    assert!(
+        run.executed()
+            .contains(&"reproject/dataset_1/keyframe_1".to_string())
+    );
+    assert!(p.path("out/dataset_1/keyframe_1/frame_log.json").is_file());
+    for d in 2..=8 {
+        let log = p.path(&format!("out/dataset_{d}/keyframe_1/frame_log.json"));
+        assert!(!log.exists(), "dataset_{d} has a frame log");
+    }
+    assert!(p.ok(&["verify"]).contains("0 corrupt, 0 missing"));
+}
