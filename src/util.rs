@@ -94,56 +94,6 @@ pub fn write_atomic_with<E>(
     result
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_temp_name_is_hidden_beside_the_file_with_host_and_pid() {
-        let t = temp_path(Path::new("/d/actions/ab/cd.json"));
-        assert_eq!(t.parent(), Some(Path::new("/d/actions/ab")));
-        let name = t.file_name().unwrap().to_str().unwrap();
-        assert_eq!(
-            name,
-            format!(".cd.json.tmp.{}.{}", hostname(), std::process::id())
-        );
-    }
-
-    #[test]
-    fn a_failed_write_leaves_neither_the_file_nor_a_temp_file() {
-        let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("x.txt");
-        std::fs::write(&p, b"old").unwrap();
-        let r: Result<(), String> = write_atomic_with(
-            &p,
-            |w| {
-                w.write_all(b"half").unwrap();
-                Err("boom".to_string())
-            },
-            |e| e.to_string(),
-        );
-        assert_eq!(r, Err("boom".to_string()));
-        assert_eq!(std::fs::read(&p).unwrap(), b"old", "the old file stays");
-        assert_eq!(
-            std::fs::read_dir(dir.path()).unwrap().count(),
-            1,
-            "temp left"
-        );
-        write_atomic(&p, b"whole").unwrap();
-        assert_eq!(std::fs::read(&p).unwrap(), b"whole");
-        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
-    }
-
-    #[test]
-    fn a_missing_directory_is_an_error_not_created() {
-        let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("no/such/x.txt");
-        let e = write_atomic(&p, b"x").unwrap_err();
-        assert_eq!(e.kind(), std::io::ErrorKind::NotFound);
-        assert!(!dir.path().join("no").exists());
-    }
-}
-
 /// Whether an I/O error says the storage is full: no space left on the
 /// device (ENOSPC), the quota exceeded (EDQUOT) or the file size limit
 /// reached (EFBIG, `ulimit -f`).
@@ -189,5 +139,71 @@ pub fn shell_quote(s: &str) -> String {
         s.to_string()
     } else {
         format!("'{}'", s.replace('\'', r"'\''"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_temp_name_is_hidden_beside_the_file_with_host_and_pid() {
+        let t = temp_path(Path::new("/d/actions/ab/cd.json"));
+        assert_eq!(t.parent(), Some(Path::new("/d/actions/ab")));
+        let name = t.file_name().unwrap().to_str().unwrap();
+        assert_eq!(
+            name,
+            format!(".cd.json.tmp.{}.{}", hostname(), std::process::id())
+        );
+    }
+
+    #[test]
+    fn a_failed_write_leaves_neither_the_file_nor_a_temp_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("x.txt");
+        std::fs::write(&p, b"old").unwrap();
+        let r: Result<(), String> = write_atomic_with(
+            &p,
+            |w| {
+                w.write_all(b"half").unwrap();
+                Err("boom".to_string())
+            },
+            |e| e.to_string(),
+        );
+        assert_eq!(r, Err("boom".to_string()));
+        assert_eq!(std::fs::read(&p).unwrap(), b"old", "the old file stays");
+        assert_eq!(
+            std::fs::read_dir(dir.path()).unwrap().count(),
+            1,
+            "temp left"
+        );
+        write_atomic(&p, b"whole").unwrap();
+        assert_eq!(std::fs::read(&p).unwrap(), b"whole");
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+
+    #[test]
+    fn a_full_disk_quota_or_file_size_limit_is_named_as_such() {
+        let full = std::io::Error::from_raw_os_error(libc::ENOSPC);
+        let e = anyhow::Error::new(full).context("cannot write /c/actions/ab/cd.json");
+        assert_eq!(storage_full_hint(e.chain(), ""), Some(STORAGE_FULL_HINT));
+        let quota = std::io::Error::from_raw_os_error(libc::EDQUOT);
+        assert!(is_storage_full(&quota));
+        let denied = anyhow::Error::new(std::io::Error::from_raw_os_error(libc::EACCES));
+        assert_eq!(storage_full_hint(denied.chain(), "tail"), None);
+        let log = "dd: error writing 'a.bin': No space left on device";
+        assert!(
+            storage_full_hint(denied.chain(), log).is_some(),
+            "a command said so"
+        );
+    }
+
+    #[test]
+    fn a_missing_directory_is_an_error_not_created() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("no/such/x.txt");
+        let e = write_atomic(&p, b"x").unwrap_err();
+        assert_eq!(e.kind(), std::io::ErrorKind::NotFound);
+        assert!(!dir.path().join("no").exists());
     }
 }
