@@ -1,10 +1,11 @@
-//! Faults of the storage under a run, through the real binary on `command`
-//! stages: the disk full at every point of a run (a small tmpfs, mounted by
-//! the test as root, filled to leave a little more space each time), a
-//! read-only cache and a cache entry whose permission was removed (the
-//! binary run as an unprivileged user, since root ignores permissions).
-//! Each ends with a rerun that completes and a clean `verify`; nothing
-//! half-written looks complete.
+//! Faults under a run, through the real binary on `command` stages: the
+//! disk full at every point of a run (a small tmpfs, mounted by the test as
+//! root, filled to leave a little more space each time), a read-only cache
+//! and a cache entry whose permission was removed (the binary run as an
+//! unprivileged user, since root ignores permissions), two users of a group
+//! sharing one cache at once, and SIGINT to a run whose shell commands have
+//! children of their own. Each ends with a rerun that completes and a clean
+//! `verify`; nothing half-written looks complete.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -510,4 +511,85 @@ fn two_users_share_one_cache_at_once_and_gc_keeps_what_the_other_uses() {
     );
     let v = output(&mut as_user(&p, u2, &["verify", "--cache", "cache"]));
     assert!(text(&v).contains("0 corrupt, 0 missing"), "{}", text(&v));
+}
+
+/// SIGINT (Ctrl-C) to a run of shell commands that have children of their
+/// own: every shell and its `sleep` (a grandchild of the driver) end, the
+/// tasks are `interrupted` (not failed), nothing is committed for them, the
+/// locks are released, the exit status is 130; the rerun completes. (SIGTERM
+/// to a run mid-COLMAP: `pipeline::faults`.)
+#[test]
+fn sigint_stops_every_command_and_its_children_and_the_rerun_completes() {
+    let p = Project::new("", &[(1, 1), (1, 2), (1, 3)]);
+    let pids = p.path("pids.txt");
+    let pipeline = format!(
+        r#"
+[pipeline]
+dataset = "data"
+[stages.wait]
+kind = "command"
+[stages.wait.params]
+inputs = {{ src = "src.txt" }}
+command = "if [ ! -e {done} ]; then sleep 600 & echo $! >> {pids}; wait; fi; cat {{input.src}} > {{out}}/x.txt"
+"#,
+        done = p.path("done").display(),
+        pids = pids.display()
+    );
+    p.write("pipeline.toml", &pipeline);
+    let child = p
+        .cmd(&["run", "--json", "-j", "2"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Hang guard only (20 s): two tasks run at once, each has its sleep.
+    let start = std::time::Instant::now();
+    let read_pids = || -> Vec<i32> {
+        std::fs::read_to_string(&pids)
+            .unwrap_or_default()
+            .lines()
+            .filter_map(|l| l.trim().parse().ok())
+            .collect()
+    };
+    while read_pids().len() < 2 {
+        assert!(start.elapsed().as_secs() < 20, "the commands never started");
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    // SAFETY: signals the driver we started.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(130), "{}", text(&out));
+    let run = crate::support::Run(serde_json::from_slice(&out.stdout).unwrap());
+    assert_eq!(run.0["interrupted_by"], "SIGINT", "{:#}", run.0);
+    assert_eq!(run.count("interrupted"), 3, "{:#}", run.0);
+    assert_eq!(run.count("failed"), 0);
+    let reason = run.reason("wait/dataset_1/keyframe_1");
+    assert!(
+        reason.starts_with("interrupted (SIGINT) while running: sh "),
+        "{reason}"
+    );
+    for pid in read_pids() {
+        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+        let state = stat.rsplit_once(')').map_or("", |(_, r)| r.trim_start());
+        assert!(
+            stat.is_empty() || state.starts_with('Z'),
+            "sleep {pid} outlived the run: {stat}"
+        );
+    }
+    assert!(!p.path("out/.scaredc/lock").exists());
+    assert_eq!(std::fs::read_dir(p.path("cache/runs")).unwrap().count(), 0);
+    assert_eq!(std::fs::read_dir(p.path("cache/locks")).unwrap().count(), 0);
+    assert_eq!(
+        std::fs::read_dir(p.path("cache/actions")).unwrap().count(),
+        0
+    );
+    assert!(
+        !p.path("out/.scaredc/failed").exists() || walk(&p.path("out/.scaredc/failed")).is_empty()
+    );
+
+    std::fs::write(p.path("done"), "").unwrap();
+    let again = p.run();
+    assert_eq!(again.count("executed"), 3);
+    assert_eq!(p.read("out/wait/dataset_1/keyframe_2/x.txt"), "seq 1 2\n");
+    assert!(p.ok(&["verify"]).contains("0 corrupt, 0 missing"));
 }

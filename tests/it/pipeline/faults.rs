@@ -1,10 +1,12 @@
 //! Faults a cluster run meets, through the real binary with real ffmpeg and
 //! COLMAP: a COLMAP child killed with SIGKILL (as the OOM killer does), and
-//! SIGTERM and SIGINT to the driver mid-mapper (SLURM's time limit,
-//! `scancel`, Ctrl-C). Each ends with a rerun that completes and a clean
-//! `verify`; nothing of the stopped task is committed or looks complete.
+//! SIGTERM to the driver mid-mapper (SLURM's time limit,
+//! `scancel`). Each ends with a rerun that completes and a clean `verify`;
+//! nothing of the stopped task is committed or looks complete. (SIGINT,
+//! Ctrl-C, takes the same path: `engine::faults` sends it to a run of shell
+//! commands.)
 //!
-//! One project, four runs (the dataset, its frames and the second
+//! One project, three runs (the dataset, its frames and the second
 //! sequence's COLMAP are made once), to keep the suite's time.
 
 use std::io::Read;
@@ -212,7 +214,7 @@ fn interrupt_mid_mapper(p: &Project, tmp: &Path, sig: i32, name: &str) {
 }
 
 #[test]
-fn a_sigkilled_colmap_fails_its_task_and_sigterm_or_sigint_stop_the_run_cleanly() {
+fn a_sigkilled_colmap_fails_its_task_and_a_sigterm_stops_the_run_cleanly() {
     let p = support::Project::synth(PIPELINE, support::Synth::new("1,2", 1, 8));
     let tmp = p.path("tmp");
     std::fs::create_dir_all(&tmp).unwrap();
@@ -246,11 +248,11 @@ fn a_sigkilled_colmap_fails_its_task_and_sigterm_or_sigint_stop_the_run_cleanly(
     );
     assert_eq!(workspaces(&tmp), Vec::<PathBuf>::new());
 
-    // 2, 3. SIGTERM, then SIGINT, to the driver mid-mapper.
+    // 2. SIGTERM to the driver mid-mapper (SIGINT takes the same path:
+    // `engine::faults` sends it to a run of shell commands, cheaper).
     interrupt_mid_mapper(&p, &tmp, libc::SIGTERM, "SIGTERM");
-    interrupt_mid_mapper(&p, &tmp, libc::SIGINT, "SIGINT");
 
-    // 4. The rerun completes what was stopped, and only that.
+    // 3. The rerun completes what was stopped, and only that.
     let run = p.run();
     assert_eq!(run.executed(), [SEQ1], "{:#}", run.0);
     assert_eq!(run.count("failed") + run.count("interrupted"), 0);
