@@ -123,6 +123,12 @@ pub fn install() -> std::io::Result<()> {
     std::thread::Builder::new()
         .name("scaredc-signals".into())
         .spawn(move || watch(read_fd))?;
+    // A file size limit (`ulimit -f`) is a full disk by another name: with
+    // SIGXFSZ ignored, the write fails with EFBIG and the error says so
+    // (`util::storage_full_hint`), instead of the process being killed with
+    // a core dump and no word. Children inherit the ignored disposition.
+    // SAFETY: setting a standard signal to SIG_IGN.
+    unsafe { libc::signal(libc::SIGXFSZ, libc::SIG_IGN) };
     for sig in [libc::SIGTERM, libc::SIGINT, libc::SIGHUP] {
         // SAFETY: a zeroed sigaction with a plain handler and SA_RESTART is
         // valid; the handler only touches atomics and write(2).

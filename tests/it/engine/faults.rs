@@ -195,6 +195,37 @@ fn a_full_disk_at_any_point_of_a_run_loses_nothing_and_the_rerun_completes() {
     );
 }
 
+/// A file size limit (`prlimit --fsize`, a cluster's `ulimit -f`): the
+/// command that hits it fails its task saying the disk or quota is full,
+/// the driver is not killed by SIGXFSZ (exit 1, not 153), and without the
+/// limit the rerun completes.
+#[test]
+fn a_file_size_limit_fails_the_task_that_hits_it_and_the_rerun_completes() {
+    let pipeline = CHAIN.replace(
+        "cat {input.src} > {out}/a.txt;",
+        "cat {input.src} > {out}/a.txt; head -c 300000 /dev/zero > {out}/pad.bin || exit 1;",
+    );
+    assert_ne!(pipeline, CHAIN);
+    let p = Project::new(&pipeline, &[(1, 1)]);
+    let bin = env!("CARGO_BIN_EXE_scaredc");
+    let limited = Command::new("prlimit")
+        .args(["--fsize=200000", "--", bin, "run", "--json", "-j", "1"])
+        .current_dir(p.dir.path())
+        .output()
+        .unwrap();
+    assert_eq!(limited.status.code(), Some(1), "{}", text(&limited));
+    let run = crate::support::Run(serde_json::from_slice(&limited.stdout).unwrap());
+    let reason = run.reason("a/dataset_1/keyframe_1");
+    assert!(
+        reason.contains("File too large") && reason.contains("the disk or the quota is full"),
+        "{reason}"
+    );
+    assert_nothing_half_written(p.dir.path(), "with a file size limit");
+    let again = p.run();
+    assert_eq!(again.count("failed"), 0);
+    assert!(p.ok(&["verify"]).contains("0 corrupt, 0 missing"));
+}
+
 /// The group and the two unprivileged users the permission tests run the
 /// binary as (created once, as root; CI runs as root). Root ignores file
 /// permissions, so a test of them as root would prove nothing.
