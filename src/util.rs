@@ -94,6 +94,54 @@ pub fn write_atomic_with<E>(
     result
 }
 
+/// Whether an I/O error says the storage is full: no space left on the
+/// device (ENOSPC), the quota exceeded (EDQUOT) or the file size limit
+/// reached (EFBIG, `ulimit -f`).
+pub fn is_storage_full(e: &std::io::Error) -> bool {
+    matches!(
+        e.raw_os_error(),
+        Some(libc::ENOSPC) | Some(libc::EDQUOT) | Some(libc::EFBIG)
+    )
+}
+
+/// What a storage-full error means for the run, said once at the end of
+/// its message.
+pub const STORAGE_FULL_HINT: &str = "the disk or the quota is full: nothing half-written was \
+     kept or committed; free space (or raise the quota) and run again";
+
+/// [`STORAGE_FULL_HINT`] if an error (its chain of sources) or a command's
+/// output quoted in its message (`text`) says the storage is full.
+pub fn storage_full_hint<'a>(
+    mut chain: impl Iterator<Item = &'a (dyn std::error::Error + 'static)>,
+    text: &str,
+) -> Option<&'static str> {
+    let said = [
+        "No space left on device",
+        "Disk quota exceeded",
+        "File too large",
+    ];
+    let full = chain.any(|e| {
+        e.downcast_ref::<std::io::Error>()
+            .is_some_and(is_storage_full)
+    }) || said.iter().any(|s| text.contains(s));
+    full.then_some(STORAGE_FULL_HINT)
+}
+
+/// `s` quoted for a POSIX shell: as it is when it is made of characters no
+/// shell treats specially, else in single quotes. The one quoting rule of
+/// the crate: the `command` stage's templates, an external stereo model's
+/// command and the SLURM job scripts all go through it.
+pub fn shell_quote(s: &str) -> String {
+    if !s.is_empty()
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || "/._-+=:,@".contains(c))
+    {
+        s.to_string()
+    } else {
+        format!("'{}'", s.replace('\'', r"'\''"))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -135,26 +183,27 @@ mod tests {
     }
 
     #[test]
+    fn a_full_disk_quota_or_file_size_limit_is_named_as_such() {
+        let full = std::io::Error::from_raw_os_error(libc::ENOSPC);
+        let e = anyhow::Error::new(full).context("cannot write /c/actions/ab/cd.json");
+        assert_eq!(storage_full_hint(e.chain(), ""), Some(STORAGE_FULL_HINT));
+        let quota = std::io::Error::from_raw_os_error(libc::EDQUOT);
+        assert!(is_storage_full(&quota));
+        let denied = anyhow::Error::new(std::io::Error::from_raw_os_error(libc::EACCES));
+        assert_eq!(storage_full_hint(denied.chain(), "tail"), None);
+        let log = "dd: error writing 'a.bin': No space left on device";
+        assert!(
+            storage_full_hint(denied.chain(), log).is_some(),
+            "a command said so"
+        );
+    }
+
+    #[test]
     fn a_missing_directory_is_an_error_not_created() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("no/such/x.txt");
         let e = write_atomic(&p, b"x").unwrap_err();
         assert_eq!(e.kind(), std::io::ErrorKind::NotFound);
         assert!(!dir.path().join("no").exists());
-    }
-}
-
-/// `s` quoted for a POSIX shell: as it is when it is made of characters no
-/// shell treats specially, else in single quotes. The one quoting rule of
-/// the crate: the `command` stage's templates, an external stereo model's
-/// command and the SLURM job scripts all go through it.
-pub fn shell_quote(s: &str) -> String {
-    if !s.is_empty()
-        && s.chars()
-            .all(|c| c.is_ascii_alphanumeric() || "/._-+=:,@".contains(c))
-    {
-        s.to_string()
-    } else {
-        format!("'{}'", s.replace('\'', r"'\''"))
     }
 }
