@@ -495,7 +495,12 @@ mod tests {
             .find(|i| i.sequence == "dataset_1/keyframe_3");
         assert!(lost.unwrap().missing.contains(&"no keyframe".to_string()));
         let md = summary_md(&s, &[]);
-        assert!(md.contains("| dataset_1/keyframe_2 | – | 1 | – |"), "{md}");
+        // No video frame, its keyframe, 1 frame as the paper counts a
+        // keyframe-only sequence, beside the paper's 280 for 1_2.
+        assert!(
+            md.contains("| dataset_1/keyframe_2 | – | 1 | 1 | 280 | – |"),
+            "{md}"
+        );
         assert!(
             md.contains("Published: 2 video frames and 2 keyframes"),
             "{md}"
