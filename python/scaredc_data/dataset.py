@@ -30,12 +30,8 @@ import numpy as np
 import tifffile
 from PIL import Image
 
-from .derive import depth_from_disparity, rectify_pair
+from .derive import depth_from_disparity, read_storage_text, rectify_pair, storage_matrices
 
-_MATRIX = re.compile(
-    r"^(\w+):\s*!!opencv-matrix\s+rows:\s*(\d+)\s+cols:\s*(\d+)\s+dt:\s*\w\s+data:\s*\[([^\]]*)\]",
-    re.MULTILINE,
-)
 _SCALAR = re.compile(r"^(\w+):\s*([-+0-9.eE]+|\.?[Nn]a[Nn]|[-+]?\.[Ii]nf)\s*$", re.MULTILINE)
 
 
@@ -43,12 +39,8 @@ def read_rectification(path):
     """`rectification.yaml` (OpenCV FileStorage) as a dict: `R1`, `R2`,
     `P1`, `P2`, `Q` (float64 arrays), `image_width`, `image_height`,
     `focal_px`, `baseline_mm`."""
-    with open(path, encoding="utf-8") as f:
-        text = "\n".join(l for l in f.read().splitlines() if not l.lstrip().startswith("#"))
-    out = {}
-    for name, rows, cols, data in _MATRIX.findall(text):
-        values = np.array([float(v) for v in data.replace("\n", " ").split(",")], dtype=np.float64)
-        out[name] = values.reshape(int(rows), int(cols))
+    text = read_storage_text(path)
+    out = storage_matrices(text)
     for name, value in _SCALAR.findall(text):
         out[name] = float(value)
     missing = [k for k in ("R1", "R2", "P1", "P2", "Q", "image_width", "image_height") if k not in out]

@@ -28,15 +28,27 @@ _MATRIX = re.compile(
 )
 
 
+def read_storage_text(path):
+    """An OpenCV FileStorage YAML file's text without its comment lines."""
+    with open(path, encoding="utf-8") as f:
+        return "\n".join(l for l in f.read().splitlines() if not l.lstrip().startswith("#"))
+
+
+def storage_matrices(text):
+    """Every `!!opencv-matrix` of a FileStorage text, by name (float64 arrays)."""
+    out = {}
+    for name, rows, cols, data in _MATRIX.findall(text):
+        values = np.array([float(v) for v in data.replace("\n", " ").split(",")], dtype=np.float64)
+        out[name] = values.reshape(int(rows), int(cols))
+    return out
+
+
 def read_camera_matrix(path):
     """`camera_matrix` (3 x 3 float64) of a release `intrinsics.yaml`."""
-    with open(path, encoding="utf-8") as f:
-        text = "\n".join(l for l in f.read().splitlines() if not l.lstrip().startswith("#"))
-    for name, rows, cols, data in _MATRIX.findall(text):
-        if name == "camera_matrix":
-            values = [float(v) for v in data.replace("\n", " ").split(",")]
-            return np.array(values, dtype=np.float64).reshape(int(rows), int(cols))
-    raise ValueError(f"{path}: no camera_matrix (not a scaredc intrinsics.yaml)")
+    matrices = storage_matrices(read_storage_text(path))
+    if "camera_matrix" not in matrices:
+        raise ValueError(f"{path}: no camera_matrix (not a scaredc intrinsics.yaml)")
+    return matrices["camera_matrix"]
 
 
 def scene_points_from_depth(depth, K):
