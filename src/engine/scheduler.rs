@@ -13,6 +13,7 @@ use super::walk::{Status, TaskOutcome};
 use std::collections::HashMap;
 
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
+use rayon::prelude::*;
 use serde::Serialize;
 
 use super::executor::{Executor, Job};
@@ -84,9 +85,11 @@ pub fn run(
         tracing::warn!("cannot save the stat cache: {e}");
     }
     let n = session.tasks().len();
+    let decided = decide_roots(session);
     let mut visitor = TaskVisitor {
         session,
         executor,
+        decided,
         results: vec![None; n],
         owners: HashMap::new(),
         bars: Progress::new(session, opts.progress),
@@ -109,6 +112,44 @@ pub fn run(
     Ok((RunSummary::new(outcomes), keys))
 }
 
+/// A task's key, its hash and whether it must run.
+type Decision = anyhow::Result<(TaskKey, ContentHash, Verdict)>;
+
+fn decide(session: &Session, i: usize, upstream: &Upstream, incomplete: &Incompletes) -> Decision {
+    let spec = &session.tasks()[i];
+    let key = session.key_for(spec, upstream, incomplete)?;
+    let kh = key.hash();
+    let v = session.check(spec, &key, kh)?;
+    Ok((key, kh, v))
+}
+
+/// The decisions of the tasks without dependencies, made in parallel before
+/// the walk: their keys need nothing the walk produces, and reading and
+/// checking each one's cached record is most of a no-op run's serial time
+/// (`cargo bench --bench noop_rebuild`: the bench's tasks are all roots, as
+/// the frames stage's are in a SCARED pipeline). Their tools are probed
+/// first, one at a time, so that no probe runs twice at once.
+fn decide_roots(session: &Session) -> Vec<Option<Decision>> {
+    let graph = session.graph();
+    let tasks = session.tasks();
+    let roots: Vec<usize> = (0..tasks.len()).filter(|&i| graph.deps(i).is_empty()).collect();
+    let tools: std::collections::BTreeSet<&String> =
+        roots.iter().flat_map(|&i| &tasks[i].tools).collect();
+    for t in tools {
+        // An error is the key's to report, with the task's context.
+        let _ = session.tools().version(t);
+    }
+    let mut decided: Vec<Option<Decision>> = (0..tasks.len()).map(|_| None).collect();
+    let made: Vec<(usize, Decision)> = roots
+        .par_iter()
+        .map(|&i| (i, decide(session, i, &Upstream::new(), &Incompletes::default())))
+        .collect();
+    for (i, d) in made {
+        decided[i] = Some(d);
+    }
+    decided
+}
+
 /// A miss picked to run, with what its execution needs.
 struct Pending {
     index: usize,
@@ -123,6 +164,9 @@ struct Pending {
 struct TaskVisitor<'a> {
     session: &'a Session,
     executor: &'a dyn Executor,
+    /// The roots' decisions, made before the walk ([`decide_roots`]),
+    /// taken by their visits.
+    decided: Vec<Option<Decision>>,
     /// Completed tasks' results (key hash, manifest), by position.
     results: Vec<Option<(ContentHash, OutputManifest)>>,
     /// Out-tree path -> the position of the task that produced it this run
@@ -137,14 +181,10 @@ impl Visitor for TaskVisitor<'_> {
     fn visit(&mut self, i: usize, incomplete: &Incompletes) -> Visit<Pending> {
         let spec = &self.session.tasks()[i];
         let upstream = self.session.upstream_of(i, &self.results);
-        let decided = self
-            .session
-            .key_for(spec, &upstream, incomplete)
-            .and_then(|key| {
-                let kh = key.hash();
-                let v = self.session.check(spec, &key, kh)?;
-                Ok((key, kh, v))
-            });
+        let decided = match self.decided[i].take() {
+            Some(d) => d,
+            None => decide(self.session, i, &upstream, incomplete),
+        };
         let settled = match decided {
             Err(e) => Settle::Failed(failure_message(&e)),
             Ok((key, key_hash, Verdict::Run(reasons))) => {

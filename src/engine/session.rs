@@ -4,7 +4,7 @@
 //! materialised, and if not, why not. Its stores are private: commands ask
 //! it (`lock`, `failure`, `pin_run`, ...) rather than reach into them.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, RwLock};
 
 use anyhow::Context;
@@ -211,6 +211,11 @@ impl Session {
         &self.graph
     }
 
+    /// The tools' versions, probed once per run.
+    pub fn tools(&self) -> &ToolVersions {
+        &self.tools
+    }
+
     /// The tasks in topological order (positions are the graph's indices).
     pub fn tasks(&self) -> &[TaskSpec] {
         self.graph.tasks()
@@ -280,17 +285,31 @@ impl Session {
     pub fn prehash_inputs(&self) {
         let _span = tracing::debug_span!("prehash_inputs").entered();
         let tasks = self.graph.tasks();
-        let mut paths: Vec<&String> = tasks.iter().flat_map(|t| &t.inputs).collect();
-        paths.sort_unstable();
-        paths.dedup();
+        // Each distinct input gets one slot, in the order the tasks name
+        // them (sorted within a task, so the stat cache's next-line hint
+        // holds): a map, not a sort and a binary search per input, whose
+        // string comparisons showed in a no-op's profile at 25,000 inputs.
+        let mut slot_of: HashMap<&str, usize> = HashMap::new();
+        let mut paths: Vec<&str> = Vec::new();
+        let slots: Vec<Vec<usize>> = tasks
+            .iter()
+            .map(|t| {
+                (t.inputs.iter())
+                    .map(|p| {
+                        *slot_of.entry(p.as_str()).or_insert_with(|| {
+                            paths.push(p);
+                            paths.len() - 1
+                        })
+                    })
+                    .collect()
+            })
+            .collect();
         let hashes: Vec<Option<ContentHash>> = paths
             .par_iter()
             .map(|p| self.stat.hash(&self.config.dataset.join(p)).ok())
             .collect();
-        let of = |p: &String| paths.binary_search(&p).ok().and_then(|i| hashes[i]);
-        let rows = tasks
-            .iter()
-            .map(|t| t.inputs.iter().map(of).collect())
+        let rows = (slots.iter())
+            .map(|row| row.iter().map(|&i| hashes[i]).collect())
             .collect();
         *self.prehashed.write().expect("prehashed poisoned") = rows;
     }

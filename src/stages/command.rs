@@ -7,6 +7,7 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use anyhow::Context;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::{PlanContext, StageKind, kinds};
@@ -61,8 +62,12 @@ impl StageKind for CommandStage {
             Per::Sequence => ctx.sequences().iter().map(Some).collect(),
             Per::Once => vec![None],
         };
-        let mut tasks = Vec::new();
-        for seq in groups {
+        // One task per sequence, planned in parallel: each globs its own
+        // directory, and with hundreds of sequences that listing is most of a
+        // no-op run's serial time (`cargo bench --bench noop_rebuild`). An
+        // indexed collect keeps the sequences' order, and the first error in
+        // that order is the one reported.
+        let plan_one = |seq: Option<&SequenceId>| -> anyhow::Result<TaskSpec> {
             let params: CommandParams = ctx.params(decl, seq)?;
             if params.aggregate && params.per != Per::Once {
                 anyhow::bail!(
@@ -104,9 +109,10 @@ impl StageKind for CommandStage {
             task.deps = deps;
             task.tools = params.tools.keys().cloned().collect();
             task.aggregate = params.aggregate;
-            tasks.push(task);
-        }
-        Ok(tasks)
+            Ok(task)
+        };
+        let planned: Vec<anyhow::Result<TaskSpec>> = groups.into_par_iter().map(plan_one).collect();
+        planned.into_iter().collect()
     }
 
     fn tool_probes(
