@@ -1,6 +1,13 @@
 //! Bad input fails its own sequence with an error naming the file and the
 //! problem, the other sequences finish, the exit status says something
 //! failed, and nothing half-written looks complete. Real ffmpeg and COLMAP.
+//!
+//! One project holds the whole corpus, one kind of damage per sequence
+//! beside one healthy sequence: the dataset, the healthy chain and the
+//! binary's start are paid once (two projects cost a second of each, and
+//! the suite's time). Unregistrable sequences get a two-attempt ladder:
+//! refusal after the whole ladder is the same code whatever its length, and
+//! `hard_cases` runs the repo's five attempts.
 
 use crate::support;
 
@@ -12,35 +19,77 @@ fn write_png(path: &Path, w: u32, h: u32, f: impl Fn(u32, u32) -> [u8; 3]) {
     img.save(path).unwrap();
 }
 
+/// The corpus of a download gone wrong, made from the synthetic dataset:
+/// a truncated video, a cut frame_data archive, a TIFF with a wrong strip
+/// count or cut short, calibrations with a NaN, a missing key, a bad matrix
+/// shape or missing altogether, a 3x4 pose, a missing frame_data member, a
+/// cut scene_points archive, and two sequences COLMAP cannot register (a
+/// keyframe image of something else; black video). Each fails or is
+/// refused in its own chain only, with an error naming the file and the
+/// problem; the good sequence's release is complete; the exit status is 1;
+/// `verify` is clean.
 #[test]
-fn each_bad_input_fails_only_its_sequence_with_a_clear_error() {
+fn a_corpus_of_truncated_and_garbled_inputs_fails_each_sequence_alone_naming_the_file() {
     let p = support::Project::synth(
-        &support::scared_pipeline("min_registered = 4", ""),
-        support::Synth::new("1,2,3,6,7,8", 1, 8)
-            .scale("0.25")
-            .unpacked(),
+        &support::scared_pipeline("min_registered = 4\nmax_attempts = 2", ""),
+        support::Synth::new("1,2,3,4,5,6,7", 2, 8),
     );
-    let seq = |d: u32| p.path(&format!("synthetic/dataset/dataset_{d}/keyframe_1"));
-    // 2: malformed calibration YAML.
-    let yaml = seq(2).join("endoscope_calibration.yaml");
-    let text = std::fs::read_to_string(&yaml).unwrap();
-    let _ = std::fs::remove_file(&yaml);
-    std::fs::write(&yaml, text.replace("rows: 3", "rows: 2")).unwrap();
-    // 3: truncated keyframe depth TIFF.
-    let tiff = seq(3).join("left_depth_map.tiff");
-    let bytes = std::fs::read(&tiff).unwrap();
-    let _ = std::fs::remove_file(&tiff);
-    std::fs::write(&tiff, &bytes[..bytes.len() / 3]).unwrap();
-    // 6: a frame_data file missing, so the video has more frames.
-    std::fs::remove_file(seq(6).join("data/frame_data/frame_data000007.json")).unwrap();
-    // 7: a keyframe image of something else entirely (COLMAP cannot register it).
-    let (w, h) = image::image_dimensions(seq(7).join("Left_Image.png")).unwrap();
-    write_png(&seq(7).join("Left_Image.png"), w, h, |x, y| {
+    let seq = |d: u32, k: u32| p.path(&format!("synthetic/dataset/dataset_{d}/keyframe_{k}"));
+    let yaml = |d: u32, k: u32, edit: &dyn Fn(&str) -> String| {
+        let path = seq(d, k).join("endoscope_calibration.yaml");
+        let text = std::fs::read_to_string(&path).unwrap();
+        let _ = std::fs::remove_file(&path);
+        std::fs::write(&path, edit(&text)).unwrap();
+    };
+    // 1/2: the calibration file missing.
+    std::fs::remove_file(seq(1, 2).join("endoscope_calibration.yaml")).unwrap();
+    // 2/1: the video cut in half; 2/2: the frame_data archive cut.
+    cut(&seq(2, 1).join("data/rgb.mp4"), |n| n / 2);
+    cut(&seq(2, 2).join("data/frame_data.tar.gz"), |n| n * 2 / 3);
+    // 3/1: the depth TIFF's StripByteCounts (279) count halved.
+    set_tiff_count(&seq(3, 1).join("left_depth_map.tiff"), 279, |c| c / 2);
+    // 3/2: M1's first value (fx) a NaN.
+    yaml(3, 2, &|t| {
+        let at = t.find("M1:").unwrap();
+        let data = at + t[at..].find("data: [").unwrap() + "data: [".len();
+        let end = data + t[data..].find(',').unwrap();
+        format!("{} .Nan{}", &t[..data], &t[end..])
+    });
+    // 4/1: D2 (the right camera's distortion) left out.
+    yaml(4, 1, &|t| {
+        let at = t.find("D2:").unwrap();
+        let next = at + 3 + t[at + 3..].find(|c: char| c.is_ascii_uppercase()).unwrap();
+        let line_start = t[..next].rfind('\n').unwrap() + 1;
+        format!("{}{}", &t[..at], &t[line_start..])
+    });
+    // 4/2: frame 3's camera-pose with three rows.
+    rewrite_tar_gz(&seq(4, 2).join("data/frame_data.tar.gz"), |name, bytes| {
+        if !name.ends_with("frame_data000003.json") {
+            return Some(bytes);
+        }
+        let mut v: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
+        v["camera-pose"].as_array_mut().unwrap().pop();
+        Some(serde_json::to_vec(&v).unwrap())
+    });
+    // 5/1: the scene_points archive cut.
+    cut(&seq(5, 1).join("data/scene_points.tar.gz"), |n| n / 2);
+    // 5/2: a calibration matrix of the wrong shape.
+    yaml(5, 2, &|t| t.replacen("rows: 3", "rows: 2", 1));
+    // 6/1: the keyframe depth TIFF cut to a third.
+    cut(&seq(6, 1).join("left_depth_map.tiff"), |n| n / 3);
+    // 6/2: a frame_data member missing, so the video has more frames.
+    rewrite_tar_gz(&seq(6, 2).join("data/frame_data.tar.gz"), |name, bytes| {
+        (!name.ends_with("frame_data000007.json")).then_some(bytes)
+    });
+    // 7/1: a keyframe image of something else entirely (COLMAP cannot
+    // register it).
+    let (w, h) = image::image_dimensions(seq(7, 1).join("Left_Image.png")).unwrap();
+    write_png(&seq(7, 1).join("Left_Image.png"), w, h, |x, y| {
         let v = ((x / 8 + y / 8) % 2 * 255) as u8;
         [v, v, v]
     });
-    // 8: black video frames: COLMAP finds nothing.
-    let mp4 = seq(8).join("data/rgb.mp4");
+    // 7/2: black video frames: COLMAP finds nothing.
+    let mp4 = seq(7, 2).join("data/rgb.mp4");
     let frames = p.path("black");
     std::fs::create_dir_all(&frames).unwrap();
     for k in 0..8 {
@@ -54,93 +103,129 @@ fn each_bad_input_fails_only_its_sequence_with_a_clear_error() {
         .unwrap();
     assert!(st.success());
 
-    let out = p.output(&["run", "--json"]);
+    let out = p.output(&["run", "--json", "-j", "2"]);
     assert_eq!(
         out.status.code(),
         Some(1),
-        "a failed task makes the exit status 1"
+        "a failed task makes the exit status 1: {}",
+        String::from_utf8_lossy(&out.stderr)
     );
     let run = support::Run(serde_json::from_slice(&out.stdout).unwrap());
+    let failed = run.ids("failed");
     let reason = |id: &str| {
         let r = run.reason(id);
         println!("{id}: {r}\n");
         r
     };
+    let expect = |id: &str, words: &[&str]| {
+        assert!(
+            failed.contains(&id.to_string()),
+            "{id} did not fail: {failed:?}"
+        );
+        let r = reason(id);
+        for w in words {
+            assert!(r.contains(w), "{id}: no `{w}` in: {r}");
+        }
+    };
+    expect(
+        "colmap/dataset_1/keyframe_2",
+        &["dataset_1/keyframe_2/endoscope_calibration.yaml"],
+    );
+    expect(
+        "frames/dataset_2/keyframe_1",
+        &["dataset_2/keyframe_1/data/rgb.mp4"],
+    );
+    expect(
+        "frames/dataset_2/keyframe_2",
+        &["dataset_2/keyframe_2/data/frame_data.tar.gz"],
+    );
+    expect(
+        "colmap/dataset_3/keyframe_1",
+        &["dataset_3/keyframe_1/left_depth_map.tiff"],
+    );
+    expect(
+        "colmap/dataset_3/keyframe_2",
+        &[
+            "dataset_3/keyframe_2/endoscope_calibration.yaml",
+            "non-finite",
+            "M1",
+        ],
+    );
+    expect(
+        "colmap/dataset_4/keyframe_1",
+        &[
+            "dataset_4/keyframe_1/endoscope_calibration.yaml",
+            "missing key `D2`",
+        ],
+    );
+    expect(
+        "frames/dataset_4/keyframe_2",
+        &["frame_data000003.json", "camera-pose", "3x4"],
+    );
+    expect(
+        "reproject/dataset_5/keyframe_1",
+        &["dataset_5/keyframe_1/data/scene_points.tar.gz"],
+    );
+    expect(
+        "colmap/dataset_5/keyframe_2",
+        &["dataset_5/keyframe_2/endoscope_calibration.yaml", "M1"],
+    );
+    // The keyframe depth is the registration gate's evidence, so colmap
+    // is the first to read it.
+    expect(
+        "colmap/dataset_6/keyframe_1",
+        &["dataset_6/keyframe_1/left_depth_map.tiff: truncated"],
+    );
+    let r = reason("scale/dataset_6/keyframe_1");
+    assert!(
+        r.starts_with("upstream task colmap/dataset_6/keyframe_1 failed: "),
+        "{r}"
+    );
+    expect(
+        "frames/dataset_6/keyframe_2",
+        &["video has 8 frames but there are 7 frame_data files"],
+    );
+    assert_eq!(failed.len(), 11, "{failed:?}");
+    // Sequences COLMAP cannot register are refused after the whole ladder,
+    // each attempt with its reason.
+    assert_eq!(
+        run.ids("refused"),
+        ["colmap/dataset_7/keyframe_1", "colmap/dataset_7/keyframe_2"]
+    );
+    for id in ["colmap/dataset_7/keyframe_1", "colmap/dataset_7/keyframe_2"] {
+        let r = reason(id);
+        assert!(
+            r.starts_with(
+                "refused: no registration passed the quality gate (2 attempts): as configured: failed ("
+            ),
+            "{r}"
+        );
+    }
+    assert!(
+        reason("colmap/dataset_7/keyframe_1").contains("the keyframe is not registered")
+    );
 
-    // The healthy sequence finishes.
+    // The good sequence's release is whole; every bad one's dependents are
+    // skipped and none has anything that looks like a finished release.
     assert!(
         run.executed()
             .contains(&"reproject/dataset_1/keyframe_1".to_string())
     );
     assert!(p.path("out/dataset_1/keyframe_1/frame_log.json").is_file());
-
-    let r = reason("colmap/dataset_2/keyframe_1");
-    assert!(
-        r.contains("endoscope_calibration.yaml") && r.contains("M1"),
-        "{r}"
-    );
-    // The keyframe depth is the registration gate's evidence, so colmap
-    // is the first to read it.
-    let r = reason("colmap/dataset_3/keyframe_1");
-    assert!(
-        r.contains("dataset_3/keyframe_1/left_depth_map.tiff: truncated"),
-        "{r}"
-    );
-    let r = reason("scale/dataset_3/keyframe_1");
-    assert!(
-        r.starts_with("upstream task colmap/dataset_3/keyframe_1 failed: "),
-        "{r}"
-    );
-    let r = reason("frames/dataset_6/keyframe_1");
-    assert!(
-        r.contains("rgb.mp4: video has 8 frames but there are 7 frame_data files"),
-        "{r}"
-    );
-    // Sequences COLMAP cannot register are refused after the whole ladder,
-    // each attempt with its reason.
-    let refused = run.ids("refused");
-    assert_eq!(
-        refused,
-        ["colmap/dataset_7/keyframe_1", "colmap/dataset_8/keyframe_1"]
-    );
-    let r = reason("colmap/dataset_7/keyframe_1");
-    assert!(
-        r.starts_with(
-            "refused: no registration passed the quality gate (5 attempts): as configured: failed ("
-        ),
-        "{r}"
-    );
-    assert!(r.contains("the keyframe is not registered"), "{r}");
-    let r = reason("colmap/dataset_8/keyframe_1");
-    assert!(
-        r.starts_with(
-            "refused: no registration passed the quality gate (5 attempts): as configured: failed ("
-        ),
-        "{r}"
-    );
-
-    // Dependents of failures are skipped, and no failed sequence has
-    // anything in the out tree that looks like a finished release.
-    for d in [2, 3, 6, 7, 8] {
-        assert!(
-            !p.path(&format!("out/dataset_{d}/keyframe_1/frame_log.json"))
-                .exists(),
-            "dataset_{d} has a frame log"
-        );
-        let id = format!("reproject/dataset_{d}/keyframe_1");
-        assert!(run.ids("skipped").contains(&id), "{id} should be skipped");
+    for (d, k) in (1..=7).flat_map(|d| [(d, 1), (d, 2)]).skip(1) {
+        let log = p.path(&format!("out/dataset_{d}/keyframe_{k}/frame_log.json"));
+        assert!(!log.exists(), "dataset_{d}/keyframe_{k} has a frame log");
+        if (d, k) != (5, 1) {
+            let id = format!("reproject/dataset_{d}/keyframe_{k}");
+            assert!(run.ids("skipped").contains(&id), "{id} should be skipped");
+        }
     }
-    assert_eq!(
-        (run.count("failed"), run.count("refused")),
-        (3, 2),
-        "{}",
-        serde_json::to_string_pretty(&run.0).unwrap()
-    );
+    assert!(p.ok(&["verify"]).contains("0 corrupt, 0 missing"));
 }
 
 /// `dir/NAME.tar.gz` rewritten with `edit` applied to every member (name,
-/// bytes) -> new bytes.
-fn rewrite_tar_gz(path: &Path, mut edit: impl FnMut(&str, Vec<u8>) -> Vec<u8>) {
+/// bytes) -> new bytes, or `None` to leave the member out.
+fn rewrite_tar_gz(path: &Path, mut edit: impl FnMut(&str, Vec<u8>) -> Option<Vec<u8>>) {
     use std::io::Read;
     let gz = std::fs::read(path).unwrap();
     let mut archive = tar::Archive::new(flate2::read::GzDecoder::new(&gz[..]));
@@ -150,7 +235,9 @@ fn rewrite_tar_gz(path: &Path, mut edit: impl FnMut(&str, Vec<u8>) -> Vec<u8>) {
         let name = entry.path().unwrap().to_string_lossy().into_owned();
         let mut bytes = Vec::new();
         entry.read_to_end(&mut bytes).unwrap();
-        let bytes = edit(&name, bytes);
+        let Some(bytes) = edit(&name, bytes) else {
+            continue;
+        };
         let mut h = entry.header().clone();
         h.set_size(bytes.len() as u64);
         h.set_cksum();
@@ -187,123 +274,3 @@ fn set_tiff_count(path: &Path, tag: u16, count: impl Fn(u32) -> u32) {
     std::fs::write(path, &b).unwrap();
 }
 
-/// The bad-input corpus of a download gone wrong, one kind per sequence,
-/// made from the synthetic dataset (the cases `each_bad_input...` above
-/// does not cover): a truncated video, a cut frame_data archive, a TIFF
-/// with a wrong strip count, a calibration with a NaN and one missing a
-/// key, a 3x4 pose, a cut scene_points archive. Each fails only its own
-/// chain with an error naming the file and the problem; the good
-/// sequence's release is complete; the exit status is 1.
-#[test]
-fn a_corpus_of_truncated_and_garbled_inputs_fails_each_sequence_alone_naming_the_file() {
-    let p = support::Project::synth(
-        &support::scared_pipeline("min_registered = 4", ""),
-        support::Synth::new("1,2,3,4,5,6,7,8", 1, 8),
-    );
-    let seq = |d: u32| p.path(&format!("synthetic/dataset/dataset_{d}/keyframe_1"));
-    cut(&seq(2).join("data/rgb.mp4"), |n| n / 2);
-    cut(&seq(3).join("data/frame_data.tar.gz"), |n| n * 2 / 3);
-    set_tiff_count(&seq(4).join("left_depth_map.tiff"), 279, |c| c / 2);
-    let yaml = |d: u32, edit: &dyn Fn(&str) -> String| {
-        let path = seq(d).join("endoscope_calibration.yaml");
-        let text = std::fs::read_to_string(&path).unwrap();
-        let _ = std::fs::remove_file(&path);
-        std::fs::write(&path, edit(&text)).unwrap();
-    };
-    // 5: M1's first value (fx) a NaN.
-    yaml(5, &|t| {
-        let at = t.find("M1:").unwrap();
-        let data = at + t[at..].find("data: [").unwrap() + "data: [".len();
-        let end = data + t[data..].find(',').unwrap();
-        format!("{} .Nan{}", &t[..data], &t[end..])
-    });
-    // 6: D2 (the right camera's distortion) left out.
-    yaml(6, &|t| {
-        let at = t.find("D2:").unwrap();
-        let next = at + 3 + t[at + 3..].find(|c: char| c.is_ascii_uppercase()).unwrap();
-        let line_start = t[..next].rfind('\n').unwrap() + 1;
-        format!("{}{}", &t[..at], &t[line_start..])
-    });
-    // 7: frame 3's camera-pose with three rows.
-    rewrite_tar_gz(&seq(7).join("data/frame_data.tar.gz"), |name, bytes| {
-        if !name.ends_with("frame_data000003.json") {
-            return bytes;
-        }
-        let mut v: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
-        v["camera-pose"].as_array_mut().unwrap().pop();
-        serde_json::to_vec(&v).unwrap()
-    });
-    cut(&seq(8).join("data/scene_points.tar.gz"), |n| n / 2);
-
-    let out = p.output(&["run", "--json", "-j", "2"]);
-    assert_eq!(
-        out.status.code(),
-        Some(1),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let run = support::Run(serde_json::from_slice(&out.stdout).unwrap());
-    let failed = run.ids("failed");
-    let reason = |id: &str| {
-        let r = run.reason(id);
-        println!("{id}: {r}\n");
-        r
-    };
-    let expect = |id: &str, words: &[&str]| {
-        assert!(
-            failed.contains(&id.to_string()),
-            "{id} did not fail: {failed:?}"
-        );
-        let r = reason(id);
-        for w in words {
-            assert!(r.contains(w), "{id}: no `{w}` in: {r}");
-        }
-    };
-    expect(
-        "frames/dataset_2/keyframe_1",
-        &["dataset_2/keyframe_1/data/rgb.mp4"],
-    );
-    expect(
-        "frames/dataset_3/keyframe_1",
-        &["dataset_3/keyframe_1/data/frame_data.tar.gz"],
-    );
-    expect(
-        "colmap/dataset_4/keyframe_1",
-        &["dataset_4/keyframe_1/left_depth_map.tiff"],
-    );
-    expect(
-        "colmap/dataset_5/keyframe_1",
-        &[
-            "dataset_5/keyframe_1/endoscope_calibration.yaml",
-            "non-finite",
-            "M1",
-        ],
-    );
-    expect(
-        "colmap/dataset_6/keyframe_1",
-        &[
-            "dataset_6/keyframe_1/endoscope_calibration.yaml",
-            "missing key `D2`",
-        ],
-    );
-    expect(
-        "frames/dataset_7/keyframe_1",
-        &["frame_data000003.json", "camera-pose", "3x4"],
-    );
-    expect(
-        "reproject/dataset_8/keyframe_1",
-        &["dataset_8/keyframe_1/data/scene_points.tar.gz"],
-    );
-    assert_eq!(failed.len(), 7, "{failed:?}");
-    // The good sequence's release is whole; no bad one has a frame log.
-    assert!(
-        run.executed()
-            .contains(&"reproject/dataset_1/keyframe_1".to_string())
-    );
-    assert!(p.path("out/dataset_1/keyframe_1/frame_log.json").is_file());
-    for d in 2..=8 {
-        let log = p.path(&format!("out/dataset_{d}/keyframe_1/frame_log.json"));
-        assert!(!log.exists(), "dataset_{d} has a frame log");
-    }
-    assert!(p.ok(&["verify"]).contains("0 corrupt, 0 missing"));
-}
