@@ -395,14 +395,42 @@ fn png_error(path: &Path, e: image::ImageError) -> FormatError {
     }
 }
 
+/// Deflate's largest expansion (a 258-byte match coded in about 2 bits): a
+/// PNG's pixels cannot take more than this many times the file's size.
+const DEFLATE_MAX_RATIO: u64 = 1032;
+
+/// A PNG decoded by the `image` crate, which allocates the whole image as
+/// its header states before it reads a pixel: a header whose size the file
+/// cannot hold (deflate expands at most [`DEFLATE_MAX_RATIO`] times) is
+/// refused first.
+pub fn decode_png(path: &Path) -> Result<image::DynamicImage, FormatError> {
+    let file = std::fs::File::open(path).map_err(|e| FormatError::io(path, e))?;
+    let len = file.metadata().map_err(|e| FormatError::io(path, e))?.len();
+    let reader = image::ImageReader::new(BufReader::new(file))
+        .with_guessed_format()
+        .map_err(|e| FormatError::io(path, e))?;
+    let decoder = reader.into_decoder().map_err(|e| png_error(path, e))?;
+    let claimed = image::ImageDecoder::total_bytes(&decoder);
+    if claimed > DEFLATE_MAX_RATIO.saturating_mul(len) {
+        let (w, h) = image::ImageDecoder::dimensions(&decoder);
+        return Err(FormatError::new(
+            path,
+            FormatErrorKind::Truncated(format!(
+                "the header says {w}x{h} pixels ({claimed} bytes), more than a {len}-byte \
+                 file can hold"
+            )),
+        ));
+    }
+    image::Limits::default()
+        .reserve(claimed)
+        .map_err(|e| png_error(path, e))?;
+    image::DynamicImage::from_decoder(decoder).map_err(|e| png_error(path, e))
+}
+
 /// An 8-bit PNG as RGB: RGB as is, RGBA without its alpha (SCARED's keyframe
 /// images are RGBA with alpha 255), grey (with or without alpha) replicated.
 pub fn read_rgb_png(path: &Path) -> Result<RgbImage, FormatError> {
-    let reader = image::ImageReader::open(path).map_err(|e| FormatError::io(path, e))?;
-    let reader = reader
-        .with_guessed_format()
-        .map_err(|e| FormatError::io(path, e))?;
-    let img = reader.decode().map_err(|e| png_error(path, e))?;
+    let img = decode_png(path)?;
     let (w, h) = (img.width(), img.height());
     let data: Vec<[u8; 3]> = match img {
         image::DynamicImage::ImageRgb8(b) => b.pixels().map(|p| p.0).collect(),
@@ -790,5 +818,35 @@ mod tests {
             read_rgb_png(&p).unwrap_err().kind,
             FormatErrorKind::Missing
         ));
+    }
+
+    /// Found by review of the PNG fuzz target: a 70-byte PNG whose header
+    /// (with a valid CRC) says 11000x11000 RGB made the decoder allocate 363 MB
+    /// before it found the pixels missing.
+    #[test]
+    fn png_whose_header_claims_more_pixels_than_the_file_can_hold_is_refused_before_decoding() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("Left_Image.png");
+        write_rgb_png(&p, &Grid::from_vec(1, 1, vec![[1, 2, 3]])).unwrap();
+        let mut png = std::fs::read(&p).unwrap();
+        // IHDR: width and height at 16..24, its CRC (of type and data) at 29..33.
+        png[16..20].copy_from_slice(&11000u32.to_be_bytes());
+        png[20..24].copy_from_slice(&11000u32.to_be_bytes());
+        let mut crc = flate2::Crc::new();
+        crc.update(&png[12..29]);
+        png[29..33].copy_from_slice(&crc.sum().to_be_bytes());
+        std::fs::write(&p, &png).unwrap();
+        let e = read_rgb_png(&p).unwrap_err();
+        let msg = e.to_string();
+        assert!(
+            matches!(e.kind, FormatErrorKind::Truncated(_))
+                && msg.contains("Left_Image.png")
+                && msg.contains("11000x11000 pixels (363000000 bytes)"),
+            "{msg}"
+        );
+        // A real, well-compressed image is well within the bound.
+        let flat = Grid::from_vec(640, 512, vec![[9u8; 3]; 640 * 512]);
+        write_rgb_png(&p, &flat).unwrap();
+        assert_eq!(read_rgb_png(&p).unwrap(), flat);
     }
 }

@@ -24,13 +24,7 @@ use std::path::Path;
 
 /// Reads an 8- or 16-bit PNG (grey, grey+alpha, RGB or RGBA) as RGB.
 pub fn read_png_rgb(path: &Path) -> anyhow::Result<RgbImage> {
-    let img = image::ImageReader::open(path)
-        .with_context(|| format!("cannot open {}", path.display()))?
-        .with_guessed_format()
-        .with_context(|| format!("cannot read {}", path.display()))?
-        .decode()
-        .with_context(|| format!("cannot decode image {}", path.display()))?
-        .to_rgb8();
+    let img = crate::domain::formats::rasters::decode_png(path)?.to_rgb8();
     let (w, h) = img.dimensions();
     Ok(Grid::from_vec(w, h, img.pixels().map(|p| p.0).collect()))
 }
