@@ -5,7 +5,9 @@
 //!
 //! A reader must fail on garbage (with an error naming the file), never
 //! panic, hang, or allocate more than the file can hold because a length
-//! field says so.
+//! field says so. Every reader's seed (a small valid file) is [`seeds`]'.
+
+pub mod seeds;
 
 use std::path::Path;
 
@@ -15,7 +17,7 @@ use crate::domain::dataset::scared::{
 };
 use crate::domain::formats::disparity_files::read_pfm;
 use crate::domain::formats::opencv_yaml::{FileStorage, read_calibration};
-use crate::domain::formats::rasters::{read_depth_exr, read_float_tiff};
+use crate::domain::formats::rasters::{read_depth_exr, read_float_tiff, read_rgb_png};
 use crate::domain::formats::tum::read_tum;
 
 /// One reader under fuzzing.
@@ -26,7 +28,8 @@ pub struct Reader {
     /// readers go by path, as the pipeline does.
     pub file: &'static str,
     /// The other files this reader needs beside it, given whole (the COLMAP
-    /// model is three files; one is fuzzed at a time).
+    /// model is three files; one is fuzzed at a time): [`Reader::setup`]
+    /// writes them.
     pub needs: &'static [&'static str],
     read: fn(&Path, &Path) -> Result<(), String>,
 }
@@ -38,6 +41,23 @@ impl Reader {
         let path = dir.join(self.file);
         std::fs::write(&path, bytes).map_err(|e| format!("{}: {e}", path.display()))?;
         (self.read)(&path, dir)
+    }
+
+    /// Writes the files of [`Reader::needs`] into `dir`, from the binary
+    /// COLMAP model in `model` (`tests/fixtures/` + [`seeds::COLMAP_MODEL`]):
+    /// as it is, or in COLMAP's text form for a text reader. The fuzzed file
+    /// itself is written too (each [`Reader::run`] then replaces it).
+    pub fn setup(&self, dir: &Path, model: &Path) -> Result<(), String> {
+        if self.needs.is_empty() {
+            return Ok(());
+        }
+        let m = Model::read_binary(model).map_err(|e| e.to_string())?;
+        let written = if self.file.ends_with(".txt") {
+            m.write_text(dir)
+        } else {
+            m.write_binary(dir)
+        };
+        written.map_err(|e| e.to_string())
     }
 }
 
@@ -51,9 +71,12 @@ const W: u32 = 1280;
 const H: u32 = 1024;
 
 const COLMAP: [&str; 3] = ["cameras.bin", "images.bin", "points3D.bin"];
+const COLMAP_TXT: [&str; 3] = ["cameras.txt", "images.txt", "points3D.txt"];
 
 /// Every reader of a file the pipeline takes from outside (the dataset,
-/// COLMAP's model, a user's disparity).
+/// COLMAP's model, a user's disparity), and of COLMAP's text model (the
+/// pipeline reads COLMAP's binary model, but [`Model::read_text`] is the
+/// library's reader of the text form other tools write).
 pub const READERS: &[Reader] = &[
     Reader {
         name: "opencv_yaml",
@@ -128,6 +151,15 @@ pub const READERS: &[Reader] = &[
         read: |p, _| text(read_pfm(p)),
     },
     Reader {
+        // SCARED's keyframe and frame images (`Left_Image.png`, the
+        // extracted frames): the pipeline's one PNG reader, which decodes
+        // with the `image` crate.
+        name: "png",
+        file: "Left_Image.png",
+        needs: &[],
+        read: |p, _| text(read_rgb_png(p)),
+    },
+    Reader {
         name: "tum",
         file: "trajectory.txt",
         needs: &[],
@@ -150,6 +182,24 @@ pub const READERS: &[Reader] = &[
         file: COLMAP[2],
         needs: &[COLMAP[0], COLMAP[1]],
         read: |_, dir| text(Model::read_binary(dir)),
+    },
+    Reader {
+        name: "colmap_cameras_txt",
+        file: COLMAP_TXT[0],
+        needs: &[COLMAP_TXT[1], COLMAP_TXT[2]],
+        read: |_, dir| text(Model::read_text(dir)),
+    },
+    Reader {
+        name: "colmap_images_txt",
+        file: COLMAP_TXT[1],
+        needs: &[COLMAP_TXT[0], COLMAP_TXT[2]],
+        read: |_, dir| text(Model::read_text(dir)),
+    },
+    Reader {
+        name: "colmap_points3d_txt",
+        file: COLMAP_TXT[2],
+        needs: &[COLMAP_TXT[0], COLMAP_TXT[1]],
+        read: |_, dir| text(Model::read_text(dir)),
     },
 ];
 

@@ -7,11 +7,12 @@
 //! single allocation beyond what the file can justify (a global allocator
 //! measures each execution's largest), and no hang (a watchdog).
 //!
-//! Seeds: the repository's real fixtures (SCARED's `frame_data000000.json`,
-//! an OpenCV-written calibration, a COLMAP model: `tests/fixtures/`) and
-//! small files the library's own writers make. Long runs: `cargo fuzz`
-//! targets in `fuzz/` call the same readers. Every crash found is a
-//! regression test named after it (in the reader's module).
+//! Seeds (`scaredc::domain::fuzz::seeds`): the repository's real fixtures
+//! (SCARED's `frame_data000000.json`, an OpenCV-written calibration, a
+//! COLMAP model: `tests/fixtures/`) and small files the library's own
+//! writers make. Long runs: the `cargo fuzz` targets in `fuzz/` call the
+//! same readers (`fuzz/README.md`). Every crash found is a regression test
+//! named after it (in the reader's module).
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -20,7 +21,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use scaredc::domain::fuzz::{READERS, Reader};
+use scaredc::domain::fuzz::{Reader, seeds};
 
 /// Executions per reader: about a minute for all of them on 2 busy cores.
 const EXECUTIONS: u64 = 2500;
@@ -317,94 +318,16 @@ fn save_crash(r: &Reader, input: &[u8]) -> String {
     p.display().to_string()
 }
 
-/// The seed of every reader: real fixtures, or small files the library writes.
-fn seeds(dir: &Path) -> Vec<(&'static Reader, Vec<u8>)> {
-    use scaredc::domain::core::types::Grid;
-    use scaredc::domain::formats::{disparity_files, rasters};
-    let fixtures = crate::support::repo().join("tests/fixtures");
-    let make = dir.join("made");
-    std::fs::create_dir_all(&make).unwrap();
-    let xyz = |w: u32, h: u32, z: f32| {
-        Grid::from_vec(
-            w,
-            h,
-            (0..w * h)
-                .map(|i| {
-                    [
-                        i as f32 % 7.0 - 3.0,
-                        (i / w) as f32 - 2.0,
-                        z + i as f32 * 0.01,
-                    ]
-                })
-                .collect(),
-        )
-    };
-    let made = |name: &str| std::fs::read(make.join(name)).unwrap();
-    rasters::write_xyz_tiff(&make.join("left_depth_map.tiff"), &xyz(12, 8, 60.0)).unwrap();
-    scaredc::domain::dataset::scared::write_scene_points_stacked(
-        &make.join("scene_points000000.tiff"),
-        &xyz(10, 4, 55.0),
-        &xyz(10, 4, 57.0),
-    )
-    .unwrap();
-    let disparity = Grid::from_vec(9, 5, (0..45).map(|i| i as f32 * 0.5).collect());
-    disparity_files::write_disparity(&make.join("disparity.tiff"), &disparity).unwrap();
-    disparity_files::write_disparity(&make.join("disparity.pfm"), &disparity).unwrap();
-    rasters::write_depth_exr(&make.join("depth.exr"), &disparity).unwrap();
-    let json = std::fs::read(fixtures.join("scared/frame_data000000.json")).unwrap();
-    let tar_of = |members: &[(&str, &[u8])]| {
-        let mut t = tar::Builder::new(Vec::new());
-        for (name, bytes) in members {
-            let mut h = tar::Header::new_gnu();
-            h.set_size(bytes.len() as u64);
-            h.set_mode(0o644);
-            h.set_cksum();
-            t.append_data(&mut h, format!("keyframe_1/data/{name}"), *bytes)
-                .unwrap();
-        }
-        gzip(&t.into_inner().unwrap())
-    };
-    let tum = b"# fuzz seed\n# timestamp tx ty tz qx qy qz qw\n0.000000 1 2 3 0 0 0 1\n0.040000 1.5 2 3 0 0.0998 0 0.995\n".to_vec();
-    let colmap = fixtures.join("colmap/sparse/0");
-    let seed = |name: &str| -> Vec<u8> {
-        match name {
-            "opencv_yaml" => {
-                std::fs::read(fixtures.join("formats/opencv5_written_calibration.yaml")).unwrap()
-            }
-            "frame_data_json" => json.clone(),
-            "frame_data_tar_gz" => tar_of(&[
-                ("frame_data000000.json", &json),
-                ("frame_data000001.json", &json),
-            ]),
-            "scene_points_tar_gz" => {
-                tar_of(&[("scene_points000000.tiff", &made("scene_points000000.tiff"))])
-            }
-            "keyframe_depth_tiff" => made("left_depth_map.tiff"),
-            "scene_points_tiff" => made("scene_points000000.tiff"),
-            "float_tiff" => made("disparity.tiff"),
-            "depth_exr" => made("depth.exr"),
-            "pfm" => made("disparity.pfm"),
-            "tum" => tum.clone(),
-            "colmap_cameras_bin" => std::fs::read(colmap.join("cameras.bin")).unwrap(),
-            "colmap_images_bin" => std::fs::read(colmap.join("images.bin")).unwrap(),
-            "colmap_points3d_bin" => std::fs::read(colmap.join("points3D.bin")).unwrap(),
-            other => panic!("no seed for reader {other}: add one"),
-        }
-    };
-    READERS.iter().map(|r| (r, seed(r.name))).collect()
-}
-
 #[test]
 fn every_reader_survives_a_bounded_fuzz_run_without_panic_huge_allocation_or_hang() {
     let tmp = tempfile::tempdir().unwrap();
-    let colmap = crate::support::repo().join("tests/fixtures/colmap/sparse/0");
+    let fixtures = crate::support::repo().join("tests/fixtures");
+    let model = fixtures.join(seeds::COLMAP_MODEL);
     let mut workers = Vec::new();
-    for (r, seed) in seeds(tmp.path()) {
+    for (r, seed) in seeds::seeds(&fixtures, tmp.path()).unwrap() {
         let dir = tmp.path().join(r.name);
         std::fs::create_dir_all(&dir).unwrap();
-        for n in r.needs {
-            std::fs::copy(colmap.join(n), dir.join(n)).unwrap();
-        }
+        r.setup(&dir, &model).unwrap();
         // The seed itself must read: mutations then start from a valid file.
         assert_eq!(
             r.run(&dir, &seed),
