@@ -388,3 +388,37 @@ fn every_reader_survives_a_bounded_fuzz_run_without_panic_huge_allocation_or_han
     problems.dedup();
     assert!(problems.is_empty(), "{}", problems.join("\n"));
 }
+
+/// Every reader has its `cargo fuzz` target (`fuzz/fuzz_targets/<name>.rs`,
+/// declared in `fuzz/Cargo.toml`, fuzzing that reader), and every target
+/// is a reader's: the long runs cover what the bounded run covers.
+#[test]
+fn every_reader_has_a_cargo_fuzz_target_and_every_target_a_reader() {
+    let fuzz = crate::support::repo().join("fuzz");
+    let manifest = std::fs::read_to_string(fuzz.join("Cargo.toml")).unwrap();
+    let mut targets: Vec<String> = std::fs::read_dir(fuzz.join("fuzz_targets"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    targets.sort();
+    let mut names: Vec<String> = scaredc::domain::fuzz::READERS
+        .iter()
+        .map(|r| format!("{}.rs", r.name))
+        .collect();
+    names.sort();
+    assert_eq!(targets, names);
+    for r in scaredc::domain::fuzz::READERS {
+        let n = r.name;
+        assert!(
+            manifest.contains(&format!(
+                "name = \"{n}\"\npath = \"fuzz_targets/{n}.rs\""
+            )),
+            "fuzz/Cargo.toml has no [[bin]] {n}"
+        );
+        let src = std::fs::read_to_string(fuzz.join(format!("fuzz_targets/{n}.rs"))).unwrap();
+        assert!(
+            src.contains(&format!("scaredc_fuzz::run(\"{n}\", data)")),
+            "fuzz_targets/{n}.rs does not fuzz {n}"
+        );
+    }
+}

@@ -1,0 +1,3 @@
+//! `cargo fuzz run colmap_images_bin`: the `colmap_images_bin` reader of `scaredc::domain::fuzz::READERS`.
+#![no_main]
+libfuzzer_sys::fuzz_target!(|data: &[u8]| scaredc_fuzz::run("colmap_images_bin", data));

@@ -1,0 +1,3 @@
+//! `cargo fuzz run colmap_images_txt`: the `colmap_images_txt` reader of `scaredc::domain::fuzz::READERS`.
+#![no_main]
+libfuzzer_sys::fuzz_target!(|data: &[u8]| scaredc_fuzz::run("colmap_images_txt", data));

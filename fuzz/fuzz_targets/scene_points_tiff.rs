@@ -1,0 +1,3 @@
+//! `cargo fuzz run scene_points_tiff`: the `scene_points_tiff` reader of `scaredc::domain::fuzz::READERS`.
+#![no_main]
+libfuzzer_sys::fuzz_target!(|data: &[u8]| scaredc_fuzz::run("scene_points_tiff", data));
