@@ -83,6 +83,7 @@ pub fn execute_and_commit(
     let result = spec
         .action
         .run(&mut ctx)
+        .and_then(|()| not_interrupted())
         .and_then(|()| collect_outputs(&staging));
     let ended = SystemTime::now();
     let files =
@@ -150,10 +151,32 @@ pub fn execute_and_commit(
         },
         refused: ctx.refused.clone(),
     };
+    // The commit point: a signal that came while the outputs were hashed
+    // and stored still leaves no record.
+    if let Err(e) = not_interrupted() {
+        cache.keep_failed(&spec.id, &staging);
+        return Err(e);
+    }
     cache.write_action(&record)?;
     std::fs::remove_dir_all(&staging)
         .with_context(|| format!("cannot remove {}", staging.display()))?;
     Ok(())
+}
+
+/// Fails once this process has received SIGTERM, SIGINT or SIGHUP: an
+/// action that succeeded after the signal is not committed. Its success is
+/// not to be trusted: SLURM's `scancel` and time limit signal every process
+/// of a job one by one, so a tool inside a shell command can die while the
+/// shell goes on and exits 0, and a command may also catch the signal and
+/// exit 0 with half its output.
+fn not_interrupted() -> anyhow::Result<()> {
+    match super::interrupt::received() {
+        Some(sig) => anyhow::bail!(
+            "interrupted by {sig} while it ran: its success is not trusted (the signal may \
+             have stopped part of it), so nothing was committed"
+        ),
+        None => Ok(()),
+    }
 }
 
 /// One file the action left in its staging dir.

@@ -624,3 +624,59 @@ command = "if [ ! -e {done} ]; then sleep 600 & echo $! >> {pids}; wait; fi; cat
     assert_eq!(p.read("out/wait/dataset_1/keyframe_2/x.txt"), "seq 1 2\n");
     assert!(p.ok(&["verify"]).contains("0 corrupt, 0 missing"));
 }
+
+/// The bug `scancel` showed on SLURM (its SIGTERM reaches a job's processes
+/// one by one: a `sleep` inside a shell command died, the shell went on and
+/// exited 0, and the job committed that "success"), made deterministic: a
+/// command that catches SIGTERM and exits 0 with a partial output. The task
+/// is `interrupted`, not executed: nothing is committed, nothing reaches
+/// `out/`, and the rerun computes the real output.
+#[test]
+fn a_command_that_exits_0_after_sigterm_is_interrupted_and_not_committed() {
+    let p = Project::new("", &[(1, 1)]);
+    let pipeline = format!(
+        r#"
+[pipeline]
+dataset = "data"
+[stages.trap]
+kind = "command"
+[stages.trap.params]
+inputs = {{ src = "src.txt" }}
+command = "if [ ! -e {done} ]; then trap 'echo partial > {{out}}/x.txt; exit 0' TERM; touch {started}; sleep 600 & wait; fi; cat {{input.src}} > {{out}}/x.txt"
+"#,
+        done = p.path("done").display(),
+        started = p.path("started").display(),
+    );
+    p.write("pipeline.toml", &pipeline);
+    let child = p
+        .cmd(&["run", "--json"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Hang guard only (20 s).
+    let start = std::time::Instant::now();
+    while !p.path("started").exists() {
+        assert!(start.elapsed().as_secs() < 20, "the command never started");
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    // SAFETY: signals the driver we started.
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(143), "{}", text(&out));
+    let run = crate::support::Run(serde_json::from_slice(&out.stdout).unwrap());
+    assert_eq!(run.ids("interrupted"), ["trap/dataset_1/keyframe_1"], "{:#}", run.0);
+    let reason = run.reason("trap/dataset_1/keyframe_1");
+    assert!(reason.contains("its success is not trusted"), "{reason}");
+    assert_eq!(
+        std::fs::read_dir(p.path("cache/actions")).unwrap().count(),
+        0,
+        "the partial output was committed"
+    );
+    assert!(!p.path("out/trap/dataset_1/keyframe_1/x.txt").exists());
+
+    std::fs::write(p.path("done"), "").unwrap();
+    assert_eq!(p.run().executed(), ["trap/dataset_1/keyframe_1"]);
+    assert_eq!(p.read("out/trap/dataset_1/keyframe_1/x.txt"), "seq 1 1\n");
+    assert!(p.ok(&["verify"]).contains("0 corrupt, 0 missing"));
+}
