@@ -343,6 +343,156 @@ fn a_killed_driver_restarted_reattaches_to_its_jobs_and_runs_each_task_once() {
     );
 }
 
+/// `work` of dataset_1/keyframe_2 writes a partial output, says it has
+/// started and sleeps, while `hold` exists (the test removes it before the
+/// rerun); the other sequences' `work` and every `after` are quick.
+const CANCELLED: &str = r#"
+[pipeline]
+dataset = "data"
+[stages.work]
+kind = "command"
+[stages.work.params]
+inputs = { src = "src.txt" }
+outputs = ["x.txt"]
+command = "if [ {sequence} = dataset_1/keyframe_2 ] && [ -e {dataset}/../hold ]; then echo partial > {out}/x.txt; touch {dataset}/../started; sleep 30; fi; cat {input.src} > {out}/x.txt"
+[stages.after]
+kind = "command"
+after = ["work"]
+[stages.after.params]
+command = "cat {upstream.work} > {out}/y.txt"
+"#;
+
+/// The id of this project's job named `scaredc:<task>`, if `squeue` shows it running.
+fn running_job_of(p: &Project, task: &str) -> Option<u64> {
+    let out = Command::new("squeue")
+        .args(["-h", "-t", "all", "-o", "%i|%T|%j|%k"])
+        .output()
+        .expect("squeue runs");
+    let comment = format!("scaredc {}", p.path("cache").display());
+    let name = format!("scaredc:{task}");
+    String::from_utf8_lossy(&out.stdout).lines().find_map(|l| {
+        let f: Vec<&str> = l.splitn(4, '|').collect();
+        (f.len() == 4 && f[1] == "RUNNING" && f[2] == name && f[3] == comment)
+            .then(|| f[0].parse().ok())
+            .flatten()
+    })
+}
+
+/// Every file below `dir`.
+fn files_below(dir: &Path) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    let mut dirs = vec![dir.to_path_buf()];
+    while let Some(d) = dirs.pop() {
+        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+            if e.file_type().unwrap().is_dir() {
+                dirs.push(e.path());
+            } else {
+                out.push(e.path());
+            }
+        }
+    }
+    out
+}
+
+/// `scancel` of a job mid-task (as a user stopping one job, or a
+/// pre-emption): the driver reports that task failed with the job's id and
+/// state (not as a success, not as a hang), commits nothing of its partial
+/// output, skips only its dependent, completes the other sequences and
+/// exits non-zero; the rerun completes the task and `verify` is clean.
+#[test]
+fn a_job_cancelled_with_scancel_mid_task_fails_that_task_alone_and_the_rerun_completes_it() {
+    const TASK: &str = "work/dataset_1/keyframe_2";
+    let p = Project::new(CANCELLED, &[(1, 1), (1, 2), (1, 3)]);
+    p.write("hold", "");
+    let driver = p
+        .cmd(&["run", "--json", "--executor", "slurm"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for("the job of the slow task to run its command", || {
+        p.path("started").exists()
+    });
+    let job = running_job_of(&p, TASK).expect("the slow task's job runs");
+    let out = Command::new("scancel")
+        .arg(job.to_string())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = driver.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "a run with a failed task exits 1: {stderr}"
+    );
+    let r = Run(serde_json::from_slice(&out.stdout).expect("run --json prints JSON"));
+    assert_eq!(r.ids("failed"), [TASK]);
+    let reason = r.reason(TASK);
+    assert!(
+        reason.contains(&format!("slurm job {job} ended CANCELLED"))
+            && reason.contains("without committing a result"),
+        "the failure names the job and its state: {reason}"
+    );
+    assert_eq!(r.ids("skipped"), ["after/dataset_1/keyframe_2"]);
+    assert_eq!(
+        r.executed(),
+        support::strs(&[
+            "after/dataset_1/keyframe_1",
+            "after/dataset_1/keyframe_3",
+            "work/dataset_1/keyframe_1",
+            "work/dataset_1/keyframe_3",
+        ])
+    );
+    // Nothing of the cancelled task looks complete: no out-tree file or
+    // state, no record, no object of its partial output, no staging dir,
+    // lock or journal entry.
+    assert!(!p.path("out/work/dataset_1/keyframe_2").exists());
+    assert!(!task_keys(&p.path("out")).contains_key(TASK));
+    let cache = scaredc::engine::cache::Cache::open(&p.path("cache")).unwrap();
+    let recorded: Vec<String> = cache
+        .list_actions()
+        .unwrap()
+        .iter()
+        .map(|k| cache.read_action(k).unwrap().unwrap().key.task.0)
+        .collect();
+    assert_eq!(recorded.len(), 4, "{recorded:?}");
+    assert!(!recorded.iter().any(|t| t == TASK), "{recorded:?}");
+    let objects = files_below(&p.path("cache/objects"));
+    assert!(!objects.is_empty());
+    // The partial output is only where a failed attempt's files are kept
+    // for inspection (`cache/failed/<task>/`), never among the objects.
+    let partial: Vec<_> = files_below(&p.path("cache"))
+        .into_iter()
+        .filter(|f| std::fs::read(f).unwrap() == b"partial\n")
+        .collect();
+    assert_eq!(
+        partial,
+        [p.path("cache/failed/work+sdataset_1+skeyframe_2/work/dataset_1/keyframe_2/x.txt")]
+    );
+    for dir in ["cache/tmp", "cache/locks", "cache/slurm/jobs"] {
+        assert_eq!(count_entries(&p.path(dir)), 0, "{dir} is not empty");
+    }
+
+    std::fs::remove_file(p.path("hold")).unwrap();
+    let (r, _) = slurm_run(&p, true);
+    assert_eq!(
+        r.executed(),
+        support::strs(&["after/dataset_1/keyframe_2", TASK])
+    );
+    assert_eq!(r.count("cached"), 4);
+    assert_eq!(p.read("out/work/dataset_1/keyframe_2/x.txt"), "seq 1 2\n");
+    assert_eq!(
+        p.read("out/after/dataset_1/keyframe_2/y.txt"),
+        "seq 1 2\n"
+    );
+    p.ok(&["verify"]);
+}
+
 /// frames, colmap, scale and reproject on one tiny synthetic sequence, with
 /// the COLMAP settings of the repo's `pipeline.toml` (intrinsics fixed).
 const SYNTH_PIPELINE: &str = r#"
