@@ -151,12 +151,8 @@ pub fn execute_and_commit(
         },
         refused: ctx.refused.clone(),
     };
-    // The commit point: a signal that came while the outputs were hashed
-    // and stored still leaves no record.
-    if let Err(e) = not_interrupted() {
-        cache.keep_failed(&spec.id, &staging);
-        return Err(e);
-    }
+    // The commit point: a signal while the outputs were stored leaves no record.
+    not_interrupted().inspect_err(|_| drop(cache.keep_failed(&spec.id, &staging)))?;
     cache.write_action(&record)?;
     std::fs::remove_dir_all(&staging)
         .with_context(|| format!("cannot remove {}", staging.display()))?;

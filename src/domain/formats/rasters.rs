@@ -820,7 +820,7 @@ mod tests {
         ));
     }
 
-    /// Found by review of the PNG fuzz target: a 70-byte PNG whose header
+    /// Found by review of the PNG fuzz target: a 72-byte PNG whose header
     /// (with a valid CRC) says 11000x11000 RGB made the decoder allocate 363 MB
     /// before it found the pixels missing.
     #[test]
