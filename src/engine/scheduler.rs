@@ -85,11 +85,10 @@ pub fn run(
         tracing::warn!("cannot save the stat cache: {e}");
     }
     let n = session.tasks().len();
-    let decided = decide_roots(session);
     let mut visitor = TaskVisitor {
         session,
         executor,
-        decided,
+        decided: (0..n).map(|_| Slot::Open).collect(),
         results: vec![None; n],
         owners: HashMap::new(),
         bars: Progress::new(session, opts.progress),
@@ -123,31 +122,17 @@ fn decide(session: &Session, i: usize, upstream: &Upstream, incomplete: &Incompl
     Ok((key, kh, v))
 }
 
-/// The decisions of the tasks without dependencies, made in parallel before
-/// the walk: their keys need nothing the walk produces, and reading and
-/// checking each one's cached record is most of a no-op run's serial time
-/// (`cargo bench --bench noop_rebuild`: the bench's tasks are all roots, as
-/// the frames stage's are in a SCARED pipeline). Their tools are probed
-/// first, one at a time, so that no probe runs twice at once.
-fn decide_roots(session: &Session) -> Vec<Option<Decision>> {
-    let graph = session.graph();
-    let tasks = session.tasks();
-    let roots: Vec<usize> = (0..tasks.len()).filter(|&i| graph.deps(i).is_empty()).collect();
-    let tools: std::collections::BTreeSet<&String> =
-        roots.iter().flat_map(|&i| &tasks[i].tools).collect();
-    for t in tools {
-        // An error is the key's to report, with the task's context.
-        let _ = session.tools().version(t);
-    }
-    let mut decided: Vec<Option<Decision>> = (0..tasks.len()).map(|_| None).collect();
-    let made: Vec<(usize, Decision)> = roots
-        .par_iter()
-        .map(|&i| (i, decide(session, i, &Upstream::new(), &Incompletes::default())))
-        .collect();
-    for (i, d) in made {
-        decided[i] = Some(d);
-    }
-    decided
+/// Roots decided together, in parallel ([`TaskVisitor::decide_roots_from`]).
+/// A bound, not a tuning: each holds its cached record until visited, and
+/// deciding every root up front held all of them (+120 MB at 250,000
+/// inputs); two cores need only a few at a time.
+const ROOT_BATCH: usize = 32;
+
+/// A task's decision, made ahead of its visit or not.
+enum Slot {
+    Open,
+    Ready(Decision),
+    Taken,
 }
 
 /// A miss picked to run, with what its execution needs.
@@ -164,9 +149,8 @@ struct Pending {
 struct TaskVisitor<'a> {
     session: &'a Session,
     executor: &'a dyn Executor,
-    /// The roots' decisions, made before the walk ([`decide_roots`]),
-    /// taken by their visits.
-    decided: Vec<Option<Decision>>,
+    /// Decisions made ahead of their visits (roots: [`Self::decide_roots_from`]).
+    decided: Vec<Slot>,
     /// Completed tasks' results (key hash, manifest), by position.
     results: Vec<Option<(ContentHash, OutputManifest)>>,
     /// Out-tree path -> the position of the task that produced it this run
@@ -181,9 +165,12 @@ impl Visitor for TaskVisitor<'_> {
     fn visit(&mut self, i: usize, incomplete: &Incompletes) -> Visit<Pending> {
         let spec = &self.session.tasks()[i];
         let upstream = self.session.upstream_of(i, &self.results);
-        let decided = match self.decided[i].take() {
-            Some(d) => d,
-            None => decide(self.session, i, &upstream, incomplete),
+        if matches!(self.decided[i], Slot::Open) && self.session.graph().deps(i).is_empty() {
+            self.decide_roots_from(i);
+        }
+        let decided = match std::mem::replace(&mut self.decided[i], Slot::Taken) {
+            Slot::Ready(d) => d,
+            _ => decide(self.session, i, &upstream, incomplete),
         };
         let settled = match decided {
             Err(e) => Settle::Failed(failure_message(&e)),
@@ -257,6 +244,34 @@ impl Visitor for TaskVisitor<'_> {
 }
 
 impl TaskVisitor<'_> {
+    /// Decides root `i` and the next open roots after it, up to
+    /// [`ROOT_BATCH`], in parallel. A root's key needs nothing the walk
+    /// produces, and reading and checking each one's cached record is most
+    /// of a no-op run's time when done one at a time (`cargo bench --bench
+    /// noop_rebuild`: the bench's tasks are all roots, as a SCARED
+    /// pipeline's frames tasks are). The batch's tools are probed first, one
+    /// at a time, so that no probe runs twice at once.
+    fn decide_roots_from(&mut self, i: usize) {
+        let (session, graph) = (self.session, self.session.graph());
+        let batch: Vec<usize> = (i..self.decided.len())
+            .filter(|&j| matches!(self.decided[j], Slot::Open) && graph.deps(j).is_empty())
+            .take(ROOT_BATCH)
+            .collect();
+        let tools: std::collections::BTreeSet<&String> =
+            batch.iter().flat_map(|&j| &session.tasks()[j].tools).collect();
+        for t in tools {
+            // An error is the key's to report, with the task's context.
+            let _ = session.tools().version(t);
+        }
+        let made: Vec<(usize, Decision)> = batch
+            .par_iter()
+            .map(|&j| (j, decide(session, j, &Upstream::new(), &Incompletes::default())))
+            .collect();
+        for (j, d) in made {
+            self.decided[j] = Slot::Ready(d);
+        }
+    }
+
     /// Claims and materialises a task's result (`link`: the files to link,
     /// `None` if the out tree already holds it), clears its failure marker.
     fn settle(

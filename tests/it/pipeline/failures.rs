@@ -127,9 +127,11 @@ fn a_corpus_of_truncated_and_garbled_inputs_fails_each_sequence_alone_naming_the
             assert!(r.contains(w), "{id}: no `{w}` in: {r}");
         }
     };
+    // Every stage locates a sequence's files first, and the calibration is
+    // one it requires: the first stage, frames, names it.
     expect(
-        "colmap/dataset_1/keyframe_2",
-        &["dataset_1/keyframe_2/endoscope_calibration.yaml"],
+        "frames/dataset_1/keyframe_2",
+        &["dataset_1/keyframe_2", "endoscope_calibration.yaml"],
     );
     expect(
         "frames/dataset_2/keyframe_1",

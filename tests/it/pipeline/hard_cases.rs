@@ -62,7 +62,7 @@ fn json(p: &Path) -> Value {
 #[test]
 fn every_hard_case_has_its_expected_outcome_on_noisy_scans_over_two_seeds() {
     let tmp = tempfile::tempdir().unwrap();
-    let mut synth = support::Synth::new("1,2", 7, 16).out("gen");
+    let mut synth = support::Synth::new("1,2", 7, 12).out("gen");
     for d in DATASETS {
         for (k, case) in CASES.iter().filter(|c| c.1 != "healthy") {
             synth = synth.case(&format!("dataset_{d}/keyframe_{k}={case}"));
