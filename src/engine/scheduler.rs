@@ -257,15 +257,22 @@ impl TaskVisitor<'_> {
             .filter(|&j| matches!(self.decided[j], Slot::Open) && graph.deps(j).is_empty())
             .take(ROOT_BATCH)
             .collect();
-        let tools: std::collections::BTreeSet<&String> =
-            batch.iter().flat_map(|&j| &session.tasks()[j].tools).collect();
+        let tools: std::collections::BTreeSet<&String> = batch
+            .iter()
+            .flat_map(|&j| &session.tasks()[j].tools)
+            .collect();
         for t in tools {
             // An error is the key's to report, with the task's context.
             let _ = session.tools().version(t);
         }
         let made: Vec<(usize, Decision)> = batch
             .par_iter()
-            .map(|&j| (j, decide(session, j, &Upstream::new(), &Incompletes::default())))
+            .map(|&j| {
+                (
+                    j,
+                    decide(session, j, &Upstream::new(), &Incompletes::default()),
+                )
+            })
             .collect();
         for (j, d) in made {
             self.decided[j] = Slot::Ready(d);

@@ -410,9 +410,7 @@ fn every_reader_has_a_cargo_fuzz_target_and_every_target_a_reader() {
     for r in scaredc::domain::fuzz::READERS {
         let n = r.name;
         assert!(
-            manifest.contains(&format!(
-                "name = \"{n}\"\npath = \"fuzz_targets/{n}.rs\""
-            )),
+            manifest.contains(&format!("name = \"{n}\"\npath = \"fuzz_targets/{n}.rs\"")),
             "fuzz/Cargo.toml has no [[bin]] {n}"
         );
         let src = std::fs::read_to_string(fuzz.join(format!("fuzz_targets/{n}.rs"))).unwrap();

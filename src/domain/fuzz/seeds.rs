@@ -50,10 +50,9 @@ pub fn seeds(fixtures: &Path, scratch: &Path) -> Result<Vec<(&'static Reader, Ve
                     ("frame_data000000.json", &json),
                     ("frame_data000001.json", &json),
                 ]),
-                "scene_points_tar_gz" => tar_gz(&[(
-                    "scene_points000000.tiff",
-                    &made("scene_points000000.tiff")?,
-                )]),
+                "scene_points_tar_gz" => {
+                    tar_gz(&[("scene_points000000.tiff", &made("scene_points000000.tiff")?)])
+                }
                 "keyframe_depth_tiff" => made("left_depth_map.tiff")?,
                 "scene_points_tiff" => made("scene_points000000.tiff")?,
                 "float_tiff" => made("disparity.tiff")?,
@@ -150,7 +149,12 @@ mod tests {
             let dir = tmp.path().join(r.name);
             std::fs::create_dir_all(&dir).unwrap();
             r.setup(&dir, &fixtures.join(COLMAP_MODEL)).unwrap();
-            assert!(seed.len() < 100_000, "{}: a {}-byte seed", r.name, seed.len());
+            assert!(
+                seed.len() < 100_000,
+                "{}: a {}-byte seed",
+                r.name,
+                seed.len()
+            );
             assert_eq!(r.run(&dir, &seed), Ok(()), "the seed of {}", r.name);
         }
     }

@@ -665,7 +665,12 @@ command = "if [ ! -e {done} ]; then trap 'echo partial > {{out}}/x.txt; exit 0' 
     let out = child.wait_with_output().unwrap();
     assert_eq!(out.status.code(), Some(143), "{}", text(&out));
     let run = crate::support::Run(serde_json::from_slice(&out.stdout).unwrap());
-    assert_eq!(run.ids("interrupted"), ["trap/dataset_1/keyframe_1"], "{:#}", run.0);
+    assert_eq!(
+        run.ids("interrupted"),
+        ["trap/dataset_1/keyframe_1"],
+        "{:#}",
+        run.0
+    );
     let reason = run.reason("trap/dataset_1/keyframe_1");
     assert!(reason.contains("its success is not trusted"), "{reason}");
     assert_eq!(

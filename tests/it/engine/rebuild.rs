@@ -291,3 +291,35 @@ fn a_no_op_run_rewrites_no_crate_and_touches_nothing() {
     p.run();
     assert!(crate_file.is_file(), "a removed crate is written again");
 }
+
+/// Roots are decided in parallel batches of 32 ahead of their visits
+/// (`scheduler::ROOT_BATCH`): with 45 sequences the last ones are in the
+/// second batch. A no-op stays a no-op; a changed input of a second-batch
+/// sequence reruns its chain only; a removed output of another is restored
+/// from the cache without running it.
+#[test]
+fn roots_past_the_first_decision_batch_get_their_own_decisions() {
+    let seqs: Vec<(u32, u32)> = (1..=9).flat_map(|d| (1..=5).map(move |k| (d, k))).collect();
+    let p = Project::new(CHAIN, &seqs);
+    assert_eq!(p.run().count("executed"), 2 * 45 + 1);
+    assert_eq!(p.run().count("executed"), 0);
+
+    std::fs::write(
+        p.path("data/dataset_9/keyframe_4/src.txt"),
+        "seq 9 4 changed\n",
+    )
+    .unwrap();
+    std::fs::remove_file(p.path("out/a/dataset_8/keyframe_5/a.txt")).unwrap();
+    let r = p.run();
+    assert_eq!(
+        r.executed(),
+        strs(&["a/dataset_9/keyframe_4", "b/dataset_9/keyframe_4", "c"])
+    );
+    assert_eq!(
+        p.read("out/a/dataset_8/keyframe_5/a.txt"),
+        "seq 8 5\nt1\n",
+        "restored from the cache"
+    );
+    assert!(p.read("out/c/c.txt").contains("SEQ 9 4 CHANGED"));
+    assert_eq!(p.run().count("executed"), 0);
+}

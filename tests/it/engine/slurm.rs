@@ -464,15 +464,20 @@ fn a_job_cancelled_with_scancel_mid_task_fails_that_task_alone_and_the_rerun_com
     assert!(!recorded.iter().any(|t| t == TASK), "{recorded:?}");
     let objects = files_below(&p.path("cache/objects"));
     assert!(!objects.is_empty());
-    // The partial output is only where a failed attempt's files are kept
+    // The partial output is at most where a failed attempt's files are kept
     // for inspection (`cache/failed/<task>/`), never among the objects.
+    // Whether it is kept depends on the order in which `scancel` signals
+    // the job's processes: the command first (it fails, and its files are
+    // kept) or `exec-task` first (interrupted: its staging is removed). Seen
+    // both ways: kept in a run alone, not kept in one under load.
     let partial: Vec<_> = files_below(&p.path("cache"))
         .into_iter()
         .filter(|f| std::fs::read(f).unwrap() == b"partial\n")
         .collect();
-    assert_eq!(
-        partial,
-        [p.path("cache/failed/work+sdataset_1+skeyframe_2/work/dataset_1/keyframe_2/x.txt")]
+    let kept = p.path("cache/failed/work+sdataset_1+skeyframe_2/work/dataset_1/keyframe_2/x.txt");
+    assert!(
+        partial.iter().all(|f| *f == kept),
+        "the partial output is outside cache/failed/: {partial:?}"
     );
     for dir in ["cache/tmp", "cache/locks", "cache/slurm/jobs"] {
         assert_eq!(count_entries(&p.path(dir)), 0, "{dir} is not empty");
@@ -486,10 +491,7 @@ fn a_job_cancelled_with_scancel_mid_task_fails_that_task_alone_and_the_rerun_com
     );
     assert_eq!(r.count("cached"), 4);
     assert_eq!(p.read("out/work/dataset_1/keyframe_2/x.txt"), "seq 1 2\n");
-    assert_eq!(
-        p.read("out/after/dataset_1/keyframe_2/y.txt"),
-        "seq 1 2\n"
-    );
+    assert_eq!(p.read("out/after/dataset_1/keyframe_2/y.txt"), "seq 1 2\n");
     p.ok(&["verify"]);
 }
 

@@ -203,9 +203,7 @@ fn a_corpus_of_truncated_and_garbled_inputs_fails_each_sequence_alone_naming_the
             "{r}"
         );
     }
-    assert!(
-        reason("colmap/dataset_7/keyframe_1").contains("the keyframe is not registered")
-    );
+    assert!(reason("colmap/dataset_7/keyframe_1").contains("the keyframe is not registered"));
 
     // The good sequence's release is whole; every bad one's dependents are
     // skipped and none has anything that looks like a finished release.
@@ -275,4 +273,3 @@ fn set_tiff_count(path: &Path, tag: u16, count: impl Fn(u32) -> u32) {
     let _ = std::fs::remove_file(path);
     std::fs::write(path, &b).unwrap();
 }
-
