@@ -10,7 +10,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use crate::support::{CHAIN, Project};
+use crate::support::{CHAIN, Project, files_below};
 
 /// A tmpfs mounted on `dir` for the test's life (unmounted on drop, also
 /// when the test fails).
@@ -52,22 +52,6 @@ impl Drop for Tmpfs {
     }
 }
 
-fn walk(dir: &Path) -> Vec<PathBuf> {
-    let mut out = Vec::new();
-    let mut dirs = vec![dir.to_path_buf()];
-    while let Some(d) = dirs.pop() {
-        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
-            if e.file_type().unwrap().is_dir() {
-                dirs.push(e.path());
-            } else {
-                out.push(e.path());
-            }
-        }
-    }
-    out.sort();
-    out
-}
-
 /// What the release of CHAIN on sequences 1 and 2 holds, by out path.
 fn expected() -> Vec<(&'static str, &'static str)> {
     vec![
@@ -83,7 +67,7 @@ fn expected() -> Vec<(&'static str, &'static str)> {
 /// atomic write, no lock, every JSON parses, every release file present
 /// is whole.
 fn assert_nothing_half_written(vol: &Path, context: &str) {
-    for f in walk(vol) {
+    for f in files_below(vol) {
         let name = f.file_name().unwrap().to_string_lossy().into_owned();
         let shown = f.display();
         assert!(!name.contains(".tmp."), "{context}: temp file {shown}");
@@ -347,7 +331,7 @@ fn a_read_only_cache_and_an_unreadable_object_fail_naming_them_and_lose_nothing(
     let run = |p: &Project| output(&mut as_user(p, uid, &["run", "-j", "1"]));
     let first = run(&p);
     assert!(first.status.success(), "{}", text(&first));
-    let before: Vec<(PathBuf, Vec<u8>)> = walk(&p.path("out"))
+    let before: Vec<(PathBuf, Vec<u8>)> = files_below(&p.path("out"))
         .into_iter()
         .map(|f| (f.clone(), std::fs::read(&f).unwrap()))
         .collect();
@@ -362,7 +346,7 @@ fn a_read_only_cache_and_an_unreadable_object_fail_naming_them_and_lose_nothing(
         said.contains(p.path("cache").to_str().unwrap()) && said.contains("Permission denied"),
         "{said}"
     );
-    let after: Vec<(PathBuf, Vec<u8>)> = walk(&p.path("out"))
+    let after: Vec<(PathBuf, Vec<u8>)> = files_below(&p.path("out"))
         .into_iter()
         .map(|f| (f.clone(), std::fs::read(&f).unwrap()))
         .collect();
@@ -479,7 +463,7 @@ fn two_users_share_one_cache_at_once_and_gc_keeps_what_the_other_uses() {
     }
     // What the group wrote, it can all remove: no file or dir in the cache
     // lacks the group's write bit (the objects are read-only by design).
-    for f in walk(&cache) {
+    for f in files_below(&cache) {
         use std::os::unix::fs::MetadataExt;
         let m = std::fs::metadata(&f).unwrap();
         let objects = f.starts_with(cache.join("objects"));
@@ -615,7 +599,8 @@ command = "if [ ! -e {done} ]; then sleep 600 & echo $! >> {pids}; wait; fi; cat
         0
     );
     assert!(
-        !p.path("out/.scaredc/failed").exists() || walk(&p.path("out/.scaredc/failed")).is_empty()
+        !p.path("out/.scaredc/failed").exists()
+            || files_below(&p.path("out/.scaredc/failed")).is_empty()
     );
 
     std::fs::write(p.path("done"), "").unwrap();

@@ -4,9 +4,8 @@
 use crate::support;
 
 use std::os::unix::process::CommandExt;
-use std::time::{Duration, Instant};
 
-use crate::support::{CHAIN, Project, hash_of};
+use crate::support::{CHAIN, Project, hash_of, wait_for};
 
 /// One slow task per sequence (each ~0.4 s) on one core.
 const SLOW: &str = r#"
@@ -20,17 +19,6 @@ command = "sleep 0.4; cat {input.src} > {out}/x.txt"
 "#;
 
 const SLOW_SEQS: &[(u32, u32)] = &[(1, 1), (1, 2), (1, 3), (1, 4), (1, 5), (1, 6)];
-
-fn wait_for(what: &str, mut cond: impl FnMut() -> bool) {
-    let start = Instant::now();
-    while !cond() {
-        assert!(
-            start.elapsed() < Duration::from_secs(20),
-            "timed out waiting for {what}"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
 
 fn count_files(dir: &std::path::Path) -> usize {
     std::fs::read_dir(dir).map_or(0, |d| d.count())

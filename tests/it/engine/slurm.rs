@@ -15,9 +15,8 @@ use std::collections::BTreeMap;
 use std::os::unix::process::CommandExt;
 use std::path::Path;
 use std::process::{Command, Output};
-use std::time::{Duration, Instant};
 
-use crate::support::{CHAIN, Project, Run, hash_of};
+use crate::support::{CHAIN, Project, Run, files_below, hash_of, wait_for};
 use serde_json::Value;
 
 /// `run --json --executor slurm`, asserting the exit status; (summary, stderr).
@@ -240,17 +239,6 @@ command = "echo {sequence} >> {dataset}/../runs.txt; case {sequence} in *_1) sle
 /// two of them at once (one node) or all four (`SLURM_NODES=2`).
 const SLOW_SEQS: &[(u32, u32)] = &[(1, 1), (1, 2), (1, 3), (1, 4)];
 
-fn wait_for(what: &str, mut cond: impl FnMut() -> bool) {
-    let start = Instant::now();
-    while !cond() {
-        assert!(
-            start.elapsed() < Duration::from_secs(60),
-            "timed out waiting for {what}"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
 fn count_entries(dir: &Path) -> usize {
     std::fs::read_dir(dir).map_or(0, |d| d.count())
 }
@@ -376,22 +364,6 @@ fn running_job_of(p: &Project, task: &str) -> Option<u64> {
             .then(|| f[0].parse().ok())
             .flatten()
     })
-}
-
-/// Every file below `dir`.
-fn files_below(dir: &Path) -> Vec<std::path::PathBuf> {
-    let mut out = Vec::new();
-    let mut dirs = vec![dir.to_path_buf()];
-    while let Some(d) = dirs.pop() {
-        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
-            if e.file_type().unwrap().is_dir() {
-                dirs.push(e.path());
-            } else {
-                out.push(e.path());
-            }
-        }
-    }
-    out
 }
 
 /// `scancel` of a job mid-task (as a user stopping one job, or a

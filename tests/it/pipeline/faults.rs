@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
-use crate::support::{self, Project, Run};
+use crate::support::{self, Project, Run, wait_for};
 
 /// frames and colmap only: the faults hit COLMAP, later stages add nothing.
 const PIPELINE: &str = r#"
@@ -36,18 +36,6 @@ min_registered = 4
 
 const SEQ1: &str = "colmap/dataset_1/keyframe_1";
 const SEQ2: &str = "colmap/dataset_2/keyframe_1";
-
-/// Polls `cond` every 10 ms; a hang guard of 60 s (not a timing check).
-fn wait_for(what: &str, mut cond: impl FnMut() -> bool) {
-    let start = Instant::now();
-    while !cond() {
-        assert!(
-            start.elapsed() < Duration::from_secs(60),
-            "timed out waiting for {what}"
-        );
-        std::thread::sleep(Duration::from_millis(10));
-    }
-}
 
 /// The pids of `parent`'s children running `colmap STEP`.
 fn colmap_children(parent: u32, step: &str) -> Vec<u32> {

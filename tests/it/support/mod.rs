@@ -23,3 +23,32 @@ pub fn repo() -> &'static Path {
 pub fn python_checker(name: &str) -> PathBuf {
     repo().join("tests/python").join(name)
 }
+
+/// Polls `cond` every 10 ms until it holds; panics after 60 s naming `what`
+/// (a hang guard for tests that wait on another process, not a timing check).
+pub fn wait_for(what: &str, mut cond: impl FnMut() -> bool) {
+    let start = std::time::Instant::now();
+    while !cond() {
+        assert!(
+            start.elapsed() < std::time::Duration::from_secs(60),
+            "timed out waiting for {what}"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+}
+
+/// Every file below `dir` (none if it does not exist), in no order.
+pub fn files_below(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut dirs = vec![dir.to_path_buf()];
+    while let Some(d) = dirs.pop() {
+        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+            if e.file_type().unwrap().is_dir() {
+                dirs.push(e.path());
+            } else {
+                out.push(e.path());
+            }
+        }
+    }
+    out
+}
