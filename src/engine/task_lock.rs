@@ -13,7 +13,9 @@
 //! Breaking is remove-then-create, as for `engine::dir_lock::DirLock`: two
 //! executions breaking the same stale lock at the same moment could both
 //! proceed. The driver's journal makes that case (two live jobs for one
-//! task, one of them unjournaled) rare to begin with.
+//! task, one of them unjournaled) rare to begin with. A holder removes its
+//! lock only while the file still holds what it wrote, so a holder whose
+//! lock was broken while it was still ending leaves the new holder's alone.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -69,10 +71,13 @@ const UNREADABLE_GRACE: Duration = Duration::from_secs(10);
 /// How often a waiting execution looks at the holder again.
 const RECHECK: Duration = Duration::from_secs(1);
 
-/// Removes the lock file when dropped.
+/// Removes the lock file when dropped, if it is still this holder's.
 #[derive(Debug)]
 pub struct TaskLock {
     path: PathBuf,
+    /// What this holder wrote: the lock is removed only while it still says
+    /// that ([`Drop`]).
+    written: String,
     /// Removed by a forced exit after a signal too (`interrupt`).
     _leftover: super::interrupt::Leftover,
 }
@@ -92,14 +97,18 @@ impl TaskLock {
                 Ok(mut f) => {
                     // An empty lock (a full disk) would hold up the next
                     // execution until it is judged stale: remove it.
-                    let holder = serde_json::to_vec(&me).expect("holder serialises");
-                    if let Err(e) = f.write_all(&holder) {
+                    let holder = serde_json::to_string(&me).expect("holder serialises");
+                    if let Err(e) = f.write_all(holder.as_bytes()) {
                         let _ = std::fs::remove_file(&path);
                         return Err(e)
                             .with_context(|| format!("cannot write lock {}", path.display()));
                     }
                     let _leftover = super::interrupt::remove_on_forced_exit(path.clone());
-                    return Ok(TaskLock { path, _leftover });
+                    return Ok(TaskLock {
+                        path,
+                        written: holder,
+                        _leftover,
+                    });
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
                 Err(e) => {
@@ -152,8 +161,13 @@ impl TaskLock {
 }
 
 impl Drop for TaskLock {
+    /// Removes the lock unless it changed hands: a holder judged dead while
+    /// still ending (a SLURM job after `scancel`: `squeue` no longer lists
+    /// it, its processes are still stopping) may find its lock broken and
+    /// taken by the next execution, and removing that one would let a third
+    /// run beside it.
     fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.path);
+        break_if_unchanged(&self.path, &self.written);
     }
 }
 
@@ -235,6 +249,25 @@ mod tests {
             },
         );
         let _l = TaskLock::acquire(&cache, &task).unwrap();
+    }
+
+    #[test]
+    fn a_lock_that_changed_hands_is_left_to_its_new_holder_on_drop() {
+        let dir = tempfile::tempdir().unwrap();
+        let cache = Cache::open(dir.path()).unwrap();
+        let task = TaskId("a".into());
+        let l = TaskLock::acquire(&cache, &task).unwrap();
+        // Broken and taken while this holder was ending.
+        let next = Holder {
+            job: Some(JobId::parse("4242").unwrap()),
+            host: hostname(),
+            pid: 1,
+        };
+        std::fs::remove_file(cache.task_lock_path(&task)).unwrap();
+        write_holder(&cache, &task, &next);
+        drop(l);
+        let text = std::fs::read_to_string(cache.task_lock_path(&task)).unwrap();
+        assert_eq!(serde_json::from_str::<Holder>(&text).unwrap(), next);
     }
 
     #[test]
