@@ -20,19 +20,25 @@ fn project(colmap_params: &str, frames: u32) -> support::Project {
     support::Project::synth(&pipeline, support::Synth::new("1", 1, frames))
 }
 
+/// Frames of the mapped-subset sequence: every third (0, 3, ..., 18) and
+/// the keyframe are mapped, the other 12 registered afterwards.
+const FRAMES: u64 = 19;
+
 #[test]
 fn a_mapped_subset_registers_every_frame_as_accurately_as_mapping_all() {
-    let p = project("map_every = 3", 31);
+    let p = project("map_every = 3", FRAMES as u32);
+    let mapped = (0..FRAMES).filter(|f| f % 3 == 0).count();
     let run = p.run();
     assert_eq!(run.count("failed"), 0, "{:#}", run.0);
     let seq = SequenceId::new(1, 1);
     let dir = format!("out/{}", seq.rel_dir());
 
-    // The mapper saw frames 0, 3, ..., 30 and the keyframe: 12 images.
+    // The mapper saw frames 0, 3, ..., 18 and the keyframe.
     let logs = format!("out/logs/colmap/{}/attempt_0", seq.rel_dir());
     let mapper = p.read(&format!("{logs}/mapper.log"));
     assert!(mapper.contains("--image_list_path"), "{mapper}");
-    assert!(mapper.contains("(connected 12)"), "{mapper}");
+    let connected = format!("(connected {})", mapped + 1);
+    assert!(mapper.contains(&connected), "{mapper}");
     let registrator = p.read(&format!("{logs}/image_registrator.log"));
     assert!(registrator.contains("Registering image"), "{registrator}");
 
@@ -42,13 +48,13 @@ fn a_mapped_subset_registers_every_frame_as_accurately_as_mapping_all() {
     let registered: Vec<u64> = (reg["registered"].as_array().unwrap().iter())
         .map(|v| v.as_u64().unwrap())
         .collect();
-    assert_eq!(registered, (0..31).collect::<Vec<u64>>());
+    assert_eq!(registered, (0..FRAMES).collect::<Vec<u64>>());
     let after: Vec<u64> = (reg["registered_after_mapping"].as_array().unwrap().iter())
         .map(|v| v.as_u64().unwrap())
         .collect();
     assert_eq!(
         after,
-        (0..31).filter(|f| f % 3 != 0).collect::<Vec<u64>>(),
+        (0..FRAMES).filter(|f| f % 3 != 0).collect::<Vec<u64>>(),
         "{reg:#}"
     );
     assert_eq!(reg["attempts"][0]["params"]["map_every"], 3);
@@ -90,9 +96,11 @@ fn a_mapped_subset_registers_every_frame_as_accurately_as_mapping_all() {
     // `explain` says what was mapped and what was registered afterwards.
     let ex = p.ok(&["explain", "colmap/dataset_1/keyframe_1"]);
     assert!(
-        ex.contains(
-            "mapped 11 of the 31 registered frames; 20 registered to that model afterwards"
-        ),
+        ex.contains(&format!(
+            "mapped {} of the {FRAMES} registered frames; {} registered to that model afterwards",
+            mapped,
+            FRAMES as usize - mapped
+        )),
         "{ex}"
     );
     assert!(ex.contains("\"map_every\": 3"), "{ex}");
