@@ -249,22 +249,14 @@ impl TaskVisitor<'_> {
     /// produces, and reading and checking each one's cached record is most
     /// of a no-op run's time when done one at a time (`cargo bench --bench
     /// noop_rebuild`: the bench's tasks are all roots, as a SCARED
-    /// pipeline's frames tasks are). The batch's tools are probed first, one
-    /// at a time, so that no probe runs twice at once.
+    /// pipeline's frames tasks are). A tool two of them name is probed once
+    /// (`ToolVersions`).
     fn decide_roots_from(&mut self, i: usize) {
         let (session, graph) = (self.session, self.session.graph());
         let batch: Vec<usize> = (i..self.decided.len())
             .filter(|&j| matches!(self.decided[j], Slot::Open) && graph.deps(j).is_empty())
             .take(ROOT_BATCH)
             .collect();
-        let tools: std::collections::BTreeSet<&String> = batch
-            .iter()
-            .flat_map(|&j| &session.tasks()[j].tools)
-            .collect();
-        for t in tools {
-            // An error is the key's to report, with the task's context.
-            let _ = session.tools().version(t);
-        }
         let made: Vec<(usize, Decision)> = batch
             .par_iter()
             .map(|&j| {

@@ -211,11 +211,6 @@ impl Session {
         &self.graph
     }
 
-    /// The tools' versions, probed once per run.
-    pub fn tools(&self) -> &ToolVersions {
-        &self.tools
-    }
-
     /// The tasks in topological order (positions are the graph's indices).
     pub fn tasks(&self) -> &[TaskSpec] {
         self.graph.tasks()

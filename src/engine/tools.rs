@@ -3,19 +3,22 @@
 //! task key, so upgrading COLMAP reruns the COLMAP tasks.
 
 use std::collections::BTreeMap;
-use std::sync::Mutex;
+use std::sync::OnceLock;
 
 pub struct ToolVersions {
-    probes: BTreeMap<String, Vec<String>>,
-    versions: Mutex<BTreeMap<String, String>>,
+    /// Tool name -> its probe argv and its version once probed. One cell
+    /// per tool: tasks decided at once (the scheduler decides roots in
+    /// parallel) wait for one probe instead of each running it.
+    tools: BTreeMap<String, (Vec<String>, OnceLock<String>)>,
 }
 
 impl ToolVersions {
     /// `probes`: tool name -> argv that prints its version.
     pub fn new(probes: BTreeMap<String, Vec<String>>) -> Self {
         ToolVersions {
-            probes,
-            versions: Mutex::new(BTreeMap::new()),
+            tools: (probes.into_iter())
+                .map(|(tool, argv)| (tool, (argv, OnceLock::new())))
+                .collect(),
         }
     }
 
@@ -23,25 +26,17 @@ impl ToolVersions {
     /// cannot be run gets an `unavailable: ...` version (its tasks then fail
     /// when run, and rerun once it is installed).
     pub fn version(&self, tool: &str) -> anyhow::Result<String> {
-        if let Some(v) = self
-            .versions
-            .lock()
-            .expect("tool versions poisoned")
-            .get(tool)
-        {
-            return Ok(v.clone());
-        }
-        let argv = self
-            .probes
+        let (argv, version) = self
+            .tools
             .get(tool)
             .ok_or_else(|| anyhow::anyhow!("no version probe is registered for tool `{tool}`"))?;
-        let v = probe(argv);
-        tracing::debug!("tool {tool}: {v}");
-        self.versions
-            .lock()
-            .expect("tool versions poisoned")
-            .insert(tool.to_string(), v.clone());
-        Ok(v)
+        Ok(version
+            .get_or_init(|| {
+                let v = probe(argv);
+                tracing::debug!("tool {tool}: {v}");
+                v
+            })
+            .clone())
     }
 }
 
@@ -88,5 +83,25 @@ mod tests {
         assert_eq!(t.version("echo").unwrap(), "v1.2");
         assert!(t.version("nope").unwrap().starts_with("unavailable"));
         assert!(t.version("unregistered").is_err());
+    }
+
+    #[test]
+    fn a_tool_asked_for_at_once_is_probed_once() {
+        let dir = tempfile::tempdir().unwrap();
+        let log = dir.path().join("probes");
+        let t = ToolVersions::new(BTreeMap::from([(
+            "slow".to_string(),
+            vec![
+                "sh".into(),
+                "-c".into(),
+                format!("echo x >> {}; sleep 0.2; echo v1", log.display()),
+            ],
+        )]));
+        std::thread::scope(|s| {
+            for _ in 0..4 {
+                s.spawn(|| assert_eq!(t.version("slow").unwrap(), "v1"));
+            }
+        });
+        assert_eq!(std::fs::read_to_string(&log).unwrap(), "x\n");
     }
 }

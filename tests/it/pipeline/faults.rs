@@ -134,19 +134,15 @@ fn committed(p: &Project) -> Vec<String> {
 
 /// Every file below `dir` whose name marks an unfinished write or lock.
 fn leftovers(dir: &Path) -> Vec<String> {
-    let mut found = Vec::new();
-    let mut dirs = vec![dir.to_path_buf()];
-    while let Some(d) = dirs.pop() {
-        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
-            let path = e.path();
-            let name = e.file_name().to_string_lossy().into_owned();
-            if e.file_type().unwrap().is_dir() {
-                dirs.push(path);
-            } else if name.contains(".tmp.") || name == "lock" || name.ends_with(".lock") {
-                found.push(path.display().to_string());
-            }
-        }
-    }
+    let mut found: Vec<String> = support::files_below(dir)
+        .into_iter()
+        .filter(|f| {
+            let name = f.file_name().unwrap().to_string_lossy();
+            name.contains(".tmp.") || name == "lock" || name.ends_with(".lock")
+        })
+        .map(|f| f.display().to_string())
+        .collect();
+    found.sort();
     found
 }
 

@@ -147,20 +147,12 @@ fn compact_release_leaves_out_only_what_the_loader_makes_from_what_it_keeps() {
     assert!(out.ends_with("ok\n"), "{out}");
     // And the compact tree is the smaller by those files: at least the
     // scene points (12 bytes a pixel before compression) went.
-    let size = |root: &str| {
-        let mut total = 0u64;
-        let mut stack = vec![f.project.path(root)];
-        while let Some(d) = stack.pop() {
-            for e in std::fs::read_dir(&d).unwrap().flatten() {
-                let t = e.file_type().unwrap();
-                if t.is_dir() {
-                    stack.push(e.path());
-                } else if t.is_file() {
-                    total += e.metadata().unwrap().len();
-                }
-            }
-        }
-        total
+    let size = |root: &str| -> u64 {
+        (support::files_below(&f.project.path(root)).iter())
+            .map(|p| std::fs::symlink_metadata(p).unwrap())
+            .filter(|m| m.is_file())
+            .map(|m| m.len())
+            .sum()
     };
     let (compact, full) = (
         size(&format!("out/{SEQ}")),
